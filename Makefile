@@ -1,0 +1,40 @@
+# The two commands: `make demo` (play the paper's scenario as a multi-process game)
+# and `make test` (the whole suite). Both build .venv first if it is missing or stale.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed-stamp
+SEED   ?= 1
+PYTEST_ARGS ?=
+
+.PHONY: demo test test-fast play batch bench venv clean
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test,bench]'
+	@touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	$(PY) -m deploy.launch deploy/scenarios/paper.toml --seed $(SEED) --out runs/paper-$(SEED)
+
+test: $(STAMP)
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+# everything except the slow end-to-end games (they still run in `make test` and CI)
+test-fast: $(STAMP)
+	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+
+play: $(STAMP)
+	$(PY) -m sim play deploy/scenarios/paper.toml --seed $(SEED) --out runs/play-$(SEED)
+
+batch: $(STAMP)
+	$(PY) -m sim batch deploy/scenarios/paper.toml --seeds 20 --strategy paper,static,lawnmower,random
+
+bench: $(STAMP)
+	for b in bench/bench_*.py; do $(PY) $$b || exit 1; done
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache build *.egg-info

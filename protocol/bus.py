@@ -1,0 +1,364 @@
+"""The bus: how node messages travel. ``MemoryBus`` in one process, ``ZenohBus`` across.
+
+Nodes never see a bus; their shells do (DESIGN.md rule 1). A bus publishes a
+:class:`~protocol.messages.Message` under a key *relative* to the game
+(``sensor/3/cmd``), stamping the envelope with the node's name and its own sequence
+number, and hands subscribers decoded :class:`~protocol.messages.Envelope` objects.
+
+Both buses carry real msgpack bytes: ``MemoryBus`` encodes on publish and decodes on
+delivery, so an in-process game exercises exactly the wire a multi-process one does.
+Undecodable payloads are dropped, counted per key (:attr:`Bus.stats`) and logged once
+per key; the process keeps running.
+
+This module and the ``__main__`` shells are the only places that import zenoh.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from abc import ABC, abstractmethod
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+from protocol import keys
+from protocol.messages import Envelope, Message, WireError, decode, encode
+
+log = logging.getLogger(__name__)
+
+Handler = Callable[[str, Envelope], None]          # (relative key, envelope)
+PresenceHandler = Callable[[str, str, bool], None]  # (role, node id, alive)
+
+
+@dataclass
+class BusStats:
+    """Counters every shell reports in its summary."""
+
+    sent: Counter = field(default_factory=Counter)
+    received: Counter = field(default_factory=Counter)
+    dropped: Counter = field(default_factory=Counter)
+    _warned: set = field(default_factory=set)
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def drop(self, key: str, why: str) -> None:
+        with self._lock:
+            self.dropped[key] += 1
+            first = key not in self._warned
+            self._warned.add(key)
+        if first:
+            log.warning("dropped a bad message on %s: %s (further drops on this key are counted, not logged)", key, why)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "sent": sum(self.sent.values()),
+            "received": sum(self.received.values()),
+            "dropped": sum(self.dropped.values()),
+            "dropped_by_key": dict(sorted(self.dropped.items())),
+        }
+
+
+def key_matches(expr: str, key: str) -> bool:
+    """Zenoh key-expression matching for the subset we use (``*`` one chunk, ``**`` any).
+
+    >>> key_matches("sensor/*/cmd", "sensor/3/cmd"), key_matches("sensor/**", "sensor/3/cmd")
+    (True, True)
+    >>> key_matches("sensor/*/cmd", "sensor/3/pose")
+    False
+    """
+    e, k = expr.split("/"), key.split("/")
+
+    def match(i: int, j: int) -> bool:
+        if i == len(e):
+            return j == len(k)
+        if e[i] == "**":
+            return any(match(i + 1, jj) for jj in range(j, len(k) + 1))
+        if j == len(k):
+            return False
+        return (e[i] == "*" or e[i] == k[j]) and match(i + 1, j + 1)
+
+    return match(0, 0)
+
+
+class Bus(ABC):
+    """What a shell needs from a transport."""
+
+    def __init__(self, game: str, node: str) -> None:
+        self.game = keys.check_game(game)
+        self.node = node
+        self.stats = BusStats()
+        self._seq = 0
+        self._seq_lock = threading.Lock()
+
+    def _next_seq(self) -> int:
+        with self._seq_lock:
+            self._seq += 1
+            return self._seq
+
+    def publish(self, rel_key: str, msg: Message) -> None:
+        """Encode ``msg`` with this node's envelope and put it on ``rel_key``."""
+        payload = encode(msg, self.node, self._next_seq())
+        self.stats.sent[rel_key] += 1
+        self.put_bytes(rel_key, payload)
+
+    def _deliver(self, rel_key: str, payload: bytes, handler: Handler) -> None:
+        try:
+            env = decode(payload)
+        except WireError as exc:
+            self.stats.drop(rel_key, str(exc))
+            return
+        self.stats.received[rel_key] += 1
+        handler(rel_key, env)
+
+    @abstractmethod
+    def put_bytes(self, rel_key: str, payload: bytes) -> None:
+        """Put raw bytes (used by :meth:`publish`, and by fuzzers)."""
+
+    @abstractmethod
+    def subscribe(self, rel_expr: str, handler: Handler) -> None:
+        """Call ``handler(rel_key, envelope)`` for every good message matching ``rel_expr``."""
+
+    @abstractmethod
+    def declare_alive(self, role: str, node_id: str | int) -> None:
+        """Declare this process's liveliness token ``alive/<role>/<id>``."""
+
+    @abstractmethod
+    def watch_alive(self, handler: PresenceHandler) -> None:
+        """Follow every liveliness token of the game (history included)."""
+
+    @abstractmethod
+    def serve(self, rel_key: str, reply: Callable[[], bytes]) -> None:
+        """Answer queries on ``rel_key`` with ``reply()``."""
+
+    @abstractmethod
+    def query(self, rel_key: str, timeout_s: float) -> bytes | None:
+        """Ask one queryable; None if nobody answered in time."""
+
+    def close(self) -> None:  # noqa: B027 - optional
+        """Release transport resources."""
+
+
+# --------------------------------------------------------------------------- in process
+class MemoryHub:
+    """The shared medium of :class:`MemoryBus` endpoints: synchronous, in order."""
+
+    def __init__(self) -> None:
+        self.subs: list[tuple[str, Handler, MemoryBus]] = []
+        self.alive: dict[tuple[str, str], MemoryBus] = {}
+        self.watchers: list[PresenceHandler] = []
+        self.queryables: dict[str, Callable[[], bytes]] = {}
+        self.log: list[tuple[str, bytes]] | None = None  # set to a list to record
+
+    def endpoint(self, game: str, node: str) -> MemoryBus:
+        return MemoryBus(self, game, node)
+
+
+class MemoryBus(Bus):
+    """In-process bus for tests and Monte Carlo batches (DESIGN.md rule 1)."""
+
+    def __init__(self, hub: MemoryHub, game: str, node: str) -> None:
+        super().__init__(game, node)
+        self.hub = hub
+
+    def put_bytes(self, rel_key: str, payload: bytes) -> None:
+        if self.hub.log is not None:
+            self.hub.log.append((rel_key, payload))
+        for expr, handler, bus in list(self.hub.subs):
+            if key_matches(expr, rel_key):
+                bus._deliver(rel_key, payload, handler)
+
+    def subscribe(self, rel_expr: str, handler: Handler) -> None:
+        self.hub.subs.append((rel_expr, handler, self))
+
+    def declare_alive(self, role: str, node_id: str | int) -> None:
+        self.hub.alive[(role, str(node_id))] = self
+        for w in list(self.hub.watchers):
+            w(role, str(node_id), True)
+
+    def undeclare_alive(self, role: str, node_id: str | int) -> None:
+        if self.hub.alive.pop((role, str(node_id)), None) is not None:
+            for w in list(self.hub.watchers):
+                w(role, str(node_id), False)
+
+    def watch_alive(self, handler: PresenceHandler) -> None:
+        self.hub.watchers.append(handler)
+        for role, node_id in list(self.hub.alive):
+            handler(role, node_id, True)
+
+    def serve(self, rel_key: str, reply: Callable[[], bytes]) -> None:
+        self.hub.queryables[rel_key] = reply
+
+    def query(self, rel_key: str, timeout_s: float) -> bytes | None:
+        fn = self.hub.queryables.get(rel_key)
+        return None if fn is None else fn()
+
+
+# --------------------------------------------------------------------------- zenoh
+@dataclass(frozen=True)
+class ZenohOptions:
+    """zenoh's usual flags (as zenoh-python's examples take them)."""
+
+    mode: str = "client"                  # "client" | "peer" | "router"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: str | None = None
+    cfg: tuple[tuple[str, str], ...] = ()  # --cfg KEY:VALUE (JSON5 value)
+    multicast: bool = False
+    lease_ms: int = 1000                  # transport lease: a hung peer is noticed within ~lease
+
+
+def _json5_list(items: tuple[str, ...]) -> str:
+    import json
+    return json.dumps(list(items))
+
+
+def zenoh_config(opts: ZenohOptions) -> Any:
+    """Build one ``zenoh.Config`` from the flags; raises ``ValueError`` with a clear line."""
+    import zenoh
+
+    if opts.config_file:
+        try:
+            conf = zenoh.Config.from_file(opts.config_file)
+        except Exception as exc:  # zenoh raises ZError with a long text
+            raise ValueError(f"--config {opts.config_file}: cannot load zenoh config: {str(exc).splitlines()[0][:200]}") from None
+    else:
+        conf = zenoh.Config()
+    try:
+        conf.insert_json5("mode", f'"{opts.mode}"')
+        if not opts.config_file or opts.multicast:
+            conf.insert_json5("scouting/multicast/enabled", "true" if opts.multicast else "false")
+        if opts.connect:
+            conf.insert_json5("connect/endpoints", _json5_list(opts.connect))
+        if opts.listen:
+            conf.insert_json5("listen/endpoints", _json5_list(opts.listen))
+        if not opts.config_file:
+            conf.insert_json5("transport/link/tx/lease", str(int(opts.lease_ms)))
+            conf.insert_json5("transport/link/tx/keep_alive", "4")
+        for key, value in opts.cfg:
+            conf.insert_json5(key, value)
+    except Exception as exc:
+        raise ValueError(f"zenoh config: {str(exc).splitlines()[0][:200]}") from None
+    return conf
+
+
+class ZenohBus(Bus):
+    """A node's Zenoh session: reliable, blocking congestion control, one priority.
+
+    Lockstep correctness relies on per-session FIFO: a node publishes its outputs, then
+    its Ack, on the same session; a router forwards each link's messages in order, so
+    everything a node sent in round n reaches every subscriber before the Tick of round
+    n + 1, which sim only sends after that Ack.
+    """
+
+    def __init__(self, game: str, node: str, opts: ZenohOptions | None = None, session: Any = None) -> None:
+        super().__init__(game, node)
+        import zenoh
+
+        self._z = zenoh
+        self.opts = opts or ZenohOptions(connect=(keys.DEFAULT_ROUTER,))
+        self._own_session = session is None
+        try:
+            self.session = session if session is not None else zenoh.open(zenoh_config(self.opts))
+        except ValueError:
+            raise
+        except Exception as exc:
+            where = ", ".join(self.opts.connect) or "(scouting)"
+            raise ConnectionError(f"cannot open a zenoh session to {where}: {str(exc).splitlines()[0][:200]}") from None
+        self._publishers: dict[str, Any] = {}
+        self._handles: list[Any] = []
+        self._tokens: list[Any] = []
+        self._lock = threading.Lock()
+
+    def _abs(self, rel: str) -> str:
+        return keys.absolute(self.game, rel)
+
+    def put_bytes(self, rel_key: str, payload: bytes) -> None:
+        with self._lock:
+            pub = self._publishers.get(rel_key)
+            if pub is None:
+                pub = self.session.declare_publisher(
+                    self._abs(rel_key),
+                    congestion_control=self._z.CongestionControl.BLOCK,
+                    reliability=self._z.Reliability.RELIABLE,
+                    priority=self._z.Priority.DATA,
+                )
+                self._publishers[rel_key] = pub
+        pub.put(payload)
+
+    def subscribe(self, rel_expr: str, handler: Handler) -> None:
+        head = keys.root(self.game) + "/"
+
+        def on_sample(sample: Any) -> None:
+            key = str(sample.key_expr)
+            rel = key[len(head):] if key.startswith(head) else key
+            try:
+                payload = sample.payload.to_bytes()
+            except Exception as exc:  # pragma: no cover - zenoh internals
+                self.stats.drop(rel, f"unreadable payload: {exc}")
+                return
+            try:
+                self._deliver(rel, payload, handler)
+            except Exception:  # a handler bug must not kill zenoh's callback thread silently
+                log.exception("handler for %s failed", rel)
+
+        self._handles.append(self.session.declare_subscriber(self._abs(rel_expr), on_sample))
+
+    def declare_alive(self, role: str, node_id: str | int) -> None:
+        self._tokens.append(self.session.liveliness().declare_token(self._abs(keys.alive(role, node_id))))
+
+    def watch_alive(self, handler: PresenceHandler) -> None:
+        head = self._abs("alive/")
+
+        def on_sample(sample: Any) -> None:
+            key = str(sample.key_expr)
+            if not key.startswith(head):
+                return
+            parts = key[len(head):].split("/")
+            if len(parts) != 2:
+                return
+            handler(parts[0], parts[1], sample.kind == self._z.SampleKind.PUT)
+
+        self._handles.append(self.session.liveliness().declare_subscriber(self._abs("alive/**"), on_sample, history=True))
+
+    def serve(self, rel_key: str, reply: Callable[[], bytes]) -> None:
+        def on_query(query: Any) -> None:
+            try:
+                query.reply(query.key_expr, reply())
+            except Exception:
+                log.exception("queryable %s failed", rel_key)
+
+        self._handles.append(self.session.declare_queryable(self._abs(rel_key), on_query))
+
+    def query(self, rel_key: str, timeout_s: float) -> bytes | None:
+        for rep in self.session.get(self._abs(rel_key), timeout=timeout_s):
+            if rep.ok is not None:
+                return rep.ok.payload.to_bytes()
+        return None
+
+    def close(self) -> None:
+        for h in self._handles + self._tokens:
+            try:
+                h.undeclare()
+            except Exception:
+                pass
+        self._handles.clear()
+        self._tokens.clear()
+        if self._own_session:
+            try:
+                self.session.close()
+            except Exception:
+                pass
+
+
+def open_router(listen: tuple[str, ...] = (keys.DEFAULT_ROUTER,), config_file: str | None = None,
+                cfg: tuple[tuple[str, str], ...] = (), connect: tuple[str, ...] = ()) -> Any:
+    """Open a zenoh session in router mode: the embedded router (no zenohd needed)."""
+    import zenoh
+
+    opts = ZenohOptions(mode="router", listen=listen, connect=connect, config_file=config_file, cfg=cfg)
+    try:
+        return zenoh.open(zenoh_config(opts))
+    except ValueError:
+        raise
+    except Exception as exc:
+        raise ConnectionError(f"cannot start a zenoh router on {', '.join(listen)}: {str(exc).splitlines()[0][:200]}") from None

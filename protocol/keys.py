@@ -1,0 +1,74 @@
+"""Zenoh key expressions of a game (DESIGN.md "Key expressions").
+
+Every key lives under ``mtt/<game>/``. Nodes speak in *relative* keys
+(``sensor/3/cmd``); the bus prefixes the game. One place builds them, so that a typo
+cannot split a game in two.
+"""
+
+from __future__ import annotations
+
+import re
+
+PREFIX = "mtt"
+DEFAULT_GAME = "default"
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+SENSOR_TOPICS = ("pose", "observation", "detection", "cmd", "plan", "assignment", "status")
+
+_GAME_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+
+
+class KeyError_(ValueError):
+    """A game name or key that cannot be used."""
+
+
+def check_game(game: str) -> str:
+    """Validate a game name (it becomes one chunk of every key expression)."""
+    if not _GAME_RE.match(game):
+        raise KeyError_(f"game name {game!r}: expected 1-64 characters of [A-Za-z0-9_-]")
+    return game
+
+
+def root(game: str) -> str:
+    return f"{PREFIX}/{check_game(game)}"
+
+
+def absolute(game: str, rel: str) -> str:
+    """``sensor/3/cmd`` -> ``mtt/<game>/sensor/3/cmd``."""
+    return f"{root(game)}/{rel}"
+
+
+def relative(game: str, key: str) -> str:
+    head = root(game) + "/"
+    if not key.startswith(head):
+        raise KeyError_(f"key {key!r} is not in game {game!r}")
+    return key[len(head):]
+
+
+CLOCK = "clock"
+SCENARIO = "scenario"
+TRACKS = "fusion/tracks"
+EVENT = "world/event"
+TRUTH = "world/truth"
+
+
+def sensor(i: int, topic: str) -> str:
+    if topic not in SENSOR_TOPICS:
+        raise KeyError_(f"unknown sensor topic {topic!r}")
+    return f"sensor/{int(i)}/{topic}"
+
+
+def ack(node: str) -> str:
+    return f"ack/{node}"
+
+
+def alive(role: str, node_id: str | int) -> str:
+    return f"alive/{role}/{node_id}"
+
+
+def sensor_id_of(rel: str) -> int | None:
+    """``sensor/3/cmd`` -> 3; anything else -> None."""
+    parts = rel.split("/")
+    if len(parts) == 3 and parts[0] == "sensor" and parts[1].isdigit():
+        return int(parts[1])
+    return None

@@ -1,0 +1,413 @@
+"""The wire: frozen dataclasses <-> msgpack maps with a schema version.
+
+Every message on the bus is one of the dataclasses below, encoded as a msgpack map
+
+    {"v": SCHEMA_VERSION, "type": "<ClassName>", "_src": "<node>", "_seq": <int>, <fields...>}
+
+``_src`` and ``_seq`` form the envelope: the publishing node's name and its own monotone
+counter, so that a receiver can order its inputs by ``(t_s, src, seq)`` whatever the
+transport did (DESIGN.md rule 2). Units and frames are in the field names (AOI frame:
+x east, y north, metres, origin at the south-west corner).
+
+Decoding validates everything (type, finite numbers, ranges, sizes) and raises
+:class:`WireError` and nothing else, so a node can drop and count a bad message and
+keep running (DESIGN.md rule 3).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import msgpack
+
+SCHEMA_VERSION = 1
+
+#: Hard limits on what a decoder accepts (a fuzzing publisher must not blow up memory).
+MAX_PAYLOAD_BYTES = 1 << 20
+MAX_POINTS = 4096
+MAX_TRACKS = 1024
+MAX_STR = 256
+MAX_KEYS = 64
+MAX_COORD = 1.0e7  # metres / seconds / ...: anything larger is garbage, not data
+
+
+class WireError(ValueError):
+    """A message could not be decoded or failed validation."""
+
+
+# --------------------------------------------------------------------------- helpers
+Point = tuple[float, float]
+
+
+def _check_float(name: str, value: Any, lo: float = -MAX_COORD, hi: float = MAX_COORD) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise WireError(f"{name}: expected a number, got {type(value).__name__}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise WireError(f"{name}: expected a finite number, got {v}")
+    if not lo <= v <= hi:
+        raise WireError(f"{name}: {v} outside [{lo}, {hi}]")
+    return v
+
+
+def _check_int(name: str, value: Any, lo: int = -(1 << 62), hi: int = 1 << 62) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise WireError(f"{name}: expected an integer, got {type(value).__name__}")
+    if not lo <= value <= hi:
+        raise WireError(f"{name}: {value} outside [{lo}, {hi}]")
+    return int(value)
+
+
+def _check_str(name: str, value: Any, choices: tuple[str, ...] | None = None) -> str:
+    if not isinstance(value, str):
+        raise WireError(f"{name}: expected a string, got {type(value).__name__}")
+    if len(value) > MAX_STR:
+        raise WireError(f"{name}: string longer than {MAX_STR}")
+    if choices is not None and value not in choices:
+        raise WireError(f"{name}: expected one of {choices}, got {value!r}")
+    return value
+
+
+def _check_bool(name: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise WireError(f"{name}: expected a boolean, got {type(value).__name__}")
+    return value
+
+
+def _check_points(name: str, value: Any, max_len: int = MAX_POINTS) -> tuple[Point, ...]:
+    if not isinstance(value, (list, tuple)):
+        raise WireError(f"{name}: expected a list of [x, y], got {type(value).__name__}")
+    if len(value) > max_len:
+        raise WireError(f"{name}: {len(value)} points, at most {max_len}")
+    out = []
+    for j, p in enumerate(value):
+        if not isinstance(p, (list, tuple)) or len(p) != 2:
+            raise WireError(f"{name}[{j}]: expected [x, y]")
+        out.append((_check_float(f"{name}[{j}].x", p[0]), _check_float(f"{name}[{j}].y", p[1])))
+    return tuple(out)
+
+
+def _check_floats(name: str, value: Any, length: int) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)) or len(value) != length:
+        raise WireError(f"{name}: expected a list of {length} numbers")
+    return tuple(_check_float(f"{name}[{j}]", v) for j, v in enumerate(value))
+
+
+# Field validators: name -> (kind, options). Kinds are checked by _validate_field.
+def _field(kind: str, **opts: Any) -> Any:
+    return dataclasses.field(metadata={"kind": kind, **opts})
+
+
+def _validate_field(cls_name: str, f: dataclasses.Field, value: Any) -> Any:
+    kind = f.metadata.get("kind")
+    name = f"{cls_name}.{f.name}"
+    if kind == "float":
+        return _check_float(name, value, f.metadata.get("lo", -MAX_COORD), f.metadata.get("hi", MAX_COORD))
+    if kind == "int":
+        return _check_int(name, value, f.metadata.get("lo", -(1 << 62)), f.metadata.get("hi", 1 << 62))
+    if kind == "str":
+        return _check_str(name, value, f.metadata.get("choices"))
+    if kind == "bool":
+        return _check_bool(name, value)
+    if kind == "points":
+        return _check_points(name, value, f.metadata.get("max_len", MAX_POINTS))
+    if kind == "floats":
+        return _check_floats(name, value, f.metadata["length"])
+    if kind == "counts":
+        if not isinstance(value, dict) or len(value) > MAX_KEYS:
+            raise WireError(f"{name}: expected a map of at most {MAX_KEYS} entries")
+        return tuple(sorted((_check_str(name, k), _check_int(name, v, 0)) for k, v in value.items()))
+    if kind == "records":
+        sub: type[Message] = f.metadata["of"]
+        if not isinstance(value, (list, tuple)):
+            raise WireError(f"{name}: expected a list")
+        if len(value) > f.metadata.get("max_len", MAX_TRACKS):
+            raise WireError(f"{name}: more than {f.metadata.get('max_len', MAX_TRACKS)} entries")
+        return tuple(sub._from_fields(v, f"{name}[{j}]") for j, v in enumerate(value))
+    raise WireError(f"{name}: no validator")  # pragma: no cover - programming error
+
+
+def _to_wire(kind: str | None, value: Any) -> Any:
+    if kind == "counts":
+        return {k: v for k, v in value}
+    if kind == "records":
+        return [v._fields_map() for v in value]
+    if kind == "points":
+        return [[float(x), float(y)] for x, y in value]
+    if kind == "floats":
+        return [float(v) for v in value]
+    return value
+
+
+# --------------------------------------------------------------------------- base
+class Message:
+    """Base of every wire message (a frozen dataclass)."""
+
+    TYPES: ClassVar[dict[str, type[Message]]] = {}
+
+    def __init_subclass__(cls, **kw: Any) -> None:
+        super().__init_subclass__(**kw)
+        Message.TYPES[cls.__name__] = cls
+
+    def _fields_map(self) -> dict[str, Any]:
+        return {
+            f.name: _to_wire(f.metadata.get("kind"), getattr(self, f.name))
+            for f in dataclasses.fields(self)  # type: ignore[arg-type]
+        }
+
+    @classmethod
+    def _from_fields(cls, raw: Any, where: str) -> Message:
+        if not isinstance(raw, dict):
+            raise WireError(f"{where}: expected a map")
+        fields = dataclasses.fields(cls)  # type: ignore[arg-type]
+        names = {f.name for f in fields}
+        extra = [k for k in raw if k not in names]
+        if extra:
+            raise WireError(f"{where}: unknown field(s) {sorted(map(str, extra))[:5]}")
+        kwargs = {}
+        for f in fields:
+            if f.name not in raw:
+                raise WireError(f"{where}: missing field {f.name!r}")
+            kwargs[f.name] = _validate_field(cls.__name__, f, raw[f.name])
+        try:
+            msg = cls(**kwargs)
+        except WireError:
+            raise
+        except (TypeError, ValueError) as exc:  # __post_init__ checks
+            raise WireError(f"{where}: {exc}") from None
+        return msg
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """A decoded message with its envelope: who sent it and their sequence number."""
+
+    msg: Message
+    src: str
+    seq: int
+
+    @property
+    def t_s(self) -> float:
+        return float(getattr(self.msg, "t_s", 0.0))
+
+    def sort_key(self) -> tuple[float, str, int]:
+        """Order of handling inside one tick (DESIGN.md rule 2)."""
+        return (self.t_s, self.src, self.seq)
+
+
+def encode(msg: Message, src: str = "", seq: int = 0) -> bytes:
+    """Encode a message with its envelope as a msgpack map."""
+    body = msg._fields_map()
+    body.update({"v": SCHEMA_VERSION, "type": type(msg).__name__, "_src": src, "_seq": seq})
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def decode(data: bytes | bytearray | memoryview) -> Envelope:
+    """Decode and validate one payload; raises :class:`WireError` on anything bad."""
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise WireError(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    try:
+        raw = msgpack.unpackb(
+            bytes(data), raw=False, strict_map_key=True,
+            max_array_len=MAX_POINTS * 2, max_map_len=MAX_KEYS * 4, max_str_len=MAX_STR * 4,
+            max_bin_len=0, max_ext_len=0,
+        )
+    except Exception as exc:  # msgpack raises a zoo of exception types on garbage
+        raise WireError(f"not msgpack: {type(exc).__name__}") from None
+    if not isinstance(raw, dict):
+        raise WireError("expected a msgpack map")
+    version = raw.pop("v", None)
+    if version != SCHEMA_VERSION:
+        raise WireError(f"schema version {version!r}, this build speaks {SCHEMA_VERSION}")
+    type_name = raw.pop("type", None)
+    cls = Message.TYPES.get(type_name) if isinstance(type_name, str) else None
+    if cls is None:
+        raise WireError(f"unknown message type {type_name!r}")
+    src = _check_str("_src", raw.pop("_src", None))
+    seq = _check_int("_seq", raw.pop("_seq", None), 0)
+    return Envelope(cls._from_fields(raw, cls.__name__), src, seq)
+
+
+# --------------------------------------------------------------------------- messages
+MODES = ("detect", "pursue", "deploy", "idle")
+SENSOR_ID = dict(lo=0, hi=100_000)
+TIME = dict(lo=0.0, hi=1.0e7)
+
+
+@dataclass(frozen=True)
+class Tick(Message):
+    """The lockstep clock: every node handles inputs up to ``t_s``, replies, then acks."""
+
+    seq: int = _field("int", lo=0)
+    t_s: float = _field("float", **TIME)
+    dt_s: float = _field("float", lo=0.0, hi=3600.0)
+
+
+@dataclass(frozen=True)
+class Ack(Message):
+    """A node is done with tick ``seq``; ``published`` counts what it put per key."""
+
+    node: str = _field("str")
+    seq: int = _field("int", lo=0)
+    t_s: float = _field("float", **TIME)
+    published: tuple[tuple[str, int], ...] = _field("counts")
+
+
+@dataclass(frozen=True)
+class Pose(Message):
+    """Where a sensor platform is (AOI frame; ``alt_m`` above ground, 0 for a UGV)."""
+
+    sensor_id: int = _field("int", **SENSOR_ID)
+    t_s: float = _field("float", **TIME)
+    x_m: float = _field("float")
+    y_m: float = _field("float")
+    heading_rad: float = _field("float", lo=-100.0, hi=100.0)
+    alt_m: float = _field("float", lo=-1000.0, hi=10000.0)
+    speed_mps: float = _field("float", lo=0.0, hi=1000.0)
+    source: str = _field("str", choices=("sim", "mavlink"))
+
+
+@dataclass(frozen=True)
+class Observation(Message):
+    """A raw scan from the sensor hardware (sim): measured target positions, AOI frame."""
+
+    sensor_id: int = _field("int", **SENSOR_ID)
+    t_s: float = _field("float", **TIME)
+    scan: int = _field("int", lo=0)
+    points: tuple[Point, ...] = _field("points")
+
+
+@dataclass(frozen=True)
+class Detection(Message):
+    """A scan as the sensor agent reports it to fusion (with its own pose and FOV)."""
+
+    sensor_id: int = _field("int", **SENSOR_ID)
+    t_s: float = _field("float", **TIME)
+    scan: int = _field("int", lo=0)
+    sensor_x_m: float = _field("float")
+    sensor_y_m: float = _field("float")
+    fov_radius_m: float = _field("float", lo=0.0, hi=1.0e5)
+    sigma_m: float = _field("float", lo=0.0, hi=1.0e5)
+    points: tuple[Point, ...] = _field("points")
+
+
+@dataclass(frozen=True)
+class Cmd(Message):
+    """Unicycle input for a UGV (eq. 1)."""
+
+    sensor_id: int = _field("int", **SENSOR_ID)
+    t_s: float = _field("float", **TIME)
+    v_mps: float = _field("float", lo=-1000.0, hi=1000.0)
+    omega_radps: float = _field("float", lo=-1000.0, hi=1000.0)
+
+
+@dataclass(frozen=True)
+class Plan(Message):
+    """Waypoints of a sensor's current channel (UAV: to the bridge / sim; UGV: for display)."""
+
+    sensor_id: int = _field("int", **SENSOR_ID)
+    t_s: float = _field("float", **TIME)
+    mode: str = _field("str", choices=MODES)
+    alt_m: float = _field("float", lo=-1000.0, hi=10000.0)
+    waypoints: tuple[Point, ...] = _field("points", max_len=1024)
+
+
+@dataclass(frozen=True)
+class Assignment(Message):
+    """The coordinator's word to one sensor: its mode, and in pursuit its track."""
+
+    sensor_id: int = _field("int", **SENSOR_ID)
+    t_s: float = _field("float", **TIME)
+    mode: str = _field("str", choices=MODES)
+    track_id: int = _field("int", lo=-1)
+    goal_x_m: float = _field("float")
+    goal_y_m: float = _field("float")
+
+
+@dataclass(frozen=True)
+class TrackState(Message):
+    """One Kalman track as fusion publishes it (state and covariance, row-major 4x4)."""
+
+    track_id: int = _field("int", lo=0)
+    x_m: float = _field("float")
+    y_m: float = _field("float")
+    vx_mps: float = _field("float", lo=-1000.0, hi=1000.0)
+    vy_mps: float = _field("float", lo=-1000.0, hi=1000.0)
+    cov: tuple[float, ...] = _field("floats", length=16)
+    status: str = _field("str", choices=("partial", "full"))
+    n_sensors: int = _field("int", lo=0)
+    n_updates: int = _field("int", lo=0)
+    last_update_t_s: float = _field("float", **TIME)
+    pursuer_id: int = _field("int", lo=-1)
+
+
+@dataclass(frozen=True)
+class Tracks(Message):
+    """All tracks fusion holds at ``t_s`` (predicted to ``t_s``)."""
+
+    t_s: float = _field("float", **TIME)
+    tracks: tuple[TrackState, ...] = _field("records", of=TrackState)
+
+
+@dataclass(frozen=True)
+class WorldEvent(Message):
+    """A public event of the game: capture, escape, game over."""
+
+    t_s: float = _field("float", **TIME)
+    kind: str = _field("str", choices=("capture", "escape", "game_over", "start"))
+    target_id: int = _field("int", lo=-1)
+    sensor_id: int = _field("int", lo=-1)
+
+
+@dataclass(frozen=True)
+class TruthTarget(Message):
+    target_id: int = _field("int", lo=0)
+    x_m: float = _field("float")
+    y_m: float = _field("float")
+    heading_rad: float = _field("float", lo=-100.0, hi=100.0)
+    speed_mps: float = _field("float", lo=0.0, hi=1000.0)
+    state: str = _field("str", choices=("active", "captured", "escaped"))
+
+
+@dataclass(frozen=True)
+class Truth(Message):
+    """Ground truth, for the recorder and renderer only (DESIGN.md rule 5)."""
+
+    t_s: float = _field("float", **TIME)
+    targets: tuple[TruthTarget, ...] = _field("records", of=TruthTarget)
+
+
+@dataclass(frozen=True)
+class LinkStatus(Message):
+    """A bridge's view of its MAVLink link (``up``/``down``) and flight state."""
+
+    sensor_id: int = _field("int", **SENSOR_ID)
+    t_s: float = _field("float", **TIME)
+    state: str = _field("str", choices=("up", "down"))
+    detail: str = _field("str")
+
+
+@dataclass(frozen=True)
+class Presence(Message):
+    """Synthesised by a shell from Zenoh liveliness (never published)."""
+
+    t_s: float = _field("float", **TIME)
+    role: str = _field("str")
+    node_id: str = _field("str")
+    alive: bool = _field("bool")
+
+
+def message_types() -> dict[str, type[Message]]:
+    """Every message class, by name."""
+    return dict(Message.TYPES)
+
+
+__all__ = [
+    "SCHEMA_VERSION", "WireError", "Message", "Envelope", "encode", "decode",
+    "Tick", "Ack", "Pose", "Observation", "Detection", "Cmd", "Plan", "Assignment",
+    "TrackState", "Tracks", "WorldEvent", "TruthTarget", "Truth", "LinkStatus", "Presence",
+    "message_types",
+]

@@ -209,6 +209,11 @@ class Decomposition:
         self.arc_d_m = np.hypot(*(self.centroids[self.arcs[:, 1]] - self.centroids[self.arcs[:, 0]]).T)
 
         self._csr = self._build_csr()
+        self._directed = (
+            np.repeat(np.arange(self.n_cells), np.diff(self._csr.indptr)),
+            self._csr.nbr,
+            self._csr.arc,
+        )
         adj = coo_matrix(
             (np.ones(len(self.arcs)), (self.arcs[:, 0], self.arcs[:, 1])), shape=(self.n_cells, self.n_cells)
         )
@@ -233,9 +238,12 @@ class Decomposition:
     def directed_arcs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Both directions of every arc: ``(tail (2E,), head (2E,), arc_id (2E,))``,
         sorted by tail then head (the CSR order used by the planner)."""
-        csr = self._csr
-        tail = np.repeat(np.arange(self.n_cells), np.diff(csr.indptr))
-        return tail, csr.nbr, csr.arc
+        return self._directed
+
+    @cached_property
+    def adjacency_lists(self) -> tuple[list[int], list[int]]:
+        """``(indptr, nbr)`` of the CSR adjacency as Python lists (for heapq searches)."""
+        return self._csr.indptr.tolist(), self._csr.nbr.tolist()
 
     @cached_property
     def graph(self) -> nx.Graph:

@@ -29,7 +29,8 @@ text says "at least ``k``"; we follow the text (``>= k``).
 from __future__ import annotations
 
 import abc
-from collections.abc import Sequence
+import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,11 +93,15 @@ class Measurement:
     def __post_init__(self) -> None:
         if not self.sigma_m >= 0.0:  # also rejects NaN
             raise FusionInputError(f"Measurement.sigma_m: expected >= 0, got {self.sigma_m}")
+        if not (math.isfinite(self.t_s) and math.isfinite(self.x_m) and math.isfinite(self.y_m)):
+            raise FusionInputError(f"Measurement: t_s, x_m, y_m must be finite, got {self}")
 
 
-@dataclass
+@dataclass(eq=False)
 class Track:
     """A Kalman track: state ``x = [x_m, y_m, vx_mps, vy_mps]`` and covariance ``P``.
+
+    Equality is identity (``eq=False``): field-wise ``==`` on numpy arrays is ambiguous.
 
     Attributes
     ----------
@@ -211,13 +216,13 @@ class Deleter(abc.ABC):
     def delete_tracks(self, tracks: Sequence[Track], t_s: float) -> tuple[list[Track], list[Track]]:
         """Return ``(kept, deleted)``, both in the input order."""
 
-    def delete_by_id(self, tracks: Sequence[Track], track_ids: object
+    def delete_by_id(self, tracks: Sequence[Track], track_ids: Iterable[int]
                      ) -> tuple[list[Track], list[Track]]:
         """Return ``(kept, deleted)`` where deleted are the tracks whose id is in ``track_ids``.
 
         Used for tracks the world reports as captured.
         """
-        ids = set(track_ids)  # type: ignore[call-overload]
+        ids = set(track_ids)
         kept = [t for t in tracks if t.track_id not in ids]
         deleted = [t for t in tracks if t.track_id in ids]
         return kept, deleted

@@ -116,6 +116,10 @@ def _validate_field(cls_name: str, f: dataclasses.Field, value: Any) -> Any:
         return _check_points(name, value, f.metadata.get("max_len", MAX_POINTS))
     if kind == "floats":
         return _check_floats(name, value, f.metadata["length"])
+    if kind == "ints":
+        if not isinstance(value, (list, tuple)) or len(value) > f.metadata.get("max_len", MAX_TRACKS):
+            raise WireError(f"{name}: expected a list of at most {f.metadata.get('max_len', MAX_TRACKS)} integers")
+        return tuple(_check_int(f"{name}[{j}]", v, f.metadata.get("lo", -(1 << 62))) for j, v in enumerate(value))
     if kind == "counts":
         if not isinstance(value, dict) or len(value) > MAX_KEYS:
             raise WireError(f"{name}: expected a map of at most {MAX_KEYS} entries")
@@ -139,6 +143,8 @@ def _to_wire(kind: str | None, value: Any) -> Any:
         return [[float(x), float(y)] for x, y in value]
     if kind == "floats":
         return [float(v) for v in value]
+    if kind == "ints":
+        return [int(v) for v in value]
     return value
 
 
@@ -196,6 +202,19 @@ class Envelope:
     def sort_key(self) -> tuple[float, str, int]:
         """Order of handling inside one tick (DESIGN.md rule 2)."""
         return (self.t_s, self.src, self.seq)
+
+
+def to_dict(msg: Message) -> dict[str, Any]:
+    """The message's fields as plain Python data (lists, numbers, strings)."""
+    return msg._fields_map()
+
+
+def from_dict(type_name: str, fields: dict[str, Any]) -> Message:
+    """Rebuild and validate a message from :func:`to_dict` output; raises WireError."""
+    cls = Message.TYPES.get(type_name)
+    if cls is None:
+        raise WireError(f"unknown message type {type_name!r}")
+    return cls._from_fields(fields, type_name)
 
 
 def encode(msg: Message, src: str = "", seq: int = 0) -> bytes:
@@ -370,6 +389,15 @@ class TruthTarget(Message):
     heading_rad: float = _field("float", lo=-100.0, hi=100.0)
     speed_mps: float = _field("float", lo=0.0, hi=1000.0)
     state: str = _field("str", choices=("active", "captured", "escaped"))
+    detected_by: tuple[int, ...] = _field("ints", lo=0)  # sensors whose scan at t_s held it
+
+
+@dataclass(frozen=True)
+class TruthSensor(Message):
+    sensor_id: int = _field("int", **SENSOR_ID)
+    x_m: float = _field("float")
+    y_m: float = _field("float")
+    heading_rad: float = _field("float", lo=-100.0, hi=100.0)
 
 
 @dataclass(frozen=True)
@@ -378,6 +406,7 @@ class Truth(Message):
 
     t_s: float = _field("float", **TIME)
     targets: tuple[TruthTarget, ...] = _field("records", of=TruthTarget)
+    sensors: tuple[TruthSensor, ...] = _field("records", of=TruthSensor)
 
 
 @dataclass(frozen=True)
@@ -406,8 +435,8 @@ def message_types() -> dict[str, type[Message]]:
 
 
 __all__ = [
-    "SCHEMA_VERSION", "WireError", "Message", "Envelope", "encode", "decode",
+    "SCHEMA_VERSION", "WireError", "Message", "Envelope", "encode", "decode", "to_dict", "from_dict",
     "Tick", "Ack", "Pose", "Observation", "Detection", "Cmd", "Plan", "Assignment",
-    "TrackState", "Tracks", "WorldEvent", "TruthTarget", "Truth", "LinkStatus", "Presence",
+    "TrackState", "Tracks", "WorldEvent", "TruthTarget", "TruthSensor", "Truth", "LinkStatus", "Presence",
     "message_types",
 ]

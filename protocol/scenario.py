@@ -99,6 +99,8 @@ class Planner:
     prior_durations_s: tuple[float, ...]
     prior_heading_rad: tuple[float, float]
     separation_m: float
+    ps_k: int                   # sensors that must see a leg in P_S (1: first detection)
+    relevance_horizon_s: float  # a C-target further than v_max * this is left to others
 
 
 @dataclass(frozen=True)
@@ -260,6 +262,8 @@ SECTIONS: dict[str, dict[str, tuple[str, Any, Check | None]]] = {
         "prior_durations_s": ("floats", [10.0, 20.0, 30.0], _nonempty_positive_list),
         "prior_heading_rad": ("floats", [-math.pi / 2, math.pi / 2], _interval),
         "separation_m": ("float", 3.0, _nonneg),
+        "ps_k": ("int", 1, lambda v: None if v >= 1 else f"an integer >= 1, got {v}"),
+        "relevance_horizon_s": ("float", 30.0, _positive),
     },
     "placement": {
         "mode": ("str", "optimal", _choice("optimal", "given")),

@@ -1,0 +1,283 @@
+"""Unicycle model (eq. 1) and inner-loop controllers: waypoint tracking and potential field.
+
+The outer loop (planner) maps a channel to waypoints; these controllers turn the
+current waypoint into bounded unicycle inputs ``u = (v, omega)`` with
+``0 <= v <= v_max`` and ``|omega| <= omega_max`` (the set ``U`` of Sec. II). The
+potential-field controller follows the approach the paper cites ([25]): an attractive
+pull to the next waypoint, repulsion from obstacle boundaries within an influence
+distance and from other sensors within a separation radius, mapped to ``(v, omega)``
+by steering the heading toward the resulting vector.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import shapely
+from shapely.geometry.base import BaseGeometry
+
+__all__ = [
+    "ControlParams",
+    "wrap_angle",
+    "unicycle_step",
+    "advance_waypoint",
+    "track_waypoints",
+    "as_obstacle_array",
+    "potential_field_command",
+    "follow_channel",
+]
+
+
+@dataclass(frozen=True)
+class ControlParams:
+    """Controller parameters.
+
+    Attributes
+    ----------
+    v_max_mps, omega_max_radps : float
+        Input bounds ``0 <= v <= v_max``, ``|omega| <= omega_max``.
+    k_heading : float
+        Heading gain [1/s]: ``omega = k_heading * heading_error`` (saturated).
+    accept_radius_m : float
+        A waypoint is reached within this distance (the tracker moves to the next).
+    obstacle_influence_m : float
+        Obstacles repel within this clearance (from the body, see ``body_radius_m``).
+    separation_m : float
+        Other sensors repel within this centre distance.
+    k_rep : float
+        Obstacle repulsion gain [m^2/s]: ``k_rep (1/rho - 1/rho0) / rho`` m/s at clearance ``rho``.
+    k_sep : float
+        Sensor repulsion gain [m^2/s], same form with ``rho0 = separation_m``.
+    k_vortex : float
+        Fraction of the sensor repulsion turned 90 deg clockwise, so two sensors meeting
+        head-on both veer to their right instead of deadlocking.
+    body_radius_m : float
+        Radius of the disk bounding the platform; clearances are measured from it.
+    approach_gain : float
+        Near a waypoint ``v <= approach_gain * omega_max * distance`` so that the
+        turning circle (radius ``v / omega``) cannot orbit around it.
+    """
+
+    v_max_mps: float
+    omega_max_radps: float
+    k_heading: float = 2.0
+    accept_radius_m: float = 1.0
+    obstacle_influence_m: float = 2.0
+    separation_m: float = 3.0
+    k_rep: float = 1.0
+    k_sep: float = 4.0
+    k_vortex: float = 0.5
+    body_radius_m: float = 0.0
+    approach_gain: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("v_max_mps", "omega_max_radps", "k_heading", "accept_radius_m", "approach_gain"):
+            val = getattr(self, name)
+            if not (math.isfinite(val) and val > 0):
+                raise ValueError(f"ControlParams.{name}: expected a positive number, got {val}")
+        for name in ("obstacle_influence_m", "separation_m", "k_rep", "k_sep", "k_vortex", "body_radius_m"):
+            val = getattr(self, name)
+            if not (math.isfinite(val) and val >= 0):
+                raise ValueError(f"ControlParams.{name}: expected a non-negative number, got {val}")
+
+
+def wrap_angle(a):
+    """Wrap angles to ``[-pi, pi)``."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+# ---------------------------------------------------------------------- eq. (1)
+def unicycle_step(x, y, theta, v, omega, dt):
+    """Exact integration of the unicycle, eq. (1), over ``dt`` for constant ``(v, omega)``.
+
+    With ``phi = omega dt`` the robot moves on a circular arc; the displacement
+    ``v/omega [sin(theta+phi) - sin theta, cos theta - cos(theta+phi)]`` equals
+    ``v dt sinc(phi/2) [cos(theta + phi/2), sin(theta + phi/2)]``, which is the form
+    used: exact for all ``omega`` and tending to the straight line as ``omega -> 0``.
+    Works elementwise on arrays. The heading is returned wrapped to ``[-pi, pi)``.
+    """
+    phi = np.asarray(omega, dtype=float) * dt
+    chord = np.asarray(v, dtype=float) * dt * np.sinc(phi / (2 * np.pi))  # np.sinc(x) = sin(pi x)/(pi x)
+    mid = np.asarray(theta, dtype=float) + 0.5 * phi
+    x_new = np.asarray(x, dtype=float) + chord * np.cos(mid)
+    y_new = np.asarray(y, dtype=float) + chord * np.sin(mid)
+    th_new = wrap_angle(np.asarray(theta, dtype=float) + phi)
+    if np.ndim(x_new) == 0:
+        return float(x_new), float(y_new), float(th_new)
+    return x_new, y_new, th_new
+
+
+# ---------------------------------------------------------------------- waypoint tracking
+def advance_waypoint(xy, waypoints: np.ndarray, index: int, accept_radius_m: float) -> int:
+    """Index of the waypoint to steer to: skip every waypoint from ``index`` on that is
+    within ``accept_radius_m`` (the last one is never skipped)."""
+    wps = np.asarray(waypoints, dtype=float)
+    p = np.asarray(xy, dtype=float).reshape(2)
+    i = int(min(max(index, 0), len(wps) - 1))
+    while i < len(wps) - 1 and math.hypot(*(wps[i] - p)) <= accept_radius_m:
+        i += 1
+    return i
+
+
+def _steer(theta: float, desired_heading: float, speed_mps: float, dist_m: float, params: ControlParams):
+    """Heading error -> saturated ``omega``; speed reduced by ``cos(error)`` (zero when
+    the error exceeds 90 deg: turn on the spot) and near the waypoint."""
+    err = float(wrap_angle(desired_heading - theta))
+    omega = float(np.clip(params.k_heading * err, -params.omega_max_radps, params.omega_max_radps))
+    v = min(speed_mps, params.v_max_mps, params.approach_gain * params.omega_max_radps * dist_m)
+    v = max(0.0, v * math.cos(err))
+    return v, omega
+
+
+def track_waypoints(pose, waypoints: np.ndarray, params: ControlParams, index: int = 0) -> tuple[float, float, int]:
+    """Waypoint-tracking controller.
+
+    Parameters
+    ----------
+    pose : (x_m, y_m, theta_rad)
+    waypoints : (W, 2) array
+    index : int
+        Current waypoint (returned by the previous call; 0 at the start of a channel).
+
+    Returns
+    -------
+    v_mps, omega_radps, index : float, float, int
+        Bounded inputs and the (possibly advanced) current waypoint. Within
+        ``accept_radius_m`` of the last waypoint the inputs are ``(0, 0)``.
+    """
+    x, y, theta = (float(c) for c in pose)
+    wps = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+    if len(wps) == 0:
+        return 0.0, 0.0, 0
+    i = advance_waypoint((x, y), wps, index, params.accept_radius_m)
+    dx, dy = wps[i, 0] - x, wps[i, 1] - y
+    dist = math.hypot(dx, dy)
+    if i == len(wps) - 1 and dist <= params.accept_radius_m:
+        return 0.0, 0.0, i
+    v, omega = _steer(theta, math.atan2(dy, dx), params.v_max_mps, dist, params)
+    return v, omega, i
+
+
+# ---------------------------------------------------------------------- potential field
+def as_obstacle_array(obstacles) -> np.ndarray:
+    """Obstacles (shapely polygons, (V, 2) vertex arrays, or a shapely geometry array)
+    as a shapely geometry array; pre-convert once and reuse in the control loop."""
+    if obstacles is None:
+        return np.empty(0, dtype=object)
+    if isinstance(obstacles, BaseGeometry):
+        return np.array([obstacles], dtype=object)
+    if isinstance(obstacles, np.ndarray) and obstacles.dtype == object:
+        return obstacles
+    out = [o if isinstance(o, BaseGeometry) else shapely.polygons(np.asarray(o, dtype=float)) for o in obstacles]
+    arr = np.empty(len(out), dtype=object)
+    arr[:] = out
+    return arr
+
+
+def _field(xy: np.ndarray, goal_xy: np.ndarray, obstacles: np.ndarray, others: np.ndarray, params: ControlParams):
+    """Attractive + repulsive field at ``xy`` in velocity units (m/s)."""
+    to_goal = goal_xy - xy
+    dist = float(np.hypot(*to_goal))
+    force = params.v_max_mps * to_goal / dist if dist > 1e-9 else np.zeros(2)
+
+    rho0 = params.obstacle_influence_m
+    if obstacles.size and rho0 > 0 and params.k_rep > 0:
+        pt = shapely.points(xy)
+        bnd = shapely.boundary(obstacles)
+        d_bnd = shapely.distance(pt, bnd)
+        inside = shapely.contains_xy(obstacles, xy[0], xy[1])
+        clear = np.where(inside, 0.0, d_bnd - params.body_radius_m)
+        near = clear < rho0
+        if np.any(near):
+            lines = shapely.shortest_line(pt, bnd[near])
+            q = shapely.get_coordinates(lines).reshape(-1, 2, 2)[:, 1, :]  # nearest boundary points
+            away = xy - q
+            norm = np.hypot(away[:, 0], away[:, 1])
+            unit = np.divide(away, norm[:, None], out=np.zeros_like(away), where=norm[:, None] > 1e-12)
+            unit[inside[near]] *= -1.0  # inside: the boundary point is the way out
+            rho = np.maximum(clear[near], 1e-3)
+            mag = params.k_rep * (1.0 / rho - 1.0 / rho0) / rho  # Khatib-type repulsion
+            force = force + np.sum(mag[:, None] * unit, axis=0)
+
+    s0 = params.separation_m
+    if others.size and s0 > 0 and params.k_sep > 0:
+        rel = xy[None, :] - others
+        d = np.hypot(rel[:, 0], rel[:, 1])
+        near = d < s0
+        if np.any(near):
+            rel, d = rel[near], np.maximum(d[near], 1e-3)
+            unit = rel / d[:, None]
+            mag = params.k_sep * (1.0 / d - 1.0 / s0) / d
+            rep = mag[:, None] * unit
+            swirl = params.k_vortex * np.column_stack([rep[:, 1], -rep[:, 0]])  # 90 deg clockwise
+            force = force + np.sum(rep + swirl, axis=0)
+    return force, dist
+
+
+def potential_field_command(
+    pose,
+    goal_xy,
+    obstacles,
+    others_xy,
+    params: ControlParams,
+) -> tuple[float, float]:
+    """Inner-loop potential-field controller ([25] in the paper).
+
+    The field is ``F = v_max * unit(goal - p)`` plus, for each obstacle whose clearance
+    ``rho`` (distance from the body disk to the obstacle boundary) is below
+    ``obstacle_influence_m = rho0``, ``k_rep (1/rho - 1/rho0)/rho`` along the outward
+    normal, plus, for each other sensor closer than ``separation_m = s0``,
+    ``k_sep (1/d - 1/s0)/d`` away from it with a clockwise swirl ``k_vortex``. The robot
+    steers toward ``F``: ``omega = sat(k_heading * error)``, and
+    ``v = min(|F|, v_max, approach_gain * omega_max * dist) * max(cos(error), 0)``.
+
+    Parameters
+    ----------
+    pose : (x_m, y_m, theta_rad)
+    goal_xy : (2,) the current waypoint
+    obstacles : polygons, vertex arrays, or the output of :func:`as_obstacle_array`
+    others_xy : (K, 2) positions of the other sensors (K may be 0)
+
+    Returns
+    -------
+    v_mps, omega_radps : float
+        Within ``[0, v_max]`` and ``[-omega_max, omega_max]``.
+    """
+    x, y, theta = (float(c) for c in pose)
+    xy = np.array([x, y])
+    goal = np.asarray(goal_xy, dtype=float).reshape(2)
+    obs = as_obstacle_array(obstacles)
+    others = np.asarray(others_xy, dtype=float).reshape(-1, 2) if others_xy is not None else np.empty((0, 2))
+    force, dist = _field(xy, goal, obs, others, params)
+    mag = float(np.hypot(*force))
+    if mag < 1e-9:
+        return 0.0, 0.0
+    return _steer(theta, math.atan2(force[1], force[0]), mag, dist, params)
+
+
+def follow_channel(
+    pose,
+    waypoints: np.ndarray,
+    index: int,
+    obstacles,
+    others_xy,
+    params: ControlParams,
+) -> tuple[float, float, int]:
+    """Waypoint sequencing of :func:`track_waypoints` with the potential-field inner loop
+    of :func:`potential_field_command` toward the current waypoint.
+
+    Returns ``(v_mps, omega_radps, index)``; ``(0, 0, last)`` once the last waypoint is
+    within ``accept_radius_m``.
+    """
+    x, y, _ = (float(c) for c in pose)
+    wps = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+    if len(wps) == 0:
+        return 0.0, 0.0, 0
+    i = advance_waypoint((x, y), wps, index, params.accept_radius_m)
+    if i == len(wps) - 1 and math.hypot(*(wps[i] - (x, y))) <= params.accept_radius_m:
+        return 0.0, 0.0, i
+    v, omega = potential_field_command(pose, wps[i], obstacles, others_xy, params)
+    return v, omega, i

@@ -1,0 +1,396 @@
+"""The sensor agent: one sensor's logic, pure (DESIGN.md "agents.sensor --id i").
+
+Each tick the agent
+
+1. turns its raw observation into a :class:`Detection` for fusion (with its own pose,
+   FOV and noise, and with returns outside its own FOV disk removed);
+2. follows the coordinator's :class:`Assignment`: *deploy* (go to X0*), *detect* or
+   *pursue*;
+3. plans on its own connectivity graph G_i (its platform, its FOV radius, its obstacle
+   rules): in detection mode the channel of eq. (23) to kappa_f, with Delta P_S (eq. 20)
+   for the unobserved tracks and P_R (eq. 21) from the C-targets of the partially
+   observed tracks; in pursuit mode the interception point (Newton's method) and the
+   shortest obstacle-free channel to it;
+4. tracks the channel: a UGV with the potential-field inner loop on the unicycle (eq. 1)
+   -> :class:`Cmd` to sim; a UAV sends its waypoints as a :class:`Plan` (to sim, or to
+   its MAVLink bridge).
+
+Strategies for comparisons (``sim batch --strategy``): ``paper`` (the above),
+``static`` (hold X0*, move only to pursue), ``lawnmower`` (boustrophedon sweep of an own
+strip), ``random`` (random free waypoints). All pursue the same way.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from agents import coverage, planner
+from agents.control import ControlParams, follow_channel
+from agents.decomposition import Decomposition, c_target, observation_labels
+from agents.intercept import NoIntercept, intercept_on_graph, intercept_time
+from agents.planner import PlanningError
+from protocol import keys
+from protocol.lockstep import Outgoing
+from protocol.messages import (
+    Assignment, Cmd, Detection, Envelope, LinkStatus, Observation, Plan, Pose, Tick, Tracks, TrackState,
+)
+from protocol.scenario import Scenario
+
+STRATEGIES = ("paper", "static", "lawnmower", "random")
+POSE_STALE_S = 5.0         # a peer pose older than this is not counted in X (eq. 20)
+PURSUIT_REPLAN_S = 1.0     # pursuit channel refresh period
+DIRECT_APPROACH_M = 6.0    # closer than this (and in line of sight) go straight at the target
+LEAD_S = 1.0               # aim this far ahead of the target on the final approach
+
+
+@functools.lru_cache(maxsize=64)
+def _decomposition(aoi: float, cell: float, obstacles: tuple, polygon: tuple | None, fov: float) -> Decomposition:
+    """G_i depends only on the platform and the map: shared by agents of the same kind."""
+    obs = [np.asarray(o, dtype=float) for o in obstacles]
+    poly = None if polygon is None else np.asarray(polygon, dtype=float)
+    return Decomposition(aoi, cell, obs, poly, fov)
+
+
+def decomposition_for(scenario: Scenario, sensor_id: int) -> Decomposition:
+    s = scenario.sensor(sensor_id)
+    return _decomposition(scenario.aoi.size_m, scenario.aoi.cell_m, tuple(o.vertices for o in scenario.obstacles),
+                          s.polygon, s.fov_radius_m)
+
+
+def track_prior(scenario: Scenario) -> coverage.TrackPrior:
+    """What is known of unobserved tracks (eqs. 18-19): heading, speed, leg durations f_t."""
+    p, t = scenario.planner, scenario.targets
+    n = len(p.prior_durations_s)
+    return coverage.TrackPrior(heading_rad=tuple(p.prior_heading_rad), speed_mps=(t.v_min_mps, t.v_max_mps),
+                               durations_s=tuple(p.prior_durations_s), duration_pmf=tuple([1.0 / n] * n))
+
+
+@functools.lru_cache(maxsize=16)
+def _free_points(aoi: float, spacing: float, obstacles: tuple) -> tuple[np.ndarray, np.ndarray]:
+    return coverage.free_space_points(aoi, spacing, [np.asarray(o, dtype=float) for o in obstacles])
+
+
+def free_points_for(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """f_p: uniform over free space (obstacles excluded), on the planner's grid."""
+    return _free_points(scenario.aoi.size_m, scenario.planner.ps_spacing_m, tuple(o.vertices for o in scenario.obstacles))
+
+
+@dataclass
+class _Peer:
+    x_m: float
+    y_m: float
+    t_s: float
+    is_ugv: bool
+
+
+class AgentNode:
+    """One sensor's logic (no I/O): ``on_tick(tick, inbox) -> messages``."""
+
+    def __init__(self, scenario: Scenario, sensor_id: int, seed: int = 0, strategy: str = "paper") -> None:
+        if strategy not in STRATEGIES:
+            raise ValueError(f"strategy: expected one of {STRATEGIES}, got {strategy!r}")
+        self.scenario = scenario
+        self.spec = scenario.sensor(sensor_id)
+        self.id = sensor_id
+        self.name = f"sensor/{sensor_id}"
+        self.strategy = strategy
+        self.decomp = decomposition_for(scenario, sensor_id)
+        self.prior = track_prior(scenario)
+        self.rng = np.random.default_rng([int(scenario.game.seed), int(seed), 7919, int(sensor_id)])
+        self.params = ControlParams(
+            v_max_mps=self.spec.v_max_mps, omega_max_radps=self.spec.omega_max_radps,
+            separation_m=scenario.planner.separation_m, body_radius_m=self.spec.radius_m,
+            accept_radius_m=max(1.0, 0.25 * scenario.aoi.cell_m),
+        )
+        self.obstacles = scenario.obstacle_arrays() if self.spec.is_ugv else []
+        self.pose: Pose | None = None
+        self.peers: dict[int, _Peer] = {}
+        self.tracks: tuple[TrackState, ...] = ()
+        self.tracks_t_s = -math.inf
+        self.assignment: Assignment | None = None
+        self.mode = "detect"
+        self.waypoints = np.empty((0, 2))
+        self.wp_index = 0
+        self.last_plan_t = -math.inf
+        self.plan_key: tuple = ()
+        self.link_down: set[int] = set()
+        self.stats = {"replans": 0, "planning_failures": 0, "detections": 0}
+        self._sweep: np.ndarray | None = None
+        self._sweep_i = 0
+
+    def subscriptions(self) -> Sequence[str]:
+        i = self.id
+        return (keys.sensor(i, "observation"), keys.sensor(i, "assignment"), "sensor/*/pose", "sensor/*/status",
+                keys.TRACKS)
+
+    # ------------------------------------------------------------------ tick
+    def on_tick(self, tick: Tick, inbox: Sequence[tuple[str, Envelope]]) -> list[Outgoing]:
+        out: list[Outgoing] = []
+        observations: list[Observation] = []
+        tracks_changed = False
+        for rel, env in inbox:
+            msg = env.msg
+            sid = keys.sensor_id_of(rel)
+            if isinstance(msg, Pose) and sid is not None and msg.sensor_id == sid:
+                if sid == self.id:
+                    if self.pose is None or msg.t_s >= self.pose.t_s:
+                        self.pose = msg
+                else:
+                    try:
+                        is_ugv = self.scenario.sensor(sid).is_ugv
+                    except ValueError:
+                        continue  # a sensor the scenario does not know: not ours to count
+                    self.peers[sid] = _Peer(msg.x_m, msg.y_m, msg.t_s, is_ugv)
+            elif isinstance(msg, Observation) and msg.sensor_id == self.id:
+                observations.append(msg)
+            elif isinstance(msg, Assignment) and msg.sensor_id == self.id:
+                self.assignment = msg
+            elif isinstance(msg, Tracks) and msg.t_s >= self.tracks_t_s:
+                tracks_changed = self._partial_ids(msg.tracks) != self._partial_ids(self.tracks)
+                self.tracks, self.tracks_t_s = msg.tracks, msg.t_s
+            elif isinstance(msg, LinkStatus) and sid is not None:
+                (self.link_down.add if msg.state == "down" else self.link_down.discard)(sid)
+        for obs in observations:
+            det = self._detection(obs)
+            if det is not None:
+                out.append((keys.sensor(self.id, "detection"), det))
+        if self.pose is None:
+            return out  # not placed yet: nothing to plan from
+        out += self._decide(tick, tracks_changed)
+        return out
+
+    @staticmethod
+    def _partial_ids(tracks: Sequence[TrackState]) -> tuple[int, ...]:
+        return tuple(t.track_id for t in tracks if t.status == "partial")
+
+    def _detection(self, obs: Observation) -> Detection | None:
+        pose = self.pose
+        if pose is None:
+            return None
+        r = self.spec.fov_radius_m
+        # a return outside the disk cannot be ours (a corrupt or mis-addressed scan)
+        pts = tuple(p for p in obs.points if math.hypot(p[0] - pose.x_m, p[1] - pose.y_m) <= r + 3 * self.scenario.sensing.noise_std_m)
+        self.stats["detections"] += len(pts)
+        return Detection(sensor_id=self.id, t_s=obs.t_s, scan=obs.scan, sensor_x_m=pose.x_m, sensor_y_m=pose.y_m,
+                         fov_radius_m=r, sigma_m=self.scenario.sensing.noise_std_m, points=pts)
+
+    # ------------------------------------------------------------------ modes
+    def _decide(self, tick: Tick, tracks_changed: bool) -> list[Outgoing]:
+        a = self.assignment
+        mode = a.mode if a is not None else "detect"
+        t = tick.t_s
+        new_mode = mode != self.mode
+        self.mode = mode
+        if mode == "deploy":
+            if new_mode:
+                self._set_plan(np.array([[a.goal_x_m, a.goal_y_m]]), t, ("deploy",))
+        elif mode == "pursue":
+            if new_mode or t - self.last_plan_t >= PURSUIT_REPLAN_S - 1e-9:
+                self._plan_pursuit(t)
+        elif mode == "detect":
+            due = new_mode or t - self.last_plan_t >= self.scenario.planner.replan_period_s - 1e-9
+            if due or (tracks_changed and self.strategy == "paper"):
+                self._plan_detection(t)
+        out: list[Outgoing] = []
+        if self._plan_dirty:
+            out.append((keys.sensor(self.id, "plan"),
+                        Plan(sensor_id=self.id, t_s=t, mode=mode, alt_m=self.spec.altitude_m,
+                             waypoints=tuple((float(x), float(y)) for x, y in self.waypoints))))
+            self._plan_dirty = False
+        if self.spec.is_ugv:
+            v, w = self._control()
+            out.append((keys.sensor(self.id, "cmd"), Cmd(sensor_id=self.id, t_s=t, v_mps=v, omega_radps=w)))
+        return out
+
+    _plan_dirty = False
+
+    def _set_plan(self, waypoints: np.ndarray, t: float, key: tuple) -> None:
+        wps = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+        self.last_plan_t = t
+        self.stats["replans"] += 1
+        if key == self.plan_key and len(wps) == len(self.waypoints) and np.allclose(wps, self.waypoints, atol=1e-6):
+            return
+        self.plan_key = key
+        self.waypoints = wps
+        self.wp_index = 0
+        self._plan_dirty = True
+
+    def _xy(self) -> np.ndarray:
+        return np.array([self.pose.x_m, self.pose.y_m])
+
+    def _network(self, t: float) -> np.ndarray:
+        """X: every counted sensor's FOV disk, this one first (rows [x, y, r])."""
+        rows = [[self.pose.x_m, self.pose.y_m, self.spec.fov_radius_m]]
+        for sid in sorted(self.peers):
+            p = self.peers[sid]
+            if t - p.t_s > POSE_STALE_S or sid in self.link_down:
+                continue
+            rows.append([p.x_m, p.y_m, self.scenario.sensor(sid).fov_radius_m])
+        return np.asarray(rows, dtype=float)
+
+    # ------------------------------------------------------------------ detection mode
+    def _plan_detection(self, t: float) -> None:
+        d = self.decomp
+        start = d.cell_of(self._xy())
+        if start < 0:
+            self.stats["planning_failures"] += 1
+            return
+        if self.strategy == "static":
+            self._set_plan(self._xy()[None, :] if not len(self.waypoints) else self.waypoints[-1:], t, ("static",))
+            return
+        if self.strategy == "lawnmower":
+            self._plan_sweep(t, start)
+            return
+        if self.strategy == "random":
+            if len(self.waypoints) and self.plan_key[:1] == ("random",) and np.hypot(*(self.waypoints[-1] - self._xy())) > self.params.accept_radius_m:
+                self.last_plan_t = t
+                return
+            reach = np.flatnonzero(d.component == d.component[start])
+            goal = int(reach[self.rng.integers(len(reach))])
+            self._channel_to(start, goal, t, ("random", goal))
+            return
+        # paper: eq. (23) with eq. (4) rewards on G_i
+        X = self._network(t)
+        pts, wts = free_points_for(self.scenario)
+        cand = d.centroids
+        gain = coverage.detection_gain(X, 0, cand, pts, wts, self.prior, k=self.scenario.planner.ps_k)
+        base = coverage.detection_probability(X, pts, wts, self.prior, k=self.scenario.planner.ps_k)
+        ps_cell = np.where(d.free, base + gain, 0.0)   # P_S(X_l) with this sensor at cell l
+        p_r = self._p_r(t)
+        pl = self.scenario.planner
+        try:
+            goal = planner.detection_goal(d, start, ps_cell, p_r)
+            path = planner.detection_channel(d, start, ps_cell, p_r, pl.w_s, pl.w_r, pl.w_d, goal=goal)
+        except PlanningError:
+            self.stats["planning_failures"] += 1
+            return
+        self._set_waypoints_from(path, t, ("detect", goal))
+
+    def _p_r(self, t: float) -> np.ndarray:
+        """P_R per cell (eq. 21) from the C-targets of partially observed tracks this sensor can reach."""
+        pl = self.scenario.planner
+        reach_m = self.spec.v_max_mps * pl.relevance_horizon_s
+        polys = []
+        for tr in self.tracks:
+            if tr.status != "partial" or (tr.n_sensors >= 1 and self._seen_by_me(tr)):
+                continue
+            dt = max(0.0, t - self.tracks_t_s)
+            px, py = tr.x_m + tr.vx_mps * dt, tr.y_m + tr.vy_mps * dt
+            sigma = math.sqrt(max(tr.cov[0] + tr.cov[5], 0.0) / 2.0)
+            poly = c_target((px, py), (tr.vx_mps, tr.vy_mps), pl.c_target_horizon_s, self.spec.fov_radius_m,
+                            pl.c_target_half_width_rad, self.scenario.targets.v_max_mps, position_sigma_m=2.0 * sigma)
+            if poly.distance(_point(self._xy())) <= reach_m:
+                polys.append(poly)
+        if not polys:
+            return np.zeros(self.decomp.n_cells)
+        p_r, _owner = observation_labels(self.decomp, polys)
+        return p_r
+
+    def _seen_by_me(self, tr: TrackState) -> bool:
+        """A partial track this sensor is already observing needs *another* sensor (k distinct)."""
+        return math.hypot(tr.x_m - self.pose.x_m, tr.y_m - self.pose.y_m) <= self.spec.fov_radius_m
+
+    def _plan_sweep(self, t: float, start: int) -> None:
+        if self._sweep is None:
+            self._sweep = self._sweep_pattern()
+        if len(self.waypoints) and self.plan_key[:1] == ("sweep",) and np.hypot(*(self.waypoints[-1] - self._xy())) > self.params.accept_radius_m * 2:
+            self.last_plan_t = t
+            return
+        target = self._sweep[self._sweep_i % len(self._sweep)]
+        self._sweep_i += 1
+        goal = self.decomp.cell_of(target)
+        if goal < 0 or self.decomp.component[goal] != self.decomp.component[start]:
+            return
+        self._channel_to(start, goal, t, ("sweep", self._sweep_i))
+
+    def _sweep_pattern(self) -> np.ndarray:
+        """Boustrophedon lanes of an own vertical strip (strips split by sensor order)."""
+        ids = [s.id for s in self.scenario.sensors]
+        n, k = len(ids), ids.index(self.id)
+        L = self.scenario.aoi.size_m
+        lo, hi = k * L / n, (k + 1) * L / n
+        lane = max(self.spec.fov_radius_m * 1.5, 1.0)
+        xs = np.arange(lo + lane / 2, hi, lane) if hi - lo > lane else np.array([(lo + hi) / 2])
+        pts = []
+        for j, x in enumerate(xs):
+            ys = (L * 0.05, L * 0.95) if j % 2 == 0 else (L * 0.95, L * 0.05)
+            pts += [(x, ys[0]), (x, ys[1])]
+        return np.asarray(pts)
+
+    def _channel_to(self, start: int, goal: int, t: float, key: tuple) -> None:
+        try:
+            path = planner.shortest_channel(self.decomp, start, goal)
+        except PlanningError:
+            self.stats["planning_failures"] += 1
+            return
+        self._set_waypoints_from(path, t, key)
+
+    def _set_waypoints_from(self, path: Sequence[int], t: float, key: tuple, end_xy=None) -> None:
+        wps = self.decomp.path_to_waypoints(path, start_xy=self._xy(), end_xy=end_xy, shortcut=True)
+        if len(wps) > 1:
+            wps = wps[1:]  # the first point is where we stand
+        self._set_plan(wps, t, key)
+
+    # ------------------------------------------------------------------ pursuit mode
+    def _plan_pursuit(self, t: float) -> None:
+        a = self.assignment
+        tr = next((x for x in self.tracks if x.track_id == a.track_id), None)
+        if tr is None:
+            if a is not None:  # no estimate yet: head for the coordinator's interception point
+                self._pursue_to(np.array([a.goal_x_m, a.goal_y_m]), t, a.track_id)
+            return
+        dt = max(0.0, t - self.tracks_t_s)
+        p_t = np.array([tr.x_m + tr.vx_mps * dt, tr.y_m + tr.vy_mps * dt])
+        v_t = np.array([tr.vx_mps, tr.vy_mps])
+        me = self._xy()
+        v_p = self.spec.v_max_mps
+        eps = self.scenario.game.capture_radius_m
+        if np.hypot(*(p_t - me)) <= DIRECT_APPROACH_M and self._clear(me, p_t):
+            self._set_plan((p_t + v_t * LEAD_S)[None, :], t, ("pursue", tr.track_id, "direct"))
+            return
+        try:
+            if self.spec.is_ugv:
+                length = functools.partial(planner.channel_length_m, self.decomp, me)
+                _t, delta = intercept_on_graph(length, v_p, p_t, v_t, capture_radius_m=eps,
+                                               t_max_s=self.scenario.game.t_max_s, pursuer_xy=me)
+            else:
+                _t, delta = intercept_time(me, v_p, p_t, v_t, capture_radius_m=eps)
+        except (NoIntercept, PlanningError):
+            delta = p_t
+        self._pursue_to(np.asarray(delta, dtype=float), t, tr.track_id)
+
+    def _pursue_to(self, goal: np.ndarray, t: float, track_id: int) -> None:
+        L = self.scenario.aoi.size_m
+        goal = np.clip(goal, 0.0, L)
+        try:
+            path = planner.pursuit_channel(self.decomp, self._xy(), goal)
+        except PlanningError:
+            self.stats["planning_failures"] += 1
+            return
+        self._set_waypoints_from(path, t, ("pursue", track_id), end_xy=goal)
+
+    def _clear(self, a: np.ndarray, b: np.ndarray) -> bool:
+        if not self.spec.is_ugv:
+            return True
+        return bool(self.decomp.segments_clear(a[None, :], b[None, :])[0])
+
+    # ------------------------------------------------------------------ control
+    def _control(self) -> tuple[float, float]:
+        if not len(self.waypoints):
+            return 0.0, 0.0
+        pose = (self.pose.x_m, self.pose.y_m, self.pose.heading_rad)
+        others = np.array([[p.x_m, p.y_m] for sid, p in sorted(self.peers.items())
+                           if p.is_ugv and self.pose.t_s - p.t_s <= POSE_STALE_S]).reshape(-1, 2)
+        v, w, self.wp_index = follow_channel(pose, self.waypoints, self.wp_index, self.obstacles, others, self.params)
+        return float(v), float(w)
+
+
+def _point(xy: np.ndarray):
+    import shapely
+
+    return shapely.Point(float(xy[0]), float(xy[1]))

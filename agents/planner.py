@@ -1,0 +1,341 @@
+"""Arc rewards and channel search on a sensor's connectivity graph (eqs 4, 5, 20, 23).
+
+The planner takes the per-cell probabilities as arrays (dependency injection): the
+caller computes ``P_S`` with the sensor sitting at each cell centroid (eqs 19-20, in
+``agents.coverage``) and ``P_R`` from the C-targets (eq. 21, in
+:func:`agents.decomposition.observation_labels`).
+
+Detection objective and the A* cost transform
+---------------------------------------------
+Eq. (23) maximises ``J(mu) = sum_{(l,i) in mu} R(l,i)`` over channels from the
+sensor's cell ``kappa_0`` to ``kappa_f``, with eq. (4)
+``R(l,i) = w_S dP_S(l,i) + w_R P_R(i) - w_d d(l,i)`` and eq. (20)
+``dP_S(l,i) = P_S(i) - P_S(l)``.
+
+* The ``dP_S`` term telescopes: ``sum w_S dP_S = w_S (P_S(kappa_f) - P_S(kappa_0))``,
+  a constant once both ends are fixed (it is a potential difference), so it is dropped
+  from the search without changing the argmax.
+* What is left, ``sum_i w_R P_R(i) - w_d d``, has negative arc costs
+  ``w_d d(l,i) - w_R P_R(i)`` wherever ``w_R P_R(i) > w_d d(l,i)``; maximising it over
+  simple paths is then a longest-path (prize-collecting) problem, NP-hard in general,
+  and no cost transform preserves its argmax. We add the smallest constant
+  ``M = max(0, max_arcs (w_R P_R(i) - w_d d(l,i)))`` to every arc, so that all costs
+  ``c(l,i) = w_d d(l,i) + M - w_R P_R(i)`` are non-negative, and A* then returns
+  exactly ``argmax_mu [ sum_{(l,i) in mu} R(l,i) - M |mu| ]`` (``|mu|`` = number of
+  arcs). ``M = 0`` -- the exact eq. (23) -- whenever ``w_R max P_R <= w_d d_min``. On
+  the uniform grid every arc has ``d = cell_m``, so the shifted objective is eq. (23)
+  with the effective weight ``w_d_eff = w_d + M / cell_m``
+  (see :func:`detection_arc_costs`).
+* Heuristic: ``h(n) = hops(n, kappa_f) * c_min`` with ``hops`` the Manhattan distance
+  in cells (a lower bound on the number of arcs on the 4-neighbour grid) and
+  ``c_min >= 0`` the smallest arc cost: admissible and consistent.
+
+Pursuit channels use eq. (5) arc lengths with the Euclidean heuristic.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from agents.decomposition import Decomposition, polyline_length_m
+
+__all__ = [
+    "PlanningError",
+    "NoChannel",
+    "ArcRewards",
+    "arc_rewards",
+    "channel_reward",
+    "detection_arc_costs",
+    "detection_goal",
+    "detection_channel",
+    "astar_channel",
+    "pursuit_channel",
+    "shortest_channel",
+    "channel_length_m",
+]
+
+
+class PlanningError(Exception):
+    """Base class of the planning errors."""
+
+
+class NoChannel(PlanningError):
+    """No obstacle-free channel joins the requested cells (or a point is outside the AOI)."""
+
+
+def _cell_array(decomp: Decomposition, values, name: str) -> np.ndarray:
+    arr = np.asarray(values, dtype=float)
+    if arr.shape != (decomp.n_cells,):
+        raise ValueError(f"{name}: expected shape ({decomp.n_cells},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: expected finite values")
+    return arr
+
+
+# ---------------------------------------------------------------------- eq. (4)
+@dataclass(frozen=True)
+class ArcRewards:
+    """Eq. (4) on both directions of every arc of G (CSR order: sorted by tail, head).
+
+    Attributes
+    ----------
+    tail, head : (2E,) int, the directed arc ``tail -> head``
+    d_m : (2E,) float, eq. (5) length
+    delta_ps : (2E,) float, eq. (20) ``P_S(head) - P_S(tail)``
+    reward : (2E,) float, eq. (4)
+    """
+
+    tail: np.ndarray
+    head: np.ndarray
+    d_m: np.ndarray
+    delta_ps: np.ndarray
+    reward: np.ndarray
+
+    def as_dict(self) -> dict[tuple[int, int], float]:
+        """``{(tail, head): R}`` for every directed arc."""
+        return {(int(a), int(b)): float(r) for a, b, r in zip(self.tail, self.head, self.reward)}
+
+
+def arc_rewards(decomp: Decomposition, ps_cell, p_r, w_s: float, w_r: float, w_d: float) -> ArcRewards:
+    """Sensing reward of every arc, eq. (4).
+
+    Parameters
+    ----------
+    ps_cell : (C,) array
+        ``P_S(X_l)``: probability of detection of unobserved tracks with this sensor at
+        the centroid of cell ``l`` (the others fixed); ``dP_S`` follows by eq. (20).
+    p_r : (C,) array
+        ``P_R`` of each cell (eq. 21; 0 for void cells).
+    w_s, w_r, w_d : float
+        Weights of eq. (4).
+    """
+    ps = _cell_array(decomp, ps_cell, "ps_cell")
+    pr = _cell_array(decomp, p_r, "p_r")
+    tail, head, arc = decomp.directed_arcs
+    d = decomp.arc_d_m[arc]
+    dps = ps[head] - ps[tail]  # eq. (20)
+    reward = w_s * dps + w_r * pr[head] - w_d * d  # eq. (4)
+    return ArcRewards(tail=tail, head=head, d_m=d, delta_ps=dps, reward=reward)
+
+
+def channel_reward(
+    decomp: Decomposition, path: Sequence[int], ps_cell, p_r, w_s: float, w_r: float, w_d: float
+) -> float:
+    """Total eq. (4) reward ``sum_{(l,i) in mu} R(l,i)`` of a channel (the eq. 23 objective)."""
+    idx = np.asarray(list(path), dtype=np.int64)
+    ps = _cell_array(decomp, ps_cell, "ps_cell")
+    pr = _cell_array(decomp, p_r, "p_r")
+    if idx.size < 2:
+        return 0.0
+    tail, head = idx[:-1], idx[1:]
+    d = np.hypot(*(decomp.centroids[head] - decomp.centroids[tail]).T)
+    return float(np.sum(w_s * (ps[head] - ps[tail]) + w_r * pr[head] - w_d * d))
+
+
+# ---------------------------------------------------------------------- A*
+def astar_channel(
+    decomp: Decomposition, start: int, goal: int, arc_cost: np.ndarray, heuristic: np.ndarray
+) -> list[int]:
+    """A* on G with per-directed-arc costs.
+
+    Parameters
+    ----------
+    start, goal : int
+        Free cells.
+    arc_cost : (2E,) array
+        Non-negative cost of each directed arc in the CSR order of
+        :attr:`Decomposition.directed_arcs`.
+    heuristic : (C,) array
+        Consistent lower bound on the cost-to-go to ``goal``.
+
+    Returns
+    -------
+    list of int
+        Cells from ``start`` to ``goal`` inclusive.
+
+    Raises
+    ------
+    NoChannel
+        If ``goal`` cannot be reached.
+    """
+    start, goal = int(start), int(goal)
+    for name, k in (("start", start), ("goal", goal)):
+        if not (0 <= k < decomp.n_cells) or not decomp.free[k]:
+            raise NoChannel(f"{name} cell {k} is not a free cell")
+    if decomp.component[start] != decomp.component[goal]:
+        raise NoChannel(f"cells {start} and {goal} are in different components of G")
+    if start == goal:
+        return [start]
+    indptr, nbr = decomp.adjacency_lists
+    cost = np.asarray(arc_cost, dtype=float).tolist()
+    h = np.asarray(heuristic, dtype=float).tolist()
+    n = decomp.n_cells
+    inf = math.inf
+    g = [inf] * n
+    parent = [-1] * n
+    closed = [False] * n
+    g[start] = 0.0
+    heap = [(h[start], start)]
+    pop, push = heapq.heappop, heapq.heappush
+    while heap:
+        _, u = pop(heap)
+        if closed[u]:
+            continue
+        if u == goal:
+            path = [u]
+            while u != start:
+                u = parent[u]
+                path.append(u)
+            return path[::-1]
+        closed[u] = True
+        gu = g[u]
+        for a in range(indptr[u], indptr[u + 1]):
+            v = nbr[a]
+            if closed[v]:
+                continue
+            nd = gu + cost[a]
+            if nd < g[v]:
+                g[v] = nd
+                parent[v] = u
+                push(heap, (nd + h[v], v))
+    raise NoChannel(f"no channel from cell {start} to cell {goal}")
+
+
+# ---------------------------------------------------------------------- detection, eq. (23)
+def detection_arc_costs(decomp: Decomposition, p_r, w_r: float, w_d: float) -> tuple[np.ndarray, float]:
+    """Non-negative A* arc costs for the detection objective (module docstring).
+
+    Returns
+    -------
+    cost : (2E,) array
+        ``w_d d(l,i) + M - w_R P_R(i)`` per directed arc (CSR order), clipped at 0
+        against round-off.
+    shift : float
+        ``M``: A* minimising ``cost`` maximises ``sum R - M |mu|``; on the uniform grid
+        this is eq. (23) with ``w_d_eff = w_d + M / cell_m``.
+    """
+    pr = _cell_array(decomp, p_r, "p_r")
+    _, head, arc = decomp.directed_arcs
+    raw = w_d * decomp.arc_d_m[arc] - w_r * pr[head]
+    shift = float(max(0.0, -raw.min())) if raw.size else 0.0
+    return np.maximum(raw + shift, 0.0), shift
+
+
+def detection_goal(decomp: Decomposition, start_cell: int, ps_cell, p_r) -> int:
+    """``kappa_f`` of eq. (23): the observation cell with the largest ``P_R + P_S``
+    among the cells reachable from ``start_cell``; if there is no reachable observation
+    cell, the reachable free cell with the largest ``P_S``. Ties -> lowest index."""
+    ps = _cell_array(decomp, ps_cell, "ps_cell")
+    pr = _cell_array(decomp, p_r, "p_r")
+    start_cell = int(start_cell)
+    if not (0 <= start_cell < decomp.n_cells) or not decomp.free[start_cell]:
+        raise NoChannel(f"start cell {start_cell} is not a free cell")
+    reach = decomp.component == decomp.component[start_cell]
+    obs = reach & (pr > 0)
+    cand = obs if np.any(obs) else reach
+    score = np.where(cand, pr + ps, -np.inf)
+    return int(np.argmax(score))
+
+
+def detection_channel(
+    decomp: Decomposition,
+    start_cell: int,
+    ps_cell,
+    p_r,
+    w_s: float,
+    w_r: float,
+    w_d: float,
+    goal: int | None = None,
+) -> list[int]:
+    """Detection-mode channel, eq. (23), by A*.
+
+    ``mu_d* = argmax_mu sum R(l,i)`` from ``start_cell`` to ``goal`` (default
+    :func:`detection_goal`). The ``w_S dP_S`` part is constant for fixed ends and is
+    dropped; negative costs are removed by the per-arc shift of
+    :func:`detection_arc_costs` (exact eq. 23 when the shift is 0). ``w_s`` is accepted
+    for the signature of eq. (4) but cannot change the argmax.
+
+    Raises
+    ------
+    NoChannel
+        If the start is not a free cell or ``goal`` is not reachable.
+    """
+    del w_s  # telescopes: w_s * (P_S(kappa_f) - P_S(kappa_0)) is constant
+    if goal is None:
+        goal = detection_goal(decomp, start_cell, ps_cell, p_r)
+    cost, _ = detection_arc_costs(decomp, p_r, w_r, w_d)
+    c_min = float(cost.min()) if cost.size else 0.0
+    hops = np.abs(decomp.rows - decomp.rows[goal]) + np.abs(decomp.cols - decomp.cols[goal])
+    return astar_channel(decomp, start_cell, goal, cost, hops * c_min)
+
+
+# ---------------------------------------------------------------------- pursuit
+def _endpoint_cells(decomp: Decomposition, start_xy, goal_xy) -> tuple[int, int]:
+    s, g = decomp.cells_of(np.array([np.asarray(start_xy, float).reshape(2), np.asarray(goal_xy, float).reshape(2)]))
+    if s < 0:
+        raise NoChannel(f"start {tuple(np.asarray(start_xy, float).ravel())} is outside the AOI")
+    if g < 0:
+        raise NoChannel(f"goal {tuple(np.asarray(goal_xy, float).ravel())} is outside the AOI")
+    return int(s), int(g)
+
+
+def shortest_channel(decomp: Decomposition, start: int, goal: int) -> list[int]:
+    """Shortest channel between two free cells with eq. (5) lengths, A* with the
+    Euclidean (centroid distance) heuristic."""
+    _, _, arc = decomp.directed_arcs
+    h = np.hypot(*(decomp.centroids - decomp.centroids[int(goal)]).T)
+    return astar_channel(decomp, start, goal, decomp.arc_d_m[arc], h)
+
+
+def pursuit_channel(decomp: Decomposition, start_xy, goal_xy) -> list[int]:
+    """Pursuit-mode channel ``mu_p*``: the shortest obstacle-free channel from the cell
+    of ``start_xy`` to the cell of the interception point ``goal_xy`` (points in
+    non-free cells snap to the nearest free cell).
+
+    Raises
+    ------
+    NoChannel
+        If a point is outside the AOI or the cells are not connected.
+    """
+    s, g = _endpoint_cells(decomp, start_xy, goal_xy)
+    return shortest_channel(decomp, s, g)
+
+
+_PATH_CACHE_SIZE = 4096
+
+
+def _cached_shortest_channel(decomp: Decomposition, start: int, goal: int) -> list[int]:
+    cache = decomp._cache.setdefault("pursuit_paths", {})
+    key = (start, goal)
+    path = cache.get(key)
+    if path is None:
+        path = shortest_channel(decomp, start, goal)
+        if len(cache) >= _PATH_CACHE_SIZE:
+            cache.pop(next(iter(cache)))  # FIFO eviction
+        cache[key] = path
+    return path
+
+
+def channel_length_m(decomp: Decomposition, start_xy, goal_xy, shortcut: bool = False) -> float:
+    """Length ``L(p_P, delta)`` of the obstacle-free channel from ``start_xy`` to ``goal_xy``.
+
+    The length of the waypoint polyline ``path_to_waypoints(mu, start_xy, goal_xy,
+    shortcut)`` of the channel ``mu = pursuit_channel(decomp, start_xy, goal_xy)``
+    (first centroid replaced by the start, last by the goal), i.e. the distance the
+    pursuer will drive if it follows those waypoints. Channels are cached per
+    ``(start cell, goal cell)`` on the decomposition (its graph never changes), so the
+    repeated calls of the interception search cost one A* per new goal cell.
+
+    Raises
+    ------
+    NoChannel
+        If a point is outside the AOI or the cells are not connected.
+    """
+    s, g = _endpoint_cells(decomp, start_xy, goal_xy)
+    path = _cached_shortest_channel(decomp, s, g)
+    wps = decomp.path_to_waypoints(path, start_xy=start_xy, end_xy=goal_xy, shortcut=shortcut)
+    return polyline_length_m(wps)

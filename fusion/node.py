@@ -1,0 +1,219 @@
+"""The fusion / coordinator node (DESIGN.md "fusion").
+
+Keeps the Kalman tracks from detections alone (never truth), labels them partially or
+fully observed (k distinct sensors), computes the initial deployment X0* (eq. 22) in the
+first round, and is the upper-level controller: one pursuer per fully observed track,
+chosen for the least capture time (interception by Newton's method along the pursuer's
+shortest obstacle-free channel on its own G_i), reassigned on capture or when a pursuer
+is lost (its liveliness token goes away).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Sequence
+
+import numpy as np
+
+from agents import planner
+from agents.intercept import NoIntercept, intercept_on_graph
+from agents.node import decomposition_for, free_points_for, track_prior
+from agents.planner import PlanningError
+from fusion.assignment import assign_pursuers
+from fusion.base import Measurement, Track
+from fusion.placement import optimal_deployment
+from fusion.tracker import MultiTargetTracker, TrackerConfig
+from protocol import keys
+from protocol.lockstep import Outgoing
+from protocol.messages import (
+    Assignment, Detection, Envelope, LinkStatus, Pose, Presence, Tick, Tracks, TrackState, WorldEvent,
+)
+from protocol.scenario import Scenario
+
+CAPTURE_MATCH_M = 6.0   # a capture removes the closest track within this of the capturer
+
+
+@functools.lru_cache(maxsize=8)
+def _deployment(key: tuple, scenario: Scenario) -> np.ndarray:
+    del key
+    sc = scenario
+    pts, wts = free_points_for(sc)
+    coarse = sc.placement.grid_m
+    if coarse != sc.planner.ps_spacing_m:
+        from agents import coverage
+
+        pts, wts = coverage.free_space_points(sc.aoi.size_m, coarse, sc.obstacle_arrays())
+    radii = np.array([s.fov_radius_m for s in sc.sensors])
+    clearance = np.array([s.radius_m if s.is_ugv else np.nan for s in sc.sensors])
+    x0 = np.array([[s.x_m, s.y_m] for s in sc.sensors])
+    rng = np.random.default_rng([int(sc.game.seed), 22])
+    return optimal_deployment(radii, sc.aoi.size_m, pts, wts, track_prior(sc), k=sc.planner.ps_k,
+                              obstacles=sc.obstacle_arrays(), clearance_m=clearance, x0=x0, rng=rng,
+                              maxiter=sc.placement.maxiter)
+
+
+def deployment(scenario: Scenario) -> dict[int, tuple[float, float]]:
+    """X0* per sensor id (eq. 22), or the scenario's positions when placement is 'given'."""
+    if scenario.placement.mode == "given":
+        return {s.id: (s.x_m, s.y_m) for s in scenario.sensors}
+    key = (scenario.source, scenario.name, repr(scenario.raw))
+    xy = _deployment(key, scenario)
+    return {s.id: (float(xy[j, 0]), float(xy[j, 1])) for j, s in enumerate(scenario.sensors)}
+
+
+class FusionNode:
+    """Tracks, track status, X0*, pursuit assignment (no I/O)."""
+
+    name = "fusion"
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.tracker = MultiTargetTracker(TrackerConfig.from_scenario(scenario))
+        self.k = scenario.game.k
+        self.ugv_ids = [s.id for s in scenario.ugvs]
+        self.poses: dict[int, Pose] = {}
+        self.alive: dict[int, bool] = {}          # from liveliness (absent: assumed alive)
+        self.link_down: set[int] = set()
+        self.assigned: dict[int, int] = {}        # track id -> sensor id
+        self.intercepts: dict[int, tuple[float, float]] = {}
+        self.captured_by: dict[int, int] = {}     # sensor id -> count
+        self.deployed = False
+        self.stats = {"measurements": 0, "captures_matched": 0, "captures_unmatched": 0, "reassignments": 0}
+
+    def subscriptions(self) -> Sequence[str]:
+        return ("sensor/*/detection", "sensor/*/pose", "sensor/*/status", keys.EVENT)
+
+    # ------------------------------------------------------------------ tick
+    def on_tick(self, tick: Tick, inbox: Sequence[tuple[str, Envelope]]) -> list[Outgoing]:
+        by_time: dict[float, list[Measurement]] = {}
+        captures: list[WorldEvent] = []
+        for rel, env in inbox:
+            msg = env.msg
+            sid = keys.sensor_id_of(rel)
+            if isinstance(msg, Detection) and sid == msg.sensor_id:
+                for j, (x, y) in enumerate(msg.points):
+                    by_time.setdefault(msg.t_s, []).append(Measurement(
+                        t_s=msg.t_s, sensor_id=msg.sensor_id, x_m=x, y_m=y, sigma_m=msg.sigma_m,
+                        sensor_x_m=msg.sensor_x_m, sensor_y_m=msg.sensor_y_m, fov_radius_m=msg.fov_radius_m,
+                        detection_id=j))
+                by_time.setdefault(msg.t_s, [])
+            elif isinstance(msg, Pose) and sid == msg.sensor_id:
+                prev = self.poses.get(sid)
+                if prev is None or msg.t_s >= prev.t_s:
+                    self.poses[sid] = msg
+            elif isinstance(msg, WorldEvent) and msg.kind == "capture":
+                captures.append(msg)
+            elif isinstance(msg, LinkStatus) and sid == msg.sensor_id:
+                (self.link_down.add if msg.state == "down" else self.link_down.discard)(sid)
+            elif isinstance(msg, Presence) and msg.role == "sensor" and msg.node_id.isdigit():
+                self.alive[int(msg.node_id)] = msg.alive
+        for t in sorted(by_time):
+            ms = by_time[t]
+            self.stats["measurements"] += len(ms)
+            if self.tracker.t_s is None or t >= self.tracker.t_s:
+                self.tracker.step(t, ms)
+        for ev in captures:
+            self._on_capture(ev)
+
+        out: list[Outgoing] = []
+        t = tick.t_s
+        if not self.deployed:
+            self.deployed = True
+            for sid, (x, y) in sorted(deployment(self.scenario).items()):
+                out.append((keys.sensor(sid, "assignment"),
+                            Assignment(sensor_id=sid, t_s=t, mode="deploy", track_id=-1, goal_x_m=x, goal_y_m=y)))
+            out.append((keys.TRACKS, Tracks(t_s=t, tracks=())))
+            return out
+
+        tracks = self.tracker.predict_to(t) if self.tracker.t_s is not None and t >= self.tracker.t_s else self.tracker.tracks
+        self._assign(tracks)
+        out.append((keys.TRACKS, Tracks(t_s=t, tracks=tuple(self._track_msg(tr) for tr in tracks))))
+        pursuing = {sid: tid for tid, sid in self.assigned.items()}
+        for s in self.scenario.sensors:
+            if s.id in pursuing:
+                tid = pursuing[s.id]
+                gx, gy = self.intercepts.get(tid, (0.0, 0.0))
+                a = Assignment(sensor_id=s.id, t_s=t, mode="pursue", track_id=tid, goal_x_m=gx, goal_y_m=gy)
+            else:
+                p = self.poses.get(s.id)
+                a = Assignment(sensor_id=s.id, t_s=t, mode="detect", track_id=-1,
+                               goal_x_m=p.x_m if p else s.x_m, goal_y_m=p.y_m if p else s.y_m)
+            out.append((keys.sensor(s.id, "assignment"), a))
+        return out
+
+    # ------------------------------------------------------------------ captures
+    def _on_capture(self, ev: WorldEvent) -> None:
+        """Drop the captured target's track: the capturer's own track if close, else the closest."""
+        sid = ev.sensor_id
+        pose = self.poses.get(sid)
+        tracks = self.tracker.tracks
+        mine = [tid for tid, s in self.assigned.items() if s == sid]
+        candidates = []
+        for tr in tracks:
+            if pose is None:
+                continue
+            d = math.hypot(tr.x[0] - pose.x_m, tr.x[1] - pose.y_m)
+            if d <= CAPTURE_MATCH_M:
+                candidates.append((0 if tr.track_id in mine else 1, d, tr.track_id))
+        if candidates:
+            tid = min(candidates)[2]
+            self.tracker.remove(tid)
+            self.assigned.pop(tid, None)
+            self.stats["captures_matched"] += 1
+        else:
+            self.stats["captures_unmatched"] += 1
+        for tid in mine:  # the capturer is free again either way
+            if self.assigned.get(tid) == sid:
+                self.assigned.pop(tid)
+
+    # ------------------------------------------------------------------ assignment
+    def _pursuers(self) -> list[tuple[int, tuple[float, float]]]:
+        out = []
+        for sid in self.ugv_ids:
+            p = self.poses.get(sid)
+            if p is None or not self.alive.get(sid, True):
+                continue
+            out.append((sid, (p.x_m, p.y_m)))
+        return out
+
+    def _capture_time(self, tracks: dict[int, Track], sid: int, tid: int) -> float:
+        p = self.poses[sid]
+        tr = tracks[tid]
+        spec = self.scenario.sensor(sid)
+        me = np.array([p.x_m, p.y_m])
+        length = functools.partial(planner.channel_length_m, decomposition_for(self.scenario, sid), me)
+        try:
+            t_c, delta = intercept_on_graph(length, spec.v_max_mps, tr.x[:2], tr.x[2:], pursuer_xy=me,
+                                            capture_radius_m=self.scenario.game.capture_radius_m,
+                                            t_max_s=self.scenario.game.t_max_s)
+        except (NoIntercept, PlanningError):
+            return math.inf
+        self._candidate[(sid, tid)] = (float(delta[0]), float(delta[1]))
+        return float(t_c)
+
+    def _assign(self, tracks: list[Track]) -> None:
+        by_id = {tr.track_id: tr for tr in tracks}
+        full = [(tr.track_id, tr.x[:2], tr.x[2:]) for tr in tracks if tr.status == "full"]
+        pursuers = self._pursuers()
+        before = dict(self.assigned)
+        self._candidate: dict[tuple[int, int], tuple[float, float]] = {}
+        self.assigned = assign_pursuers(full, pursuers, self.assigned,
+                                        lambda s, t: self._capture_time(by_id, s, t))
+        for tid, sid in self.assigned.items():
+            if (sid, tid) in self._candidate:
+                self.intercepts[tid] = self._candidate[(sid, tid)]
+            elif tid in by_id:
+                self.intercepts.setdefault(tid, (float(by_id[tid].x[0]), float(by_id[tid].x[1])))
+        lost = [tid for tid, sid in before.items() if tid in self.assigned and self.assigned[tid] != sid]
+        self.stats["reassignments"] += len(lost)
+        for tid in list(self.intercepts):
+            if tid not in self.assigned:
+                del self.intercepts[tid]
+
+    def _track_msg(self, tr: Track) -> TrackState:
+        P = np.asarray(tr.P, dtype=float)
+        return TrackState(track_id=int(tr.track_id), x_m=float(tr.x[0]), y_m=float(tr.x[1]), vx_mps=float(tr.x[2]),
+                          vy_mps=float(tr.x[3]), cov=tuple(float(v) for v in P.reshape(16)), status=tr.status,
+                          n_sensors=len(tr.sensors), n_updates=int(tr.n_updates),
+                          last_update_t_s=float(tr.last_update_t_s), pursuer_id=self.assigned.get(tr.track_id, -1))

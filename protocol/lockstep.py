@@ -1,0 +1,92 @@
+"""Lockstep: the node contract and the in-process driver (DESIGN.md rules 1-2).
+
+A node is a pure object: it names the keys it listens to, and for each :class:`Tick` it
+takes the inputs that are *ready* for that tick, sorted by ``(t_s, src, seq)``, and
+returns the messages to send. It never touches a transport, a clock or a thread.
+
+Ready rule for tick ``n`` at time ``t_n``:
+
+* sim's own messages stamped ``t <= t_n`` (sim publishes the world at ``t_n`` right
+  before the tick), and
+* every other node's messages stamped ``t < t_n`` (what peers sent while handling
+  earlier ticks; what they send while handling tick ``n`` is stamped ``t_n`` and waits
+  for tick ``n + 1``).
+
+That makes each node's input at each tick a function of the game alone, not of which
+peer happened to answer first: the same seed gives the same game in one process or in
+many. Sim handles everything stamped ``t <= t_n`` once every live node has acked ``n``.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Protocol, Sequence
+
+from protocol.messages import Ack, Envelope, Message, Tick
+
+SIM = "sim"
+
+Outgoing = tuple[str, Message]  # (relative key, message)
+
+
+class Node(Protocol):
+    """What every process's logic is."""
+
+    name: str
+
+    def subscriptions(self) -> Sequence[str]:
+        """Relative key expressions this node listens to."""
+        ...
+
+    def on_tick(self, tick: Tick, inbox: Sequence[tuple[str, Envelope]]) -> list[Outgoing]:
+        """Handle the ready inputs of ``tick`` and return what to publish."""
+        ...
+
+
+def is_ready(env: Envelope, tick: Tick) -> bool:
+    if env.src == SIM:
+        return env.t_s <= tick.t_s
+    return env.t_s < tick.t_s
+
+
+class Inbox:
+    """Thread-safe buffer of one node's inputs (zenoh callbacks put, the node takes)."""
+
+    def __init__(self) -> None:
+        self._items: list[tuple[str, Envelope]] = []
+        self._lock = threading.Lock()
+
+    def put(self, rel_key: str, env: Envelope) -> None:
+        with self._lock:
+            self._items.append((rel_key, env))
+
+    def take_ready(self, tick: Tick) -> list[tuple[str, Envelope]]:
+        """Remove and return the inputs ready for ``tick``, in handling order."""
+        with self._lock:
+            ready = [it for it in self._items if is_ready(it[1], tick)]
+            self._items = [it for it in self._items if not is_ready(it[1], tick)]
+        ready.sort(key=lambda it: (it[1].sort_key(), it[0]))
+        return ready
+
+    def take_until(self, t_s: float) -> list[tuple[str, Envelope]]:
+        """Remove and return every input stamped ``<= t_s`` (sim's rule), in order."""
+        with self._lock:
+            ready = [it for it in self._items if it[1].t_s <= t_s]
+            self._items = [it for it in self._items if it[1].t_s > t_s]
+        ready.sort(key=lambda it: (it[1].sort_key(), it[0]))
+        return ready
+
+    def take_all(self) -> list[tuple[str, Envelope]]:
+        """Everything buffered (real-time mode: no barrier), in order."""
+        with self._lock:
+            items, self._items = self._items, []
+        items.sort(key=lambda it: (it[1].sort_key(), it[0]))
+        return items
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._items)
+
+
+def ack_for(node: str, tick: Tick, published: dict[str, int]) -> Ack:
+    return Ack(node=node, seq=tick.seq, t_s=tick.t_s, published=tuple(sorted(published.items())))

@@ -1,0 +1,161 @@
+"""The thin shell around a node in its own process (Zenoh; DESIGN.md rules 1, 2, 6).
+
+:func:`run_node` wires a pure node to a :class:`~protocol.bus.ZenohBus`: it subscribes to
+the node's keys and the clock *before* declaring the liveliness token (so sim never waits
+for a node that cannot hear the tick), turns liveliness changes into
+:class:`~protocol.messages.Presence` inputs, and for each Tick hands the node its ready
+inputs, publishes the answer, then the Ack. It returns at game over (after acking the
+last tick), on SIGINT/SIGTERM, or when the clock stops for ``idle_timeout_s``.
+
+:func:`fetch_game` asks sim's queryable (``mtt/<game>/scenario``) for the scenario and the
+run's settings, so that ``python -m agents.sensor --id 3`` needs no other flag.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import msgpack
+
+from protocol import keys
+from protocol.bus import Bus
+from protocol.lockstep import Inbox, Node, ack_for
+from protocol.messages import Envelope, Presence, Tick, WorldEvent
+from protocol.scenario import Scenario, ScenarioError, from_dict
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class GameInfo:
+    """What sim's queryable tells a joining node."""
+
+    scenario: Scenario
+    seed: int
+    strategy: str
+    uav_link: str
+    realtime: bool
+
+
+def game_info_payload(scenario: Scenario, seed: int, strategy: str, uav_link: str, realtime: bool) -> bytes:
+    return msgpack.packb({"v": 1, "scenario": scenario.raw, "source": scenario.source, "seed": int(seed),
+                          "strategy": strategy, "uav_link": uav_link, "realtime": bool(realtime)}, use_bin_type=True)
+
+
+def parse_game_info(payload: bytes, where: str) -> GameInfo:
+    try:
+        d = msgpack.unpackb(payload, raw=False)
+    except Exception:
+        raise ScenarioError(f"{where}: the scenario reply is not msgpack") from None
+    if not isinstance(d, dict) or d.get("v") != 1 or not isinstance(d.get("scenario"), dict):
+        raise ScenarioError(f"{where}: unexpected scenario reply (is sim from another version?)")
+    sc = from_dict(d["scenario"], f"{where} ({d.get('source', '?')})")
+    return GameInfo(scenario=sc, seed=int(d.get("seed", 0)), strategy=str(d.get("strategy", "paper")),
+                    uav_link=str(d.get("uav_link", "sim")), realtime=bool(d.get("realtime", False)))
+
+
+def fetch_game(bus: Bus, timeout_s: float = 30.0) -> GameInfo:
+    """Query sim for the scenario, retrying until ``timeout_s`` (sim may start after us)."""
+    deadline = time.monotonic() + timeout_s
+    where = f"zenoh:{keys.absolute(bus.game, keys.SCENARIO)}"
+    while True:
+        reply = bus.query(keys.SCENARIO, timeout_s=min(2.0, max(0.1, deadline - time.monotonic())))
+        if reply is not None:
+            return parse_game_info(reply, where)
+        if time.monotonic() >= deadline:
+            raise ConnectionError(f"no answer from {where} within {timeout_s:.0f} s: is sim running in game "
+                                  f"{bus.game!r} and reachable?")
+        time.sleep(0.2)
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM; a shell's loops poll it."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+
+    def install(self) -> StopFlag:
+        def handler(signum: int, frame: Any) -> None:
+            self.event.set()
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                signal.signal(sig, handler)
+            except ValueError:  # not the main thread (tests)
+                pass
+        return self
+
+    def is_set(self) -> bool:
+        return self.event.is_set()
+
+
+def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopFlag | None = None,
+             idle_timeout_s: float = 30.0, realtime: bool = False, stats_path: Path | None = None) -> int:
+    """Drive ``node`` on ``bus`` until game over; returns a process exit status."""
+    stop = stop or StopFlag()
+    inbox = Inbox()
+    ticks: queue.Queue[Tick] = queue.Queue()
+    game_over = threading.Event()
+    last_t = [0.0]
+    presence_seq = [0]
+
+    for expr in node.subscriptions():
+        bus.subscribe(expr, inbox.put)
+
+    def on_clock(rel: str, env: Envelope) -> None:
+        if isinstance(env.msg, Tick) and env.src == "sim":
+            ticks.put(env.msg)
+
+    def on_event(rel: str, env: Envelope) -> None:
+        if isinstance(env.msg, WorldEvent) and env.msg.kind == "game_over":
+            game_over.set()
+
+    def on_alive(r: str, nid: str, alive: bool) -> None:
+        presence_seq[0] += 1
+        inbox.put(f"alive/{r}/{nid}", Envelope(Presence(t_s=last_t[0], role=r, node_id=nid, alive=alive),
+                                               "local", presence_seq[0]))
+
+    bus.subscribe(keys.CLOCK, on_clock)
+    bus.subscribe(keys.EVENT, on_event)
+    bus.watch_alive(on_alive)
+    bus.declare_alive(role, node_id)
+    log.info("%s joined game %r", node.name, bus.game)
+    last_tick_wall = time.monotonic()
+    handled = 0
+    code = 0
+    while not stop.is_set():
+        try:
+            tick = ticks.get(timeout=0.2)
+        except queue.Empty:
+            if game_over.is_set():
+                break
+            if handled and time.monotonic() - last_tick_wall > idle_timeout_s:
+                log.warning("%s: no tick for %.0f s; leaving", node.name, idle_timeout_s)
+                code = 3
+                break
+            continue
+        last_tick_wall = time.monotonic()
+        last_t[0] = tick.t_s
+        ready = inbox.take_all() if realtime else inbox.take_ready(tick)
+        published: dict[str, int] = {}
+        for rel, msg in node.on_tick(tick, ready):
+            bus.publish(rel, msg)
+            published[rel] = published.get(rel, 0) + 1
+        bus.publish(keys.ack(node.name), ack_for(node.name, tick, published))
+        handled += 1
+        if game_over.is_set() and ticks.empty():
+            break
+    if stats_path is not None:
+        stats_path.parent.mkdir(parents=True, exist_ok=True)
+        stats_path.write_text(json.dumps({"node": node.name, "ticks": handled, **bus.stats.as_dict(),
+                                          "node_stats": getattr(node, "stats", {})}, sort_keys=True, default=str))
+    log.info("%s: %d ticks handled, %s", node.name, handled, bus.stats.as_dict())
+    return code

@@ -1,0 +1,214 @@
+"""``python -m sim``: play, compare and replay games; run the sim process of a live game.
+
+Subcommands::
+
+    python -m sim play   SCENARIO --seed 1 --out runs/paper-1      # in-process game
+    python -m sim batch  SCENARIO --seeds 20 --strategy paper,static,lawnmower,random
+    python -m sim replay runs/paper-1                              # rebuild from the record
+    python -m sim serve  SCENARIO --seed 1 [zenoh flags]           # the sim process of a live game
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from protocol import cli
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m sim", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    play = sub.add_parser("play", help="play one game in this process (MemoryBus, lockstep)")
+    play.add_argument("scenario", help="scenario TOML file")
+    play.add_argument("--seed", type=int, default=1)
+    play.add_argument("--out", type=Path, help="run folder (default: runs/<scenario>-<seed>)")
+    play.add_argument("--strategy", default="paper", help="paper | static | lawnmower | random")
+    play.add_argument("--no-frames", action="store_true", help="skip the PNG frames")
+    play.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
+    play.add_argument("--gif-every", type=float, default=2.0, metavar="S", help="GIF frame period in game seconds")
+    play.add_argument("-q", "--quiet", action="store_true")
+
+    batch = sub.add_parser("batch", help="compare strategies over many seeded games, in parallel processes")
+    batch.add_argument("scenario")
+    batch.add_argument("--seeds", type=int, default=10, help="number of seeds (1..N)")
+    batch.add_argument("--first-seed", type=int, default=1)
+    batch.add_argument("--strategy", default="paper,static,lawnmower,random", help="comma-separated strategies")
+    batch.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: cores)")
+    batch.add_argument("--out", type=Path, help="write results.json (and per-game metrics) here")
+
+    rep = sub.add_parser("replay", help="rebuild metrics.json and frames of a run from its record alone")
+    rep.add_argument("run", type=Path, help="run folder holding record.mcap")
+    rep.add_argument("--out", type=Path, help="write here instead of the run folder")
+    rep.add_argument("--no-gif", action="store_true")
+
+    serve = sub.add_parser("serve", help="the sim process of a multi-process game (Zenoh)")
+    serve.add_argument("scenario")
+    serve.add_argument("--seed", type=int, default=1)
+    serve.add_argument("--out", type=Path, help="write the run folder here at game over")
+    serve.add_argument("--strategy", default="paper", help="told to agents that join (paper|static|lawnmower|random)")
+    serve.add_argument("--uav-link", choices=("sim", "mavlink"), default="sim")
+    serve.add_argument("--realtime", action="store_true", help="pace ticks by the wall clock (no barrier)")
+    serve.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
+    serve.add_argument("--wait-nodes", type=float, default=60.0, metavar="S",
+                       help="how long to wait for fusion and every sensor before tick 0")
+    serve.add_argument("--no-gif", action="store_true")
+    serve.add_argument("-v", "--verbose", action="count", default=0)
+    cli.add_zenoh_args(serve)
+    return p
+
+
+def _check_strategies(text: str) -> list[str]:
+    from agents.node import STRATEGIES
+
+    out = [s.strip() for s in text.split(",") if s.strip()]
+    bad = [s for s in out if s not in STRATEGIES]
+    if not out or bad:
+        raise cli.UsageError(f"--strategy {text!r}: expected a comma-separated subset of {', '.join(STRATEGIES)}")
+    return out
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    from protocol import scenario as scen
+    from sim.game import play_in_process, summary_lines, write_run
+
+    sc = scen.load(args.scenario)
+    _check_strategies(args.strategy)
+    out = args.out or Path("runs") / f"{sc.name}-{args.seed}"
+    bar = None
+    if not args.quiet and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=int(round(sc.game.t_max_s / sc.game.dt_s)), unit="tick", desc=f"{sc.name} seed {args.seed}",
+                   leave=False)
+    res = play_in_process(sc, args.seed, args.strategy, on_tick=(lambda t: bar.update(1)) if bar else None)
+    if bar:
+        bar.close()
+    paths = write_run(out, sc, res, seed=args.seed, strategy=args.strategy, transport="memory",
+                      frames=not args.no_frames, gif=not args.no_gif, gif_every_s=args.gif_every)
+    if not args.quiet:
+        for line in summary_lines(res.metrics):
+            print(line)
+        print(f"  {res.metrics['game']['t_end_s'] / res.wall_s:.0f}x real time ({res.wall_s:.1f} s wall); "
+              f"run folder {out}/ ({', '.join(sorted(p.name for p in paths.values()))})")
+    return 0
+
+
+def _batch_one(job: tuple[str, int, str]) -> dict:
+    from protocol import scenario as scen
+    from sim.game import play_in_process
+
+    path, seed, strategy = job
+    sc = scen.load(path)
+    res = play_in_process(sc, seed, strategy)
+    m = res.metrics
+    m["run"] = {"wall_s": res.wall_s}
+    return m
+
+
+def cmd_batch(args: argparse.Namespace) -> int:
+    import multiprocessing as mp
+
+    import numpy as np
+    from tqdm import tqdm
+
+    from protocol import scenario as scen
+
+    sc = scen.load(args.scenario)  # validate before forking
+    strategies = _check_strategies(args.strategy)
+    if args.seeds < 1 or args.jobs < 1:
+        raise cli.UsageError("--seeds and --jobs must be at least 1")
+    from fusion.node import deployment
+
+    deployment(sc)  # X0* once, before forking: workers inherit the cache
+    jobs = [(args.scenario, seed, st) for st in strategies for seed in range(args.first_seed, args.first_seed + args.seeds)]
+    results: list[dict] = []
+    ctx = mp.get_context("fork") if sys.platform.startswith("linux") else mp.get_context()
+    with ctx.Pool(min(args.jobs, len(jobs))) as pool:
+        for m in tqdm(pool.imap_unordered(_batch_one, jobs), total=len(jobs), unit="game", desc="games"):
+            results.append(m)
+    rows = []
+    for st in strategies:
+        ms = [m for m in results if m["game"]["strategy"] == st]
+        n_t = sum(m["game"]["targets"] for m in ms)
+        cap = sum(m["game"]["captured"] for m in ms)
+        times = [t["capture_t_s"] for m in ms for t in m["targets"].values() if t.get("capture_t_s") is not None]
+        all_cap = sum(1 for m in ms if m["game"]["all_captured"])
+        dist = [m["game"]["total_distance_m"] for m in ms]
+        rows.append((st, len(ms), cap / n_t if n_t else float("nan"), all_cap,
+                     float(np.mean(times)) if times else float("nan"), float(np.mean(dist))))
+    print(f"{sc.name}: {args.seeds} seeds from {args.first_seed}, k = {sc.game.k}")
+    print(f"{'strategy':<10} {'games':>5} {'capture ratio':>13} {'all captured':>12} {'mean capture t (s)':>18} {'mean total distance (m)':>23}")
+    for st, n, ratio, allc, mt, md in rows:
+        print(f"{st:<10} {n:>5} {ratio:>13.2f} {allc:>9}/{n:<2} {mt:>18.1f} {md:>23.0f}")
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "results.json").write_text(json.dumps(
+            {"scenario": sc.name, "rows": [dict(zip(("strategy", "games", "capture_ratio", "all_captured",
+                                                     "mean_capture_time_s", "mean_total_distance_m"), r)) for r in rows],
+             "games": sorted(results, key=lambda m: (m["game"]["strategy"], m["game"]["seed"]))},
+            indent=2, sort_keys=True) + "\n")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from protocol import scenario as scen
+    from sim.game import GameResult, summary_lines, write_run
+    from sim.metrics import build_metrics
+    from sim.record import RecordError, read_metadata, read_record
+
+    rec = args.run / "record.mcap"
+    if not rec.is_file():
+        raise cli.UsageError(f"{args.run}: no record.mcap in this run folder")
+    try:
+        meta = read_metadata(rec)
+        record = [(rel, env) for rel, env, _ in read_record(rec)]
+    except RecordError as exc:
+        raise cli.UsageError(f"{rec}: {exc}") from None
+    game = meta.get("game", {})
+    sc = scen.from_dict(json.loads(meta["scenario"]["toml_json"]), game.get("scenario_source", str(rec)))
+    seed = int(game.get("seed", 0))
+    strategy = game.get("strategy", "paper")
+    metrics = build_metrics(sc, record, seed=seed, strategy=strategy, uav_link=game.get("uav_link", "sim"))
+    out = args.out or args.run
+    res = GameResult(metrics=metrics, record=record, wall_s=0.0)
+    if out.resolve() == args.run.resolve():
+        # keep the live record and run section; rewrite metrics and frames
+        live = json.loads((args.run / "metrics.json").read_text()) if (args.run / "metrics.json").is_file() else {}
+        metrics["run"] = live.get("run", {})
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+        from sim import render
+
+        render.render_frames(sc, record, out)
+        if not args.no_gif:
+            render.render_animation(sc, record, out / "game.gif")
+    else:
+        write_run(out, sc, res, seed=seed, strategy=strategy, transport=game.get("transport", "replay"),
+                  gif=not args.no_gif)
+    for line in summary_lines(metrics):
+        print(line)
+    return 0
+
+
+def main() -> int:
+    args = _parser().parse_args()
+    if args.cmd == "play":
+        return cmd_play(args)
+    if args.cmd == "batch":
+        return cmd_batch(args)
+    if args.cmd == "replay":
+        return cmd_replay(args)
+    if args.cmd == "serve":
+        from sim.serve import serve
+
+        return serve(args)
+    raise AssertionError(args.cmd)
+
+
+if __name__ == "__main__":
+    cli.run_main(main)

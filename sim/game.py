@@ -1,0 +1,144 @@
+"""The in-process game: every node on one :class:`~protocol.bus.MemoryHub`, lockstep.
+
+The same node objects run here as in the multi-process game; only the carrier changes.
+Each node has its own bus endpoint (its own envelope sequence numbers) and inbox, acks
+every tick like a process would, and sees exactly the messages the lockstep ready rule
+gives it, so the record of this game equals the record of the multi-process game with
+the same seed.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+from agents.node import AgentNode
+from fusion.node import FusionNode
+from protocol import keys
+from protocol.bus import MemoryHub
+from protocol.lockstep import Inbox, Node, ack_for
+from protocol.messages import Envelope, Tick, decode
+from protocol.scenario import Scenario
+from sim.metrics import build_metrics
+from sim.node import SimNode
+
+
+@dataclass
+class GameResult:
+    metrics: dict
+    record: list[tuple[str, Envelope]]
+    wall_s: float
+    stats: dict = field(default_factory=dict)
+
+
+def make_nodes(scenario: Scenario, seed: int, strategy: str = "paper") -> list[Node]:
+    """Fusion and one agent per sensor (sim is driven separately)."""
+    nodes: list[Node] = [FusionNode(scenario)]
+    nodes += [AgentNode(scenario, s.id, seed=seed, strategy=strategy) for s in scenario.sensors]
+    return nodes
+
+
+def play_in_process(scenario: Scenario, seed: int, strategy: str = "paper",
+                    on_tick: Callable[[Tick], None] | None = None) -> GameResult:
+    """Play one game to the end in this process; returns metrics and the full record."""
+    hub = MemoryHub()
+    hub.log = []
+    game = keys.DEFAULT_GAME
+    sim = SimNode(scenario, seed)
+    sim_bus = hub.endpoint(game, sim.name)
+    sim_inbox = Inbox()
+    for expr in sim.subscriptions():
+        sim_bus.subscribe(expr, sim_inbox.put)
+    nodes = make_nodes(scenario, seed, strategy)
+    wired = []
+    for node in nodes:
+        bus = hub.endpoint(game, node.name)
+        inbox = Inbox()
+        for expr in node.subscriptions():
+            bus.subscribe(expr, inbox.put)
+        wired.append((node, bus, inbox))
+
+    t0 = time.perf_counter()
+    outgoing = sim.start()
+    while True:
+        for rel, msg in outgoing:
+            sim_bus.publish(rel, msg)
+        tick = outgoing[-1][1]
+        assert isinstance(tick, Tick)
+        for node, bus, inbox in wired:
+            published: dict[str, int] = {}
+            for rel, msg in node.on_tick(tick, inbox.take_ready(tick)):
+                bus.publish(rel, msg)
+                published[rel] = published.get(rel, 0) + 1
+            bus.publish(keys.ack(node.name), ack_for(node.name, tick, published))
+        if on_tick is not None:
+            on_tick(tick)
+        if sim.over:
+            break
+        outgoing = sim.advance(sim_inbox.take_until(tick.t_s))
+    wall = time.perf_counter() - t0
+    record = [(rel, decode(payload)) for rel, payload in hub.log]
+    metrics = build_metrics(scenario, record, seed=seed, strategy=strategy)
+    stats = {"messages": len(record), "dropped": sum(b.stats.as_dict()["dropped"] for _, b, _ in wired)}
+    return GameResult(metrics=metrics, record=record, wall_s=wall, stats=stats)
+
+
+def write_run(out: Path, scenario: Scenario, result: GameResult, *, seed: int, strategy: str, transport: str,
+              frames: bool = True, gif: bool = True, gif_every_s: float = 2.0,
+              extra_run: dict | None = None) -> dict[str, Path]:
+    """Write the run folder: record.mcap, metrics.json, frames, animation."""
+    from sim.record import RecordWriter
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {}
+    rec_path = out / "record.mcap"
+    with RecordWriter(rec_path) as w:
+        w.write_metadata("game", {"scenario": scenario.name, "seed": str(seed), "strategy": strategy,
+                                  "transport": transport, "scenario_source": scenario.source})
+        w.write_metadata("scenario", {"toml_json": json.dumps(scenario.raw, sort_keys=True)})
+        for rel, env in result.record:
+            w.write(rel, env, int(round(env.t_s * 1e9)))
+    paths["record"] = rec_path
+    metrics = dict(result.metrics)
+    metrics["run"] = {"transport": transport, "wall_s": round(result.wall_s, 3),
+                      "sim_s_per_wall_s": round(metrics["game"]["t_end_s"] / result.wall_s, 2) if result.wall_s > 0 else None,
+                      **result.stats, **(extra_run or {})}
+    mpath = out / "metrics.json"
+    mpath.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    paths["metrics"] = mpath
+    if frames or gif:
+        from sim import render
+
+        if frames:
+            for p in render.render_frames(scenario, result.record, out):
+                paths[p.stem] = p
+        if gif:
+            paths["animation"] = render.render_animation(scenario, result.record, out / "game.gif", every_s=gif_every_s)
+    return paths
+
+
+def comparable(metrics: dict) -> dict:
+    """metrics without the wall-clock/transport part (for equality across transports)."""
+    return {k: v for k, v in metrics.items() if k != "run"}
+
+
+def summary_lines(metrics: dict) -> Sequence[str]:
+    g = metrics["game"]
+    lines = [f"{g['scenario']} seed {g['seed']} ({g['strategy']}): {g['captured']}/{g['targets']} captured, "
+             f"{g['escaped']} escaped, game over at t = {g['t_end_s']:.1f} s"]
+    for tid, r in metrics["targets"].items():
+        parts = [f"target {tid}:"]
+        parts.append(f"first detection {r['first_detection_t_s']:.1f} s" if r.get("first_detection_t_s") is not None else "never detected")
+        if r.get("fully_observed_t_s") is not None:
+            parts.append(f"fully observed {r['fully_observed_t_s']:.1f} s")
+        if r.get("capture_t_s") is not None:
+            parts.append(f"captured {r['capture_t_s']:.1f} s by sensor {r['captured_by']}")
+        elif r.get("escape_t_s") is not None:
+            parts.append(f"escaped {r['escape_t_s']:.1f} s")
+        lines.append("  " + ", ".join(parts))
+    dist = ", ".join(f"{sid}: {s['distance_m']:.0f} m" for sid, s in metrics["sensors"].items())
+    lines.append(f"  distance: {dist} (total {g['total_distance_m']:.0f} m)")
+    return lines

@@ -1,0 +1,212 @@
+"""The sim node: the only owner of ground truth (DESIGN.md "Processes", rule 5).
+
+Each round it takes the inputs of the previous round (UGV commands, UAV plans or
+autopilot poses, the coordinator's deployment), advances the :class:`~sim.world.World`
+by one tick, and publishes the world at the new time: every sensor's pose (UGVs, and
+UAVs it flies itself), one raw observation per sensor, public events (capture, escape,
+game over), the truth for the recorder, and last the :class:`Tick`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from protocol import keys
+from protocol.lockstep import SIM, Outgoing
+from protocol.messages import (
+    Assignment, Cmd, Envelope, Observation, Plan, Pose, Tick, Truth, TruthSensor, TruthTarget, WorldEvent,
+)
+from protocol.scenario import Scenario
+from sim.targets import TargetParams, spawn_targets
+from sim.world import UavSpec, UgvSpec, World
+
+UAV_LINKS = ("sim", "mavlink")
+WAYPOINT_ACCEPT_M = 1.0
+EDGES = ("west", "east", "south", "north")
+
+
+def game_rng(scenario: Scenario, seed: int) -> np.random.Generator:
+    """The game's generator: seeded from the scenario's seed and the run seed (rule 7)."""
+    return np.random.default_rng([int(scenario.game.seed), int(seed)])
+
+
+def build_world(scenario: Scenario, seed: int, uav_link: str = "sim") -> World:
+    """Map a scenario onto a :class:`World` (targets spawned from the game's generator)."""
+    rng = game_rng(scenario, seed)
+    target_rng, world_rng = rng.spawn(2)
+    t = scenario.targets
+    params = TargetParams(v_min_mps=t.v_min_mps, v_max_mps=t.v_max_mps,
+                          maneuver_interval_s=tuple(t.maneuver_interval_s), turn_max_rad=t.turn_max_rad)
+    obstacles = scenario.obstacle_arrays()
+    if t.entry == "any":
+        targets = []
+        for j in range(t.count):
+            edge = EDGES[int(target_rng.integers(4))]
+            one = spawn_targets(1, params, scenario.aoi.size_m, edge, obstacles, target_rng)[0]
+            one.target_id = j
+            targets.append(one)
+    else:
+        targets = spawn_targets(t.count, params, scenario.aoi.size_m, t.entry, obstacles, target_rng)
+    ugvs = [UgvSpec(sensor_id=s.id, x_m=s.x_m, y_m=s.y_m, theta_rad=s.heading_rad, platform_xy=s.polygon_array(),
+                    v_max_mps=s.v_max_mps, omega_max_radps=s.omega_max_radps, fov_radius_m=s.fov_radius_m)
+            for s in scenario.ugvs]
+    uavs = [UavSpec(sensor_id=s.id, x_m=s.x_m, y_m=s.y_m, alt_m=s.altitude_m, v_max_mps=s.v_max_mps,
+                    accel_max_mps2=s.accel_max_mps2, fov_radius_m=s.fov_radius_m, climb_rate_mps=s.climb_rate_mps,
+                    externally_driven=(uav_link == "mavlink"))
+            for s in scenario.uavs]
+    g, sn = scenario.game, scenario.sensing
+    return World(scenario.aoi.size_m, obstacles, targets, ugvs, uavs, g.capture_radius_m, g.capture_timeframe_s,
+                 g.t_max_s, rng=world_rng, p_d=sn.p_d, noise_std_m=sn.noise_std_m, clutter_rate=sn.clutter_rate,
+                 cmd_timeout_s=2.0 * g.dt_s)
+
+
+@dataclass
+class _UavPlan:
+    waypoints: list[tuple[float, float]] = field(default_factory=list)
+    index: int = 0
+
+
+class SimNode:
+    """Ground truth and the clock of one game."""
+
+    name = SIM
+
+    def __init__(self, scenario: Scenario, seed: int, uav_link: str = "sim") -> None:
+        if uav_link not in UAV_LINKS:
+            raise ValueError(f"uav_link: expected one of {UAV_LINKS}, got {uav_link!r}")
+        self.scenario = scenario
+        self.seed = int(seed)
+        self.uav_link = uav_link
+        self.world = build_world(scenario, seed, uav_link)
+        self.dt_s = scenario.game.dt_s
+        self.seq = 0
+        self.over = False
+        self._plans = {s.id: _UavPlan() for s in scenario.uavs}
+        self._deployed: set[int] = set()
+        self._uav_ids = {s.id for s in scenario.uavs}
+        self._ugv_ids = {s.id for s in scenario.ugvs}
+        self._uav_alt = {s.id: s.altitude_m for s in scenario.uavs}
+        self._last_pose_t: dict[int, float] = {}
+
+    def subscriptions(self) -> Sequence[str]:
+        return ("sensor/*/cmd", "sensor/*/plan", "sensor/*/pose", "sensor/*/assignment")
+
+    # ------------------------------------------------------------------ rounds
+    def start(self) -> list[Outgoing]:
+        """The world at t0 and Tick 0."""
+        out = [(keys.EVENT, WorldEvent(t_s=self.world.t_s, kind="start", target_id=-1, sensor_id=-1))]
+        return out + self._publish_world([]) + [(keys.CLOCK, self._tick())]
+
+    def advance(self, inbox: Sequence[tuple[str, Envelope]]) -> list[Outgoing]:
+        """Apply the previous round's inputs, step the world, publish it and the next Tick."""
+        if self.over:
+            return []
+        cmds: dict[int, tuple[float, float]] = {}
+        for rel, env in inbox:
+            sid = keys.sensor_id_of(rel)
+            msg = env.msg
+            if sid is None or env.src == SIM:
+                continue
+            if isinstance(msg, Cmd) and msg.sensor_id == sid and sid in self._ugv_ids:
+                cmds[sid] = (msg.v_mps, msg.omega_radps)
+            elif isinstance(msg, Plan) and msg.sensor_id == sid and sid in self._uav_ids and self.uav_link == "sim":
+                self._plans[sid] = _UavPlan(list(msg.waypoints), 0)
+            elif isinstance(msg, Pose) and msg.sensor_id == sid and msg.source == "mavlink" and sid in self._uav_ids:
+                if self.uav_link == "mavlink" and msg.t_s >= self._last_pose_t.get(sid, -math.inf):
+                    self._last_pose_t[sid] = msg.t_s
+                    x, y = self._clamp(msg.x_m, msg.y_m)
+                    self.world.set_uav_pose(sid, x, y, msg.alt_m)
+            elif isinstance(msg, Assignment) and msg.mode == "deploy" and msg.sensor_id == sid:
+                self._deploy(sid, msg)
+        goals = self._uav_goals()
+        events = self.world.step(self.dt_s, cmds, goals)
+        self.seq += 1
+        out = self._publish_world(events)
+        if self.world.game_over:
+            self.over = True
+        out.append((keys.CLOCK, self._tick()))
+        return out
+
+    # ------------------------------------------------------------------ helpers
+    def _clamp(self, x: float, y: float) -> tuple[float, float]:
+        L = self.scenario.aoi.size_m
+        return min(max(x, 0.0), L), min(max(y, 0.0), L)
+
+    def _deploy(self, sid: int, msg: Assignment) -> None:
+        """X0* (eq. 22) places the sensors before the game begins: only in the first round."""
+        if sid in self._deployed or self.seq > 0:
+            return
+        self._deployed.add(sid)
+        x, y = self._clamp(msg.goal_x_m, msg.goal_y_m)
+        if sid in self._ugv_ids:
+            self.world.teleport_ugv(sid, x, y, self.scenario.sensor(sid).heading_rad)
+        elif self.uav_link == "sim":
+            self.world.teleport_uav(sid, x, y, self._uav_alt[sid])
+
+    def _uav_goals(self) -> dict[int, tuple[float, float]]:
+        if self.uav_link != "sim":
+            return {}
+        goals = {}
+        state = self.world.uav_state
+        for row, sid in enumerate(self.world.uav_ids):
+            plan = self._plans[int(sid)]
+            if not plan.waypoints:
+                continue
+            while plan.index < len(plan.waypoints) - 1:
+                wx, wy = plan.waypoints[plan.index]
+                if math.hypot(state[row, 0] - wx, state[row, 1] - wy) > WAYPOINT_ACCEPT_M:
+                    break
+                plan.index += 1
+            goals[int(sid)] = plan.waypoints[plan.index]
+        return goals
+
+    def _tick(self) -> Tick:
+        return Tick(seq=self.seq, t_s=round(self.seq * self.dt_s, 9), dt_s=self.dt_s)
+
+    def _publish_world(self, events: Sequence) -> list[Outgoing]:
+        w = self.world
+        t = round(self.seq * self.dt_s, 9)
+        out: list[Outgoing] = []
+        for row, sid in enumerate(w.ugv_ids):
+            x, y, th = w.ugv_pose[row]
+            v = float(abs(w.ugv_speed_mps[row]))
+            out.append((keys.sensor(int(sid), "pose"),
+                        Pose(sensor_id=int(sid), t_s=t, x_m=float(x), y_m=float(y), heading_rad=float(th), alt_m=0.0,
+                             speed_mps=v, source="sim")))
+        if self.uav_link == "sim":
+            for row, sid in enumerate(w.uav_ids):
+                x, y, alt, vx, vy = w.uav_state[row]
+                out.append((keys.sensor(int(sid), "pose"),
+                            Pose(sensor_id=int(sid), t_s=t, x_m=float(x), y_m=float(y),
+                                 heading_rad=float(math.atan2(vy, vx)) if vx or vy else 0.0,
+                                 alt_m=float(alt), speed_mps=float(math.hypot(vx, vy)), source="sim")))
+        scans = w.observe()
+        detected_by: dict[int, list[int]] = {}
+        for scan in scans:
+            sid = int(scan.sensor_index)
+            pts = tuple((float(px), float(py)) for px, py in scan.z)
+            out.append((keys.sensor(sid, "observation"), Observation(sensor_id=sid, t_s=t, scan=self.seq, points=pts)))
+            for j in scan.truth_index:
+                if j >= 0:
+                    detected_by.setdefault(int(j), []).append(sid)
+        for ev in events:
+            out.append((keys.EVENT, WorldEvent(t_s=t, kind=ev.kind, target_id=int(ev.target_id), sensor_id=int(ev.sensor_id))))
+        states = {0: "active", 1: "captured", 2: "escaped"}
+        targets = []
+        xy, hd, sp = w.target_xy, w.target_heading_rad, w.target_speed_mps
+        for j, tid in enumerate(w.target_ids):
+            targets.append(TruthTarget(target_id=int(tid), x_m=float(xy[j, 0]), y_m=float(xy[j, 1]),
+                                       heading_rad=float(hd[j]), speed_mps=float(sp[j]),
+                                       state=states.get(int(w.target_status[j]), "active"),
+                                       detected_by=tuple(sorted(detected_by.get(j, ())))))
+        sensors = [TruthSensor(sensor_id=int(sid), x_m=float(w.ugv_pose[r, 0]), y_m=float(w.ugv_pose[r, 1]),
+                               heading_rad=float(w.ugv_pose[r, 2])) for r, sid in enumerate(w.ugv_ids)]
+        sensors += [TruthSensor(sensor_id=int(sid), x_m=float(w.uav_state[r, 0]), y_m=float(w.uav_state[r, 1]),
+                                heading_rad=0.0) for r, sid in enumerate(w.uav_ids)]
+        sensors.sort(key=lambda s: s.sensor_id)
+        out.append((keys.TRUTH, Truth(t_s=t, targets=tuple(targets), sensors=tuple(sensors))))
+        return out

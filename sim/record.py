@@ -1,0 +1,410 @@
+"""The game record: every bus message of a game in one MCAP file, JSON-encoded.
+
+One MCAP channel per relative key expression (``sensor/3/cmd``, ``fusion/tracks``, ...)
+and message type, created on first use; the channel topic is the relative key and its
+metadata names the game and the absolute key. Each message is JSON (message encoding
+``json``) of
+
+    {"type": "<ClassName>", "src": env.src, "seq": env.seq, "msg": protocol.messages.to_dict(env.msg)}
+
+with one schema per message type (schema encoding ``jsonschema``) generated from the
+dataclass fields' ``kind`` metadata, so Foxglove Studio and the ``mcap`` CLI can read a
+record without this code.
+
+Determinism: the caller gives ``log_time_ns`` (the lead passes game time, not the wall
+clock). The ``mcap`` writer puts nothing time-dependent or random in the file: the
+header holds the library name (``mcap-python/<version>``), chunks are zstd-compressed
+deterministically and ids are assigned in order of first use. The same sequence of
+writes therefore gives the same bytes *with the same mcap and zstandard versions*; a
+different zstd build may compress differently, so compare games through
+:func:`read_record`, which is the reference.
+
+Reading validates everything (magic, record lengths, chunk and data-section CRCs, JSON,
+and each message through :func:`protocol.messages.from_dict`) and raises
+:class:`RecordError` with one line naming the file and the problem.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import struct
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Iterator
+
+import zstandard
+from mcap.exceptions import McapError
+from mcap.records import Channel, Chunk, Footer, Header, Message as McapMessage, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
+
+from protocol import keys
+from protocol.messages import (
+    MAX_COORD, MAX_KEYS, MAX_POINTS, MAX_STR, MAX_TRACKS, SCHEMA_VERSION,
+    Envelope, Message, WireError, from_dict, to_dict,
+)
+
+__all__ = [
+    "RecordError", "RecordWriter", "read_record", "read_metadata", "record_summary", "json_schema",
+    "MESSAGE_ENCODING", "SCHEMA_ENCODING",
+]
+
+MESSAGE_ENCODING = "json"
+SCHEMA_ENCODING = "jsonschema"
+JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
+LIBRARY = f"mtt-sensornet-record/{SCHEMA_VERSION} {LIBRARY_IDENTIFIER}"
+
+#: A corrupted length field must not make the reader allocate gigabytes.
+_RECORD_LIMIT_BYTES = 256 << 20
+_CHUNK_LIMIT_BYTES = 256 << 20
+_U64 = (1 << 64) - 1
+
+
+class RecordError(ValueError):
+    """A game record cannot be written or read (``str(err)`` is one line for people)."""
+
+
+# --------------------------------------------------------------------------- JSON schema
+def _field_schema(f: dataclasses.Field) -> dict[str, Any]:
+    """The JSON schema of one message field, from its ``kind`` metadata (messages._field)."""
+    kind = f.metadata.get("kind")
+    md = f.metadata
+    if kind == "float":
+        return {"type": "number", "minimum": md.get("lo", -MAX_COORD), "maximum": md.get("hi", MAX_COORD)}
+    if kind == "int":
+        return {"type": "integer", "minimum": md.get("lo", -(1 << 62)), "maximum": md.get("hi", 1 << 62)}
+    if kind == "str":
+        out: dict[str, Any] = {"type": "string", "maxLength": MAX_STR}
+        if md.get("choices") is not None:
+            out["enum"] = list(md["choices"])
+        return out
+    if kind == "bool":
+        return {"type": "boolean"}
+    if kind == "points":
+        point = {"type": "array", "items": {"type": "number", "minimum": -MAX_COORD, "maximum": MAX_COORD},
+                 "minItems": 2, "maxItems": 2}
+        return {"type": "array", "items": point, "maxItems": md.get("max_len", MAX_POINTS)}
+    if kind == "floats":
+        n = md["length"]
+        return {"type": "array", "items": {"type": "number", "minimum": -MAX_COORD, "maximum": MAX_COORD},
+                "minItems": n, "maxItems": n}
+    if kind == "ints":
+        return {"type": "array", "items": {"type": "integer", "minimum": md.get("lo", -(1 << 62)), "maximum": 1 << 62},
+                "maxItems": md.get("max_len", MAX_TRACKS)}
+    if kind == "counts":
+        return {"type": "object", "additionalProperties": {"type": "integer", "minimum": 0},
+                "maxProperties": MAX_KEYS}
+    if kind == "records":
+        return {"type": "array", "items": _object_schema(md["of"]), "maxItems": md.get("max_len", MAX_TRACKS)}
+    raise RecordError(f"{f.name}: no JSON schema for field kind {kind!r}")  # programming error
+
+
+def _object_schema(cls: type[Message]) -> dict[str, Any]:
+    fields = dataclasses.fields(cls)  # type: ignore[arg-type]
+    return {
+        "type": "object",
+        "title": cls.__name__,
+        "description": " ".join((cls.__doc__ or cls.__name__).split()),
+        "properties": {f.name: _field_schema(f) for f in fields},
+        "required": [f.name for f in fields],
+        "additionalProperties": False,
+    }
+
+
+def json_schema(cls: type[Message]) -> dict[str, Any]:
+    """JSON schema (draft 2020-12) of one record payload ``{"type", "src", "seq", "msg"}``.
+
+    The ``msg`` part is generated from the dataclass fields' ``kind`` metadata, with the
+    same bounds the wire decoder enforces (numbers' ranges, string lengths and choices,
+    list lengths; sub-records inline).
+    """
+    return {
+        "$schema": JSON_SCHEMA_DIALECT,
+        "title": cls.__name__,
+        "type": "object",
+        "properties": {
+            "type": {"type": "string", "const": cls.__name__},
+            "src": {"type": "string", "maxLength": MAX_STR},
+            "seq": {"type": "integer", "minimum": 0},
+            "msg": _object_schema(cls),
+        },
+        "required": ["type", "src", "seq", "msg"],
+        "additionalProperties": False,
+    }
+
+
+def _payload(env: Envelope) -> bytes:
+    body = {"type": type(env.msg).__name__, "src": env.src, "seq": env.seq, "msg": to_dict(env.msg)}
+    try:
+        return json.dumps(body, separators=(",", ":"), allow_nan=False).encode("utf-8")
+    except (TypeError, ValueError) as exc:
+        raise RecordError(f"{type(env.msg).__name__}: cannot encode as JSON: {exc}") from None
+
+
+# --------------------------------------------------------------------------- writer
+class RecordWriter:
+    """Write a game record (MCAP, JSON messages). Use as a context manager.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file to create (overwritten).
+    game : str
+        The game name (``mtt/<game>/...``), stored in the ``game`` metadata record and
+        in every channel's metadata.
+    chunk_size : int
+        Bytes of messages per compressed MCAP chunk.
+
+    Examples
+    --------
+    >>> with RecordWriter("game.mcap") as rec:                       # doctest: +SKIP
+    ...     rec.write_metadata("run", {"scenario": "paper", "seed": "0"})
+    ...     rec.write("fusion/tracks", env, log_time_ns=int(round(env.t_s * 1e9)))
+    """
+
+    def __init__(self, path: str | Path, game: str = keys.DEFAULT_GAME, chunk_size: int = 1 << 20) -> None:
+        self.path = Path(path)
+        self.game = keys.check_game(game)
+        try:
+            self._file = open(self.path, "wb")
+        except OSError as exc:
+            raise RecordError(f"{self.path}: cannot create the record: {exc.strerror or exc}") from None
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
+                              enable_crcs=True, enable_data_crcs=True)
+        self._writer.start(profile="", library=LIBRARY)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[tuple[str, str], int] = {}
+        self._closed = False
+        self.counts: dict[str, int] = {}
+        self.write_metadata("game", {"game": self.game, "key_prefix": keys.root(self.game),
+                                     "schema_version": str(SCHEMA_VERSION),
+                                     "message_encoding": MESSAGE_ENCODING})
+
+    # -- context manager
+    def __enter__(self) -> RecordWriter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()  # finish even on error: a partial game is still a readable record
+
+    def close(self) -> None:
+        """Write the summary and footer and close the file (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RecordError(f"{self.path}: record already closed")
+
+    # -- writing
+    def write_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Add a metadata record (e.g. ``"run"``: scenario name, seed, transport)."""
+        self._check_open()
+        if not isinstance(name, str) or not name:
+            raise RecordError(f"{self.path}: metadata name: expected a non-empty string, got {name!r}")
+        bad = [k for k, v in data.items() if not isinstance(k, str) or not isinstance(v, str)]
+        if bad:
+            raise RecordError(f"{self.path}: metadata {name!r}: keys and values must be strings (bad key {bad[0]!r})")
+        self._writer.add_metadata(name, dict(data))
+
+    def _channel(self, rel_key: str, cls: type[Message]) -> int:
+        type_name = cls.__name__
+        ch = self._channels.get((rel_key, type_name))
+        if ch is not None:
+            return ch
+        sid = self._schemas.get(type_name)
+        if sid is None:
+            data = json.dumps(json_schema(cls), separators=(",", ":")).encode("utf-8")
+            sid = self._writer.register_schema(name=type_name, encoding=SCHEMA_ENCODING, data=data)
+            self._schemas[type_name] = sid
+        ch = self._writer.register_channel(
+            topic=rel_key, message_encoding=MESSAGE_ENCODING, schema_id=sid,
+            metadata={"game": self.game, "key": keys.absolute(self.game, rel_key)})
+        self._channels[(rel_key, type_name)] = ch
+        return ch
+
+    def write(self, rel_key: str, env: Envelope, log_time_ns: int) -> None:
+        """Append one message on the channel of ``rel_key`` at ``log_time_ns`` (game time, ns)."""
+        self._check_open()
+        if not isinstance(rel_key, str) or not rel_key or rel_key.startswith("/") or len(rel_key) > MAX_STR:
+            raise RecordError(f"{self.path}: key {rel_key!r}: expected a relative key expression like 'sensor/3/cmd'")
+        if not isinstance(env, Envelope) or not isinstance(env.msg, Message):
+            raise RecordError(f"{self.path}: {rel_key}: expected a protocol.messages.Envelope, got {type(env).__name__}")
+        if isinstance(log_time_ns, bool) or not isinstance(log_time_ns, int) or not 0 <= log_time_ns <= _U64:
+            raise RecordError(f"{self.path}: {rel_key}: log_time_ns: expected an integer in [0, 2^64), got {log_time_ns!r}")
+        ch = self._channel(rel_key, type(env.msg))
+        self._writer.add_message(channel_id=ch, log_time=log_time_ns, data=_payload(env),
+                                 publish_time=log_time_ns, sequence=int(env.seq) & 0xFFFFFFFF)
+        self.counts[rel_key] = self.counts.get(rel_key, 0) + 1
+
+
+# --------------------------------------------------------------------------- reader
+_CORRUPT = (McapError, ValueError, struct.error, zstandard.ZstdError, KeyError, RuntimeError, OverflowError)
+
+
+class _Bounded:
+    """A read-only file view whose ``read(n)`` never asks for more than what is left.
+
+    A corrupted length field would otherwise make ``file.read(2**60)`` allocate first.
+    """
+
+    def __init__(self, f: Any) -> None:
+        self._f = f
+        f.seek(0, 2)
+        self._size = f.tell()
+        f.seek(0)
+
+    def read(self, n: int = -1) -> bytes:
+        left = self._size - self._f.tell()
+        return self._f.read(left if n is None or n < 0 else min(n, left))
+
+
+def _records(path: Path) -> Iterator[Any]:
+    """Every MCAP record of the file in file order, chunks opened; raises RecordError."""
+    try:
+        f = open(path, "rb")
+    except OSError as exc:
+        raise RecordError(f"{path}: cannot open the record: {exc.strerror or exc}") from None
+    with f:
+        reader = StreamReader(_Bounded(f), emit_chunks=True, validate_crcs=True, record_size_limit=_RECORD_LIMIT_BYTES)
+        it = reader.records
+        while True:
+            try:
+                rec = next(it)
+            except StopIteration:
+                return
+            except _CORRUPT as exc:
+                raise RecordError(f"{path}: not a complete game record: {_explain(exc)}") from None
+            if isinstance(rec, Chunk):
+                if rec.uncompressed_size > _CHUNK_LIMIT_BYTES:
+                    raise RecordError(f"{path}: corrupted chunk (claims {rec.uncompressed_size} bytes)")
+                try:
+                    yield from breakup_chunk(rec, validate_crc=True)
+                except _CORRUPT as exc:
+                    raise RecordError(f"{path}: corrupted chunk: {_explain(exc)}") from None
+            else:
+                yield rec
+
+
+def _explain(exc: BaseException) -> str:
+    name = type(exc).__name__
+    if name == "EndOfFile" or isinstance(exc, struct.error):
+        return "truncated (the file ends before its footer)"
+    if name == "InvalidMagic":
+        return "not an MCAP file (bad magic)"
+    if name == "CRCValidationError":
+        return f"checksum mismatch ({exc})"
+    return f"{name}: {exc}"[:200]
+
+
+def _decode(path: Path, schema: Schema | None, channel: Channel, rec: McapMessage) -> Envelope:
+    where = f"{path}: {channel.topic} @ {rec.log_time} ns"
+    if channel.message_encoding != MESSAGE_ENCODING:
+        raise RecordError(f"{where}: message encoding {channel.message_encoding!r}, expected {MESSAGE_ENCODING!r}")
+    try:
+        body = json.loads(rec.data)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise RecordError(f"{where}: payload is not JSON ({exc})"[:300]) from None
+    if not isinstance(body, dict) or set(body) != {"type", "src", "seq", "msg"}:
+        raise RecordError(f"{where}: expected a map with keys type, src, seq, msg")
+    type_name, src, seq, fields = body["type"], body["src"], body["seq"], body["msg"]
+    if schema is not None and schema.name != type_name:
+        raise RecordError(f"{where}: message type {type_name!r} on a channel of schema {schema.name!r}")
+    if not isinstance(src, str) or isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
+        raise RecordError(f"{where}: bad envelope (src {src!r}, seq {seq!r})")
+    if not isinstance(type_name, str) or not isinstance(fields, dict):
+        raise RecordError(f"{where}: bad message (type {type_name!r})")
+    try:
+        msg = from_dict(type_name, fields)
+    except WireError as exc:
+        raise RecordError(f"{where}: invalid message: {exc}") from None
+    return Envelope(msg, src, seq)
+
+
+def read_record(path: str | Path) -> Iterator[tuple[str, Envelope, int]]:
+    """Yield ``(rel_key, envelope, log_time_ns)`` for every message, in file order.
+
+    Every message is rebuilt through :func:`protocol.messages.from_dict` (validated).
+    Raises :class:`RecordError` on a missing, truncated or corrupted file (after
+    yielding the messages that precede the damage).
+    """
+    path = Path(path)
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    for rec in _records(path):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec
+        elif isinstance(rec, McapMessage):
+            channel = channels.get(rec.channel_id)
+            if channel is None:
+                raise RecordError(f"{path}: message on unknown channel {rec.channel_id}")
+            if channel.schema_id != 0 and channel.schema_id not in schemas:
+                raise RecordError(f"{path}: channel {channel.topic!r} refers to unknown schema {channel.schema_id}")
+            yield channel.topic, _decode(path, schemas.get(channel.schema_id), channel, rec), rec.log_time
+
+
+def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
+    """All metadata records by name (the ``game`` record, and what the lead wrote)."""
+    return record_summary(path)["metadata"]
+
+
+def record_summary(path: str | Path) -> dict[str, Any]:
+    """Channels, message counts and duration of a record (a full validating scan).
+
+    Returns
+    -------
+    dict
+        ``channels`` (sorted topics), ``counts`` (topic -> messages), ``types`` (topic ->
+        sorted message type names), ``message_count``, ``start_time_ns``, ``end_time_ns``,
+        ``duration_s``, ``metadata`` (name -> dict), ``library`` (the writer).
+    """
+    path = Path(path)
+    schemas: dict[int, str] = {}
+    channels: dict[int, Channel] = {}
+    counts: dict[str, int] = {}
+    types: dict[str, set[str]] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    library = ""
+    t_lo, t_hi, n = None, None, 0
+    for rec in _records(path):
+        if isinstance(rec, Header):
+            library = rec.library
+        elif isinstance(rec, Schema):
+            schemas[rec.id] = rec.name
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec
+            counts.setdefault(rec.topic, 0)
+            types.setdefault(rec.topic, set()).add(schemas.get(rec.schema_id, ""))
+        elif isinstance(rec, Metadata):
+            metadata[rec.name] = dict(rec.metadata)
+        elif isinstance(rec, McapMessage):
+            channel = channels.get(rec.channel_id)
+            if channel is None:
+                raise RecordError(f"{path}: message on unknown channel {rec.channel_id}")
+            counts[channel.topic] += 1
+            n += 1
+            t_lo = rec.log_time if t_lo is None else min(t_lo, rec.log_time)
+            t_hi = rec.log_time if t_hi is None else max(t_hi, rec.log_time)
+        elif isinstance(rec, Footer):
+            break
+    t_lo, t_hi = t_lo or 0, t_hi or 0
+    return {
+        "channels": sorted(counts),
+        "counts": dict(sorted(counts.items())),
+        "types": {k: sorted(v) for k, v in sorted(types.items())},
+        "message_count": n,
+        "start_time_ns": t_lo,
+        "end_time_ns": t_hi,
+        "duration_s": (t_hi - t_lo) * 1e-9,
+        "metadata": metadata,
+        "library": library,
+    }

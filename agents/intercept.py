@@ -19,6 +19,9 @@ from agents.planner import PlanningError
 __all__ = ["NoIntercept", "intercept_time", "intercept_time_closed_form", "intercept_on_graph"]
 
 
+_T_CAP_FACTOR = 1e6  # interception later than 1e6 problem time units counts as none
+
+
 class NoIntercept(PlanningError):
     """The pursuer cannot reach the target (e.g. a faster target running away) within ``t_max_s``."""
 
@@ -107,7 +110,7 @@ def intercept_time(
         n = math.hypot(*rel)
         return (rel @ vt) / n - vp if n > 0 else -vp
 
-    if f(0.0) <= 0:
+    if f(0.0) <= 1e-12 * max(1.0, math.hypot(*d)):  # already captured (up to round-off)
         return 0.0, pt.copy()
     scale_t = (math.hypot(*d) + r) / vp  # time unit of the problem
     t = 0.0
@@ -117,7 +120,10 @@ def intercept_time(
         dfdt = fprime(t)
         if dfdt >= 0:
             raise NoIntercept("the target cannot be reached: the gap never closes")
-        t_new = t - ft / dfdt  # eq.: Newton step on the convex gap function
+        t_new = t - ft / dfdt  # Newton step on the convex gap function
+        if t_new > _T_CAP_FACTOR * max(1.0, scale_t):
+            # the gap only closes asymptotically (e.g. equal speeds): no practical interception
+            raise NoIntercept("the target cannot be reached in a finite time")
         if t_new > t_max_s and f(t_max_s) > 0:
             raise NoIntercept(f"no interception before t_max_s={t_max_s}")
         f_new = f(t_new)
@@ -227,8 +233,11 @@ def intercept_on_graph(
             if a > 1e-12:
                 disc = b * b - 4 * a * c
                 t_cap = min(t_cap, (-b + math.sqrt(max(disc, 0.0))) / (2 * a))
+    def feasible(t: float, gt: float) -> bool:  # g <= 0 up to round-off
+        return gt <= 1e-12 * max(1.0, t)
+
     g_lo = g(lo)
-    if g_lo <= 0:
+    if feasible(lo, g_lo):
         return lo, pt + vt * lo
     hi, g_hi = None, None
 
@@ -240,6 +249,10 @@ def intercept_on_graph(
         gp = (g(t + h) - gt) / h
         step_ok = math.isfinite(gp) and gp < 0 and math.isfinite(gt)
         t_new = t - gt / gp if step_ok else math.nan
+        if step_ok and gt > 0 and t_new - t < tol_s:
+            # Newton approaches the root of a convex g from the infeasible side without
+            # crossing it: probe just past it to close the bracket
+            t_new = t + 0.99 * tol_s
         if hi is not None:
             if not (step_ok and lo < t_new < hi):
                 t_new = 0.5 * (lo + hi)  # bisection fallback
@@ -247,7 +260,7 @@ def intercept_on_graph(
             t_new = 2.0 * t + scale if t > 0 else scale  # expand to find a bracket
         t_new = min(t_new, t_cap) if math.isfinite(t_cap) else t_new
         g_new = g(t_new)
-        if g_new <= 0:
+        if feasible(t_new, g_new):
             hi, g_hi = t_new, g_new
         else:
             if t_new >= t_cap:
@@ -256,7 +269,7 @@ def intercept_on_graph(
         if hi is not None and hi - lo <= tol_s:
             return hi, pt + vt * hi
         t, gt = t_new, g_new
-        if hi is not None and g_new <= 0 and abs(g_new) <= 0.1 * tol_s:
+        if hi == t_new and abs(g_new) <= 0.1 * tol_s:
             # Newton landed (almost) on the root from the feasible side
             return hi, pt + vt * hi
     if hi is None:

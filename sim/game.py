@@ -22,7 +22,7 @@ from protocol.bus import MemoryHub
 from protocol.lockstep import Inbox, Node, ack_for
 from protocol.messages import Envelope, Tick, decode
 from protocol.scenario import Scenario
-from sim.metrics import build_metrics
+from sim.metrics import build_metrics, sorted_record
 from sim.node import SimNode
 
 
@@ -99,7 +99,7 @@ def write_run(out: Path, scenario: Scenario, result: GameResult, *, seed: int, s
         w.write_metadata("game", {"scenario": scenario.name, "seed": str(seed), "strategy": strategy,
                                   "transport": transport, "scenario_source": scenario.source})
         w.write_metadata("scenario", {"toml_json": json.dumps(scenario.raw, sort_keys=True)})
-        for rel, env in result.record:
+        for rel, env in sorted_record(result.record):
             w.write(rel, env, int(round(env.t_s * 1e9)))
     paths["record"] = rec_path
     metrics = dict(result.metrics)

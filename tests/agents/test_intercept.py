@@ -82,8 +82,11 @@ def test_newton_solution_is_a_root_and_earliest(target, vp, vt, r):
         assert math.isinf(intercept_time_closed_form(pp, vp, pt, vt, r))
         return
     gap = lambda s: math.hypot(*(pt + vt * s - pp)) - r - vp * s  # noqa: E731
+    if t == 0.0:
+        assert gap(0.0) <= 1e-12 * max(1.0, math.hypot(*pt))  # captured up to round-off
+        return
     assert abs(gap(t)) <= 1e-6 * max(1.0, vp * t)
-    assert all(gap(s) > 0 for s in np.linspace(0, t, 50)[:-1]) or t == 0.0
+    assert all(gap(s) > 0 for s in np.linspace(0, t, 50)[:-1])
 
 
 def test_on_graph_with_straight_line_length_equals_closed_form():
@@ -94,6 +97,10 @@ def test_on_graph_with_straight_line_length_equals_closed_form():
         r = rng.uniform(0.0, 1.0)
         euclid = lambda g, pp=pp: float(np.hypot(*(g - pp)))  # noqa: E731
         ref = intercept_time_closed_form(pp, vp, pt, vt, r)
+        if math.isinf(ref):
+            with pytest.raises(NoIntercept):
+                intercept_on_graph(euclid, vp, pt, vt, capture_radius_m=r, pursuer_xy=pp)
+            continue
         t, p = intercept_on_graph(euclid, vp, pt, vt, capture_radius_m=r, tol_s=1e-6)  # no hint
         assert t == pytest.approx(ref, abs=2e-6)
         assert np.allclose(p, pt + vt * t)

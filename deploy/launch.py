@@ -1,0 +1,246 @@
+"""``python -m deploy.launch SCENARIO --seed 1 --out runs/paper-1``: a whole game on one host.
+
+Starts an embedded Zenoh router (a Python session in router mode; no zenohd), then sim,
+fusion and one ``python -m agents.sensor --id i`` per sensor as separate OS processes
+(and with ``--uav-link mavlink`` one ``python -m sim.autopilot`` and one
+``python -m bridge`` per UAV, or bridges pointed at SITL instances you started, with
+``--master-template``). Waits for game over, prints a one-screen summary, and exits 0.
+Ctrl-C or SIGTERM stops every child; children also die with the launcher (they get
+SIGTERM if it disappears), so no process or port is left behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from protocol import cli, keys
+
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec (Linux)
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m deploy.launch", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--out", type=Path, help="run folder (default: runs/<scenario>-<seed>)")
+    p.add_argument("--strategy", default="paper", help="paper | static | lawnmower | random")
+    p.add_argument("--game", default=keys.DEFAULT_GAME, help="game name (default: %(default)s)")
+    p.add_argument("--router", default=keys.DEFAULT_ROUTER, metavar="ENDPOINT",
+                   help="where the embedded router listens (default: %(default)s)")
+    p.add_argument("--no-router", action="store_true", help="do not start a router: connect to --router")
+    p.add_argument("--realtime", action="store_true", help="real-time ticks (no barrier)")
+    p.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
+    p.add_argument("--uav-link", choices=("sim", "mavlink"), default="sim",
+                   help="mavlink: UAVs fly through bridges and autopilots (implies --realtime)")
+    p.add_argument("--master-template", metavar="TEMPLATE",
+                   help="with --uav-link mavlink: point bridges at autopilots you started, e.g. "
+                        "'tcp:127.0.0.1:{5760+10*i}' ({i} is the UAV's instance 0, 1, ...; {id} its sensor id)")
+    p.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
+    p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="give up after this many wall seconds")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    return p
+
+
+def expand_template(template: str, instance: int, sensor_id: int) -> str:
+    """``tcp:127.0.0.1:{5760+10*i}`` -> ``tcp:127.0.0.1:5770`` for instance 1.
+
+    Only arithmetic on ``i`` (UAV instance) and ``id`` (sensor id) is allowed in braces.
+    """
+    import ast
+    import re
+
+    def ev(m: re.Match) -> str:
+        expr = m.group(1)
+        tree = ast.parse(expr, mode="eval")
+        for n in ast.walk(tree):
+            if not isinstance(n, (ast.Expression, ast.BinOp, ast.UnaryOp, ast.Constant, ast.Name, ast.Add, ast.Sub,
+                                  ast.Mult, ast.FloorDiv, ast.Mod, ast.USub, ast.Load)):
+                raise cli.UsageError(f"--master-template {template!r}: only + - * // % on i and id inside braces")
+            if isinstance(n, ast.Name) and n.id not in ("i", "id"):
+                raise cli.UsageError(f"--master-template {template!r}: unknown name {n.id!r} (use i or id)")
+        return str(eval(compile(tree, "<template>", "eval"), {"__builtins__": {}}, {"i": instance, "id": sensor_id}))
+
+    try:
+        return re.sub(r"\{([^{}]*)\}", ev, template)
+    except SyntaxError:
+        raise cli.UsageError(f"--master-template {template!r}: bad expression in braces") from None
+
+
+def _port_free(endpoint: str) -> bool:
+    host, _, port = endpoint.partition("/")[2].rpartition(":")
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, int(port)))
+            return True
+        except OSError:
+            return False
+
+
+class Children:
+    """The launcher's child processes: started in their own process group, stopped together."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.procs: list[tuple[str, subprocess.Popen]] = []
+        self.log_dir = log_dir
+        log_dir.mkdir(parents=True, exist_ok=True)
+
+    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
+        logf = open(self.log_dir / f"{name.replace('/', '-')}.log", "wb")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        p = subprocess.Popen([sys.executable, *argv], stdout=logf, stderr=subprocess.STDOUT, env=env,
+                             preexec_fn=_die_with_parent, start_new_session=True)
+        logf.close()
+        self.procs.append((name, p))
+        return p
+
+    def alive(self) -> list[str]:
+        return [n for n, p in self.procs if p.poll() is None]
+
+    def stop(self, grace_s: float = 5.0) -> None:
+        for _, p in self.procs:
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + grace_s
+        for _, p in self.procs:
+            try:
+                p.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                p.wait()
+
+
+def main() -> int:
+    args = _parser().parse_args()
+    cli.setup_logging(args.verbose)
+    from protocol import scenario as scen
+
+    sc = scen.load(args.scenario)
+    keys.check_game(args.game)
+    from agents.node import STRATEGIES
+
+    if args.strategy not in STRATEGIES:
+        raise cli.UsageError(f"--strategy {args.strategy!r}: expected one of {', '.join(STRATEGIES)}")
+    cli._check_endpoint("--router", args.router)
+    out = args.out or Path("runs") / f"{sc.name}-{args.seed}"
+    realtime = args.realtime or args.uav_link == "mavlink"
+    if args.master_template and args.uav_link != "mavlink":
+        raise cli.UsageError("--master-template goes with --uav-link mavlink")
+    if not args.no_router and not _port_free(args.router):
+        raise cli.UsageError(f"--router {args.router}: the port is in use (another game? pass --router or --no-router)")
+
+    router = None
+    if not args.no_router:
+        from protocol.bus import open_router
+
+        router = open_router(listen=(args.router,))
+    zargs = ["--game", args.game, "--connect", args.router]
+    kids = Children(out / "logs")
+    stopping = {"sig": None}
+
+    def on_signal(signum: int, frame: object) -> None:
+        stopping["sig"] = signum
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    t0 = time.perf_counter()
+    try:
+        sim_argv = ["-m", "sim", "serve", args.scenario, "--seed", str(args.seed), "--out", str(out),
+                    "--strategy", args.strategy, "--uav-link", args.uav_link, *zargs]
+        if realtime:
+            sim_argv += ["--realtime", "--speed", str(args.speed)]
+        if args.no_gif:
+            sim_argv.append("--no-gif")
+        sim = kids.start("sim", sim_argv)
+        stats = out / "stats"
+        kids.start("fusion", ["-m", "fusion", *zargs, "--stats", str(stats / "fusion.json")])
+        for s in sc.sensors:
+            kids.start(f"sensor-{s.id}", ["-m", "agents.sensor", "--id", str(s.id), *zargs,
+                                          "--stats", str(stats / f"sensor-{s.id}.json")])
+        if args.uav_link == "mavlink":
+            for inst, s in enumerate(sc.uavs):
+                if args.master_template:
+                    master = expand_template(args.master_template, inst, s.id)
+                else:
+                    port = _free_port()
+                    kids.start(f"autopilot-{s.id}", ["-m", "sim.autopilot", "--id", str(s.id), "--scenario", args.scenario,
+                                                     "--listen", f"tcp:127.0.0.1:{port}", "--speedup", str(args.speed)])
+                    master = f"tcp:127.0.0.1:{port}"
+                kids.start(f"bridge-{s.id}", ["-m", "bridge", "--id", str(s.id), "--master", master, *zargs,
+                                              "--scenario", args.scenario])
+        print(f"launch: {len(kids.procs)} processes for {sc.name} seed {args.seed} "
+              f"({'real time x%g' % args.speed if realtime else 'lockstep'}, router {args.router}); logs in {out / 'logs'}",
+              flush=True)
+        while sim.poll() is None:
+            if stopping["sig"] is not None:
+                print("launch: stopping every process", flush=True)
+                return 130
+            if time.perf_counter() - t0 > args.timeout:
+                print(f"launch: no game over within {args.timeout:.0f} s; stopping", file=sys.stderr)
+                return 1
+            time.sleep(0.1)
+        if sim.returncode != 0:
+            tail = (out / "logs" / "sim.log").read_text(errors="replace").strip().splitlines()[-5:]
+            print("launch: sim exited with status %d:\n  %s" % (sim.returncode, "\n  ".join(tail)), file=sys.stderr)
+            return 1
+        time.sleep(0.5)  # let nodes ack the last tick, write their stats and leave
+        _summary(out, time.perf_counter() - t0)
+        return 0
+    finally:
+        kids.stop()
+        if router is not None:
+            router.close()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _summary(out: Path, wall_s: float) -> None:
+    from sim.game import summary_lines
+
+    metrics = json.loads((out / "metrics.json").read_text())
+    for line in summary_lines(metrics):
+        print(line)
+    sent = dropped = 0
+    for f in sorted((out / "stats").glob("*.json")):
+        try:
+            st = json.loads(f.read_text())
+        except (OSError, ValueError):
+            continue
+        sent += st.get("sent", 0)
+        dropped += st.get("dropped", 0)
+    run = metrics.get("run", {})
+    print(f"  messages: {run.get('messages', 0)} recorded, {sent} sent by fusion and agents, "
+          f"{dropped + run.get('dropped_at_sim', 0)} bad messages dropped")
+    g = metrics["game"]
+    print(f"  {g['t_end_s'] / max(run.get('wall_s', wall_s), 1e-9):.1f}x real time; run folder {out}/")
+
+
+if __name__ == "__main__":
+    cli.run_main(main)

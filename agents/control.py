@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import shapely
@@ -48,9 +47,11 @@ class ControlParams:
     separation_m : float
         Other sensors repel within this centre distance.
     k_rep : float
-        Obstacle repulsion gain [m^2/s]: ``k_rep (1/rho - 1/rho0) / rho`` m/s at clearance ``rho``.
+        Obstacle repulsion gain (dimensionless): ``v_max k_rep (rho0/rho - 1)`` m/s at
+        clearance ``rho < rho0``; heading straight at an obstacle it balances the
+        attraction at ``rho = rho0 k_rep / (1 + k_rep)``.
     k_sep : float
-        Sensor repulsion gain [m^2/s], same form with ``rho0 = separation_m``.
+        Sensor repulsion gain (dimensionless), same form with ``rho0 = separation_m``.
     k_vortex : float
         Fraction of the sensor repulsion turned 90 deg clockwise, so two sensors meeting
         head-on both veer to their right instead of deadlocking.
@@ -68,7 +69,7 @@ class ControlParams:
     obstacle_influence_m: float = 2.0
     separation_m: float = 3.0
     k_rep: float = 1.0
-    k_sep: float = 4.0
+    k_sep: float = 2.0
     k_vortex: float = 0.5
     body_radius_m: float = 0.0
     approach_gain: float = 0.5
@@ -199,7 +200,7 @@ def _field(xy: np.ndarray, goal_xy: np.ndarray, obstacles: np.ndarray, others: n
             unit = np.divide(away, norm[:, None], out=np.zeros_like(away), where=norm[:, None] > 1e-12)
             unit[inside[near]] *= -1.0  # inside: the boundary point is the way out
             rho = np.maximum(clear[near], 1e-3)
-            mag = params.k_rep * (1.0 / rho - 1.0 / rho0) / rho  # Khatib-type repulsion
+            mag = params.v_max_mps * params.k_rep * (rho0 / rho - 1.0)  # repulsion, 0 at rho0
             force = force + np.sum(mag[:, None] * unit, axis=0)
 
     s0 = params.separation_m
@@ -210,7 +211,7 @@ def _field(xy: np.ndarray, goal_xy: np.ndarray, obstacles: np.ndarray, others: n
         if np.any(near):
             rel, d = rel[near], np.maximum(d[near], 1e-3)
             unit = rel / d[:, None]
-            mag = params.k_sep * (1.0 / d - 1.0 / s0) / d
+            mag = params.v_max_mps * params.k_sep * (s0 / d - 1.0)
             rep = mag[:, None] * unit
             swirl = params.k_vortex * np.column_stack([rep[:, 1], -rep[:, 0]])  # 90 deg clockwise
             force = force + np.sum(rep + swirl, axis=0)
@@ -226,11 +227,12 @@ def potential_field_command(
 ) -> tuple[float, float]:
     """Inner-loop potential-field controller ([25] in the paper).
 
-    The field is ``F = v_max * unit(goal - p)`` plus, for each obstacle whose clearance
-    ``rho`` (distance from the body disk to the obstacle boundary) is below
-    ``obstacle_influence_m = rho0``, ``k_rep (1/rho - 1/rho0)/rho`` along the outward
+    The field (in m/s) is ``F = v_max * unit(goal - p)`` plus, for each obstacle whose
+    clearance ``rho`` (distance from the body disk to the obstacle boundary) is below
+    ``obstacle_influence_m = rho0``, ``v_max k_rep (rho0/rho - 1)`` along the outward
     normal, plus, for each other sensor closer than ``separation_m = s0``,
-    ``k_sep (1/d - 1/s0)/d`` away from it with a clockwise swirl ``k_vortex``. The robot
+    ``v_max k_sep (s0/d - 1)`` away from it with a clockwise swirl ``k_vortex``. Both
+    repulsions vanish at the edge of their zone and grow without bound at contact. The robot
     steers toward ``F``: ``omega = sat(k_heading * error)``, and
     ``v = min(|F|, v_max, approach_gain * omega_max * dist) * max(cos(error), 0)``.
 

@@ -233,13 +233,14 @@ def intercept_on_graph(
             if a > 1e-12:
                 disc = b * b - 4 * a * c
                 t_cap = min(t_cap, (-b + math.sqrt(max(disc, 0.0))) / (2 * a))
+
     def feasible(t: float, gt: float) -> bool:  # g <= 0 up to round-off
         return gt <= 1e-12 * max(1.0, t)
 
     g_lo = g(lo)
     if feasible(lo, g_lo):
         return lo, pt + vt * lo
-    hi, g_hi = None, None
+    hi = None
 
     # Newton phase (secant derivative), keeping the bracket
     t, gt = lo, g_lo
@@ -261,11 +262,11 @@ def intercept_on_graph(
         t_new = min(t_new, t_cap) if math.isfinite(t_cap) else t_new
         g_new = g(t_new)
         if feasible(t_new, g_new):
-            hi, g_hi = t_new, g_new
+            hi = t_new
         else:
             if t_new >= t_cap:
                 raise NoIntercept(f"no interception before t={t_cap:.3f} s")
-            lo, g_lo = t_new, g_new
+            lo = t_new
         if hi is not None and hi - lo <= tol_s:
             return hi, pt + vt * hi
         t, gt = t_new, g_new

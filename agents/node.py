@@ -46,6 +46,7 @@ POSE_STALE_S = 5.0         # a peer pose older than this is not counted in X (eq
 PURSUIT_REPLAN_S = 1.0     # pursuit channel refresh period
 DIRECT_APPROACH_M = 6.0    # closer than this (and in line of sight) go straight at the target
 LEAD_S = 1.0               # aim this far ahead of the target on the final approach
+PLAN_N_THETA = 32          # headings of the P_S quadrature while planning (ranking, not reporting)
 
 
 @functools.lru_cache(maxsize=64)
@@ -122,6 +123,7 @@ class AgentNode:
         self.stats = {"replans": 0, "planning_failures": 0, "detections": 0}
         self._sweep: np.ndarray | None = None
         self._sweep_i = 0
+        self._plan_dirty = False
 
     def subscriptions(self) -> Sequence[str]:
         i = self.id
@@ -207,8 +209,6 @@ class AgentNode:
             out.append((keys.sensor(self.id, "cmd"), Cmd(sensor_id=self.id, t_s=t, v_mps=v, omega_radps=w)))
         return out
 
-    _plan_dirty = False
-
     def _set_plan(self, waypoints: np.ndarray, t: float, key: tuple) -> None:
         wps = np.asarray(waypoints, dtype=float).reshape(-1, 2)
         self.last_plan_t = t
@@ -258,8 +258,9 @@ class AgentNode:
         X = self._network(t)
         pts, wts = free_points_for(self.scenario)
         cand = d.centroids
-        gain = coverage.detection_gain(X, 0, cand, pts, wts, self.prior, k=self.scenario.planner.ps_k)
-        base = coverage.detection_probability(X, pts, wts, self.prior, k=self.scenario.planner.ps_k)
+        kk = self.scenario.planner.ps_k
+        gain = coverage.detection_gain(X, 0, cand, pts, wts, self.prior, k=kk, n_theta=PLAN_N_THETA)
+        base = coverage.detection_probability(X, pts, wts, self.prior, k=kk, n_theta=PLAN_N_THETA)
         ps_cell = np.where(d.free, base + gain, 0.0)   # P_S(X_l) with this sensor at cell l
         p_r = self._p_r(t)
         pl = self.scenario.planner
@@ -355,7 +356,7 @@ class AgentNode:
             return
         try:
             if self.spec.is_ugv:
-                length = functools.partial(planner.channel_length_m, self.decomp, me)
+                length = functools.partial(planner.channel_length_m, self.decomp, me, shortcut=True)
                 _t, delta = intercept_on_graph(length, v_p, p_t, v_t, capture_radius_m=eps,
                                                t_max_s=self.scenario.game.t_max_s, pursuer_xy=me)
             else:

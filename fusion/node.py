@@ -34,9 +34,10 @@ from protocol.scenario import Scenario
 CAPTURE_MATCH_M = 6.0   # a capture removes the closest track within this of the capturer
 
 
-@functools.lru_cache(maxsize=8)
-def _deployment(key: tuple, scenario: Scenario) -> np.ndarray:
-    del key
+_DEPLOYMENTS: dict[str, np.ndarray] = {}
+
+
+def _deployment(scenario: Scenario) -> np.ndarray:
     sc = scenario
     pts, wts = free_points_for(sc)
     coarse = sc.placement.grid_m
@@ -57,8 +58,10 @@ def deployment(scenario: Scenario) -> dict[int, tuple[float, float]]:
     """X0* per sensor id (eq. 22), or the scenario's positions when placement is 'given'."""
     if scenario.placement.mode == "given":
         return {s.id: (s.x_m, s.y_m) for s in scenario.sensors}
-    key = (scenario.source, scenario.name, repr(scenario.raw))
-    xy = _deployment(key, scenario)
+    key = repr(sorted(scenario.raw.items()))  # X0* depends on the scenario alone: computed once per process
+    if key not in _DEPLOYMENTS:
+        _DEPLOYMENTS[key] = _deployment(scenario)
+    xy = _DEPLOYMENTS[key]
     return {s.id: (float(xy[j, 0]), float(xy[j, 1])) for j, s in enumerate(scenario.sensors)}
 
 
@@ -182,7 +185,7 @@ class FusionNode:
         tr = tracks[tid]
         spec = self.scenario.sensor(sid)
         me = np.array([p.x_m, p.y_m])
-        length = functools.partial(planner.channel_length_m, decomposition_for(self.scenario, sid), me)
+        length = functools.partial(planner.channel_length_m, decomposition_for(self.scenario, sid), me, shortcut=True)
         try:
             t_c, delta = intercept_on_graph(length, spec.v_max_mps, tr.x[:2], tr.x[2:], pursuer_xy=me,
                                             capture_radius_m=self.scenario.game.capture_radius_m,

@@ -135,11 +135,21 @@ def json_schema(cls: type[Message]) -> dict[str, Any]:
 
 
 def _payload(env: Envelope) -> bytes:
-    body = {"type": type(env.msg).__name__, "src": env.src, "seq": env.seq, "msg": to_dict(env.msg)}
+    """The JSON payload of one message, validated so that it can always be read back."""
+    name = type(env.msg).__name__
+    fields = to_dict(env.msg)
+    try:
+        from_dict(name, fields)
+    except WireError as exc:
+        raise RecordError(f"{name}: invalid message, not recorded: {exc}") from None
+    if not isinstance(env.src, str) or len(env.src) > MAX_STR or isinstance(env.seq, bool) \
+            or not isinstance(env.seq, int) or env.seq < 0:
+        raise RecordError(f"{name}: bad envelope (src {env.src!r}, seq {env.seq!r})")
+    body = {"type": name, "src": env.src, "seq": env.seq, "msg": fields}
     try:
         return json.dumps(body, separators=(",", ":"), allow_nan=False).encode("utf-8")
     except (TypeError, ValueError) as exc:
-        raise RecordError(f"{type(env.msg).__name__}: cannot encode as JSON: {exc}") from None
+        raise RecordError(f"{name}: cannot encode as JSON: {exc}") from None
 
 
 # --------------------------------------------------------------------------- writer
@@ -239,8 +249,9 @@ class RecordWriter:
             raise RecordError(f"{self.path}: {rel_key}: expected a protocol.messages.Envelope, got {type(env).__name__}")
         if isinstance(log_time_ns, bool) or not isinstance(log_time_ns, int) or not 0 <= log_time_ns <= _U64:
             raise RecordError(f"{self.path}: {rel_key}: log_time_ns: expected an integer in [0, 2^64), got {log_time_ns!r}")
+        data = _payload(env)
         ch = self._channel(rel_key, type(env.msg))
-        self._writer.add_message(channel_id=ch, log_time=log_time_ns, data=_payload(env),
+        self._writer.add_message(channel_id=ch, log_time=log_time_ns, data=data,
                                  publish_time=log_time_ns, sequence=int(env.seq) & 0xFFFFFFFF)
         self.counts[rel_key] = self.counts.get(rel_key, 0) + 1
 

@@ -38,6 +38,7 @@ nothing but the record (no timestamps, no software tag).
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -53,6 +54,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 from PIL import Image
+from scipy.spatial import cKDTree
 
 from protocol import keys
 from protocol.messages import (
@@ -188,7 +190,7 @@ def _pairs(record: Iterable[Sequence[Any]]) -> list[tuple[str, Envelope]]:
 
 
 def build_snapshots(scenario: Scenario, record: Iterable[Sequence[Any]],
-                    detection_window_s: float = 10.0) -> list[Snapshot]:
+                    detection_window_s: float = 5.0) -> list[Snapshot]:
     """Fold a game record into one :class:`Snapshot` per tick.
 
     Snapshot times are the distinct ``t_s`` of the ``world/truth`` messages (of all
@@ -369,16 +371,21 @@ def key_moments(snapshots: Sequence[Snapshot]) -> dict[str, float]:
 
 
 # --------------------------------------------------------------------------- C-targets
-def _sector_fallback(p: np.ndarray, v: np.ndarray, horizon_s: float, fov_radius_m: float,
-                     half_width_rad: float, speed_max_mps: float) -> shapely.Geometry:
-    """Prop. 1: a bounded 2-D cone (sector) grown by the FOV radius (Minkowski sum)."""
+def _sector_fallback(position_xy: Any, velocity_xy: Any, horizon_s: float, fov_radius_m: float,
+                     heading_half_width_rad: float, speed_max_mps: float) -> shapely.Geometry:
+    """Prop. 1: a bounded 2-D cone (sector) grown by the FOV radius (Minkowski sum).
+
+    Same keywords as ``agents.decomposition.c_target`` (used when that is missing).
+    """
+    p = np.asarray(position_xy, dtype=float).reshape(2)
+    v = np.asarray(velocity_xy, dtype=float).reshape(2)
     reach = speed_max_mps * horizon_s
-    speed = float(np.hypot(*v))
-    if speed < 1e-3 or half_width_rad >= math.pi:
+    if float(np.hypot(*v)) < 1e-3 or heading_half_width_rad >= math.pi:
         cone = shapely.buffer(shapely.points(p), reach, quad_segs=8)
     else:
         head = math.atan2(v[1], v[0])
-        ang = head + np.linspace(-half_width_rad, half_width_rad, max(4, int(48 * half_width_rad / math.pi) + 1))
+        m = max(4, int(math.ceil(48 * heading_half_width_rad / math.pi)) + 1)
+        ang = head + np.linspace(-heading_half_width_rad, heading_half_width_rad, m)
         cone = shapely.polygons(np.vstack([p, p + reach * np.column_stack([np.cos(ang), np.sin(ang)])]))
     return shapely.buffer(cone, fov_radius_m, quad_segs=8)
 
@@ -404,15 +411,11 @@ def c_target_region(scenario: Scenario, track: TrackView, fn: Any = None) -> sha
     ``targets.v_max_mps * planner.c_target_horizon_s``, grown by the UGV FOV radius.
     Uses :func:`agents.decomposition.c_target` when it exists (``fn`` overrides).
     """
-    p = np.array([track.x_m, track.y_m])
-    v = np.array([track.vx_mps, track.vy_mps])
-    args = (scenario.planner.c_target_horizon_s, _ugv_fov_m(scenario),
-            scenario.planner.c_target_half_width_rad, scenario.targets.v_max_mps)
-    fn = fn if fn is not None else _c_target_fn()
-    if fn is not None:
-        return fn(p, v, horizon_s=args[0], fov_radius_m=args[1], heading_half_width_rad=args[2],
-                  speed_max_mps=args[3])
-    return _sector_fallback(p, v, *args)
+    fn = fn if fn is not None else (_c_target_fn() or _sector_fallback)
+    return fn(np.array([track.x_m, track.y_m]), np.array([track.vx_mps, track.vy_mps]),
+              horizon_s=scenario.planner.c_target_horizon_s, fov_radius_m=_ugv_fov_m(scenario),
+              heading_half_width_rad=scenario.planner.c_target_half_width_rad,
+              speed_max_mps=scenario.targets.v_max_mps)
 
 
 # --------------------------------------------------------------------------- drawing helpers
@@ -440,6 +443,7 @@ def _arrows(xy: np.ndarray, v: np.ndarray, scale_s: float, head_m: float) -> np.
     return np.stack(pts, axis=1)
 
 
+@functools.lru_cache(maxsize=1)
 def _palette() -> tuple[bytes, np.ndarray]:
     """A fixed 256-colour palette (paper colours, their blends with white and light blue,
     a grey ramp) and a 32^3 RGB -> index lookup table for fast, deterministic GIF frames."""
@@ -455,8 +459,8 @@ def _palette() -> tuple[bytes, np.ndarray]:
     pal = np.unique(np.round(np.array(cols) * 255).astype(np.int64), axis=0)[:256]
     q = (np.arange(32) * 8 + 4).astype(np.int64)
     cube = np.stack(np.meshgrid(q, q, q, indexing="ij"), axis=-1).reshape(-1, 3)
-    d2 = ((cube[:, None, :] - pal[None, :, :]) ** 2).sum(-1)
-    lut = np.argmin(d2, axis=1).astype(np.uint8).reshape(32, 32, 32)
+    _, nearest = cKDTree(pal.astype(float)).query(cube.astype(float))
+    lut = nearest.astype(np.uint8).reshape(32, 32, 32)
     flat = np.zeros((256, 3), dtype=np.uint8)
     flat[: len(pal)] = pal
     return flat.tobytes(), lut
@@ -478,10 +482,10 @@ class FrameRenderer:
         self.dpi = int(dpi)
         L = scenario.aoi.size_m
         self._L = L
-        self._c_target_fn = _c_target_fn()
+        self._c_target_fn = _c_target_fn() or _sector_fallback
         self.fig = Figure(figsize=(size_in, size_in), dpi=self.dpi, facecolor=COLOURS["background"])
         self.canvas = FigureCanvasAgg(self.fig)
-        ax = self.ax = self.fig.add_axes((0.1, 0.215, 0.86, 0.68))
+        ax = self.ax = self.fig.add_axes((0.09, 0.19, 0.88, 0.72))
         pad = 0.02 * L
         ax.set_xlim(-pad, L + pad)
         ax.set_ylim(-pad, L + pad)
@@ -494,7 +498,7 @@ class FrameRenderer:
         ugv = np.array([s.is_ugv for s in scenario.sensors])
         self._ugv_mask = ugv
         radii = np.array([s.fov_radius_m for s in scenario.sensors])
-        self._tri_m = 0.018 * L
+        self._tri_m = 0.02 * L
         dyn: list[Any] = []
 
         def add(artist: Any) -> Any:
@@ -518,19 +522,19 @@ class FrameRenderer:
             facecolors="none", edgecolors="k", linewidths=0.8, zorder=5)))
         self._hist = add(ax.add_collection(LineCollection(
             [], colors=COLOURS["track"], linewidths=1.2, linestyles=(0, (5, 2.5)), zorder=6)))
-        self._det = add(ax.scatter([], [], marker="D", s=26, c=COLOURS["detection"],
-                                   edgecolors=COLOURS["detection_edge"], linewidths=0.5, zorder=7))
-        self._tgt = add(ax.add_collection(PolyCollection([], linewidths=1.0, zorder=8)))
+        self._tgt = add(ax.add_collection(PolyCollection([], linewidths=1.0, zorder=7)))
         self._arrow = add(ax.add_collection(PolyCollection(
-            [], facecolors=COLOURS["track"], edgecolors=COLOURS["track"], linewidths=0.3, zorder=9)))
-        self._est = add(ax.scatter([], [], marker="o", s=30, facecolors="none", edgecolors=COLOURS["track"],
-                                   linewidths=1.3, zorder=9))
+            [], facecolors=COLOURS["track"], edgecolors=COLOURS["track"], linewidths=0.3, zorder=8)))
+        self._est = add(ax.scatter([], [], marker="o", s=70, facecolors="none", edgecolors=COLOURS["track"],
+                                   linewidths=1.1, zorder=8))
+        self._det = add(ax.scatter([], [], marker="D", s=18, c=COLOURS["detection"],
+                                   edgecolors=COLOURS["detection_edge"], linewidths=0.5, zorder=6.5))
         self._ugv = add(ax.scatter(np.zeros(ugv.sum()), np.zeros(ugv.sum()), marker="s", s=70,
                                    edgecolors="k", linewidths=0.6, zorder=10))
         self._uav = add(ax.scatter(np.zeros((~ugv).sum()), np.zeros((~ugv).sum()), marker="s", s=70,
                                    c=COLOURS["uav"], edgecolors="k", linewidths=0.6, zorder=10))
-        self._title = add(self.fig.text(0.5, 0.965, "", ha="center", va="top", fontsize=11))
-        self._status = add(self.fig.text(0.5, 0.925, "", ha="center", va="top", fontsize=9, color="#333333"))
+        self._title = add(self.fig.text(0.5, 0.978, "", ha="center", va="top", fontsize=11))
+        self._status = add(self.fig.text(0.5, 0.945, "", ha="center", va="top", fontsize=9, color="#333333"))
         self._dyn = dyn
 
         handles = [
@@ -551,8 +555,6 @@ class FrameRenderer:
                         bbox_to_anchor=(0.5, 0.005), handlelength=2.2, columnspacing=1.2)
         self.canvas.draw()
         self._bg = self.canvas.copy_from_bbox(self.fig.bbox)
-        self._palette_bytes: bytes | None = None
-        self._lut: np.ndarray | None = None
 
     # -- geometry
     @property
@@ -642,11 +644,11 @@ class FrameRenderer:
 
     def to_palette(self, rgb: np.ndarray) -> Image.Image:
         """Map a frame to the fixed GIF palette (nearest colour, no dithering)."""
-        if self._lut is None:
-            self._palette_bytes, self._lut = _palette()
-        idx = self._lut[rgb[..., 0] >> 3, rgb[..., 1] >> 3, rgb[..., 2] >> 3]
-        im = Image.frombytes("P", (rgb.shape[1], rgb.shape[0]), np.ascontiguousarray(idx).tobytes())
-        im.putpalette(self._palette_bytes)
+        palette_bytes, lut = _palette()
+        c = rgb.astype(np.uint16) >> 3
+        idx = lut.ravel()[(c[..., 0] << 10) | (c[..., 1] << 5) | c[..., 2]]
+        im = Image.frombytes("P", (rgb.shape[1], rgb.shape[0]), idx.tobytes())
+        im.putpalette(palette_bytes)
         return im
 
 
@@ -660,7 +662,7 @@ def _title(scenario: Scenario, stem: str, t_s: float, found: bool) -> str:
 
 
 def render_frames(scenario: Scenario, record: Iterable[Sequence[Any]], out_dir: str | Path,
-                  dpi: int = 100, detection_window_s: float = 10.0) -> list[Path]:
+                  dpi: int = 100, detection_window_s: float = 5.0) -> list[Path]:
     """Write ``fig2_t0.png`` ... ``fig6_tf.png`` (the moments of :func:`key_moments`).
 
     Returns the paths in figure order. Same record -> same bytes.
@@ -678,7 +680,7 @@ def render_frames(scenario: Scenario, record: Iterable[Sequence[Any]], out_dir: 
 
 def render_animation(scenario: Scenario, record: Iterable[Sequence[Any]], path: str | Path,
                      every_s: float = 2.0, fps: float = 10, max_frames: int = 400, dpi: int = 72,
-                     detection_window_s: float = 10.0) -> Path:
+                     detection_window_s: float = 5.0) -> Path:
     """Write an animated GIF of the whole game: one frame every ``every_s`` of game time.
 
     If that gives more than ``max_frames`` frames the step grows to fit. Frames are drawn

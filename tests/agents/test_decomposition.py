@@ -113,7 +113,7 @@ def test_eq5_arc_length_is_max_platform_displacement(ugv):
 
 
 def test_cell_of(ugv):
-    assert ugv.cell_of((2.0, 3.0)) == 0 or not ugv.free[0]
+    assert ugv.free[0] and ugv.cell_of((2.0, 3.0)) == 0
     assert ugv.cell_of((-0.1, 50.0)) == -1
     assert ugv.cell_of((50.0, 100.1)) == -1
     assert ugv.cell_of((np.nan, 1.0)) == -1

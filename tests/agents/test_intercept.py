@@ -78,8 +78,9 @@ def test_newton_solution_is_a_root_and_earliest(target, vp, vt, r):
     pp, pt, vt = np.zeros(2), np.array(target), np.array(vt)
     try:
         t, point = intercept_time(pp, vp, pt, vt, r)
-    except NoIntercept:
-        assert math.isinf(intercept_time_closed_form(pp, vp, pt, vt, r))
+    except NoIntercept:  # none, or later than the documented cap of 1e6 problem time units
+        ref = intercept_time_closed_form(pp, vp, pt, vt, r)
+        assert ref > 1e5 * max(1.0, (math.hypot(*pt) + r) / vp)
         return
     gap = lambda s: math.hypot(*(pt + vt * s - pp)) - r - vp * s  # noqa: E731
     if t == 0.0:

@@ -1,0 +1,280 @@
+"""Initial deployment ``X0*`` of the sensor network (paper, Section III-C, eq. 22).
+
+At the onset of the game every track is unobserved (``Z^0 = {}``, ``P_R = 0``), so all
+``N`` sensors are placed at once by maximising the probability of detecting unobserved
+Markov tracks, eq. (19), over the sensor positions::
+
+    X0* = argmax_X P_S(X)   subject to  0 <= x_i <= L,  0 <= y_i <= L      (22)
+
+The paper solves this nonlinear program by sequential quadratic programming; so does
+:func:`optimal_deployment` (``scipy.optimize.minimize(method='SLSQP')`` on ``-P_S``
+with box bounds). ``P_S`` is evaluated by :func:`agents.coverage.detection_probability`.
+
+Why a multistart and a coarse finite-difference step
+----------------------------------------------------
+``P_S`` is only piecewise smooth in ``X`` (its integrand switches whenever a leg's
+entry into a disk passes the end of the leg or the edge of the heading range, and
+points enter and leave FOVs), and it has many local maxima (any permutation of a good
+layout is one, and so is any layout that leaves a corner uncovered). The gradient is
+therefore taken by forward differences with an absolute step of ``fd_step_m``
+(0.5 m by default: a tenth of a UGV FOV radius, larger than the scale of the kinks a
+``5 m`` grid of maneuver points creates, smaller than the scale of the optimum), and
+SLSQP is run from several starting layouts, keeping the best:
+
+1. ``x0`` if given (e.g. where the sensors stand before deployment);
+2. a greedy layout: sensors placed one at a time (largest FOV first) on the best
+   point of a coarse grid given the ones already placed (a classic, deterministic
+   warm start for coverage problems);
+3. layouts drawn uniformly in the AOI from ``rng``.
+
+Obstacle clearance of ground vehicles
+-------------------------------------
+Eq. (22) only bounds the positions by the AOI; a UGV, however, cannot stand inside an
+obstacle. Sensors with a finite ``clearance_m`` (UGVs: the platform radius) are, after
+each SLSQP run, *projected* to the nearest point (to within ``projection_step_m``)
+that lies in the AOI and outside every obstacle grown by that clearance (see
+:func:`project_to_clearance`). The projected layouts are compared by their ``P_S``, so
+the answer is the best *feasible* layout found. Sensors with ``NaN`` clearance (UAVs)
+may end over obstacles.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import shapely
+from scipy.optimize import minimize
+
+from agents import coverage
+from fusion.base import FusionConfigError
+
+__all__ = ["optimal_deployment", "project_to_clearance"]
+
+_GREEDY_CELLS = 11          # greedy warm start: an 11 x 11 grid of candidate positions
+_FTOL = 1e-7                # SLSQP stopping tolerance on -P_S (P_S is in [0, 1])
+
+
+def _obstacle_union(obstacles: Sequence) -> shapely.Geometry | None:
+    """Union of the obstacles (shapely geometries or ``(n, 2)`` vertex arrays)."""
+    polys = [o if isinstance(o, shapely.Geometry) else shapely.Polygon(np.asarray(o, dtype=float))
+             for o in obstacles]
+    polys = [p for p in polys if not p.is_empty]
+    if not polys:
+        return None
+    return shapely.union_all(polys)
+
+
+def project_to_clearance(
+    xy_m: np.ndarray,
+    aoi_size_m: float,
+    obstacles: Sequence,
+    clearance_m: np.ndarray,
+    *,
+    step_m: float = 0.25,
+) -> np.ndarray:
+    """Move each ground sensor out of the obstacles grown by its clearance.
+
+    Parameters
+    ----------
+    xy_m : (N, 2) array
+        Sensor positions.
+    aoi_size_m : float
+        ``L``; the AOI is ``[0, L] x [0, L]``.
+    obstacles : sequence
+        Obstacles as shapely polygons or ``(n, 2)`` vertex arrays.
+    clearance_m : (N,) array
+        Platform clearance per sensor; ``NaN`` for sensors that may stand over
+        obstacles (UAVs), which are never moved.
+    step_m : float
+        Resolution of the search grid.
+
+    Returns
+    -------
+    (N, 2) array
+        Positions; a sensor whose position is inside its grown obstacles
+        (``shapely.contains_xy``) is moved to the nearest candidate that lies in the
+        AOI and not inside them. Candidates are a square grid of spacing ``step_m``
+        around the sensor (its half-width doubling until a feasible point is found)
+        plus the exact nearest point of the grown obstacles' boundary (pushed out by
+        ``1e-6 m``), so the result is within ``step_m`` of the true nearest feasible
+        point and exact when that point lies on one obstacle's boundary.
+    """
+    xy = np.array(xy_m, dtype=float, copy=True)
+    clearance = np.asarray(clearance_m, dtype=float)
+    union = _obstacle_union(obstacles)
+    if union is None:
+        return xy
+    L = float(aoi_size_m)
+    for c in np.unique(clearance[np.isfinite(clearance)]):
+        grown = union.buffer(float(c)) if c > 0 else union
+        idx = np.flatnonzero((clearance == c) & shapely.contains_xy(grown, xy[:, 0], xy[:, 1]))
+        for i in idx:  # only the few violating sensors; the search itself is vectorised
+            xy[i] = _nearest_feasible(xy[i], grown, L, step_m, c)
+    return xy
+
+
+def _nearest_feasible(p: np.ndarray, grown: shapely.Geometry, L: float, step_m: float, c: float) -> np.ndarray:
+    # exact candidate: the nearest point of the grown obstacles' boundary, nudged outwards
+    q = shapely.get_coordinates(shapely.shortest_line(grown.boundary, shapely.Point(p)))[0]
+    d = q - p
+    n = float(np.hypot(*d))
+    exact = q + (d / n if n > 0 else 0.0) * 1e-6
+    half = 2.0 * max(c, step_m) + 4.0 * step_m
+    while True:
+        m = int(np.ceil(half / step_m))
+        g = np.arange(-m, m + 1) * step_m
+        gx, gy = np.meshgrid(g, g)
+        cand = np.vstack([np.column_stack([p[0] + gx.ravel(), p[1] + gy.ravel()]), exact])
+        ok = ((cand >= 0.0) & (cand <= L)).all(axis=1) & ~shapely.contains_xy(grown, cand[:, 0], cand[:, 1])
+        if ok.any():
+            dist = np.hypot(cand[ok, 0] - p[0], cand[ok, 1] - p[1])
+            return cand[ok][int(np.argmin(dist))]
+        if half > 2.0 * L:
+            raise FusionConfigError("no point of the AOI is clear of the obstacles grown by the clearance "
+                                    f"{c} m: a ground sensor cannot be placed")
+        half *= 2.0
+
+
+def _greedy_layout(radii: np.ndarray, L: float, free_points, weights, prior, k: int,
+                   union: shapely.Geometry | None, clearance: np.ndarray) -> np.ndarray:
+    """Place sensors one at a time (largest FOV first) at the best coarse-grid candidate."""
+    g = (np.arange(_GREEDY_CELLS) + 0.5) * (L / _GREEDY_CELLS)
+    gx, gy = np.meshgrid(g, g)
+    cand = np.column_stack([gx.ravel(), gy.ravel()])
+    order = np.argsort(-radii, kind="stable")
+    xy = np.zeros((radii.size, 2))
+    placed: list[int] = []
+    for i in order:
+        ci = cand
+        if union is not None and np.isfinite(clearance[i]):
+            grown = union.buffer(float(clearance[i])) if clearance[i] > 0 else union
+            keep = ~shapely.contains_xy(grown, cand[:, 0], cand[:, 1])
+            ci = cand[keep] if keep.any() else cand
+        sub = np.column_stack([np.vstack([xy[placed], ci[:1]]), np.append(radii[placed], radii[i])])
+        # with fewer than k sensors P_S^k is 0 everywhere: rank by the k the partial network can meet
+        k_eff = min(k, len(placed) + 1)
+        gain = coverage.detection_gain(sub, len(placed), ci, free_points, weights, prior, k=k_eff)
+        xy[i] = ci[int(np.argmax(gain))]
+        placed.append(int(i))
+    return xy
+
+
+def optimal_deployment(
+    radii_m: Sequence[float] | np.ndarray,
+    aoi_size_m: float,
+    free_points: np.ndarray,
+    weights: np.ndarray,
+    prior: coverage.TrackPrior,
+    k: int = 1,
+    *,
+    obstacles: Sequence = (),
+    clearance_m: Sequence[float] | np.ndarray | None = None,
+    x0: np.ndarray | None = None,
+    rng: np.random.Generator | None = None,
+    maxiter: int = 100,
+    n_starts: int = 3,
+    fd_step_m: float = 0.5,
+    projection_step_m: float = 0.25,
+) -> np.ndarray:
+    """Initial sensor positions ``X0* = argmax_X P_S(X)`` in the AOI (eq. 22).
+
+    Parameters
+    ----------
+    radii_m : (N,) array
+        FOV radius of each sensor.
+    aoi_size_m : float
+        ``L``: every position satisfies ``0 <= x, y <= L``.
+    free_points, weights : (P, 2) and (P,) arrays
+        Maneuver positions and their weights (``f_p``, normalised by
+        :func:`agents.coverage.detection_probability`).
+    prior : agents.coverage.TrackPrior
+        Heading, speed and leg-duration prior of unobserved tracks (eqs. 18-19).
+    k : int
+        Number of distinct sensors that must see a leg.
+    obstacles : sequence
+        Convex obstacles (shapely polygons or ``(n, 2)`` vertex arrays).
+    clearance_m : (N,) array, optional
+        Per sensor: ``NaN`` if it may stand over obstacles (UAV), else the platform
+        radius (UGV). ``None``: no sensor is constrained.
+    x0 : (N, 2) array, optional
+        A starting layout (clipped to the AOI); the first SLSQP start.
+    rng : numpy.random.Generator, optional
+        Draws the random starting layouts; ``np.random.default_rng(0)`` if omitted.
+        The same seed gives the same answer.
+    maxiter : int
+        SLSQP iterations per start.
+    n_starts : int
+        Total number of SLSQP starts: ``x0`` (if given), the greedy layout, then
+        random layouts until ``n_starts``.
+    fd_step_m : float
+        Absolute forward-difference step of the gradient (``P_S`` is piecewise smooth).
+    projection_step_m : float
+        Grid resolution of the clearance projection (:func:`project_to_clearance`).
+
+    Returns
+    -------
+    (N, 2) array
+        The best layout found: in the AOI, every UGV outside the obstacles grown by
+        its clearance (projected after optimisation, see the module docstring).
+
+    Raises
+    ------
+    FusionConfigError
+        On inconsistent shapes or non-positive sizes.
+    """
+    radii = np.asarray(radii_m, dtype=float).reshape(-1)
+    n = radii.size
+    L = float(aoi_size_m)
+    if n == 0:
+        return np.zeros((0, 2))
+    if not (np.isfinite(radii).all() and (radii > 0).all()):
+        raise FusionConfigError(f"radii_m must be positive and finite, got {radii}")
+    if not (np.isfinite(L) and L > 0):
+        raise FusionConfigError(f"aoi_size_m must be positive, got {aoi_size_m}")
+    if int(k) < 1:
+        raise FusionConfigError(f"k must be >= 1, got {k}")
+    if int(maxiter) < 1 or int(n_starts) < 1 or not fd_step_m > 0 or not projection_step_m > 0:
+        raise FusionConfigError("maxiter and n_starts must be >= 1, fd_step_m and projection_step_m > 0")
+    clearance = np.full(n, np.nan) if clearance_m is None else np.asarray(clearance_m, dtype=float).reshape(-1)
+    if clearance.shape != (n,):
+        raise FusionConfigError(f"clearance_m must have one entry per sensor ({n}), got {clearance.shape}")
+    free_points = np.asarray(free_points, dtype=float)
+    weights = np.asarray(weights, dtype=float)
+    rng = np.random.default_rng(0) if rng is None else rng
+    union = _obstacle_union(obstacles)
+
+    def p_s(xy: np.ndarray) -> float:
+        return float(coverage.detection_probability(np.column_stack([xy, radii]), free_points, weights, prior, k=k))
+
+    def objective(z: np.ndarray) -> float:
+        return -p_s(z.reshape(n, 2))
+
+    starts: list[np.ndarray] = []
+    if x0 is not None:
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (n, 2):
+            raise FusionConfigError(f"x0 must have shape ({n}, 2), got {x0.shape}")
+        starts.append(np.clip(x0, 0.0, L))
+    if len(starts) < n_starts:
+        starts.append(_greedy_layout(radii, L, free_points, weights, prior, int(k), union, clearance))
+    while len(starts) < n_starts:
+        starts.append(rng.uniform(0.0, L, size=(n, 2)))
+
+    bounds = [(0.0, L)] * (2 * n)
+    best_xy, best_p = None, -np.inf
+    for s in starts:
+        res = minimize(objective, s.ravel(), method="SLSQP", bounds=bounds,
+                       options={"maxiter": int(maxiter), "eps": float(fd_step_m), "ftol": _FTOL})
+        xy = np.clip(np.asarray(res.x, dtype=float).reshape(n, 2), 0.0, L)
+        p = p_s(xy)
+        p_start = p_s(s)
+        if p_start > p:  # SLSQP can stop on a worse iterate when the line search fails
+            xy, p = s.copy(), p_start
+        if union is not None and np.isfinite(clearance).any():
+            moved = project_to_clearance(xy, L, [union], clearance, step_m=projection_step_m)
+            if not np.array_equal(moved, xy):
+                xy, p = moved, p_s(moved)
+        if p > best_p:
+            best_xy, best_p = xy, p
+    return best_xy

@@ -1,0 +1,95 @@
+"""MemoryBus semantics, key matching, the lockstep ready rule, and a real ZenohBus on loopback."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import pytest
+
+from protocol import keys
+from protocol.bus import MemoryHub, ZenohBus, ZenohOptions, key_matches, open_router
+from protocol.lockstep import Inbox
+from protocol.messages import Cmd, Envelope, Tick, WireError, decode
+
+
+def test_key_matching() -> None:
+    assert key_matches("**", "a/b/c") and key_matches("a/**", "a") and key_matches("sensor/*/cmd", "sensor/1/cmd")
+    assert not key_matches("sensor/*/cmd", "sensor/1/2/cmd") and not key_matches("a/b", "a/c")
+
+
+def test_memory_bus_counts_and_drops_bad_messages() -> None:
+    hub = MemoryHub()
+    a, b = hub.endpoint("g", "a"), hub.endpoint("g", "b")
+    got: list[tuple[str, Envelope]] = []
+    b.subscribe("sensor/*/cmd", lambda k, e: got.append((k, e)))
+    a.publish("sensor/1/cmd", Cmd(1, 0.0, 1.0, 0.0))
+    a.put_bytes("sensor/1/cmd", b"\xff\xfe")
+    a.put_bytes("sensor/1/cmd", b"\x93\x01")
+    a.publish("sensor/1/cmd", Cmd(1, 0.5, 1.0, 0.0))
+    assert [e.msg.t_s for _, e in got] == [0.0, 0.5] and [e.seq for _, e in got] == [1, 2]
+    assert b.stats.dropped["sensor/1/cmd"] == 2 and b.stats.received["sensor/1/cmd"] == 2
+
+
+def test_ready_rule_orders_and_holds_back_same_round() -> None:
+    inbox = Inbox()
+    tick = Tick(seq=2, t_s=1.0, dt_s=0.5)
+    inbox.put("k", Envelope(Cmd(1, 1.0, 0, 0), "sensor/1", 5))   # peer, same round: waits
+    inbox.put("k", Envelope(Cmd(1, 0.5, 0, 0), "sensor/2", 3))
+    inbox.put("k", Envelope(Cmd(1, 0.5, 0, 0), "sensor/1", 4))
+    inbox.put("k", Envelope(Cmd(1, 1.0, 0, 0), "sim", 9))        # sim's world at t: ready
+    ready = inbox.take_ready(tick)
+    assert [(e.src, e.seq) for _, e in ready] == [("sensor/1", 4), ("sensor/2", 3), ("sim", 9)]
+    assert len(inbox) == 1
+    assert [e.seq for _, e in inbox.take_ready(Tick(3, 1.5, 0.5))] == [5]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_zenoh_bus_loopback_pubsub_query_liveliness() -> None:
+    ep = f"tcp/127.0.0.1:{_free_port()}"
+    router = open_router(listen=(ep,))
+    try:
+        a = ZenohBus("t1", "a", ZenohOptions(connect=(ep,)))
+        b = ZenohBus("t1", "b", ZenohOptions(connect=(ep,)))
+        got, alive = [], []
+        b.subscribe("sensor/*/cmd", lambda k, e: got.append((k, e.msg)))
+        b.watch_alive(lambda r, i, up: alive.append((r, i, up)))
+        a.serve(keys.SCENARIO, lambda: b"hello")
+        a.declare_alive("sensor", 4)
+        time.sleep(0.5)
+        for j in range(20):
+            a.publish("sensor/4/cmd", Cmd(4, j * 0.5, 1.0, 0.0))
+        a.put_bytes("sensor/4/cmd", b"\xc1")
+        deadline = time.time() + 5
+        while len(got) < 20 and time.time() < deadline:
+            time.sleep(0.02)
+        assert [m.t_s for _, m in got] == [j * 0.5 for j in range(20)]  # in order, nothing lost
+        assert b.stats.dropped["sensor/4/cmd"] == 1
+        assert b.query(keys.SCENARIO, 2.0) == b"hello"
+        assert ("sensor", "4", True) in alive
+        a.close()
+        deadline = time.time() + 5
+        while ("sensor", "4", False) not in alive and time.time() < deadline:
+            time.sleep(0.02)
+        assert ("sensor", "4", False) in alive
+        b.close()
+    finally:
+        router.close()
+
+
+def test_bad_endpoint_is_a_clear_error() -> None:
+    from protocol import cli
+    import argparse
+
+    p = argparse.ArgumentParser()
+    cli.add_zenoh_args(p)
+    for bad in (["--connect", "127.0.0.1:7447"], ["--connect", "tcp/127.0.0.1:99999"], ["--game", "a/b"]):
+        with pytest.raises(cli.UsageError):
+            cli.zenoh_options(p.parse_args(bad))
+    assert decode  # (imported for WireError's module)
+    assert WireError

@@ -130,7 +130,7 @@ def summary_lines(metrics: dict) -> Sequence[str]:
     lines = [f"{g['scenario']} seed {g['seed']} ({g['strategy']}): {g['captured']}/{g['targets']} captured, "
              f"{g['escaped']} escaped, game over at t = {g['t_end_s']:.1f} s"]
     for tid, r in metrics["targets"].items():
-        parts = [f"target {tid}:"]
+        parts = []
         parts.append(f"first detection {r['first_detection_t_s']:.1f} s" if r.get("first_detection_t_s") is not None else "never detected")
         if r.get("fully_observed_t_s") is not None:
             parts.append(f"fully observed {r['fully_observed_t_s']:.1f} s")
@@ -138,7 +138,7 @@ def summary_lines(metrics: dict) -> Sequence[str]:
             parts.append(f"captured {r['capture_t_s']:.1f} s by sensor {r['captured_by']}")
         elif r.get("escape_t_s") is not None:
             parts.append(f"escaped {r['escape_t_s']:.1f} s")
-        lines.append("  " + ", ".join(parts))
+        lines.append(f"  target {tid}: " + ", ".join(parts))
     dist = ", ".join(f"{sid}: {s['distance_m']:.0f} m" for sid, s in metrics["sensors"].items())
     lines.append(f"  distance: {dist} (total {g['total_distance_m']:.0f} m)")
     return lines

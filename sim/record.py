@@ -35,7 +35,7 @@ from typing import Any, Iterator
 
 import zstandard
 from mcap.exceptions import McapError
-from mcap.records import Channel, Chunk, Footer, Header, Message as McapMessage, Metadata, Schema
+from mcap.records import Channel, Chunk, Header, Message as McapMessage, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
@@ -161,8 +161,9 @@ class RecordWriter:
     path : str or Path
         The file to create (overwritten).
     game : str
-        The game name (``mtt/<game>/...``), stored in the ``game`` metadata record and
-        in every channel's metadata.
+        The game name (``mtt/<game>/...``), stored in the ``record`` metadata record
+        (with the key prefix, wire schema version and message encoding) and in every
+        channel's metadata.
     chunk_size : int
         Bytes of messages per compressed MCAP chunk.
 
@@ -187,7 +188,7 @@ class RecordWriter:
         self._channels: dict[tuple[str, str], int] = {}
         self._closed = False
         self.counts: dict[str, int] = {}
-        self.write_metadata("game", {"game": self.game, "key_prefix": keys.root(self.game),
+        self.write_metadata("record", {"game": self.game, "key_prefix": keys.root(self.game),
                                      "schema_version": str(SCHEMA_VERSION),
                                      "message_encoding": MESSAGE_ENCODING})
 
@@ -364,7 +365,8 @@ def read_record(path: str | Path) -> Iterator[tuple[str, Envelope, int]]:
 
 
 def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
-    """All metadata records by name (the ``game`` record, and what the lead wrote)."""
+    """All metadata records by name (``record``, written by :class:`RecordWriter`, and the
+    caller's own); records of the same name are merged, later keys winning."""
     return record_summary(path)["metadata"]
 
 
@@ -396,7 +398,7 @@ def record_summary(path: str | Path) -> dict[str, Any]:
             counts.setdefault(rec.topic, 0)
             types.setdefault(rec.topic, set()).add(schemas.get(rec.schema_id, ""))
         elif isinstance(rec, Metadata):
-            metadata[rec.name] = dict(rec.metadata)
+            metadata.setdefault(rec.name, {}).update(rec.metadata)  # same name twice: merged, later wins
         elif isinstance(rec, McapMessage):
             channel = channels.get(rec.channel_id)
             if channel is None:
@@ -405,8 +407,6 @@ def record_summary(path: str | Path) -> dict[str, Any]:
             n += 1
             t_lo = rec.log_time if t_lo is None else min(t_lo, rec.log_time)
             t_hi = rec.log_time if t_hi is None else max(t_hi, rec.log_time)
-        elif isinstance(rec, Footer):
-            break
     t_lo, t_hi = t_lo or 0, t_hi or 0
     return {
         "channels": sorted(counts),

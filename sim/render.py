@@ -483,6 +483,7 @@ class FrameRenderer:
         L = scenario.aoi.size_m
         self._L = L
         self._c_target_fn = _c_target_fn() or _sector_fallback
+        self._aoi = shapely.box(0.0, 0.0, L, L)  # C-targets are sets of sensor positions in S
         self.fig = Figure(figsize=(size_in, size_in), dpi=self.dpi, facecolor=COLOURS["background"])
         self.canvas = FigureCanvasAgg(self.fig)
         ax = self.ax = self.fig.add_axes((0.09, 0.19, 0.88, 0.72))
@@ -614,7 +615,7 @@ class FrameRenderer:
         for t in tr:
             if t.status != "partial":
                 continue
-            region = c_target_region(self.scenario, t, self._c_target_fn)
+            region = shapely.intersection(c_target_region(self.scenario, t, self._c_target_fn), self._aoi)
             for part in shapely.get_parts(region):
                 if isinstance(part, shapely.Polygon) and not part.is_empty:
                     polys.append(np.asarray(part.exterior.coords))

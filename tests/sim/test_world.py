@@ -133,6 +133,8 @@ def test_ugv_never_intersects_obstacles(obs, seed):
     w = make_world([straight_target(0, 50.0, 99.0, 0.0, 0.0)], specs, obstacles=obs, seed=seed)
     geom = w.obstacles_geom
     for _ in range(60):
+        if w.game_over:  # a random UGV may capture the parked target
+            break
         cmds = {i: (float(rng.uniform(0, 3)), float(rng.uniform(-1.5, 1.5))) for i in range(6)}
         w.step(0.5, cmds)
         for i in range(6):

@@ -1,0 +1,445 @@
+"""MAVLink on the bridge side: connection strings, the link, signing, message helpers.
+
+The only module of the bridge that imports pymavlink (STYLE.md item 3). It turns
+
+* a connection string, as pymavlink and MAVProxy users write them, into a validated
+  :class:`ConnSpec` (:func:`parse_master`);
+* a signing key file into 32 key bytes (:func:`load_signing_key`);
+* incoming frames into the plain telemetry events of :mod:`bridge.node` (:func:`to_event`);
+* the node's actions into MAVLink messages (:func:`action_to_message`) sent on a
+  :class:`Link`.
+
+Connection strings (``--master``)::
+
+    tcp:HOST:PORT        connect to a TCP server (SITL's SERIAL0, sim.autopilot)
+    tcpin:HOST:PORT      listen for one TCP client
+    udpin:HOST:PORT      listen for UDP (SITL/MAVProxy ``--out`` toward us); replies go to
+                         the last sender.  ``udp:HOST:PORT`` and ``HOST:PORT`` mean the same
+                         (pymavlink's legacy spellings)
+    udpout:HOST:PORT     send UDP to HOST:PORT first (the autopilot learns our address)
+    /dev/ttyUSB0         a serial device at ``--baud`` (default 115200); MAVProxy's
+    /dev/ttyUSB0,57600   ``DEVICE,BAUD`` and ``DEVICE:BAUD`` forms are accepted too
+    COM3                 (Windows)
+
+MAVLink 2 and signing: the bridge always speaks MAVLink 2 (``MAVLINK20`` is set before
+pymavlink is imported, pymavlink's documented switch). With a 32-byte key, every frame the
+bridge sends is signed (link id from the key-holder's side, timestamp in 10 us units
+since 2015-01-01 as the spec says) and every incoming frame without a valid signature is
+rejected and counted (:attr:`Link.rejected`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import io
+import os
+import re
+import socket
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing (signing needs it)
+
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from bridge import node as bn  # noqa: E402
+
+SIGNING_KEY_BYTES = 32
+STANDARD_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 921600, 1000000, 1500000, 2000000)
+TCP_CONNECT_TIMEOUT_S = 2.0
+
+
+class MavlinkIOError(Exception):
+    """Base of the errors of this module."""
+
+
+class ConnectionStringError(MavlinkIOError, ValueError):
+    """A ``--master`` string that cannot be used (one line, for people)."""
+
+
+class SigningKeyError(MavlinkIOError, ValueError):
+    """A signing key file that is missing or not a 32-byte key."""
+
+
+class LinkError(MavlinkIOError, ConnectionError):
+    """The link could not be opened, or broke (TCP EOF, socket error)."""
+
+
+# --------------------------------------------------------------------------- connection strings
+@dataclass(frozen=True)
+class ConnSpec:
+    """A validated connection: ``kind`` in tcp, tcpin, udpin, udpout, serial."""
+
+    kind: str
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 115200
+
+    def url(self) -> str:
+        """The string pymavlink's ``mavlink_connection`` takes."""
+        if self.kind == "serial":
+            return self.device
+        return f"{self.kind}:{self.host}:{self.port}"
+
+    def __str__(self) -> str:
+        return f"{self.device}@{self.baud}" if self.kind == "serial" else self.url()
+
+
+_HOSTPORT = re.compile(r"^(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):(?P<port>\d{1,5})$")
+
+
+def _host_port(text: str, original: str) -> tuple[str, int]:
+    m = _HOSTPORT.match(text)
+    if not m:
+        raise ConnectionStringError(
+            f"--master {original!r}: expected HOST:PORT after the scheme, e.g. tcp:127.0.0.1:5760")
+    port = int(m.group("port"))
+    if not 0 < port < 65536:
+        raise ConnectionStringError(f"--master {original!r}: port {port} outside 1-65535")
+    return m.group("host").strip("[]"), port
+
+
+def _check_baud(baud: int, original: str) -> int:
+    if baud <= 0 or baud > 12_000_000:
+        raise ConnectionStringError(f"--master {original!r}: baud rate {baud} is not a serial speed")
+    return baud
+
+
+def parse_master(text: str, baud: int = 115200) -> ConnSpec:
+    """Validate a pymavlink/MAVProxy connection string (see the module docstring).
+
+    >>> parse_master("tcp:127.0.0.1:5760")
+    ConnSpec(kind='tcp', host='127.0.0.1', port=5760, device='', baud=115200)
+    >>> str(parse_master("/dev/ttyACM0,57600"))
+    '/dev/ttyACM0@57600'
+    """
+    original = text
+    text = text.strip()
+    if not text:
+        raise ConnectionStringError("--master: empty connection string (e.g. tcp:127.0.0.1:5760)")
+    scheme, sep, rest = text.partition(":")
+    scheme_l = scheme.lower()
+    if sep and scheme_l in ("tcp", "tcpin", "udpin", "udpout", "udp"):
+        host, port = _host_port(rest, original)
+        kind = "udpin" if scheme_l == "udp" else scheme_l
+        return ConnSpec(kind, host, port, baud=baud)
+    if sep and scheme_l in ("udpbcast", "mcast", "ws", "wss", "wsserver", "uds", "unix", "csv"):
+        raise ConnectionStringError(
+            f"--master {original!r}: {scheme_l}: is not supported by the bridge "
+            "(use tcp:, tcpin:, udpin:, udpout: or a serial device)")
+    if text.startswith("/") or re.match(r"^COM\d+", text, re.IGNORECASE):
+        device, b = text, baud
+        m = re.match(r"^(?P<dev>.+?)[,:](?P<baud>\d+)$", text)
+        if m:
+            device, b = m.group("dev"), int(m.group("baud"))
+        return ConnSpec("serial", device=device, baud=_check_baud(b, original))
+    if _HOSTPORT.match(text):  # pymavlink: "HOST:PORT" is a UDP input
+        host, port = _host_port(text, original)
+        return ConnSpec("udpin", host, port, baud=baud)
+    raise ConnectionStringError(
+        f"--master {original!r}: expected tcp:HOST:PORT, tcpin:HOST:PORT, udpin:HOST:PORT, "
+        "udpout:HOST:PORT or a serial device such as /dev/ttyUSB0[,BAUD]")
+
+
+def load_signing_key(path: str | os.PathLike[str]) -> bytes:
+    """Read a MAVLink 2 signing key: exactly 32 raw bytes, or 64 hex digits (one line).
+
+    Raises :class:`SigningKeyError` with one line naming the file and what was expected.
+    """
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except FileNotFoundError:
+        raise SigningKeyError(f"--signing-key {p}: no such file") from None
+    except OSError as exc:
+        raise SigningKeyError(f"--signing-key {p}: cannot read: {exc.strerror or exc}") from None
+    if len(data) == SIGNING_KEY_BYTES:
+        return data
+    text = data.strip()
+    if len(text) == 2 * SIGNING_KEY_BYTES and re.fullmatch(rb"[0-9A-Fa-f]+", text):
+        return bytes.fromhex(text.decode("ascii"))
+    raise SigningKeyError(f"--signing-key {p}: expected a 32-byte key (32 raw bytes or 64 hex digits), "
+                          f"got {len(data)} bytes")
+
+
+def signing_timestamp(now_unix_s: float | None = None) -> int:
+    """MAVLink 2 signing timestamp: 10 us units since 2015-01-01 00:00 UTC."""
+    now = time.time() if now_unix_s is None else now_unix_s
+    return int(max(0.0, now - 1420070400) * 100_000)
+
+
+# --------------------------------------------------------------------------- events
+def to_event(msg: Any) -> bn.Telemetry | None:
+    """A pymavlink message -> the node's telemetry event (None: not one the node uses)."""
+    t = msg.get_type()
+    sysid = msg.get_srcSystem()
+    if t == "HEARTBEAT":
+        return bn.Heartbeat(sysid, msg.get_srcComponent(), msg.type, msg.autopilot, msg.base_mode,
+                            msg.custom_mode, msg.system_status)
+    if t == "GLOBAL_POSITION_INT":
+        return bn.GlobalPosition(sysid, msg.time_boot_ms, msg.lat, msg.lon, msg.alt, msg.relative_alt,
+                                 msg.vx, msg.vy, msg.vz, msg.hdg)
+    if t == "ATTITUDE":
+        return bn.Attitude(sysid, msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw)
+    if t == "HOME_POSITION":
+        return bn.HomePosition(sysid, msg.latitude, msg.longitude, msg.altitude)
+    if t == "COMMAND_ACK":
+        return bn.CommandAck(sysid, msg.get_srcComponent(), msg.command, msg.result,
+                             getattr(msg, "target_system", 0), getattr(msg, "target_component", 0))
+    if t == "STATUSTEXT":
+        text = msg.text
+        if isinstance(text, bytes):
+            text = text.decode("utf-8", "replace")
+        return bn.StatusText(sysid, msg.severity, text.rstrip("\x00"))
+    if t == "EXTENDED_SYS_STATE":
+        return bn.ExtendedSysState(sysid, msg.landed_state)
+    if t == "GPS_RAW_INT":
+        return bn.GpsRaw(sysid, msg.fix_type, msg.satellites_visible)
+    return None
+
+
+def action_to_message(mav: Any, action: bn.MavAction) -> Any:
+    """The MAVLink message for one node action (``mav``: a pymavlink ``MAVLink`` encoder)."""
+    if isinstance(action, bn.SendHeartbeat):
+        return mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                    mavlink.MAV_STATE_ACTIVE)
+    if isinstance(action, bn.SendCommand):
+        return mav.command_long_encode(action.target_system, action.target_component, action.command,
+                                       action.confirmation, *action.params)
+    if isinstance(action, bn.SendSetMode):
+        return mav.set_mode_encode(action.target_system, action.base_mode, action.custom_mode)
+    if isinstance(action, bn.SendPositionTarget):
+        return mav.set_position_target_global_int_encode(
+            0, action.target_system, action.target_component, action.frame, action.type_mask,
+            action.lat_e7, action.lon_e7, float(action.alt_m), 0, 0, 0, 0, 0, 0, 0, 0)
+    if isinstance(action, bn.SendRequestDataStream):
+        return mav.request_data_stream_encode(action.target_system, action.target_component, action.stream_id,
+                                              action.rate_hz, 1 if action.start else 0)
+    raise TypeError(f"not a MAVLink action: {action!r}")
+
+
+# --------------------------------------------------------------------------- the link
+class Link:
+    """One MAVLink connection, opened with pymavlink, read and written without blocking.
+
+    pymavlink makes the socket (or serial port) from the connection string; this class
+    reads and writes it directly so that a closed TCP peer is an error (pymavlink's own
+    ``recv`` prints and returns nothing), and so that a partial TCP write never splits a
+    frame (an outgoing buffer is flushed when the socket is writable).
+
+    Parameters
+    ----------
+    spec : ConnSpec
+    source_system, source_component : int
+        Our MAVLink address (a companion: the vehicle's sysid, compid 191).
+    signing_key : bytes or None
+        32 bytes: sign everything sent, reject everything unsigned received.
+    """
+
+    def __init__(self, spec: ConnSpec, source_system: int = 1,
+                 source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
+                 signing_key: bytes | None = None, link_id: int = 0) -> None:
+        if signing_key is not None and len(signing_key) != SIGNING_KEY_BYTES:
+            raise SigningKeyError(f"signing key: expected {SIGNING_KEY_BYTES} bytes, got {len(signing_key)}")
+        self.spec = spec
+        self.source_system = source_system
+        self.source_component = source_component
+        self.signing_key = signing_key
+        self.link_id = link_id
+        self.conn: Any = None
+        self._out = bytearray()
+        self._rejected_before = 0
+        self.sent = 0
+        self.received = 0
+        self.bad = 0
+        self.send_hook: Any = None  # optional callable(msg, t_monotonic) for benchmarks
+
+    # ------------------------------------------------------------------ open / close
+    def open(self) -> None:
+        """Open the connection; raises :class:`LinkError` with one line on failure."""
+        self.close()
+        spec = self.spec
+        kwargs: dict[str, Any] = dict(source_system=self.source_system, source_component=self.source_component)
+        if spec.kind == "tcp":
+            kwargs.update(retries=0, reconnect_delay=0, autoreconnect=False)
+        elif spec.kind == "serial":
+            kwargs.update(baud=spec.baud)
+        old = socket.getdefaulttimeout()
+        sink = io.StringIO()
+        try:
+            socket.setdefaulttimeout(TCP_CONNECT_TIMEOUT_S)
+            with contextlib.redirect_stdout(sink):  # pymavlink prints its retries
+                conn = mavutil.mavlink_connection(spec.url(), **kwargs)
+        except ModuleNotFoundError as exc:
+            raise LinkError(f"--master {spec}: serial ports need pyserial ({exc})") from None
+        except OSError as exc:
+            raise LinkError(f"--master {spec}: {exc.strerror or exc}") from None
+        except Exception as exc:  # pymavlink raises bare Exceptions for some devices
+            raise LinkError(f"--master {spec}: {str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__}") \
+                from None
+        finally:
+            socket.setdefaulttimeout(old)
+        port = getattr(conn, "port", None)
+        if isinstance(port, socket.socket):
+            port.setblocking(False)
+        conn.mav.robust_parsing = True
+        if self.signing_key is not None:
+            conn.mav.signing.secret_key = self.signing_key
+            conn.mav.signing.sign_outgoing = True
+            conn.mav.signing.link_id = self.link_id
+            conn.mav.signing.timestamp = signing_timestamp()
+            conn.mav.signing.allow_unsigned_callback = lambda _mav, _msg_id: False
+        self.conn = conn
+        self._out.clear()
+        self._rejected_before = 0
+
+    def close(self) -> None:
+        if self.conn is not None:
+            self._rejected_before = self.rejected
+            try:
+                self.conn.close()
+            except OSError:
+                pass
+            self.conn = None
+        self._out.clear()
+
+    @property
+    def is_open(self) -> bool:
+        return self.conn is not None
+
+    def fileno(self) -> int | None:
+        if self.conn is None:
+            return None
+        if self.spec.kind == "tcpin" and self.conn.port is None:
+            return self.conn.listen.fileno()
+        fd = getattr(self.conn, "fd", None)
+        return fd if isinstance(fd, int) and fd >= 0 else None
+
+    def wants_write(self) -> bool:
+        return bool(self._out)
+
+    @property
+    def rejected(self) -> int:
+        """Incoming frames refused by signing (unsigned or bad signature), since start."""
+        if self.conn is None:
+            return self._rejected_before
+        s = self.conn.mav.signing
+        return self._rejected_before + s.reject_count + s.badsig_count
+
+    def set_source_system(self, sysid: int) -> None:
+        self.source_system = sysid
+        if self.conn is not None:
+            self.conn.mav.srcSystem = sysid
+
+    # ------------------------------------------------------------------ read
+    def _read_bytes(self) -> bytes:
+        conn = self.conn
+        kind = self.spec.kind
+        if kind in ("tcp", "tcpin"):
+            sock = conn.port
+            if sock is None:  # tcpin, no client yet
+                data = conn.recv()  # accepts a pending client
+                return bytes(data) if data else b""
+            try:
+                data = sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return b""
+            except OSError as exc:
+                if kind == "tcpin":
+                    self._drop_tcpin_client()
+                    return b""
+                raise LinkError(f"{self.spec}: {exc.strerror or exc}") from None
+            if not data:
+                if kind == "tcpin":
+                    self._drop_tcpin_client()
+                    return b""
+                raise LinkError(f"{self.spec}: connection closed by the autopilot")
+            return data
+        try:
+            data = conn.recv() if kind != "serial" else conn.recv(4096)
+        except OSError as exc:
+            if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
+                return b""
+            raise LinkError(f"{self.spec}: {exc.strerror or exc}") from None
+        if isinstance(data, str):
+            data = data.encode("latin-1")
+        return bytes(data or b"")
+
+    def _drop_tcpin_client(self) -> None:
+        try:
+            self.conn.port.close()
+        except OSError:
+            pass
+        self.conn.port = None
+        self.conn.fd = self.conn.listen.fileno()
+
+    def recv_messages(self, max_reads: int = 64) -> list[Any]:
+        """Every complete message available now (empty list if none); bad frames are counted."""
+        if self.conn is None:
+            return []
+        out: list[Any] = []
+        for _ in range(max_reads):
+            data = self._read_bytes()
+            if not data:
+                break
+            msgs = self.conn.mav.parse_buffer(data) or []
+            for m in msgs:
+                if m.get_type() == "BAD_DATA":
+                    self.bad += 1
+                    continue
+                out.append(m)
+            if self.spec.kind not in ("udpin", "udpout"):
+                continue
+        self.received += len(out)
+        return out
+
+    # ------------------------------------------------------------------ write
+    def send(self, action: bn.MavAction) -> None:
+        """Encode and send one node action (dropped silently when the link is closed)."""
+        if self.conn is None:
+            return
+        msg = action_to_message(self.conn.mav, action)
+        self.send_message(msg)
+
+    def send_message(self, msg: Any) -> None:
+        if self.conn is None:
+            return
+        mav = self.conn.mav
+        buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        self.sent += 1
+        if self.send_hook is not None:
+            self.send_hook(msg, time.monotonic())
+        if self.spec.kind in ("tcp", "tcpin"):
+            if self.conn.port is None:
+                return
+            self._out += buf
+            self.flush()
+        else:
+            try:
+                self.conn.write(buf)
+            except OSError:
+                pass
+
+    def flush(self) -> None:
+        """Write what the socket takes now (TCP); raises :class:`LinkError` if it broke."""
+        if not self._out or self.conn is None or self.conn.port is None:
+            return
+        try:
+            n = self.conn.port.send(self._out)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            if self.spec.kind == "tcpin":
+                self._drop_tcpin_client()
+                self._out.clear()
+                return
+            raise LinkError(f"{self.spec}: {exc.strerror or exc}") from None
+        del self._out[:n]
+        if len(self._out) > 1 << 20:
+            self._out.clear()  # a peer that stopped reading: drop, do not grow forever

@@ -1,0 +1,1008 @@
+"""The bridge's pure logic: decoded MAVLink telemetry + Plans + time in, actions out.
+
+No sockets, no pymavlink, no zenoh (DESIGN.md rule 1). The shell (:mod:`bridge.__main__`)
+turns MAVLink frames into the telemetry events below (:mod:`bridge.mavlink_io` does the
+decoding), feeds them to :class:`BridgeNode` with the monotonic time, and executes what
+comes back: MAVLink actions go out through :mod:`bridge.mavlink_io`, :class:`Publish`
+actions go on the bus.
+
+What the node does, in order, and again after every link loss:
+
+1. sends its own HEARTBEAT at 1 Hz as a companion computer (MAV_TYPE_ONBOARD_CONTROLLER,
+   compid 191), from the moment a connection is open;
+2. waits for the autopilot's HEARTBEAT; the link is *up* from the first one, and *down*
+   after ``link_timeout_s`` (3 s) without one or when the connection closes. Down: it
+   publishes ``LinkStatus(state="down")`` and asks the shell to reconnect with backoff;
+3. asks for every stream it needs with SET_MESSAGE_INTERVAL (one COMMAND_LONG at a time,
+   each waiting for its own COMMAND_ACK), falling back to REQUEST_DATA_STREAM when the
+   autopilot answers UNSUPPORTED/DENIED/FAILED, does not answer, or accepts and then sends
+   no position;
+4. waits for a position estimate (GLOBAL_POSITION_INT with a non-zero lat/lon) and home
+   (HOME_POSITION);
+5. disarmed: switches to GUIDED (MAV_CMD_DO_SET_MODE, confirmed by the HEARTBEAT's
+   custom_mode; SET_MODE if the command is unsupported), then arms; a refused mode change
+   or arm is retried with exponential backoff and reported with the autopilot's pre-arm
+   STATUSTEXTs in the LinkStatus detail;
+6. armed in GUIDED on the ground: NAV_TAKEOFF to the scenario's altitude, then, once there,
+   flies the current Plan: each waypoint as SET_POSITION_TARGET_GLOBAL_INT (frame
+   GLOBAL_RELATIVE_ALT_INT, position-only type mask), advancing within
+   ``acceptance_radius_m`` horizontally, re-sending the current target every
+   ``resend_period_s`` (2 Hz);
+7. publishes ``Pose(source="mavlink")`` for every GLOBAL_POSITION_INT (requested at 10 Hz)
+   and ``LinkStatus`` on every change of state or phase and at 1 Hz.
+
+Where the measurements of a real ArduCopter (``ARDUCOPTER.md`` beside the design
+document) and the issue text differ, the measurements win. Each place:
+
+* **SET_MODE gets no COMMAND_ACK** (measured) -- the issue speaks of "COMMAND_ACK results"
+  for mode changes. The node changes mode with MAV_CMD_DO_SET_MODE, which *is* ACKed, and
+  still takes the mode only from the HEARTBEAT's ``custom_mode``: an accepted ACK without
+  the heartbeat showing GUIDED within ``mode_confirm_s`` counts as a failure and is
+  retried. If DO_SET_MODE is UNSUPPORTED it falls back to SET_MODE, confirmed by heartbeat
+  alone (never waiting for an ACK that does not come).
+* **The mode is read from custom_mode only.** base_mode bit 0x08 (GUIDED_ENABLED) follows
+  ArduCopter's position controller, not the mode (89 in STABILIZE at boot, measured), so
+  base_mode is used for the armed bit (0x80) alone.
+* **Arming fails with "Arm: ..." STATUSTEXTs until the EKF has a position** (measured: 33
+  refusals at 1 Hz, "Arm: Need Position Estimate" until boot 41.8 s, long after
+  GLOBAL_POSITION_INT and HOME_POSITION arrive). "Waits for a position estimate and home"
+  is therefore not enough to arm: the node treats FAILED arm ACKs during boot as the
+  normal path, keeps retrying (backoff capped at ``retry_max_s``) and reports the texts.
+* **GLOBAL_POSITION_INT streams with lat = lon = 0 before a GPS fix** (measured until
+  boot 10 s): a zero lat/lon is "no position", never a pose at Null Island.
+* **The armed bit lags the arm ACK by ~0.2 s** (measured): an accepted arm ACK is taken as
+  armed at once and NAV_TAKEOFF follows immediately, as in the recorded session; the next
+  heartbeat is authoritative.
+* **Each COMMAND_LONG gets exactly one ACK, never IN_PROGRESS** (measured): the node keeps
+  one command outstanding, matches the ACK by command id, and retransmits (confirmation
+  + 1) only after ``command_timeout_s`` of silence. IN_PROGRESS is still handled (it waits).
+* **A position target is held without re-sending** (measured) -- the issue asks for
+  re-sending at >= 2 Hz. The node re-sends at 2 Hz anyway (harmless, and it covers a lost
+  datagram on UDP), but nothing depends on it: ``resend_period_s = 0`` turns it off.
+* **Nothing streams until requested** (measured): every stream is requested after every
+  link-up (a restarted autopilot forgets them), never assumed.
+* **GCS failsafe**: only heartbeats from sysid MAV_GCS_SYSID (255) count, never the
+  companion's (compid 191), and FS_GCS_ENABLE defaults to 0 (measured). The bridge's own
+  heartbeat therefore keeps no failsafe alive and none fires when the bridge dies; with the
+  failsafe enabled the autopilot goes to RTL and *stays* in RTL when cleared (measured). The
+  node never fights a mode it did not choose: armed in any mode but GUIDED (a failsafe, a
+  pilot, a ground station) it *yields* -- no mode change, no targets -- and says so in the
+  LinkStatus detail, until the link is re-established with the vehicle disarmed.
+
+Time: the node takes ``now_s`` (monotonic seconds) on every call. Poses and statuses are
+stamped in game time by :class:`GameClock`: the last ``clock`` Tick's ``t_s`` plus the wall
+time elapsed since it arrived times the game speed (given, or estimated from the ticks),
+never more than ``max_extrapolation_s`` ahead of the last tick; before any tick, the
+time since the bridge started.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Union
+
+import numpy as np
+
+from bridge.geo import GeoFrame, heading_ned_to_aoi
+from protocol import keys
+from protocol.messages import LinkStatus, Message, Plan, Pose, Tick
+
+# --------------------------------------------------------------------------- MAVLink numbers
+# (plain ints: this module never imports pymavlink; tests check them against pymavlink's)
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_GET_HOME_POSITION = 410
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
+
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_TEMPORARILY_REJECTED = 1
+MAV_RESULT_DENIED = 2
+MAV_RESULT_UNSUPPORTED = 3
+MAV_RESULT_FAILED = 4
+MAV_RESULT_IN_PROGRESS = 5
+MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
+                    4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
+
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_AUTOPILOT_INVALID = 8
+MAV_TYPE_GCS = 6
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_COMP_ID_AUTOPILOT1 = 1
+MAV_COMP_ID_ONBOARD_COMPUTER = 191
+MAV_STATE_ACTIVE = 4
+
+MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+#: position only: ignore velocity (0x38), acceleration (0x1C0), yaw (0x400), yaw rate (0x800)
+TYPE_MASK_POSITION_ONLY = 0x0DF8  # 3576, as the recorded session sent it
+
+MSG_SYS_STATUS = 1
+MSG_GPS_RAW_INT = 24
+MSG_ATTITUDE = 30
+MSG_GLOBAL_POSITION_INT = 33
+MSG_HOME_POSITION = 242
+MSG_EXTENDED_SYS_STATE = 245
+
+MAV_DATA_STREAM_EXTENDED_STATUS = 2
+MAV_DATA_STREAM_POSITION = 6
+MAV_DATA_STREAM_EXTRA1 = 10
+
+# ArduCopter custom modes (HEARTBEAT.custom_mode)
+COPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
+                7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 16: "POSHOLD", 17: "BRAKE",
+                20: "GUIDED_NOGPS", 21: "SMART_RTL"}
+MODE_STABILIZE, MODE_GUIDED, MODE_LOITER, MODE_RTL, MODE_LAND = 0, 4, 5, 6, 9
+
+
+def mode_name(custom_mode: int | None) -> str:
+    if custom_mode is None:
+        return "?"
+    return COPTER_MODES.get(custom_mode, f"mode{custom_mode}")
+
+
+# --------------------------------------------------------------------------- events in
+@dataclass(frozen=True)
+class Heartbeat:
+    sysid: int
+    compid: int
+    mav_type: int
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+@dataclass(frozen=True)
+class GlobalPosition:
+    sysid: int
+    time_boot_ms: int
+    lat_e7: int
+    lon_e7: int
+    alt_mm: int           # AMSL
+    relative_alt_mm: int  # above home
+    vx_cms: int           # north
+    vy_cms: int           # east
+    vz_cms: int           # down
+    hdg_cdeg: int         # 0..35999, 65535 unknown
+
+
+@dataclass(frozen=True)
+class HomePosition:
+    sysid: int
+    lat_e7: int
+    lon_e7: int
+    alt_mm: int
+
+
+@dataclass(frozen=True)
+class Attitude:
+    sysid: int
+    time_boot_ms: int
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+
+
+@dataclass(frozen=True)
+class CommandAck:
+    sysid: int
+    compid: int
+    command: int
+    result: int
+    target_system: int
+    target_component: int
+
+
+@dataclass(frozen=True)
+class StatusText:
+    sysid: int
+    severity: int
+    text: str
+
+
+@dataclass(frozen=True)
+class ExtendedSysState:
+    sysid: int
+    landed_state: int  # 0 undefined, 1 on ground, 2 in air, 3 takeoff, 4 landing
+
+
+@dataclass(frozen=True)
+class GpsRaw:
+    sysid: int
+    fix_type: int
+    satellites: int
+
+
+Telemetry = Union[Heartbeat, GlobalPosition, HomePosition, Attitude, CommandAck, StatusText,
+                  ExtendedSysState, GpsRaw]
+
+
+# --------------------------------------------------------------------------- actions out
+@dataclass(frozen=True)
+class SendHeartbeat:
+    """Our companion heartbeat (MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID)."""
+
+
+@dataclass(frozen=True)
+class SendCommand:
+    """One COMMAND_LONG."""
+
+    target_system: int
+    target_component: int
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+    confirmation: int = 0
+
+
+@dataclass(frozen=True)
+class SendSetMode:
+    """The legacy SET_MODE message (never ACKed by ArduCopter)."""
+
+    target_system: int
+    custom_mode: int
+    base_mode: int = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+
+@dataclass(frozen=True)
+class SendPositionTarget:
+    """SET_POSITION_TARGET_GLOBAL_INT, frame GLOBAL_RELATIVE_ALT_INT, position only."""
+
+    target_system: int
+    target_component: int
+    lat_e7: int
+    lon_e7: int
+    alt_m: float
+    type_mask: int = TYPE_MASK_POSITION_ONLY
+    frame: int = MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+
+
+@dataclass(frozen=True)
+class SendRequestDataStream:
+    """The legacy REQUEST_DATA_STREAM (fallback when SET_MESSAGE_INTERVAL is refused)."""
+
+    target_system: int
+    target_component: int
+    stream_id: int
+    rate_hz: int
+    start: bool = True
+
+
+@dataclass(frozen=True)
+class Reconnect:
+    """Close the MAVLink connection and open it again (the shell reports the outcome)."""
+
+
+@dataclass(frozen=True)
+class Publish:
+    """Put ``msg`` on the bus under the relative key ``key``."""
+
+    key: str
+    msg: Message
+
+
+MavAction = Union[SendHeartbeat, SendCommand, SendSetMode, SendPositionTarget, SendRequestDataStream]
+Action = Union[MavAction, Reconnect, Publish]
+
+
+# --------------------------------------------------------------------------- config
+@dataclass(frozen=True)
+class BridgeConfig:
+    """Everything the node needs to know, all in SI units.
+
+    ``frame`` anchors the AOI at the scenario's geodetic origin; ``altitude_m`` is the
+    UAV's flight altitude (takeoff, and plans whose ``alt_m`` is not positive).
+    """
+
+    sensor_id: int
+    frame: GeoFrame
+    altitude_m: float
+    acceptance_radius_m: float = 1.5
+    alt_tolerance_m: float = 1.0          # takeoff done at altitude_m - this
+    heartbeat_period_s: float = 1.0
+    resend_period_s: float = 0.5          # 2 Hz; 0 disables re-sending
+    link_timeout_s: float = 3.0
+    status_period_s: float = 1.0
+    command_timeout_s: float = 1.0        # ArduCopter ACKs in ~5 ms
+    command_retransmits: int = 3
+    retry_base_s: float = 1.0             # backoff of refused arm / mode / takeoff
+    retry_factor: float = 1.5
+    retry_max_s: float = 4.0
+    reconnect_base_s: float = 0.5
+    reconnect_factor: float = 2.0
+    reconnect_max_s: float = 4.0
+    mode_confirm_s: float = 2.0           # accepted mode change must show in a heartbeat
+    takeoff_stall_s: float = 15.0         # takeoff accepted but still on the ground: send again
+    stream_check_s: float = 3.0           # streams accepted but no position: legacy fallback
+    home_poll_s: float = 2.0
+    stream_intervals_us: tuple[tuple[int, int], ...] = (
+        (MSG_GLOBAL_POSITION_INT, 100_000),   # the pose: 10 Hz
+        (MSG_ATTITUDE, 100_000),              # heading: 10 Hz
+        (MSG_HOME_POSITION, 1_000_000),
+        (MSG_SYS_STATUS, 1_000_000),
+        (MSG_EXTENDED_SYS_STATE, 1_000_000),
+        (MSG_GPS_RAW_INT, 1_000_000),
+    )
+    legacy_streams_hz: tuple[tuple[int, int], ...] = (
+        (MAV_DATA_STREAM_POSITION, 10), (MAV_DATA_STREAM_EXTRA1, 10), (MAV_DATA_STREAM_EXTENDED_STATUS, 1),
+    )
+    target_system: int | None = None      # None: the first autopilot heard
+    speed: float | None = None            # game speed for GameClock (None: estimate from ticks)
+    max_extrapolation_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.altitude_m <= 0:
+            raise ValueError(f"altitude_m must be positive (a UAV flies), got {self.altitude_m}")
+        if self.acceptance_radius_m <= 0:
+            raise ValueError(f"acceptance_radius_m must be positive, got {self.acceptance_radius_m}")
+
+
+def backoff_s(attempt: int, base_s: float, factor: float, max_s: float) -> float:
+    """Delay before retry number ``attempt`` (1-based): base * factor^(attempt-1), capped.
+
+    >>> [backoff_s(n, 1.0, 2.0, 5.0) for n in (1, 2, 3, 4)]
+    [1.0, 2.0, 4.0, 5.0]
+    """
+    return float(min(max_s, base_s * factor ** max(0, attempt - 1)))
+
+
+# --------------------------------------------------------------------------- game clock
+class GameClock:
+    """Game time from the ``clock`` Ticks: last tick + elapsed wall time * speed.
+
+    ``speed`` given: used as is. Otherwise estimated as the slope of game time over wall
+    time across the last ``window`` ticks (1.0 until two ticks are seen). The estimate never
+    runs more than ``max_extrapolation_s`` past the last tick (a paused game stops the
+    clock), and never goes backwards while ticks arrive.
+    """
+
+    def __init__(self, start_s: float, speed: float | None = None, max_extrapolation_s: float = 2.0,
+                 window: int = 20) -> None:
+        self.start_s = start_s
+        self.speed = speed
+        self.max_extrapolation_s = max_extrapolation_s
+        self._ticks: deque[tuple[float, float]] = deque(maxlen=window)  # (wall, game)
+        self._last_out = 0.0
+
+    def on_tick(self, t_game_s: float, now_s: float) -> None:
+        if self._ticks and t_game_s < self._ticks[-1][1]:
+            self._ticks.clear()  # a new game (or a restarted sim): start over
+            self._last_out = 0.0
+        self._ticks.append((now_s, t_game_s))
+
+    def estimated_speed(self) -> float:
+        if self.speed is not None:
+            return self.speed
+        if len(self._ticks) < 2:
+            return 1.0
+        (w0, g0), (w1, g1) = self._ticks[0], self._ticks[-1]
+        if w1 - w0 < 1e-3 or g1 <= g0:
+            return 1.0
+        return (g1 - g0) / (w1 - w0)
+
+    def now(self, now_s: float) -> float:
+        if not self._ticks:
+            return max(0.0, now_s - self.start_s)
+        w, g = self._ticks[-1]
+        ahead = min(max(0.0, (now_s - w) * self.estimated_speed()), self.max_extrapolation_s)
+        t = max(g + ahead, self._last_out)
+        self._last_out = t
+        return t
+
+    @property
+    def has_ticks(self) -> bool:
+        return bool(self._ticks)
+
+
+# --------------------------------------------------------------------------- helpers
+@dataclass
+class _Pending:
+    """The one COMMAND_LONG in flight."""
+
+    purpose: str
+    action: SendCommand
+    sent_s: float
+    transmissions: int = 1
+
+
+@dataclass
+class _Retry:
+    """Retry bookkeeping of one goal (mode, arm, takeoff)."""
+
+    failures: int = 0
+    next_s: float = 0.0
+    last_reason: str = ""
+
+    def fail(self, now_s: float, reason: str, cfg: BridgeConfig) -> None:
+        self.failures += 1
+        self.last_reason = reason
+        self.next_s = now_s + backoff_s(self.failures, cfg.retry_base_s, cfg.retry_factor, cfg.retry_max_s)
+
+    def reset(self) -> None:
+        self.failures = 0
+        self.next_s = 0.0
+        self.last_reason = ""
+
+
+@dataclass
+class Counters:
+    """What the shell reports at exit (and tests check)."""
+
+    heartbeats_in: int = 0
+    positions_in: int = 0
+    poses_out: int = 0
+    targets_out: int = 0
+    commands_out: int = 0
+    retransmits: int = 0
+    unmatched_acks: int = 0
+    arm_refusals: int = 0
+    mode_refusals: int = 0
+    takeoff_refusals: int = 0
+    link_downs: int = 0
+    reconnects: int = 0
+    plans_in: int = 0
+    plans_ignored: int = 0
+    waypoints_reached: int = 0
+    foreign_heartbeats: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+# --------------------------------------------------------------------------- the node
+class BridgeNode:
+    """The companion computer's state machine (see the module docstring).
+
+    Every public method returns the list of :data:`Action` to execute now, in order.
+
+    Parameters
+    ----------
+    config : BridgeConfig
+    now_s : float
+        Monotonic time at start (game time before the first tick counts from here).
+    """
+
+    def __init__(self, config: BridgeConfig, now_s: float) -> None:
+        self.cfg = config
+        self.clock = GameClock(now_s, config.speed, config.max_extrapolation_s)
+        self.counters = Counters()
+        self.key_pose = keys.sensor(config.sensor_id, "pose")
+        self.key_status = keys.sensor(config.sensor_id, "status")
+        # connection
+        self.connected = False
+        self.connected_at_s = now_s
+        self.link_up = False
+        self.ever_up = False
+        self.last_hb_s: float | None = None
+        self.down_since_s: float | None = now_s
+        self.down_reason = "waiting for the autopilot's heartbeat"
+        self.reconnect_attempts = 0
+        self.reconnect_at_s: float | None = None
+        self.signing_rejected = 0
+        self.target_system: int | None = config.target_system
+        self.target_component = MAV_COMP_ID_AUTOPILOT1
+        # vehicle as last heard
+        self.custom_mode: int | None = None
+        self.armed = False
+        self.system_status = 0
+        self.pos_xy: tuple[float, float] | None = None
+        self.alt_m: float | None = None
+        self.speed_mps = 0.0
+        self.yaw_ned_rad: float | None = None
+        self.home_known = False
+        self.landed_state = 0
+        self.texts: deque[tuple[float, int, str]] = deque(maxlen=16)
+        self.prearm: list[str] = []
+        self.prearm_s = -math.inf
+        # goals
+        self._reset_link_state(now_s)
+        # plan
+        self.plan: Plan | None = None
+        self.wp_index = 0
+        self.target: tuple[float, float, float] | None = None  # AOI x, y, alt of the target sent
+        self.last_target_s = -math.inf
+        # timers
+        self.next_hb_s = now_s
+        self.next_status_s = now_s
+        self.last_status_key: tuple[str, str] | None = None
+        self.phase = "connecting"
+
+    # ----------------------------------------------------------------- per-link reset
+    def _reset_link_state(self, now_s: float) -> None:
+        self.pending: _Pending | None = None
+        self.stream_queue: list[tuple[int, int]] = []
+        self.streams_state = "todo"  # todo | sending | done | legacy
+        self.streams_done_s: float | None = None
+        self.legacy_sent = 0
+        self.next_legacy_s = 0.0
+        self.request_message_ok = True
+        self.next_home_poll_s = 0.0
+        self.mode_retry = _Retry()
+        self.arm_retry = _Retry()
+        self.takeoff_retry = _Retry()
+        self.use_set_mode = False
+        self.mode_sent_s: float | None = None
+        self.arm_accepted_s: float | None = None
+        self.takeoff_accepted_s: float | None = None
+        self.takeoff_alt_m: float | None = None
+        self.airborne = False
+        self.had_control = False
+        self.yielded = False
+        self.positions_since_streams = 0
+
+    # ----------------------------------------------------------------- connection events
+    def on_connected(self, now_s: float) -> list[Action]:
+        """The shell opened the connection (the autopilot may not be talking yet)."""
+        self.connected = True
+        self.connected_at_s = now_s
+        self.reconnect_at_s = None
+        self.next_hb_s = now_s
+        return self.step(now_s)
+
+    def on_disconnected(self, now_s: float, reason: str) -> list[Action]:
+        """The connection failed to open, or closed (TCP EOF, socket error)."""
+        self.connected = False
+        out: list[Action] = []
+        if self.link_up:
+            out += self._go_down(now_s, reason)
+        else:
+            self.down_reason = reason
+        self._schedule_reconnect(now_s)
+        out += self._status(now_s, force=True)
+        return out
+
+    def on_signing_rejected(self, total: int, now_s: float) -> list[Action]:
+        """The shell's running count of incoming messages refused by signing."""
+        if total != self.signing_rejected:
+            self.signing_rejected = total
+            if not self.link_up:
+                self.down_reason = f"signing key set: rejected {total} unsigned or badly signed messages"
+        return []
+
+    def _schedule_reconnect(self, now_s: float) -> None:
+        self.reconnect_attempts += 1
+        self.reconnect_at_s = now_s + backoff_s(self.reconnect_attempts, self.cfg.reconnect_base_s,
+                                                self.cfg.reconnect_factor, self.cfg.reconnect_max_s)
+
+    def _go_down(self, now_s: float, reason: str) -> list[Action]:
+        self.link_up = False
+        self.down_since_s = now_s
+        self.down_reason = reason
+        self.counters.link_downs += 1
+        self.reconnect_attempts = 0
+        self._reset_link_state(now_s)
+        self.target = None
+        return self._status(now_s, force=True)
+
+    # ----------------------------------------------------------------- bus inputs
+    def on_plan(self, plan: Plan, now_s: float) -> list[Action]:
+        """A new Plan on ``sensor/<i>/plan`` (AOI waypoints)."""
+        if plan.sensor_id != self.cfg.sensor_id or (self.plan is not None and plan.t_s < self.plan.t_s):
+            self.counters.plans_ignored += 1
+            return []
+        self.counters.plans_in += 1
+        same = self.plan is not None and self.plan.waypoints == plan.waypoints and self.plan.alt_m == plan.alt_m
+        self.plan = plan
+        if not same:
+            self.wp_index = 0
+            self._skip_reached()
+        return self._fly(now_s, force=not same)
+
+    def on_tick(self, tick: Tick, now_s: float) -> list[Action]:
+        """A ``clock`` Tick: the game time for stamping."""
+        self.clock.on_tick(tick.t_s, now_s)
+        return []
+
+    # ----------------------------------------------------------------- telemetry
+    def on_telemetry(self, ev: Telemetry, now_s: float) -> list[Action]:
+        """One decoded MAVLink message from the link."""
+        if isinstance(ev, Heartbeat):
+            return self._on_heartbeat(ev, now_s)
+        if self.target_system is None or ev.sysid != self.target_system:
+            return []
+        if isinstance(ev, GlobalPosition):
+            return self._on_position(ev, now_s)
+        if isinstance(ev, Attitude):
+            self.yaw_ned_rad = ev.yaw_rad
+            return []
+        if isinstance(ev, HomePosition):
+            if not self.home_known:
+                self.home_known = True
+                return self._advance(now_s)
+            return []
+        if isinstance(ev, CommandAck):
+            return self._on_ack(ev, now_s)
+        if isinstance(ev, StatusText):
+            self.texts.append((now_s, ev.severity, ev.text))
+            if ev.text.startswith(("Arm:", "PreArm:")):
+                if now_s - self.prearm_s > 0.5:
+                    self.prearm = []
+                self.prearm_s = now_s
+                if ev.text not in self.prearm:
+                    self.prearm.append(ev.text)
+            return []
+        if isinstance(ev, ExtendedSysState):
+            self.landed_state = ev.landed_state
+            return []
+        return []
+
+    def _on_heartbeat(self, hb: Heartbeat, now_s: float) -> list[Action]:
+        if hb.autopilot == MAV_AUTOPILOT_INVALID or hb.mav_type in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER):
+            self.counters.foreign_heartbeats += 1  # a GCS, another companion, MAVProxy...
+            return []
+        if self.target_system is None:
+            self.target_system = hb.sysid
+            self.target_component = hb.compid
+        if hb.sysid != self.target_system or hb.compid != self.target_component:
+            self.counters.foreign_heartbeats += 1
+            return []
+        self.counters.heartbeats_in += 1
+        self.last_hb_s = now_s
+        out: list[Action] = []
+        self.custom_mode = hb.custom_mode  # the mode: custom_mode only (base_mode 0x08 is not the mode)
+        self.armed = hb.armed
+        self.system_status = hb.system_status
+        if not self.armed:
+            self.airborne = False
+            self.arm_accepted_s = None
+            self.takeoff_accepted_s = None
+        if not self.link_up:
+            self.link_up = True
+            self.ever_up = True
+            self.down_since_s = None
+            self.reconnect_attempts = 0
+            self.reconnect_at_s = None
+            self._reset_link_state(now_s)
+            self.custom_mode = hb.custom_mode
+            self.armed = hb.armed
+            if self.armed and hb.custom_mode == MODE_GUIDED and (self.alt_m or 0.0) >= 1.0:
+                self.airborne = True  # found flying in GUIDED (e.g. a radio drop): resume the plan
+                self.had_control = True
+            out += self._status(now_s, force=True)
+        if self.custom_mode == MODE_GUIDED and self.mode_sent_s is not None:
+            self.mode_sent_s = None  # confirmed by the heartbeat, the only authority on the mode
+            self.mode_retry.reset()
+        out += self._advance(now_s)
+        return out
+
+    def _on_position(self, gp: GlobalPosition, now_s: float) -> list[Action]:
+        self.counters.positions_in += 1
+        self.positions_since_streams += 1
+        if gp.lat_e7 == 0 and gp.lon_e7 == 0:
+            return []  # no GPS fix yet: ArduCopter streams zeros (measured), never a pose
+        x, y = self.cfg.frame.latlon_e7_to_aoi(gp.lat_e7, gp.lon_e7)
+        first = self.pos_xy is None
+        self.pos_xy = (float(x), float(y))
+        self.alt_m = gp.relative_alt_mm / 1000.0
+        self.speed_mps = math.hypot(gp.vx_cms, gp.vy_cms) / 100.0
+        if self.yaw_ned_rad is not None:
+            heading = float(heading_ned_to_aoi(self.yaw_ned_rad))
+        elif gp.hdg_cdeg != 65535:
+            heading = float(heading_ned_to_aoi(math.radians(gp.hdg_cdeg / 100.0)))
+        else:
+            heading = 0.0
+        pose = Pose(sensor_id=self.cfg.sensor_id, t_s=self.clock.now(now_s), x_m=self.pos_xy[0],
+                    y_m=self.pos_xy[1], heading_rad=heading, alt_m=float(np.clip(self.alt_m, -1000.0, 10000.0)),
+                    speed_mps=min(self.speed_mps, 1000.0), source="mavlink")
+        self.counters.poses_out += 1
+        out: list[Action] = [Publish(self.key_pose, pose)]
+        if first:
+            out += self._advance(now_s)
+        else:
+            out += self._fly(now_s)
+        return out
+
+    # ----------------------------------------------------------------- commands
+    def _send_command(self, purpose: str, command: int, params: tuple[float, ...], now_s: float) -> list[Action]:
+        assert self.target_system is not None
+        p = tuple(float(v) for v in params) + (0.0,) * (7 - len(params))
+        act = SendCommand(self.target_system, self.target_component, command, p)  # type: ignore[arg-type]
+        self.pending = _Pending(purpose, act, now_s)
+        self.counters.commands_out += 1
+        return [act]
+
+    def _on_ack(self, ack: CommandAck, now_s: float) -> list[Action]:
+        ours = ack.target_system in (0, self._own_sysid()) and ack.target_component in (0, MAV_COMP_ID_ONBOARD_COMPUTER)
+        p = self.pending
+        if not ours or p is None or p.action.command != ack.command:
+            self.counters.unmatched_acks += 1
+            return []
+        if ack.result == MAV_RESULT_IN_PROGRESS:
+            p.sent_s = now_s  # keep waiting for the final one
+            return []
+        self.pending = None
+        out = self._resolve(p, ack.result, now_s)
+        out += self._advance(now_s)
+        return out
+
+    def _own_sysid(self) -> int:
+        return self.target_system if self.target_system is not None else 1
+
+    def _resolve(self, p: _Pending, result: int, now_s: float) -> list[Action]:
+        """Apply the outcome of a command (``result`` -1: no ACK after all retransmissions)."""
+        ok = result == MAV_RESULT_ACCEPTED
+        why = MAV_RESULT_NAMES.get(result, "no ACK" if result < 0 else f"result {result}")
+        if p.purpose == "stream":
+            if ok:
+                if self.stream_queue:
+                    self.stream_queue.pop(0)
+                if not self.stream_queue:
+                    self.streams_state = "done"
+                    self.streams_done_s = now_s
+                    self.positions_since_streams = 0
+            else:
+                self._go_legacy(now_s)
+        elif p.purpose == "home":
+            if result == MAV_RESULT_UNSUPPORTED:
+                self.request_message_ok = False
+        elif p.purpose == "mode":
+            if ok:
+                self.mode_sent_s = now_s  # accepted: now the heartbeat has to show it
+            elif result == MAV_RESULT_UNSUPPORTED:
+                self.use_set_mode = True
+                self.mode_retry.next_s = now_s
+            else:
+                self.counters.mode_refusals += 1
+                self.mode_retry.fail(now_s, f"DO_SET_MODE GUIDED {why}{self._texts_suffix(now_s)}", self.cfg)
+        elif p.purpose == "arm":
+            if ok:
+                self.arm_accepted_s = now_s
+                self.armed = True  # the heartbeat shows it ~0.2 s later (measured)
+                self.arm_retry.reset()
+                self.had_control = True
+            else:
+                self.counters.arm_refusals += 1
+                self.arm_retry.fail(now_s, f"arm {why}{self._texts_suffix(now_s)}", self.cfg)
+        elif p.purpose == "takeoff":
+            if ok:
+                self.takeoff_accepted_s = now_s
+                self.takeoff_retry.reset()
+            else:
+                self.counters.takeoff_refusals += 1
+                self.takeoff_retry.fail(now_s, f"takeoff {why}{self._texts_suffix(now_s)}", self.cfg)
+        return self._status(now_s)
+
+    def _texts_suffix(self, now_s: float) -> str:
+        return ": " + "; ".join(self.prearm) if self.prearm and now_s - self.prearm_s < 2.0 else ""
+
+    def _go_legacy(self, now_s: float) -> None:
+        self.streams_state = "legacy"
+        self.stream_queue = []
+        self.legacy_sent = 0
+        self.next_legacy_s = now_s
+        self.streams_done_s = None
+
+    # ----------------------------------------------------------------- the goals
+    def _advance(self, now_s: float) -> list[Action]:
+        """Take the next step toward flying the plan (one command in flight at a time)."""
+        if not self.link_up or not self.connected or self.target_system is None:
+            return []
+        out: list[Action] = []
+        if self.streams_state == "legacy" and now_s >= self.next_legacy_s and self.legacy_sent < 3:
+            for sid, hz in self.cfg.legacy_streams_hz:
+                out.append(SendRequestDataStream(self.target_system, self.target_component, sid, hz, True))
+            self.legacy_sent += 1
+            self.next_legacy_s = now_s + 1.0
+            self.positions_since_streams = 0
+        if self.pending is not None:
+            return out
+        if self.streams_state == "todo":
+            self.streams_state = "sending"
+            self.stream_queue = list(self.cfg.stream_intervals_us)
+        if self.streams_state == "sending":
+            msg_id, interval_us = self.stream_queue[0]
+            return out + self._send_command("stream", MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us), now_s)
+        if (self.streams_state == "done" and self.pos_xy is None and self.streams_done_s is not None
+                and now_s - self.streams_done_s > self.cfg.stream_check_s and self.positions_since_streams == 0):
+            self._go_legacy(now_s)  # accepted, yet nothing streams: try the legacy request
+            return out
+        if self.pos_xy is None or not self.home_known:
+            if not self.home_known and self.pos_xy is not None and self.streams_state == "legacy" \
+                    and now_s >= self.next_home_poll_s:
+                self.next_home_poll_s = now_s + self.cfg.home_poll_s
+                if self.request_message_ok:
+                    return out + self._send_command("home", MAV_CMD_REQUEST_MESSAGE, (MSG_HOME_POSITION,), now_s)
+                return out + self._send_command("home", MAV_CMD_GET_HOME_POSITION, (), now_s)
+            self._set_phase("waiting for position" if self.pos_xy is None else "waiting for home")
+            return out
+        if self.yielded:
+            return out
+        if self.armed:
+            if self.custom_mode != MODE_GUIDED:
+                # a failsafe, a pilot or a GCS took over: hands off (module docstring)
+                self.yielded = True
+                self.target = None
+                out += self._status(now_s, force=True)
+                return out
+            return out + self._flight(now_s)
+        # disarmed, on the ground
+        self.airborne = False
+        if self.custom_mode != MODE_GUIDED:
+            return out + self._want_guided(now_s)
+        self.mode_sent_s = None
+        if now_s < self.arm_retry.next_s:
+            self._set_phase("arming")
+            return out
+        self._set_phase("arming")
+        return out + self._send_command("arm", MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), now_s)
+
+    def _want_guided(self, now_s: float) -> list[Action]:
+        self._set_phase("setting GUIDED")
+        if self.mode_sent_s is not None:
+            if now_s - self.mode_sent_s < self.cfg.mode_confirm_s:
+                return []  # waiting for the heartbeat to show it
+            self.mode_sent_s = None
+            self.counters.mode_refusals += 1
+            how = "SET_MODE" if self.use_set_mode else "DO_SET_MODE accepted but"
+            self.mode_retry.fail(now_s, f"{how} GUIDED not shown by the heartbeat (mode {mode_name(self.custom_mode)})",
+                                 self.cfg)
+        if now_s < self.mode_retry.next_s:
+            return []
+        assert self.target_system is not None
+        if self.use_set_mode:
+            self.mode_sent_s = now_s
+            self.counters.commands_out += 1
+            return [SendSetMode(self.target_system, MODE_GUIDED)]
+        return self._send_command("mode", MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_GUIDED), now_s)
+
+    def _flight(self, now_s: float) -> list[Action]:
+        """Armed in GUIDED: take off, then fly the plan."""
+        if not self.airborne:
+            alt = self.alt_m if self.alt_m is not None else 0.0
+            goal = self.takeoff_alt_m if self.takeoff_alt_m is not None else self.cfg.altitude_m
+            if self.takeoff_accepted_s is not None and alt >= goal - self.cfg.alt_tolerance_m:
+                self.airborne = True
+                self.had_control = True
+                return self._fly(now_s, force=True)
+            if self.takeoff_accepted_s is not None:
+                self._set_phase("taking off")
+                if now_s - self.takeoff_accepted_s > self.cfg.takeoff_stall_s and alt < 0.5:
+                    self.takeoff_accepted_s = None  # accepted but never left: ask again
+                return []
+            self._set_phase("taking off")
+            if now_s < self.takeoff_retry.next_s:
+                return []
+            self.takeoff_alt_m = self.cfg.altitude_m
+            return self._send_command("takeoff", MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, self.cfg.altitude_m), now_s)
+        return self._fly(now_s)
+
+    def _plan_alt(self) -> float:
+        if self.plan is not None and self.plan.alt_m > 0:
+            return float(self.plan.alt_m)
+        return float(self.cfg.altitude_m)
+
+    def _skip_reached(self) -> None:
+        """Skip leading waypoints already within the acceptance radius."""
+        if self.plan is None or self.pos_xy is None:
+            return
+        wps = self.plan.waypoints
+        while self.wp_index < len(wps) - 1 and self._dist_to(wps[self.wp_index]) <= self.cfg.acceptance_radius_m:
+            self.wp_index += 1
+
+    def _dist_to(self, wp: tuple[float, float]) -> float:
+        assert self.pos_xy is not None
+        return math.hypot(wp[0] - self.pos_xy[0], wp[1] - self.pos_xy[1])
+
+    def _fly(self, now_s: float, force: bool = False) -> list[Action]:
+        """Flying: advance along the plan and (re-)send the current target."""
+        if not (self.link_up and self.connected and self.airborne and self.armed and not self.yielded
+                and self.custom_mode == MODE_GUIDED and self.target_system is not None):
+            return []
+        plan = self.plan
+        if plan is None or not plan.waypoints:
+            self._set_phase("holding (no plan)")
+            return []
+        wps = plan.waypoints
+        self.wp_index = min(self.wp_index, len(wps) - 1)
+        if self.pos_xy is not None:
+            while self.wp_index < len(wps) - 1 and self._dist_to(wps[self.wp_index]) <= self.cfg.acceptance_radius_m:
+                self.wp_index += 1
+                self.counters.waypoints_reached += 1
+                force = True
+        self._set_phase(f"flying wp {self.wp_index + 1}/{len(wps)}")
+        x, y = wps[self.wp_index]
+        tgt = (float(x), float(y), self._plan_alt())
+        due = self.cfg.resend_period_s > 0 and now_s - self.last_target_s >= self.cfg.resend_period_s
+        if tgt != self.target or force or due:
+            self.target = tgt
+            self.last_target_s = now_s
+            lat, lon = self.cfg.frame.aoi_to_latlon_e7(tgt[0], tgt[1])
+            self.counters.targets_out += 1
+            return [SendPositionTarget(self.target_system, self.target_component, int(lat), int(lon), tgt[2])]
+        return []
+
+    # ----------------------------------------------------------------- timers
+    def step(self, now_s: float) -> list[Action]:
+        """Timers: heartbeat, link timeout, ACK timeouts, retries, re-sends, status."""
+        out: list[Action] = []
+        if self.connected and now_s >= self.next_hb_s:
+            out.append(SendHeartbeat())
+            self.next_hb_s = max(self.next_hb_s + self.cfg.heartbeat_period_s, now_s + 0.5 * self.cfg.heartbeat_period_s)
+        if self.link_up and self.last_hb_s is not None and now_s - self.last_hb_s > self.cfg.link_timeout_s:
+            out += self._go_down(now_s, f"no heartbeat for {now_s - self.last_hb_s:.1f} s")
+            self._schedule_reconnect(now_s)
+        if (not self.link_up and self.reconnect_at_s is None and self.connected and self.ever_up
+                and now_s - self.connected_at_s > self.cfg.link_timeout_s):
+            self._schedule_reconnect(now_s)  # connected again, yet still no heartbeat
+        if not self.link_up and self.reconnect_at_s is not None and now_s >= self.reconnect_at_s:
+            self.reconnect_at_s = None
+            self.counters.reconnects += 1
+            out.append(Reconnect())  # the shell answers with on_connected or on_disconnected
+        p = self.pending
+        if p is not None and now_s - p.sent_s > self.cfg.command_timeout_s:
+            if p.transmissions <= self.cfg.command_retransmits and self.link_up:
+                p.transmissions += 1
+                p.sent_s = now_s
+                act = SendCommand(p.action.target_system, p.action.target_component, p.action.command,
+                                  p.action.params, min(255, p.transmissions - 1))
+                p.action = act
+                self.counters.retransmits += 1
+                out.append(act)
+            else:
+                self.pending = None
+                out += self._resolve(p, -1, now_s)
+        out += self._advance(now_s)
+        out += self._fly(now_s)
+        out += self._status(now_s)
+        return out
+
+    def next_deadline(self, now_s: float) -> float:
+        """The latest time the shell may wait before calling :meth:`step` again."""
+        t = [self.next_hb_s, self.next_status_s]
+        if self.link_up and self.last_hb_s is not None:
+            t.append(self.last_hb_s + self.cfg.link_timeout_s)
+        if self.reconnect_at_s is not None:
+            t.append(self.reconnect_at_s)
+        if self.pending is not None:
+            t.append(self.pending.sent_s + self.cfg.command_timeout_s)
+        for r in (self.mode_retry, self.arm_retry, self.takeoff_retry):
+            if r.next_s > now_s:
+                t.append(r.next_s)
+        if self.target is not None and self.cfg.resend_period_s > 0:
+            t.append(self.last_target_s + self.cfg.resend_period_s)
+        if self.mode_sent_s is not None:
+            t.append(self.mode_sent_s + self.cfg.mode_confirm_s)
+        return max(now_s, min(t))
+
+    # ----------------------------------------------------------------- status
+    def _set_phase(self, phase: str) -> None:
+        self.phase = phase
+
+    def detail(self, now_s: float) -> str:
+        """One line for LinkStatus.detail: the phase, and why it is stuck if it is."""
+        if not self.link_up:
+            since = "" if self.down_since_s is None else f" ({now_s - self.down_since_s:.1f} s)"
+            extra = ""
+            if self.signing_rejected and "signing" not in self.down_reason:
+                extra = f"; signing rejected {self.signing_rejected} messages"
+            recon = "" if self.reconnect_at_s is None else f"; reconnect in {max(0.0, self.reconnect_at_s - now_s):.1f} s"
+            return f"down{since}: {self.down_reason}{extra}{recon}"[:250]
+        mode = mode_name(self.custom_mode)
+        state = f"{mode} {'armed' if self.armed else 'disarmed'}"
+        if self.alt_m is not None:
+            state += f" alt {self.alt_m:.1f} m"
+        if self.yielded:
+            return f"yielded: vehicle armed in {mode}, not GUIDED; bridge hands off ({state})"[:250]
+        why = ""
+        for r in (self.mode_retry, self.arm_retry, self.takeoff_retry):
+            if r.failures and r.last_reason:
+                why = f"; refused x{r.failures}: {r.last_reason}"
+        return f"{self.phase} ({state}){why}"[:250]
+
+    def _status(self, now_s: float, force: bool = False) -> list[Action]:
+        state = "up" if self.link_up else "down"
+        key = (state, self.phase if self.link_up else "down", self.yielded)
+        if not force and key == self.last_status_key and now_s < self.next_status_s:
+            return []
+        self.last_status_key = key
+        self.next_status_s = now_s + self.cfg.status_period_s
+        msg = LinkStatus(sensor_id=self.cfg.sensor_id, t_s=self.clock.now(now_s), state=state, detail=self.detail(now_s))
+        return [Publish(self.key_status, msg)]

@@ -1,0 +1,108 @@
+"""The in-process game: plays to the end, deterministic, writes and replays its run folder."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from protocol import scenario as scen
+from sim.game import comparable, play_in_process, write_run
+
+ROOT = Path(__file__).resolve().parents[2]
+SMALL = ROOT / "deploy" / "scenarios" / "small.toml"
+PAPER = ROOT / "deploy" / "scenarios" / "paper.toml"
+
+
+@pytest.fixture(scope="module")
+def small_game():
+    sc = scen.load(SMALL)
+    return sc, play_in_process(sc, 1)
+
+
+def test_small_game_captures_every_target(small_game) -> None:
+    sc, res = small_game
+    g = res.metrics["game"]
+    assert g["all_captured"] and g["captured"] == sc.targets.count and g["escaped"] == 0
+    for r in res.metrics["targets"].values():
+        assert r["first_detection_t_s"] is not None and r["first_detection_t_s"] <= r["capture_t_s"]
+        assert r["captured_by"] in {s.id for s in sc.ugvs}  # only UGVs capture
+    assert g["t_end_s"] == max(r["capture_t_s"] for r in res.metrics["targets"].values())
+
+
+def test_same_seed_same_game_other_seed_other_game(small_game) -> None:
+    sc, res = small_game
+    again = play_in_process(sc, 1)
+    assert comparable(again.metrics) == comparable(res.metrics)
+    assert [(k, e.src, e.seq, e.msg) for k, e in again.record] == [(k, e.src, e.seq, e.msg) for k, e in res.record]
+    other = play_in_process(sc, 2)
+    assert comparable(other.metrics) != comparable(res.metrics)
+
+
+def test_truth_never_reaches_agents_or_fusion(small_game) -> None:
+    _, res = small_game
+    truth_srcs = {e.src for k, e in res.record if k == "world/truth"}
+    assert truth_srcs == {"sim"}
+    from agents.node import AgentNode
+    from fusion.node import FusionNode
+
+    sc = scen.load(SMALL)
+    subs = list(FusionNode(sc).subscriptions()) + [x for s in sc.sensors for x in AgentNode(sc, s.id).subscriptions()]
+    assert not any("truth" in s or s == "**" for s in subs)
+
+
+def test_run_folder_and_replay_equal(small_game, tmp_path: Path) -> None:
+    sc, res = small_game
+    out = tmp_path / "run"
+    write_run(out, sc, res, seed=1, strategy="paper", transport="memory", gif=True, gif_every_s=10.0)
+    for name in ("record.mcap", "metrics.json", "game.gif", "fig2_t0.png", "fig6_tf.png"):
+        assert (out / name).is_file(), name
+    live = json.loads((out / "metrics.json").read_text())
+    r = subprocess.run([sys.executable, "-m", "sim", "replay", str(out), "--out", str(tmp_path / "re"), "--no-gif"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    replayed = json.loads((tmp_path / "re" / "metrics.json").read_text())
+    assert comparable(replayed) == comparable(live)
+    assert (tmp_path / "re" / "fig6_tf.png").read_bytes() == (out / "fig6_tf.png").read_bytes()
+
+
+def test_play_cli_same_seed_same_files(tmp_path: Path) -> None:
+    runs = []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        r = subprocess.run([sys.executable, "-m", "sim", "play", str(SMALL), "--seed", "3", "--out", str(out), "--no-gif"],
+                           cwd=ROOT, capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        assert "captured" in r.stdout
+        runs.append(out)
+    a, b = (json.loads((o / "metrics.json").read_text()) for o in runs)
+    assert comparable(a) == comparable(b)
+    for f in ("fig2_t0.png", "fig4_t2.png", "fig6_tf.png", "record.mcap"):
+        assert (runs[0] / f).read_bytes() == (runs[1] / f).read_bytes(), f
+
+
+def test_batch_table(tmp_path: Path) -> None:
+    r = subprocess.run([sys.executable, "-m", "sim", "batch", str(SMALL), "--seeds", "2", "--strategy", "paper,static",
+                        "--jobs", "2", "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "capture ratio" in r.stdout and "static" in r.stdout and "paper" in r.stdout
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert {row["strategy"] for row in res["rows"]} == {"paper", "static"} and len(res["games"]) == 4
+
+
+def test_bad_strategy_is_one_line() -> None:
+    r = subprocess.run([sys.executable, "-m", "sim", "batch", str(SMALL), "--strategy", "paper,teleport"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "--strategy" in r.stderr
+
+
+def test_paper_game_to_the_end() -> None:
+    """The paper's scenario, one seed, to the end: all three targets captured."""
+    sc = scen.load(PAPER)
+    res = play_in_process(sc, 1)
+    g = res.metrics["game"]
+    assert g["captured"] == 3 and g["all_captured"], g
+    assert res.metrics["game"]["t_end_s"] < sc.game.t_max_s

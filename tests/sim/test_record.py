@@ -1,0 +1,311 @@
+"""sim.record: MCAP game record round trip, JSON schemas, counts, determinism, damage."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+
+from protocol import keys
+from protocol.messages import (
+    Ack, Assignment, Cmd, Detection, Envelope, LinkStatus, Observation, Plan, Pose, Tick, Tracks, TrackState,
+    Truth, TruthSensor, TruthTarget, WorldEvent, message_types, to_dict,
+)
+from sim.record import (
+    MESSAGE_ENCODING, SCHEMA_ENCODING, RecordError, RecordWriter, json_schema, read_metadata, read_record,
+    record_summary,
+)
+
+COV = tuple(float(v) for v in np.eye(4).ravel())
+
+
+def one_of_each() -> list[tuple[str, Envelope]]:
+    """One instance of every message type but Presence, on the key it travels on."""
+    track = TrackState(3, 10.5, 20.25, 0.5, -0.25, COV, "partial", 1, 4, 12.0, -1)
+    msgs = [
+        (keys.CLOCK, Tick(seq=7, t_s=3.5, dt_s=0.5)),
+        (keys.ack("fusion"), Ack("fusion", 7, 3.5, (("fusion/tracks", 1), ("sensor/0/assignment", 2)))),
+        (keys.sensor(0, "pose"), Pose(0, 3.5, 1.0, 2.0, 0.3, 0.0, 1.2, "sim")),
+        (keys.sensor(6, "pose"), Pose(6, 3.5, 40.0, 60.0, -1.0, 20.0, 3.9, "mavlink")),
+        (keys.sensor(0, "observation"), Observation(0, 3.5, 7, ((1.0, 2.0), (3.5, -0.5)))),
+        (keys.sensor(0, "detection"), Detection(0, 3.5, 7, 1.0, 2.0, 10.0, 0.5, ((1.0, 2.0),))),
+        (keys.sensor(0, "cmd"), Cmd(0, 3.5, 1.5, -0.2)),
+        (keys.sensor(6, "plan"), Plan(6, 3.5, "detect", 20.0, ((0.0, 0.0), (10.0, 5.0), (20.0, 5.0)))),
+        (keys.sensor(0, "assignment"), Assignment(0, 3.5, "pursue", 3, 12.0, 21.0)),
+        ("debug/track", track),
+        (keys.TRACKS, Tracks(3.5, (track, TrackState(4, 1.0, 2.0, 0.0, 0.0, COV, "full", 2, 9, 3.5, 0)))),
+        (keys.EVENT, WorldEvent(3.5, "capture", 1, 0)),
+        ("debug/truth_target", TruthTarget(1, 5.0, 6.0, 0.1, 0.5, "captured", (0, 6))),
+        ("debug/truth_sensor", TruthSensor(0, 1.0, 2.0, 0.3)),
+        (keys.TRUTH, Truth(3.5, (TruthTarget(0, 5.0, 6.0, 0.1, 0.5, "active", ()),),
+                           (TruthSensor(0, 1.0, 2.0, 0.3), TruthSensor(6, 40.0, 60.0, 0.0)))),
+        (keys.sensor(6, "status"), LinkStatus(6, 3.5, "up", "GUIDED armed")),
+    ]
+    return [(k, Envelope(m, "node-" + type(m).__name__.lower(), j)) for j, (k, m) in enumerate(msgs)]
+
+
+def write_all(path: Path, items, game: str = "default") -> None:
+    with RecordWriter(path, game=game) as rec:
+        rec.write_metadata("run", {"scenario": "paper", "seed": "0", "transport": "memory"})
+        for j, (k, env) in enumerate(items):
+            rec.write(k, env, log_time_ns=j * 500_000_000)
+
+
+@pytest.fixture()
+def path(tmp_path) -> Path:
+    p = tmp_path / "game.mcap"
+    write_all(p, one_of_each(), game="g1")
+    return p
+
+
+# --------------------------------------------------------------------------- round trip
+def test_every_message_type_is_covered():
+    assert {type(e.msg).__name__ for _, e in one_of_each()} == set(message_types()) - {"Presence"}
+
+
+def test_round_trip(path):
+    items = one_of_each()
+    back = list(read_record(path))
+    assert [(k, e) for k, e, _ in back] == items
+    assert [t for _, _, t in back] == [j * 500_000_000 for j in range(len(items))]
+
+
+def test_channels_per_key_and_counts(tmp_path):
+    p = tmp_path / "counts.mcap"
+    with RecordWriter(p) as rec:
+        for n in range(5):
+            rec.write("sensor/1/pose", Envelope(Pose(1, n * 0.5, 1.0, 2.0, 0.0, 0.0, 0.0, "sim"), "sim", n), n * 10)
+        for n in range(3):
+            rec.write("sensor/2/pose", Envelope(Pose(2, n * 0.5, 1.0, 2.0, 0.0, 0.0, 0.0, "sim"), "sim", n), n * 10)
+        rec.write("world/event", Envelope(WorldEvent(9.0, "game_over", -1, -1), "sim", 9), 9_000_000_000)
+        assert rec.counts == {"sensor/1/pose": 5, "sensor/2/pose": 3, "world/event": 1}
+    s = record_summary(p)
+    assert s["channels"] == ["sensor/1/pose", "sensor/2/pose", "world/event"]
+    assert s["counts"] == {"sensor/1/pose": 5, "sensor/2/pose": 3, "world/event": 1}
+    assert s["types"]["sensor/2/pose"] == ["Pose"]
+    assert s["message_count"] == 9
+    assert s["duration_s"] == pytest.approx(9.0)
+    with open(p, "rb") as f:  # the standard reader agrees: one channel per key, one schema per type
+        summary = make_reader(f).get_summary()
+    assert sorted(c.topic for c in summary.channels.values()) == s["channels"]
+    assert sorted(sc.name for sc in summary.schemas.values()) == ["Pose", "WorldEvent"]
+    assert summary.statistics.channel_message_counts == {1: 5, 2: 3, 3: 1}
+
+
+def test_metadata(path):
+    md = read_metadata(path)
+    assert md["run"] == {"scenario": "paper", "seed": "0", "transport": "memory"}
+    assert md["record"]["game"] == "g1" and md["record"]["key_prefix"] == "mtt/g1"
+
+
+def test_standard_reader_sees_json(path):
+    """Foxglove / mcap CLI view: json messages with a jsonschema, topic = relative key."""
+    with open(path, "rb") as f:
+        seen = list(make_reader(f).iter_messages(log_time_order=False))
+    assert len(seen) == len(one_of_each())
+    for (schema, channel, message), (key, env) in zip(seen, one_of_each()):
+        assert channel.topic == key and channel.message_encoding == MESSAGE_ENCODING
+        assert channel.metadata == {"game": "g1", "key": f"mtt/g1/{key}"}
+        assert schema.encoding == SCHEMA_ENCODING and schema.name == type(env.msg).__name__
+        body = json.loads(message.data)
+        assert body == {"type": schema.name, "src": env.src, "seq": env.seq,
+                        "msg": json.loads(json.dumps(to_dict(env.msg)))}
+
+
+@settings(max_examples=40, deadline=None)
+@given(x=st.floats(-1e6, 1e6), y=st.floats(-1e6, 1e6), h=st.floats(-100, 100), t=st.floats(0, 1e6),
+       seq=st.integers(0, 2**40))
+def test_floats_round_trip_exactly(tmp_path_factory, x, y, h, t, seq):
+    p = tmp_path_factory.mktemp("hyp") / "f.mcap"
+    env = Envelope(Pose(3, t, x, y, h, 0.0, 0.0, "sim"), "sim", seq)
+    with RecordWriter(p) as rec:
+        rec.write("sensor/3/pose", env, 2**63)
+    assert list(read_record(p)) == [("sensor/3/pose", env, 2**63)]
+
+
+# --------------------------------------------------------------------------- determinism
+def test_same_game_same_bytes(tmp_path):
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    write_all(a, one_of_each())
+    write_all(b, one_of_each())
+    assert a.read_bytes() == b.read_bytes()
+
+
+# --------------------------------------------------------------------------- JSON schema
+_KEYWORDS = {"$schema", "title", "description", "type", "properties", "required", "additionalProperties",
+             "items", "minItems", "maxItems", "minimum", "maximum", "enum", "const", "maxLength",
+             "maxProperties"}
+
+
+def check(schema: dict, value, where: str = "$") -> list[str]:
+    """A small JSON-schema checker for the keywords the record uses; returns the errors."""
+    errs: list[str] = []
+    unknown = set(schema) - _KEYWORDS
+    if unknown:
+        return [f"{where}: unknown keywords {sorted(unknown)}"]
+    t = schema.get("type")
+    types = {"object": dict, "array": list, "string": str, "boolean": bool}
+    if t == "number":
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            return [f"{where}: not a number"]
+    elif t == "integer":
+        if isinstance(value, bool) or not isinstance(value, int):
+            return [f"{where}: not an integer"]
+    elif t is not None and not isinstance(value, types[t]):
+        return [f"{where}: not {t}"]
+    if "const" in schema and value != schema["const"]:
+        errs.append(f"{where}: != const")
+    if "enum" in schema and value not in schema["enum"]:
+        errs.append(f"{where}: not in enum")
+    if "minimum" in schema and value < schema["minimum"]:
+        errs.append(f"{where}: below minimum")
+    if "maximum" in schema and value > schema["maximum"]:
+        errs.append(f"{where}: above maximum")
+    if "maxLength" in schema and len(value) > schema["maxLength"]:
+        errs.append(f"{where}: too long")
+    if t == "array":
+        if len(value) < schema.get("minItems", 0) or len(value) > schema.get("maxItems", math.inf):
+            errs.append(f"{where}: bad length {len(value)}")
+        for j, v in enumerate(value):
+            errs += check(schema.get("items", {}), v, f"{where}[{j}]")
+    if t == "object":
+        props = schema.get("properties", {})
+        errs += [f"{where}: missing {k}" for k in schema.get("required", []) if k not in value]
+        if len(value) > schema.get("maxProperties", math.inf):
+            errs.append(f"{where}: too many properties")
+        for k, v in value.items():
+            if k in props:
+                errs += check(props[k], v, f"{where}.{k}")
+            elif schema.get("additionalProperties") is False:
+                errs.append(f"{where}: unexpected {k}")
+            elif isinstance(schema.get("additionalProperties"), dict):
+                errs += check(schema["additionalProperties"], v, f"{where}.{k}")
+    return errs
+
+
+def _schemas_in(path) -> dict[str, dict]:
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    return {s.name: json.loads(s.data) for s in summary.schemas.values()}
+
+
+def test_payloads_validate_against_their_schemas(path):
+    schemas = _schemas_in(path)
+    assert set(schemas) == {type(e.msg).__name__ for _, e in one_of_each()}
+    with open(path, "rb") as f:
+        for schema, _, message in make_reader(f).iter_messages(log_time_order=False):
+            doc = json.loads(schema.data)
+            assert doc["$schema"].startswith("https://json-schema.org/")
+            assert check(doc, json.loads(message.data)) == []
+
+
+@pytest.mark.parametrize("mutate, field", [
+    (lambda m: m.update(x_m="1.0"), "x_m"),               # wrong type
+    (lambda m: m.update(heading_rad=101.0), "heading_rad"),  # out of range (lo/hi metadata)
+    (lambda m: m.update(source="gps"), "source"),        # not a choice
+    (lambda m: m.update(extra=1), "extra"),              # unknown field
+    (lambda m: m.pop("t_s"), "t_s"),                     # missing field
+    (lambda m: m.update(sensor_id=True), "sensor_id"),   # bool is not an integer
+])
+def test_schema_rejects_what_the_decoder_rejects(mutate, field):
+    from protocol.messages import WireError, from_dict
+
+    env = Envelope(Pose(1, 1.0, 2.0, 3.0, 0.5, 0.0, 1.0, "sim"), "sim", 1)
+    body = {"type": "Pose", "src": "sim", "seq": 1, "msg": to_dict(env.msg)}
+    schema = json_schema(Pose)
+    assert check(schema, body) == []
+    mutate(body["msg"])
+    assert any(field in e for e in check(schema, body))
+    with pytest.raises(WireError):
+        from_dict("Pose", body["msg"])
+
+
+def test_nested_and_list_schemas():
+    s = json_schema(Tracks)["properties"]["msg"]["properties"]["tracks"]
+    assert s["type"] == "array" and s["items"]["title"] == "TrackState"
+    assert s["items"]["properties"]["cov"] == {"type": "array", "minItems": 16, "maxItems": 16,
+                                               "items": {"type": "number", "minimum": -1e7, "maximum": 1e7}}
+    good = to_dict(Tracks(1.0, (TrackState(1, 0.0, 0.0, 0.0, 0.0, COV, "full", 2, 3, 1.0, -1),)))
+    body = {"type": "Tracks", "src": "fusion", "seq": 0, "msg": good}
+    assert check(json_schema(Tracks), body) == []
+    good["tracks"][0]["cov"] = good["tracks"][0]["cov"][:15]
+    assert check(json_schema(Tracks), body)
+    ack = json_schema(Ack)["properties"]["msg"]["properties"]["published"]
+    assert check(ack, {"a/b": 1}) == [] and check(ack, {"a/b": -1})
+
+
+# --------------------------------------------------------------------------- errors
+def test_truncated_file_is_a_record_error(path, tmp_path):
+    data = path.read_bytes()
+    for cut in (0, 5, 20, len(data) // 3, len(data) // 2, len(data) - 9, len(data) - 1):
+        bad = tmp_path / f"cut{cut}.mcap"
+        bad.write_bytes(data[:cut])
+        with pytest.raises(RecordError, match="cut"):
+            list(read_record(bad))
+        with pytest.raises(RecordError):
+            record_summary(bad)
+
+
+def test_corrupted_bytes_never_escape_as_other_errors(path, tmp_path):
+    """Any flipped bit gives the original messages or a RecordError, nothing else."""
+    data = path.read_bytes()
+    good = list(read_record(path))
+    rng = np.random.default_rng(7)
+    bad = tmp_path / "flip.mcap"
+    errors = 0
+    for pos in rng.integers(0, len(data), 150):
+        b = bytearray(data)
+        b[pos] ^= 1 << int(rng.integers(8))
+        bad.write_bytes(bytes(b))
+        try:
+            assert list(read_record(bad)) == good
+        except RecordError:
+            errors += 1
+    assert errors > 30  # chunk and data-section CRCs catch damage in the messages
+
+
+def test_not_mcap_and_missing_file(tmp_path):
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"hello, this is not a record" * 10)
+    with pytest.raises(RecordError, match="not an MCAP file"):
+        list(read_record(junk))
+    with pytest.raises(RecordError, match="cannot open"):
+        list(read_record(tmp_path / "nope.mcap"))
+
+
+def test_bad_writes_are_refused(tmp_path):
+    p = tmp_path / "w.mcap"
+    env = Envelope(Cmd(0, 1.0, 1.0, 0.0), "agent-0", 1)
+    with RecordWriter(p) as rec:
+        with pytest.raises(RecordError):
+            rec.write("sensor/0/cmd", env, -1)
+        with pytest.raises(RecordError):
+            rec.write("/sensor/0/cmd", env, 0)
+        with pytest.raises(RecordError):
+            rec.write("sensor/0/cmd", env.msg, 0)  # not an envelope
+        with pytest.raises(RecordError, match="invalid message"):
+            rec.write("sensor/0/cmd", Envelope(Cmd(0, 1.0, math.nan, 0.0), "a", 1), 0)
+        with pytest.raises(RecordError, match="invalid message"):
+            rec.write("sensor/0/cmd", Envelope(Cmd(-3, 1.0, 1.0, 0.0), "a", 1), 0)
+        with pytest.raises(RecordError):
+            rec.write_metadata("run", {"seed": 0})
+        rec.write("sensor/0/cmd", env, 0)
+    assert [e for _, e, _ in read_record(p)] == [env]  # the refused writes left no trace
+    with pytest.raises(RecordError, match="closed"):
+        rec.write("sensor/0/cmd", env, 0)
+
+
+def test_record_survives_an_exception_in_the_with_block(tmp_path):
+    p = tmp_path / "crash.mcap"
+    env = Envelope(Tick(1, 0.5, 0.5), "sim", 1)
+    with pytest.raises(ZeroDivisionError):
+        with RecordWriter(p) as rec:
+            rec.write("clock", env, 500_000_000)
+            1 / 0
+    assert list(read_record(p)) == [("clock", env, 500_000_000)]

@@ -138,7 +138,12 @@ def _nearest_feasible(p: np.ndarray, grown: shapely.Geometry, L: float, step_m: 
 
 def _greedy_layout(radii: np.ndarray, L: float, free_points, weights, prior, k: int,
                    union: shapely.Geometry | None, clearance: np.ndarray) -> np.ndarray:
-    """Place sensors one at a time (largest FOV first) at the best coarse-grid candidate."""
+    """Place sensors one at a time (largest FOV first) at the best coarse-grid candidate.
+
+    The score is ``sum_{k'=1..k} P_S^{k'}``: for ``k = 1`` plain coverage; for ``k >= 2``
+    it also rewards the overlaps that ``P_S^k`` needs, which ``P_S^k`` alone cannot rank
+    while fewer than ``k`` sensors are placed (it is 0 for every candidate).
+    """
     g = (np.arange(_GREEDY_CELLS) + 0.5) * (L / _GREEDY_CELLS)
     gx, gy = np.meshgrid(g, g)
     cand = np.column_stack([gx.ravel(), gy.ravel()])
@@ -152,12 +157,16 @@ def _greedy_layout(radii: np.ndarray, L: float, free_points, weights, prior, k: 
             keep = ~shapely.contains_xy(grown, cand[:, 0], cand[:, 1])
             ci = cand[keep] if keep.any() else cand
         sub = np.column_stack([np.vstack([xy[placed], ci[:1]]), np.append(radii[placed], radii[i])])
-        # with fewer than k sensors P_S^k is 0 everywhere: rank by the k the partial network can meet
-        k_eff = min(k, len(placed) + 1)
-        gain = coverage.detection_gain(sub, len(placed), ci, free_points, weights, prior, k=k_eff)
-        xy[i] = ci[int(np.argmax(gain))]
+        score = np.zeros(len(ci))
+        for kk in range(1, min(k, len(placed) + 1) + 1):
+            score += coverage.detection_gain(sub, len(placed), ci, free_points, weights, prior, k=kk)
+        xy[i] = ci[int(np.argmax(score))]
         placed.append(int(i))
     return xy
+
+
+class _EvalBudget(Exception):
+    """Raised inside the objective to stop SLSQP after its evaluation budget."""
 
 
 def optimal_deployment(
@@ -173,9 +182,10 @@ def optimal_deployment(
     x0: np.ndarray | None = None,
     rng: np.random.Generator | None = None,
     maxiter: int = 100,
-    n_starts: int = 3,
+    n_starts: int = 2,
     fd_step_m: float = 0.5,
     projection_step_m: float = 0.25,
+    max_evals: int | None = None,
 ) -> np.ndarray:
     """Initial sensor positions ``X0* = argmax_X P_S(X)`` in the AOI (eq. 22).
 
@@ -247,30 +257,46 @@ def optimal_deployment(
     def p_s(xy: np.ndarray) -> float:
         return float(coverage.detection_probability(np.column_stack([xy, radii]), free_points, weights, prior, k=k))
 
-    def objective(z: np.ndarray) -> float:
-        return -p_s(z.reshape(n, 2))
-
-    starts: list[np.ndarray] = []
+    # starts: the greedy layout first (usually the best), then x0, then random layouts
+    starts: list[np.ndarray] = [_greedy_layout(radii, L, free_points, weights, prior, int(k), union, clearance)]
     if x0 is not None:
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (n, 2):
             raise FusionConfigError(f"x0 must have shape ({n}, 2), got {x0.shape}")
-        starts.append(np.clip(x0, 0.0, L))
-    if len(starts) < n_starts:
-        starts.append(_greedy_layout(radii, L, free_points, weights, prior, int(k), union, clearance))
+        starts.insert(0 if n_starts == 1 else 1, np.clip(x0, 0.0, L))
+        starts = starts[:n_starts]
     while len(starts) < n_starts:
         starts.append(rng.uniform(0.0, L, size=(n, 2)))
 
-    bounds = [(0.0, L)] * (2 * n)
+    # SLSQP works on u = xy / L in the unit square: with its initial unit Hessian the first
+    # step is the gradient itself, which in metres (|dP_S/dx| ~ 1e-3 / m) would be a few mm
+    # and end the run on the ftol test at once; in AOI units it is a few FOV radii.
+    bounds = [(0.0, 1.0)] * (2 * n)
+    budget = int(maxiter) * (2 * n + 1) if max_evals is None else int(max_evals)
     best_xy, best_p = None, -np.inf
-    for s in starts:
-        res = minimize(objective, s.ravel(), method="SLSQP", bounds=bounds,
-                       options={"maxiter": int(maxiter), "eps": float(fd_step_m), "ftol": _FTOL})
-        xy = np.clip(np.asarray(res.x, dtype=float).reshape(n, 2), 0.0, L)
-        p = p_s(xy)
-        p_start = p_s(s)
-        if p_start > p:  # SLSQP can stop on a worse iterate when the line search fails
-            xy, p = s.copy(), p_start
+    used = 0
+    for j, s in enumerate(starts):
+        # an equal share of what is left of the budget (a start that converges early leaves its rest)
+        share = max((budget - used) // (len(starts) - j), 2 * n + 2)
+        seen = {"n": 0, "p": -np.inf, "xy": s}
+
+        def objective(u: np.ndarray, seen=seen, share=share) -> float:
+            if seen["n"] >= share:
+                raise _EvalBudget
+            seen["n"] += 1
+            xy = np.clip(u.reshape(n, 2), 0.0, 1.0) * L
+            p = p_s(xy)
+            if p > seen["p"]:  # every evaluated layout (finite-difference probes too) is a candidate
+                seen["p"], seen["xy"] = p, xy
+            return -p
+
+        try:
+            minimize(objective, s.ravel() / L, method="SLSQP", bounds=bounds,
+                     options={"maxiter": int(maxiter), "eps": float(fd_step_m) / L, "ftol": _FTOL})
+        except _EvalBudget:
+            pass
+        used += seen["n"]
+        xy, p = seen["xy"], seen["p"]
         if union is not None and np.isfinite(clearance).any():
             moved = project_to_clearance(xy, L, [union], clearance, step_m=projection_step_m)
             if not np.array_equal(moved, xy):

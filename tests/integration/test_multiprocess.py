@@ -1,0 +1,197 @@
+"""Every sensor its own process over real Zenoh on loopback (no mock transport)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from protocol import scenario as scen
+from protocol.bus import open_router
+from sim.game import comparable, play_in_process
+
+from .conftest import PAPER, ROOT, SMALL, free_port, wait_for
+
+
+def _launch(scenario: Path, seed: int, out: Path, port: int, *extra: str, timeout: float = 900) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "deploy.launch", str(scenario), "--seed", str(seed), "--out", str(out),
+                           "--router", f"tcp/127.0.0.1:{port}", "--game", f"t{port}", "--no-gif", *extra],
+                          cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def test_launch_equals_in_process_game(tmp_path: Path) -> None:
+    out = tmp_path / "mp"
+    r = _launch(SMALL, 1, out, free_port())
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "captured" in r.stdout and "bad messages dropped" in r.stdout
+    live = json.loads((out / "metrics.json").read_text())
+    ref = play_in_process(scen.load(SMALL), 1).metrics
+    assert comparable(live) == comparable(ref)
+    assert live["game"]["all_captured"]
+
+
+@pytest.mark.slow
+def test_paper_game_multiprocess_to_the_end(tmp_path: Path) -> None:
+    out = tmp_path / "paper"
+    r = _launch(PAPER, 1, out, free_port(), timeout=1200)
+    assert r.returncode == 0, r.stdout + r.stderr
+    live = json.loads((out / "metrics.json").read_text())
+    assert live["game"]["captured"] == 3
+    ref = play_in_process(scen.load(PAPER), 1).metrics
+    assert comparable(live) == comparable(ref)
+
+
+def _children_of(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "-e", "-o", "pid=,ppid="], capture_output=True, text=True).stdout
+    kids = [int(a) for a, b in (ln.split() for ln in out.splitlines()) if int(b) == pid]
+    return kids
+
+
+def test_sigterm_stops_every_child_and_frees_the_port(tmp_path: Path) -> None:
+    port = free_port()
+    p = subprocess.Popen([sys.executable, "-m", "deploy.launch", str(SMALL), "--out", str(tmp_path / "x"),
+                          "--router", f"tcp/127.0.0.1:{port}", "--game", f"t{port}", "--no-gif"],
+                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    wait_for(lambda: len(_children_of(p.pid)) >= 5, 60, "the launcher's children")
+    kids = _children_of(p.pid)
+    time.sleep(2.0)
+    p.send_signal(signal.SIGTERM)
+    p.wait(30)
+    assert p.returncode != 0
+    for k in kids:
+        wait_for(lambda: not os.path.exists(f"/proc/{k}") or "zombie" in _state(k), 15, f"child {k} to exit")
+    import socket
+
+    with socket.socket() as s:  # the router port is free again
+        s.bind(("127.0.0.1", port))
+
+
+def _state(pid: int) -> str:
+    try:
+        return open(f"/proc/{pid}/status").read().split("State:")[1].split("\n")[0].lower()
+    except (OSError, IndexError):
+        return "gone"
+
+
+def _start_game(procs, scenario: Path, port: int, out: Path, seed: int = 1) -> tuple:
+    ep = f"tcp/127.0.0.1:{port}"
+    z = ["--connect", ep, "--game", f"g{port}"]
+    sc = scen.load(scenario)
+    procs.start("sim", "-m", "sim", "serve", str(scenario), "--seed", str(seed), "--out", str(out), "--no-gif", *z)
+    procs.start("fusion", "-m", "fusion", *z)
+    for s in sc.sensors:
+        procs.start(f"sensor-{s.id}", "-m", "agents.sensor", "--id", str(s.id), *z, "--stats", str(out / f"s{s.id}.json"))
+    return sc, z
+
+
+def test_kill9_sensor_mid_game_barrier_goes_on_and_pursuit_is_reassigned(procs, tmp_path: Path) -> None:
+    port = free_port()
+    router = open_router(listen=(f"tcp/127.0.0.1:{port}",))
+    try:
+        out = tmp_path / "run"
+        sc, _ = _start_game(procs, SMALL, port, out)
+        # wait until someone pursues (fusion publishes the assignment), then kill that pursuer
+        from protocol.bus import ZenohBus, ZenohOptions
+
+        watcher = ZenohBus(f"g{port}", "watcher", ZenohOptions(connect=(f"tcp/127.0.0.1:{port}",)))
+        pursuing: list[tuple[int, int]] = []
+        watcher.subscribe("sensor/*/assignment",
+                          lambda k, e: pursuing.append((e.msg.sensor_id, e.msg.track_id)) if e.msg.mode == "pursue" else None)
+        wait_for(lambda: pursuing, 240, "a pursuit assignment")
+        victim, track = pursuing[0]
+        t_kill = time.monotonic()
+        procs.items[f"sensor-{victim}"].send_signal(signal.SIGKILL)
+        other = [s.id for s in sc.ugvs if s.id != victim][0]
+        wait_for(lambda: any(s == other and t == track for s, t in pursuing[-20:]), 60, "the pursuit to be reassigned")
+        assert procs.items["sim"].wait(600) == 0, procs.log("sim")
+        assert time.monotonic() - t_kill > 0
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert f"sensor/{victim}" in metrics["run"]["nodes_left"]
+        assert metrics["game"]["end"] == "game_over"
+        watcher.close()
+    finally:
+        router.close()
+
+
+def test_sensor_rejoins_mid_game(procs, tmp_path: Path) -> None:
+    port = free_port()
+    router = open_router(listen=(f"tcp/127.0.0.1:{port}",))
+    try:
+        out = tmp_path / "run"
+        sc, z = _start_game(procs, SMALL, port, out)
+        uav = sc.uavs[0].id
+        time.sleep(8.0)
+        procs.items[f"sensor-{uav}"].send_signal(signal.SIGKILL)
+        time.sleep(3.0)
+        procs.start("rejoin", "-m", "agents.sensor", "--id", str(uav), *z, "--stats", str(out / "rejoin.json"))
+        assert procs.items["sim"].wait(600) == 0, procs.log("sim")
+        procs.items["rejoin"].wait(30)
+        st = json.loads((out / "rejoin.json").read_text())
+        assert st["ticks"] > 0 and st["sent"] > 0  # it took part after joining
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert metrics["game"]["end"] == "game_over"
+    finally:
+        router.close()
+
+
+def test_fuzzing_publisher_changes_nothing(procs, tmp_path: Path) -> None:
+    import math
+
+    import msgpack
+    import numpy as np
+
+    from protocol.bus import ZenohBus, ZenohOptions
+
+    port = free_port()
+    router = open_router(listen=(f"tcp/127.0.0.1:{port}",))
+    try:
+        out = tmp_path / "run"
+        sc, _ = _start_game(procs, SMALL, port, out, seed=1)
+        fuzz = ZenohBus(f"g{port}", "fuzzer", ZenohOptions(connect=(f"tcp/127.0.0.1:{port}",)))
+        rng = np.random.default_rng(7)
+        keys_ = ["clock", "fusion/tracks", "world/event", "world/truth", "ack/fusion", "ack/sensor/0"]
+        keys_ += [f"sensor/{s.id}/{t}" for s in sc.sensors for t in ("pose", "observation", "detection", "cmd", "plan",
+                                                                         "assignment", "status")]
+        bad = [
+            lambda: rng.bytes(int(rng.integers(1, 64))),
+            lambda: msgpack.packb({"v": 1, "type": "Cmd", "_src": "x", "_seq": 1, "sensor_id": "zero", "t_s": 0.0,
+                                   "v_mps": 1.0, "omega_radps": 0.0}),
+            lambda: msgpack.packb({"v": 1, "type": "Pose", "_src": "sim", "_seq": 1}),
+            lambda: msgpack.packb({"v": 1, "type": "Cmd", "_src": "x", "_seq": 1, "sensor_id": 0, "t_s": 0.0,
+                                   "v_mps": math.nan, "omega_radps": math.inf}),
+            lambda: msgpack.packb({"v": 1, "type": "Observation", "_src": "sim", "_seq": 1, "sensor_id": 0, "t_s": 0.0,
+                                   "scan": 0, "points": [[0.0, 0.0]] * 100000}),
+            lambda: msgpack.packb({"v": 9, "type": "Tick", "_src": "sim", "_seq": 1, "seq": 1, "t_s": 0.0, "dt_s": 0.5}),
+            lambda: msgpack.packb([1, 2, 3]),
+        ]
+        sent = 0
+        while procs.items["sim"].poll() is None and sent < 3000:
+            for _ in range(20):
+                fuzz.put_bytes(keys_[int(rng.integers(len(keys_)))], bad[int(rng.integers(len(bad)))]())
+                sent += 1
+            time.sleep(0.02)
+        assert procs.items["sim"].wait(600) == 0, procs.log("sim")
+        fuzz.close()
+        live = json.loads((out / "metrics.json").read_text())
+        ref = play_in_process(sc, 1).metrics
+        assert comparable(live) == comparable(ref)
+        assert live["run"]["dropped_at_sim"] > 0
+        for s in sc.sensors:
+            procs.items[f"sensor-{s.id}"].wait(30)
+        dropped = sum(json.loads((out / f"s{s.id}.json").read_text())["dropped"] for s in sc.sensors)
+        assert dropped > 0
+    finally:
+        router.close()
+
+
+def test_sensor_with_bad_flags_exits_2_one_line() -> None:
+    for argv in (["--id", "3", "--connect", "localhost"], ["--id", "-1"], ["--id", "0", "--config", "/nonexistent.json5"]):
+        r = subprocess.run([sys.executable, "-m", "agents.sensor", *argv], cwd=ROOT, capture_output=True, text=True,
+                           timeout=60)
+        assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr

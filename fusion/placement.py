@@ -208,19 +208,28 @@ def optimal_deployment(
         Per sensor: ``NaN`` if it may stand over obstacles (UAV), else the platform
         radius (UGV). ``None``: no sensor is constrained.
     x0 : (N, 2) array, optional
-        A starting layout (clipped to the AOI); the first SLSQP start.
+        A starting layout (clipped to the AOI), e.g. where the sensors stand.
     rng : numpy.random.Generator, optional
         Draws the random starting layouts; ``np.random.default_rng(0)`` if omitted.
         The same seed gives the same answer.
     maxiter : int
         SLSQP iterations per start.
     n_starts : int
-        Total number of SLSQP starts: ``x0`` (if given), the greedy layout, then
-        random layouts until ``n_starts``.
+        Number of SLSQP starts, taken in this order: the greedy layout, ``x0`` (if
+        given), then layouts drawn uniformly in the AOI from ``rng``. The default (2)
+        is greedy + ``x0``, or greedy + one random layout without ``x0``.
     fd_step_m : float
         Absolute forward-difference step of the gradient (``P_S`` is piecewise smooth).
     projection_step_m : float
         Grid resolution of the clearance projection (:func:`project_to_clearance`).
+    max_evals : int, optional
+        Total number of ``P_S`` evaluations over all starts (default
+        ``maxiter * (1.5 N + 1)``, about ``0.75 maxiter`` finite-difference gradients
+        of ``2 N + 1`` evaluations). The greedy start gets a double share, the others
+        an equal share of what is left; a start that converges early leaves the rest
+        to the next. When a share runs out, the start stops at the best
+        layout it has evaluated. Counting evaluations (not seconds) keeps the result
+        deterministic.
 
     Returns
     -------
@@ -257,14 +266,15 @@ def optimal_deployment(
     def p_s(xy: np.ndarray) -> float:
         return float(coverage.detection_probability(np.column_stack([xy, radii]), free_points, weights, prior, k=k))
 
-    # starts: the greedy layout first (usually the best), then x0, then random layouts
-    starts: list[np.ndarray] = [_greedy_layout(radii, L, free_points, weights, prior, int(k), union, clearance)]
+    # starts, in this order (the first n_starts are run): the greedy layout (usually the
+    # best), x0 if given, then uniform random layouts drawn from rng
     if x0 is not None:
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (n, 2):
             raise FusionConfigError(f"x0 must have shape ({n}, 2), got {x0.shape}")
-        starts.insert(0 if n_starts == 1 else 1, np.clip(x0, 0.0, L))
-        starts = starts[:n_starts]
+    starts: list[np.ndarray] = [_greedy_layout(radii, L, free_points, weights, prior, int(k), union, clearance)]
+    if x0 is not None and len(starts) < n_starts:
+        starts.append(np.clip(x0, 0.0, L))
     while len(starts) < n_starts:
         starts.append(rng.uniform(0.0, L, size=(n, 2)))
 
@@ -272,12 +282,14 @@ def optimal_deployment(
     # step is the gradient itself, which in metres (|dP_S/dx| ~ 1e-3 / m) would be a few mm
     # and end the run on the ftol test at once; in AOI units it is a few FOV radii.
     bounds = [(0.0, 1.0)] * (2 * n)
-    budget = int(maxiter) * (2 * n + 1) if max_evals is None else int(max_evals)
+    budget = int(maxiter * (1.5 * n + 1)) if max_evals is None else int(max_evals)
+    weight = np.ones(len(starts))
+    weight[0] = 2.0  # the greedy start is usually the best: it gets a double share
     best_xy, best_p = None, -np.inf
     used = 0
     for j, s in enumerate(starts):
-        # an equal share of what is left of the budget (a start that converges early leaves its rest)
-        share = max((budget - used) // (len(starts) - j), 2 * n + 2)
+        # its share of what is left of the budget (a start that converges early leaves the rest)
+        share = max(int((budget - used) * weight[j] / weight[j:].sum()), 2 * n + 2)
         seen = {"n": 0, "p": -np.inf, "xy": s}
 
         def objective(u: np.ndarray, seen=seen, share=share) -> float:

@@ -272,7 +272,12 @@ class ZenohBus(Bus):
     def _abs(self, rel: str) -> str:
         return keys.absolute(self.game, rel)
 
-    def put_bytes(self, rel_key: str, payload: bytes) -> None:
+    def declare_publishers(self, rel_keys: list[str]) -> None:
+        """Declare publishers up front, so that routes exist before the first put."""
+        for k in rel_keys:
+            self._publisher(k)
+
+    def _publisher(self, rel_key: str) -> Any:
         with self._lock:
             pub = self._publishers.get(rel_key)
             if pub is None:
@@ -283,7 +288,10 @@ class ZenohBus(Bus):
                     priority=self._z.Priority.DATA,
                 )
                 self._publishers[rel_key] = pub
-        pub.put(payload)
+        return pub
+
+    def put_bytes(self, rel_key: str, payload: bytes) -> None:
+        self._publisher(rel_key).put(payload)
 
     def subscribe(self, rel_expr: str, handler: Handler) -> None:
         head = keys.root(self.game) + "/"

@@ -68,6 +68,20 @@ class Inbox:
         ready.sort(key=lambda it: (it[1].sort_key(), it[0]))
         return ready
 
+    def missing(self, tick: Tick, subscriptions: Sequence[str]) -> int:
+        """How many of the messages ``tick.expect`` announces on our keys have not arrived."""
+        from protocol.bus import key_matches
+
+        want = {k: n for k, n in tick.expect if any(key_matches(e, k) for e in subscriptions)}
+        if not want:
+            return 0
+        with self._lock:
+            have: dict[str, int] = {}
+            for rel, env in self._items:
+                if rel in want and is_ready(env, tick):
+                    have[rel] = have.get(rel, 0) + 1
+        return sum(max(0, n - have.get(k, 0)) for k, n in want.items())
+
     def take_until(self, t_s: float) -> list[tuple[str, Envelope]]:
         """Remove and return every input stamped ``<= t_s`` (sim's rule), in order."""
         with self._lock:
@@ -86,6 +100,17 @@ class Inbox:
     def __len__(self) -> int:
         with self._lock:
             return len(self._items)
+
+
+def expect_counts(*published: dict[str, int]) -> tuple[tuple[str, int], ...]:
+    """Sum per-key counts (sim's outgoing of the round + every acked peer's of the last)."""
+    total: dict[str, int] = {}
+    for d in published:
+        for k, n in d.items():
+            if k.startswith("ack/") or k == "clock":
+                continue
+            total[k] = total.get(k, 0) + n
+    return tuple(sorted(total.items()))
 
 
 def ack_for(node: str, tick: Tick, published: dict[str, int]) -> Ack:

@@ -97,8 +97,8 @@ def _check_floats(name: str, value: Any, length: int) -> tuple[float, ...]:
 
 
 # Field validators: name -> (kind, options). Kinds are checked by _validate_field.
-def _field(kind: str, **opts: Any) -> Any:
-    return dataclasses.field(metadata={"kind": kind, **opts})
+def _field(kind: str, default: Any = dataclasses.MISSING, **opts: Any) -> Any:
+    return dataclasses.field(default=default, metadata={"kind": kind, **opts})
 
 
 def _validate_field(cls_name: str, f: dataclasses.Field, value: Any) -> Any:
@@ -263,6 +263,9 @@ class Tick(Message):
     seq: int = _field("int", lo=0)
     t_s: float = _field("float", **TIME)
     dt_s: float = _field("float", lo=0.0, hi=3600.0)
+    #: messages per key that are ready for this tick (sim's of this round, peers' acked
+    #: last round): a node waits until its inbox holds them, whatever the transport did
+    expect: tuple[tuple[str, int], ...] = _field("counts", default=())
 
 
 @dataclass(frozen=True)

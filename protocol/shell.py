@@ -98,7 +98,8 @@ class StopFlag:
 
 
 def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopFlag | None = None,
-             idle_timeout_s: float = 30.0, realtime: bool = False, stats_path: Path | None = None) -> int:
+             idle_timeout_s: float = 30.0, realtime: bool = False, stats_path: Path | None = None,
+             expect_timeout_s: float = 5.0) -> int:
     """Drive ``node`` on ``bus`` until game over; returns a process exit status."""
     stop = stop or StopFlag()
     inbox = Inbox()
@@ -107,7 +108,8 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
     last_t = [0.0]
     presence_seq = [0]
 
-    for expr in node.subscriptions():
+    subs = list(node.subscriptions())
+    for expr in subs:
         bus.subscribe(expr, inbox.put)
 
     def on_clock(rel: str, env: Envelope) -> None:
@@ -144,6 +146,14 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
             continue
         last_tick_wall = time.monotonic()
         last_t[0] = tick.t_s
+        if not realtime:
+            # the Tick announces what is ready for it; wait for stragglers of other routes
+            deadline = time.monotonic() + expect_timeout_s
+            while inbox.missing(tick, subs) and time.monotonic() < deadline and not stop.is_set():
+                time.sleep(0.0005)
+            short = inbox.missing(tick, subs)
+            if short:
+                log.warning("%s: tick %d: %d announced message(s) never arrived; going on", node.name, tick.seq, short)
         ready = inbox.take_all() if realtime else inbox.take_ready(tick)
         published: dict[str, int] = {}
         for rel, msg in node.on_tick(tick, ready):

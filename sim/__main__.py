@@ -57,6 +57,8 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
     serve.add_argument("--wait-nodes", type=float, default=60.0, metavar="S",
                        help="how long to wait for fusion and every sensor before tick 0")
+    serve.add_argument("--settle", type=float, default=1.0, metavar="S",
+                       help="pause between the last node joining and tick 0 (declarations settle)")
     serve.add_argument("--no-gif", action="store_true")
     serve.add_argument("-v", "--verbose", action="count", default=0)
     cli.add_zenoh_args(serve)

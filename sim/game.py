@@ -68,17 +68,21 @@ def play_in_process(scenario: Scenario, seed: int, strategy: str = "paper",
             sim_bus.publish(rel, msg)
         tick = outgoing[-1][1]
         assert isinstance(tick, Tick)
+        round_published: dict[str, int] = {}
         for node, bus, inbox in wired:
+            assert inbox.missing(tick, node.subscriptions()) == 0
             published: dict[str, int] = {}
             for rel, msg in node.on_tick(tick, inbox.take_ready(tick)):
                 bus.publish(rel, msg)
                 published[rel] = published.get(rel, 0) + 1
             bus.publish(keys.ack(node.name), ack_for(node.name, tick, published))
+            for k, n in published.items():
+                round_published[k] = round_published.get(k, 0) + n
         if on_tick is not None:
             on_tick(tick)
         if sim.over:
             break
-        outgoing = sim.advance(sim_inbox.take_until(tick.t_s))
+        outgoing = sim.advance(sim_inbox.take_until(tick.t_s), round_published)
     wall = time.perf_counter() - t0
     record = [(rel, decode(payload)) for rel, payload in hub.log]
     metrics = build_metrics(scenario, record, seed=seed, strategy=strategy)

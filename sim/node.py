@@ -16,7 +16,7 @@ from typing import Sequence
 import numpy as np
 
 from protocol import keys
-from protocol.lockstep import SIM, Outgoing
+from protocol.lockstep import SIM, Outgoing, expect_counts
 from protocol.messages import (
     Assignment, Cmd, Envelope, Observation, Plan, Pose, Tick, Truth, TruthSensor, TruthTarget, WorldEvent,
 )
@@ -99,10 +99,15 @@ class SimNode:
     def start(self) -> list[Outgoing]:
         """The world at t0 and Tick 0."""
         out = [(keys.EVENT, WorldEvent(t_s=self.world.t_s, kind="start", target_id=-1, sensor_id=-1))]
-        return out + self._publish_world([]) + [(keys.CLOCK, self._tick())]
+        out += self._publish_world([])
+        return out + [(keys.CLOCK, self._tick(out, {}))]
 
-    def advance(self, inbox: Sequence[tuple[str, Envelope]]) -> list[Outgoing]:
-        """Apply the previous round's inputs, step the world, publish it and the next Tick."""
+    def advance(self, inbox: Sequence[tuple[str, Envelope]], peer_published: dict[str, int] | None = None) -> list[Outgoing]:
+        """Apply the previous round's inputs, step the world, publish it and the next Tick.
+
+        ``peer_published``: per key, what the nodes that acked the last round sent in it
+        (from their Acks); announced in the Tick so every node can wait for it.
+        """
         if self.over:
             return []
         cmds: dict[int, tuple[float, float]] = {}
@@ -128,7 +133,7 @@ class SimNode:
         out = self._publish_world(events)
         if self.world.game_over:
             self.over = True
-        out.append((keys.CLOCK, self._tick()))
+        out.append((keys.CLOCK, self._tick(out, peer_published or {})))
         return out
 
     # ------------------------------------------------------------------ helpers
@@ -164,8 +169,12 @@ class SimNode:
             goals[int(sid)] = plan.waypoints[plan.index]
         return goals
 
-    def _tick(self) -> Tick:
-        return Tick(seq=self.seq, t_s=round(self.seq * self.dt_s, 9), dt_s=self.dt_s)
+    def _tick(self, out: Sequence[Outgoing], peer_published: dict[str, int]) -> Tick:
+        own: dict[str, int] = {}
+        for rel, _ in out:
+            own[rel] = own.get(rel, 0) + 1
+        return Tick(seq=self.seq, t_s=round(self.seq * self.dt_s, 9), dt_s=self.dt_s,
+                    expect=expect_counts(own, peer_published))
 
     def _publish_world(self, events: Sequence) -> list[Outgoing]:
         w = self.world

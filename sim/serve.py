@@ -34,6 +34,7 @@ class Barrier:
     def __init__(self) -> None:
         self.live: set[str] = set()
         self.acks: dict[int, set[str]] = {}
+        self.published: dict[int, dict[str, int]] = {}
         self.cond = threading.Condition()
         self.joined: list[tuple[float, str]] = []
         self.left: list[tuple[float, str]] = []
@@ -64,7 +65,11 @@ class Barrier:
     def on_ack(self, rel: str, env: Envelope) -> None:
         if isinstance(env.msg, Ack) and rel == keys.ack(env.msg.node):
             with self.cond:
-                self.acks.setdefault(env.msg.seq, set()).add(env.msg.node)
+                if env.msg.node not in self.acks.setdefault(env.msg.seq, set()):
+                    self.acks[env.msg.seq].add(env.msg.node)
+                    tot = self.published.setdefault(env.msg.seq, {})
+                    for k, n in env.msg.published:
+                        tot[k] = tot.get(k, 0) + n
                 self.cond.notify_all()
 
     def snapshot(self) -> set[str]:
@@ -79,6 +84,7 @@ class Barrier:
                 missing = (expected & self.live) - self.acks.get(seq, set())
                 if not missing or stop.is_set():
                     self.acks.pop(seq - 2, None)
+                    self.published.pop(seq - 2, None)
                     return missing
                 left = deadline - time.monotonic()
                 if left <= 0:
@@ -132,6 +138,9 @@ def serve(args: argparse.Namespace) -> int:
         bus.serve(keys.SCENARIO, lambda: payload)
         bus.declare_alive("sim", 0)
 
+        # publishers up front: their routes exist before the first tick
+        bus.declare_publishers([keys.CLOCK, keys.EVENT, keys.TRUTH] + [keys.sensor(s.id, t) for s in sc.sensors
+                                                                        for t in ("pose", "observation")])
         wanted = {"fusion"} | {f"sensor/{s.id}" for s in sc.sensors}
         print(f"sim: game {args.game!r}, scenario {sc.name}, seed {args.seed}; waiting for "
               f"{len(wanted)} nodes ({'real time x%g' % args.speed if args.realtime else 'lockstep'})", flush=True)
@@ -140,6 +149,9 @@ def serve(args: argparse.Namespace) -> int:
             return 130
         if missing and not args.realtime:
             raise ConnectionError(f"these nodes did not join within {args.wait_nodes:.0f} s: {', '.join(sorted(missing))}")
+        # a token can reach us before the same node's subscriptions have reached every router on
+        # the way; let declarations settle so that tick 0 reaches every subscriber
+        time.sleep(args.settle)
         wall0 = time.perf_counter()
         outgoing = node.start()
         ticks = 0
@@ -162,7 +174,14 @@ def serve(args: argparse.Namespace) -> int:
                 return 130
             if node.over:
                 break
-            outgoing = node.advance(inbox.take_until(tick.t_s))
+            with barrier.cond:
+                peer_pub = dict(barrier.published.get(tick.seq, {}))
+            if not args.realtime:
+                fake = type(tick)(seq=tick.seq, t_s=tick.t_s + 1e-6, dt_s=tick.dt_s, expect=tuple(sorted(peer_pub.items())))
+                deadline = time.monotonic() + 5.0
+                while inbox.missing(fake, node.subscriptions()) and time.monotonic() < deadline:
+                    time.sleep(0.0005)
+            outgoing = node.advance(inbox.take_until(tick.t_s), peer_pub)
         wall = time.perf_counter() - wall0
         time.sleep(0.2)  # stragglers of the last round (real time: no barrier)
         with rec_lock:

@@ -139,7 +139,7 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
         except queue.Empty:
             if game_over.is_set():
                 break
-            if handled and time.monotonic() - last_tick_wall > idle_timeout_s:
+            if time.monotonic() - last_tick_wall > (idle_timeout_s if handled else 2 * idle_timeout_s):
                 log.warning("%s: no tick for %.0f s; leaving", node.name, idle_timeout_s)
                 code = 3
                 break

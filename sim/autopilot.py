@@ -724,11 +724,11 @@ class SimAutopilot:
                     self.copter.pos[i] = min(max(self.copter.pos[i], lo), hi)
                     self.copter.vel[i] = 0.0
         self.accel = (self.copter.vel - v_old) / dt
-        # yaw: face the direction of travel (WP_YAW_BEHAVIOR), slew-rate limited
-        v = self.copter.vel
+        # yaw: face the destination while more than 2 m away (WP_YAW_BEHAVIOR "look at next
+        # waypoint"; a small overshoot does not turn the copter round), slew-rate limited
         self.yaw_rate = 0.0
-        if math.hypot(v[0], v[1]) > 0.5:
-            want = math.atan2(v[0], v[1])  # NED yaw: atan2(east, north)
+        if target is not None and math.hypot(target[0] - self.pos[0], target[1] - self.pos[1]) > 2.0:
+            want = math.atan2(target[0] - self.pos[0], target[1] - self.pos[1])  # NED yaw: atan2(east, north)
             err = math.atan2(math.sin(want - self.yaw), math.cos(want - self.yaw))
             step = max(-YAW_SLEW_RADPS * dt, min(YAW_SLEW_RADPS * dt, err))
             self.yaw = (self.yaw + step) % (2 * math.pi)

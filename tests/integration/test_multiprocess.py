@@ -126,12 +126,19 @@ def test_sensor_rejoins_mid_game(procs, tmp_path: Path) -> None:
         out = tmp_path / "run"
         sc, z = _start_game(procs, SMALL, port, out)
         uav = sc.uavs[0].id
-        time.sleep(8.0)
+        from protocol.bus import ZenohBus, ZenohOptions
+
+        watcher = ZenohBus(f"g{port}", "watcher", ZenohOptions(connect=(f"tcp/127.0.0.1:{port}",)))
+        seqs = [0]
+        watcher.subscribe("clock", lambda k, e: seqs.__setitem__(0, e.msg.seq))
+        wait_for(lambda: seqs[0] >= 10, 120, "tick 10")
         procs.items[f"sensor-{uav}"].send_signal(signal.SIGKILL)
-        time.sleep(3.0)
+        t_kill = seqs[0]
+        wait_for(lambda: seqs[0] >= t_kill + 5, 30, "the game to go on without the killed sensor")
         procs.start("rejoin", "-m", "agents.sensor", "--id", str(uav), *z, "--stats", str(out / "rejoin.json"))
         assert procs.items["sim"].wait(600) == 0, procs.log("sim")
         procs.items["rejoin"].wait(30)
+        watcher.close()
         st = json.loads((out / "rejoin.json").read_text())
         assert st["ticks"] > 0 and st["sent"] > 0  # it took part after joining
         metrics = json.loads((out / "metrics.json").read_text())

@@ -119,11 +119,10 @@ def opening_angle(u, w) -> np.ndarray:
     the cross and dot products is exact for every opening up to pi.
     """
     u, w = np.asarray(u, float), np.asarray(w, float)
-    cross = np.cross(u, w)
-    if cross.ndim and cross.shape[-1:] == (3,):
-        s = np.linalg.norm(cross, axis=-1)
+    if u.shape[-1] == 3:
+        s = np.linalg.norm(np.cross(u, w), axis=-1)
     else:
-        s = cross
+        s = u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0]
     ang = np.arctan2(s, np.sum(u * w, axis=-1))
     return np.where(s >= 0, ang, 0.0)
 

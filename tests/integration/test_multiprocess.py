@@ -68,7 +68,8 @@ def test_sigterm_stops_every_child_and_frees_the_port(tmp_path: Path) -> None:
         wait_for(lambda: not os.path.exists(f"/proc/{k}") or "zombie" in _state(k), 15, f"child {k} to exit")
     import socket
 
-    with socket.socket() as s:  # the router port is free again
+    with socket.socket() as s:  # nobody listens on the router port any more (TIME_WAIT is fine)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         s.bind(("127.0.0.1", port))
 
 

@@ -278,7 +278,7 @@ class AgentNode:
         reach_m = self.spec.v_max_mps * pl.relevance_horizon_s
         polys = []
         for tr in self.tracks:
-            if tr.status != "partial" or (tr.n_sensors >= 1 and self._seen_by_me(tr)):
+            if tr.status != "partial":
                 continue
             dt = max(0.0, t - self.tracks_t_s)
             px, py = tr.x_m + tr.vx_mps * dt, tr.y_m + tr.vy_mps * dt
@@ -291,10 +291,6 @@ class AgentNode:
             return np.zeros(self.decomp.n_cells)
         p_r, _owner = observation_labels(self.decomp, polys)
         return p_r
-
-    def _seen_by_me(self, tr: TrackState) -> bool:
-        """A partial track this sensor is already observing needs *another* sensor (k distinct)."""
-        return math.hypot(tr.x_m - self.pose.x_m, tr.y_m - self.pose.y_m) <= self.spec.fov_radius_m
 
     def _plan_sweep(self, t: float, start: int) -> None:
         if self._sweep is None:

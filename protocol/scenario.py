@@ -77,6 +77,8 @@ class Targets:
     maneuver_interval_s: tuple[float, float]
     turn_max_rad: float
     entry: str
+    entry_heading_spread_rad: float  # initial heading within +- this of the inward normal
+    exit: str                        # "any" edge, or only the "far" edge opposite the entry
 
 
 @dataclass(frozen=True)
@@ -244,6 +246,8 @@ SECTIONS: dict[str, dict[str, tuple[str, Any, Check | None]]] = {
         "maneuver_interval_s": ("floats", REQUIRED, _pos_interval),
         "turn_max_rad": ("float", math.pi / 2, lambda v: None if 0 < v <= math.pi else f"a number in (0, pi], got {v}"),
         "entry": ("str", "west", _choice("west", "east", "south", "north", "any")),
+        "exit": ("str", "any", _choice("any", "far")),
+        "entry_heading_spread_rad": ("float", math.pi / 4, lambda v: None if 0 <= v < math.pi / 2 else f"a number in [0, pi/2), got {v}"),
     },
     "tracking": {
         "process_noise": ("float", 0.05, _positive),
@@ -480,6 +484,8 @@ def from_dict(doc: dict, source: str = "<scenario>") -> Scenario:
     if not any(s.is_ugv for s in sensors) and t["count"] > 0:
         raise ScenarioError(f"{source}: sensors: expected at least one UGV (only UGVs can capture)")
 
+    if t["exit"] == "far" and t["entry"] == "any":
+        raise ScenarioError(f"{source}: targets.exit: 'far' needs a single entry edge, got entry = 'any'")
     p = sec["planner"]
     return Scenario(
         name=str(name), source=source,
@@ -489,7 +495,7 @@ def from_dict(doc: dict, source: str = "<scenario>") -> Scenario:
         sensing=Sensing(**sec["sensing"]),
         targets=Targets(count=t["count"], v_min_mps=t["v_min_mps"], v_max_mps=t["v_max_mps"],
                         maneuver_interval_s=tuple(t["maneuver_interval_s"]), turn_max_rad=t["turn_max_rad"],
-                        entry=t["entry"]),
+                        entry=t["entry"], entry_heading_spread_rad=t["entry_heading_spread_rad"], exit=t["exit"]),
         tracking=Tracking(**sec["tracking"]),
         planner=Planner(**{**p, "prior_durations_s": tuple(p["prior_durations_s"]),
                            "prior_heading_rad": tuple(p["prior_heading_rad"])}),

@@ -34,6 +34,23 @@ def game_rng(scenario: Scenario, seed: int) -> np.random.Generator:
     return np.random.default_rng([int(scenario.game.seed), int(seed)])
 
 
+def side_walls(scenario: Scenario) -> list[np.ndarray]:
+    """With ``targets.exit = "far"``: walls just outside the two lateral edges.
+
+    Targets then leave the AOI only through the edge opposite their entry (a lateral wall
+    makes them maneuver, as an obstacle does). The walls lie outside [0, L]^2, where no
+    UGV can be anyway; planners and frames never see them.
+    """
+    if scenario.targets.exit != "far":
+        return []
+    L, w = scenario.aoi.size_m, 2.0
+    if scenario.targets.entry in ("west", "east"):
+        boxes = [(-w, -w, L + w, 0.0), (-w, L, L + w, L + w)]
+    else:
+        boxes = [(-w, -w, 0.0, L + w), (L, -w, L + w, L + w)]
+    return [np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]) for x0, y0, x1, y1 in boxes]
+
+
 def build_world(scenario: Scenario, seed: int, uav_link: str = "sim") -> World:
     """Map a scenario onto a :class:`World` (targets spawned from the game's generator)."""
     rng = game_rng(scenario, seed)
@@ -46,11 +63,13 @@ def build_world(scenario: Scenario, seed: int, uav_link: str = "sim") -> World:
         targets = []
         for j in range(t.count):
             edge = EDGES[int(target_rng.integers(4))]
-            one = spawn_targets(1, params, scenario.aoi.size_m, edge, obstacles, target_rng)[0]
+            one = spawn_targets(1, params, scenario.aoi.size_m, edge, obstacles, target_rng,
+                                heading_spread_rad=t.entry_heading_spread_rad)[0]
             one.target_id = j
             targets.append(one)
     else:
-        targets = spawn_targets(t.count, params, scenario.aoi.size_m, t.entry, obstacles, target_rng)
+        targets = spawn_targets(t.count, params, scenario.aoi.size_m, t.entry, obstacles, target_rng,
+                                heading_spread_rad=t.entry_heading_spread_rad)
     ugvs = [UgvSpec(sensor_id=s.id, x_m=s.x_m, y_m=s.y_m, theta_rad=s.heading_rad, platform_xy=s.polygon_array(),
                     v_max_mps=s.v_max_mps, omega_max_radps=s.omega_max_radps, fov_radius_m=s.fov_radius_m)
             for s in scenario.ugvs]
@@ -59,7 +78,7 @@ def build_world(scenario: Scenario, seed: int, uav_link: str = "sim") -> World:
                     externally_driven=(uav_link == "mavlink"))
             for s in scenario.uavs]
     g, sn = scenario.game, scenario.sensing
-    return World(scenario.aoi.size_m, obstacles, targets, ugvs, uavs, g.capture_radius_m, g.capture_timeframe_s,
+    return World(scenario.aoi.size_m, obstacles + side_walls(scenario), targets, ugvs, uavs, g.capture_radius_m, g.capture_timeframe_s,
                  g.t_max_s, rng=world_rng, p_d=sn.p_d, noise_std_m=sn.noise_std_m, clutter_rate=sn.clutter_rate,
                  cmd_timeout_s=2.0 * g.dt_s)
 

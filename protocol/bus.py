@@ -110,6 +110,13 @@ class Bus(ABC):
         self.stats.received[rel_key] += 1
         handler(rel_key, env)
 
+    def _deliver_decoded(self, rel_key: str, env: Envelope | WireError, handler: Handler) -> None:
+        if isinstance(env, WireError):
+            self.stats.drop(rel_key, str(env))
+            return
+        self.stats.received[rel_key] += 1
+        handler(rel_key, env)
+
     @abstractmethod
     def put_bytes(self, rel_key: str, payload: bytes) -> None:
         """Put raw bytes (used by :meth:`publish`, and by fuzzers)."""
@@ -148,6 +155,15 @@ class MemoryHub:
         self.watchers: list[PresenceHandler] = []
         self.queryables: dict[str, Callable[[], bytes]] = {}
         self.log: list[tuple[str, bytes]] | None = None  # set to a list to record
+        self._routes: dict[str, list[tuple[Handler, MemoryBus]]] = {}
+
+    def routes(self, rel_key: str) -> list[tuple[Handler, MemoryBus]]:
+        """Subscribers matching a key, cached (subscriptions only grow)."""
+        r = self._routes.get(rel_key)
+        if r is None:
+            r = [(h, b) for expr, h, b in self.subs if key_matches(expr, rel_key)]
+            self._routes[rel_key] = r
+        return r
 
     def endpoint(self, game: str, node: str) -> MemoryBus:
         return MemoryBus(self, game, node)
@@ -163,12 +179,19 @@ class MemoryBus(Bus):
     def put_bytes(self, rel_key: str, payload: bytes) -> None:
         if self.hub.log is not None:
             self.hub.log.append((rel_key, payload))
-        for expr, handler, bus in list(self.hub.subs):
-            if key_matches(expr, rel_key):
-                bus._deliver(rel_key, payload, handler)
+        routes = self.hub.routes(rel_key)
+        if not routes:
+            return
+        try:  # decoded once for every subscriber: the bytes are the same
+            env: Envelope | WireError = decode(payload)
+        except WireError as exc:
+            env = exc
+        for handler, bus in routes:
+            bus._deliver_decoded(rel_key, env, handler)
 
     def subscribe(self, rel_expr: str, handler: Handler) -> None:
         self.hub.subs.append((rel_expr, handler, self))
+        self.hub._routes.clear()
 
     def declare_alive(self, role: str, node_id: str | int) -> None:
         self.hub.alive[(role, str(node_id))] = self
@@ -198,7 +221,7 @@ class MemoryBus(Bus):
 class ZenohOptions:
     """zenoh's usual flags (as zenoh-python's examples take them)."""
 
-    mode: str = "client"                  # "client" | "peer" | "router"
+    mode: str | None = "client"           # "client" | "peer" | "router"; None: the config file's
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     config_file: str | None = None
@@ -224,7 +247,8 @@ def zenoh_config(opts: ZenohOptions) -> Any:
     else:
         conf = zenoh.Config()
     try:
-        conf.insert_json5("mode", f'"{opts.mode}"')
+        if opts.mode is not None:
+            conf.insert_json5("mode", f'"{opts.mode}"')
         if not opts.config_file or opts.multicast:
             conf.insert_json5("scouting/multicast/enabled", "true" if opts.multicast else "false")
         if opts.connect:

@@ -35,8 +35,8 @@ def fail(message: str, code: int = 2) -> NoReturn:
 def add_zenoh_args(p: argparse.ArgumentParser, default_mode: str = "client") -> None:
     g = p.add_argument_group("zenoh")
     g.add_argument("--game", default=keys.DEFAULT_GAME, help="game name: keys live under mtt/<game>/ (default: %(default)s)")
-    g.add_argument("--mode", choices=("client", "peer", "router"), default=default_mode,
-                   help="zenoh session mode (default: %(default)s)")
+    g.add_argument("--mode", choices=("client", "peer", "router"), default=None,
+                   help=f"zenoh session mode (default: the --config file's, else {default_mode})")
     g.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
                    help=f"zenoh endpoint to connect to, repeatable (default: {keys.DEFAULT_ROUTER})")
     g.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
@@ -71,13 +71,14 @@ def zenoh_options(args: argparse.Namespace) -> ZenohOptions:
         if not sep or not key:
             raise UsageError(f"--cfg {item!r}: expected KEY:VALUE")
         cfg.append((key, value))
-    if not connect and not args.config and args.mode == "client":
+    mode = args.mode or (None if args.config else "client")
+    if not connect and not args.config and mode == "client":
         connect = (keys.DEFAULT_ROUTER,)
     try:
         keys.check_game(args.game)
     except ValueError as exc:
         raise UsageError(f"--game: {exc}") from None
-    return ZenohOptions(mode=args.mode, connect=connect, listen=listen, config_file=args.config,
+    return ZenohOptions(mode=mode, connect=connect, listen=listen, config_file=args.config,
                         cfg=tuple(cfg), multicast=args.multicast)
 
 

@@ -1,0 +1,48 @@
+"""``python -m deploy.router``: a standalone Zenoh router (one per host), no zenohd needed.
+
+    python -m deploy.router --listen tcp/0.0.0.0:7447 [--connect tcp/<other-host>:7447] [-c deploy/zenoh/router.json5]
+
+Runs until SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from protocol import cli
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(prog="python -m deploy.router", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to listen on, repeatable (default: tcp/127.0.0.1:7447)")
+    p.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="another router to connect to, repeatable")
+    p.add_argument("-c", "--config", metavar="FILE", help="zenoh configuration file (JSON5)")
+    args = p.parse_args()
+    listen = tuple(cli._check_endpoint("--listen", e) for e in args.listen) or ("tcp/127.0.0.1:7447",)
+    connect = tuple(cli._check_endpoint("--connect", e) for e in args.connect)
+    if args.config:
+        import os
+
+        if not os.path.isfile(args.config):
+            raise cli.UsageError(f"--config {args.config}: no such file")
+    from protocol.bus import open_router
+    from protocol.shell import StopFlag
+
+    stop = StopFlag().install()
+    router = open_router(listen=listen, connect=connect, config_file=args.config)
+    print(f"router: listening on {', '.join(listen)}" + (f", connected to {', '.join(connect)}" if connect else ""),
+          flush=True)
+    try:
+        while not stop.is_set():
+            time.sleep(0.2)
+    finally:
+        router.close()
+    return 0
+
+
+if __name__ == "__main__":
+    cli.run_main(main)

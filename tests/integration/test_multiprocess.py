@@ -203,3 +203,17 @@ def test_sensor_with_bad_flags_exits_2_one_line() -> None:
         r = subprocess.run([sys.executable, "-m", "agents.sensor", *argv], cwd=ROOT, capture_output=True, text=True,
                            timeout=60)
         assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_realtime_mode_paces_ticks_and_ends(tmp_path: Path) -> None:
+    out = tmp_path / "rt"
+    t0 = time.monotonic()
+    r = _launch(SMALL, 1, out, free_port(), "--realtime", "--speed", "10", timeout=600)
+    wall = time.monotonic() - t0
+    assert r.returncode == 0, r.stdout + r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["run"]["transport"] == "zenoh-realtime"
+    assert m["game"]["end"] == "game_over" and m["game"]["captured"] >= 1
+    # paced by the wall clock: the game's simulated time took at least t_end / speed
+    assert m["run"]["wall_s"] >= 0.9 * m["game"]["t_end_s"] / 10
+    assert wall >= m["game"]["t_end_s"] / 10

@@ -328,8 +328,9 @@ class Link:
         """Incoming frames refused by signing (unsigned or bad signature), since start."""
         if self.conn is None:
             return self._rejected_before
-        s = self.conn.mav.signing
-        return self._rejected_before + s.reject_count + s.badsig_count
+        # pymavlink counts every refusal (unsigned, or a bad signature) in reject_count when an
+        # allow_unsigned_callback is installed, as here
+        return self._rejected_before + self.conn.mav.signing.reject_count
 
     def set_source_system(self, sysid: int) -> None:
         self.source_system = sysid
@@ -393,8 +394,6 @@ class Link:
                     self.bad += 1
                     continue
                 out.append(m)
-            if self.spec.kind not in ("udpin", "udpout"):
-                continue
         self.received += len(out)
         return out
 

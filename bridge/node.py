@@ -80,7 +80,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Union
 
 import numpy as np
@@ -322,7 +322,7 @@ class BridgeConfig:
     mode_confirm_s: float = 2.0           # accepted mode change must show in a heartbeat
     takeoff_stall_s: float = 15.0         # takeoff accepted but still on the ground: send again
     stream_check_s: float = 3.0           # streams accepted but no position: legacy fallback
-    home_poll_s: float = 2.0
+    home_poll_s: float = 1.0
     stream_intervals_us: tuple[tuple[int, int], ...] = (
         (MSG_GLOBAL_POSITION_INT, 100_000),   # the pose: 10 Hz
         (MSG_ATTITUDE, 100_000),              # heading: 10 Hz
@@ -420,16 +420,19 @@ class _Retry:
     failures: int = 0
     next_s: float = 0.0
     last_reason: str = ""
+    failed_s: float = -math.inf
 
     def fail(self, now_s: float, reason: str, cfg: BridgeConfig) -> None:
         self.failures += 1
         self.last_reason = reason
+        self.failed_s = now_s
         self.next_s = now_s + backoff_s(self.failures, cfg.retry_base_s, cfg.retry_factor, cfg.retry_max_s)
 
     def reset(self) -> None:
         self.failures = 0
         self.next_s = 0.0
         self.last_reason = ""
+        self.failed_s = -math.inf
 
 
 @dataclass
@@ -579,8 +582,23 @@ class BridgeNode:
         self.counters.link_downs += 1
         self.reconnect_attempts = 0
         self._reset_link_state(now_s)
+        self._forget_vehicle()
         self.target = None
+        self.phase = "down"
         return self._status(now_s, force=True)
+
+    def _forget_vehicle(self) -> None:
+        """Whatever comes back after a link loss may be another boot: know nothing."""
+        self.custom_mode = None
+        self.armed = False
+        self.system_status = 0
+        self.pos_xy = None
+        self.alt_m = None
+        self.speed_mps = 0.0
+        self.yaw_ned_rad = None
+        self.home_known = False
+        self.landed_state = 0
+        self.prearm = []
 
     # ----------------------------------------------------------------- bus inputs
     def on_plan(self, plan: Plan, now_s: float) -> list[Action]:
@@ -661,11 +679,9 @@ class BridgeNode:
             self.reconnect_attempts = 0
             self.reconnect_at_s = None
             self._reset_link_state(now_s)
+            self.phase = "link up"
             self.custom_mode = hb.custom_mode
             self.armed = hb.armed
-            if self.armed and hb.custom_mode == MODE_GUIDED and (self.alt_m or 0.0) >= 1.0:
-                self.airborne = True  # found flying in GUIDED (e.g. a radio drop): resume the plan
-                self.had_control = True
             out += self._status(now_s, force=True)
         if self.custom_mode == MODE_GUIDED and self.mode_sent_s is not None:
             self.mode_sent_s = None  # confirmed by the heartbeat, the only authority on the mode
@@ -679,7 +695,6 @@ class BridgeNode:
         if gp.lat_e7 == 0 and gp.lon_e7 == 0:
             return []  # no GPS fix yet: ArduCopter streams zeros (measured), never a pose
         x, y = self.cfg.frame.latlon_e7_to_aoi(gp.lat_e7, gp.lon_e7)
-        first = self.pos_xy is None
         self.pos_xy = (float(x), float(y))
         self.alt_m = gp.relative_alt_mm / 1000.0
         self.speed_mps = math.hypot(gp.vx_cms, gp.vy_cms) / 100.0
@@ -694,10 +709,7 @@ class BridgeNode:
                     speed_mps=min(self.speed_mps, 1000.0), source="mavlink")
         self.counters.poses_out += 1
         out: list[Action] = [Publish(self.key_pose, pose)]
-        if first:
-            out += self._advance(now_s)
-        else:
-            out += self._fly(now_s)
+        out += self._fly(now_s) if self.airborne else self._advance(now_s)
         return out
 
     # ----------------------------------------------------------------- commands
@@ -751,7 +763,7 @@ class BridgeNode:
                 self.mode_retry.next_s = now_s
             else:
                 self.counters.mode_refusals += 1
-                self.mode_retry.fail(now_s, f"DO_SET_MODE GUIDED {why}{self._texts_suffix(now_s)}", self.cfg)
+                self.mode_retry.fail(now_s, f"DO_SET_MODE GUIDED {why}", self.cfg)
         elif p.purpose == "arm":
             if ok:
                 self.arm_accepted_s = now_s
@@ -760,18 +772,21 @@ class BridgeNode:
                 self.had_control = True
             else:
                 self.counters.arm_refusals += 1
-                self.arm_retry.fail(now_s, f"arm {why}{self._texts_suffix(now_s)}", self.cfg)
+                self.arm_retry.fail(now_s, f"arm {why}", self.cfg)
         elif p.purpose == "takeoff":
             if ok:
                 self.takeoff_accepted_s = now_s
                 self.takeoff_retry.reset()
             else:
                 self.counters.takeoff_refusals += 1
-                self.takeoff_retry.fail(now_s, f"takeoff {why}{self._texts_suffix(now_s)}", self.cfg)
+                self.takeoff_retry.fail(now_s, f"takeoff {why}", self.cfg)
         return self._status(now_s)
 
-    def _texts_suffix(self, now_s: float) -> str:
-        return ": " + "; ".join(self.prearm) if self.prearm and now_s - self.prearm_s < 2.0 else ""
+    def _texts_for(self, r: _Retry) -> str:
+        """The autopilot's "Arm:"/"PreArm:" texts of a refusal (they follow its ACK, measured)."""
+        if self.prearm and self.prearm_s >= r.failed_s - 0.5:
+            return ": " + "; ".join(self.prearm)
+        return ""
 
     def _go_legacy(self, now_s: float) -> None:
         self.streams_state = "legacy"
@@ -857,6 +872,11 @@ class BridgeNode:
         """Armed in GUIDED: take off, then fly the plan."""
         if not self.airborne:
             alt = self.alt_m if self.alt_m is not None else 0.0
+            if self.takeoff_accepted_s is None and self.pending is None and alt >= 1.0:
+                # found flying in GUIDED (the link came back after a radio drop): resume the plan
+                self.airborne = True
+                self.had_control = True
+                return self._fly(now_s, force=True)
             goal = self.takeoff_alt_m if self.takeoff_alt_m is not None else self.cfg.altitude_m
             if self.takeoff_accepted_s is not None and alt >= goal - self.cfg.alt_tolerance_m:
                 self.airborne = True
@@ -864,8 +884,13 @@ class BridgeNode:
                 return self._fly(now_s, force=True)
             if self.takeoff_accepted_s is not None:
                 self._set_phase("taking off")
-                if now_s - self.takeoff_accepted_s > self.cfg.takeoff_stall_s and alt < 0.5:
-                    self.takeoff_accepted_s = None  # accepted but never left: ask again
+                if now_s - self.takeoff_accepted_s > self.cfg.takeoff_stall_s:
+                    if alt < 0.5:
+                        self.takeoff_accepted_s = None  # accepted but never left: ask again
+                    else:  # up, but short of the altitude (an autopilot limit): fly from there
+                        self.airborne = True
+                        self.had_control = True
+                        return self._fly(now_s, force=True)
                 return []
             self._set_phase("taking off")
             if now_s < self.takeoff_retry.next_s:
@@ -910,10 +935,13 @@ class BridgeNode:
         self._set_phase(f"flying wp {self.wp_index + 1}/{len(wps)}")
         x, y = wps[self.wp_index]
         tgt = (float(x), float(y), self._plan_alt())
-        due = self.cfg.resend_period_s > 0 and now_s - self.last_target_s >= self.cfg.resend_period_s
+        period = self.cfg.resend_period_s
+        due = period > 0 and now_s - self.last_target_s >= period
         if tgt != self.target or force or due:
+            changed = tgt != self.target or force
             self.target = tgt
-            self.last_target_s = now_s
+            # re-sends keep their own cadence (no drift when the loop wakes late)
+            self.last_target_s = now_s if changed else max(self.last_target_s + period, now_s - period)
             lat, lon = self.cfg.frame.aoi_to_latlon_e7(tgt[0], tgt[1])
             self.counters.targets_out += 1
             return [SendPositionTarget(self.target_system, self.target_component, int(lat), int(lon), tgt[2])]
@@ -935,6 +963,7 @@ class BridgeNode:
         if not self.link_up and self.reconnect_at_s is not None and now_s >= self.reconnect_at_s:
             self.reconnect_at_s = None
             self.counters.reconnects += 1
+            self.next_status_s = now_s + self.cfg.status_period_s  # the outcome reports itself
             out.append(Reconnect())  # the shell answers with on_connected or on_disconnected
         p = self.pending
         if p is not None and now_s - p.sent_s > self.cfg.command_timeout_s:
@@ -994,7 +1023,7 @@ class BridgeNode:
         why = ""
         for r in (self.mode_retry, self.arm_retry, self.takeoff_retry):
             if r.failures and r.last_reason:
-                why = f"; refused x{r.failures}: {r.last_reason}"
+                why = f"; refused x{r.failures}: {r.last_reason}{self._texts_for(r)}"
         return f"{self.phase} ({state}){why}"[:250]
 
     def _status(self, now_s: float, force: bool = False) -> list[Action]:

@@ -14,8 +14,8 @@ started at its AOI position (home there), in real time times ``--speedup`` like 
 What it speaks (see :class:`SimAutopilot`): HEARTBEAT (quadrotor, ArduPilot, armed flag
 in base_mode, ArduCopter custom modes STABILIZE 0, GUIDED 4, LOITER 5, RTL 6, LAND 9),
 SYS_STATUS, GPS_RAW_INT, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, ATTITUDE, VFR_HUD,
-EKF_STATUS_REPORT, HOME_POSITION, EXTENDED_SYS_STATE, AUTOPILOT_VERSION, STATUSTEXT,
-TIMESYNC, GPS_GLOBAL_ORIGIN, PARAM_VALUE; COMMAND_LONG and COMMAND_INT (ARM_DISARM,
+EKF_STATUS_REPORT, BATTERY_STATUS, SYSTEM_TIME, HOME_POSITION, EXTENDED_SYS_STATE,
+AUTOPILOT_VERSION, STATUSTEXT, TIMESYNC, GPS_GLOBAL_ORIGIN, PARAM_VALUE; COMMAND_LONG and COMMAND_INT (ARM_DISARM,
 NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH, DO_SET_MODE, DO_REPOSITION, DO_CHANGE_SPEED,
 SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION,
 DO_SEND_BANNER) each with exactly one COMMAND_ACK, SET_MODE, SET_POSITION_TARGET_LOCAL_NED
@@ -52,6 +52,8 @@ the design document) wherever they and the issue text differ. Each place:
 * **Nothing streams until requested** (measured): only HEARTBEAT (1 Hz), the boot
   STATUSTEXTs, parameter-save PARAM_VALUEs (STAT_RUNTIME every 30 s, index 65535),
   TIMESYNC every 10 s and GPS_GLOBAL_ORIGIN (at origin set and at arming) come unasked.
+  A MAVSDK client must therefore call ``telemetry.set_rate_position()`` (and the others
+  it needs): MAVSDK 4.1 does not ask by itself, exactly as against a real SITL.
 * **HEARTBEAT** (measured): type 2, autopilot 3, mavlink_version 3; base_mode 81/89
   disarmed, 217 armed -- bit 0x08 follows the position controller (set in GUIDED, LOITER,
   LAND, RTL in flight, and at boot), not the mode; system_status 1 in the first heartbeat,
@@ -61,7 +63,7 @@ the design document) wherever they and the issue text differ. Each place:
   never times out; GUID_TIMEOUT (3 s) applies to velocity targets only. Targets are
   ignored outside GUIDED, never ACKed or echoed (measured).
 * **Takeoff and landing** (measured): ~4 s of spool-up before the climb (0.5 m at 4.5 s,
-  9 m at ~9 s for 10 m); LAND descends at LAND_SPEED 0.5 m/s below LAND_ALT_LOW (10 m),
+  9 m at ~9 s for 10 m; ``--spool-s``, 3.9 s with ``--sitl-timing``, 1 s by default); LAND descends at LAND_SPEED 0.5 m/s below LAND_ALT_LOW (10 m),
   faster above; the mode stays LAND after touchdown and the motors disarm ~3 s after it.
 * **Parameters** (measured values and types): FS_GCS_ENABLE 0, FS_GCS_TIMEOUT 5,
   WPNAV_SPEED 1000, WPNAV_ACCEL 250, PILOT_SPEED_UP 250, GUID_TIMEOUT 3, FENCE_ENABLE 0
@@ -75,7 +77,11 @@ the design document) wherever they and the issue text differ. Each place:
   the fence (FENCE_MARGIN 2 m inside): every target is clamped into it.
 
 Not simulated: RC input (STABILIZE in the air simply holds position), battery drain,
-wind, sensor noise, AUTO missions (uploads are stored and acknowledged, never flown).
+wind, sensor noise, AUTO missions (uploads are stored and acknowledged, never flown), the
+~100 ms SITL takes to answer a parameter read (answered at once here), MAVLink FTP, and
+ArduPilot's jerk-limited S-curves (the point mass brakes on a sqrt(2 a d) profile: with
+the default limits it is within 1 m of the recorded 36 m target after 7.0 s -- measured
+7.6 s -- peaking at 9.5 m/s against 7.3 and overshooting 0.2 m against 0.7).
 """
 
 from __future__ import annotations
@@ -86,7 +92,6 @@ import math
 import select
 import signal
 import socket
-import sys
 import threading
 import time
 from dataclasses import dataclass, field, replace
@@ -139,7 +144,7 @@ STREAMABLE = {
     MSG.MAVLINK_MSG_ID_SYS_STATUS, MSG.MAVLINK_MSG_ID_SYSTEM_TIME, MSG.MAVLINK_MSG_ID_GPS_RAW_INT,
     MSG.MAVLINK_MSG_ID_ATTITUDE, MSG.MAVLINK_MSG_ID_LOCAL_POSITION_NED, MSG.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
     MSG.MAVLINK_MSG_ID_VFR_HUD, MSG.MAVLINK_MSG_ID_EKF_STATUS_REPORT, MSG.MAVLINK_MSG_ID_HOME_POSITION,
-    MSG.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, MSG.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
+    MSG.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, MSG.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, MSG.MAVLINK_MSG_ID_BATTERY_STATUS,
 }
 REQUESTABLE = STREAMABLE | {MSG.MAVLINK_MSG_ID_AUTOPILOT_VERSION, MSG.MAVLINK_MSG_ID_HEARTBEAT}
 #: REQUEST_DATA_STREAM groups (ArduPilot's stream sets, restricted to what is simulated)
@@ -149,7 +154,7 @@ DATA_STREAMS = {
     MSG.MAV_DATA_STREAM_EXTRA1: (MSG.MAVLINK_MSG_ID_ATTITUDE,),
     MSG.MAV_DATA_STREAM_EXTRA2: (MSG.MAVLINK_MSG_ID_VFR_HUD,),
     MSG.MAV_DATA_STREAM_EXTRA3: (MSG.MAVLINK_MSG_ID_SYSTEM_TIME, MSG.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
-                                 MSG.MAVLINK_MSG_ID_EXTENDED_SYS_STATE),
+                                 MSG.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, MSG.MAVLINK_MSG_ID_BATTERY_STATUS),
 }
 
 
@@ -346,7 +351,8 @@ class SimAutopilot:
     def base_mode(self) -> int:
         b = BASE_DISARMED
         # ArduCopter sets 0x08 while pos_control->is_active_xy(): run within the last tick
-        if self.t - self.pos_active_t <= 1.5 * self.cfg.physics_dt_s or self._pos_controller_runs():
+        # (and during boot: 89 in the first heartbeat, measured)
+        if self.first_hb or self.t - self.pos_active_t <= 1.5 * self.cfg.physics_dt_s or self._pos_controller_runs():
             b |= FLAG_GUIDED
         if self.armed:
             b |= FLAG_ARMED
@@ -378,7 +384,8 @@ class SimAutopilot:
                                                  system_status=self.system_status(), mavlink_version=3)
 
     def _boot_ms(self) -> int:
-        return int(self.t * 1000.0) & 0xFFFFFFFF
+        # the time of the state the message carries (the last physics step)
+        return int(round(self.t_phys * 1000.0)) & 0xFFFFFFFF
 
     def _latlon(self, x: float, y: float) -> tuple[int, int]:
         lat, lon = self.frame.aoi_to_latlon_e7(x, y)
@@ -452,6 +459,13 @@ class SimAutopilot:
         return mavlink.MAVLink_sys_status_message(1399979055, 1398930479, health, 0, 12600, current, 100,
                                                   0, 0, 0, 0, 0, 0, 0, 0, 0)
 
+    def msg_battery(self) -> Any:
+        current = 2800 if self.armed and not self.landed else 0
+        return mavlink.MAVLink_battery_status_message(
+            id=0, battery_function=0, type=0, temperature=32767, voltages=[12600] + [65535] * 9,
+            current_battery=current, current_consumed=0, energy_consumed=0, battery_remaining=100, time_remaining=0,
+            charge_state=1, voltages_ext=[0, 0, 0, 0], mode=0, fault_bitmask=0)
+
     def msg_extended_sys_state(self) -> Any:
         return mavlink.MAVLink_extended_sys_state_message(vtol_state=0, landed_state=self.landed_state())
 
@@ -496,6 +510,8 @@ class SimAutopilot:
             return self.msg_ekf()
         if msg_id == M.MAVLINK_MSG_ID_VFR_HUD:
             return self.msg_vfr_hud()
+        if msg_id == M.MAVLINK_MSG_ID_BATTERY_STATUS:
+            return self.msg_battery()
         if msg_id == M.MAVLINK_MSG_ID_SYSTEM_TIME:
             return self.msg_system_time()
         if msg_id == M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
@@ -556,7 +572,9 @@ class SimAutopilot:
         if t >= self.next_hb:
             out.append((None, self.heartbeat()))
             self.first_hb = False
-            self.next_hb = max(self.next_hb + 1.0, t + 0.5)
+            self.next_hb += 1.0
+            if self.next_hb <= t:  # fell behind (e.g. the first call): keep a 1 s cadence from now
+                self.next_hb = t + 1.0
         if t >= self.next_timesync:
             out.append((None, mavlink.MAVLink_timesync_message(0, int(t * 1e9))))
             self.next_timesync += 10.0

@@ -1,0 +1,298 @@
+"""``python -m bridge --id i --master <conn>``: the UAV's companion computer.
+
+Connects the pure :class:`bridge.node.BridgeNode` to MAVLink (:mod:`bridge.mavlink_io`)
+and to the game's bus (Zenoh). One loop, one thread for the node: MAVLink frames are read
+when the socket is readable; Plans and clock Ticks arrive on zenoh's threads and are
+queued, with a wake-up pipe so that a new waypoint leaves for the autopilot at once.
+
+Examples::
+
+    # the simulated autopilot of UAV 6 (python -m sim.autopilot --id 6 listens on 5820)
+    python -m bridge --id 6 --scenario deploy/scenarios/paper.toml
+
+    # ArduPilot SITL started at UAV 6's scenario position, SERIAL0 on tcp 5760, no MAVProxy
+    sim_vehicle.py -v ArduCopter --no-mavproxy \
+        -l $(python -m bridge --id 6 --scenario deploy/scenarios/paper.toml --sitl-home)
+    python -m bridge --id 6 --master tcp:127.0.0.1:5760 --scenario deploy/scenarios/paper.toml
+    # ... or with MAVProxy in the middle (it holds 5760): sim_vehicle.py ... --out udp:127.0.0.1:14551
+    python -m bridge --id 6 --master udpin:127.0.0.1:14551 --scenario deploy/scenarios/paper.toml
+
+    # a flight controller on a serial port, signed
+    python -m bridge --id 6 --master /dev/ttyACM0,921600 --signing-key uav6.key
+
+Without ``--scenario`` the bridge asks sim's ``mtt/<game>/scenario`` queryable for it.
+On exit (SIGINT/SIGTERM) it prints one summary line of its counters on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import queue
+import select
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+from protocol import keys
+from protocol.cli import UsageError, add_zenoh_args, run_main, setup_logging, zenoh_options
+
+log = logging.getLogger("bridge")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m bridge",
+        description="MAVLink bridge of one UAV: flies the agent's plan through an ArduPilot-style autopilot "
+                    "(GUIDED, arm, take off, SET_POSITION_TARGET_GLOBAL_INT) and publishes its pose.")
+    p.add_argument("--id", required=True, help="sensor id of the UAV (the scenario's)")
+    p.add_argument("--master", metavar="CONN",
+                   help="MAVLink connection: tcp:HOST:PORT, tcpin:, udpin:, udpout:, or a serial device[,BAUD] "
+                        "(default tcp:127.0.0.1:5760+10*id, where python -m sim.autopilot --id i listens)")
+    p.add_argument("--baud", type=int, default=115200, help="serial baud rate (default %(default)s)")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing key (32 raw bytes or 64 hex digits): sign all, reject unsigned")
+    p.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: ask sim's scenario queryable)")
+    p.add_argument("--scenario-timeout", type=float, default=30.0,
+                   help="seconds to wait for sim's scenario queryable (default %(default)s)")
+    p.add_argument("--source-system", type=int, default=None,
+                   help="our MAVLink sysid (default: the autopilot's own, as companions do; 1 until heard)")
+    p.add_argument("--target-system", type=int, default=None, help="the autopilot's sysid (default: first heard)")
+    p.add_argument("--acceptance-radius", type=float, default=1.5, metavar="M",
+                   help="a waypoint is reached within this horizontal distance (default %(default)s m)")
+    p.add_argument("--resend-hz", type=float, default=2.0,
+                   help="re-send the current target this often (default %(default)s; 0: only on change)")
+    p.add_argument("--altitude", type=float, default=None, metavar="M",
+                   help="flight altitude above home (default: the scenario's altitude_m for this UAV)")
+    p.add_argument("--speed", type=float, default=None,
+                   help="game speed factor for stamping poses (default: estimated from the clock ticks)")
+    p.add_argument("--sitl-home", action="store_true",
+                   help="print the sim_vehicle.py -l LAT,LON,ALT,HEADING that starts a SITL at this UAV's "
+                        "scenario position, and exit (needs --scenario)")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    add_zenoh_args(p)
+    return p
+
+
+def _parse_id(text: str) -> int:
+    try:
+        i = int(text)
+    except ValueError:
+        raise UsageError(f"--id {text!r}: expected a sensor id (an integer in 0-100000)") from None
+    if not 0 <= i <= 100_000:
+        raise UsageError(f"--id {i}: expected a sensor id in 0-100000")
+    return i
+
+
+def _query_scenario(args: argparse.Namespace, bus: Any) -> Any:
+    import msgpack
+
+    from protocol.scenario import ScenarioError, from_dict
+
+    deadline = time.monotonic() + max(0.0, args.scenario_timeout)
+    while True:
+        reply = bus.query(keys.SCENARIO, timeout_s=2.0)
+        if reply is not None:
+            try:
+                doc = msgpack.unpackb(reply, raw=False)
+            except Exception as exc:  # msgpack raises many types on garbage
+                raise ScenarioError(f"zenoh:scenario: not msgpack ({type(exc).__name__})") from None
+            return from_dict(doc, "zenoh:scenario")
+        if time.monotonic() >= deadline:
+            raise UsageError(f"no scenario: nobody answered {keys.absolute(bus.game, keys.SCENARIO)} within "
+                             f"{args.scenario_timeout:g} s (start sim first, or pass --scenario FILE)")
+        time.sleep(0.5)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    setup_logging(args.verbose)
+    sensor_id = _parse_id(args.id)
+    opts = zenoh_options(args)
+
+    from bridge import mavlink_io as mio
+    from bridge import node as bn
+    from bridge.geo import GeoFrame
+
+    spec = mio.parse_master(args.master or f"tcp:127.0.0.1:{5760 + 10 * sensor_id}", baud=args.baud)
+    key = mio.load_signing_key(args.signing_key) if args.signing_key else None
+    for flag, value, lo, hi in (("--source-system", args.source_system, 1, 255),
+                                ("--target-system", args.target_system, 1, 255)):
+        if value is not None and not lo <= value <= hi:
+            raise UsageError(f"{flag} {value}: expected {lo}-{hi}")
+    if args.resend_hz < 0 or args.acceptance_radius <= 0:
+        raise UsageError("--resend-hz must be >= 0 and --acceptance-radius > 0")
+
+    from protocol.bus import ZenohBus
+    from protocol.scenario import load
+
+    def configure(scenario: Any) -> Any:
+        sensor = scenario.sensor(sensor_id)
+        if sensor.is_ugv:
+            raise UsageError(f"--id {sensor_id}: sensor {sensor_id} is a UGV; the bridge flies UAVs "
+                             f"({[s.id for s in scenario.uavs]})")
+        altitude = args.altitude if args.altitude is not None else sensor.altitude_m
+        if not altitude > 0:
+            raise UsageError(f"--altitude: sensor {sensor_id} has altitude_m {altitude}; give --altitude M > 0")
+        return bn.BridgeConfig(
+            sensor_id=sensor_id, frame=GeoFrame.from_origin(scenario.aoi.origin), altitude_m=float(altitude),
+            acceptance_radius_m=args.acceptance_radius,
+            resend_period_s=0.0 if args.resend_hz == 0 else 1.0 / args.resend_hz,
+            target_system=args.target_system, speed=args.speed)
+
+    cfg = configure(load(args.scenario)) if args.scenario else None  # a bad file fails before zenoh opens
+    if args.sitl_home:
+        if cfg is None:
+            raise UsageError("--sitl-home needs --scenario FILE")
+        s = load(args.scenario).sensor(sensor_id)
+        lat, lon, _ = cfg.frame.aoi_to_wgs84(s.x_m, s.y_m, 0.0)
+        yaw = (90.0 - math.degrees(s.heading_rad)) % 360.0
+        print(f"{lat:.7f},{lon:.7f},{cfg.frame.alt_m:g},{yaw:.0f}")
+        return 0
+    bus = ZenohBus(args.game, f"bridge{sensor_id}", opts)
+    try:
+        if cfg is None:
+            cfg = configure(_query_scenario(args, bus))
+        return _run(cfg, spec, key, bus, args, sensor_id)
+    finally:
+        bus.close()
+
+
+def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namespace, sensor_id: int) -> int:
+    from bridge import mavlink_io as mio
+    from bridge import node as bn
+    from protocol.messages import Plan, Tick
+
+    inbox: queue.SimpleQueue = queue.SimpleQueue()
+    wake_r, wake_w = os.pipe()
+    os.set_blocking(wake_r, False)
+    os.set_blocking(wake_w, False)
+
+    def wake() -> None:
+        try:
+            os.write(wake_w, b"x")
+        except (BlockingIOError, OSError):
+            pass
+
+    def on_plan(_key: str, env: Any) -> None:
+        if isinstance(env.msg, Plan):
+            inbox.put(env.msg)
+            wake()
+
+    def on_clock(_key: str, env: Any) -> None:
+        if isinstance(env.msg, Tick):
+            inbox.put(env.msg)
+
+    bus.subscribe(keys.sensor(sensor_id, "plan"), on_plan)
+    bus.subscribe(keys.CLOCK, on_clock)
+    bus.declare_alive("bridge", sensor_id)
+
+    stop = threading.Event()
+
+    def on_signal(_sig: int, _frame: Any) -> None:
+        stop.set()
+        wake()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+
+    link = mio.Link(spec, source_system=args.source_system or 1, signing_key=key)
+    now = time.monotonic()
+    node = bn.BridgeNode(cfg, now)
+    fixed_sysid = args.source_system is not None
+
+    def execute(actions: list[Any]) -> None:
+        for a in actions:
+            if isinstance(a, bn.Publish):
+                bus.publish(a.key, a.msg)
+            elif isinstance(a, bn.Reconnect):
+                link.close()
+                connect()
+            else:
+                try:
+                    link.send(a)
+                except mio.LinkError as exc:
+                    link.close()
+                    execute(node.on_disconnected(time.monotonic(), str(exc)))
+
+    def connect() -> None:
+        t = time.monotonic()
+        try:
+            link.open()
+        except mio.LinkError as exc:
+            log.info("%s", exc)
+            execute(node.on_disconnected(time.monotonic(), str(exc)))
+            return
+        log.info("connected to %s", spec)
+        execute(node.on_connected(t))
+
+    print(f"bridge {sensor_id}: MAVLink {spec}{' (signed)' if key else ''}, zenoh game {bus.game}, "
+          f"altitude {cfg.altitude_m:g} m", flush=True)
+    connect()
+    try:
+        while not stop.is_set():
+            now = time.monotonic()
+            wait = min(0.05, max(0.0, node.next_deadline(now) - now))
+            rl = [wake_r]
+            fd = link.fileno()
+            if fd is not None:
+                rl.append(fd)
+            wl = [fd] if fd is not None and link.wants_write() else []
+            try:
+                readable, writable, _ = select.select(rl, wl, [], wait)
+            except (InterruptedError, ValueError, OSError):
+                readable, writable = [], []
+            if wake_r in readable:
+                try:
+                    while os.read(wake_r, 4096):
+                        pass
+                except BlockingIOError:
+                    pass
+            now = time.monotonic()
+            actions: list[Any] = []
+            while True:
+                try:
+                    item = inbox.get_nowait()
+                except queue.Empty:
+                    break
+                if isinstance(item, Plan):
+                    actions += node.on_plan(item, now)
+                else:
+                    actions += node.on_tick(item, now)
+            execute(actions)
+            if fd is not None and link.is_open and (fd in readable or fd in writable):
+                try:
+                    if fd in writable:
+                        link.flush()
+                    msgs = link.recv_messages() if fd in readable else []
+                except mio.LinkError as exc:
+                    link.close()
+                    execute(node.on_disconnected(time.monotonic(), str(exc)))
+                    msgs = []
+                now = time.monotonic()
+                for m in msgs:
+                    ev = mio.to_event(m)
+                    if ev is None:
+                        continue
+                    execute(node.on_telemetry(ev, now))
+                    if not fixed_sysid and node.target_system is not None and link.source_system != node.target_system:
+                        link.set_source_system(node.target_system)  # a companion shares its vehicle's sysid
+                if key is not None:
+                    execute(node.on_signing_rejected(link.rejected, now))
+            execute(node.step(time.monotonic()))
+    finally:
+        link.close()
+        os.close(wake_r)
+        os.close(wake_w)
+        c = node.counters.as_dict()
+        print(f"bridge {sensor_id}: " + " ".join(f"{k}={v}" for k, v in c.items()) +
+              f" bus={bus.stats.as_dict()['sent']}/{bus.stats.as_dict()['received']}", file=sys.stderr, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    run_main(main)

@@ -318,51 +318,57 @@ def detection_gain(sensors, i: int, candidates, free_points, weights, prior: Tra
                    n_theta: int = N_THETA, chunk: int = 64) -> np.ndarray:
     """eq. (20): Delta P_S = P_S(X with sensor i at each candidate) - P_S(X), shape (C,).
 
-    Only points within reach ``r_i + v_max max(dt)`` of a candidate change against the
-    network without sensor i, so for each candidate c:
+    Sensor i only changes points within its reach ``R = r_i + v_max max(dt)``. With the
+    others' order statistics ``s_(k)^{-i}`` (computed once),
 
-        P_S(X_c) = P_S(X \\ i) + sum_j f_t sum_{p near c} f_p [F(s_(k)^c / dt) - F(s_(k)^{-i} / dt)],
+        P_S(X_c) = P_S(X \\ i) + L(c),
+        L(c) = sum_j f_t sum_{||p - c|| <= R} f_p [F(s_(k)^c / dt) - F(s_(k)^{-i} / dt)],
         s_(k)^c = min(max(s_c, s_(k-1)^{-i}), s_(k)^{-i})
 
-    (the k-th smallest of the others' near distances with the candidate's added), using
-    the others' order statistics computed once.
+    (the k-th smallest of the others' near distances with the candidate's added), so
+    ``Delta P_S(c) = L(c) - L(p_i)``: only points within R of a candidate or of sensor i's
+    own position are ever looked at, whatever the size of the AOI.
     """
     sen = np.asarray(sensors, dtype=float).reshape(-1, 3)
     cand = np.asarray(candidates, dtype=float).reshape(-1, 2)
-    pts = np.asarray(free_points, dtype=float).reshape(-1, 2)
-    w = _norm_weights(weights, len(pts))
+    pts_all = np.asarray(free_points, dtype=float).reshape(-1, 2)
+    w_all = _norm_weights(weights, len(pts_all))
     others = np.delete(sen, i, axis=0)
     r_i = float(sen[i, 2])
     th = _thetas(prior.heading_rad, n_theta)
     reach = prior.speed_mps[1] * max(prior.durations_s)
+    R = r_i + reach
+    centres = np.vstack([cand, sen[i:i + 1, :2]])           # the candidates, then where i is now
+    from scipy.spatial import cKDTree
+
+    dist, _ = cKDTree(centres).query(pts_all, distance_upper_bound=R + 1e-9)
+    sub = np.flatnonzero(np.isfinite(dist))
+    pts, w = pts_all[sub], w_all[sub]
     s_o, _ = near_distances(pts, others, th, reach)
     b = _kth(s_o, k)                                       # s_(k) of the others
     a = _kth(s_o, k - 1) if k > 1 else np.full_like(b, -np.inf)
     durs = list(zip(prior.durations_s, prior.duration_pmf))
     base_o = np.stack([_f_speed(b / dt, prior.speed_mps).mean(axis=1) for dt, _ in durs])  # (J, P)
-    ps_without = float(sum(pm * (w @ base_o[j]) for j, (_, pm) in enumerate(durs)))
-    ps_now = detection_probability(sen, pts, w, prior, k, n_theta=n_theta)
-    out = np.full(len(cand), ps_without - ps_now)
-    R = r_i + reach
-    # candidates x nearby points, in chunks of candidates
-    for lo in range(0, len(cand), chunk):
-        cc = cand[lo:lo + chunk]
+    local = np.zeros(len(centres))
+    # centres x nearby points, in chunks of centres
+    for lo in range(0, len(centres), chunk):
+        cc = centres[lo:lo + chunk]
         dx = pts[None, :, 0] - cc[:, None, 0]
         dy = pts[None, :, 1] - cc[:, None, 1]
         near = np.hypot(dx, dy) <= R + 1e-9
         ci, pi = np.nonzero(near)
         if len(ci) == 0:
             continue
-        rel = np.stack([-dx[ci, pi], -dy[ci, pi]], axis=1)   # candidate - point
+        rel = np.stack([-dx[ci, pi], -dy[ci, pi]], axis=1)   # centre - point
         # s_c depends only on the relative vector: on a lattice (cells vs f_p grid) the
         # pairs share few distinct vectors, so the cone geometry is computed once for each
-        q = np.round(rel * 1e4).astype(np.int64)            # 0.1 mm bins
-        key = q[:, 0] * (1 << 32) + q[:, 1]
-        uniq, first, inv = np.unique(key, return_index=True, return_inverse=True)
+        q = np.round(rel, 9)                                # nanometre bins: exact for our purposes
+        key = q[:, 0] + 1j * q[:, 1]
+        _uniq, first, inv = np.unique(key, return_index=True, return_inverse=True)
         s_c = _near_one(rel[first], r_i, th)[inv.reshape(-1)]
         sk = np.minimum(np.maximum(s_c, a[pi]), b[pi])
         gain = np.zeros(len(ci))
         for j, (dt, pm) in enumerate(durs):
             gain += pm * (_f_speed(sk / dt, prior.speed_mps).mean(axis=1) - base_o[j, pi])
-        out[lo:lo + chunk] += np.bincount(ci, weights=gain * w[pi], minlength=len(cc))
-    return out
+        local[lo:lo + chunk] += np.bincount(ci, weights=gain * w[pi], minlength=len(cc))
+    return local[:-1] - local[-1]

@@ -46,6 +46,7 @@ POSE_STALE_S = 5.0         # a peer pose older than this is not counted in X (eq
 PURSUIT_REPLAN_S = 1.0     # pursuit channel refresh period
 DIRECT_APPROACH_M = 6.0    # closer than this (and in line of sight) go straight at the target
 LEAD_S = 1.0               # aim this far ahead of the target on the final approach
+MIN_REPLAN_S = 1.0         # at most one extra replan per second when tracks change
 PLAN_N_THETA = 32          # headings of the P_S quadrature while planning (ranking, not reporting)
 
 
@@ -124,6 +125,7 @@ class AgentNode:
         self._sweep: np.ndarray | None = None
         self._sweep_i = 0
         self._plan_dirty = False
+        self._last_relevant: tuple[int, ...] = ()
 
     def subscriptions(self) -> Sequence[str]:
         i = self.id
@@ -153,8 +155,8 @@ class AgentNode:
             elif isinstance(msg, Assignment) and msg.sensor_id == self.id:
                 self.assignment = msg
             elif isinstance(msg, Tracks) and msg.t_s >= self.tracks_t_s:
-                tracks_changed = self._partial_ids(msg.tracks) != self._partial_ids(self.tracks)
                 self.tracks, self.tracks_t_s = msg.tracks, msg.t_s
+                tracks_changed = True
             elif isinstance(msg, LinkStatus) and sid is not None:
                 (self.link_down.add if msg.state == "down" else self.link_down.discard)(sid)
         for obs in observations:
@@ -166,9 +168,14 @@ class AgentNode:
         out += self._decide(tick, tracks_changed)
         return out
 
-    @staticmethod
-    def _partial_ids(tracks: Sequence[TrackState]) -> tuple[int, ...]:
-        return tuple(t.track_id for t in tracks if t.status == "partial")
+    def _relevant_partials(self) -> tuple[int, ...]:
+        """Partially observed tracks this sensor could reach within the relevance horizon."""
+        if self.pose is None:
+            return ()
+        pl = self.scenario.planner
+        reach = self.spec.v_max_mps * pl.relevance_horizon_s + self.spec.fov_radius_m
+        return tuple(t.track_id for t in self.tracks if t.status == "partial"
+                     and math.hypot(t.x_m - self.pose.x_m, t.y_m - self.pose.y_m) <= reach)
 
     def _detection(self, obs: Observation) -> Detection | None:
         pose = self.pose
@@ -184,7 +191,9 @@ class AgentNode:
     # ------------------------------------------------------------------ modes
     def _decide(self, tick: Tick, tracks_changed: bool) -> list[Outgoing]:
         a = self.assignment
-        mode = a.mode if a is not None else "detect"
+        if a is None:
+            return []  # not deployed yet (X0* comes with the coordinator's first word)
+        mode = a.mode
         t = tick.t_s
         new_mode = mode != self.mode
         self.mode = mode
@@ -196,7 +205,12 @@ class AgentNode:
                 self._plan_pursuit(t)
         elif mode == "detect":
             due = new_mode or t - self.last_plan_t >= self.scenario.planner.replan_period_s - 1e-9
-            if due or (tracks_changed and self.strategy == "paper"):
+            if not due and tracks_changed and self.strategy == "paper" and t - self.last_plan_t >= MIN_REPLAN_S - 1e-9:
+                # a new game round (paper III): replan when the reachable partial tracks change
+                rel = self._relevant_partials()
+                due = rel != self._last_relevant
+            if due:
+                self._last_relevant = self._relevant_partials()
                 self._plan_detection(t)
         out: list[Outgoing] = []
         if self._plan_dirty:
@@ -257,12 +271,17 @@ class AgentNode:
         # paper: eq. (23) with eq. (4) rewards on G_i
         X = self._network(t)
         pts, wts = free_points_for(self.scenario)
-        cand = d.centroids
         kk = self.scenario.planner.ps_k
-        gain = coverage.detection_gain(X, 0, cand, pts, wts, self.prior, k=kk, n_theta=PLAN_N_THETA)
-        base = coverage.detection_probability(X, pts, wts, self.prior, k=kk, n_theta=PLAN_N_THETA)
-        ps_cell = np.where(d.free, base + gain, 0.0)   # P_S(X_l) with this sensor at cell l
         p_r = self._p_r(t)
+        # receding horizon: kappa_f among the free cells within plan_radius_m (and every
+        # observation cell); the others keep a P_S below any candidate's and are only crossed
+        near = np.hypot(*(d.centroids - self._xy()).T) <= self.scenario.planner.plan_radius_m
+        cand = np.flatnonzero(d.free & (near | (p_r > 0)))
+        gain = coverage.detection_gain(X, 0, d.centroids[cand], pts, wts, self.prior, k=kk, n_theta=PLAN_N_THETA)
+        # P_S(X_l) with this sensor at cell l, less the constant P_S(X) (argmax and the
+        # telescoping sum of eq. 23 do not depend on it)
+        ps_cell = np.full(d.n_cells, -1.0)
+        ps_cell[cand] = gain
         pl = self.scenario.planner
         try:
             goal = planner.detection_goal(d, start, ps_cell, p_r)

@@ -190,7 +190,7 @@ def main() -> int:
                                                      "--listen", f"tcp:127.0.0.1:{port}", "--speedup", str(args.speed)])
                     master = f"tcp:127.0.0.1:{port}"
                 kids.start(f"bridge-{s.id}", ["-m", "bridge", "--id", str(s.id), "--master", master, *zargs,
-                                              "--scenario", args.scenario])
+                                              "--scenario", args.scenario, "--speed", str(args.speed)])
         print(f"launch: {len(kids.procs)} processes for {sc.name} seed {args.seed} "
               f"({'real time x%g' % args.speed if realtime else 'lockstep'}, router {args.router}); logs in {out / 'logs'}",
               flush=True)

@@ -55,6 +55,7 @@ class Inbox:
     def __init__(self) -> None:
         self._items: list[tuple[str, Envelope]] = []
         self._lock = threading.Lock()
+        self._match_cache: dict[tuple[str, ...], dict[str, bool]] = {}
 
     def put(self, rel_key: str, env: Envelope) -> None:
         with self._lock:
@@ -72,7 +73,15 @@ class Inbox:
         """How many of the messages ``tick.expect`` announces on our keys have not arrived."""
         from protocol.bus import key_matches
 
-        want = {k: n for k, n in tick.expect if any(key_matches(e, k) for e in subscriptions)}
+        subs = tuple(subscriptions)
+        cache = self._match_cache.setdefault(subs, {})
+        want = {}
+        for k, n in tick.expect:
+            hit = cache.get(k)
+            if hit is None:
+                hit = cache[k] = any(key_matches(e, k) for e in subs)
+            if hit:
+                want[k] = n
         if not want:
             return 0
         with self._lock:

@@ -31,6 +31,7 @@ MAX_POINTS = 4096
 MAX_TRACKS = 1024
 MAX_STR = 256
 MAX_KEYS = 64
+MAX_COUNTS = 8192   # keys in a Tick's/Ack's per-key counts (6 keys per sensor)
 MAX_COORD = 1.0e7  # metres / seconds / ...: anything larger is garbage, not data
 
 
@@ -121,8 +122,8 @@ def _validate_field(cls_name: str, f: dataclasses.Field, value: Any) -> Any:
             raise WireError(f"{name}: expected a list of at most {f.metadata.get('max_len', MAX_TRACKS)} integers")
         return tuple(_check_int(f"{name}[{j}]", v, f.metadata.get("lo", -(1 << 62))) for j, v in enumerate(value))
     if kind == "counts":
-        if not isinstance(value, dict) or len(value) > MAX_KEYS:
-            raise WireError(f"{name}: expected a map of at most {MAX_KEYS} entries")
+        if not isinstance(value, dict) or len(value) > MAX_COUNTS:
+            raise WireError(f"{name}: expected a map of at most {MAX_COUNTS} entries")
         return tuple(sorted((_check_str(name, k), _check_int(name, v, 0)) for k, v in value.items()))
     if kind == "records":
         sub: type[Message] = f.metadata["of"]
@@ -231,7 +232,7 @@ def decode(data: bytes | bytearray | memoryview) -> Envelope:
     try:
         raw = msgpack.unpackb(
             bytes(data), raw=False, strict_map_key=True,
-            max_array_len=MAX_POINTS * 2, max_map_len=MAX_KEYS * 4, max_str_len=MAX_STR * 4,
+            max_array_len=MAX_POINTS * 2, max_map_len=MAX_COUNTS, max_str_len=MAX_STR * 4,
             max_bin_len=0, max_ext_len=0,
         )
     except Exception as exc:  # msgpack raises a zoo of exception types on garbage

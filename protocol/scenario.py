@@ -103,6 +103,7 @@ class Planner:
     separation_m: float
     ps_k: int                   # sensors that must see a leg in P_S (1: first detection)
     relevance_horizon_s: float  # a C-target further than v_max * this is left to others
+    plan_radius_m: float        # kappa_f among cells this close (and every observation cell)
 
 
 @dataclass(frozen=True)
@@ -268,6 +269,7 @@ SECTIONS: dict[str, dict[str, tuple[str, Any, Check | None]]] = {
         "separation_m": ("float", 3.0, _nonneg),
         "ps_k": ("int", 1, lambda v: None if v >= 1 else f"an integer >= 1, got {v}"),
         "relevance_horizon_s": ("float", 30.0, _positive),
+        "plan_radius_m": ("float", 40.0, _positive),
     },
     "placement": {
         "mode": ("str", "optimal", _choice("optimal", "given")),

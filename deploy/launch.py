@@ -149,6 +149,8 @@ def main() -> int:
     realtime = args.realtime or args.uav_link == "mavlink"
     if args.master_template and args.uav_link != "mavlink":
         raise cli.UsageError("--master-template goes with --uav-link mavlink")
+    if args.master_template:
+        expand_template(args.master_template, 0, 0)  # a bad template fails before anything starts
     if not args.no_router and not _port_free(args.router):
         raise cli.UsageError(f"--router {args.router}: the port is in use (another game? pass --router or --no-router)")
 

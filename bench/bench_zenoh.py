@@ -113,7 +113,7 @@ def bench_pingpong(n: int = 2000) -> list[float]:
 def bench_tick(nodes: int, ticks: int = 300) -> list[float]:
     from protocol import keys
     from protocol.bus import ZenohBus, ZenohOptions, open_router
-    from protocol.messages import Ack, Tick
+    from protocol.messages import Tick
     from protocol.shell import StopFlag
 
     ep = f"tcp/127.0.0.1:{_port()}"
@@ -140,7 +140,6 @@ def bench_tick(nodes: int, ticks: int = 300) -> list[float]:
             if seq >= 20:
                 rtts.append(time.perf_counter() - t0)
         bus.close()
-        del Ack
         return rtts
     finally:
         for k in kids:

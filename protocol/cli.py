@@ -13,7 +13,6 @@ import argparse
 import logging
 import os
 import sys
-from pathlib import Path
 from typing import Callable, NoReturn
 
 from protocol import keys
@@ -25,9 +24,6 @@ class UsageError(Exception):
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
-    prog = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else "mtt"
-    if prog in ("__main__.py", "-m", "-c"):
-        prog = "mtt"
     print(f"error: {message}", file=sys.stderr)
     raise SystemExit(code)
 

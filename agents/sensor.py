@@ -7,7 +7,6 @@ queryable for the scenario and the run's settings, and joins the game from the n
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from protocol import cli
 
@@ -16,13 +15,9 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m agents.sensor", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--id", type=int, required=True, help="sensor id (as in the scenario's [[sensors]])")
-    p.add_argument("--scenario", help="read the scenario from this file instead of asking sim")
     p.add_argument("--seed", type=int, help="run seed (default: sim's)")
     p.add_argument("--strategy", help="paper | static | lawnmower | random (default: sim's)")
-    p.add_argument("--join-timeout", type=float, default=60.0, metavar="S", help="how long to wait for sim's scenario")
-    p.add_argument("--stats", type=Path, metavar="FILE", help="write this process's message counters here at exit")
-    p.add_argument("-v", "--verbose", action="count", default=0)
-    cli.add_zenoh_args(p)
+    cli.add_node_args(p)
     return p
 
 

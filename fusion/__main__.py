@@ -8,7 +8,6 @@ the first round and assigns pursuers. Gets the scenario from sim's queryable unl
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from protocol import cli
 
@@ -16,11 +15,7 @@ from protocol import cli
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m fusion", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenario", help="read the scenario from this file instead of asking sim")
-    p.add_argument("--join-timeout", type=float, default=60.0, metavar="S", help="how long to wait for sim's scenario")
-    p.add_argument("--stats", type=Path, metavar="FILE", help="write this process's message counters here at exit")
-    p.add_argument("-v", "--verbose", action="count", default=0)
-    cli.add_zenoh_args(p)
+    cli.add_node_args(p)
     return p
 
 

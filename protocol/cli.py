@@ -13,6 +13,7 @@ import argparse
 import logging
 import os
 import sys
+from pathlib import Path
 from typing import Callable, NoReturn
 
 from protocol import keys
@@ -41,6 +42,15 @@ def add_zenoh_args(p: argparse.ArgumentParser, default_mode: str = "client") -> 
     g.add_argument("--cfg", action="append", default=[], metavar="KEY:VALUE",
                    help="set one zenoh config key to a JSON5 value, e.g. --cfg 'transport/link/tx/lease:2000'")
     g.add_argument("--multicast", action="store_true", help="enable multicast scouting (off by default)")
+
+
+def add_node_args(p: argparse.ArgumentParser) -> None:
+    """Flags of every node process that joins a game: where the scenario comes from, stats, verbosity."""
+    p.add_argument("--scenario", help="read the scenario from this file instead of asking sim")
+    p.add_argument("--join-timeout", type=float, default=60.0, metavar="S", help="how long to wait for sim's scenario")
+    p.add_argument("--stats", type=Path, metavar="FILE", help="write this process's message counters here at exit")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    add_zenoh_args(p)
 
 
 def _check_endpoint(flag: str, ep: str) -> str:

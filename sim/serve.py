@@ -17,7 +17,6 @@ import argparse
 import logging
 import threading
 import time
-from pathlib import Path
 
 from protocol import cli, keys
 from protocol.bus import ZenohBus

@@ -175,38 +175,27 @@ def near_distances(points, sensors, thetas, reach_m: float) -> tuple[np.ndarray,
         return np.full((P, 0, H), np.inf), np.zeros((P, 0), dtype=int)
     rel = sen[None, :, :2] - pts[:, None, :]                  # (P, N, 2)
     d = np.hypot(rel[..., 0], rel[..., 1])
-    r = np.broadcast_to(sen[None, :, 2], d.shape)
-    ok = d - r <= reach_m
-    K = max(int(ok.sum(axis=1).max()), 1)
-    order = np.argsort(~ok, axis=1, kind="stable")[:, :K]     # reachable sensors first
-    take = np.take_along_axis
-    d_k, r_k = take(d, order, 1), take(r, order, 1)
-    ok_k = take(ok, order, 1)
-    bx, by = take(rel[..., 0], order, 1), take(rel[..., 1], order, 1)
-    bearing = np.arctan2(by, bx)
-    inside = d_k <= r_k
-    with np.errstate(divide="ignore", invalid="ignore"):
-        alpha = np.arcsin(np.clip(r_k / np.where(d_k > 0, d_k, 1.0), 0.0, 1.0))
-    phi = thetas[None, None, :] - bearing[..., None]
-    phi = (phi + np.pi) % (2 * np.pi) - np.pi
-    sin_p = np.sin(phi)
-    disc = r_k[..., None] ** 2 - (d_k[..., None] * sin_p) ** 2
-    s = d_k[..., None] * np.cos(phi) - np.sqrt(np.maximum(disc, 0.0))
-    hit = (np.abs(phi) <= alpha[..., None]) & (disc >= 0)
-    s = np.where(hit, np.maximum(s, 0.0), np.inf)
-    s = np.where(inside[..., None], 0.0, s)
-    s = np.where(ok_k[..., None], s, np.inf)
-    idx = np.where(ok_k, order, -1)
+    ok = d - sen[None, :, 2] <= reach_m
+    counts = ok.sum(axis=1)
+    K = max(int(counts.max()), 1)
+    pi, si = np.nonzero(ok)                                   # reachable pairs, by point
+    rank = np.arange(len(pi)) - (np.cumsum(counts) - counts)[pi]
+    s = np.full((P, K, H), np.inf)
+    idx = np.full((P, K), -1, dtype=int)
+    if len(pi):
+        s[pi, rank] = _near_one(rel[pi, si], sen[si, 2], thetas)   # only the reachable pairs
+        idx[pi, rank] = si
     return s, idx
 
 
-def _near_one(rel: np.ndarray, r: float, thetas: np.ndarray) -> np.ndarray:
-    """s(theta) of one disk of radius r at relative positions ``rel`` (M, 2) = centre - point."""
+def _near_one(rel: np.ndarray, r, thetas: np.ndarray) -> np.ndarray:
+    """s(theta) of disks of radius r (scalar or (M,)) at relative positions ``rel`` (M, 2) = centre - point."""
     d = np.hypot(rel[:, 0], rel[:, 1])
+    r = np.broadcast_to(np.asarray(r, dtype=float), d.shape)
     bearing = np.arctan2(rel[:, 1], rel[:, 0])
     alpha = np.arcsin(np.clip(r / np.where(d > 0, d, 1.0), 0.0, 1.0))
     phi = (thetas[None, :] - bearing[:, None] + np.pi) % (2 * np.pi) - np.pi
-    disc = r**2 - (d[:, None] * np.sin(phi)) ** 2
+    disc = (r**2)[:, None] - (d[:, None] * np.sin(phi)) ** 2
     s = d[:, None] * np.cos(phi) - np.sqrt(np.maximum(disc, 0.0))
     s = np.where((np.abs(phi) <= alpha[:, None]) & (disc >= 0), np.maximum(s, 0.0), np.inf)
     return np.where((d <= r)[:, None], 0.0, s)

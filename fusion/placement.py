@@ -10,22 +10,34 @@ The paper solves this nonlinear program by sequential quadratic programming; so 
 :func:`optimal_deployment` (``scipy.optimize.minimize(method='SLSQP')`` on ``-P_S``
 with box bounds). ``P_S`` is evaluated by :func:`agents.coverage.detection_probability`.
 
-Why a multistart and a coarse finite-difference step
-----------------------------------------------------
-``P_S`` is only piecewise smooth in ``X`` (its integrand switches whenever a leg's
-entry into a disk passes the end of the leg or the edge of the heading range, and
-points enter and leave FOVs), and it has many local maxima (any permutation of a good
-layout is one, and so is any layout that leaves a corner uncovered). The gradient is
-therefore taken by forward differences with an absolute step of ``fd_step_m``
-(0.5 m by default: a tenth of a UGV FOV radius, larger than the scale of the kinks a
-``5 m`` grid of maneuver points creates, smaller than the scale of the optimum), and
-SLSQP is run from several starting layouts, keeping the best:
+How it is solved, and why not by SLSQP alone
+--------------------------------------------
+``P_S`` is only piecewise smooth in ``X``, and with a discrete ``f_p`` it is not even
+continuous: a maneuver point inside a FOV is detected for sure, one just outside it
+about half the time, so ``P_S`` jumps by about ``w_p / 2`` whenever a point crosses a
+FOV edge. It also has many local maxima (permutations of a good layout; stacked pairs
+for ``k = 2``). SLSQP alone, started from the sensors' standing positions, stalls
+early (on the paper scenario it lifts P_S from 0.51 to 0.54, where the pipeline below
+reaches 0.64). So :func:`optimal_deployment` does, deterministically:
 
-1. ``x0`` if given (e.g. where the sensors stand before deployment);
-2. a greedy layout: sensors placed one at a time (largest FOV first) on the best
-   point of a coarse grid given the ones already placed (a classic, deterministic
-   warm start for coverage problems);
-3. layouts drawn uniformly in the AOI from ``rng``.
+1. **greedy warm start**: sensors placed one at a time (largest FOV first) on the best
+   cell of an 11 x 11 grid given those already placed (scored by ``sum_{k'<=k} P_S^{k'}``
+   so that ``k >= 2`` can rank the first sensors), then up to two **best-response
+   sweeps** (each sensor moved to its best cell given the others), which undo the
+   classic greedy mistake of a first sensor in the centre. All candidate cells of one
+   sensor are scored at once by :func:`agents.coverage.detection_gain` (eq. 20);
+2. **SLSQP** (``scipy.optimize.minimize(method='SLSQP')`` on ``-P_S``, box bounds, in
+   AOI units ``u = x / L`` so that its first step is metres, not millimetres) from the
+   greedy layout, from ``x0`` if given, and from layouts drawn from ``rng``; gradients
+   by forward differences of absolute step ``fd_step_m`` (0.5 m). The number of ``P_S``
+   evaluations is capped (``max_evals``) so the run time is bounded and reproducible;
+   every evaluated layout (finite-difference probes included) is a candidate;
+3. **compass search** on the best layout: each sensor tries its 8 neighbours ``h``
+   away (scored at once by eq. 20), ``h`` halving from half a grid cell down to
+   ``fd_step_m / 4``. It climbs where the jumps of ``P_S`` mislead the gradient.
+
+Each stage can only increase ``P_S`` (but see the clearance projection below); the
+answer is never worse than ``x0`` when ``x0`` is feasible.
 
 Obstacle clearance of ground vehicles
 -------------------------------------
@@ -51,7 +63,9 @@ from fusion.base import FusionConfigError
 
 __all__ = ["optimal_deployment", "project_to_clearance"]
 
-_GREEDY_CELLS = 11          # greedy warm start: an 11 x 11 grid of candidate positions
+_GREEDY_CELLS = 11          # greedy / best-response candidates: an 11 x 11 grid of cell centres
+_SWEEPS = 2                 # best-response sweeps over the coarse grid after the greedy placement
+_POLISH_PASSES = 2          # compass-search passes per step size
 _FTOL = 1e-7                # SLSQP stopping tolerance on -P_S (P_S is in [0, 1])
 
 
@@ -136,6 +150,21 @@ def _nearest_feasible(p: np.ndarray, grown: shapely.Geometry, L: float, step_m: 
         half *= 2.0
 
 
+def _coarse_grid(L: float) -> np.ndarray:
+    g = (np.arange(_GREEDY_CELLS) + 0.5) * (L / _GREEDY_CELLS)
+    gx, gy = np.meshgrid(g, g)
+    return np.column_stack([gx.ravel(), gy.ravel()])
+
+
+def _clear_candidates(cand: np.ndarray, union: shapely.Geometry | None, clearance: float) -> np.ndarray:
+    """The candidates a sensor may stand on: all of them for a UAV, the clear ones for a UGV."""
+    if union is None or not np.isfinite(clearance):
+        return cand
+    grown = union.buffer(float(clearance)) if clearance > 0 else union
+    keep = ~shapely.contains_xy(grown, cand[:, 0], cand[:, 1])
+    return cand[keep] if keep.any() else cand
+
+
 def _greedy_layout(radii: np.ndarray, L: float, free_points, weights, prior, k: int,
                    union: shapely.Geometry | None, clearance: np.ndarray) -> np.ndarray:
     """Place sensors one at a time (largest FOV first) at the best coarse-grid candidate.
@@ -144,24 +173,82 @@ def _greedy_layout(radii: np.ndarray, L: float, free_points, weights, prior, k: 
     it also rewards the overlaps that ``P_S^k`` needs, which ``P_S^k`` alone cannot rank
     while fewer than ``k`` sensors are placed (it is 0 for every candidate).
     """
-    g = (np.arange(_GREEDY_CELLS) + 0.5) * (L / _GREEDY_CELLS)
-    gx, gy = np.meshgrid(g, g)
-    cand = np.column_stack([gx.ravel(), gy.ravel()])
+    cand = _coarse_grid(L)
     order = np.argsort(-radii, kind="stable")
     xy = np.zeros((radii.size, 2))
     placed: list[int] = []
     for i in order:
-        ci = cand
-        if union is not None and np.isfinite(clearance[i]):
-            grown = union.buffer(float(clearance[i])) if clearance[i] > 0 else union
-            keep = ~shapely.contains_xy(grown, cand[:, 0], cand[:, 1])
-            ci = cand[keep] if keep.any() else cand
+        ci = _clear_candidates(cand, union, clearance[i])
         sub = np.column_stack([np.vstack([xy[placed], ci[:1]]), np.append(radii[placed], radii[i])])
         score = np.zeros(len(ci))
         for kk in range(1, min(k, len(placed) + 1) + 1):
             score += coverage.detection_gain(sub, len(placed), ci, free_points, weights, prior, k=kk)
         xy[i] = ci[int(np.argmax(score))]
         placed.append(int(i))
+    return xy
+
+
+def _best_response(xy: np.ndarray, radii: np.ndarray, L: float, free_points, weights, prior, k: int,
+                   union: shapely.Geometry | None, clearance: np.ndarray, sweeps: int) -> np.ndarray:
+    """Block coordinate ascent: move each sensor in turn to its best coarse-grid cell (eq. 20).
+
+    Undoes the classic failure of greedy placement (the first sensor takes the centre,
+    which is no longer right once the others are placed). Stops after ``sweeps`` sweeps
+    or when no sensor moves; P_S never decreases.
+    """
+    xy = xy.copy()
+    if radii.size < k:
+        return xy
+    cand = _coarse_grid(L)
+    for _ in range(sweeps):
+        moved = False
+        for i in np.argsort(-radii, kind="stable"):
+            ci = _clear_candidates(cand, union, clearance[i])
+            gain = coverage.detection_gain(np.column_stack([xy, radii]), int(i), ci, free_points, weights, prior, k=k)
+            j = int(np.argmax(gain))
+            if gain[j] > 1e-12:
+                xy[i] = ci[j]
+                moved = True
+        if not moved:
+            break
+    return xy
+
+
+def _pattern_polish(xy: np.ndarray, radii: np.ndarray, L: float, free_points, weights, prior, k: int,
+                    union: shapely.Geometry | None, clearance: np.ndarray, h0: float, h_min: float) -> np.ndarray:
+    """Compass search: try each sensor at its 8 neighbours ``h`` away, halving ``h`` from ``h0`` to ``h_min``.
+
+    ``P_S`` jumps where a maneuver point crosses a FOV edge (a point inside a disk is
+    detected for sure, one just outside about half the time), so finite-difference
+    gradients can point nowhere near uphill; this derivative-free pass, evaluated for
+    all 8 moves of a sensor at once by eq. (20), finishes what SLSQP cannot. It never
+    decreases P_S and keeps UGVs clear of the grown obstacles.
+    """
+    xy = xy.copy()
+    if radii.size < k:
+        return xy
+    sq = np.array([[-1, -1], [0, -1], [1, -1], [-1, 0], [1, 0], [-1, 1], [0, 1], [1, 1]], dtype=float)
+    h = h0
+    while h >= h_min * (1 - 1e-9):
+        for _ in range(_POLISH_PASSES):
+            moved = False
+            for i in np.argsort(-radii, kind="stable"):
+                ci = np.clip(xy[i] + h * sq, 0.0, L)
+                ci = ci[np.any(ci != xy[i], axis=1)]
+                if union is not None and np.isfinite(clearance[i]):
+                    grown = union.buffer(float(clearance[i])) if clearance[i] > 0 else union
+                    ci = ci[~shapely.contains_xy(grown, ci[:, 0], ci[:, 1])]
+                if len(ci) == 0:
+                    continue
+                gain = coverage.detection_gain(np.column_stack([xy, radii]), int(i), ci, free_points, weights,
+                                               prior, k=k)
+                j = int(np.argmax(gain))
+                if gain[j] > 1e-12:
+                    xy[i] = ci[j]
+                    moved = True
+            if not moved:
+                break
+        h /= 2.0
     return xy
 
 
@@ -223,9 +310,9 @@ def optimal_deployment(
     projection_step_m : float
         Grid resolution of the clearance projection (:func:`project_to_clearance`).
     max_evals : int, optional
-        Total number of ``P_S`` evaluations over all starts (default
-        ``maxiter * (1.5 N + 1)``, about ``0.75 maxiter`` finite-difference gradients
-        of ``2 N + 1`` evaluations). The greedy start gets a double share, the others
+        Total number of ``P_S`` evaluations by SLSQP over all starts (default
+        ``maxiter * (N + 1)``, about ``maxiter / 2`` finite-difference gradients of
+        ``2 N + 1`` evaluations). The greedy start gets a double share, the others
         an equal share of what is left; a start that converges early leaves the rest
         to the next. When a share runs out, the start stops at the best
         layout it has evaluated. Counting evaluations (not seconds) keeps the result
@@ -272,7 +359,9 @@ def optimal_deployment(
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (n, 2):
             raise FusionConfigError(f"x0 must have shape ({n}, 2), got {x0.shape}")
-    starts: list[np.ndarray] = [_greedy_layout(radii, L, free_points, weights, prior, int(k), union, clearance)]
+    greedy = _greedy_layout(radii, L, free_points, weights, prior, int(k), union, clearance)
+    starts: list[np.ndarray] = [_best_response(greedy, radii, L, free_points, weights, prior, int(k), union,
+                                               clearance, _SWEEPS)]
     if x0 is not None and len(starts) < n_starts:
         starts.append(np.clip(x0, 0.0, L))
     while len(starts) < n_starts:
@@ -282,7 +371,7 @@ def optimal_deployment(
     # step is the gradient itself, which in metres (|dP_S/dx| ~ 1e-3 / m) would be a few mm
     # and end the run on the ftol test at once; in AOI units it is a few FOV radii.
     bounds = [(0.0, 1.0)] * (2 * n)
-    budget = int(maxiter * (1.5 * n + 1)) if max_evals is None else int(max_evals)
+    budget = int(maxiter) * (n + 1) if max_evals is None else int(max_evals)
     weight = np.ones(len(starts))
     weight[0] = 2.0  # the greedy start is usually the best: it gets a double share
     best_xy, best_p = None, -np.inf
@@ -313,6 +402,13 @@ def optimal_deployment(
             moved = project_to_clearance(xy, L, [union], clearance, step_m=projection_step_m)
             if not np.array_equal(moved, xy):
                 xy, p = moved, p_s(moved)
+                # projecting can cost more than SLSQP gained: fall back to the (projected) start
+                s_clear = project_to_clearance(s, L, [union], clearance, step_m=projection_step_m)
+                p_start = p_s(s_clear)
+                if p_start > p:
+                    xy, p = s_clear, p_start
         if p > best_p:
             best_xy, best_p = xy, p
-    return best_xy
+    # derivative-free finish on the best layout, from half a coarse cell down to a quarter FD step
+    return _pattern_polish(best_xy, radii, L, free_points, weights, prior, int(k), union, clearance,
+                           h0=0.5 * L / _GREEDY_CELLS, h_min=0.25 * float(fd_step_m))

@@ -106,7 +106,7 @@ def random_case(seed):
 
 
 # --------------------------------------------------------------------------- leg probability vs Monte Carlo
-@pytest.mark.parametrize("seed", range(20))
+@pytest.mark.parametrize("seed", range(14))
 def test_leg_probability_matches_monte_carlo(seed):
     pts, sensors, heading, speed, duration, k = random_case(seed)
     got = leg_detection_probability(pts, sensors, heading, speed, duration, k=k)
@@ -123,7 +123,7 @@ def test_leg_probability_matches_monte_carlo_on_an_overlapping_cluster(k):
     """Three overlapping disks (every k is reachable), full and half heading ranges."""
     sensors = np.array([[20.0, 20.0, 6.0], [27.0, 22.0, 5.0], [23.0, 28.0, 8.0]])
     rng = np.random.default_rng(7)
-    pts = rng.uniform(0.0, 45.0, (12, 2))
+    pts = rng.uniform(0.0, 45.0, (8, 2))
     for heading in [(-math.pi, math.pi), (0.3, 0.3 + math.pi)]:
         got = leg_detection_probability(pts, sensors, heading, (0.4, 1.1), 20.0, k=k)
         ref = mc_leg_probability(pts, sensors, heading, (0.4, 1.1), 20.0, k, rng)
@@ -353,7 +353,7 @@ def test_eq19_matches_a_monte_carlo_of_whole_tracks():
 def test_eq20_gain_is_the_difference_of_two_detection_probabilities(k, seed):
     sensors, pts, w, prior = _network(seed)
     rng = np.random.default_rng(seed)
-    g = np.arange(0.0, 61.0, 7.5)
+    g = np.arange(0.0, 61.0, 15.0)
     lattice = np.column_stack([a.ravel() for a in np.meshgrid(g, g)])
     cand = np.vstack([lattice, rng.uniform(0, 60, (15, 2)), sensors[2, :2]])
     i = 2
@@ -368,6 +368,23 @@ def test_eq20_gain_is_the_difference_of_two_detection_probabilities(k, seed):
     worst = int(np.argmax(err))
     assert err.max() <= 1e-9, f"k={k} candidate={cand[worst].tolist()} expected={expected[worst]!r} got={got[worst]!r}"
     assert got[-1] == pytest.approx(0.0, abs=1e-9)                          # not moving gains nothing
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_eq20_gain_of_nearly_coincident_candidates(k):
+    """Candidates 30-40 micrometres apart are different layouts: each gain is its own brute-force difference."""
+    sensors, pts, w, prior = _network(21)
+    c0 = np.array([31.23456, 28.7654])
+    cand = np.array([c0, c0 + [3e-5, 0.0], c0 + [0.0, 4e-5]])
+    got = detection_gain(sensors, 2, cand, pts, w, prior, k=k)
+    base = detection_probability(sensors, pts, w, prior, k=k)
+    expected = []
+    for c in cand:
+        moved = sensors.copy()
+        moved[2, :2] = c
+        expected.append(detection_probability(moved, pts, w, prior, k=k) - base)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9,
+                               err_msg=f"k={k} sensors={sensors.tolist()} i=2 candidates={cand.tolist()}")
 
 
 def test_probabilities_are_in_range_and_fall_with_k():

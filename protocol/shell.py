@@ -99,7 +99,7 @@ class StopFlag:
 
 def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopFlag | None = None,
              idle_timeout_s: float = 30.0, realtime: bool = False, stats_path: Path | None = None,
-             expect_timeout_s: float = 5.0) -> int:
+             expect_timeout_s: float = 5.0, linger_s: float = 0.5) -> int:
     """Drive ``node`` on ``bus`` until game over; returns a process exit status."""
     stop = stop or StopFlag()
     inbox = Inbox()
@@ -162,6 +162,9 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
         bus.publish(keys.ack(node.name), ack_for(node.name, tick, published))
         handled += 1
         if game_over.is_set() and ticks.empty():
+            # stay a moment: what this last round put must leave the session before it closes
+            # (and before the liveliness token goes, or sim stops waiting for it)
+            time.sleep(linger_s)
             break
     if stats_path is not None:
         stats_path.parent.mkdir(parents=True, exist_ok=True)

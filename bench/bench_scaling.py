@@ -15,13 +15,15 @@ import math
 import resource
 import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from _common import planning_round_times  # noqa: E402
 
 
 def scenario_doc(n_sensors: int, n_targets: int, aoi_m: float, t_max_s: float) -> dict:
@@ -62,26 +64,13 @@ def main() -> None:
     p.add_argument("--t-max", type=float, default=60.0)
     p.add_argument("--cases", default="8:3:100,32:16:200,128:64:400", help="sensors:targets:aoi_m,...")
     args = p.parse_args()
-    from agents.node import AgentNode
     from protocol import scenario as scen
-    from protocol.messages import Envelope
     from sim.game import play_in_process
-    from sim.node import SimNode
 
     for case in args.cases.split(","):
         n, m, L = (float(v) for v in case.split(":"))
         sc = scen.from_dict(scenario_doc(int(n), int(m), L, args.t_max), f"generated {case}")
-        sim = SimNode(sc, 1)
-        out = sim.start()
-        tick = out[-1][1]
-        envs = [(k, Envelope(msg, "sim", i + 1)) for i, (k, msg) in enumerate(out) if k.endswith("/pose")]
-        times = []
-        for _ in range(10):
-            a = AgentNode(sc, 0, seed=1)
-            a.on_tick(tick, envs)
-            t0 = time.perf_counter()
-            a._plan_detection(tick.t_s)
-            times.append(time.perf_counter() - t0)
+        times = planning_round_times(sc, 10)
         res = play_in_process(sc, 1)
         g = res.metrics["game"]
         print(f"{int(n)} sensors, {int(m)} targets, {L:.0f} m AOI ({len(sc.obstacles)} obstacles): "

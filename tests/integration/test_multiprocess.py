@@ -104,10 +104,14 @@ def test_kill9_sensor_mid_game_barrier_goes_on_and_pursuit_is_reassigned(procs, 
         pursuing: list[tuple[int, int]] = []
         watcher.subscribe("sensor/*/assignment",
                           lambda k, e: pursuing.append((e.msg.sensor_id, e.msg.track_id)) if e.msg.mode == "pursue" else None)
+        seqs = [0]
+        watcher.subscribe("clock", lambda k, e: seqs.__setitem__(0, e.msg.seq))
         wait_for(lambda: pursuing, 240, "a pursuit assignment")
         victim, track = pursuing[0]
         t_kill = time.monotonic()
         procs.items[f"sensor-{victim}"].send_signal(signal.SIGKILL)
+        s_kill = seqs[0]
+        wait_for(lambda: seqs[0] >= s_kill + 2, 2.0, "the barrier to stop waiting for the killed sensor (2 s)")
         other = [s.id for s in sc.ugvs if s.id != victim][0]
         wait_for(lambda: any(s == other and t == track for s, t in pursuing[-20:]), 60, "the pursuit to be reassigned")
         assert procs.items["sim"].wait(600) == 0, procs.log("sim")
@@ -115,6 +119,34 @@ def test_kill9_sensor_mid_game_barrier_goes_on_and_pursuit_is_reassigned(procs, 
         metrics = json.loads((out / "metrics.json").read_text())
         assert f"sensor/{victim}" in metrics["run"]["nodes_left"]
         assert metrics["game"]["end"] == "game_over"
+        watcher.close()
+    finally:
+        router.close()
+
+
+def test_hung_sensor_is_noticed_within_2_s(procs, tmp_path: Path) -> None:
+    """SIGSTOP (a hung process, its socket still open): the transport lease drops it."""
+    port = free_port()
+    router = open_router(listen=(f"tcp/127.0.0.1:{port}",))
+    try:
+        out = tmp_path / "run"
+        sc, _ = _start_game(procs, SMALL, port, out)
+        from protocol.bus import ZenohBus, ZenohOptions
+
+        watcher = ZenohBus(f"g{port}", "watcher", ZenohOptions(connect=(f"tcp/127.0.0.1:{port}",)))
+        seqs = [0]
+        watcher.subscribe("clock", lambda k, e: seqs.__setitem__(0, e.msg.seq))
+        wait_for(lambda: seqs[0] >= 10, 120, "tick 10")
+        hung = procs.items[f"sensor-{sc.uavs[0].id}"]
+        hung.send_signal(signal.SIGSTOP)
+        try:
+            s0 = seqs[0]
+            t0 = time.monotonic()
+            wait_for(lambda: seqs[0] >= s0 + 3, 2.5, "the game to go on without the hung sensor")
+            assert time.monotonic() - t0 <= 2.5
+        finally:
+            hung.send_signal(signal.SIGCONT)
+        assert procs.items["sim"].wait(600) == 0, procs.log("sim")
         watcher.close()
     finally:
         router.close()

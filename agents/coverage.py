@@ -163,6 +163,24 @@ def _f_speed(u: np.ndarray, speed: tuple[float, float]) -> np.ndarray:
         return np.clip((vmax - u) / (vmax - vmin), 0.0, 1.0)
 
 
+def _duration_mix(prior: "TrackPrior") -> tuple[np.ndarray, np.ndarray]:
+    """G(s) = sum_j f_t(dt_j) F(s / dt_j) is piecewise linear in s: its breakpoints and values.
+
+    One ``np.interp`` then replaces a clip per leg duration (same values up to rounding).
+    """
+    vmin, vmax = float(prior.speed_mps[0]), float(prior.speed_mps[1])
+    xs = sorted({0.0, *(dt * vmin for dt in prior.durations_s), *(dt * vmax for dt in prior.durations_s)})
+    xp = np.asarray(xs, dtype=float)
+    fp = sum(pm * _f_speed(xp / dt, prior.speed_mps) for dt, pm in zip(prior.durations_s, prior.duration_pmf))
+    return xp, np.asarray(fp, dtype=float)
+
+
+def _mix(s: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    """G(s) of :func:`_duration_mix` (G(inf) = 0: beyond every leg's reach)."""
+    out = np.interp(s, xp, fp)
+    return np.where(np.isinf(s), fp[-1], out)
+
+
 def near_distances(points, sensors, thetas, reach_m: float) -> tuple[np.ndarray, np.ndarray]:
     """s_i(theta) for every point, reachable sensor and heading: (P, K, H), padded with inf.
 
@@ -336,8 +354,14 @@ def detection_gain(sensors, i: int, candidates, free_points, weights, prior: Tra
     s_o, _ = near_distances(pts, others, th, reach)
     b = _kth(s_o, k)                                       # s_(k) of the others
     a = _kth(s_o, k - 1) if k > 1 else np.full_like(b, -np.inf)
-    durs = list(zip(prior.durations_s, prior.duration_pmf))
-    base_o = np.stack([_f_speed(b / dt, prior.speed_mps).mean(axis=1) for dt, _ in durs])  # (J, P)
+    xp, fp = _duration_mix(prior)
+    if prior.speed_mps[1] == prior.speed_mps[0]:   # a step, not piecewise linear: per duration
+        def mix(x: np.ndarray) -> np.ndarray:
+            return sum(pm * _f_speed(x / dt, prior.speed_mps) for dt, pm in zip(prior.durations_s, prior.duration_pmf))
+    else:
+        def mix(x: np.ndarray) -> np.ndarray:
+            return _mix(x, xp, fp)
+    base_o = mix(b).mean(axis=1)                                # (P,)
     local = np.zeros(len(centres))
     # centres x nearby points, in chunks of centres
     for lo in range(0, len(centres), chunk):
@@ -356,8 +380,6 @@ def detection_gain(sensors, i: int, candidates, free_points, weights, prior: Tra
         _uniq, first, inv = np.unique(key, return_index=True, return_inverse=True)
         s_c = _near_one(rel[first], r_i, th)[inv.reshape(-1)]
         sk = np.minimum(np.maximum(s_c, a[pi]), b[pi])
-        gain = np.zeros(len(ci))
-        for j, (dt, pm) in enumerate(durs):
-            gain += pm * (_f_speed(sk / dt, prior.speed_mps).mean(axis=1) - base_o[j, pi])
+        gain = mix(sk).mean(axis=1) - base_o[pi]
         local[lo:lo + chunk] += np.bincount(ci, weights=gain * w[pi], minlength=len(cc))
     return local[:-1] - local[-1]

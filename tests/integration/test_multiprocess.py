@@ -91,93 +91,85 @@ def _start_game(procs, scenario: Path, port: int, out: Path, seed: int = 1) -> t
     return sc, z
 
 
-def test_kill9_sensor_mid_game_barrier_goes_on_and_pursuit_is_reassigned(procs, tmp_path: Path) -> None:
-    port = free_port()
-    router = open_router(listen=(f"tcp/127.0.0.1:{port}",))
-    try:
-        out = tmp_path / "run"
-        sc, _ = _start_game(procs, SMALL, port, out)
-        # wait until someone pursues (fusion publishes the assignment), then kill that pursuer
+class LiveGame:
+    """A small game over real processes, and a watcher session that follows its clock."""
+
+    def __init__(self, procs, tmp_path: Path) -> None:
         from protocol.bus import ZenohBus, ZenohOptions
 
-        watcher = ZenohBus(f"g{port}", "watcher", ZenohOptions(connect=(f"tcp/127.0.0.1:{port}",)))
-        pursuing: list[tuple[int, int]] = []
-        watcher.subscribe("sensor/*/assignment",
-                          lambda k, e: pursuing.append((e.msg.sensor_id, e.msg.track_id)) if e.msg.mode == "pursue" else None)
-        seqs = [0]
-        watcher.subscribe("clock", lambda k, e: seqs.__setitem__(0, e.msg.seq))
-        wait_for(lambda: pursuing, 240, "a pursuit assignment")
-        victim, track = pursuing[0]
-        t_kill = time.monotonic()
-        procs.items[f"sensor-{victim}"].send_signal(signal.SIGKILL)
-        s_kill = seqs[0]
-        wait_for(lambda: seqs[0] >= s_kill + 2, 2.0, "the barrier to stop waiting for the killed sensor (2 s)")
-        other = [s.id for s in sc.ugvs if s.id != victim][0]
-        wait_for(lambda: any(s == other and t == track for s, t in pursuing[-20:]), 60, "the pursuit to be reassigned")
-        assert procs.items["sim"].wait(600) == 0, procs.log("sim")
-        assert time.monotonic() - t_kill > 0
-        metrics = json.loads((out / "metrics.json").read_text())
-        assert f"sensor/{victim}" in metrics["run"]["nodes_left"]
-        assert metrics["game"]["end"] == "game_over"
-        watcher.close()
-    finally:
-        router.close()
+        self.port = free_port()
+        self.router = open_router(listen=(f"tcp/127.0.0.1:{self.port}",))
+        self.out = tmp_path / "run"
+        self.sc, self.z = _start_game(procs, SMALL, self.port, self.out)
+        self.watcher = ZenohBus(f"g{self.port}", "watcher", ZenohOptions(connect=(f"tcp/127.0.0.1:{self.port}",)))
+        self.seqs = [0]
+        self.watcher.subscribe("clock", lambda k, e: self.seqs.__setitem__(0, e.msg.seq))
+
+    @property
+    def seq(self) -> int:
+        return self.seqs[0]
+
+    def close(self) -> None:
+        self.watcher.close()
+        self.router.close()
 
 
-def test_hung_sensor_is_noticed_within_2_s(procs, tmp_path: Path) -> None:
+@pytest.fixture
+def live_game(procs, tmp_path: Path):
+    game = LiveGame(procs, tmp_path)
+    yield game
+    game.close()
+
+
+def test_kill9_sensor_mid_game_barrier_goes_on_and_pursuit_is_reassigned(procs, live_game) -> None:
+    sc, out, watcher = live_game.sc, live_game.out, live_game.watcher
+    # wait until someone pursues (fusion publishes the assignment), then kill that pursuer
+    pursuing: list[tuple[int, int]] = []
+    watcher.subscribe("sensor/*/assignment",
+                      lambda k, e: pursuing.append((e.msg.sensor_id, e.msg.track_id)) if e.msg.mode == "pursue" else None)
+    wait_for(lambda: pursuing, 240, "a pursuit assignment")
+    victim, track = pursuing[0]
+    t_kill = time.monotonic()
+    procs.items[f"sensor-{victim}"].send_signal(signal.SIGKILL)
+    s_kill = live_game.seq
+    wait_for(lambda: live_game.seq >= s_kill + 2, 2.0, "the barrier to stop waiting for the killed sensor (2 s)")
+    other = [s.id for s in sc.ugvs if s.id != victim][0]
+    wait_for(lambda: any(s == other and t == track for s, t in pursuing[-20:]), 60, "the pursuit to be reassigned")
+    assert procs.items["sim"].wait(600) == 0, procs.log("sim")
+    assert time.monotonic() - t_kill > 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert f"sensor/{victim}" in metrics["run"]["nodes_left"]
+    assert metrics["game"]["end"] == "game_over"
+
+
+def test_hung_sensor_is_noticed_within_2_s(procs, live_game) -> None:
     """SIGSTOP (a hung process, its socket still open): the transport lease drops it."""
-    port = free_port()
-    router = open_router(listen=(f"tcp/127.0.0.1:{port}",))
+    wait_for(lambda: live_game.seq >= 10, 120, "tick 10")
+    hung = procs.items[f"sensor-{live_game.sc.uavs[0].id}"]
+    hung.send_signal(signal.SIGSTOP)
     try:
-        out = tmp_path / "run"
-        sc, _ = _start_game(procs, SMALL, port, out)
-        from protocol.bus import ZenohBus, ZenohOptions
-
-        watcher = ZenohBus(f"g{port}", "watcher", ZenohOptions(connect=(f"tcp/127.0.0.1:{port}",)))
-        seqs = [0]
-        watcher.subscribe("clock", lambda k, e: seqs.__setitem__(0, e.msg.seq))
-        wait_for(lambda: seqs[0] >= 10, 120, "tick 10")
-        hung = procs.items[f"sensor-{sc.uavs[0].id}"]
-        hung.send_signal(signal.SIGSTOP)
-        try:
-            s0 = seqs[0]
-            t0 = time.monotonic()
-            wait_for(lambda: seqs[0] >= s0 + 3, 2.5, "the game to go on without the hung sensor")
-            assert time.monotonic() - t0 <= 2.5
-        finally:
-            hung.send_signal(signal.SIGCONT)
-        assert procs.items["sim"].wait(600) == 0, procs.log("sim")
-        watcher.close()
+        s0 = live_game.seq
+        t0 = time.monotonic()
+        wait_for(lambda: live_game.seq >= s0 + 3, 2.5, "the game to go on without the hung sensor")
+        assert time.monotonic() - t0 <= 2.5
     finally:
-        router.close()
+        hung.send_signal(signal.SIGCONT)
+    assert procs.items["sim"].wait(600) == 0, procs.log("sim")
 
 
-def test_sensor_rejoins_mid_game(procs, tmp_path: Path) -> None:
-    port = free_port()
-    router = open_router(listen=(f"tcp/127.0.0.1:{port}",))
-    try:
-        out = tmp_path / "run"
-        sc, z = _start_game(procs, SMALL, port, out)
-        uav = sc.uavs[0].id
-        from protocol.bus import ZenohBus, ZenohOptions
-
-        watcher = ZenohBus(f"g{port}", "watcher", ZenohOptions(connect=(f"tcp/127.0.0.1:{port}",)))
-        seqs = [0]
-        watcher.subscribe("clock", lambda k, e: seqs.__setitem__(0, e.msg.seq))
-        wait_for(lambda: seqs[0] >= 10, 120, "tick 10")
-        procs.items[f"sensor-{uav}"].send_signal(signal.SIGKILL)
-        t_kill = seqs[0]
-        wait_for(lambda: seqs[0] >= t_kill + 5, 30, "the game to go on without the killed sensor")
-        procs.start("rejoin", "-m", "agents.sensor", "--id", str(uav), *z, "--stats", str(out / "rejoin.json"))
-        assert procs.items["sim"].wait(600) == 0, procs.log("sim")
-        procs.items["rejoin"].wait(30)
-        watcher.close()
-        st = json.loads((out / "rejoin.json").read_text())
-        assert st["ticks"] > 0 and st["sent"] > 0  # it took part after joining
-        metrics = json.loads((out / "metrics.json").read_text())
-        assert metrics["game"]["end"] == "game_over"
-    finally:
-        router.close()
+def test_sensor_rejoins_mid_game(procs, live_game) -> None:
+    out, uav = live_game.out, live_game.sc.uavs[0].id
+    wait_for(lambda: live_game.seq >= 10, 120, "tick 10")
+    procs.items[f"sensor-{uav}"].send_signal(signal.SIGKILL)
+    t_kill = live_game.seq
+    wait_for(lambda: live_game.seq >= t_kill + 5, 30, "the game to go on without the killed sensor")
+    procs.start("rejoin", "-m", "agents.sensor", "--id", str(uav), *live_game.z, "--stats", str(out / "rejoin.json"))
+    assert procs.items["sim"].wait(600) == 0, procs.log("sim")
+    procs.items["rejoin"].wait(30)
+    st = json.loads((out / "rejoin.json").read_text())
+    assert st["ticks"] > 0 and st["sent"] > 0  # it took part after joining
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["game"]["end"] == "game_over"
 
 
 def test_fuzzing_publisher_changes_nothing(procs, tmp_path: Path) -> None:

@@ -121,7 +121,7 @@ def project_to_clearance(
         return xy
     L = float(aoi_size_m)
     for c in np.unique(clearance[np.isfinite(clearance)]):
-        grown = union.buffer(float(c)) if c > 0 else union
+        grown = _grown(union, c)
         idx = np.flatnonzero((clearance == c) & shapely.contains_xy(grown, xy[:, 0], xy[:, 1]))
         for i in idx:  # only the few violating sensors; the search itself is vectorised
             xy[i] = _nearest_feasible(xy[i], grown, L, step_m, c)
@@ -156,13 +156,20 @@ def _coarse_grid(L: float) -> np.ndarray:
     return np.column_stack([gx.ravel(), gy.ravel()])
 
 
-def _clear_candidates(cand: np.ndarray, union: shapely.Geometry | None, clearance: float) -> np.ndarray:
-    """The candidates a sensor may stand on: all of them for a UAV, the clear ones for a UGV."""
+def _grown(union: shapely.Geometry, clearance: float) -> shapely.Geometry:
+    """The obstacles grown by a platform's clearance (its C-obstacles)."""
+    return union.buffer(float(clearance)) if clearance > 0 else union
+
+
+def _clear_candidates(cand: np.ndarray, union: shapely.Geometry | None, clearance: float,
+                      all_if_none: bool = True) -> np.ndarray:
+    """The candidates a sensor may stand on: all of them for a UAV, the clear ones for a UGV
+    (all of them if none is clear and ``all_if_none``, else none)."""
     if union is None or not np.isfinite(clearance):
         return cand
-    grown = union.buffer(float(clearance)) if clearance > 0 else union
+    grown = _grown(union, clearance)
     keep = ~shapely.contains_xy(grown, cand[:, 0], cand[:, 1])
-    return cand[keep] if keep.any() else cand
+    return cand[keep] if keep.any() or not all_if_none else cand
 
 
 def _greedy_layout(radii: np.ndarray, L: float, free_points, weights, prior, k: int,
@@ -234,10 +241,7 @@ def _pattern_polish(xy: np.ndarray, radii: np.ndarray, L: float, free_points, we
             moved = False
             for i in np.argsort(-radii, kind="stable"):
                 ci = np.clip(xy[i] + h * sq, 0.0, L)
-                ci = ci[np.any(ci != xy[i], axis=1)]
-                if union is not None and np.isfinite(clearance[i]):
-                    grown = union.buffer(float(clearance[i])) if clearance[i] > 0 else union
-                    ci = ci[~shapely.contains_xy(grown, ci[:, 0], ci[:, 1])]
+                ci = _clear_candidates(ci[np.any(ci != xy[i], axis=1)], union, clearance[i], all_if_none=False)
                 if len(ci) == 0:
                     continue
                 gain = coverage.detection_gain(np.column_stack([xy, radii]), int(i), ci, free_points, weights,

@@ -34,7 +34,7 @@ from agents.control import ControlParams, follow_channel
 from agents.decomposition import Decomposition, c_target, observation_labels
 from agents.intercept import NoIntercept, intercept_on_graph, intercept_time
 from agents.planner import PlanningError
-from protocol import keys
+from protocol import keys, rng
 from protocol.lockstep import Outgoing
 from protocol.messages import (
     Assignment, Cmd, Detection, Envelope, LinkStatus, Observation, Plan, Pose, Tick, Tracks, TrackState,
@@ -103,7 +103,7 @@ class AgentNode:
         self.strategy = strategy
         self.decomp = decomposition_for(scenario, sensor_id)
         self.prior = track_prior(scenario)
-        self.rng = np.random.default_rng([int(scenario.game.seed), int(seed), 7919, int(sensor_id)])
+        self.rng = rng.agent_stream(scenario.game.seed, seed, sensor_id)
         self.params = ControlParams(
             v_max_mps=self.spec.v_max_mps, omega_max_radps=self.spec.omega_max_radps,
             separation_m=scenario.planner.separation_m, body_radius_m=self.spec.radius_m,

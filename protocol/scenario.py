@@ -79,6 +79,7 @@ class Targets:
     entry: str
     entry_heading_spread_rad: float  # initial heading within +- this of the inward normal
     exit: str                        # "any" edge, or only the "far" edge opposite the entry
+    arrival_rate_per_s: float = 0.0  # 0: all at t = 0; > 0: Poisson arrivals (first at t = 0)
 
 
 @dataclass(frozen=True)
@@ -249,6 +250,7 @@ SECTIONS: dict[str, dict[str, tuple[str, Any, Check | None]]] = {
         "entry": ("str", "west", _choice("west", "east", "south", "north", "any")),
         "exit": ("str", "any", _choice("any", "far")),
         "entry_heading_spread_rad": ("float", math.pi / 4, lambda v: None if 0 <= v < math.pi / 2 else f"a number in [0, pi/2), got {v}"),
+        "arrival_rate_per_s": ("float", 0.0, _nonneg),
     },
     "tracking": {
         "process_noise": ("float", 0.05, _positive),
@@ -497,7 +499,8 @@ def from_dict(doc: dict, source: str = "<scenario>") -> Scenario:
         sensing=Sensing(**sec["sensing"]),
         targets=Targets(count=t["count"], v_min_mps=t["v_min_mps"], v_max_mps=t["v_max_mps"],
                         maneuver_interval_s=tuple(t["maneuver_interval_s"]), turn_max_rad=t["turn_max_rad"],
-                        entry=t["entry"], entry_heading_spread_rad=t["entry_heading_spread_rad"], exit=t["exit"]),
+                        entry=t["entry"], entry_heading_spread_rad=t["entry_heading_spread_rad"], exit=t["exit"],
+                        arrival_rate_per_s=t["arrival_rate_per_s"]),
         tracking=Tracking(**sec["tracking"]),
         planner=Planner(**{**p, "prior_durations_s": tuple(p["prior_durations_s"]),
                            "prior_heading_rad": tuple(p["prior_heading_rad"])}),

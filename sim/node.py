@@ -15,23 +15,37 @@ from typing import Sequence
 
 import numpy as np
 
-from protocol import keys
+from protocol import keys, rng
 from protocol.lockstep import SIM, Outgoing, expect_counts
 from protocol.messages import (
     Assignment, Cmd, Envelope, Observation, Plan, Pose, Tick, Truth, TruthSensor, TruthTarget, WorldEvent,
 )
 from protocol.scenario import Scenario
 from sim.targets import TargetParams, spawn_targets
-from sim.world import UavSpec, UgvSpec, World
+from sim.world import TARGET_PENDING, UavSpec, UgvSpec, World
 
 UAV_LINKS = ("sim", "mavlink")
 WAYPOINT_ACCEPT_M = 1.0
 EDGES = ("west", "east", "south", "north")
 
 
-def game_rng(scenario: Scenario, seed: int) -> np.random.Generator:
-    """The game's generator: seeded from the scenario's seed and the run seed (rule 7)."""
-    return np.random.default_rng([int(scenario.game.seed), int(seed)])
+def arrival_times(scenario: Scenario, seed: int) -> list[float]:
+    """When each target enters (target id order), on the tick grid.
+
+    ``targets.arrival_rate_per_s = 0``: every target at t = 0. Otherwise a Poisson arrival
+    process of that rate: target 0 enters at t = 0 and each next one an exponential gap
+    (mean ``1 / rate``) after the previous, drawn from the arrivals stream; each time is
+    rounded up to the next tick. A target whose time is at or after ``t_max`` never enters.
+    """
+    t = scenario.targets
+    if t.count == 0:
+        return []
+    if t.arrival_rate_per_s <= 0.0:
+        return [0.0] * t.count
+    gaps = rng.arrival_stream(scenario.game.seed, seed).exponential(1.0 / t.arrival_rate_per_s, size=t.count - 1)
+    dt = scenario.game.dt_s
+    raw = np.concatenate([[0.0], np.cumsum(gaps)])
+    return [round(math.ceil(a / dt - 1e-9) * dt, 9) for a in raw]
 
 
 def side_walls(scenario: Scenario) -> list[np.ndarray]:
@@ -52,24 +66,25 @@ def side_walls(scenario: Scenario) -> list[np.ndarray]:
 
 
 def build_world(scenario: Scenario, seed: int, uav_link: str = "sim") -> World:
-    """Map a scenario onto a :class:`World` (targets spawned from the game's generator)."""
-    rng = game_rng(scenario, seed)
-    target_rng, world_rng = rng.spawn(2)
+    """Map a scenario onto a :class:`World`.
+
+    Target ``j`` is spawned from its own stream (``protocol.rng.target_stream``), which then
+    drives its maneuvers: its whole path is fixed by the seed, whatever the sensors do.
+    """
     t = scenario.targets
     params = TargetParams(v_min_mps=t.v_min_mps, v_max_mps=t.v_max_mps,
                           maneuver_interval_s=tuple(t.maneuver_interval_s), turn_max_rad=t.turn_max_rad)
     obstacles = scenario.obstacle_arrays()
-    if t.entry == "any":
-        targets = []
-        for j in range(t.count):
-            edge = EDGES[int(target_rng.integers(4))]
-            one = spawn_targets(1, params, scenario.aoi.size_m, edge, obstacles, target_rng,
-                                heading_spread_rad=t.entry_heading_spread_rad)[0]
-            one.target_id = j
-            targets.append(one)
-    else:
-        targets = spawn_targets(t.count, params, scenario.aoi.size_m, t.entry, obstacles, target_rng,
-                                heading_spread_rad=t.entry_heading_spread_rad)
+    arrivals = arrival_times(scenario, seed)
+    targets, streams = [], []
+    for j in range(t.count):
+        stream = rng.target_stream(scenario.game.seed, seed, j)
+        edge = EDGES[int(stream.integers(4))] if t.entry == "any" else t.entry
+        one = spawn_targets(1, params, scenario.aoi.size_m, edge, obstacles, stream, t0_s=arrivals[j],
+                            heading_spread_rad=t.entry_heading_spread_rad)[0]
+        one.target_id = j
+        targets.append(one)
+        streams.append(stream)
     ugvs = [UgvSpec(sensor_id=s.id, x_m=s.x_m, y_m=s.y_m, theta_rad=s.heading_rad, platform_xy=s.polygon_array(),
                     v_max_mps=s.v_max_mps, omega_max_radps=s.omega_max_radps, fov_radius_m=s.fov_radius_m)
             for s in scenario.ugvs]
@@ -79,8 +94,8 @@ def build_world(scenario: Scenario, seed: int, uav_link: str = "sim") -> World:
             for s in scenario.uavs]
     g, sn = scenario.game, scenario.sensing
     return World(scenario.aoi.size_m, obstacles + side_walls(scenario), targets, ugvs, uavs, g.capture_radius_m, g.capture_timeframe_s,
-                 g.t_max_s, rng=world_rng, p_d=sn.p_d, noise_std_m=sn.noise_std_m, clutter_rate=sn.clutter_rate,
-                 cmd_timeout_s=2.0 * g.dt_s)
+                 g.t_max_s, rng=rng.world_stream(g.seed, seed), p_d=sn.p_d, noise_std_m=sn.noise_std_m,
+                 clutter_rate=sn.clutter_rate, cmd_timeout_s=2.0 * g.dt_s, target_rngs=streams, arrival_t_s=arrivals)
 
 
 @dataclass
@@ -227,6 +242,8 @@ class SimNode:
         targets = []
         xy, hd, sp = w.target_xy, w.target_heading_rad, w.target_speed_mps
         for j, tid in enumerate(w.target_ids):
+            if w.target_status[j] == TARGET_PENDING:
+                continue  # not in the game yet
             targets.append(TruthTarget(target_id=int(tid), x_m=float(xy[j, 0]), y_m=float(xy[j, 1]),
                                        heading_rad=float(hd[j]), speed_mps=float(sp[j]),
                                        state=states.get(int(w.target_status[j]), "active"),

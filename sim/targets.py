@@ -346,7 +346,7 @@ class MarkovTarget:
 def step_targets(
     targets: Sequence[MarkovTarget],
     dt_s: float,
-    rng: np.random.Generator,
+    rng: np.random.Generator | Sequence[np.random.Generator],
     obstacles_prepared: BaseGeometry | None = None,
 ) -> None:
     """Step many targets; same draws, in the same order, as calling ``step`` on each in turn.
@@ -355,10 +355,18 @@ def step_targets(
     moved in one vectorised pass (one shapely call for all segments); the rest
     go through `MarkovTarget.step` in list order.  Only the slow path draws
     random numbers, so the RNG stream equals the sequential one.
+
+    ``rng`` is one generator shared by all targets, or one per target (same
+    order as ``targets``): with one stream per target, a target's path depends on
+    its own stream and the obstacles alone, not on which other targets are still
+    active (paired seeds, DESIGN.md rule 11).
     """
     n = len(targets)
     if n == 0:
         return
+    rngs = [rng] * n if isinstance(rng, np.random.Generator) else list(rng)
+    if len(rngs) != n:
+        raise TargetError(f"got {len(rngs)} generators for {n} targets")
     if not dt_s > 0.0:
         raise TargetError(f"dt_s must be > 0, got {dt_s}")
     st = np.array([(t.x_m, t.y_m, t.heading_rad, t.speed_mps, t.t_s, t.next_maneuver_t_s) for t in targets])
@@ -383,7 +391,7 @@ def step_targets(
                 tg.y_m = float(ny[i])
             tg.t_s = float(t_end[i])
         else:
-            tg.step(dt_s, rng, obstacles_prepared)
+            tg.step(dt_s, rngs[i], obstacles_prepared)
 
 
 def spawn_targets(

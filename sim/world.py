@@ -18,7 +18,13 @@ Implements the paper's Sec. II game:
   UGV at that instant (ties: lower sensor id);
 * escape: a target outside ``[0, L]^2`` at the end of a step is inactive (escaped);
   escapes are evaluated before captures;
-* game over: every target captured or escaped, or ``t >= t_max``.
+* arrivals: a target with an arrival time after ``t0`` is *pending* (not moved, not
+  sensed, not capturable) until the first step end at or after its arrival time, when it
+  becomes active at its entry state (its own clock starts then);
+* game over: every target captured or escaped (none pending), or ``t >= t_max``.
+
+Each target draws its maneuvers from its own generator (``target_rngs``), so a target's
+path never depends on which other targets are still active (paired seeds).
 
 UGV-UGV and UGV-UAV contacts are not enforced here (the agents keep separation).
 """
@@ -47,11 +53,13 @@ __all__ = [
     "TARGET_ACTIVE",
     "TARGET_CAPTURED",
     "TARGET_ESCAPED",
+    "TARGET_PENDING",
 ]
 
 TARGET_ACTIVE = 0
 TARGET_CAPTURED = 1
 TARGET_ESCAPED = 2
+TARGET_PENDING = 3
 _TIME_TOL_S = 1e-9
 
 
@@ -160,7 +168,14 @@ class World:
     t_max_s : float
         Game over at ``t >= t_max_s``.
     rng : numpy.random.Generator
-        Spawned into two streams: target motion and sensing.
+        Spawned into two streams: target motion (only used to spawn the per-target
+        streams when ``target_rngs`` is not given) and sensing.
+    target_rngs : sequence of numpy.random.Generator, optional
+        One generator per target, in the order of ``targets``: each target's maneuvers.
+        Default: children spawned from the motion stream, one per target.
+    arrival_t_s : sequence of float, optional
+        Arrival time per target, in the order of ``targets`` (default: all at ``t0_s``).
+        A target arriving later must have been created with ``t0_s`` equal to its arrival.
     p_d, noise_std_m, clutter_rate : float
         Sensing model used by `observe`.
     cmd_timeout_s : float
@@ -191,6 +206,8 @@ class World:
         clutter_rate: float = 0.0,
         cmd_timeout_s: float = 1.0,
         t0_s: float = 0.0,
+        target_rngs: Sequence[np.random.Generator] | None = None,
+        arrival_t_s: Sequence[float] | None = None,
     ) -> None:
         if not aoi_size_m > 0.0:
             raise WorldError(f"aoi_size_m must be > 0, got {aoi_size_m}")
@@ -211,13 +228,22 @@ class World:
         self._motion_rng, self._sensing_rng = rng.spawn(2)
 
         # --- targets
-        self.targets = sorted(targets, key=lambda t: t.target_id)
+        m = len(targets)
+        rngs = list(self._motion_rng.spawn(m)) if target_rngs is None else list(target_rngs)
+        arrivals = [float(t0_s)] * m if arrival_t_s is None else [float(a) for a in arrival_t_s]
+        if len(rngs) != m or len(arrivals) != m:
+            raise WorldError(f"need one generator and one arrival time per target ({m}), "
+                             f"got {len(rngs)} and {len(arrivals)}")
+        order = sorted(range(m), key=lambda j: targets[j].target_id)
+        self.targets = [targets[j] for j in order]
+        self._target_rngs = [rngs[j] for j in order]
+        self.target_arrival_t_s = np.array([arrivals[j] for j in order], dtype=float)
         ids = [t.target_id for t in self.targets]
         if len(set(ids)) != len(ids):
             raise WorldError(f"duplicate target ids {ids}")
         self.target_ids = np.array(ids, dtype=int)
-        m = len(self.targets)
-        self.target_status = np.full(m, TARGET_ACTIVE, dtype=np.int8)
+        pending = self.target_arrival_t_s > self.t_s + _TIME_TOL_S
+        self.target_status = np.where(pending, TARGET_PENDING, TARGET_ACTIVE).astype(np.int8)
         self.captured_by = np.full(m, -1, dtype=int)
         self._capture_since_s = np.full(m, np.nan)
 
@@ -492,7 +518,8 @@ class World:
 
         # --- targets (eq. 3)
         active = np.flatnonzero(self.target_status == TARGET_ACTIVE)
-        step_targets([self.targets[j] for j in active], dt_s, self._motion_rng, self.obstacles_geom)
+        step_targets([self.targets[j] for j in active], dt_s, [self._target_rngs[j] for j in active],
+                     self.obstacles_geom)
 
         # --- UGVs (eq. 1)
         if self.ugv_ids.size:
@@ -559,8 +586,12 @@ class World:
                 self._capture_since_s[j] = np.nan
                 events.append(Event(self.t_s, "capture", int(self.target_ids[j]), sid))
 
+        # --- arrivals: pending targets whose time has come enter at their entry state
+        arriving = (self.target_status == TARGET_PENDING) & (self.target_arrival_t_s <= self.t_s + _TIME_TOL_S)
+        self.target_status[arriving] = TARGET_ACTIVE
+
         # --- game over
-        if not np.any(self.target_status == TARGET_ACTIVE):
+        if not np.any((self.target_status == TARGET_ACTIVE) | (self.target_status == TARGET_PENDING)):
             self.game_over, self.game_over_reason = True, "all_targets_resolved"
         elif self.t_s >= self.t_max_s - _TIME_TOL_S:
             self.game_over, self.game_over_reason = True, "t_max"

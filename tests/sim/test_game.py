@@ -106,3 +106,34 @@ def test_paper_game_to_the_end() -> None:
     g = res.metrics["game"]
     assert g["captured"] == 3 and g["all_captured"], g
     assert res.metrics["game"]["t_end_s"] < sc.game.t_max_s
+
+
+def _paths(record) -> dict[int, list[tuple[float, float, float, str]]]:
+    out: dict[int, list[tuple[float, float, float, str]]] = {}
+    for rel, env in record:
+        if rel == "world/truth":
+            for tt in env.msg.targets:
+                out.setdefault(tt.target_id, []).append((env.msg.t_s, tt.x_m, tt.y_m, tt.state))
+    return {k: sorted(v) for k, v in out.items()}
+
+
+def test_paired_seeds_same_target_paths_whatever_the_strategy() -> None:
+    """Same seed, two strategies: each target's path is the same until its capture or escape.
+
+    One stream per target (protocol.rng): a target's draws do not shift when another is
+    captured, which a shared stream did. The two games must end differently (else the
+    test proves nothing).
+    """
+    sc = scen.load(SMALL)
+    a, b = play_in_process(sc, 1, "paper"), play_in_process(sc, 1, "static")  # a shared stream fails here
+    pa, pb = _paths(a.record), _paths(b.record)
+    assert set(pa) == set(pb) == {0, 1}
+    ends = []
+    for tid in pa:
+        live_a = [(t, x, y) for t, x, y, s in pa[tid] if s == "active"]
+        live_b = [(t, x, y) for t, x, y, s in pb[tid] if s == "active"]
+        n = min(len(live_a), len(live_b))
+        assert n > 10
+        assert live_a[:n] == live_b[:n], tid  # bit-identical while alive in both games
+        ends.append((len(live_a), len(live_b)))
+    assert any(la != lb for la, lb in ends), ends  # the strategies did capture at different times

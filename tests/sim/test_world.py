@@ -332,3 +332,72 @@ def test_determinism_same_seed_same_game():
             assert a[0] == b[0] and np.array_equal(a[1], b[1]) and np.array_equal(a[2], b[2])
     w3, _ = play(124)
     assert not np.array_equal(w3.state_arrays()["target_xy"], s1["target_xy"])
+
+
+# --------------------------------------------------------------------------- paired streams, arrivals
+
+
+def _maneuvering(j, x, y, rng, t0=0.0):
+    return MarkovTarget.create(j, TargetParams(0.5, 1.0, (1.0, 3.0)), x, y, 0.0, rng, t0_s=t0)
+
+
+def test_target_path_independent_of_other_targets_capture():
+    """With one stream per target, target 1's path is the same whether target 0 is captured or not."""
+    def run(capture_target_0):
+        tg = [_maneuvering(0, 5.0, 20.0, np.random.default_rng(10)), _maneuvering(1, 5.0, 70.0, np.random.default_rng(11))]
+        ugvs = [ugv(0, 6.0, 20.0)] if capture_target_0 else [ugv(0, 90.0, 5.0)]
+        w = make_world(tg, ugvs, eps=3.0, dc=0.0, target_rngs=[np.random.default_rng(20), np.random.default_rng(21)])
+        path = []
+        for _ in range(60):
+            w.step(0.5)
+            path.append(tuple(w.target_xy[1]))
+        return path, w.target_status[0]
+
+    (p_cap, s_cap), (p_free, s_free) = run(True), run(False)
+    assert s_cap == TARGET_CAPTURED and s_free != TARGET_CAPTURED
+    assert p_cap == p_free
+
+
+def test_pending_target_enters_at_its_arrival_time():
+    late = _maneuvering(1, 0.0, 50.0, np.random.default_rng(1), t0=3.0)
+    w = make_world([straight_target(0, 50.0, 50.0, 0.0, speed=0.0), late], [ugv(0, 90.0, 90.0)],
+                   arrival_t_s=[0.0, 3.0], p_d=1.0)
+    assert not w.target_active[1]
+    for _ in range(5):  # t = 0.5 .. 2.5: pending, not moved, not sensed
+        w.step(0.5)
+        assert not w.target_active[1] and tuple(w.target_xy[1]) == (0.0, 50.0)
+    w.step(0.5)  # t = 3.0: enters at its entry point
+    assert w.target_active[1] and tuple(w.target_xy[1]) == (0.0, 50.0)
+    w.step(0.5)
+    assert w.target_xy[1, 0] > 0.0
+
+
+def test_game_not_over_while_a_target_is_pending():
+    w = make_world([straight_target(0, 99.5, 50.0, 0.0), _maneuvering(1, 0.0, 50.0, np.random.default_rng(1), t0=5.0)],
+                   [ugv(0, 10.0, 10.0)], arrival_t_s=[0.0, 5.0])
+    w.step(1.0)  # target 0 escapes east
+    assert w.target_status[0] == TARGET_ESCAPED and not w.game_over
+    while w.t_s < 5.0:
+        w.step(1.0)
+    assert w.target_active[1] and not w.game_over
+
+
+def test_poisson_arrivals_mean_gap_and_grid():
+    """sim.node.arrival_times: first at 0, exponential gaps of mean 1 / rate (Monte Carlo), on the tick grid."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from protocol import scenario as scen
+    from sim.node import arrival_times
+
+    sc = scen.load(Path(__file__).resolve().parents[2] / "deploy" / "scenarios" / "small.toml")
+    sc = replace(sc, targets=replace(sc.targets, count=6, arrival_rate_per_s=0.05))
+    gaps = []
+    for seed in range(400):
+        a = arrival_times(sc, seed)
+        assert a[0] == 0.0 and a == sorted(a)
+        assert all(abs(x / sc.game.dt_s - round(x / sc.game.dt_s)) < 1e-9 for x in a)
+        gaps += list(np.diff(a))
+    # rounding up to the 0.5 s grid adds U(0, 0.5) minus the previous round-up: no bias in the mean gap
+    assert abs(np.mean(gaps) - 20.0) < 3 * 20.0 / math.sqrt(len(gaps))
+    assert arrival_times(replace(sc, targets=replace(sc.targets, arrival_rate_per_s=0.0)), 1) == [0.0] * 6

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
 
 from agents.node import AgentNode
 from fusion.node import FusionNode
@@ -22,8 +22,11 @@ from protocol.bus import MemoryHub
 from protocol.lockstep import Inbox, Node, ack_for
 from protocol.messages import Envelope, Tick, decode
 from protocol.scenario import Scenario
-from sim.metrics import build_metrics, sorted_record
+from sim.metrics import build_metrics, sorted_record, summary_lines
 from sim.node import SimNode
+
+# summary_lines lives in sim.metrics; importable from here for the shells that use it
+__all__ = ["GameResult", "comparable", "make_nodes", "play_in_process", "summary_lines", "write_run"]
 
 
 @dataclass
@@ -127,22 +130,3 @@ def write_run(out: Path, scenario: Scenario, result: GameResult, *, seed: int, s
 def comparable(metrics: dict) -> dict:
     """metrics without the wall-clock/transport part (for equality across transports)."""
     return {k: v for k, v in metrics.items() if k != "run"}
-
-
-def summary_lines(metrics: dict) -> Sequence[str]:
-    g = metrics["game"]
-    lines = [f"{g['scenario']} seed {g['seed']} ({g['strategy']}): {g['captured']}/{g['targets']} captured, "
-             f"{g['escaped']} escaped, game over at t = {g['t_end_s']:.1f} s"]
-    for tid, r in metrics["targets"].items():
-        parts = []
-        parts.append(f"first detection {r['first_detection_t_s']:.1f} s" if r.get("first_detection_t_s") is not None else "never detected")
-        if r.get("fully_observed_t_s") is not None:
-            parts.append(f"fully observed {r['fully_observed_t_s']:.1f} s")
-        if r.get("capture_t_s") is not None:
-            parts.append(f"captured {r['capture_t_s']:.1f} s by sensor {r['captured_by']}")
-        elif r.get("escape_t_s") is not None:
-            parts.append(f"escaped {r['escape_t_s']:.1f} s")
-        lines.append(f"  target {tid}: " + ", ".join(parts))
-    dist = ", ".join(f"{sid}: {s['distance_m']:.0f} m" for sid, s in metrics["sensors"].items())
-    lines.append(f"  distance: {dist} (total {g['total_distance_m']:.0f} m)")
-    return lines

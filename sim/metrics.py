@@ -1,37 +1,165 @@
-"""Game metrics, rebuilt from the record alone (so ``sim replay`` equals the live run).
+"""Metrics of one game, rebuilt from the record alone (so ``sim replay`` equals the live run).
 
 :func:`build_metrics` takes every message of a game (any order: it sorts them by
 ``(t_s, src, seq)``, the handling order of DESIGN.md rule 2) and returns the content of
-``metrics.json``:
+``metrics.json``. Every tick at which sim published the truth and fusion its tracks is
+one sample; fusion's tracks (all it publishes are confirmed: ``partial`` or ``full``) are
+compared with the *live* targets (state ``active``) at the same time:
 
-* ``game``: scenario, seed, strategy, end time, outcome counts;
-* ``targets``: per target, first detection (a sensor's scan held it, from ``world/truth``),
-  fully observed (a *full* fusion track within ``MATCH_M`` of it), capture time and
-  capturer, or escape time;
+* ``tracking``: GOSPA (Rahmathullah, Garcia-Fernandez, Svensson 2017) with ``p = 2``,
+  ``alpha = 2`` and cut-off ``c`` (:func:`gospa_c_m`), split into localisation, missed and
+  false parts (squared metres, as Stone Soup reports them: ``gospa^2 = loc + missed +
+  false``), and OSPA (Schuhmacher, Vo, Vo 2008) with the same ``p`` and ``c``; averaged
+  over the samples and as a series every ``SERIES_EVERY_S``.
+* track-to-truth association: at every sample, the GOSPA assignment (pairs closer than
+  ``c``) says which track estimates which target. From it, per target: first detection
+  (first sample with an associated track), fully observed (first with an associated
+  ``full`` track: k distinct sensors), identity switches (the associated track id changes)
+  and breaks (an associated target loses its track while still live); and false tracks:
+  confirmed tracks never associated with any target, their count, lifetimes and the
+  pursuer-seconds spent on them.
+* ``targets``: per target, its arrival, the times above, capture (time, capturer) or
+  escape, capture latency from full observation, and the censored times to capture and
+  to full observation (from its arrival; an escape or the end of the game censors).
+* empirical coverage: per target, the fraction of its samples in the AOI (while live)
+  inside ``>= 1`` and ``>= k`` sensors' FOV disks (``|p_j - p_i| <= r_i``, sensing's rule).
 * ``sensors``: per sensor, distance travelled (from its poses), time in each mode (from
-  the coordinator's assignments), detections reported;
-* ``p_s``: P_S (eq. 19) of the network's configuration over time;
-* ``messages``: counts per kind of key.
+  the coordinator's assignments), detections reported; ``p_s``: P_S (eq. 19) over time.
 
 Wall-clock and transport figures are not part of it: shells add them under ``"run"``,
-which comparisons ignore.
+which comparisons ignore. :func:`summary_lines` is the human summary of one game.
 """
 
 from __future__ import annotations
 
 import math
-from collections import Counter, defaultdict
-from typing import Iterable
+from collections import Counter
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
+from agents import coverage
+from agents.node import free_points_for, track_prior
 from protocol.messages import Assignment, Detection, Envelope, Pose, Tracks, Truth, WorldEvent
 from protocol.scenario import Scenario
 
-MATCH_M = 5.0        # a full track this close to a target counts as its estimate
-P_S_EVERY_S = 10.0   # P_S samples
+__all__ = [
+    "GOSPA_P",
+    "GOSPA_C_CAPTURE_RADII",
+    "Gospa",
+    "build_metrics",
+    "fov_counts",
+    "gospa",
+    "gospa_c_m",
+    "ospa",
+    "sorted_record",
+    "summary_lines",
+]
+
+GOSPA_P = 2                   # order p of GOSPA and OSPA
+GOSPA_ALPHA = 2               # alpha = 2: the form that splits into localisation / missed / false
+GOSPA_C_CAPTURE_RADII = 4.0   # default cut-off c = 4 epsilon (6 m with epsilon = 1.5 m): see gospa_c_m
+P_S_EVERY_S = 10.0            # P_S samples
+SERIES_EVERY_S = 5.0          # tracking series samples in metrics.json (averages use every tick)
 
 
+def gospa_c_m(scenario: Scenario) -> float:
+    """GOSPA / OSPA cut-off ``c``: ``GOSPA_C_CAPTURE_RADII`` capture radii.
+
+    A track further than ``c`` from every live target counts as false and the target as
+    missed. Four capture radii (6 m in the shipped scenarios, under a UGV's 10 m FOV
+    radius) keep a coasting track that a pursuer sent to it would still find within its
+    FOV as *localised*, and call one that has drifted further a miss.
+    """
+    return GOSPA_C_CAPTURE_RADII * scenario.game.capture_radius_m
+
+
+# --------------------------------------------------------------------------- the metrics
+@dataclass(frozen=True)
+class Gospa:
+    """One GOSPA evaluation (``p``, ``c``, ``alpha = 2``).
+
+    ``distance ** p == localisation + missed + false``; ``pairs`` are the assigned
+    ``(track index, truth index)`` pairs closer than ``c``.
+    """
+
+    distance: float
+    localisation: float
+    missed: float
+    false: float
+    pairs: tuple[tuple[int, int], ...]
+
+
+def _cost(tracks_xy: np.ndarray, truth_xy: np.ndarray, c: float, p: float) -> np.ndarray:
+    d = np.hypot(tracks_xy[:, None, 0] - truth_xy[None, :, 0], tracks_xy[:, None, 1] - truth_xy[None, :, 1])
+    return np.minimum(d, c) ** p
+
+
+def gospa(tracks_xy: np.ndarray, truth_xy: np.ndarray, c: float, p: float = GOSPA_P) -> Gospa:
+    """GOSPA with ``alpha = 2`` between estimated and true positions ((n, 2) and (m, 2) arrays).
+
+    ``d^p = min_gamma sum_{(i,j) in gamma} d(x_i, y_j)^p + c^p / 2 (|X| + |Y| - 2 |gamma|)``
+    over partial assignments gamma of pairs closer than ``c`` (Rahmathullah et al. 2017,
+    eq. 2 with alpha = 2). Allowing every pair at cost ``min(d, c)^p`` and then dropping
+    the pairs at ``c`` gives the same optimum (a pair at ``c`` costs what leaving both
+    unassigned does), so one rectangular linear assignment solves it.
+
+    >>> g = gospa(np.array([[0.0, 0.0], [10.0, 0.0]]), np.array([[1.0, 0.0]]), c=3.0)
+    >>> (g.localisation, g.missed, g.false, g.distance ** 2)
+    (1.0, 0.0, 4.5, 5.5)
+    """
+    X = np.asarray(tracks_xy, dtype=float).reshape(-1, 2)
+    Y = np.asarray(truth_xy, dtype=float).reshape(-1, 2)
+    half = c**p / 2.0
+    pairs: list[tuple[int, int]] = []
+    loc = 0.0
+    if len(X) and len(Y):
+        cost = _cost(X, Y, c, p)
+        rows, cols = linear_sum_assignment(cost)
+        for i, j in zip(rows, cols, strict=True):
+            if cost[i, j] < c**p:
+                pairs.append((int(i), int(j)))
+                loc += float(cost[i, j])
+    n_missed = len(Y) - len(pairs)
+    n_false = len(X) - len(pairs)
+    missed, false = half * n_missed, half * n_false
+    return Gospa(distance=(loc + missed + false) ** (1.0 / p), localisation=loc, missed=missed, false=false,
+                 pairs=tuple(sorted(pairs)))
+
+
+def ospa(tracks_xy: np.ndarray, truth_xy: np.ndarray, c: float, p: float = GOSPA_P) -> float:
+    """OSPA distance (Schuhmacher et al. 2008): 0 when both sets are empty.
+
+    ``d = ( (min_pi sum_{i<=m} min(d, c)^p + c^p (n - m)) / n )^(1/p)``, ``m <= n`` the sizes.
+
+    >>> ospa(np.array([[0.0, 0.0], [10.0, 0.0]]), np.array([[1.0, 0.0]]), c=3.0)
+    2.23606797749979
+    """
+    X = np.asarray(tracks_xy, dtype=float).reshape(-1, 2)
+    Y = np.asarray(truth_xy, dtype=float).reshape(-1, 2)
+    n, m = max(len(X), len(Y)), min(len(X), len(Y))
+    if n == 0:
+        return 0.0
+    total = c**p * (n - m)
+    if m:
+        cost = _cost(X, Y, c, p)
+        rows, cols = linear_sum_assignment(cost)
+        total += float(cost[rows, cols].sum())
+    return float((total / n) ** (1.0 / p))
+
+
+def fov_counts(targets_xy: np.ndarray, sensors_xy: np.ndarray, radii_m: np.ndarray) -> np.ndarray:
+    """Per target, how many sensors' FOV disks hold it (``|p_j - p_i| <= r_i``, as sim.sensing)."""
+    T = np.asarray(targets_xy, dtype=float).reshape(-1, 2)
+    S = np.asarray(sensors_xy, dtype=float).reshape(-1, 2)
+    r = np.asarray(radii_m, dtype=float).reshape(-1)
+    d2 = (T[:, None, 0] - S[None, :, 0]) ** 2 + (T[:, None, 1] - S[None, :, 1]) ** 2
+    return np.sum(d2 <= (r * r)[None, :], axis=1).astype(int)
+
+
+# --------------------------------------------------------------------------- the record
 def _kind_of(rel_key: str) -> str:
     parts = rel_key.split("/")
     if parts[0] == "sensor" and len(parts) == 3:
@@ -45,20 +173,32 @@ def sorted_record(record: Iterable[tuple[str, Envelope]]) -> list[tuple[str, Env
     return sorted(record, key=lambda it: (it[1].sort_key(), it[0]))
 
 
+def _r(v: float | None, nd: int = 6) -> float | None:
+    return None if v is None else round(float(v), nd)
+
+
+def _new_target() -> dict:
+    return {"arrival_t_s": None, "first_scan_t_s": None, "first_detection_t_s": None, "fully_observed_t_s": None,
+            "capture_t_s": None, "captured_by": None, "escape_t_s": None}
+
+
 def build_metrics(scenario: Scenario, record: Iterable[tuple[str, Envelope]], *, seed: int, strategy: str,
                   uav_link: str = "sim") -> dict:
     recs = sorted_record(record)
     dt = scenario.game.dt_s
+    k = scenario.game.k
+    c = gospa_c_m(scenario)
+    radius = {s.id: s.fov_radius_m for s in scenario.sensors}
     targets: dict[int, dict] = {}
     sensors = {s.id: {"platform": s.platform, "distance_m": 0.0, "time_in_mode_s": Counter(), "detections": 0}
                for s in scenario.sensors}
     last_pose: dict[int, tuple[float, float]] = {}
     truth_at: dict[float, Truth] = {}
+    tracks_at: dict[float, Tracks] = {}
     pose_series: list[tuple[float, int, float, float]] = []
     messages: Counter = Counter()
     t_end = 0.0
     reason = "running"
-    full_tracks_at: dict[float, list[tuple[float, float]]] = defaultdict(list)
 
     for rel, env in recs:
         msg = env.msg
@@ -67,11 +207,13 @@ def build_metrics(scenario: Scenario, record: Iterable[tuple[str, Envelope]], *,
         if isinstance(msg, Truth):
             truth_at[msg.t_s] = msg
             for tt in msg.targets:
-                rec = targets.setdefault(tt.target_id, {"first_detection_t_s": None, "fully_observed_t_s": None,
-                                                        "capture_t_s": None, "captured_by": None,
-                                                        "escape_t_s": None})
-                if tt.detected_by and rec["first_detection_t_s"] is None:
-                    rec["first_detection_t_s"] = msg.t_s
+                rec = targets.setdefault(tt.target_id, _new_target())
+                if rec["arrival_t_s"] is None:
+                    rec["arrival_t_s"] = msg.t_s
+                if tt.detected_by and rec["first_scan_t_s"] is None:
+                    rec["first_scan_t_s"] = msg.t_s
+        elif isinstance(msg, Tracks):
+            tracks_at[msg.t_s] = msg
         elif isinstance(msg, Pose) and msg.sensor_id in sensors:
             prev = last_pose.get(msg.sensor_id)
             if prev is not None:
@@ -82,58 +224,166 @@ def build_metrics(scenario: Scenario, record: Iterable[tuple[str, Envelope]], *,
             sensors[msg.sensor_id]["time_in_mode_s"][msg.mode] += dt
         elif isinstance(msg, Detection) and msg.sensor_id in sensors:
             sensors[msg.sensor_id]["detections"] += len(msg.points)
-        elif isinstance(msg, Tracks):
-            for tr in msg.tracks:
-                if tr.status == "full":
-                    full_tracks_at[msg.t_s].append((tr.x_m, tr.y_m))
         elif isinstance(msg, WorldEvent):
             if msg.kind == "capture":
-                rec = targets.setdefault(msg.target_id, {})
+                rec = targets.setdefault(msg.target_id, _new_target())
                 rec["capture_t_s"], rec["captured_by"] = msg.t_s, msg.sensor_id
             elif msg.kind == "escape":
-                targets.setdefault(msg.target_id, {})["escape_t_s"] = msg.t_s
+                targets.setdefault(msg.target_id, _new_target())["escape_t_s"] = msg.t_s
             elif msg.kind == "game_over":
                 reason = "game_over"
 
-    # fully observed: a full track near the target's true position at the same time
-    for t in sorted(full_tracks_at):
-        tr = truth_at.get(t)
-        if tr is None:
-            continue
-        for tt in tr.targets:
-            rec = targets[tt.target_id]
-            if rec["fully_observed_t_s"] is not None or tt.state != "active":
-                continue
-            if any(math.hypot(x - tt.x_m, y - tt.y_m) <= MATCH_M for x, y in full_tracks_at[t]):
-                rec["fully_observed_t_s"] = t
+    tracking = _tracking(truth_at, tracks_at, targets, radius, k, c, dt)
+    _censored_times(targets, t_end)
 
     captured = sum(1 for r in targets.values() if r.get("capture_t_s") is not None)
     escaped = sum(1 for r in targets.values() if r.get("escape_t_s") is not None)
     cap_times = [r["capture_t_s"] for r in targets.values() if r.get("capture_t_s") is not None]
     for s in sensors.values():
         s["distance_m"] = round(s["distance_m"], 6)
-        s["time_in_mode_s"] = {k: round(v, 6) for k, v in sorted(s["time_in_mode_s"].items())}
+        s["time_in_mode_s"] = {m: round(v, 6) for m, v in sorted(s["time_in_mode_s"].items())}
+    cov1 = [r["coverage_1"] for r in targets.values() if r.get("coverage_1") is not None]
+    covk = [r["coverage_k"] for r in targets.values() if r.get("coverage_k") is not None]
     return {
         "game": {
             "scenario": scenario.name, "seed": int(seed), "strategy": strategy, "uav_link": uav_link,
-            "k": scenario.game.k, "t_end_s": round(t_end, 6), "end": reason,
+            "k": k, "t_end_s": round(t_end, 6), "end": reason,
             "targets": len(targets), "captured": captured, "escaped": escaped,
             "all_captured": captured == len(targets) and len(targets) > 0,
+            "capture_ratio": round(captured / len(targets), 9) if targets else None,
             "mean_capture_time_s": round(float(np.mean(cap_times)), 6) if cap_times else None,
             "total_distance_m": round(sum(s["distance_m"] for s in sensors.values()), 6),
+            "gospa_m": tracking["gospa_mean_m"], "ospa_m": tracking["ospa_mean_m"],
+            "coverage_1": round(float(np.mean(cov1)), 9) if cov1 else None,
+            "coverage_k": round(float(np.mean(covk)), 9) if covk else None,
+            "false_tracks": tracking["false_tracks"]["count"],
+            "false_track_pursuit_s": tracking["false_tracks"]["pursuit_s"],
+            "id_switches": sum(r["id_switches"] for r in targets.values()),
+            "track_breaks": sum(r["track_breaks"] for r in targets.values()),
         },
-        "targets": {str(k): targets[k] for k in sorted(targets)},
-        "sensors": {str(k): sensors[k] for k in sorted(sensors)},
+        "tracking": tracking,
+        "targets": {str(t): targets[t] for t in sorted(targets)},
+        "sensors": {str(s): sensors[s] for s in sorted(sensors)},
         "p_s": _p_s_series(scenario, pose_series, t_end),
         "messages": dict(sorted(messages.items())),
     }
 
 
-def _p_s_series(scenario: Scenario, pose_series: list[tuple[float, int, float, float]], t_end: float) -> list[list[float]]:
-    """P_S (eq. 19) of the configuration X(t) sampled every ``P_S_EVERY_S``."""
-    from agents import coverage
-    from agents.node import free_points_for, track_prior
+def _tracking(truth_at: dict[float, Truth], tracks_at: dict[float, Tracks], targets: dict[int, dict],
+              radius: dict[int, float], k: int, c: float, dt: float) -> dict:
+    """GOSPA / OSPA per sample, the association, coverage; fills per-target fields in ``targets``."""
+    samples = sorted(set(truth_at) & set(tracks_at))
+    series = []
+    sums = {"gospa": 0.0, "loc": 0.0, "missed": 0.0, "false": 0.0, "ospa": 0.0}
+    last_assoc: dict[int, int | None] = {}      # target -> track associated at its previous live sample
+    last_id: dict[int, int] = {}                # target -> last track id ever associated
+    switches: Counter = Counter()
+    breaks: Counter = Counter()
+    live_n: Counter = Counter()
+    in1: Counter = Counter()
+    ink: Counter = Counter()
+    track_first: dict[int, float] = {}
+    track_last: dict[int, float] = {}
+    track_matched: set[int] = set()
+    track_pursuit: Counter = Counter()
+    unmatched_pursuit = 0.0
+    next_series = 0.0
+    for t in samples:
+        truth, tracks = truth_at[t], tracks_at[t]
+        live = [tt for tt in truth.targets if tt.state == "active"]
+        Y = np.array([(tt.x_m, tt.y_m) for tt in live]).reshape(-1, 2)
+        X = np.array([(tr.x_m, tr.y_m) for tr in tracks.tracks]).reshape(-1, 2)
+        g = gospa(X, Y, c)
+        o = ospa(X, Y, c)
+        for key, v in (("gospa", g.distance), ("loc", g.localisation), ("missed", g.missed), ("false", g.false),
+                       ("ospa", o)):
+            sums[key] += v
+        if t + 1e-9 >= next_series:
+            series.append([round(t, 6), round(g.distance, 6), round(g.localisation, 6), round(g.missed, 6),
+                           round(g.false, 6), round(o, 6), len(tracks.tracks), len(live)])
+            next_series += SERIES_EVERY_S
+        assoc = {live[j].target_id: tracks.tracks[i] for i, j in g.pairs}
+        matched_now = {tr.track_id for tr in assoc.values()}
+        for tr in tracks.tracks:
+            track_first.setdefault(tr.track_id, t)
+            track_last[tr.track_id] = t
+            if tr.pursuer_id >= 0:
+                track_pursuit[tr.track_id] += dt
+                if tr.track_id not in matched_now:
+                    unmatched_pursuit += dt
+        track_matched |= matched_now
+        # coverage: FOV disks of every sensor at t (truth positions)
+        sxy = np.array([(s.x_m, s.y_m) for s in truth.sensors]).reshape(-1, 2)
+        sr = np.array([radius.get(s.sensor_id, 0.0) for s in truth.sensors])
+        counts = fov_counts(Y, sxy, sr)
+        for tt, n_in in zip(live, counts, strict=True):
+            tid = tt.target_id
+            rec = targets[tid]
+            live_n[tid] += 1
+            in1[tid] += int(n_in >= 1)
+            ink[tid] += int(n_in >= k)
+            tr = assoc.get(tid)
+            if tr is not None:
+                if rec["first_detection_t_s"] is None:
+                    rec["first_detection_t_s"] = t
+                if tr.status == "full" and rec["fully_observed_t_s"] is None:
+                    rec["fully_observed_t_s"] = t
+                if tid in last_id and last_id[tid] != tr.track_id:
+                    switches[tid] += 1
+                last_id[tid] = tr.track_id
+            elif last_assoc.get(tid) is not None:
+                breaks[tid] += 1
+            last_assoc[tid] = None if tr is None else tr.track_id
+    n = len(samples)
+    false_ids = sorted(set(track_first) - track_matched)
+    lifetimes = [track_last[i] - track_first[i] + dt for i in false_ids]
+    for tid, rec in targets.items():
+        rec["live_samples"] = live_n[tid]
+        rec["coverage_1"] = round(in1[tid] / live_n[tid], 9) if live_n[tid] else None
+        rec["coverage_k"] = round(ink[tid] / live_n[tid], 9) if live_n[tid] else None
+        rec["id_switches"] = switches[tid]
+        rec["track_breaks"] = breaks[tid]
+    return {
+        "c_m": c, "p": GOSPA_P, "alpha": GOSPA_ALPHA, "samples": n,
+        "gospa_mean_m": round(sums["gospa"] / n, 6) if n else None,
+        "gospa_localisation_mean_m2": round(sums["loc"] / n, 6) if n else None,
+        "gospa_missed_mean_m2": round(sums["missed"] / n, 6) if n else None,
+        "gospa_false_mean_m2": round(sums["false"] / n, 6) if n else None,
+        "ospa_mean_m": round(sums["ospa"] / n, 6) if n else None,
+        "series_columns": ["t_s", "gospa_m", "localisation_m2", "missed_m2", "false_m2", "ospa_m", "tracks",
+                           "live_targets"],
+        "series": series,
+        "tracks": len(track_first),
+        "false_tracks": {
+            "count": len(false_ids),
+            "lifetime_total_s": round(sum(lifetimes), 6),
+            "lifetime_max_s": round(max(lifetimes), 6) if lifetimes else 0.0,
+            "pursuit_s": round(float(sum(track_pursuit[i] for i in false_ids)), 6),
+            "unmatched_pursuit_s": round(unmatched_pursuit, 6),
+        },
+    }
 
+
+def _censored_times(targets: dict[int, dict], t_end: float) -> None:
+    """Capture latency and the censored times to capture / to full observation, from arrival.
+
+    The end of a target's observation is its capture, else its escape, else the end of the
+    game; a time to event not reached by then is censored there (``*_event = False``).
+    """
+    for rec in targets.values():
+        a = rec["arrival_t_s"] if rec["arrival_t_s"] is not None else 0.0
+        cap, esc, full = rec["capture_t_s"], rec["escape_t_s"], rec["fully_observed_t_s"]
+        end = cap if cap is not None else esc if esc is not None else t_end
+        rec["capture_latency_s"] = _r(cap - full) if cap is not None and full is not None else None
+        rec["time_to_capture_s"] = _r((cap if cap is not None else end) - a)
+        rec["capture_event"] = cap is not None
+        rec["time_to_full_s"] = _r((full if full is not None else end) - a)
+        rec["full_event"] = full is not None
+
+
+def _p_s_series(scenario: Scenario, pose_series: list[tuple[float, int, float, float]],
+                t_end: float) -> list[list[float]]:
+    """P_S (eq. 19) of the configuration X(t) sampled every ``P_S_EVERY_S``."""
     if not pose_series:
         return []
     pts, wts = free_points_for(scenario)
@@ -155,3 +405,35 @@ def _p_s_series(scenario: Scenario, pose_series: list[tuple[float, int, float, f
             out.append([round(t, 6), round(float(p), 9)])
         t += P_S_EVERY_S
     return out
+
+
+# --------------------------------------------------------------------------- summary
+def summary_lines(metrics: dict) -> Sequence[str]:
+    """The human summary of one game (``sim play``, ``sim replay``, ``deploy.launch``)."""
+    g = metrics["game"]
+    lines = [f"{g['scenario']} seed {g['seed']} ({g['strategy']}): {g['captured']}/{g['targets']} captured, "
+             f"{g['escaped']} escaped, game over at t = {g['t_end_s']:.1f} s"]
+    for tid, r in metrics["targets"].items():
+        parts = []
+        if r.get("arrival_t_s"):
+            parts.append(f"arrived {r['arrival_t_s']:.1f} s")
+        parts.append(f"first detection {r['first_detection_t_s']:.1f} s" if r.get("first_detection_t_s") is not None
+                     else "never tracked")
+        if r.get("fully_observed_t_s") is not None:
+            parts.append(f"fully observed {r['fully_observed_t_s']:.1f} s")
+        if r.get("capture_t_s") is not None:
+            parts.append(f"captured {r['capture_t_s']:.1f} s by sensor {r['captured_by']}")
+        elif r.get("escape_t_s") is not None:
+            parts.append(f"escaped {r['escape_t_s']:.1f} s")
+        if r.get("coverage_k") is not None:
+            parts.append(f"in >= k FOVs {100 * r['coverage_k']:.0f}% of its time")
+        lines.append(f"  target {tid}: " + ", ".join(parts))
+    tr = metrics.get("tracking", {})
+    if tr.get("gospa_mean_m") is not None:
+        ft = tr["false_tracks"]
+        lines.append(f"  tracking: mean GOSPA {tr['gospa_mean_m']:.2f} m, OSPA {tr['ospa_mean_m']:.2f} m (c = "
+                     f"{tr['c_m']:g} m); {ft['count']} false tracks, {ft['pursuit_s']:.0f} pursuer-s on them; "
+                     f"{g['id_switches']} id switches, {g['track_breaks']} breaks")
+    dist = ", ".join(f"{sid}: {s['distance_m']:.0f} m" for sid, s in metrics["sensors"].items())
+    lines.append(f"  distance: {dist} (total {g['total_distance_m']:.0f} m)")
+    return lines

@@ -3,7 +3,8 @@
 Subcommands::
 
     python -m sim play   SCENARIO --seed 1 --out runs/paper-1      # in-process game
-    python -m sim batch  SCENARIO --seeds 20 --strategy paper,static,lawnmower,random
+    python -m sim batch  SCENARIO [SCENARIO ...] --seeds 20 --strategy paper,static,lawnmower,random --out DIR
+                         [--scheduler tcp://host:8786] [--resume]               # on Dask
     python -m sim replay runs/paper-1                              # rebuild from the record
     python -m sim serve  SCENARIO --seed 1 [zenoh flags]           # the sim process of a live game
 """
@@ -34,13 +35,21 @@ def _parser() -> argparse.ArgumentParser:
     play.add_argument("--gif-every", type=float, default=2.0, metavar="S", help="GIF frame period in game seconds")
     play.add_argument("-q", "--quiet", action="store_true")
 
-    batch = sub.add_parser("batch", help="compare strategies over many seeded games, in parallel processes")
-    batch.add_argument("scenario")
-    batch.add_argument("--seeds", type=int, default=10, help="number of seeds (1..N)")
+    batch = sub.add_parser("batch", help="compare strategies over many seeded games, on Dask (local cluster by default)",
+                           description="Play every (scenario, strategy, seed) game on Dask distributed and compare "
+                                       "the strategies: DIR/games.jsonl (one line per game, as games finish), "
+                                       "DIR/summary.json, DIR/report.md and PNG plots.")
+    batch.add_argument("scenario", nargs="+", help="scenario TOML file(s)")
+    batch.add_argument("--seeds", type=int, default=10, help="number of seeds (first-seed .. first-seed + N - 1)")
     batch.add_argument("--first-seed", type=int, default=1)
     batch.add_argument("--strategy", default="paper,static,lawnmower,random", help="comma-separated strategies")
-    batch.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: cores)")
-    batch.add_argument("--out", type=Path, help="write results.json (and per-game metrics) here")
+    batch.add_argument("--out", type=Path, help="output folder (default: runs/batch-<scenario names>)")
+    batch.add_argument("--scheduler", metavar="ADDRESS",
+                       help="an existing Dask scheduler, e.g. tcp://host:8786 (default: a local cluster)")
+    batch.add_argument("--workers", type=int, default=None,
+                       help="local cluster: worker processes (default: cores); ignored with --scheduler")
+    batch.add_argument("--resume", action="store_true", help="keep DIR/games.jsonl and play only the games not in it")
+    batch.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no table")
 
     rep = sub.add_parser("replay", help="rebuild metrics.json and frames of a run from its record alone")
     rep.add_argument("run", type=Path, help="run folder holding record.mcap")
@@ -77,7 +86,8 @@ def _check_strategies(text: str) -> list[str]:
 
 def cmd_play(args: argparse.Namespace) -> int:
     from protocol import scenario as scen
-    from sim.game import play_in_process, summary_lines, write_run
+    from sim.game import play_in_process, write_run
+    from sim.metrics import summary_lines
 
     sc = scen.load(args.scenario)
     _check_strategies(args.strategy)
@@ -101,67 +111,73 @@ def cmd_play(args: argparse.Namespace) -> int:
     return 0
 
 
-def _batch_one(job: tuple[str, int, str]) -> dict:
-    from protocol import scenario as scen
-    from sim.game import play_in_process
-
-    path, seed, strategy = job
-    sc = scen.load(path)
-    res = play_in_process(sc, seed, strategy)
-    m = res.metrics
-    m["run"] = {"wall_s": res.wall_s}
-    return m
-
-
 def cmd_batch(args: argparse.Namespace) -> int:
-    import multiprocessing as mp
-
-    import numpy as np
-    from tqdm import tqdm
-
     from protocol import scenario as scen
+    from sim import batch
 
-    sc = scen.load(args.scenario)  # validate before forking
     strategies = _check_strategies(args.strategy)
-    if args.seeds < 1 or args.jobs < 1:
-        raise cli.UsageError("--seeds and --jobs must be at least 1")
-    from fusion.node import deployment
+    if args.seeds < 1:
+        raise cli.UsageError(f"--seeds {args.seeds}: expected at least 1")
+    if args.workers is not None and args.workers < 1:
+        raise cli.UsageError(f"--workers {args.workers}: expected at least 1")
+    scenarios = []
+    for path in args.scenario:
+        sc = scen.load(path)  # a bad scenario stops here, before anything is written
+        if any(sc.name == o.name for o, _ in scenarios):
+            raise cli.UsageError(f"{path}: scenario name {sc.name!r} is already used by another scenario of this batch")
+        scenarios.append((sc, Path(path).read_text(encoding="utf-8")))
+    out = args.out or Path("runs") / ("batch-" + "-".join(sc.name for sc, _ in scenarios))
+    games_path = out / "games.jsonl"
+    if games_path.exists() and not args.resume:
+        raise cli.UsageError(f"{games_path}: exists (add --resume to play only the missing games, or choose another --out)")
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    jobs = [batch.Job(sc.name, text, sc.source, st, seed) for sc, text in scenarios for st in strategies for seed in seeds]
+    done = {(g["scenario"], g["strategy"], int(g["seed"])) for g in batch.read_games(games_path)}
+    todo = [j for j in jobs if j.key not in done]
+    try:
+        client = batch.connect(args.scheduler, args.workers) if todo else None
+    except batch.BatchError as exc:
+        raise cli.UsageError(str(exc)) from None
+    out.mkdir(parents=True, exist_ok=True)
+    if todo:
+        bar = None
+        if not args.quiet and sys.stderr.isatty():
+            from tqdm import tqdm
 
-    deployment(sc)  # X0* once, before forking: workers inherit the cache
-    jobs = [(args.scenario, seed, st) for st in strategies for seed in range(args.first_seed, args.first_seed + args.seeds)]
-    results: list[dict] = []
-    ctx = mp.get_context("fork") if sys.platform.startswith("linux") else mp.get_context()
-    with ctx.Pool(min(args.jobs, len(jobs))) as pool:
-        for m in tqdm(pool.imap_unordered(_batch_one, jobs), total=len(jobs), unit="game", desc="games"):
-            results.append(m)
-    rows = []
-    for st in strategies:
-        ms = [m for m in results if m["game"]["strategy"] == st]
-        n_t = sum(m["game"]["targets"] for m in ms)
-        cap = sum(m["game"]["captured"] for m in ms)
-        times = [t["capture_t_s"] for m in ms for t in m["targets"].values() if t.get("capture_t_s") is not None]
-        all_cap = sum(1 for m in ms if m["game"]["all_captured"])
-        dist = [m["game"]["total_distance_m"] for m in ms]
-        rows.append((st, len(ms), cap / n_t if n_t else float("nan"), all_cap,
-                     float(np.mean(times)) if times else float("nan"), float(np.mean(dist))))
-    print(f"{sc.name}: {args.seeds} seeds from {args.first_seed}, k = {sc.game.k}")
-    print(f"{'strategy':<10} {'games':>5} {'capture ratio':>13} {'all captured':>12} {'mean capture t (s)':>18} {'mean total distance (m)':>23}")
-    for st, n, ratio, allc, mt, md in rows:
-        print(f"{st:<10} {n:>5} {ratio:>13.2f} {allc:>9}/{n:<2} {mt:>18.1f} {md:>23.0f}")
-    if args.out:
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "results.json").write_text(json.dumps(
-            {"scenario": sc.name, "rows": [dict(zip(("strategy", "games", "capture_ratio", "all_captured",
-                                                     "mean_capture_time_s", "mean_total_distance_m"), r)) for r in rows],
-             "games": sorted(results, key=lambda m: (m["game"]["strategy"], m["game"]["seed"]))},
-            indent=2, sort_keys=True) + "\n")
+            bar = tqdm(total=len(todo), unit="game", desc="games")
+        try:
+            batch.run_batch(client, todo, games_path, on_done=(lambda _: bar.update(1)) if bar else None)
+        finally:
+            if bar:
+                bar.close()
+            cluster = getattr(client, "cluster", None)
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    wanted = {j.key for j in jobs}
+    games = [g for g in batch.read_games(games_path) if (g["scenario"], g["strategy"], int(g["seed"])) in wanted]
+    summaries = {sc.name: batch.summarise([g for g in games if g["scenario"] == sc.name], strategies, sc.game.t_max_s)
+                 for sc, _ in scenarios}
+    meta = {"scenarios": [sc.name for sc, _ in scenarios], "strategies": strategies,
+            "seeds": f"{seeds[0]}..{seeds[-1]}", "games": len(games), "scheduler": args.scheduler or "local"}
+    batch.write_outputs(out, summaries, games, {sc.name: sc.game.t_max_s for sc, _ in scenarios}, meta)
+    if not args.quiet:
+        for sc, _ in scenarios:
+            block = summaries[sc.name]
+            print(f"{sc.name}: {args.seeds} seeds from {args.first_seed}, k = {sc.game.k} (mean [95% CI])")
+            for st in strategies:
+                r = block["strategies"][st]
+                cr, tc, gm = r["capture_ratio"], r["time_to_capture_s"], r["gospa_m"]
+                print(f"  {st:<10} {r['games']:>4} games  capture ratio {batch._fmt(cr)}  "
+                      f"time to capture (RMST) {batch._fmt(tc, 0)} s  GOSPA {batch._fmt(gm)} m")
+        print(f"  {out}/: games.jsonl, summary.json, report.md, plots")
     return 0
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
     from protocol import scenario as scen
-    from sim.game import GameResult, summary_lines, write_run
-    from sim.metrics import build_metrics
+    from sim.game import GameResult, write_run
+    from sim.metrics import build_metrics, summary_lines
     from sim.record import RecordError, read_metadata, read_record
 
     rec = args.run / "record.mcap"

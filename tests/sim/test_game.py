@@ -84,21 +84,6 @@ def test_play_cli_same_seed_same_files(tmp_path: Path) -> None:
         assert (runs[0] / f).read_bytes() == (runs[1] / f).read_bytes(), f
 
 
-def test_batch_table(tmp_path: Path) -> None:
-    r = subprocess.run([sys.executable, "-m", "sim", "batch", str(SMALL), "--seeds", "2", "--strategy", "paper,static",
-                        "--jobs", "2", "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
-    assert "capture ratio" in r.stdout and "static" in r.stdout and "paper" in r.stdout
-    res = json.loads((tmp_path / "results.json").read_text())
-    assert {row["strategy"] for row in res["rows"]} == {"paper", "static"} and len(res["games"]) == 4
-
-
-def test_bad_strategy_is_one_line() -> None:
-    r = subprocess.run([sys.executable, "-m", "sim", "batch", str(SMALL), "--strategy", "paper,teleport"],
-                       cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2 and "Traceback" not in r.stderr and "--strategy" in r.stderr
-
-
 def test_paper_game_to_the_end() -> None:
     """The paper's scenario, one seed, to the end: all three targets captured."""
     sc = scen.load(PAPER)

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -35,7 +34,7 @@ def _parser() -> argparse.ArgumentParser:
     play.add_argument("--gif-every", type=float, default=2.0, metavar="S", help="GIF frame period in game seconds")
     play.add_argument("-q", "--quiet", action="store_true")
 
-    batch = sub.add_parser("batch", help="compare strategies over many seeded games, on Dask (local cluster by default)",
+    batch = sub.add_parser("batch", help="compare strategies over many seeded games on Dask (default: a local cluster)",
                            description="Play every (scenario, strategy, seed) game on Dask distributed and compare "
                                        "the strategies: DIR/games.jsonl (one line per game, as games finish), "
                                        "DIR/summary.json, DIR/report.md and PNG plots.")
@@ -120,7 +119,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
         raise cli.UsageError(f"--seeds {args.seeds}: expected at least 1")
     if args.workers is not None and args.workers < 1:
         raise cli.UsageError(f"--workers {args.workers}: expected at least 1")
-    scenarios = []
+    scenarios: list[tuple[scen.Scenario, str]] = []
     for path in args.scenario:
         sc = scen.load(path)  # a bad scenario stops here, before anything is written
         if any(sc.name == o.name for o, _ in scenarios):
@@ -129,9 +128,11 @@ def cmd_batch(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / ("batch-" + "-".join(sc.name for sc, _ in scenarios))
     games_path = out / "games.jsonl"
     if games_path.exists() and not args.resume:
-        raise cli.UsageError(f"{games_path}: exists (add --resume to play only the missing games, or choose another --out)")
+        raise cli.UsageError(f"{games_path}: exists (add --resume to play only the missing games, "
+                             "or choose another --out)")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
-    jobs = [batch.Job(sc.name, text, sc.source, st, seed) for sc, text in scenarios for st in strategies for seed in seeds]
+    jobs = [batch.Job(sc.name, text, sc.source, st, seed)
+            for sc, text in scenarios for st in strategies for seed in seeds]
     done = {(g["scenario"], g["strategy"], int(g["seed"])) for g in batch.read_games(games_path)}
     todo = [j for j in jobs if j.key not in done]
     try:
@@ -140,11 +141,18 @@ def cmd_batch(args: argparse.Namespace) -> int:
         raise cli.UsageError(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)
     if todo:
+        import signal
+
+        def _stop(signum: int, frame: object) -> None:  # SIGTERM stops like Ctrl-C: cluster closed, lines whole
+            raise KeyboardInterrupt
+
+        signal.signal(signal.SIGTERM, _stop)
         bar = None
         if not args.quiet and sys.stderr.isatty():
             from tqdm import tqdm
 
             bar = tqdm(total=len(todo), unit="game", desc="games")
+        assert client is not None
         try:
             batch.run_batch(client, todo, games_path, on_done=(lambda _: bar.update(1)) if bar else None)
         finally:

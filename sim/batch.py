@@ -151,15 +151,15 @@ def connect(scheduler: str | None, workers: int | None) -> Any:
                      f"{CONNECT_TIMEOUT_S}s"})
     if scheduler:
         try:
-            return Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
+            return Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")  # type: ignore[no-untyped-call]
         except (OSError, TimeoutError) as exc:
             raise BatchError(f"--scheduler {scheduler}", f"cannot reach the Dask scheduler ({exc})") from None
         except ValueError as exc:
             raise BatchError(f"--scheduler {scheduler}", f"expected an address like tcp://host:8786 ({exc})") from None
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=40)
-    return Client(cluster)
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,  # type: ignore[no-untyped-call]
+                           dashboard_address=None, silence_logs=40)
+    return Client(cluster)  # type: ignore[no-untyped-call]
 
 
 def run_batch(client: Any, jobs: Sequence[Job], games_path: Path,
@@ -173,7 +173,7 @@ def run_batch(client: Any, jobs: Sequence[Job], games_path: Path,
     n = 0
     try:
         with games_path.open("a", encoding="utf-8") as f:
-            for fut in as_completed(futures):
+            for fut in as_completed(futures):  # type: ignore[no-untyped-call]
                 rec = fut.result()
                 f.write(json.dumps(rec, sort_keys=True) + "\n")
                 f.flush()
@@ -187,7 +187,7 @@ def run_batch(client: Any, jobs: Sequence[Job], games_path: Path,
 
 
 # --------------------------------------------------------------------------- statistics
-def bootstrap_ci(values: Sequence[float], rng: np.random.Generator, n_boot: int = BOOTSTRAP_SAMPLES,
+def bootstrap_ci(values: Sequence[float | None], rng: np.random.Generator, n_boot: int = BOOTSTRAP_SAMPLES,
                  ) -> dict[str, Any]:
     """Mean and 95% percentile-bootstrap interval of the mean (``None`` values dropped)."""
     v = np.array([x for x in values if x is not None and math.isfinite(x)], dtype=float)
@@ -253,7 +253,7 @@ def _time_stats(per_seed: list[list[tuple[float, bool]]], tau: float, rng: np.ra
     return {
         "mean": km_rmst(ut, s, tau), "ci95": [float(v) for v in np.percentile(rm, [2.5, 97.5])],
         "km_median": km_median(ut, s),
-        "km_median_ci95": [None if v is None or not math.isfinite(v) else float(v) for v in (med_lo, med_hi)],
+        "km_median_ci95": [None if v is None or not math.isfinite(float(v)) else float(v) for v in (med_lo, med_hi)],
         "targets": len(pooled), "events": int(sum(x[1] for x in pooled)), "tau_s": tau,
         "km": [[float(a), float(b)] for a, b in zip(ut, s, strict=True)],
     }

@@ -66,15 +66,16 @@ def write_plots(out: Path, name: str, block: dict[str, Any], games: Sequence[dic
         if not series:
             continue
         grid = sorted({row[0] for s in series for row in s})
-        vals = {t: [] for t in grid}
+        vals: dict[float, list[float]] = {x: [] for x in grid}
         for s in series:
             for row in s:
                 vals[row[0]].append(row[1])
-        t = np.array(grid)
+        tt = np.array(grid)
         mean = np.array([np.mean(vals[x]) for x in grid])
         se = np.array([np.std(vals[x], ddof=1) / np.sqrt(len(vals[x])) if len(vals[x]) > 1 else 0.0 for x in grid])
-        ax.plot(t, mean, color=colours[st], label=st)
-        ax.fill_between(t, np.maximum(mean - 1.96 * se, 0.0), mean + 1.96 * se, color=colours[st], alpha=0.2, linewidth=0)
+        ax.plot(tt, mean, color=colours[st], label=st)
+        ax.fill_between(tt, np.maximum(mean - 1.96 * se, 0.0), mean + 1.96 * se, color=colours[st], alpha=0.2,
+                        linewidth=0)
     ax.set(xlabel="t (s)", ylabel="GOSPA (m)", title=f"{name}: GOSPA over time (games still running)")
     ax.legend(loc="upper right", fontsize=8)
     paths.append(_save(fig, out / f"{name}_gospa.png"))
@@ -97,7 +98,7 @@ def write_plots(out: Path, name: str, block: dict[str, Any], games: Sequence[dic
         pts = [(g["metrics"]["game"]["total_distance_m"], g["metrics"]["game"]["capture_ratio"])
                for g in games if g["strategy"] == st and g["metrics"]["game"]["capture_ratio"] is not None]
         if pts:
-            ax.scatter(*zip(*pts, strict=True), s=8, alpha=0.3, color=colours[st])
+            ax.scatter([p[0] for p in pts], [p[1] for p in pts], s=8, alpha=0.3, color=colours[st])
         row = block["strategies"][st]
         dm, dx = _err(row["distance_m"])
         cm, cy = _err(row["capture_ratio"])

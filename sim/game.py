@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from agents.node import AgentNode
 from fusion.node import FusionNode
@@ -24,6 +25,7 @@ from protocol.messages import Envelope, Tick, decode
 from protocol.scenario import Scenario
 from sim.metrics import build_metrics, sorted_record, summary_lines
 from sim.node import SimNode
+from sim.record import RecordWriter
 
 # summary_lines lives in sim.metrics; importable from here for the shells that use it
 __all__ = ["GameResult", "comparable", "make_nodes", "play_in_process", "summary_lines", "write_run"]
@@ -31,10 +33,10 @@ __all__ = ["GameResult", "comparable", "make_nodes", "play_in_process", "summary
 
 @dataclass
 class GameResult:
-    metrics: dict
+    metrics: dict[str, Any]
     record: list[tuple[str, Envelope]]
     wall_s: float
-    stats: dict = field(default_factory=dict)
+    stats: dict[str, Any] = field(default_factory=dict)
 
 
 def make_nodes(scenario: Scenario, seed: int, strategy: str = "paper") -> list[Node]:
@@ -95,10 +97,8 @@ def play_in_process(scenario: Scenario, seed: int, strategy: str = "paper",
 
 def write_run(out: Path, scenario: Scenario, result: GameResult, *, seed: int, strategy: str, transport: str,
               frames: bool = True, gif: bool = True, gif_every_s: float = 2.0,
-              extra_run: dict | None = None) -> dict[str, Path]:
+              extra_run: dict[str, Any] | None = None) -> dict[str, Path]:
     """Write the run folder: record.mcap, metrics.json, frames, animation."""
-    from sim.record import RecordWriter
-
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
     rec_path = out / "record.mcap"
@@ -111,13 +111,14 @@ def write_run(out: Path, scenario: Scenario, result: GameResult, *, seed: int, s
     paths["record"] = rec_path
     metrics = dict(result.metrics)
     metrics["run"] = {"transport": transport, "wall_s": round(result.wall_s, 3),
-                      "sim_s_per_wall_s": round(metrics["game"]["t_end_s"] / result.wall_s, 2) if result.wall_s > 0 else None,
+                      "sim_s_per_wall_s": (round(metrics["game"]["t_end_s"] / result.wall_s, 2)
+                                           if result.wall_s > 0 else None),
                       **result.stats, **(extra_run or {})}
     mpath = out / "metrics.json"
     mpath.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     paths["metrics"] = mpath
     if frames or gif:
-        from sim import render
+        from sim import render  # noqa: PLC0415 (matplotlib loads only when a run folder gets frames)
 
         if frames:
             for p in render.render_frames(scenario, result.record, out):
@@ -127,6 +128,6 @@ def write_run(out: Path, scenario: Scenario, result: GameResult, *, seed: int, s
     return paths
 
 
-def comparable(metrics: dict) -> dict:
+def comparable(metrics: dict[str, Any]) -> dict[str, Any]:
     """metrics without the wall-clock/transport part (for equality across transports)."""
     return {k: v for k, v in metrics.items() if k != "run"}

@@ -36,6 +36,7 @@ import math
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -94,7 +95,8 @@ class Gospa:
 
 def _cost(tracks_xy: np.ndarray, truth_xy: np.ndarray, c: float, p: float) -> np.ndarray:
     d = np.hypot(tracks_xy[:, None, 0] - truth_xy[None, :, 0], tracks_xy[:, None, 1] - truth_xy[None, :, 1])
-    return np.minimum(d, c) ** p
+    out: np.ndarray = np.minimum(d, c) ** p
+    return out
 
 
 def gospa(tracks_xy: np.ndarray, truth_xy: np.ndarray, c: float, p: float = GOSPA_P) -> Gospa:
@@ -156,7 +158,8 @@ def fov_counts(targets_xy: np.ndarray, sensors_xy: np.ndarray, radii_m: np.ndarr
     S = np.asarray(sensors_xy, dtype=float).reshape(-1, 2)
     r = np.asarray(radii_m, dtype=float).reshape(-1)
     d2 = (T[:, None, 0] - S[None, :, 0]) ** 2 + (T[:, None, 1] - S[None, :, 1]) ** 2
-    return np.sum(d2 <= (r * r)[None, :], axis=1).astype(int)
+    out: np.ndarray = np.sum(d2 <= (r * r)[None, :], axis=1).astype(int)
+    return out
 
 
 # --------------------------------------------------------------------------- the record
@@ -177,26 +180,27 @@ def _r(v: float | None, nd: int = 6) -> float | None:
     return None if v is None else round(float(v), nd)
 
 
-def _new_target() -> dict:
+def _new_target() -> dict[str, Any]:
     return {"arrival_t_s": None, "first_scan_t_s": None, "first_detection_t_s": None, "fully_observed_t_s": None,
             "capture_t_s": None, "captured_by": None, "escape_t_s": None}
 
 
 def build_metrics(scenario: Scenario, record: Iterable[tuple[str, Envelope]], *, seed: int, strategy: str,
-                  uav_link: str = "sim") -> dict:
+                  uav_link: str = "sim") -> dict[str, Any]:
     recs = sorted_record(record)
     dt = scenario.game.dt_s
     k = scenario.game.k
     c = gospa_c_m(scenario)
     radius = {s.id: s.fov_radius_m for s in scenario.sensors}
-    targets: dict[int, dict] = {}
-    sensors = {s.id: {"platform": s.platform, "distance_m": 0.0, "time_in_mode_s": Counter(), "detections": 0}
-               for s in scenario.sensors}
+    targets: dict[int, dict[str, Any]] = {}
+    sensors: dict[int, dict[str, Any]] = {
+        s.id: {"platform": s.platform, "distance_m": 0.0, "time_in_mode_s": Counter(), "detections": 0}
+        for s in scenario.sensors}
     last_pose: dict[int, tuple[float, float]] = {}
     truth_at: dict[float, Truth] = {}
     tracks_at: dict[float, Tracks] = {}
     pose_series: list[tuple[float, int, float, float]] = []
-    messages: Counter = Counter()
+    messages: Counter[str] = Counter()
     t_end = 0.0
     reason = "running"
 
@@ -269,23 +273,23 @@ def build_metrics(scenario: Scenario, record: Iterable[tuple[str, Envelope]], *,
     }
 
 
-def _tracking(truth_at: dict[float, Truth], tracks_at: dict[float, Tracks], targets: dict[int, dict],
-              radius: dict[int, float], k: int, c: float, dt: float) -> dict:
+def _tracking(truth_at: dict[float, Truth], tracks_at: dict[float, Tracks], targets: dict[int, dict[str, Any]],
+              radius: dict[int, float], k: int, c: float, dt: float) -> dict[str, Any]:
     """GOSPA / OSPA per sample, the association, coverage; fills per-target fields in ``targets``."""
     samples = sorted(set(truth_at) & set(tracks_at))
     series = []
-    sums = {"gospa": 0.0, "loc": 0.0, "missed": 0.0, "false": 0.0, "ospa": 0.0}
+    sums: dict[str, float] = {"gospa": 0.0, "loc": 0.0, "missed": 0.0, "false": 0.0, "ospa": 0.0}
     last_assoc: dict[int, int | None] = {}      # target -> track associated at its previous live sample
     last_id: dict[int, int] = {}                # target -> last track id ever associated
-    switches: Counter = Counter()
-    breaks: Counter = Counter()
-    live_n: Counter = Counter()
-    in1: Counter = Counter()
-    ink: Counter = Counter()
+    switches: Counter[int] = Counter()
+    breaks: Counter[int] = Counter()
+    live_n: Counter[int] = Counter()
+    in1: Counter[int] = Counter()
+    ink: Counter[int] = Counter()
     track_first: dict[int, float] = {}
     track_last: dict[int, float] = {}
     track_matched: set[int] = set()
-    track_pursuit: Counter = Counter()
+    track_pursuit: dict[int, float] = {}
     unmatched_pursuit = 0.0
     next_series = 0.0
     for t in samples:
@@ -308,7 +312,7 @@ def _tracking(truth_at: dict[float, Truth], tracks_at: dict[float, Tracks], targ
             track_first.setdefault(tr.track_id, t)
             track_last[tr.track_id] = t
             if tr.pursuer_id >= 0:
-                track_pursuit[tr.track_id] += dt
+                track_pursuit[tr.track_id] = track_pursuit.get(tr.track_id, 0.0) + dt
                 if tr.track_id not in matched_now:
                     unmatched_pursuit += dt
         track_matched |= matched_now
@@ -322,18 +326,18 @@ def _tracking(truth_at: dict[float, Truth], tracks_at: dict[float, Tracks], targ
             live_n[tid] += 1
             in1[tid] += int(n_in >= 1)
             ink[tid] += int(n_in >= k)
-            tr = assoc.get(tid)
-            if tr is not None:
+            hit = assoc.get(tid)
+            if hit is not None:
                 if rec["first_detection_t_s"] is None:
                     rec["first_detection_t_s"] = t
-                if tr.status == "full" and rec["fully_observed_t_s"] is None:
+                if hit.status == "full" and rec["fully_observed_t_s"] is None:
                     rec["fully_observed_t_s"] = t
-                if tid in last_id and last_id[tid] != tr.track_id:
+                if tid in last_id and last_id[tid] != hit.track_id:
                     switches[tid] += 1
-                last_id[tid] = tr.track_id
+                last_id[tid] = hit.track_id
             elif last_assoc.get(tid) is not None:
                 breaks[tid] += 1
-            last_assoc[tid] = None if tr is None else tr.track_id
+            last_assoc[tid] = None if hit is None else hit.track_id
     n = len(samples)
     false_ids = sorted(set(track_first) - track_matched)
     lifetimes = [track_last[i] - track_first[i] + dt for i in false_ids]
@@ -358,13 +362,13 @@ def _tracking(truth_at: dict[float, Truth], tracks_at: dict[float, Tracks], targ
             "count": len(false_ids),
             "lifetime_total_s": round(sum(lifetimes), 6),
             "lifetime_max_s": round(max(lifetimes), 6) if lifetimes else 0.0,
-            "pursuit_s": round(float(sum(track_pursuit[i] for i in false_ids)), 6),
+            "pursuit_s": round(float(sum(track_pursuit.get(i, 0.0) for i in false_ids)), 6),
             "unmatched_pursuit_s": round(unmatched_pursuit, 6),
         },
     }
 
 
-def _censored_times(targets: dict[int, dict], t_end: float) -> None:
+def _censored_times(targets: dict[int, dict[str, Any]], t_end: float) -> None:
     """Capture latency and the censored times to capture / to full observation, from arrival.
 
     The end of a target's observation is its capture, else its escape, else the end of the
@@ -408,7 +412,7 @@ def _p_s_series(scenario: Scenario, pose_series: list[tuple[float, int, float, f
 
 
 # --------------------------------------------------------------------------- summary
-def summary_lines(metrics: dict) -> Sequence[str]:
+def summary_lines(metrics: dict[str, Any]) -> Sequence[str]:
     """The human summary of one game (``sim play``, ``sim replay``, ``deploy.launch``)."""
     g = metrics["game"]
     lines = [f"{g['scenario']} seed {g['seed']} ({g['strategy']}): {g['captured']}/{g['targets']} captured, "

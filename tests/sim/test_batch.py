@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.batch import bootstrap_ci, kaplan_meier, km_median, km_rmst, read_games, summarise
+from sim.batch import bootstrap_ci, kaplan_meier, km_median, km_rmst, play_one, read_games, summarise
 
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = ROOT / "deploy" / "scenarios" / "small.toml"
@@ -119,8 +119,6 @@ def test_batch_writes_everything_and_resumes(tmp_path: Path) -> None:
     for p in ("small_km_capture.png", "small_gospa.png", "small_coverage.png", "small_distance_capture.png"):
         assert (out / p).read_bytes()[:4] == b"\x89PNG", p
     # a game equals the same game played by `sim play`-style in-process code
-    from sim.batch import play_one
-
     one = play_one(SMALL.read_text(), str(SMALL), 2, "random")
     assert _strip([one]) == _strip([g for g in games if (g["strategy"], g["seed"]) == ("random", 2)])
 

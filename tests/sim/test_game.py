@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from agents.node import AgentNode
+from fusion.node import FusionNode
 from protocol import scenario as scen
 from sim.game import comparable, play_in_process, write_run
 
@@ -46,9 +49,6 @@ def test_truth_never_reaches_agents_or_fusion(small_game) -> None:
     _, res = small_game
     truth_srcs = {e.src for k, e in res.record if k == "world/truth"}
     assert truth_srcs == {"sim"}
-    from agents.node import AgentNode
-    from fusion.node import FusionNode
-
     sc = scen.load(SMALL)
     subs = list(FusionNode(sc).subscriptions()) + [x for s in sc.sensors for x in AgentNode(sc, s.id).subscriptions()]
     assert not any("truth" in s or s == "**" for s in subs)
@@ -73,7 +73,8 @@ def test_play_cli_same_seed_same_files(tmp_path: Path) -> None:
     runs = []
     for name in ("a", "b"):
         out = tmp_path / name
-        r = subprocess.run([sys.executable, "-m", "sim", "play", str(SMALL), "--seed", "3", "--out", str(out), "--no-gif"],
+        r = subprocess.run([sys.executable, "-m", "sim", "play", str(SMALL), "--seed", "3", "--out", str(out),
+                            "--no-gif"],
                            cwd=ROOT, capture_output=True, text=True, timeout=300)
         assert r.returncode == 0, r.stderr
         assert "captured" in r.stdout
@@ -122,3 +123,31 @@ def test_paired_seeds_same_target_paths_whatever_the_strategy() -> None:
         assert live_a[:n] == live_b[:n], tid  # bit-identical while alive in both games
         ends.append((len(live_a), len(live_b)))
     assert any(la != lb for la, lb in ends), ends  # the strategies did capture at different times
+
+
+@pytest.mark.parametrize("name", ["sparse", "fast"])
+def test_discriminating_scenarios_keep_their_promises(name: str) -> None:
+    """FOVs over <= 10% of the AOI, more targets than UGVs, Poisson arrivals from any edge,
+    exit by any edge, targets at >= half a UGV's speed, t_max about 1.5 crossings."""
+    sc = scen.load(ROOT / "deploy" / "scenarios" / f"{name}.toml")
+    fov = sum(math.pi * s.fov_radius_m**2 for s in sc.sensors)
+    assert fov <= 0.10 * sc.aoi.size_m**2
+    t = sc.targets
+    assert t.count > len(sc.ugvs) and t.entry == "any" and t.exit == "any" and t.arrival_rate_per_s > 0
+    assert t.v_max_mps >= 0.5 * min(s.v_max_mps for s in sc.ugvs)
+    crossings = sc.game.t_max_s / (sc.aoi.size_m / (0.5 * (t.v_min_mps + t.v_max_mps)))
+    assert 1.3 <= crossings <= 1.7, crossings
+    text = (ROOT / "deploy" / "scenarios" / f"{name}.toml").read_text()
+    for line in text.splitlines():  # every number of the game, targets and planner is explained on its line
+        if line and line[0].isalpha() and "=" in line and line.split("=", 1)[1].strip()[:1] in set("-0123456789["):
+            if not line.startswith(("id", "x_m", "y_m", "fov_radius_m", "v_max_mps", "omega_max_radps", "polygon",
+                                    "accel_max_mps2", "climb_rate_mps", "altitude_m", "vertices", "schema",
+                                    "grid_m", "maxiter", "seed")):
+                assert "#" in line, line
+
+
+def test_arrival_rate_is_validated(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SMALL.read_text().replace('exit = "far"', 'exit = "far"\narrival_rate_per_s = -1.0'))
+    with pytest.raises(scen.ScenarioError, match="targets.arrival_rate_per_s"):
+        scen.load(bad)

@@ -208,7 +208,8 @@ def test_times_from_the_association_and_censoring(hand_made) -> None:
     assert t0["id_switches"] == 1 and t0["track_breaks"] == 1
     # target 1: seen in one scan, never tracked; escape censors both times, from its arrival
     assert t1["arrival_t_s"] == 5 and t1["first_scan_t_s"] == 6 and t1["first_detection_t_s"] is None
-    assert (t1["time_to_capture_s"], t1["capture_event"], t1["time_to_full_s"], t1["full_event"]) == (10, False, 10, False)
+    assert (t1["time_to_capture_s"], t1["capture_event"]) == (10, False)
+    assert (t1["time_to_full_s"], t1["full_event"]) == (10, False)
     g = m["game"]
     assert (g["targets"], g["captured"], g["escaped"], g["capture_ratio"]) == (2, 1, 1, 0.5)
 

@@ -10,15 +10,25 @@ game over), the truth for the recorder, and last the :class:`Tick`.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 
 from protocol import keys, rng
 from protocol.lockstep import SIM, Outgoing, expect_counts
 from protocol.messages import (
-    Assignment, Cmd, Envelope, Observation, Plan, Pose, Tick, Truth, TruthSensor, TruthTarget, WorldEvent,
+    Assignment,
+    Cmd,
+    Envelope,
+    Observation,
+    Plan,
+    Pose,
+    Tick,
+    Truth,
+    TruthSensor,
+    TruthTarget,
+    WorldEvent,
 )
 from protocol.scenario import Scenario
 from sim.targets import TargetParams, spawn_targets
@@ -93,9 +103,10 @@ def build_world(scenario: Scenario, seed: int, uav_link: str = "sim") -> World:
                     externally_driven=(uav_link == "mavlink"))
             for s in scenario.uavs]
     g, sn = scenario.game, scenario.sensing
-    return World(scenario.aoi.size_m, obstacles + side_walls(scenario), targets, ugvs, uavs, g.capture_radius_m, g.capture_timeframe_s,
-                 g.t_max_s, rng=rng.world_stream(g.seed, seed), p_d=sn.p_d, noise_std_m=sn.noise_std_m,
-                 clutter_rate=sn.clutter_rate, cmd_timeout_s=2.0 * g.dt_s, target_rngs=streams, arrival_t_s=arrivals)
+    return World(scenario.aoi.size_m, obstacles + side_walls(scenario), targets, ugvs, uavs, g.capture_radius_m,
+                 g.capture_timeframe_s, g.t_max_s, rng=rng.world_stream(g.seed, seed), p_d=sn.p_d,
+                 noise_std_m=sn.noise_std_m, clutter_rate=sn.clutter_rate, cmd_timeout_s=2.0 * g.dt_s,
+                 target_rngs=streams, arrival_t_s=arrivals)
 
 
 @dataclass
@@ -136,7 +147,8 @@ class SimNode:
         out += self._publish_world([])
         return out + [(keys.CLOCK, self._tick(out, {}))]
 
-    def advance(self, inbox: Sequence[tuple[str, Envelope]], peer_published: dict[str, int] | None = None) -> list[Outgoing]:
+    def advance(self, inbox: Sequence[tuple[str, Envelope]],
+                peer_published: dict[str, int] | None = None) -> list[Outgoing]:
         """Apply the previous round's inputs, step the world, publish it and the next Tick.
 
         ``peer_published``: per key, what the nodes that acked the last round sent in it
@@ -237,7 +249,8 @@ class SimNode:
                 if j >= 0:
                     detected_by.setdefault(int(j), []).append(sid)
         for ev in events:
-            out.append((keys.EVENT, WorldEvent(t_s=t, kind=ev.kind, target_id=int(ev.target_id), sensor_id=int(ev.sensor_id))))
+            out.append((keys.EVENT, WorldEvent(t_s=t, kind=ev.kind, target_id=int(ev.target_id),
+                                               sensor_id=int(ev.sensor_id))))
         states = {0: "active", 1: "captured", 2: "escaped"}
         targets = []
         xy, hd, sp = w.target_xy, w.target_heading_rad, w.target_speed_mps

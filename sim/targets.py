@@ -124,7 +124,8 @@ class TargetParams:
         return float(rng.uniform(self.v_min_mps, self.v_max_mps))
 
 
-def allowed_heading_interval(heading_rad: float, initial_heading_rad: float, turn_max_rad: float) -> tuple[float, float]:
+def allowed_heading_interval(heading_rad: float, initial_heading_rad: float,
+                             turn_max_rad: float) -> tuple[float, float]:
     """Interval of headings allowed at the next maneuver (Sec. IV).
 
     Returns ``(lo, hi)`` in absolute radians (``lo <= hi``, not wrapped): the
@@ -294,7 +295,8 @@ class MarkovTarget:
         if chosen is None and self.params.forced_grid > 0:
             grid = np.linspace(lo, hi, self.params.forced_grid)
             # nearest to the current heading first; stable sort keeps grid order on ties
-            grid = grid[np.argsort(np.abs(grid - (self.initial_heading_rad + _wrap_rad(self.heading_rad - self.initial_heading_rad))), kind="stable")]
+            here = self.initial_heading_rad + _wrap_rad(self.heading_rad - self.initial_heading_rad)
+            grid = grid[np.argsort(np.abs(grid - here), kind="stable")]
             ok = np.flatnonzero(self._segments_clear(grid, length_m, obstacles))
             if ok.size:
                 chosen = float(grid[ok[0]])
@@ -442,7 +444,8 @@ def spawn_targets(
     out: list[MarkovTarget] = []
     if isinstance(entry, str):
         if entry not in _EDGE_NORMAL_RAD:
-            raise TargetError(f"entry must be one of {sorted(_EDGE_NORMAL_RAD)} or a list of (x, y, heading), got {entry!r}")
+            raise TargetError(f"entry must be one of {sorted(_EDGE_NORMAL_RAD)} or a list of (x, y, heading), "
+                              f"got {entry!r}")
         normal = _EDGE_NORMAL_RAD[entry]
         lo, hi = edge_margin_frac * L, (1.0 - edge_margin_frac) * L
         for j in range(n):

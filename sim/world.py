@@ -279,7 +279,8 @@ class World:
 
         self._copters = [
             PointMassCopter(
-                limits=CopterLimits(v_max_mps=s.v_max_mps, climb_rate_mps=s.climb_rate_mps, accel_max_mps2=s.accel_max_mps2),
+                limits=CopterLimits(v_max_mps=s.v_max_mps, climb_rate_mps=s.climb_rate_mps,
+                                    accel_max_mps2=s.accel_max_mps2),
                 pos=np.array([s.x_m, s.y_m, s.alt_m], dtype=float),
             )
             for s in ua
@@ -293,7 +294,8 @@ class World:
         self.events: list[Event] = []
 
         for i, s in enumerate(ug):
-            if not self._poses_free(self.ugv_pose[i : i + 1, 0], self.ugv_pose[i : i + 1, 1], self.ugv_pose[i : i + 1, 2], np.array([i]))[0]:
+            pose = self.ugv_pose[i : i + 1]
+            if not self._poses_free(pose[:, 0], pose[:, 1], pose[:, 2], np.array([i]))[0]:
                 self.teleport_ugv(s.sensor_id, s.x_m, s.y_m, s.theta_rad)
 
     # ------------------------------------------------------------------ queries
@@ -329,13 +331,13 @@ class World:
 
     def sensor_distance_m(self) -> dict[int, float]:
         """Distance travelled per sensor id (UGVs: arc length; UAVs: horizontal path length)."""
-        d = {int(s): float(v) for s, v in zip(self.ugv_ids, self.ugv_distance_m)}
-        d.update({int(s): float(v) for s, v in zip(self.uav_ids, self.uav_distance_m)})
+        d = {int(s): float(v) for s, v in zip(self.ugv_ids, self.ugv_distance_m, strict=True)}
+        d.update({int(s): float(v) for s, v in zip(self.uav_ids, self.uav_distance_m, strict=True)})
         return dict(sorted(d.items()))
 
     def sensor_blocked_steps(self) -> dict[int, int]:
         """Refused (blocked) UGV steps per sensor id; 0 for UAVs."""
-        d = {int(s): int(v) for s, v in zip(self.ugv_ids, self.ugv_blocked_steps)}
+        d = {int(s): int(v) for s, v in zip(self.ugv_ids, self.ugv_blocked_steps, strict=True)}
         d.update({int(s): 0 for s in self.uav_ids})
         return dict(sorted(d.items()))
 
@@ -456,7 +458,8 @@ class World:
         self._uav_goal[i] = (x, y, z)
 
     def set_uav_pose(
-        self, sensor_id: int, x_m: float, y_m: float, alt_m: float, vx_mps: float | None = None, vy_mps: float | None = None
+        self, sensor_id: int, x_m: float, y_m: float, alt_m: float, vx_mps: float | None = None,
+        vy_mps: float | None = None,
     ) -> None:
         """Set a UAV pose from an external autopilot (adds the horizontal displacement to its distance)."""
         i = self._row(self._uav_row, sensor_id, "UAV")
@@ -601,7 +604,8 @@ class World:
         return events
 
     def _moves_free(
-        self, rows: np.ndarray, x0: np.ndarray, y0: np.ndarray, th0: np.ndarray, x1: np.ndarray, y1: np.ndarray, th1: np.ndarray
+        self, rows: np.ndarray, x0: np.ndarray, y0: np.ndarray, th0: np.ndarray, x1: np.ndarray, y1: np.ndarray,
+        th1: np.ndarray,
     ) -> np.ndarray:
         """New footprint inside the AOI and swept hull (old + new footprint) off the obstacles."""
         body, owner = self._vertices(rows)

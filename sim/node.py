@@ -32,7 +32,7 @@ from protocol.messages import (
 )
 from protocol.scenario import Scenario
 from sim.targets import TargetParams, spawn_targets
-from sim.world import TARGET_PENDING, UavSpec, UgvSpec, World
+from sim.world import TARGET_PENDING, Event, UavSpec, UgvSpec, World
 
 UAV_LINKS = ("sim", "mavlink")
 WAYPOINT_ACCEPT_M = 1.0
@@ -95,7 +95,8 @@ def build_world(scenario: Scenario, seed: int, uav_link: str = "sim") -> World:
         one.target_id = j
         targets.append(one)
         streams.append(stream)
-    ugvs = [UgvSpec(sensor_id=s.id, x_m=s.x_m, y_m=s.y_m, theta_rad=s.heading_rad, platform_xy=s.polygon_array(),
+    ugvs = [UgvSpec(sensor_id=s.id, x_m=s.x_m, y_m=s.y_m, theta_rad=s.heading_rad,
+                    platform_xy=np.asarray(s.polygon, dtype=float),  # a UGV always has one (scenario check)
                     v_max_mps=s.v_max_mps, omega_max_radps=s.omega_max_radps, fov_radius_m=s.fov_radius_m)
             for s in scenario.ugvs]
     uavs = [UavSpec(sensor_id=s.id, x_m=s.x_m, y_m=s.y_m, alt_m=s.altitude_m, v_max_mps=s.v_max_mps,
@@ -143,7 +144,7 @@ class SimNode:
     # ------------------------------------------------------------------ rounds
     def start(self) -> list[Outgoing]:
         """The world at t0 and Tick 0."""
-        out = [(keys.EVENT, WorldEvent(t_s=self.world.t_s, kind="start", target_id=-1, sensor_id=-1))]
+        out: list[Outgoing] = [(keys.EVENT, WorldEvent(t_s=self.world.t_s, kind="start", target_id=-1, sensor_id=-1))]
         out += self._publish_world([])
         return out + [(keys.CLOCK, self._tick(out, {}))]
 
@@ -222,7 +223,7 @@ class SimNode:
         return Tick(seq=self.seq, t_s=round(self.seq * self.dt_s, 9), dt_s=self.dt_s,
                     expect=expect_counts(own, peer_published))
 
-    def _publish_world(self, events: Sequence) -> list[Outgoing]:
+    def _publish_world(self, events: Sequence[Event]) -> list[Outgoing]:
         w = self.world
         t = round(self.seq * self.dt_s, 9)
         out: list[Outgoing] = []

@@ -278,7 +278,8 @@ class MarkovTarget:
         coords[:, 0, 1] = self.y_m
         coords[:, 1, 0] = ex
         coords[:, 1, 1] = ey
-        return ~shapely.intersects(obstacles, shapely.linestrings(coords))
+        clear: np.ndarray = ~shapely.intersects(obstacles, shapely.linestrings(coords))
+        return clear
 
     def _forced_maneuver(self, length_m: float, rng: np.random.Generator, obstacles: BaseGeometry) -> bool:
         """Pick a heading whose segment of ``length_m`` clears the obstacles.

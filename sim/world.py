@@ -314,7 +314,8 @@ class World:
 
     @property
     def target_active(self) -> np.ndarray:
-        return self.target_status == TARGET_ACTIVE
+        out: np.ndarray = self.target_status == TARGET_ACTIVE
+        return out
 
     @property
     def uav_state(self) -> np.ndarray:
@@ -383,7 +384,8 @@ class World:
     def _inside_aoi(self, v: np.ndarray, owner: np.ndarray, n: int) -> np.ndarray:
         # a convex footprint is inside the square iff all its vertices are
         bad_v = ~np.all((v >= 0.0) & (v <= self.aoi_size_m), axis=1)
-        return np.bincount(owner, weights=bad_v, minlength=n) == 0
+        out: np.ndarray = np.bincount(owner, weights=bad_v, minlength=n) == 0
+        return out
 
     def _poses_free(self, x: np.ndarray, y: np.ndarray, th: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """Footprint of UGV ``rows[k]`` at pose ``k`` is inside the AOI and off the obstacles."""
@@ -393,7 +395,8 @@ class World:
         if self.obstacles_geom is None or rows.size == 0:
             return ok
         polys = shapely.polygons(shapely.linearrings(v, indices=owner))
-        return ok & ~shapely.intersects(self.obstacles_geom, polys)
+        free: np.ndarray = ok & ~shapely.intersects(self.obstacles_geom, polys)
+        return free
 
     # ------------------------------------------------------------------ commands
     def teleport_ugv(
@@ -506,11 +509,11 @@ class World:
         t_new = self.t_s + dt_s
 
         # --- inputs
-        for sid, (v, w) in (ugv_cmds or {}).items():
+        for sid, (v_cmd, w_cmd) in (ugv_cmds or {}).items():
             i = self._row(self._ugv_row, sid, "UGV")
-            if not (math.isfinite(v) and math.isfinite(w)):
-                raise WorldError(f"UGV {sid}: non-finite command ({v}, {w})")
-            self._cmd[i] = (v, w)
+            if not (math.isfinite(v_cmd) and math.isfinite(w_cmd)):
+                raise WorldError(f"UGV {sid}: non-finite command ({v_cmd}, {w_cmd})")
+            self._cmd[i] = (v_cmd, w_cmd)
             self._cmd_t_s[i] = self.t_s
         for sid, (gx, gy) in (uav_goals or {}).items():
             i = self._row(self._uav_row, sid, "UAV")
@@ -581,9 +584,9 @@ class World:
             since = np.where(near, since, np.nan)
             self._capture_since_s[active] = since
             done = near & (self.t_s - since >= self.capture_timeframe_s - _TIME_TOL_S)
-            for k in np.flatnonzero(done):
-                j = active[k]
-                sid = int(self.ugv_ids[closest[k]])
+            for q in np.flatnonzero(done):
+                j = active[q]
+                sid = int(self.ugv_ids[closest[q]])
                 self.target_status[j] = TARGET_CAPTURED
                 self.captured_by[j] = sid
                 self._capture_since_s[j] = np.nan

@@ -77,7 +77,8 @@ def test_per_sensor_parameters_broadcast():
     rng = np.random.default_rng(6)
     S = np.array([[50.0, 50.0], [50.0, 50.0]])
     T = np.array([[51.0, 50.0]])
-    scans = observe(np.repeat(S, 1000, 0), 5.0, T, [True], np.tile([1.0, 0.0], 1000), np.tile([0.0, 1.0], 1000), 0.0, L, rng)
+    scans = observe(np.repeat(S, 1000, 0), 5.0, T, [True], np.tile([1.0, 0.0], 1000), np.tile([0.0, 1.0], 1000), 0.0,
+                    L, rng)
     assert all(len(s.z) == 1 and np.array_equal(s.z[0], T[0]) for s in scans[0::2])
     assert all(len(s.z) == 0 for s in scans[1::2])
 
@@ -118,7 +119,8 @@ def test_clutter_uniform_in_disk():
 
 
 def test_disk_outside_aoi_gets_no_clutter():
-    z, kept = sample_disk_in_aoi(np.array([[-20.0, 50.0], [50.0, 50.0]]), np.array([5.0, 5.0]), L, np.random.default_rng(0))
+    z, kept = sample_disk_in_aoi(np.array([[-20.0, 50.0], [50.0, 50.0]]), np.array([5.0, 5.0]), L,
+                                 np.random.default_rng(0))
     assert kept.tolist() == [1]
 
 
@@ -129,12 +131,14 @@ def test_truth_order_shuffled_and_deterministic():
     freq = np.array([np.sum(first == j) for j in [-1, 0, 1, 2, 3, 4]])
     assert np.all(freq[1:] > 0.1 * first.size)  # no target always comes first
     again = scans_many(3000, [50.0, 50.0], 10.0, T, 1.0, 0.1, 1.0, seed=9)
-    assert all(np.array_equal(a.z, b.z) and np.array_equal(a.truth_index, b.truth_index) for a, b in zip(scans, again))
+    assert all(np.array_equal(a.z, b.z) and np.array_equal(a.truth_index, b.truth_index)
+               for a, b in zip(scans, again, strict=True))
 
 
 def test_sensor_ids_and_empty_inputs():
     rng = np.random.default_rng(0)
-    scans = observe(np.array([[1.0, 1.0], [2.0, 2.0]]), [1.0, 1.0], np.empty((0, 2)), np.empty(0, bool), 1.0, 0.0, 0.0, L, rng, sensor_ids=[7, 3])
+    scans = observe(np.array([[1.0, 1.0], [2.0, 2.0]]), [1.0, 1.0], np.empty((0, 2)), np.empty(0, bool), 1.0, 0.0, 0.0,
+                    L, rng, sensor_ids=[7, 3])
     assert [s.sensor_index for s in scans] == [7, 3]
     assert all(s.z.shape == (0, 2) and s.truth_index.shape == (0,) for s in scans)
     assert observe(np.empty((0, 2)), [], np.array([[1.0, 1.0]]), [True], 1.0, 0.0, 0.0, L, rng) == []

@@ -77,7 +77,7 @@ def test_heading_change_uniform_on_allowed_interval(turn_max):
     u = []
     for t in tgs:
         th0 = t.initial_heading_rad
-        for prev, new in zip(t.legs[:-1], t.legs[1:]):
+        for prev, new in zip(t.legs[:-1], t.legs[1:], strict=True):
             assert not new.forced
             # independent computation of the allowed interval (relative to th0)
             phi_prev = float(wrap(prev.heading_rad - th0))
@@ -96,7 +96,7 @@ def test_heading_change_not_uniform_on_wrong_interval():
     tgs = run_open_space(params, seed=5)
     u = []
     for t in tgs:
-        for prev, new in zip(t.legs[:-1], t.legs[1:]):
+        for prev, new in zip(t.legs[:-1], t.legs[1:], strict=True):
             d = float(wrap(new.heading_rad - prev.heading_rad))
             u.append((d + HALF_PI) / math.pi)
     assert stats.kstest(u, "uniform").pvalue < 1e-3
@@ -119,7 +119,8 @@ def test_speed_uniform_and_in_bounds():
 
 def test_maneuver_interval_uniform():
     params = TargetParams(1.0, 2.0, (0.5, 1.5))
-    dts = np.array([b.t_s - a.t_s for t in run_open_space(params, seed=12) for a, b in zip(t.legs[:-1], t.legs[1:])])
+    dts = np.array([b.t_s - a.t_s for t in run_open_space(params, seed=12)
+                    for a, b in zip(t.legs[:-1], t.legs[1:], strict=True)])
     assert np.all((dts >= 0.5 - 1e-9) & (dts <= 1.5 + 1e-9))
     assert stats.kstest((dts - 0.5) / 1.0, "uniform").pvalue > 1e-3
 
@@ -156,7 +157,7 @@ def test_eq3_maneuvers_inside_a_step():
     t.step(2.5, rng)
     assert [leg.t_s for leg in t.legs] == pytest.approx([0.0, 1.0, 2.0])
     p = np.array([10.0, 10.0])
-    for a, b in zip(t.legs[:-1], t.legs[1:]):
+    for a, b in zip(t.legs[:-1], t.legs[1:], strict=True):
         p = p + a.speed_mps * (b.t_s - a.t_s) * np.array([math.cos(a.heading_rad), math.sin(a.heading_rad)])
         assert (b.x_m, b.y_m) == pytest.approx(tuple(p), abs=1e-12)
     last = t.legs[-1]
@@ -176,7 +177,7 @@ def test_eq3_position_from_legs_matches_stepping():
         times.append(t.t_s)
         xs.append((t.x_m, t.y_m))
     assert len(t.legs) > 20
-    for ts, x in zip(times, xs):
+    for ts, x in zip(times, xs, strict=True):
         # eq. (3) by hand from the leg table
         j = max(k for k, leg in enumerate(t.legs) if leg.t_s <= ts)
         leg = t.legs[j]
@@ -237,7 +238,7 @@ def test_step_targets_matches_sequential_steps():
         step_targets(a, 0.2, ra, obs)
         for t in b:
             t.step(0.2, rb, obs)
-    for ta, tb in zip(a, b):
+    for ta, tb in zip(a, b, strict=True):
         assert len(ta.legs) == len(tb.legs)
         assert (ta.x_m, ta.y_m, ta.heading_rad) == pytest.approx((tb.x_m, tb.y_m, tb.heading_rad), abs=1e-9)
     assert ra.random() == rb.random()
@@ -305,7 +306,8 @@ def test_spawn_avoids_obstacles_and_validates():
     obs = [box(-1.0, 0.0, 3.0, 90.0)]  # covers the west edge below y = 90
     tgs = spawn_targets(30, TargetParams(1.0, 2.0, (1.0, 2.0)), L, "west", obs, np.random.default_rng(2))
     assert all(t.y_m > 90.0 for t in tgs)
-    explicit = spawn_targets(2, TargetParams(1.0, 2.0, (1.0, 2.0)), L, [(50.0, 95.0, 0.0), (10.0, 95.0, 1.0)], obs, np.random.default_rng(0))
+    explicit = spawn_targets(2, TargetParams(1.0, 2.0, (1.0, 2.0)), L, [(50.0, 95.0, 0.0), (10.0, 95.0, 1.0)], obs,
+                             np.random.default_rng(0))
     assert [(t.x_m, t.y_m, t.heading_rad) for t in explicit] == [(50.0, 95.0, 0.0), (10.0, 95.0, 1.0)]
     with pytest.raises(TargetError):
         spawn_targets(1, TargetParams(1.0, 2.0, (1.0, 2.0)), L, [(1.0, 10.0, 0.0)], obs, np.random.default_rng(0))

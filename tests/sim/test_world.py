@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,7 +12,9 @@ import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from protocol import scenario as scen
 from sim.copter import CopterLimits, PointMassCopter
+from sim.node import arrival_times
 from sim.targets import MarkovTarget, TargetParams, spawn_targets
 from sim.world import (
     TARGET_CAPTURED,
@@ -41,7 +45,8 @@ def straight_target(j, x, y, heading, speed=1.0):
 
 
 def make_world(targets, ugvs, uavs=(), obstacles=(), eps=1.0, dc=1.5, t_max=1000.0, seed=0, **kw):
-    return World(L, list(obstacles), targets, list(ugvs), list(uavs), eps, dc, t_max, rng=np.random.default_rng(seed), **kw)
+    return World(L, list(obstacles), targets, list(ugvs), list(uavs), eps, dc, t_max, rng=np.random.default_rng(seed),
+                 **kw)
 
 
 # --------------------------------------------------------------------------- eq. (1)
@@ -74,8 +79,10 @@ def test_world_step_integrates_and_clips_inputs():
         w.step(0.1, {0: (1.0, 0.5), 1: (10.0, -5.0)})  # UGV 1 clipped to (2, -1)
     p0, p1 = (20.0, 20.0, 0.3), (60.0, 20.0, 0.3)
     for _ in range(10):
-        p0 = tuple(a[0] for a in integrate_unicycle(*(np.array([c]) for c in p0), np.array([1.0]), np.array([0.5]), 0.1))
-        p1 = tuple(a[0] for a in integrate_unicycle(*(np.array([c]) for c in p1), np.array([2.0]), np.array([-1.0]), 0.1))
+        p0 = tuple(a[0] for a in integrate_unicycle(*(np.array([c]) for c in p0), np.array([1.0]), np.array([0.5]),
+                                                    0.1))
+        p1 = tuple(a[0] for a in integrate_unicycle(*(np.array([c]) for c in p1), np.array([2.0]), np.array([-1.0]),
+                                                    0.1))
     assert tuple(w.ugv_pose[0]) == pytest.approx(p0, abs=1e-12)
     assert tuple(w.ugv_pose[1]) == pytest.approx(p1, abs=1e-12)
     assert tuple(w.ugv_pose[1]) == pytest.approx(euler(60.0, 20.0, 0.3, 2.0, -1.0, 1.0, 20000), abs=1e-3)
@@ -129,7 +136,8 @@ def layouts(draw):
 def test_ugv_never_intersects_obstacles(obs, seed):
     rng = np.random.default_rng(seed)
     tri = np.array([[1.0, 0.0], [-0.5, 0.6], [-0.5, -0.6]])
-    specs = [ugv(i, *rng.uniform(5, 95, 2), rng.uniform(-3, 3), v_max=3.0, w_max=1.5, poly=tri if i % 2 else SQUARE) for i in range(6)]
+    specs = [ugv(i, *rng.uniform(5, 95, 2), rng.uniform(-3, 3), v_max=3.0, w_max=1.5, poly=tri if i % 2 else SQUARE)
+             for i in range(6)]
     w = make_world([straight_target(0, 50.0, 99.0, 0.0, 0.0)], specs, obstacles=obs, seed=seed)
     geom = w.obstacles_geom
     for _ in range(60):
@@ -158,7 +166,8 @@ def test_teleport_into_obstacle_goes_to_nearest_free_point():
 
 
 def test_initial_pose_in_collision_is_resolved():
-    w = make_world([straight_target(0, 50.0, 90.0, 0.0, 0.0)], [ugv(0, 50.0, 50.0)], obstacles=[box(45.0, 45.0, 55.0, 55.0)])
+    w = make_world([straight_target(0, 50.0, 90.0, 0.0, 0.0)], [ugv(0, 50.0, 50.0)],
+                   obstacles=[box(45.0, 45.0, 55.0, 55.0)])
     assert not w.obstacles_geom.intersects(shapely.Polygon(w.ugv_footprint(0)))
 
 
@@ -254,7 +263,8 @@ def test_capturer_tie_goes_to_lower_id():
 
 
 def test_escape_and_game_over_then_step_raises():
-    w = make_world([straight_target(0, 1.0, 50.0, math.pi), straight_target(1, 5.0, 50.0, math.pi)], [ugv(0, 50.0, 10.0)])
+    w = make_world([straight_target(0, 1.0, 50.0, math.pi), straight_target(1, 5.0, 50.0, math.pi)],
+                   [ugv(0, 50.0, 10.0)])
     ev = run_until(w, 100.0)
     esc = [e for e in ev if e.kind == "escape"]
     assert [e.target_id for e in esc] == [0, 1]
@@ -281,7 +291,8 @@ def test_bad_inputs():
     with pytest.raises(WorldError):
         w.step(0.0)
     with pytest.raises(WorldError):
-        make_world([straight_target(0, 50.0, 50.0, 0.0, 0.0)], [ugv(0, 10.0, 10.0)], [UavSpec(0, 1.0, 1.0, 10.0, 1.0, 1.0, 1.0)])
+        make_world([straight_target(0, 50.0, 50.0, 0.0, 0.0)], [ugv(0, 10.0, 10.0)],
+                   [UavSpec(0, 1.0, 1.0, 10.0, 1.0, 1.0, 1.0)])
 
 
 # --------------------------------------------------------------------------- sensing + determinism
@@ -326,9 +337,9 @@ def test_determinism_same_seed_same_game():
         assert np.array_equal(s1[k], s2[k]), k
     assert w1.events == w2.events
     assert len(log1) == len(log2)
-    for (e1, sc1), (e2, sc2) in zip(log1, log2):
+    for (e1, sc1), (e2, sc2) in zip(log1, log2, strict=True):
         assert e1 == e2
-        for a, b in zip(sc1, sc2):
+        for a, b in zip(sc1, sc2, strict=True):
             assert a[0] == b[0] and np.array_equal(a[1], b[1]) and np.array_equal(a[2], b[2])
     w3, _ = play(124)
     assert not np.array_equal(w3.state_arrays()["target_xy"], s1["target_xy"])
@@ -344,7 +355,8 @@ def _maneuvering(j, x, y, rng, t0=0.0):
 def test_target_path_independent_of_other_targets_capture():
     """With one stream per target, target 1's path is the same whether target 0 is captured or not."""
     def run(capture_target_0):
-        tg = [_maneuvering(0, 5.0, 20.0, np.random.default_rng(10)), _maneuvering(1, 5.0, 70.0, np.random.default_rng(11))]
+        tg = [_maneuvering(0, 5.0, 20.0, np.random.default_rng(10)),
+              _maneuvering(1, 5.0, 70.0, np.random.default_rng(11))]
         ugvs = [ugv(0, 6.0, 20.0)] if capture_target_0 else [ugv(0, 90.0, 5.0)]
         w = make_world(tg, ugvs, eps=3.0, dc=0.0, target_rngs=[np.random.default_rng(20), np.random.default_rng(21)])
         path = []
@@ -384,12 +396,6 @@ def test_game_not_over_while_a_target_is_pending():
 
 def test_poisson_arrivals_mean_gap_and_grid():
     """sim.node.arrival_times: first at 0, exponential gaps of mean 1 / rate (Monte Carlo), on the tick grid."""
-    from dataclasses import replace
-    from pathlib import Path
-
-    from protocol import scenario as scen
-    from sim.node import arrival_times
-
     sc = scen.load(Path(__file__).resolve().parents[2] / "deploy" / "scenarios" / "small.toml")
     sc = replace(sc, targets=replace(sc.targets, count=6, arrival_rate_per_s=0.05))
     gaps = []

@@ -77,10 +77,14 @@ def main() -> None:
             subprocess.run([sys.executable, "-c", check, address], check=True, timeout=180)
             remote_s = _batch(args, tmpd / "remote", "--scheduler", address)
         finally:
-            for pr in procs:
+            for pr in reversed(procs):  # workers first, then the scheduler
                 os.killpg(pr.pid, signal.SIGTERM)
             for pr in procs:
-                pr.wait(30)
+                try:
+                    pr.wait(10)
+                except subprocess.TimeoutExpired:
+                    os.killpg(pr.pid, signal.SIGKILL)
+                    pr.wait()
         same = _games(tmpd / "local" / "games.jsonl") == _games(tmpd / "remote" / "games.jsonl")
     name = Path(args.scenario).stem
     print(f"{name}, {args.seeds} seeds x {args.strategy} = {n_games} games; load average "

@@ -6,6 +6,7 @@ Subcommands::
     python -m sim batch  SCENARIO --seeds 20 --strategy paper,static,lawnmower,random
     python -m sim replay runs/paper-1                              # rebuild from the record
     python -m sim serve  SCENARIO --seed 1 [zenoh flags]           # the sim process of a live game
+    python -m sim export runs/paper-1                              # add Foxglove channels to an old record
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ def _parser() -> argparse.ArgumentParser:
     play.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
     play.add_argument("--gif-every", type=float, default=2.0, metavar="S", help="GIF frame period in game seconds")
     play.add_argument("-q", "--quiet", action="store_true")
+    _add_foxglove_args(play)
 
     batch = sub.add_parser("batch", help="compare strategies over many seeded games, in parallel processes")
     batch.add_argument("scenario")
@@ -46,6 +48,9 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("run", type=Path, help="run folder holding record.mcap")
     rep.add_argument("--out", type=Path, help="write here instead of the run folder")
     rep.add_argument("--no-gif", action="store_true")
+
+    export = sub.add_parser("export", help="add the Foxglove channels (3D, Map, events, series) to a run's record")
+    export.add_argument("run", type=Path, help="run folder holding record.mcap (rewritten in place)")
 
     serve = sub.add_parser("serve", help="the sim process of a multi-process game (Zenoh)")
     serve.add_argument("scenario")
@@ -63,6 +68,15 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("-v", "--verbose", action="count", default=0)
     cli.add_zenoh_args(serve)
     return p
+
+
+def _add_foxglove_args(p: argparse.ArgumentParser) -> None:
+    from viz.address import DEFAULT_ADDRESS
+
+    p.add_argument("--foxglove", nargs="?", const=DEFAULT_ADDRESS, default=None, metavar="[HOST:]PORT",
+                   help=f"serve a live Foxglove view of the game (default address {DEFAULT_ADDRESS})")
+    p.add_argument("--foxglove-linger", type=float, default=10.0, metavar="S",
+                   help="after game over, keep the live view up this long (default: %(default)s)")
 
 
 def _check_strategies(text: str) -> list[str]:
@@ -88,9 +102,22 @@ def cmd_play(args: argparse.Namespace) -> int:
 
         bar = tqdm(total=int(round(sc.game.t_max_s / sc.game.dt_s)), unit="tick", desc=f"{sc.name} seed {args.seed}",
                    leave=False)
-    res = play_in_process(sc, args.seed, args.strategy, on_tick=(lambda t: bar.update(1)) if bar else None)
-    if bar:
-        bar.close()
+    live, hub = None, None
+    if args.foxglove is not None:
+        from viz.live import serve_in_process
+
+        live, hub = serve_in_process(sc, args.foxglove)
+    try:
+        res = play_in_process(sc, args.seed, args.strategy, on_tick=(lambda t: bar.update(1)) if bar else None,
+                              hub=hub)
+        if live is not None:
+            print(f"sim: game over; live view at {live.url} for {args.foxglove_linger:g} s more", flush=True)
+            live.stop(linger_s=args.foxglove_linger)
+    finally:
+        if bar:
+            bar.close()
+        if live is not None:
+            live.stop()
     paths = write_run(out, sc, res, seed=args.seed, strategy=args.strategy, transport="memory",
                       frames=not args.no_frames, gif=not args.no_gif, gif_every_s=args.gif_every)
     if not args.quiet:
@@ -98,6 +125,22 @@ def cmd_play(args: argparse.Namespace) -> int:
             print(line)
         print(f"  {res.metrics['game']['t_end_s'] / res.wall_s:.0f}x real time ({res.wall_s:.1f} s wall); "
               f"run folder {out}/ ({', '.join(sorted(p.name for p in paths.values()))})")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from sim.record import RecordError, add_foxglove_channels
+
+    rec = args.run / "record.mcap"
+    if not rec.is_file():
+        raise cli.UsageError(f"{args.run}: no record.mcap in this run folder")
+    try:
+        s = add_foxglove_channels(rec)
+    except RecordError as exc:
+        raise cli.UsageError(str(exc)) from None
+    n_view = sum(s["counts"][t] for t in s["view_channels"])
+    print(f"{rec}: {len(s['view_channels'])} Foxglove channels ({n_view} messages) beside "
+          f"{len(s['channels']) - len(s['view_channels'])} raw ones")
     return 0
 
 
@@ -205,6 +248,8 @@ def main() -> int:
         return cmd_batch(args)
     if args.cmd == "replay":
         return cmd_replay(args)
+    if args.cmd == "export":
+        return cmd_export(args)
     if args.cmd == "serve":
         from sim.serve import serve
 

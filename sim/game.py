@@ -42,9 +42,12 @@ def make_nodes(scenario: Scenario, seed: int, strategy: str = "paper") -> list[N
 
 
 def play_in_process(scenario: Scenario, seed: int, strategy: str = "paper",
-                    on_tick: Callable[[Tick], None] | None = None) -> GameResult:
-    """Play one game to the end in this process; returns metrics and the full record."""
-    hub = MemoryHub()
+                    on_tick: Callable[[Tick], None] | None = None, hub: MemoryHub | None = None) -> GameResult:
+    """Play one game to the end in this process; returns metrics and the full record.
+
+    ``hub``: bring your own, e.g. with an observer subscribed (a live view); it plays no part.
+    """
+    hub = MemoryHub() if hub is None else hub
     hub.log = []
     game = keys.DEFAULT_GAME
     sim = SimNode(scenario, seed)
@@ -99,7 +102,7 @@ def write_run(out: Path, scenario: Scenario, result: GameResult, *, seed: int, s
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
     rec_path = out / "record.mcap"
-    with RecordWriter(rec_path) as w:
+    with RecordWriter(rec_path, scenario=scenario) as w:
         w.write_metadata("game", {"scenario": scenario.name, "seed": str(seed), "strategy": strategy,
                                   "transport": transport, "scenario_source": scenario.source})
         w.write_metadata("scenario", {"toml_json": json.dumps(scenario.raw, sort_keys=True)})

@@ -19,6 +19,16 @@ writes therefore gives the same bytes *with the same mcap and zstandard versions
 different zstd build may compress differently, so compare games through
 :func:`read_record`, which is the reference.
 
+Foxglove channels: given the scenario (``RecordWriter(path, scenario=sc)``), the writer also
+folds the messages it is given through :class:`viz.convert.GameView` and writes what
+Foxglove's own panels draw beside the raw channels: ``/viz/scene/*``
+(``foxglove.SceneUpdate``), ``/viz/tf`` (``foxglove.FrameTransforms``), ``/viz/map/*``
+(``foxglove.LocationFix``), ``/viz/events`` (``foxglove.Log``), protobuf-encoded with the
+schemas foxglove-sdk ships (schema encoding ``protobuf``), and ``/viz/metrics`` (JSON). Those
+channels carry the metadata ``derived = viz``; :func:`read_record` skips them (they are a
+view of the game, not part of it), so replay reads exactly the raw channels.
+:func:`add_foxglove_channels` rewrites an older record with them.
+
 Reading validates everything (magic, record lengths, chunk and data-section CRCs, JSON,
 and each message through :func:`protocol.messages.from_dict`) and raises
 :class:`RecordError` with one line naming the file and the problem.
@@ -28,32 +38,51 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import struct
+from collections.abc import Iterator
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Iterator
+from typing import TYPE_CHECKING, Any
 
 import zstandard
 from mcap.exceptions import McapError
-from mcap.records import Channel, Chunk, Header, Message as McapMessage, Metadata, Schema
+from mcap.records import Channel, Chunk, Header, Metadata, Schema
+from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from protocol import keys
 from protocol.messages import (
-    MAX_COORD, MAX_KEYS, MAX_POINTS, MAX_STR, MAX_TRACKS, SCHEMA_VERSION,
-    Envelope, Message, WireError, from_dict, to_dict,
+    MAX_COORD,
+    MAX_KEYS,
+    MAX_POINTS,
+    MAX_STR,
+    MAX_TRACKS,
+    SCHEMA_VERSION,
+    Envelope,
+    Message,
+    WireError,
+    from_dict,
+    to_dict,
 )
 
+if TYPE_CHECKING:
+    from protocol.scenario import Scenario
+    from viz.convert import GameView, ViewMessage
+
 __all__ = [
-    "RecordError", "RecordWriter", "read_record", "read_metadata", "record_summary", "json_schema",
-    "MESSAGE_ENCODING", "SCHEMA_ENCODING",
+    "RecordError", "RecordWriter", "read_record", "read_metadata", "record_summary", "json_schema", "payload_json",
+    "add_foxglove_channels", "MESSAGE_ENCODING", "SCHEMA_ENCODING", "DERIVED_KEY", "DERIVED_VIZ",
 ]
 
 MESSAGE_ENCODING = "json"
 SCHEMA_ENCODING = "jsonschema"
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 LIBRARY = f"mtt-sensornet-record/{SCHEMA_VERSION} {LIBRARY_IDENTIFIER}"
+#: channel metadata that marks a Foxglove view channel (skipped by :func:`read_record`)
+DERIVED_KEY = "derived"
+DERIVED_VIZ = "viz"
 
 #: A corrupted length field must not make the reader allocate gigabytes.
 _RECORD_LIMIT_BYTES = 256 << 20
@@ -66,7 +95,7 @@ class RecordError(ValueError):
 
 
 # --------------------------------------------------------------------------- JSON schema
-def _field_schema(f: dataclasses.Field) -> dict[str, Any]:
+def _field_schema(f: dataclasses.Field[Any]) -> dict[str, Any]:
     """The JSON schema of one message field, from its ``kind`` metadata (messages._field)."""
     kind = f.metadata.get("kind")
     md = f.metadata
@@ -134,6 +163,12 @@ def json_schema(cls: type[Message]) -> dict[str, Any]:
     }
 
 
+def payload_json(env: Envelope) -> bytes:
+    """The JSON payload of one message on its raw channel (``{"type", "src", "seq", "msg"}``),
+    validated so that it can always be read back; raises :class:`RecordError`."""
+    return _payload(env)
+
+
 def _payload(env: Envelope) -> bytes:
     """The JSON payload of one message, validated so that it can always be read back."""
     name = type(env.msg).__name__
@@ -166,6 +201,10 @@ class RecordWriter:
         channel's metadata.
     chunk_size : int
         Bytes of messages per compressed MCAP chunk.
+    scenario : Scenario, optional
+        With it, the record also carries the Foxglove view of the game (``/viz/*``
+        channels, see the module docstring), built from the messages as they are written
+        (write them in handling order, :func:`sim.metrics.sorted_record`).
 
     Examples
     --------
@@ -174,7 +213,8 @@ class RecordWriter:
     ...     rec.write("fusion/tracks", env, log_time_ns=int(round(env.t_s * 1e9)))
     """
 
-    def __init__(self, path: str | Path, game: str = keys.DEFAULT_GAME, chunk_size: int = 1 << 20) -> None:
+    def __init__(self, path: str | Path, game: str = keys.DEFAULT_GAME, chunk_size: int = 1 << 20,
+                 scenario: Scenario | None = None) -> None:
         self.path = Path(path)
         self.game = keys.check_game(game)
         try:
@@ -188,6 +228,12 @@ class RecordWriter:
         self._channels: dict[tuple[str, str], int] = {}
         self._closed = False
         self.counts: dict[str, int] = {}
+        self._view: GameView | None = None
+        self._view_started = False
+        if scenario is not None:
+            from viz.convert import GameView  # noqa: PLC0415 - foxglove and the renderer only when asked for
+
+            self._view = GameView(scenario)
         self.write_metadata("record", {"game": self.game, "key_prefix": keys.root(self.game),
                                      "schema_version": str(SCHEMA_VERSION),
                                      "message_encoding": MESSAGE_ENCODING})
@@ -204,9 +250,14 @@ class RecordWriter:
         """Write the summary and footer and close the file (idempotent)."""
         if self._closed:
             return
-        self._closed = True
         try:
-            self._writer.finish()
+            if self._view is not None:
+                for vm in self._view.flush():
+                    self.write_view(vm)
+        finally:
+            self._closed = True
+        try:
+            self._writer.finish()  # type: ignore[no-untyped-call]  # mcap's writer is untyped
         finally:
             self._file.close()
 
@@ -247,14 +298,53 @@ class RecordWriter:
         if not isinstance(rel_key, str) or not rel_key or rel_key.startswith("/") or len(rel_key) > MAX_STR:
             raise RecordError(f"{self.path}: key {rel_key!r}: expected a relative key expression like 'sensor/3/cmd'")
         if not isinstance(env, Envelope) or not isinstance(env.msg, Message):
-            raise RecordError(f"{self.path}: {rel_key}: expected a protocol.messages.Envelope, got {type(env).__name__}")
+            raise RecordError(f"{self.path}: {rel_key}: expected a protocol.messages.Envelope, "
+                              f"got {type(env).__name__}")
         if isinstance(log_time_ns, bool) or not isinstance(log_time_ns, int) or not 0 <= log_time_ns <= _U64:
-            raise RecordError(f"{self.path}: {rel_key}: log_time_ns: expected an integer in [0, 2^64), got {log_time_ns!r}")
+            raise RecordError(f"{self.path}: {rel_key}: log_time_ns: expected an integer in [0, 2^64), "
+                              f"got {log_time_ns!r}")
         data = _payload(env)
         ch = self._channel(rel_key, type(env.msg))
         self._writer.add_message(channel_id=ch, log_time=log_time_ns, data=data,
                                  publish_time=log_time_ns, sequence=int(env.seq) & 0xFFFFFFFF)
         self.counts[rel_key] = self.counts.get(rel_key, 0) + 1
+        if self._view is not None:
+            if not self._view_started:
+                self._view_started = True
+                for vm in self._view.world(env.t_s):
+                    self.write_view(vm)
+            for vm in self._view.feed(rel_key, env):
+                self.write_view(vm)
+
+    def write_view(self, vm: ViewMessage) -> None:
+        """Append one Foxglove view message (``viz.convert.ViewMessage``) on its ``/viz/*`` channel."""
+        self._check_open()
+        if vm.json_schema is not None:
+            encoding, schema_name, schema_enc = MESSAGE_ENCODING, vm.schema_name, SCHEMA_ENCODING
+            try:
+                data = json.dumps(vm.message, separators=(",", ":"), allow_nan=False).encode("utf-8")
+            except (TypeError, ValueError) as exc:
+                raise RecordError(f"{self.path}: {vm.topic}: cannot encode as JSON: {exc}") from None
+        else:
+            encoding, schema_name, schema_enc = "protobuf", vm.schema_name, "protobuf"
+            data = vm.message.encode()
+        key = (vm.topic, schema_name)
+        ch = self._channels.get(key)
+        if ch is None:
+            sid = self._schemas.get(schema_name)
+            if sid is None:
+                if vm.json_schema is not None:
+                    sdata = json.dumps(vm.json_schema, separators=(",", ":")).encode("utf-8")
+                else:
+                    sdata = bytes(type(vm.message).get_schema().data)
+                sid = self._writer.register_schema(name=schema_name, encoding=schema_enc, data=sdata)
+                self._schemas[schema_name] = sid
+            ch = self._writer.register_channel(topic=vm.topic, message_encoding=encoding, schema_id=sid,
+                                               metadata={"game": self.game, DERIVED_KEY: DERIVED_VIZ})
+            self._channels[key] = ch
+        t = vm.log_time_ns
+        self._writer.add_message(channel_id=ch, log_time=t, data=data, publish_time=t, sequence=0)
+        self.counts[vm.topic] = self.counts.get(vm.topic, 0) + 1
 
 
 # --------------------------------------------------------------------------- reader
@@ -275,7 +365,8 @@ class _Bounded:
 
     def read(self, n: int = -1) -> bytes:
         left = self._size - self._f.tell()
-        return self._f.read(left if n is None or n < 0 else min(n, left))
+        data: bytes = self._f.read(left if n is None or n < 0 else min(n, left))
+        return data
 
 
 def _records(path: Path) -> Iterator[Any]:
@@ -285,7 +376,8 @@ def _records(path: Path) -> Iterator[Any]:
     except OSError as exc:
         raise RecordError(f"{path}: cannot open the record: {exc.strerror or exc}") from None
     with f:
-        reader = StreamReader(_Bounded(f), emit_chunks=True, validate_crcs=True, record_size_limit=_RECORD_LIMIT_BYTES)
+        reader = StreamReader(_Bounded(f), emit_chunks=True,  # type: ignore[arg-type]  # file-like enough
+                              validate_crcs=True, record_size_limit=_RECORD_LIMIT_BYTES)
         it = reader.records
         while True:
             try:
@@ -359,6 +451,8 @@ def read_record(path: str | Path) -> Iterator[tuple[str, Envelope, int]]:
             channel = channels.get(rec.channel_id)
             if channel is None:
                 raise RecordError(f"{path}: message on unknown channel {rec.channel_id}")
+            if channel.metadata.get(DERIVED_KEY) == DERIVED_VIZ:
+                continue  # a Foxglove view of the game, not a game message
             if channel.schema_id != 0 and channel.schema_id not in schemas:
                 raise RecordError(f"{path}: channel {channel.topic!r} refers to unknown schema {channel.schema_id}")
             yield channel.topic, _decode(path, schemas.get(channel.schema_id), channel, rec), rec.log_time
@@ -367,7 +461,8 @@ def read_record(path: str | Path) -> Iterator[tuple[str, Envelope, int]]:
 def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
     """All metadata records by name (``record``, written by :class:`RecordWriter`, and the
     caller's own); records of the same name are merged, later keys winning."""
-    return record_summary(path)["metadata"]
+    meta: dict[str, dict[str, str]] = record_summary(path)["metadata"]
+    return meta
 
 
 def record_summary(path: str | Path) -> dict[str, Any]:
@@ -376,8 +471,9 @@ def record_summary(path: str | Path) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``channels`` (sorted topics), ``counts`` (topic -> messages), ``types`` (topic ->
-        sorted message type names), ``message_count``, ``start_time_ns``, ``end_time_ns``,
+        ``channels`` (sorted topics, Foxglove view channels included), ``view_channels``
+        (those of them), ``counts`` (topic -> messages), ``types`` (topic -> sorted schema
+        names), ``message_count``, ``start_time_ns``, ``end_time_ns``,
         ``duration_s``, ``metadata`` (name -> dict), ``library`` (the writer).
     """
     path = Path(path)
@@ -385,6 +481,7 @@ def record_summary(path: str | Path) -> dict[str, Any]:
     channels: dict[int, Channel] = {}
     counts: dict[str, int] = {}
     types: dict[str, set[str]] = {}
+    views: set[str] = set()
     metadata: dict[str, dict[str, str]] = {}
     library = ""
     t_lo, t_hi, n = None, None, 0
@@ -397,6 +494,8 @@ def record_summary(path: str | Path) -> dict[str, Any]:
             channels[rec.id] = rec
             counts.setdefault(rec.topic, 0)
             types.setdefault(rec.topic, set()).add(schemas.get(rec.schema_id, ""))
+            if rec.metadata.get(DERIVED_KEY) == DERIVED_VIZ:
+                views.add(rec.topic)
         elif isinstance(rec, Metadata):
             metadata.setdefault(rec.name, {}).update(rec.metadata)  # same name twice: merged, later wins
         elif isinstance(rec, McapMessage):
@@ -410,6 +509,7 @@ def record_summary(path: str | Path) -> dict[str, Any]:
     t_lo, t_hi = t_lo or 0, t_hi or 0
     return {
         "channels": sorted(counts),
+        "view_channels": sorted(views),
         "counts": dict(sorted(counts.items())),
         "types": {k: sorted(v) for k, v in sorted(types.items())},
         "message_count": n,
@@ -419,3 +519,40 @@ def record_summary(path: str | Path) -> dict[str, Any]:
         "metadata": metadata,
         "library": library,
     }
+
+
+# --------------------------------------------------------------------------- conversion of old runs
+def add_foxglove_channels(path: str | Path) -> dict[str, Any]:
+    """Rewrite a record with the Foxglove view channels (``/viz/*``) beside its raw ones.
+
+    The raw channels, their messages and log times and the metadata are kept; view
+    channels already there are rebuilt. The scenario comes from the record's own
+    ``scenario`` metadata. The new file replaces the old one only once it is complete.
+    Returns :func:`record_summary` of the new record; raises :class:`RecordError`.
+    """
+    from protocol import scenario as scen  # noqa: PLC0415 - the scenario module only for a conversion
+
+    path = Path(path)
+    meta = read_metadata(path)
+    raw = meta.get("scenario", {}).get("toml_json")
+    if raw is None:
+        raise RecordError(f"{path}: no 'scenario' metadata: cannot tell what the game looked like")
+    try:
+        sc = scen.from_dict(json.loads(raw), meta.get("game", {}).get("scenario_source", str(path)))
+    except (ValueError, scen.ScenarioError) as exc:
+        raise RecordError(f"{path}: the recorded scenario is unusable: {exc}") from None
+    game = meta.get("record", {}).get("game", keys.DEFAULT_GAME)
+    items = sorted(read_record(path), key=lambda it: (it[1].sort_key(), it[0]))
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with RecordWriter(tmp, game=game, scenario=sc) as w:
+            for name in sorted(meta):
+                if name != "record":
+                    w.write_metadata(name, meta[name])
+            for rel, env, log_ns in items:
+                w.write(rel, env, log_ns)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return record_summary(path)

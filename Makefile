@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed-stamp
 SEED   ?= 1
 PYTEST_ARGS ?=
 
-.PHONY: demo test test-fast play batch bench venv clean
+.PHONY: demo test test-fast play live batch bench venv clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -29,6 +29,13 @@ test-fast: $(STAMP)
 
 play: $(STAMP)
 	$(PY) -m sim play deploy/scenarios/paper.toml --seed $(SEED) --out runs/play-$(SEED)
+
+# the paper game at real time x 2 with a live Foxglove view: open Foxglove, connect to ws://$(FOXGLOVE),
+# import deploy/foxglove/layout.json
+FOXGLOVE ?= 127.0.0.1:8765
+live: $(STAMP)
+	$(PY) -m deploy.launch deploy/scenarios/paper.toml --seed $(SEED) --out runs/live-$(SEED) --realtime --speed 2 \
+		--foxglove $(FOXGLOVE) --foxglove-linger 120
 
 batch: $(STAMP)
 	$(PY) -m sim batch deploy/scenarios/paper.toml --seeds 20 --strategy paper,static,lawnmower,random

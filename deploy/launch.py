@@ -23,6 +23,8 @@ import time
 from pathlib import Path
 
 from protocol import cli, keys
+from viz.address import DEFAULT_ADDRESS as FOXGLOVE_DEFAULT
+from viz.address import parse_address, port_free, ws_url
 
 PR_SET_PDEATHSIG = 1
 
@@ -53,6 +55,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="with --uav-link mavlink: point bridges at autopilots you started, e.g. "
                         "'tcp:127.0.0.1:{5760+10*i}' ({i} is the UAV's instance 0, 1, ...; {id} its sensor id)")
     p.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
+    p.add_argument("--foxglove", nargs="?", const=FOXGLOVE_DEFAULT, default=None, metavar="[HOST:]PORT",
+                   help=f"also start a live Foxglove view (python -m viz; display only) on this address "
+                        f"(default {FOXGLOVE_DEFAULT})")
+    p.add_argument("--foxglove-linger", type=float, default=10.0, metavar="S",
+                   help="after game over, keep the live view up this long (default: %(default)s)")
     p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="give up after this many wall seconds")
     p.add_argument("-v", "--verbose", action="count", default=0)
     return p
@@ -151,6 +158,10 @@ def main() -> int:
         raise cli.UsageError("--master-template goes with --uav-link mavlink")
     if args.master_template:
         expand_template(args.master_template, 0, 0)  # a bad template fails before anything starts
+    if args.foxglove is not None:
+        fg_host, fg_port = parse_address(args.foxglove)
+        if not port_free(fg_host, fg_port):
+            raise cli.UsageError(f"--foxglove {args.foxglove}: {fg_host}:{fg_port} is in use (another live view?)")
     if not args.no_router and not _port_free(args.router):
         raise cli.UsageError(f"--router {args.router}: the port is in use (another game? pass --router or --no-router)")
 
@@ -176,8 +187,12 @@ def main() -> int:
             sim_argv += ["--realtime", "--speed", str(args.speed)]
         if args.no_gif:
             sim_argv.append("--no-gif")
-        sim = kids.start("sim", sim_argv)
         stats = out / "stats"
+        viz = None
+        if args.foxglove is not None:  # first, so that it sees the game from its first tick
+            viz = kids.start("viz", ["-m", "viz", "--foxglove", args.foxglove, "--linger", str(args.foxglove_linger),
+                                     "--scenario", args.scenario, *zargs, "--stats", str(stats / "viz.json")])
+        sim = kids.start("sim", sim_argv)
         kids.start("fusion", ["-m", "fusion", *zargs, "--stats", str(stats / "fusion.json")])
         for s in sc.sensors:
             kids.start(f"sensor-{s.id}", ["-m", "agents.sensor", "--id", str(s.id), *zargs,
@@ -210,6 +225,12 @@ def main() -> int:
             return 1
         time.sleep(0.5)  # let nodes ack the last tick, write their stats and leave
         _summary(out, time.perf_counter() - t0)
+        if viz is not None:  # the live view shows the last frame a while, then leaves by itself
+            print(f"launch: the live view stays at {ws_url(fg_host, fg_port)} for {args.foxglove_linger:g} s",
+                  flush=True)
+            deadline = time.monotonic() + args.foxglove_linger + 10.0
+            while viz.poll() is None and stopping["sig"] is None and time.monotonic() < deadline:
+                time.sleep(0.1)
         return 0
     finally:
         kids.stop()

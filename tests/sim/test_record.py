@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,14 +15,45 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from protocol import keys
+from protocol import scenario as scen
 from protocol.messages import (
-    Ack, Assignment, Cmd, Detection, Envelope, LinkStatus, Observation, Plan, Pose, Tick, Tracks, TrackState,
-    Truth, TruthSensor, TruthTarget, WorldEvent, message_types, to_dict,
+    Ack,
+    Assignment,
+    Cmd,
+    Detection,
+    Envelope,
+    LinkStatus,
+    Observation,
+    Plan,
+    Pose,
+    Tick,
+    Tracks,
+    TrackState,
+    Truth,
+    TruthSensor,
+    TruthTarget,
+    WireError,
+    WorldEvent,
+    from_dict,
+    message_types,
+    to_dict,
 )
+from sim.game import play_in_process, write_run
+from sim.metrics import sorted_record
 from sim.record import (
-    MESSAGE_ENCODING, SCHEMA_ENCODING, RecordError, RecordWriter, json_schema, read_metadata, read_record,
+    MESSAGE_ENCODING,
+    SCHEMA_ENCODING,
+    RecordError,
+    RecordWriter,
+    add_foxglove_channels,
+    json_schema,
+    read_metadata,
+    read_record,
     record_summary,
 )
+from tests.viz.foxglove_wire import protobuf_decoder
+
+ROOT = Path(__file__).resolve().parents[2]
 
 COV = tuple(float(v) for v in np.eye(4).ravel())
 
@@ -109,7 +142,7 @@ def test_standard_reader_sees_json(path):
     with open(path, "rb") as f:
         seen = list(make_reader(f).iter_messages(log_time_order=False))
     assert len(seen) == len(one_of_each())
-    for (schema, channel, message), (key, env) in zip(seen, one_of_each()):
+    for (schema, channel, message), (key, env) in zip(seen, one_of_each(), strict=True):
         assert channel.topic == key and channel.message_encoding == MESSAGE_ENCODING
         assert channel.metadata == {"game": "g1", "key": f"mtt/g1/{key}"}
         assert schema.encoding == SCHEMA_ENCODING and schema.name == type(env.msg).__name__
@@ -214,8 +247,6 @@ def test_payloads_validate_against_their_schemas(path):
     (lambda m: m.update(sensor_id=True), "sensor_id"),   # bool is not an integer
 ])
 def test_schema_rejects_what_the_decoder_rejects(mutate, field):
-    from protocol.messages import WireError, from_dict
-
     env = Envelope(Pose(1, 1.0, 2.0, 3.0, 0.5, 0.0, 1.0, "sim"), "sim", 1)
     body = {"type": "Pose", "src": "sim", "seq": 1, "msg": to_dict(env.msg)}
     schema = json_schema(Pose)
@@ -307,5 +338,106 @@ def test_record_survives_an_exception_in_the_with_block(tmp_path):
     with pytest.raises(ZeroDivisionError):
         with RecordWriter(p) as rec:
             rec.write("clock", env, 500_000_000)
-            1 / 0
+            _ = 1 / 0
     assert list(read_record(p)) == [("clock", env, 500_000_000)]
+
+
+# --------------------------------------------------------------------------- Foxglove channels
+FOXGLOVE_SCHEMAS = {"foxglove.SceneUpdate", "foxglove.LocationFix", "foxglove.FrameTransforms", "foxglove.Log"}
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    """A played small game's run folder (record written by write_run, with its Foxglove channels)."""
+    sc = scen.load(ROOT / "deploy" / "scenarios" / "small.toml")
+    res = play_in_process(sc, 1)
+    out = tmp_path_factory.mktemp("small-run")
+    write_run(out, sc, res, seed=1, strategy="paper", transport="memory", frames=False, gif=False)
+    return sc, res, out
+
+
+def _mcap(path: Path):
+    """Every (schema, channel, message) of an MCAP file, read with the mcap library alone."""
+    with open(path, "rb") as f:
+        return list(make_reader(f).iter_messages())
+
+
+def test_record_carries_foxglove_schemas_and_messages(small_run):
+    sc, res, out = small_run
+    msgs = _mcap(out / "record.mcap")
+    schemas = {s.name: s for s, _, _ in msgs if s is not None}
+    assert FOXGLOVE_SCHEMAS <= set(schemas)
+    for name in FOXGLOVE_SCHEMAS:
+        assert schemas[name].encoding == "protobuf"
+    decode = {name: protobuf_decoder(name, schemas[name].data) for name in FOXGLOVE_SCHEMAS}
+    by_topic: dict[str, list] = {}
+    for s, ch, m in msgs:
+        if ch.metadata.get("derived") == "viz":
+            assert ch.message_encoding == ("protobuf" if s.encoding == "protobuf" else "json")
+            by_topic.setdefault(ch.topic, []).append((s.name, m))
+    ticks = sorted({env.t_s for rel, env in res.record if rel == "world/truth"})
+    sensors = by_topic["/viz/scene/sensors"]
+    assert len(sensors) == len(ticks)                                 # one frame per tick
+    for name, m in sensors[:: max(1, len(sensors) // 8)]:
+        ents = decode[name](m.data)["entities"]
+        assert sorted(e["id"] for e in ents) == [f"sensor/{s.id}" for s in sc.sensors]
+    for s in sc.sensors:
+        fixes = by_topic[f"/viz/map/sensor/{s.id}"]
+        name, m = fixes[-1]
+        fix = decode[name](m.data)
+        assert name == "foxglove.LocationFix" and fix["frameId"] == f"sensor_{s.id}"
+        assert abs(fix["latitude"] - sc.aoi.origin.lat_deg) < 1e-3
+        assert abs(fix["longitude"] - sc.aoi.origin.lon_deg) < 1e-3
+    logs = [decode[n](m.data)["message"] for n, m in by_topic["/viz/events"]]
+    assert sum("captured by" in t for t in logs) == res.metrics["game"]["captured"]
+    tf = decode["foxglove.FrameTransforms"](by_topic["/viz/tf"][0][1].data)
+    assert {t["childFrameId"] for t in tf["transforms"]} >= {f"sensor_{s.id}" for s in sc.sensors}
+    metrics = [json.loads(m.data) for _, m in by_topic["/viz/metrics"]]
+    assert metrics[-1]["captured"] == res.metrics["game"]["captured"]
+    assert [[d["p_s_t_s"], d["p_s"]] for d in metrics if "p_s" in d][-1] == res.metrics["p_s"][-1]
+
+
+def test_replay_reads_the_raw_channels_only(small_run):
+    sc, res, out = small_run
+    back = [(rel, env) for rel, env, _ in read_record(out / "record.mcap")]
+    assert back == sorted_record(res.record)
+    s = record_summary(out / "record.mcap")
+    assert "/viz/scene/sensors" in s["view_channels"] and "fusion/tracks" not in s["view_channels"]
+    assert set(s["channels"]) - set(s["view_channels"]) == {rel for rel, _ in res.record}
+
+
+def test_export_adds_the_same_channels_to_an_old_record(small_run, tmp_path):
+    """An old run (raw channels only) gets exactly the Foxglove channels a new one is written with."""
+    sc, res, out = small_run
+    old = tmp_path / "old"
+    old.mkdir()
+    with RecordWriter(old / "record.mcap") as w:   # as the record was written before Foxglove channels
+        for name, data in read_metadata(out / "record.mcap").items():
+            if name != "record":
+                w.write_metadata(name, data)
+        for rel, env, ns in read_record(out / "record.mcap"):
+            w.write(rel, env, ns)
+    assert record_summary(old / "record.mcap")["view_channels"] == []
+    r = subprocess.run([sys.executable, "-m", "sim", "export", str(old)], capture_output=True, text=True, timeout=300,
+                       cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert "Foxglove channels" in r.stdout
+
+    def view(p):
+        return [(ch.topic, m.log_time, m.data) for _, ch, m in _mcap(p) if ch.metadata.get("derived") == "viz"]
+
+    assert view(old / "record.mcap") == view(out / "record.mcap")
+    assert list(read_record(old / "record.mcap")) == list(read_record(out / "record.mcap"))
+    assert read_metadata(old / "record.mcap") == read_metadata(out / "record.mcap")
+    again = add_foxglove_channels(old / "record.mcap")          # idempotent: the view is rebuilt, not doubled
+    assert again["counts"] == record_summary(out / "record.mcap")["counts"]
+
+
+def test_export_of_a_record_without_scenario_is_one_line(path, tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "record.mcap").write_bytes(path.read_bytes())
+    r = subprocess.run([sys.executable, "-m", "sim", "export", str(run)], capture_output=True, text=True, timeout=120,
+                       cwd=ROOT)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "scenario" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1

@@ -41,9 +41,10 @@ import bisect
 import functools
 import math
 from collections import deque
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, cast
 
 import numpy as np
 import shapely
@@ -58,7 +59,14 @@ from scipy.spatial import cKDTree
 
 from protocol import keys
 from protocol.messages import (
-    Assignment, Detection, Envelope, Plan, Pose, Tracks, Truth, WorldEvent,
+    Assignment,
+    Detection,
+    Envelope,
+    Plan,
+    Pose,
+    Tracks,
+    Truth,
+    WorldEvent,
 )
 from protocol.scenario import Scenario
 
@@ -285,7 +293,8 @@ def build_snapshots(scenario: Scenario, record: Iterable[Sequence[Any]],
             det.popleft()
 
         sensors = tuple(
-            SensorView(s.id, s.platform, *pose[s.id], mode_assign.get(s.id, mode_plan.get(s.id, "idle")), s.fov_radius_m)
+            SensorView(s.id, s.platform, *pose[s.id], mode_assign.get(s.id, mode_plan.get(s.id, "idle")),
+                       s.fov_radius_m)
             for s in scenario.sensors)
         tviews = []
         for tid in sorted(targets):
@@ -320,7 +329,7 @@ def _moments(snapshots: Sequence[Snapshot]) -> dict[str, tuple[float, bool]]:
     if not snapshots:
         raise RenderError("no snapshots")
 
-    def first(pred, after: float = -math.inf) -> float | None:
+    def first(pred: Callable[[Snapshot], bool], after: float = -math.inf) -> float | None:
         for s in snapshots:
             if s.t_s >= after and pred(s):
                 return s.t_s
@@ -390,9 +399,9 @@ def _sector_fallback(position_xy: Any, velocity_xy: Any, horizon_s: float, fov_r
     return shapely.buffer(cone, fov_radius_m, quad_segs=8)
 
 
-def _c_target_fn():
+def _c_target_fn() -> Any:
     try:  # agents.decomposition is another engineer's module: use it when it is there
-        from agents import decomposition
+        from agents import decomposition  # noqa: PLC0415 - optional: the fallback is drawn without it
     except ImportError:
         return None
     return getattr(decomposition, "c_target", None)
@@ -425,7 +434,8 @@ def _triangles(xy: np.ndarray, heading: np.ndarray, size_m: float) -> np.ndarray
     c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
     x = body[None, :, 0] * c - body[None, :, 1] * s
     y = body[None, :, 0] * s + body[None, :, 1] * c
-    return np.stack([x, y], axis=-1) + xy[:, None, :]
+    out: np.ndarray = np.stack([x, y], axis=-1) + xy[:, None, :]
+    return out
 
 
 def _arrows(xy: np.ndarray, v: np.ndarray, scale_s: float, head_m: float) -> np.ndarray:
@@ -485,7 +495,7 @@ class FrameRenderer:
         self._c_target_fn = _c_target_fn() or _sector_fallback
         self._aoi = shapely.box(0.0, 0.0, L, L)  # C-targets are sets of sensor positions in S
         self.fig = Figure(figsize=(size_in, size_in), dpi=self.dpi, facecolor=COLOURS["background"])
-        self.canvas = FigureCanvasAgg(self.fig)
+        self.canvas: Any = cast(Any, FigureCanvasAgg(self.fig))  # matplotlib's canvas methods are untyped
         ax = self.ax = self.fig.add_axes((0.09, 0.19, 0.88, 0.72))
         pad = 0.02 * L
         ax.set_xlim(-pad, L + pad)
@@ -543,7 +553,8 @@ class FrameRenderer:
             Line2D([], [], ls="", marker="s", ms=8, mfc=COLOURS["ugv_pursue"], mec="k", label="UGV, pursuit mode"),
             Line2D([], [], ls="", marker="s", ms=8, mfc=COLOURS["uav"], mec="k", label="UAV (detection only)"),
             Line2D([], [], ls="", marker="o", ms=11, mfc="none", mec="#555555", label="FOV (sensor colour)"),
-            Line2D([], [], ls="", marker="^", ms=8, mfc=COLOURS["target"], mec=COLOURS["target"], label="target (truth)"),
+            Line2D([], [], ls="", marker="^", ms=8, mfc=COLOURS["target"], mec=COLOURS["target"],
+                   label="target (truth)"),
             Line2D([], [], ls="", marker="^", ms=8, mfc="none", mec=COLOURS["captured"], label="captured / escaped"),
             Line2D([], [], ls=(0, (5, 2.5)), marker="o", mfc="none", color=COLOURS["track"], label="estimated track"),
             Line2D([], [], ls="", marker="D", ms=6, mfc=COLOURS["detection"], mec=COLOURS["detection_edge"],
@@ -581,7 +592,7 @@ class FrameRenderer:
         self._fov.set_edgecolor(cols)
         ugv = np.array([s.platform == "ugv" for s in sens], dtype=bool)
         self._ugv.set_offsets(xy[ugv])
-        self._ugv.set_facecolor([c for c, u in zip(cols, ugv) if u])
+        self._ugv.set_facecolor([c for c, u in zip(cols, ugv, strict=True) if u])
         self._uav.set_offsets(xy[~ugv])
 
         plans = [(sid, w) for sid, w in snap.plans if len(w) >= 2]

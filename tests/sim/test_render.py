@@ -12,14 +12,31 @@ from PIL import Image
 
 from protocol import keys
 from protocol.messages import (
-    Assignment, Detection, Envelope, Plan, Pose, Tick, Tracks, TrackState, Truth, TruthSensor, TruthTarget,
+    Assignment,
+    Detection,
+    Envelope,
+    Plan,
+    Pose,
+    Tick,
+    Tracks,
+    TrackState,
+    Truth,
+    TruthSensor,
+    TruthTarget,
     WorldEvent,
 )
 from protocol.scenario import from_dict
 from sim import render
 from sim.render import (
-    COLOURS, FrameRenderer, TrackView, build_snapshots, c_target_region, key_moments, render_animation,
-    render_frames, snapshot_at,
+    COLOURS,
+    FrameRenderer,
+    TrackView,
+    build_snapshots,
+    c_target_region,
+    key_moments,
+    render_animation,
+    render_frames,
+    snapshot_at,
 )
 
 DT = 0.5

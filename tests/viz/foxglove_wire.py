@@ -12,7 +12,8 @@ import asyncio
 import base64
 import json
 import struct
-from typing import Any
+from collections.abc import Callable
+from typing import Any, cast
 
 import websockets
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
@@ -22,7 +23,10 @@ SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 OP_MESSAGE_DATA = 0x01
 
 
-def protobuf_decoder(schema_name: str, schema_data: bytes):
+Decoder = Callable[[bytes], dict[str, Any]]
+
+
+def protobuf_decoder(schema_name: str, schema_data: bytes) -> Decoder:
     """bytes -> dict (protobuf JSON names, defaults included) for one ``foxglove.*`` schema."""
     fds = descriptor_pb2.FileDescriptorSet.FromString(schema_data)
     pool = descriptor_pool.DescriptorPool()
@@ -31,24 +35,26 @@ def protobuf_decoder(schema_name: str, schema_data: bytes):
     cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
 
     def decode(data: bytes) -> dict[str, Any]:
-        return MessageToDict(cls.FromString(data), always_print_fields_with_no_presence=True)
+        return cast(dict[str, Any], MessageToDict(cls.FromString(data), always_print_fields_with_no_presence=True))
 
     return decode
 
 
-def decode_view(vm) -> dict[str, Any]:
+def decode_view(vm: Any) -> dict[str, Any]:
     """A viz.convert.ViewMessage as a dict, through its protobuf encoding (or JSON)."""
     if vm.json_schema is not None:
-        return json.loads(json.dumps(vm.message))
+        return cast(dict[str, Any], json.loads(json.dumps(vm.message)))
     schema = type(vm.message).get_schema()
     return protobuf_decoder(schema.name, bytes(schema.data))(vm.message.encode())
 
 
-async def connect_and_collect(url: str, want_topics, n_messages: int, timeout_s: float):
+async def connect_and_collect(url: str, want_topics: Callable[[dict[str, Any]], list[str]], n_messages: int,
+                              timeout_s: float) -> tuple[str | None, Any, dict[str, Any], dict[str, list[Any]]]:
     """Connect, wait until every topic of ``want_topics(channels)`` is advertised, subscribe, and
     collect ``n_messages`` decoded messages per subscribed topic. Returns (subprotocol, channels, messages)."""
-    async with websockets.connect(url, subprotocols=SUBPROTOCOLS, max_size=None) as ws:
-        channels: dict[str, dict] = {}
+    protocols = [websockets.Subprotocol(p) for p in SUBPROTOCOLS]
+    async with websockets.connect(url, subprotocols=protocols, max_size=None) as ws:
+        channels: dict[str, dict[str, Any]] = {}
         server_info = None
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
@@ -67,17 +73,17 @@ async def connect_and_collect(url: str, want_topics, n_messages: int, timeout_s:
         subs = {i + 1: channels[t] for i, t in enumerate(topics)}
         await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": i, "channelId": c["id"]}
                                                                       for i, c in subs.items()]}))
-        decoders = {}
+        decoders: dict[int, Decoder] = {}
         for i, c in subs.items():
             if c["encoding"] == "protobuf":
                 decoders[i] = protobuf_decoder(c["schemaName"], base64.b64decode(c["schema"]))
             else:
-                decoders[i] = lambda b: json.loads(b)
-        got: dict[str, list[tuple[int, dict]]] = {c["topic"]: [] for c in subs.values()}
+                decoders[i] = json.loads
+        got: dict[str, list[Any]] = {c["topic"]: [] for c in subs.values()}
         while any(len(v) < n_messages for v in got.values()):
             frame = await asyncio.wait_for(ws.recv(), max(0.1, deadline - loop.time()))
             if not isinstance(frame, bytes) or frame[0] != OP_MESSAGE_DATA:
                 continue
             sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
-            got[subs[sub_id]["topic"]].append((log_time, decoders[sub_id](frame[13:])))
+            got[subs[sub_id]["topic"]].append((log_time, decoders[sub_id](bytes(frame[13:]))))
         return ws.subprotocol, server_info, channels, got

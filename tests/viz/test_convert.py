@@ -13,6 +13,7 @@ from protocol.messages import (
     Assignment,
     Detection,
     Envelope,
+    Message,
     Plan,
     Pose,
     Tick,
@@ -23,11 +24,12 @@ from protocol.messages import (
     TruthTarget,
     WorldEvent,
 )
-from sim.game import play_in_process
+from protocol.scenario import Scenario
+from sim.game import GameResult, play_in_process
 from sim.metrics import sorted_record
 from sim.render import COLOURS
 from viz import convert
-from viz.convert import GameView, convert_record
+from viz.convert import GameView, ViewMessage, convert_record
 
 from .foxglove_wire import decode_view
 
@@ -41,17 +43,17 @@ E2 = F * (2 - F)
 
 
 @pytest.fixture(scope="module")
-def sc():
+def sc() -> Scenario:
     return scen.load(SMALL)
 
 
-def test_wgs84_of_known_points(sc):
+def test_wgs84_of_known_points(sc: Scenario) -> None:
     """The AOI origin is the scenario's origin; 50 m north / east follow the meridian and prime-vertical radii
     (at the point's ellipsoidal height: the origin's altitude is taken as one)."""
     o = sc.aoi.origin
     v = GameView(sc, p_s=False)
     lat, lon, h = v.wgs84(0.0, 0.0, 0.0)
-    assert (lat, lon) == (pytest.approx(o.lat_deg, abs=1e-12), pytest.approx(o.lon_deg, abs=1e-12))
+    assert lat == pytest.approx(o.lat_deg, abs=1e-12) and lon == pytest.approx(o.lon_deg, abs=1e-12)
     assert h == pytest.approx(o.alt_m, abs=1e-6)
     phi = math.radians(o.lat_deg)
     m = A * (1 - E2) / (1 - E2 * math.sin(phi) ** 2) ** 1.5     # meridional radius of curvature
@@ -67,11 +69,11 @@ def test_wgs84_of_known_points(sc):
     assert lat < 0 < lon
 
 
-def _env(msg, src="sim", seq=1):
+def _env(msg: Message, src: str = "sim", seq: int = 1) -> Envelope:
     return Envelope(msg, src, seq)
 
 
-def _stream(sc):
+def _stream(sc: Scenario) -> list[tuple[str, Envelope]]:
     """Two ticks of a made-up game: sensor 0 pursuing track 7, a detection, a capture."""
     cov = np.zeros((4, 4))
     cov[:2, :2] = [[5.0, 4.0], [4.0, 5.0]]          # 2-sigma ellipse: semi-axes 6 and 2 at 45 degrees
@@ -104,23 +106,23 @@ def _stream(sc):
     ]
 
 
-def _frame(sc):
+def _frame(sc: Scenario) -> tuple[GameView, dict[str, list[ViewMessage]]]:
     v = GameView(sc, p_s=False)
     out = []
     for rel, env in _stream(sc):
         out += v.feed(rel, env)
-    by = {}
+    by: dict[str, list[ViewMessage]] = {}
     for vm in out:
         by.setdefault(vm.topic, []).append(vm)
     return v, by
 
 
-def _rgba(hex_colour):
+def _rgba(hex_colour: str) -> list[float]:
     c = hex_colour.lstrip("#")
     return [int(c[i:i + 2], 16) / 255 for i in (0, 2, 4)]
 
 
-def test_one_frame_per_tick_when_time_moves_past_the_truth(sc):
+def test_one_frame_per_tick_when_time_moves_past_the_truth(sc: Scenario) -> None:
     v, by = _frame(sc)
     assert len(by[convert.T_SENSORS]) == 1 and by[convert.T_SENSORS][0].t_s == 0.0
     assert not v.pending
@@ -128,7 +130,7 @@ def test_one_frame_per_tick_when_time_moves_past_the_truth(sc):
         "game start at t = 0.0 s", "target 0 captured by sensor 0 at t = 0.5 s"]
 
 
-def test_sensors_in_the_papers_colours_with_fov(sc):
+def test_sensors_in_the_papers_colours_with_fov(sc: Scenario) -> None:
     _, by = _frame(sc)
     upd = decode_view(by[convert.T_SENSORS][0])
     assert upd["deletions"][0]["type"] == "ALL"
@@ -148,7 +150,7 @@ def test_sensors_in_the_papers_colours_with_fov(sc):
     assert (uav["x"], uav["y"]) == (30.0, 30.0) and uav["z"] > 15.0   # at its altitude
 
 
-def test_track_ellipse_arrow_and_c_target(sc):
+def test_track_ellipse_arrow_and_c_target(sc: Scenario) -> None:
     _, by = _frame(sc)
     ents = {e["id"]: e for e in decode_view(by[convert.T_TRACKS][0])["entities"]}
     tr = ents["track/7"]
@@ -165,7 +167,7 @@ def test_track_ellipse_arrow_and_c_target(sc):
     assert [e["id"] for e in ct] == ["c_target/7"] and len(ct[0]["triangles"][0]["indices"]) % 3 == 0
 
 
-def test_targets_detections_plans_tf_fixes_metrics(sc):
+def test_targets_detections_plans_tf_fixes_metrics(sc: Scenario) -> None:
     _, by = _frame(sc)
     tg = {e["id"]: e for e in decode_view(by[convert.T_TARGETS][0])["entities"]}
     assert sorted(tg) == ["target/0", "target/1"]
@@ -187,11 +189,11 @@ def test_targets_detections_plans_tf_fixes_metrics(sc):
 
 
 @pytest.fixture(scope="module")
-def small_game(sc):
+def small_game(sc: Scenario) -> GameResult:
     return play_in_process(sc, 1)
 
 
-def test_a_whole_game_one_frame_per_tick_and_metrics_p_s(sc, small_game):
+def test_a_whole_game_one_frame_per_tick_and_metrics_p_s(sc: Scenario, small_game: GameResult) -> None:
     outs = list(convert_record(sc, sorted_record(small_game.record)))
     ticks = sorted({env.t_s for rel, env in small_game.record if rel == "world/truth"})
     frames = [vm for vm in outs if vm.topic == convert.T_SENSORS]

@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -16,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[2]
 LAYOUT = ROOT / "deploy" / "foxglove" / "layout.json"
 
 
-def _panels(node):
+def _panels(node: Any) -> Iterator[dict[str, Any]]:
     if isinstance(node, dict):
         if node.get("type") == "panel":
             yield node
@@ -27,11 +29,11 @@ def _panels(node):
             yield from _panels(v)
 
 
-def test_committed_layout_is_the_generated_one():
+def test_committed_layout_is_the_generated_one() -> None:
     assert LAYOUT.read_text() == layout_json(), "regenerate: python -m viz.layout > deploy/foxglove/layout.json"
 
 
-def test_layout_has_3d_map_and_plots_on_the_view_topics():
+def test_layout_has_3d_map_and_plots_on_the_view_topics() -> None:
     lay = json.loads(LAYOUT.read_text())
     panels = list(_panels(lay["content"]))
     kinds = [p["panelType"] for p in panels]
@@ -47,7 +49,7 @@ def test_layout_has_3d_map_and_plots_on_the_view_topics():
 
 @pytest.mark.parametrize("argv", [["-m", "viz"], ["-m", "viz.layout"], ["-m", "sim", "export"]],
                          ids=lambda a: " ".join(a[1:]))
-def test_help_and_bad_flag(argv):
+def test_help_and_bad_flag(argv: list[str]) -> None:
     r = subprocess.run([sys.executable, *argv, "--help"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and r.stdout.startswith("usage:") and len(r.stdout.splitlines()) > 3
     r = subprocess.run([sys.executable, *argv, "--no-such-flag"], cwd=ROOT, capture_output=True, text=True, timeout=60)

@@ -14,7 +14,9 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -30,17 +32,18 @@ SMALL = ROOT / "deploy" / "scenarios" / "small.toml"
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        port: int = s.getsockname()[1]
+        return port
 
 
-def _want(sc):
-    def want(channels: dict) -> list[str]:
+def _want(sc: scen.Scenario) -> Callable[[dict[str, Any]], list[str]]:
+    def want(channels: dict[str, Any]) -> list[str]:
         need = ["/viz/scene/sensors", *[f"/viz/map/sensor/{s.id}" for s in sc.sensors], "/viz/metrics"]
         return need if all(t in channels for t in need) else []
     return want
 
 
-def _collect(url: str, sc, deadline: float):
+def _collect(url: str, sc: scen.Scenario, deadline: float) -> Any:
     """Connect (retrying while the server starts), subscribe, collect two messages per topic."""
     last: Exception | None = None
     while time.monotonic() < deadline:

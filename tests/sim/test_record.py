@@ -6,7 +6,9 @@ import json
 import math
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -38,7 +40,7 @@ from protocol.messages import (
     message_types,
     to_dict,
 )
-from sim.game import play_in_process, write_run
+from sim.game import GameResult, play_in_process, write_run
 from sim.metrics import sorted_record
 from sim.record import (
     MESSAGE_ENCODING,
@@ -83,7 +85,7 @@ def one_of_each() -> list[tuple[str, Envelope]]:
     return [(k, Envelope(m, "node-" + type(m).__name__.lower(), j)) for j, (k, m) in enumerate(msgs)]
 
 
-def write_all(path: Path, items, game: str = "default") -> None:
+def write_all(path: Path, items: list[tuple[str, Envelope]], game: str = "default") -> None:
     with RecordWriter(path, game=game) as rec:
         rec.write_metadata("run", {"scenario": "paper", "seed": "0", "transport": "memory"})
         for j, (k, env) in enumerate(items):
@@ -91,25 +93,25 @@ def write_all(path: Path, items, game: str = "default") -> None:
 
 
 @pytest.fixture()
-def path(tmp_path) -> Path:
+def path(tmp_path: Path) -> Path:
     p = tmp_path / "game.mcap"
     write_all(p, one_of_each(), game="g1")
     return p
 
 
 # --------------------------------------------------------------------------- round trip
-def test_every_message_type_is_covered():
+def test_every_message_type_is_covered() -> None:
     assert {type(e.msg).__name__ for _, e in one_of_each()} == set(message_types()) - {"Presence"}
 
 
-def test_round_trip(path):
+def test_round_trip(path: Path) -> None:
     items = one_of_each()
     back = list(read_record(path))
     assert [(k, e) for k, e, _ in back] == items
     assert [t for _, _, t in back] == [j * 500_000_000 for j in range(len(items))]
 
 
-def test_channels_per_key_and_counts(tmp_path):
+def test_channels_per_key_and_counts(tmp_path: Path) -> None:
     p = tmp_path / "counts.mcap"
     with RecordWriter(p) as rec:
         for n in range(5):
@@ -126,18 +128,19 @@ def test_channels_per_key_and_counts(tmp_path):
     assert s["duration_s"] == pytest.approx(9.0)
     with open(p, "rb") as f:  # the standard reader agrees: one channel per key, one schema per type
         summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
     assert sorted(c.topic for c in summary.channels.values()) == s["channels"]
     assert sorted(sc.name for sc in summary.schemas.values()) == ["Pose", "WorldEvent"]
     assert summary.statistics.channel_message_counts == {1: 5, 2: 3, 3: 1}
 
 
-def test_metadata(path):
+def test_metadata(path: Path) -> None:
     md = read_metadata(path)
     assert md["run"] == {"scenario": "paper", "seed": "0", "transport": "memory"}
     assert md["record"]["game"] == "g1" and md["record"]["key_prefix"] == "mtt/g1"
 
 
-def test_standard_reader_sees_json(path):
+def test_standard_reader_sees_json(path: Path) -> None:
     """Foxglove / mcap CLI view: json messages with a jsonschema, topic = relative key."""
     with open(path, "rb") as f:
         seen = list(make_reader(f).iter_messages(log_time_order=False))
@@ -145,6 +148,7 @@ def test_standard_reader_sees_json(path):
     for (schema, channel, message), (key, env) in zip(seen, one_of_each(), strict=True):
         assert channel.topic == key and channel.message_encoding == MESSAGE_ENCODING
         assert channel.metadata == {"game": "g1", "key": f"mtt/g1/{key}"}
+        assert schema is not None
         assert schema.encoding == SCHEMA_ENCODING and schema.name == type(env.msg).__name__
         body = json.loads(message.data)
         assert body == {"type": schema.name, "src": env.src, "seq": env.seq,
@@ -154,7 +158,8 @@ def test_standard_reader_sees_json(path):
 @settings(max_examples=40, deadline=None)
 @given(x=st.floats(-1e6, 1e6), y=st.floats(-1e6, 1e6), h=st.floats(-100, 100), t=st.floats(0, 1e6),
        seq=st.integers(0, 2**40))
-def test_floats_round_trip_exactly(tmp_path_factory, x, y, h, t, seq):
+def test_floats_round_trip_exactly(tmp_path_factory: pytest.TempPathFactory, x: float, y: float, h: float, t: float,
+                                   seq: int) -> None:
     p = tmp_path_factory.mktemp("hyp") / "f.mcap"
     env = Envelope(Pose(3, t, x, y, h, 0.0, 0.0, "sim"), "sim", seq)
     with RecordWriter(p) as rec:
@@ -163,7 +168,7 @@ def test_floats_round_trip_exactly(tmp_path_factory, x, y, h, t, seq):
 
 
 # --------------------------------------------------------------------------- determinism
-def test_same_game_same_bytes(tmp_path):
+def test_same_game_same_bytes(tmp_path: Path) -> None:
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
     write_all(a, one_of_each())
     write_all(b, one_of_each())
@@ -176,7 +181,7 @@ _KEYWORDS = {"$schema", "title", "description", "type", "properties", "required"
              "maxProperties"}
 
 
-def check(schema: dict, value, where: str = "$") -> list[str]:
+def check(schema: dict[str, Any], value: Any, where: str = "$") -> list[str]:
     """A small JSON-schema checker for the keywords the record uses; returns the errors."""
     errs: list[str] = []
     unknown = set(schema) - _KEYWORDS
@@ -222,17 +227,19 @@ def check(schema: dict, value, where: str = "$") -> list[str]:
     return errs
 
 
-def _schemas_in(path) -> dict[str, dict]:
+def _schemas_in(path: Path) -> dict[str, dict[str, Any]]:
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
+    assert summary is not None
     return {s.name: json.loads(s.data) for s in summary.schemas.values()}
 
 
-def test_payloads_validate_against_their_schemas(path):
+def test_payloads_validate_against_their_schemas(path: Path) -> None:
     schemas = _schemas_in(path)
     assert set(schemas) == {type(e.msg).__name__ for _, e in one_of_each()}
     with open(path, "rb") as f:
         for schema, _, message in make_reader(f).iter_messages(log_time_order=False):
+            assert schema is not None
             doc = json.loads(schema.data)
             assert doc["$schema"].startswith("https://json-schema.org/")
             assert check(doc, json.loads(message.data)) == []
@@ -246,18 +253,19 @@ def test_payloads_validate_against_their_schemas(path):
     (lambda m: m.pop("t_s"), "t_s"),                     # missing field
     (lambda m: m.update(sensor_id=True), "sensor_id"),   # bool is not an integer
 ])
-def test_schema_rejects_what_the_decoder_rejects(mutate, field):
+def test_schema_rejects_what_the_decoder_rejects(mutate: Callable[[dict[str, Any]], Any], field: str) -> None:
     env = Envelope(Pose(1, 1.0, 2.0, 3.0, 0.5, 0.0, 1.0, "sim"), "sim", 1)
-    body = {"type": "Pose", "src": "sim", "seq": 1, "msg": to_dict(env.msg)}
+    msg = to_dict(env.msg)
+    body = {"type": "Pose", "src": "sim", "seq": 1, "msg": msg}
     schema = json_schema(Pose)
     assert check(schema, body) == []
-    mutate(body["msg"])
+    mutate(msg)
     assert any(field in e for e in check(schema, body))
     with pytest.raises(WireError):
-        from_dict("Pose", body["msg"])
+        from_dict("Pose", msg)
 
 
-def test_nested_and_list_schemas():
+def test_nested_and_list_schemas() -> None:
     s = json_schema(Tracks)["properties"]["msg"]["properties"]["tracks"]
     assert s["type"] == "array" and s["items"]["title"] == "TrackState"
     assert s["items"]["properties"]["cov"] == {"type": "array", "minItems": 16, "maxItems": 16,
@@ -272,7 +280,7 @@ def test_nested_and_list_schemas():
 
 
 # --------------------------------------------------------------------------- errors
-def test_truncated_file_is_a_record_error(path, tmp_path):
+def test_truncated_file_is_a_record_error(path: Path, tmp_path: Path) -> None:
     data = path.read_bytes()
     for cut in (0, 5, 20, len(data) // 3, len(data) // 2, len(data) - 9, len(data) - 1):
         bad = tmp_path / f"cut{cut}.mcap"
@@ -283,7 +291,7 @@ def test_truncated_file_is_a_record_error(path, tmp_path):
             record_summary(bad)
 
 
-def test_corrupted_bytes_never_escape_as_other_errors(path, tmp_path):
+def test_corrupted_bytes_never_escape_as_other_errors(path: Path, tmp_path: Path) -> None:
     """Any flipped bit gives the original messages or a RecordError, nothing else."""
     data = path.read_bytes()
     good = list(read_record(path))
@@ -301,7 +309,7 @@ def test_corrupted_bytes_never_escape_as_other_errors(path, tmp_path):
     assert errors > 30  # chunk and data-section CRCs catch damage in the messages
 
 
-def test_not_mcap_and_missing_file(tmp_path):
+def test_not_mcap_and_missing_file(tmp_path: Path) -> None:
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"hello, this is not a record" * 10)
     with pytest.raises(RecordError, match="not an MCAP file"):
@@ -310,7 +318,7 @@ def test_not_mcap_and_missing_file(tmp_path):
         list(read_record(tmp_path / "nope.mcap"))
 
 
-def test_bad_writes_are_refused(tmp_path):
+def test_bad_writes_are_refused(tmp_path: Path) -> None:
     p = tmp_path / "w.mcap"
     env = Envelope(Cmd(0, 1.0, 1.0, 0.0), "agent-0", 1)
     with RecordWriter(p) as rec:
@@ -319,20 +327,20 @@ def test_bad_writes_are_refused(tmp_path):
         with pytest.raises(RecordError):
             rec.write("/sensor/0/cmd", env, 0)
         with pytest.raises(RecordError):
-            rec.write("sensor/0/cmd", env.msg, 0)  # not an envelope
+            rec.write("sensor/0/cmd", env.msg, 0)  # type: ignore[arg-type]  # not an envelope, on purpose
         with pytest.raises(RecordError, match="invalid message"):
             rec.write("sensor/0/cmd", Envelope(Cmd(0, 1.0, math.nan, 0.0), "a", 1), 0)
         with pytest.raises(RecordError, match="invalid message"):
             rec.write("sensor/0/cmd", Envelope(Cmd(-3, 1.0, 1.0, 0.0), "a", 1), 0)
         with pytest.raises(RecordError):
-            rec.write_metadata("run", {"seed": 0})
+            rec.write_metadata("run", {"seed": 0})  # type: ignore[dict-item]  # not a string, on purpose
         rec.write("sensor/0/cmd", env, 0)
     assert [e for _, e, _ in read_record(p)] == [env]  # the refused writes left no trace
     with pytest.raises(RecordError, match="closed"):
         rec.write("sensor/0/cmd", env, 0)
 
 
-def test_record_survives_an_exception_in_the_with_block(tmp_path):
+def test_record_survives_an_exception_in_the_with_block(tmp_path: Path) -> None:
     p = tmp_path / "crash.mcap"
     env = Envelope(Tick(1, 0.5, 0.5), "sim", 1)
     with pytest.raises(ZeroDivisionError):
@@ -347,7 +355,7 @@ FOXGLOVE_SCHEMAS = {"foxglove.SceneUpdate", "foxglove.LocationFix", "foxglove.Fr
 
 
 @pytest.fixture(scope="module")
-def small_run(tmp_path_factory):
+def small_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[scen.Scenario, GameResult, Path]:
     """A played small game's run folder (record written by write_run, with its Foxglove channels)."""
     sc = scen.load(ROOT / "deploy" / "scenarios" / "small.toml")
     res = play_in_process(sc, 1)
@@ -356,13 +364,13 @@ def small_run(tmp_path_factory):
     return sc, res, out
 
 
-def _mcap(path: Path):
+def _mcap(path: Path) -> list[Any]:
     """Every (schema, channel, message) of an MCAP file, read with the mcap library alone."""
     with open(path, "rb") as f:
         return list(make_reader(f).iter_messages())
 
 
-def test_record_carries_foxglove_schemas_and_messages(small_run):
+def test_record_carries_foxglove_schemas_and_messages(small_run: tuple[scen.Scenario, GameResult, Path]) -> None:
     sc, res, out = small_run
     msgs = _mcap(out / "record.mcap")
     schemas = {s.name: s for s, _, _ in msgs if s is not None}
@@ -370,7 +378,7 @@ def test_record_carries_foxglove_schemas_and_messages(small_run):
     for name in FOXGLOVE_SCHEMAS:
         assert schemas[name].encoding == "protobuf"
     decode = {name: protobuf_decoder(name, schemas[name].data) for name in FOXGLOVE_SCHEMAS}
-    by_topic: dict[str, list] = {}
+    by_topic: dict[str, list[Any]] = {}
     for s, ch, m in msgs:
         if ch.metadata.get("derived") == "viz":
             assert ch.message_encoding == ("protobuf" if s.encoding == "protobuf" else "json")
@@ -397,7 +405,7 @@ def test_record_carries_foxglove_schemas_and_messages(small_run):
     assert [[d["p_s_t_s"], d["p_s"]] for d in metrics if "p_s" in d][-1] == res.metrics["p_s"][-1]
 
 
-def test_replay_reads_the_raw_channels_only(small_run):
+def test_replay_reads_the_raw_channels_only(small_run: tuple[scen.Scenario, GameResult, Path]) -> None:
     sc, res, out = small_run
     back = [(rel, env) for rel, env, _ in read_record(out / "record.mcap")]
     assert back == sorted_record(res.record)
@@ -406,7 +414,8 @@ def test_replay_reads_the_raw_channels_only(small_run):
     assert set(s["channels"]) - set(s["view_channels"]) == {rel for rel, _ in res.record}
 
 
-def test_export_adds_the_same_channels_to_an_old_record(small_run, tmp_path):
+def test_export_adds_the_same_channels_to_an_old_record(small_run: tuple[scen.Scenario, GameResult, Path],
+                                                       tmp_path: Path) -> None:
     """An old run (raw channels only) gets exactly the Foxglove channels a new one is written with."""
     sc, res, out = small_run
     old = tmp_path / "old"
@@ -423,7 +432,7 @@ def test_export_adds_the_same_channels_to_an_old_record(small_run, tmp_path):
     assert r.returncode == 0, r.stderr
     assert "Foxglove channels" in r.stdout
 
-    def view(p):
+    def view(p: Path) -> list[tuple[str, int, bytes]]:
         return [(ch.topic, m.log_time, m.data) for _, ch, m in _mcap(p) if ch.metadata.get("derived") == "viz"]
 
     assert view(old / "record.mcap") == view(out / "record.mcap")
@@ -433,7 +442,7 @@ def test_export_adds_the_same_channels_to_an_old_record(small_run, tmp_path):
     assert again["counts"] == record_summary(out / "record.mcap")["counts"]
 
 
-def test_export_of_a_record_without_scenario_is_one_line(path, tmp_path):
+def test_export_of_a_record_without_scenario_is_one_line(path: Path, tmp_path: Path) -> None:
     run = tmp_path / "run"
     run.mkdir()
     (run / "record.mcap").write_bytes(path.read_bytes())

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -15,6 +17,7 @@ from protocol.messages import (
     Assignment,
     Detection,
     Envelope,
+    Message,
     Plan,
     Pose,
     Tick,
@@ -25,11 +28,12 @@ from protocol.messages import (
     TruthTarget,
     WorldEvent,
 )
-from protocol.scenario import from_dict
+from protocol.scenario import Scenario, from_dict
 from sim import render
 from sim.render import (
     COLOURS,
     FrameRenderer,
+    Snapshot,
     TrackView,
     build_snapshots,
     c_target_region,
@@ -44,7 +48,7 @@ UGV_XY = (30.0, 30.0)   # where the UGV (sensor 0) stands from t = 0.5 s
 UAV_XY = (70.0, 70.0)   # where the UAV (sensor 1) stands
 
 
-def scenario_doc() -> dict:
+def scenario_doc() -> dict[str, Any]:
     return {
         "schema": 1, "name": "tiny",
         "game": {"dt_s": DT, "t_max_s": 20.0, "k": 2, "capture_radius_m": 1.5, "capture_timeframe_s": 1.0},
@@ -62,7 +66,7 @@ def scenario_doc() -> dict:
     }
 
 
-def tiny_scenario():
+def tiny_scenario() -> Scenario:
     return from_dict(scenario_doc(), "tiny")
 
 
@@ -72,7 +76,7 @@ def tiny_record() -> list[tuple[str, Envelope]]:
     rec: list[tuple[str, Envelope]] = []
     seq = {"n": 0}
 
-    def put(rel, msg, src):
+    def put(rel: str, msg: Message, src: str) -> None:
         seq["n"] += 1
         rec.append((rel, Envelope(msg, src, seq["n"])))
 
@@ -115,26 +119,26 @@ def tiny_record() -> list[tuple[str, Envelope]]:
 
 
 @pytest.fixture(scope="module")
-def scen():
+def scen() -> Scenario:
     return tiny_scenario()
 
 
 @pytest.fixture(scope="module")
-def record():
+def record() -> list[tuple[str, Envelope]]:
     return tiny_record()
 
 
 @pytest.fixture(scope="module")
-def snaps(scen, record):
+def snaps(scen: Scenario, record: list[tuple[str, Envelope]]) -> list[Snapshot]:
     return build_snapshots(scen, record)
 
 
 # --------------------------------------------------------------------------- snapshots
-def test_snapshots_one_per_truth_tick(snaps):
+def test_snapshots_one_per_truth_tick(snaps: list[Snapshot]) -> None:
     assert [s.t_s for s in snaps] == [n * DT for n in range(21)]
 
 
-def test_snapshot_state(snaps):
+def test_snapshot_state(snaps: list[Snapshot]) -> None:
     s = snapshot_at(snaps, 4.0)
     ugv, uav = s.sensors
     assert (ugv.x_m, ugv.y_m, ugv.mode) == (*UGV_XY, "pursue")
@@ -150,7 +154,7 @@ def test_snapshot_state(snaps):
     assert snaps[-1].game_over and not snaps[-2].game_over
 
 
-def test_detection_window(scen, record):
+def test_detection_window(scen: Scenario, record: list[tuple[str, Envelope]]) -> None:
     s = build_snapshots(scen, record, detection_window_s=1.0)
     assert len(snapshot_at(s, 2.0).detections_xy) == 3
     assert len(snapshot_at(s, 2.5).detections_xy) == 2     # the one of t = 1.0 s is 1.5 s old
@@ -158,7 +162,7 @@ def test_detection_window(scen, record):
     assert snapshot_at(s, 5.0).n_detections_total == 3
 
 
-def test_record_order_does_not_matter_within_stamps(scen, record):
+def test_record_order_does_not_matter_within_stamps(scen: Scenario, record: list[tuple[str, Envelope]]) -> None:
     """A transport may deliver tick t's tracks after tick t+dt's truth: same snapshots."""
     shuffled = list(record)
     np.random.default_rng(3).shuffle(shuffled)
@@ -167,23 +171,23 @@ def test_record_order_does_not_matter_within_stamps(scen, record):
            [(s.t_s, s.n_detections_total, s.n_captured, len(s.tracks)) for s in b]
 
 
-def test_triples_accepted(scen, record):
+def test_triples_accepted(scen: Scenario, record: list[tuple[str, Envelope]]) -> None:
     triples = [(k, e, int(round(e.t_s * 1e9))) for k, e in record]
     assert [s.t_s for s in build_snapshots(scen, triples)] == [s.t_s for s in build_snapshots(scen, record)]
 
 
-def test_empty_record_is_an_error(scen):
+def test_empty_record_is_an_error(scen: Scenario) -> None:
     with pytest.raises(render.RenderError):
         build_snapshots(scen, [])
 
 
 # --------------------------------------------------------------------------- key moments
-def test_key_moments(snaps):
+def test_key_moments(snaps: list[Snapshot]) -> None:
     m = key_moments(snaps)
     assert m == {"fig2_t0": 0.5, "fig3_t1": 2.0, "fig4_t2": 6.0, "fig5_t3": 3.0, "fig6_tf": 10.0}
 
 
-def test_key_moment_fallbacks(scen, record):
+def test_key_moment_fallbacks(scen: Scenario, record: list[tuple[str, Envelope]]) -> None:
     # no capture, no pursuit, no game over, no deploy: fall back to tf / start
     keep = [(k, e) for k, e in record
             if not (isinstance(e.msg, WorldEvent) and e.msg.kind in ("capture", "game_over"))
@@ -195,11 +199,11 @@ def test_key_moment_fallbacks(scen, record):
     assert m["fig4_t2"] == m["fig5_t3"] == 5.5
 
 
-def test_two_pursuers_preferred(scen):
-    def a(t, sid, mode):
+def test_two_pursuers_preferred(scen: Scenario) -> None:
+    def a(t: float, sid: int, mode: str) -> tuple[str, Envelope]:
         return (keys.sensor(sid, "assignment"), Envelope(Assignment(sid, t, mode, 1, 1.0, 1.0), "fusion", int(t * 10)))
 
-    def truth(t):
+    def truth(t: float) -> tuple[str, Envelope]:
         return (keys.TRUTH, Envelope(Truth(t, (), ()), "sim", int(t * 10)))
 
     rec = [truth(0.0), a(1.0, 0, "pursue"), truth(1.0), truth(2.0), a(3.0, 1, "pursue"), truth(3.0)]
@@ -207,7 +211,7 @@ def test_two_pursuers_preferred(scen):
 
 
 # --------------------------------------------------------------------------- C-targets
-def test_c_target_fallback_geometry(scen):
+def test_c_target_fallback_geometry(scen: Scenario) -> None:
     tr = TrackView(1, 50.0, 50.0, 0.5, 0.0, "partial", -1, np.zeros((0, 2)))
     region = c_target_region(scen, tr, fn=render._sector_fallback)
     reach = scen.targets.v_max_mps * scen.planner.c_target_horizon_s   # 8.4 m
@@ -227,7 +231,7 @@ def test_c_target_fallback_geometry(scen):
         shapely.Point(50.0, 50.0 + reach + r - 0.2))
 
 
-def test_c_target_matches_decomposition_when_present(scen):
+def test_c_target_matches_decomposition_when_present(scen: Scenario) -> None:
     fn = render._c_target_fn()
     if fn is None:
         pytest.skip("agents.decomposition.c_target not available")
@@ -238,17 +242,18 @@ def test_c_target_matches_decomposition_when_present(scen):
 
 
 # --------------------------------------------------------------------------- frames
-def _pixel(frame, fr, xy):
+def _pixel(frame: np.ndarray, fr: FrameRenderer, xy: tuple[float, float]) -> np.ndarray:
     r, c = fr.data_to_pixel(np.array([xy]))[0]
-    return frame[r, c].astype(int)
+    px: np.ndarray = frame[r, c].astype(int)
+    return px
 
 
-def _close(rgb, hexcol, tol=40):
+def _close(rgb: np.ndarray, hexcol: str, tol: int = 40) -> bool:
     ref = np.array([int(hexcol[i:i + 2], 16) for i in (1, 3, 5)])
     return int(np.abs(rgb - ref).max()) <= tol
 
 
-def test_frame_colours_where_the_paper_puts_them(scen, snaps):
+def test_frame_colours_where_the_paper_puts_them(scen: Scenario, snaps: list[Snapshot]) -> None:
     fr = FrameRenderer(scen, dpi=100)
     assert fr.shape == (700, 700)
     detect = fr.draw(snapshot_at(snaps, 2.0))
@@ -271,7 +276,7 @@ def test_frame_colours_where_the_paper_puts_them(scen, snaps):
     assert any(_close(px, COLOURS["detection"], tol=60) for px in det_px)
 
 
-def test_frame_reuse_is_stateless(scen, snaps):
+def test_frame_reuse_is_stateless(scen: Scenario, snaps: list[Snapshot]) -> None:
     """Drawing A, then B, then A again gives A's pixels (blitting restores the background)."""
     fr = FrameRenderer(scen, dpi=50)
     a = fr.draw(snaps[3], "x")
@@ -279,7 +284,8 @@ def test_frame_reuse_is_stateless(scen, snaps):
     np.testing.assert_array_equal(fr.draw(snaps[3], "x"), a)
 
 
-def test_render_frames_files_and_determinism(scen, record, tmp_path):
+def test_render_frames_files_and_determinism(scen: Scenario, record: list[tuple[str, Envelope]],
+                                             tmp_path: Path) -> None:
     paths = render_frames(scen, record, tmp_path / "a")
     assert [p.name for p in paths] == ["fig2_t0.png", "fig3_t1.png", "fig4_t2.png", "fig5_t3.png", "fig6_tf.png"]
     for p in paths:
@@ -290,19 +296,19 @@ def test_render_frames_files_and_determinism(scen, record, tmp_path):
     assert [p.read_bytes() for p in paths] == [p.read_bytes() for p in again]
 
 
-def test_render_animation(scen, record, tmp_path):
+def test_render_animation(scen: Scenario, record: list[tuple[str, Envelope]], tmp_path: Path) -> None:
     path = render_animation(scen, record, tmp_path / "game.gif", every_s=1.0, fps=10)
     with Image.open(path) as im:
         assert im.format == "GIF" and im.size == (504, 504)
-        assert im.n_frames == 11   # t = 0, 1, ..., 10 s
+        assert getattr(im, "n_frames", 1) == 11   # t = 0, 1, ..., 10 s
     again = render_animation(scen, record, tmp_path / "game2.gif", every_s=1.0, fps=10)
     assert path.read_bytes() == again.read_bytes()
     capped = render_animation(scen, record, tmp_path / "capped.gif", every_s=0.5, max_frames=5)
     with Image.open(capped) as im:
-        assert im.n_frames == 5
+        assert getattr(im, "n_frames", 1) == 5
 
 
-def test_gif_palette_keeps_paper_colours(scen, snaps):
+def test_gif_palette_keeps_paper_colours(scen: Scenario, snaps: list[Snapshot]) -> None:
     fr = FrameRenderer(scen, dpi=72)
     rgb = fr.draw(snapshot_at(snaps, 4.0))
     pal = np.asarray(fr.to_palette(rgb).convert("RGB"))
@@ -311,7 +317,7 @@ def test_gif_palette_keeps_paper_colours(scen, snaps):
     assert np.abs(pal.astype(int) - rgb.astype(int)).mean() < 4.0
 
 
-def test_frame_time_budget(scen, snaps):
+def test_frame_time_budget(scen: Scenario, snaps: list[Snapshot]) -> None:
     """Reusing one figure, a frame (draw + palette) takes well under 30 ms (measured ~10 ms)."""
     fr = FrameRenderer(scen, dpi=72)
     fr.draw(snaps[0])

@@ -191,7 +191,7 @@ def main() -> int:
         viz = None
         if args.foxglove is not None:  # first, so that it sees the game from its first tick
             viz = kids.start("viz", ["-m", "viz", "--foxglove", args.foxglove, "--linger", str(args.foxglove_linger),
-                                     "--scenario", args.scenario, *zargs, "--stats", str(stats / "viz.json")])
+                                     *zargs, "--stats", str(stats / "viz.json")])
         sim = kids.start("sim", sim_argv)
         kids.start("fusion", ["-m", "fusion", *zargs, "--stats", str(stats / "fusion.json")])
         for s in sc.sensors:

@@ -21,7 +21,9 @@ from typing import Any
 import pytest
 
 from protocol import scenario as scen
+from protocol.errors import MttError
 from sim.game import comparable, play_in_process
+from viz.live import FoxgloveServerError, LiveServer
 
 from .foxglove_wire import SUBPROTOCOLS, connect_and_collect
 
@@ -132,3 +134,15 @@ def test_sim_play_serves_the_in_process_game(tmp_path: Path) -> None:
     assert ids == [f"sensor/{s.id}" for s in sc.sensors]
     live = json.loads((tmp_path / "p" / "metrics.json").read_text())
     assert comparable(live) == comparable(play_in_process(sc, 1).metrics)
+
+
+def test_server_that_cannot_bind_raises_the_projects_error() -> None:
+    """The race the flag check cannot close (the port taken after the check): a typed error, not the SDK's."""
+    sc = scen.load(SMALL)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        taken = s.getsockname()[1]
+        with pytest.raises(FoxgloveServerError) as err:
+            LiveServer(sc, "127.0.0.1", taken)
+    assert isinstance(err.value, MttError) and err.value.port == taken and "in use" in err.value.reason

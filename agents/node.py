@@ -39,7 +39,7 @@ from protocol.lockstep import Outgoing
 from protocol.messages import (
     Assignment, Cmd, Detection, Envelope, LinkStatus, Observation, Plan, Pose, Tick, Tracks, TrackState,
 )
-from protocol.scenario import Scenario
+from protocol.scenario import Scenario, ScenarioError
 
 STRATEGIES = ("paper", "static", "lawnmower", "random")
 POSE_STALE_S = 5.0         # a peer pose older than this is not counted in X (eq. 20)
@@ -147,7 +147,7 @@ class AgentNode:
                 else:
                     try:
                         is_ugv = self.scenario.sensor(sid).is_ugv
-                    except ValueError:
+                    except ScenarioError:
                         continue  # a sensor the scenario does not know: not ours to count
                     self.peers[sid] = _Peer(msg.x_m, msg.y_m, msg.t_s, is_ugv)
             elif isinstance(msg, Observation) and msg.sensor_id == self.id:

@@ -44,6 +44,10 @@ def scenario_doc(n_sensors: int, n_targets: int, aoi_m: float, t_max_s: float) -
             sensors.append({"id": i, "platform": "uav", "x_m": x, "y_m": y, "fov_radius_m": 20.0, "v_max_mps": 4.0,
                             "altitude_m": 20.0})
         else:
+            for o in obstacles:  # a UGV may not start in an obstacle (placement "given"): just south of it
+                (x0, y0), _, (x1, y1), _ = o["vertices"]
+                if x0 - 1 <= x <= x1 + 1 and y0 - 1 <= y <= y1 + 1:
+                    y = y0 - 1.5
             sensors.append({"id": i, "platform": "ugv", "x_m": x, "y_m": y, "fov_radius_m": 10.0, "v_max_mps": 1.5,
                             "omega_max_radps": 1.2, "polygon": [[-0.6, -0.4], [0.6, -0.4], [0.6, 0.4], [-0.6, 0.4]]})
     return {

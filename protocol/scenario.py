@@ -127,6 +127,10 @@ class Check:
     def json(self) -> dict[str, Any]:
         raise NotImplementedError
 
+    def describe(self) -> str:
+        """What the check expects, in words (for ``--doc``)."""
+        raise NotImplementedError
+
     def apply(self, where: Where, value: Any) -> Any:
         """Check ``value``; return it (possibly normalised) or raise :class:`ScenarioError`."""
         msg = self.problem(value)
@@ -150,6 +154,9 @@ class Range(Check):
         hi_ok = self.hi is None or (value < self.hi if self.hi_open else value <= self.hi)
         return None if lo_ok and hi_ok else f"{self.what}, got {value}"
 
+    def describe(self) -> str:
+        return self.what
+
     def json(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
         if self.lo is not None:
@@ -168,6 +175,9 @@ class OneOf(Check):
     def problem(self, value: Any) -> str | None:
         return None if value in self.options else f"one of {', '.join(map(repr, self.options))}, got {value!r}"
 
+    def describe(self) -> str:
+        return f"one of {', '.join(map(repr, self.options))}"
+
     def json(self) -> dict[str, Any]:
         return {"enum": list(self.options)}
 
@@ -180,6 +190,9 @@ class Const(Check):
 
     def problem(self, value: Any) -> str | None:
         return None if value == self.value else f"{self.value!r}, got {value!r}"
+
+    def describe(self) -> str:
+        return f"exactly {self.value!r}"
 
     def json(self) -> dict[str, Any]:
         return {"const": self.value}
@@ -200,6 +213,9 @@ class Interval(Check):
             return f"positive bounds, got {list(value)}"
         return None
 
+    def describe(self) -> str:
+        return "[lo, hi] with " + ("0 < lo <= hi" if self.positive else "lo <= hi")
+
     def json(self) -> dict[str, Any]:
         items: dict[str, Any] = {"type": "number"}
         if self.positive:
@@ -216,6 +232,9 @@ class PositiveList(Check):
             return "a non-empty list"
         return None if all(x > 0 for x in value) else f"positive numbers, got {list(value)}"
 
+    def describe(self) -> str:
+        return "a non-empty list of positive numbers"
+
     def json(self) -> dict[str, Any]:
         return {"minItems": 1, "items": {"type": "number", "exclusiveMinimum": 0}}
 
@@ -229,6 +248,9 @@ class ConvexPolygon(Check):
 
     def apply(self, where: Where, value: Any) -> Any:
         return _convex_ccw(where, value)
+
+    def describe(self) -> str:
+        return "a convex polygon"
 
     def json(self) -> dict[str, Any]:
         return {"minItems": 3}
@@ -920,7 +942,7 @@ def reference() -> list[str]:
                 walk(kind.cls, f"{key}[].")
                 continue
             check = f.metadata["check"]
-            rule = f"; {json.dumps(check.json())}" if check is not None else ""
+            rule = f" ({check.describe()})" if check is not None else ""
             lines.append(f"{key}: {kind.name}{_default_text(f)}{rule}. {f.metadata['doc']}")
 
     walk(Scenario, "")
@@ -943,7 +965,7 @@ def main(argv: list[str] | None = None) -> int:
         print("\n".join(reference()))
     for f in args.files:
         sc = load(f)
-        print(f"{f}: ok ({sc.name}: {len(sc.ugvs)} UGVs, {len(sc.uavs)} UAVs, {sc.targets.count} targets)")
+        print(f"{f}: ok ({sc.name}: UGVs {len(sc.ugvs)}, UAVs {len(sc.uavs)}, targets {sc.targets.count})")
     return 0
 
 

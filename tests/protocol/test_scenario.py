@@ -3,14 +3,20 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
+import json
+import math
 import subprocess
 import sys
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
+import shapely
 
 from protocol import scenario as scen
+from protocol.errors import MttError
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "deploy" / "scenarios" / "paper.toml"
@@ -71,10 +77,13 @@ def _mutate(fn):
 CASES = {
     "missing field": (lambda d: d["game"].pop("t_max_s"), "game.t_max_s: missing"),
     "wrong type": (lambda d: d["game"].__setitem__("k", "two"), "game.k: expected an integer"),
-    "sensor outside AOI": (lambda d: d["sensors"][2].__setitem__("x_m", 130.0), "sensors[2].x_m: 130.0 is outside the AOI"),
-    "non-convex obstacle": (lambda d: d["obstacles"][0].__setitem__("vertices", [[0, 0], [10, 0], [5, 2], [10, 10], [0, 10]]),
+    "sensor outside AOI": (lambda d: d["sensors"][2].__setitem__("x_m", 130.0),
+                           "sensors[2].x_m: 130.0 is outside the AOI"),
+    "non-convex obstacle": (lambda d: d["obstacles"][0].__setitem__("vertices",
+                                                                    [[0, 0], [10, 0], [5, 2], [10, 10], [0, 10]]),
                             "obstacles[0].vertices: polygon is not convex"),
-    "target too fast": (lambda d: d["targets"].__setitem__("v_max_mps", 1.5), "targets.v_max_mps: expected below every pursuer"),
+    "target too fast": (lambda d: d["targets"].__setitem__("v_max_mps", 1.5),
+                        "targets.v_max_mps: expected below every pursuer"),
     "unknown key": (lambda d: d["sensing"].__setitem__("p_detect", 0.5), "sensing.p_detect: unknown key"),
     "unknown top-level key": (lambda d: d.__setitem__("extras", {}), "extras: unknown key"),
     "bad probability": (lambda d: d["sensing"].__setitem__("p_d", 1.5), "sensing.p_d: expected a probability"),
@@ -106,8 +115,8 @@ def test_not_toml_and_missing_file(tmp_path: Path) -> None:
 
 def test_convex_polygon_is_reordered_ccw() -> None:
     cw = scen._convex_ccw("x", [(0, 0), (0, 1), (1, 1), (1, 0)])
-    a = __import__("numpy").asarray(cw)
-    area2 = float((a[:, 0] * __import__("numpy").roll(a[:, 1], -1) - __import__("numpy").roll(a[:, 0], -1) * a[:, 1]).sum())
+    a = np.asarray(cw)
+    area2 = float((a[:, 0] * np.roll(a[:, 1], -1) - np.roll(a[:, 0], -1) * a[:, 1]).sum())
     assert area2 > 0
 
 
@@ -120,3 +129,147 @@ def test_cli_bad_scenario_exit_2_no_traceback(argv: list[str], tmp_path: Path) -
     assert "Traceback" not in r.stderr
     lines = [ln for ln in r.stderr.strip().splitlines() if ln]
     assert len(lines) == 1 and "sensors[2].x_m" in lines[0] and str(p) in lines[0], r.stderr
+
+
+# --------------------------------------------------------------------------- the error carries the cause
+def test_error_carries_file_field_and_value(tmp_path: Path) -> None:
+    p = tmp_path / "bad.toml"
+    p.write_text(dump(_mutate(CASES["sensor outside AOI"][0])))
+    with pytest.raises(scen.ScenarioError) as err:
+        scen.load(p)
+    e = err.value
+    assert isinstance(e, MttError) and not isinstance(e, ValueError)
+    assert (e.file, e.field, e.value) == (str(p), "sensors[2].x_m", 130.0)
+    assert str(e) == f"{p}: {e.field}: {e.problem}"
+
+
+# --------------------------------------------------------------------------- a UGV that starts in an obstacle
+def _given(sensor: int, x: float, y: float, heading: float = 0.0, mode: str = "given"):
+    def fn(d: dict) -> None:
+        d["placement"]["mode"] = mode
+        d["sensors"][sensor].update(x_m=x, y_m=y, heading_rad=heading)
+    return fn
+
+
+def test_ugv_starting_in_an_obstacle_is_refused(tmp_path: Path) -> None:
+    # north-west block: x in [22, 36], y in [62, 80]; the body is 1.2 m x 0.8 m (x forward)
+    p = tmp_path / "bad.toml"
+    for x, heading in ((25.0, 0.0), (21.7, 0.0), (21.7, math.pi / 2)):  # inside; front edge over the west side
+        p.write_text(dump(_mutate(_given(0, x, 70.0, heading))))
+        with pytest.raises(scen.ScenarioError) as err:
+            scen.load(p)
+        msg = str(err.value)
+        assert "\n" not in msg and msg.startswith(f"{p}: sensors[0]: UGV 0 ") and "'north-west block'" in msg, msg
+    # 21.5 m heading north: the body's half-width 0.4 m ends at 21.9 m, short of the block
+    p.write_text(dump(_mutate(_given(0, 21.5, 70.0, math.pi / 2))))
+    assert scen.load(p).sensor(0).x_m == 21.5
+    # with placement.mode = "optimal" x_m, y_m are only where X0* starts from: accepted
+    p.write_text(dump(_mutate(_given(0, 25.0, 70.0, mode="optimal"))))
+    scen.load(p)
+    # a UAV flies over obstacles
+    p.write_text(dump(_mutate(_given(6, 25.0, 70.0))))
+    scen.load(p)
+
+
+def test_convex_intersection_matches_shapely() -> None:
+    """The separating-axis test against shapely's on random convex polygons (independent computation)."""
+    rng = np.random.default_rng(3)
+    same = 0
+    for _ in range(400):
+        a, b = (shapely.MultiPoint(rng.uniform(0, 10, (rng.integers(3, 8), 2)) + rng.uniform(0, 8, 2)).convex_hull
+                for _ in range(2))
+        if a.geom_type != "Polygon" or b.geom_type != "Polygon":
+            continue
+        pa, pb = np.asarray(a.exterior.coords)[:-1], np.asarray(b.exterior.coords)[:-1]
+        assert scen.convex_polygons_intersect(pa, pb) == a.intersects(b)
+        same += 1
+    assert same > 300
+
+
+# --------------------------------------------------------------------------- the JSON Schema
+@pytest.fixture(scope="module")
+def validator():
+    jsonschema = pytest.importorskip("jsonschema")
+    r = subprocess.run([sys.executable, "-m", "protocol.scenario", "--schema"], capture_output=True, text=True,
+                       cwd=ROOT, timeout=60, check=True)
+    schema = json.loads(r.stdout)
+    assert schema == json.loads(json.dumps(scen.json_schema()))
+    jsonschema.Draft202012Validator.check_schema(schema)
+    return jsonschema.Draft202012Validator(schema)
+
+
+@pytest.mark.parametrize("name", ["paper.toml", "small.toml"])
+def test_shipped_scenarios_validate_against_the_schema(validator, name: str) -> None:
+    doc = tomllib.loads((ROOT / "deploy" / "scenarios" / name).read_text())
+    assert [e.message for e in validator.iter_errors(doc)] == []
+
+
+SCHEMA_CASES = [case for case in CASES if case not in ("sensor outside AOI", "non-convex obstacle", "target too fast",
+                                                        "duplicate id", "nan")]  # relations load() checks
+
+
+@pytest.mark.parametrize("case", SCHEMA_CASES)
+def test_broken_scenarios_fail_the_schema(validator, case: str) -> None:
+    assert not validator.is_valid(_mutate(CASES[case][0]))
+
+
+def test_schema_covers_every_declared_field() -> None:
+    schema = scen.json_schema()
+    sensor = schema["properties"]["sensors"]["items"]
+    assert set(sensor["properties"]) == {f.name for f in dataclasses.fields(scen.Sensor)}
+    assert schema["required"] == ["game", "aoi", "sensing", "targets", "sensors"]
+    assert "counter-clockwise" in sensor["properties"]["heading_rad"]["description"]
+    assert schema["properties"]["planner"]["properties"]["prior_durations_s"]["default"] == [10.0, 20.0, 30.0]
+
+
+# --------------------------------------------------------------------------- declared once, derived everywhere
+def test_every_field_is_documented_and_in_the_class_docstring() -> None:
+    for cls in (scen.Scenario, scen.Game, scen.Aoi, scen.GeoOrigin, scen.Obstacle, scen.Sensing, scen.Targets,
+                scen.Tracking, scen.Planner, scen.Placement, scen.Sensor):
+        for f in dataclasses.fields(cls):
+            assert f.metadata["doc"], (cls.__name__, f.name)
+            if f.metadata["toml"]:
+                assert f"\n{f.name} : " in (cls.__doc__ or ""), (cls.__name__, f.name)
+    keys = [line.split(":")[0] for line in scen.reference()]
+    assert "sensors[].heading_rad" in keys and "aoi.origin.lat_deg" in keys and "planner.ps_k" in keys
+
+
+# module level: annotations are resolved in the module's namespace
+@scen.section
+class Arrivals:
+    """When targets enter."""
+
+    rate_hz: float = scen.setting("Poisson rate of new targets (1/s)", default=0.0, check=scen.NONNEG)
+    mode: str = scen.setting("how they enter", default="all_at_t0", check=scen.OneOf(("all_at_t0", "poisson")))
+
+@scen.section
+class Doc:
+    """A document with one optional section."""
+
+    arrivals: Arrivals = scen.setting("when targets enter", factory=Arrivals)
+
+
+def test_a_new_optional_section_is_one_declaration() -> None:
+    """What the eval engineer will do: a section class with defaults, one field; everything else follows."""
+    where = scen.Where("x.toml")
+    assert scen.build(Doc, {}, where).arrivals == Arrivals(rate_hz=0.0, mode="all_at_t0")
+    assert scen.build(Doc, {"arrivals": {"rate_hz": 2}}, where).arrivals.rate_hz == 2.0
+    for table, expected in (({"arrivals": {"rate_hz": -1.0}}, "x.toml: arrivals.rate_hz: expected a number >= 0"),
+                            ({"arrivals": {"rate": 1.0}}, "x.toml: arrivals.rate: unknown key"),
+                            ({"arrivals": {"mode": 3}}, "x.toml: arrivals.mode: expected a string, got int 3")):
+        with pytest.raises(scen.ScenarioError, match="^" + expected.replace(".", r"\.")):
+            scen.build(Doc, table, where)
+    assert "rate_hz : a number, default 0.0" in (Arrivals.__doc__ or "")
+
+
+# --------------------------------------------------------------------------- python -m protocol.scenario FILE
+def test_cli_validates_files(tmp_path: Path) -> None:
+    ok = subprocess.run([sys.executable, "-m", "protocol.scenario", str(PAPER)], capture_output=True, text=True,
+                        cwd=ROOT, timeout=60)
+    assert ok.returncode == 0 and ok.stdout.count("\n") == 1 and "ok" in ok.stdout, ok.stderr
+    p = tmp_path / "bad.toml"
+    p.write_text(dump(_mutate(CASES["bad probability"][0])))
+    bad = subprocess.run([sys.executable, "-m", "protocol.scenario", str(p)], capture_output=True, text=True,
+                         cwd=ROOT, timeout=60)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    assert bad.stderr.strip().splitlines() == [f"error: {p}: sensing.p_d: expected a probability in [0, 1], got 1.5"]

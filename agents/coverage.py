@@ -37,11 +37,9 @@ from typing import Sequence
 import numpy as np
 import shapely
 
+from agents.errors import CoverageError
+
 N_THETA = 128  # headings of the midpoint rule
-
-
-class CoverageError(ValueError):
-    """Invalid coverage input."""
 
 
 # --------------------------------------------------------------------------- the cones
@@ -146,7 +144,7 @@ def zeta(sensor_xy, r_m, point_xy, heading_rad, t_s) -> np.ndarray:
 def _thetas(heading: tuple[float, float], n_theta: int) -> np.ndarray:
     lo, hi = float(heading[0]), float(heading[1])
     if hi < lo:
-        raise CoverageError(f"heading range ({lo}, {hi}): expected lo <= hi")
+        raise CoverageError(f"heading range ({lo}, {hi}): expected lo <= hi", name="heading range", value=(lo, hi))
     if hi == lo:
         return np.array([lo])
     return lo + (np.arange(n_theta) + 0.5) * (hi - lo) / n_theta
@@ -156,7 +154,8 @@ def _f_speed(u: np.ndarray, speed: tuple[float, float]) -> np.ndarray:
     """F(u) = P(v >= u) for v uniform on [v_min, v_max]."""
     vmin, vmax = float(speed[0]), float(speed[1])
     if vmax < vmin or vmin < 0:
-        raise CoverageError(f"speed range ({vmin}, {vmax}): expected 0 <= v_min <= v_max")
+        raise CoverageError(f"speed range ({vmin}, {vmax}): expected 0 <= v_min <= v_max", name="speed range",
+                            value=(vmin, vmax))
     if vmax == vmin:
         return (u <= vmax).astype(float)
     with np.errstate(invalid="ignore"):
@@ -255,9 +254,9 @@ def leg_detection_probability(points, sensors, heading, speed, duration, k=1, *,
     0.0
     """
     if k < 1:
-        raise CoverageError(f"k: expected >= 1, got {k}")
+        raise CoverageError(f"k: expected >= 1, got {k}", name="k", value=k)
     if not duration > 0:
-        raise CoverageError(f"duration: expected > 0, got {duration}")
+        raise CoverageError(f"duration: expected > 0, got {duration}", name="duration", value=duration)
     th = _thetas(heading, n_theta)
     reach = float(speed[1]) * float(duration)
     s, _ = near_distances(points, sensors, th, reach)
@@ -277,9 +276,11 @@ class TrackPrior:
 
     def __post_init__(self) -> None:
         if len(self.durations_s) != len(self.duration_pmf) or not self.durations_s:
-            raise CoverageError("TrackPrior: durations_s and duration_pmf must be non-empty and of equal length")
+            raise CoverageError("TrackPrior: durations_s and duration_pmf must be non-empty and of equal length",
+                                name="duration_pmf", value=self.duration_pmf)
         if abs(sum(self.duration_pmf) - 1.0) > 1e-9 or min(self.duration_pmf) < 0:
-            raise CoverageError("TrackPrior: duration_pmf must be non-negative and sum to 1")
+            raise CoverageError("TrackPrior: duration_pmf must be non-negative and sum to 1", name="duration_pmf",
+                                value=self.duration_pmf)
 
 
 def free_space_points(aoi_size_m: float, spacing_m: float, obstacles: Sequence[np.ndarray] = ()) -> tuple[np.ndarray, np.ndarray]:
@@ -300,10 +301,10 @@ def free_space_points(aoi_size_m: float, spacing_m: float, obstacles: Sequence[n
 def _norm_weights(weights, n: int) -> np.ndarray:
     w = np.asarray(weights, dtype=float).reshape(-1)
     if len(w) != n:
-        raise CoverageError(f"weights: expected {n} values, got {len(w)}")
+        raise CoverageError(f"weights: expected {n} values, got {len(w)}", name="weights", value=w)
     tot = w.sum()
     if not tot > 0:
-        raise CoverageError("weights: expected a positive sum")
+        raise CoverageError("weights: expected a positive sum", name="weights", value=w)
     return w / tot
 
 

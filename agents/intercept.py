@@ -14,16 +14,12 @@ from typing import Callable
 
 import numpy as np
 
-from agents.planner import PlanningError
+from agents.errors import NoIntercept, PlanningError
 
 __all__ = ["NoIntercept", "intercept_time", "intercept_time_closed_form", "intercept_on_graph"]
 
 
 _T_CAP_FACTOR = 1e6  # interception later than 1e6 problem time units counts as none
-
-
-class NoIntercept(PlanningError):
-    """The pursuer cannot reach the target (e.g. a faster target running away) within ``t_max_s``."""
 
 
 def _vec2(v, name: str) -> np.ndarray:
@@ -119,13 +115,14 @@ def intercept_time(
     for _ in range(max_iter):
         dfdt = fprime(t)
         if dfdt >= 0:
-            raise NoIntercept("the target cannot be reached: the gap never closes")
+            raise NoIntercept("the target cannot be reached: the gap never closes", reason="unreachable",
+                              t_max_s=t_max_s)
         t_new = t - ft / dfdt  # Newton step on the convex gap function
         if t_new > _T_CAP_FACTOR * max(1.0, scale_t):
             # the gap only closes asymptotically (e.g. equal speeds): no practical interception
-            raise NoIntercept("the target cannot be reached in a finite time")
+            raise NoIntercept("the target cannot be reached in a finite time", reason="infinite", t_max_s=t_max_s)
         if t_new > t_max_s and f(t_max_s) > 0:
-            raise NoIntercept(f"no interception before t_max_s={t_max_s}")
+            raise NoIntercept(f"no interception before t_max_s={t_max_s}", reason="too_late", t_max_s=t_max_s)
         f_new = f(t_new)
         if f_new < 0:  # overshoot (round-off only, f convex): bisect [t, t_new]
             root = _bisect(f, t, t_new, tol_s * max(1.0, scale_t))
@@ -140,10 +137,11 @@ def intercept_time(
         while f(hi) > 0:
             hi *= 2.0
             if hi > t_max_s or hi > 1e6 * max(1.0, scale_t):
-                raise NoIntercept("the target cannot be reached (no bracket)")
+                raise NoIntercept("the target cannot be reached (no bracket)", reason="no_bracket", t_max_s=t_max_s)
         root = _bisect(f, t, hi, tol_s * max(1.0, scale_t))
     if root > t_max_s:
-        raise NoIntercept(f"interception at {root:.3f} s is after t_max_s={t_max_s}")
+        raise NoIntercept(f"interception at {root:.3f} s is after t_max_s={t_max_s}", reason="too_late",
+                          t_max_s=t_max_s)
     return float(root), pt + vt * root
 
 
@@ -265,7 +263,7 @@ def intercept_on_graph(
             hi = t_new
         else:
             if t_new >= t_cap:
-                raise NoIntercept(f"no interception before t={t_cap:.3f} s")
+                raise NoIntercept(f"no interception before t={t_cap:.3f} s", reason="too_late", t_max_s=t_cap)
             lo = t_new
         if hi is not None and hi - lo <= tol_s:
             return hi, pt + vt * hi
@@ -274,7 +272,8 @@ def intercept_on_graph(
             # Newton landed (almost) on the root from the feasible side
             return hi, pt + vt * hi
     if hi is None:
-        raise NoIntercept("no interception found (the channel length never closes the gap)")
+        raise NoIntercept("no interception found (the channel length never closes the gap)", reason="unreachable",
+                          t_max_s=t_max_s)
     # finish by bisection
     t_s = _bisect(g, lo, hi, tol_s)
     return t_s, pt + vt * t_s

@@ -42,6 +42,7 @@ from typing import Sequence
 
 import numpy as np
 from agents.decomposition import Decomposition, polyline_length_m
+from agents.errors import NoChannel, PlanningError
 
 __all__ = [
     "PlanningError",
@@ -57,14 +58,6 @@ __all__ = [
     "shortest_channel",
     "channel_length_m",
 ]
-
-
-class PlanningError(Exception):
-    """Base class of the planning errors."""
-
-
-class NoChannel(PlanningError):
-    """No obstacle-free channel joins the requested cells (or a point is outside the AOI)."""
 
 
 def _cell_array(decomp: Decomposition, values, name: str) -> np.ndarray:
@@ -165,9 +158,9 @@ def astar_channel(
     start, goal = int(start), int(goal)
     for name, k in (("start", start), ("goal", goal)):
         if not (0 <= k < decomp.n_cells) or not decomp.free[k]:
-            raise NoChannel(f"{name} cell {k} is not a free cell")
+            raise NoChannel(f"{name} cell {k} is not a free cell", **{name: k})
     if decomp.component[start] != decomp.component[goal]:
-        raise NoChannel(f"cells {start} and {goal} are in different components of G")
+        raise NoChannel(f"cells {start} and {goal} are in different components of G", start=start, goal=goal)
     if start == goal:
         return [start]
     indptr, nbr = decomp.adjacency_lists
@@ -202,7 +195,7 @@ def astar_channel(
                 g[v] = nd
                 parent[v] = u
                 push(heap, (nd + h[v], v))
-    raise NoChannel(f"no channel from cell {start} to cell {goal}")
+    raise NoChannel(f"no channel from cell {start} to cell {goal}", start=start, goal=goal)
 
 
 # ---------------------------------------------------------------------- detection, eq. (23)
@@ -233,7 +226,7 @@ def detection_goal(decomp: Decomposition, start_cell: int, ps_cell, p_r) -> int:
     pr = _cell_array(decomp, p_r, "p_r")
     start_cell = int(start_cell)
     if not (0 <= start_cell < decomp.n_cells) or not decomp.free[start_cell]:
-        raise NoChannel(f"start cell {start_cell} is not a free cell")
+        raise NoChannel(f"start cell {start_cell} is not a free cell", start=start_cell)
     reach = decomp.component == decomp.component[start_cell]
     obs = reach & (pr > 0)
     cand = obs if np.any(obs) else reach
@@ -277,9 +270,9 @@ def detection_channel(
 def _endpoint_cells(decomp: Decomposition, start_xy, goal_xy) -> tuple[int, int]:
     s, g = decomp.cells_of(np.array([np.asarray(start_xy, float).reshape(2), np.asarray(goal_xy, float).reshape(2)]))
     if s < 0:
-        raise NoChannel(f"start {tuple(np.asarray(start_xy, float).ravel())} is outside the AOI")
+        raise NoChannel(f"start {tuple(np.asarray(start_xy, float).ravel())} is outside the AOI", start=start_xy)
     if g < 0:
-        raise NoChannel(f"goal {tuple(np.asarray(goal_xy, float).ravel())} is outside the AOI")
+        raise NoChannel(f"goal {tuple(np.asarray(goal_xy, float).ravel())} is outside the AOI", goal=goal_xy)
     return int(s), int(g)
 
 

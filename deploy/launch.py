@@ -79,7 +79,7 @@ def expand_template(template: str, instance: int, sensor_id: int) -> str:
 
     try:
         return re.sub(r"\{([^{}]*)\}", ev, template)
-    except SyntaxError:
+    except (SyntaxError, ZeroDivisionError):
         raise cli.UsageError(f"--master-template {template!r}: bad expression in braces") from None
 
 

@@ -104,7 +104,8 @@ def assign_pursuers(
             for j, t in enumerate(open_tracks):
                 c = float(capture_time(s, t))
                 if math.isnan(c) or c < 0.0:
-                    raise FusionInputError(f"capture_time({s}, {t}) = {c}: expected >= 0 or inf")
+                    raise FusionInputError(f"capture_time({s}, {t}) = {c}: expected >= 0 or inf",
+                                           name="capture_time", value=c)
                 C[i, j] = c
         feasible = np.isfinite(C)
         if feasible.any():

@@ -51,7 +51,8 @@ def chi2_gate(probability: float, dof: int = 2) -> float:
     9.21034
     """
     if not 0.0 < probability < 1.0:
-        raise FusionConfigError(f"gate probability: expected in (0, 1), got {probability}")
+        raise FusionConfigError(f"gate probability: expected in (0, 1), got {probability}",
+                                name="gate_probability", value=probability)
     if dof == 2:
         return -2.0 * math.log1p(-probability)
     from scipy.stats import chi2
@@ -118,7 +119,7 @@ def gnn_assign(cost: np.ndarray, miss_cost: np.ndarray) -> tuple[list[tuple[int,
     if n == 0:
         return [], []
     if not np.all(np.isfinite(miss_cost)):
-        raise FusionConfigError("miss costs must be finite")
+        raise FusionConfigError("miss costs must be finite", name="miss_cost")
     dummy = np.full((n, n), np.inf)
     np.fill_diagonal(dummy, miss_cost)
     rows, cols = linear_sum_assignment(np.hstack([cost, dummy]))
@@ -150,7 +151,8 @@ class GNNAssociator(Associator):
         self.gate_probability = float(gate_probability)
         self.gate_d2 = chi2_gate(self.gate_probability, 2)
         if miss_cost_nll is not None and not math.isfinite(miss_cost_nll):
-            raise FusionConfigError(f"miss_cost_nll: expected a finite number or None, got {miss_cost_nll}")
+            raise FusionConfigError(f"miss_cost_nll: expected a finite number or None, got {miss_cost_nll}",
+                                    name="miss_cost_nll", value=miss_cost_nll)
         self.miss_cost_nll = miss_cost_nll
         self.min_sigma_m = float(min_sigma_m)
 

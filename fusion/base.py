@@ -35,6 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocol.errors import MttError
+
 __all__ = [
     "FusionError",
     "FusionConfigError",
@@ -57,15 +59,28 @@ STATUS_FULL = "full"
 
 
 # --------------------------------------------------------------------------- errors
-class FusionError(Exception):
-    """Base class of the errors raised by :mod:`fusion`."""
+class FusionError(MttError):
+    """Base class of the errors raised by :mod:`fusion`.
+
+    Attributes
+    ----------
+    name : str
+        The offending parameter or input (``gate_probability``, ``Measurement.sigma_m``), or ``""``.
+    value : object
+        Its value, when there is one (else None).
+    """
+
+    def __init__(self, message: str, *, name: str = "", value: object = None) -> None:
+        super().__init__(message)
+        self.name = name
+        self.value = value
 
 
-class FusionConfigError(FusionError, ValueError):
+class FusionConfigError(FusionError):
     """An invalid tracker / associator / deleter parameter."""
 
 
-class FusionInputError(FusionError, ValueError):
+class FusionInputError(FusionError):
     """Invalid input to a tracker step (e.g. a measurement from the future)."""
 
 
@@ -92,9 +107,10 @@ class Measurement:
 
     def __post_init__(self) -> None:
         if not self.sigma_m >= 0.0:  # also rejects NaN
-            raise FusionInputError(f"Measurement.sigma_m: expected >= 0, got {self.sigma_m}")
+            raise FusionInputError(f"Measurement.sigma_m: expected >= 0, got {self.sigma_m}",
+                                   name="Measurement.sigma_m", value=self.sigma_m)
         if not (math.isfinite(self.t_s) and math.isfinite(self.x_m) and math.isfinite(self.y_m)):
-            raise FusionInputError(f"Measurement: t_s, x_m, y_m must be finite, got {self}")
+            raise FusionInputError(f"Measurement: t_s, x_m, y_m must be finite, got {self}", name="Measurement")
 
 
 @dataclass(eq=False)

@@ -47,9 +47,10 @@ class TrackDeleter(Deleter):
         for name, v in (("max_coast_s", max_coast_s), ("max_position_trace_m2", max_position_trace_m2),
                         ("tentative_timeout_s", tentative_timeout_s)):
             if not v > 0.0:
-                raise FusionConfigError(f"{name}: expected > 0, got {v}")
+                raise FusionConfigError(f"{name}: expected > 0, got {v}", name=name, value=v)
         if max_consecutive_misses is not None and max_consecutive_misses < 1:
-            raise FusionConfigError(f"max_consecutive_misses: expected >= 1 or None, got {max_consecutive_misses}")
+            raise FusionConfigError(f"max_consecutive_misses: expected >= 1 or None, got {max_consecutive_misses}",
+                                    name="max_consecutive_misses", value=max_consecutive_misses)
         self.max_coast_s = float(max_coast_s)
         self.max_position_trace_m2 = float(max_position_trace_m2)
         self.tentative_timeout_s = float(tentative_timeout_s)

@@ -33,7 +33,7 @@ class SinglePointInitiator(Initiator):
 
     def __init__(self, v_max_mps: float, min_sigma_m: float = 1e-3) -> None:
         if not v_max_mps > 0.0:
-            raise FusionConfigError(f"v_max_mps: expected > 0, got {v_max_mps}")
+            raise FusionConfigError(f"v_max_mps: expected > 0, got {v_max_mps}", name="v_max_mps", value=v_max_mps)
         self.v_max_mps = float(v_max_mps)
         self.min_sigma_m = float(min_sigma_m)
 
@@ -44,7 +44,7 @@ class SinglePointInitiator(Initiator):
         The status follows Defs. 4-5 with one contributing sensor (so 'full' only if ``k <= 1``).
         """
         if len(track_ids) != len(measurements):
-            raise FusionConfigError("initiate: need exactly one track id per measurement")
+            raise FusionConfigError("initiate: need exactly one track id per measurement", name="track_ids")
         v2 = self.v_max_mps**2
         tracks = []
         for m, tid in zip(measurements, track_ids):

@@ -146,7 +146,7 @@ def _nearest_feasible(p: np.ndarray, grown: shapely.Geometry, L: float, step_m: 
             return cand[ok][int(np.argmin(dist))]
         if half > 2.0 * L:
             raise FusionConfigError("no point of the AOI is clear of the obstacles grown by the clearance "
-                                    f"{c} m: a ground sensor cannot be placed")
+                                    f"{c} m: a ground sensor cannot be placed", name="clearance_m", value=c)
         half *= 2.0
 
 
@@ -339,16 +339,17 @@ def optimal_deployment(
     if n == 0:
         return np.zeros((0, 2))
     if not (np.isfinite(radii).all() and (radii > 0).all()):
-        raise FusionConfigError(f"radii_m must be positive and finite, got {radii}")
+        raise FusionConfigError(f"radii_m must be positive and finite, got {radii}", name="radii_m", value=radii)
     if not (np.isfinite(L) and L > 0):
-        raise FusionConfigError(f"aoi_size_m must be positive, got {aoi_size_m}")
+        raise FusionConfigError(f"aoi_size_m must be positive, got {aoi_size_m}", name="aoi_size_m", value=aoi_size_m)
     if int(k) < 1:
-        raise FusionConfigError(f"k must be >= 1, got {k}")
+        raise FusionConfigError(f"k must be >= 1, got {k}", name="k", value=k)
     if int(maxiter) < 1 or int(n_starts) < 1 or not fd_step_m > 0 or not projection_step_m > 0:
         raise FusionConfigError("maxiter and n_starts must be >= 1, fd_step_m and projection_step_m > 0")
     clearance = np.full(n, np.nan) if clearance_m is None else np.asarray(clearance_m, dtype=float).reshape(-1)
     if clearance.shape != (n,):
-        raise FusionConfigError(f"clearance_m must have one entry per sensor ({n}), got {clearance.shape}")
+        raise FusionConfigError(f"clearance_m must have one entry per sensor ({n}), got {clearance.shape}",
+                                name="clearance_m", value=clearance.shape)
     free_points = np.asarray(free_points, dtype=float)
     weights = np.asarray(weights, dtype=float)
     rng = np.random.default_rng(0) if rng is None else rng
@@ -362,7 +363,7 @@ def optimal_deployment(
     if x0 is not None:
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (n, 2):
-            raise FusionConfigError(f"x0 must have shape ({n}, 2), got {x0.shape}")
+            raise FusionConfigError(f"x0 must have shape ({n}, 2), got {x0.shape}", name="x0", value=x0.shape)
     greedy = _greedy_layout(radii, L, free_points, weights, prior, int(k), union, clearance)
     starts: list[np.ndarray] = [_best_response(greedy, radii, L, free_points, weights, prior, int(k), union,
                                                clearance, _SWEEPS)]

@@ -99,13 +99,13 @@ class ConstantVelocityPredictor(Predictor):
 
     def __init__(self, q: float) -> None:
         if not q > 0.0:
-            raise FusionConfigError(f"q: expected > 0, got {q}")
+            raise FusionConfigError(f"q: expected > 0, got {q}", name="q", value=q)
         self.q = float(q)
 
     def predict(self, x: np.ndarray, P: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Predict one track (``x`` of shape (4,)) or a stack (``x`` of shape (m, 4)) by ``dt_s``."""
         if dt_s < 0.0:
-            raise FusionInputError(f"dt_s: expected >= 0 (no retrodiction), got {dt_s}")
+            raise FusionInputError(f"dt_s: expected >= 0 (no retrodiction), got {dt_s}", name="dt_s", value=dt_s)
         if np.ndim(x) == 2:
             return predict_many(x, P, dt_s, self.q)
         return predict(x, P, dt_s, self.q)

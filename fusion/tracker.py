@@ -96,11 +96,14 @@ class TrackerConfig:
                      "max_position_trace_m2", "min_sigma_m"):
             v = getattr(self, name)
             if not (v > 0.0 and math.isfinite(v)):
-                raise FusionConfigError(f"TrackerConfig.{name}: expected a finite number > 0, got {v}")
+                raise FusionConfigError(f"TrackerConfig.{name}: expected a finite number > 0, got {v}",
+                                        name=f"TrackerConfig.{name}", value=v)
         if not 0.0 < self.gate_probability < 1.0:
-            raise FusionConfigError(f"TrackerConfig.gate_probability: expected in (0, 1), got {self.gate_probability}")
+            raise FusionConfigError(f"TrackerConfig.gate_probability: expected in (0, 1), got {self.gate_probability}",
+                                    name="TrackerConfig.gate_probability", value=self.gate_probability)
         if self.k < 1:
-            raise FusionConfigError(f"TrackerConfig.k: expected >= 1, got {self.k}")
+            raise FusionConfigError(f"TrackerConfig.k: expected >= 1, got {self.k}", name="TrackerConfig.k",
+                                    value=self.k)
 
     @classmethod
     def from_scenario(cls, scenario: object, **overrides: object) -> TrackerConfig:
@@ -201,7 +204,8 @@ class MultiTargetTracker:
             return []
         dt = t_s - self._t_s
         if dt < 0.0:
-            raise FusionInputError(f"predict_to: t_s={t_s} is before the tracker time {self._t_s}")
+            raise FusionInputError(f"predict_to: t_s={t_s} is before the tracker time {self._t_s}",
+                                   name="t_s", value=t_s)
         X, P = self._X, self._P
         if dt > 0.0 and len(X):
             X, P = self.predictor.predict(X, P, dt)
@@ -220,13 +224,15 @@ class MultiTargetTracker:
             If ``t_s`` is before the tracker time or a measurement is after ``t_s``.
         """
         if not math.isfinite(t_s):
-            raise FusionInputError(f"step: t_s must be finite, got {t_s}")
+            raise FusionInputError(f"step: t_s must be finite, got {t_s}", name="t_s", value=t_s)
         if self._t_s is not None and t_s < self._t_s:
-            raise FusionInputError(f"step: t_s={t_s} is before the tracker time {self._t_s}")
+            raise FusionInputError(f"step: t_s={t_s} is before the tracker time {self._t_s}",
+                                   name="t_s", value=t_s)
         ms: list[Measurement] = []
         for m in measurements:
             if m.t_s > t_s:
-                raise FusionInputError(f"step: measurement at {m.t_s} s is after the step time {t_s} s")
+                raise FusionInputError(f"step: measurement at {m.t_s} s is after the step time {t_s} s",
+                                       name="Measurement.t_s", value=m.t_s)
             if self._t_s is not None and m.t_s < self._t_s:
                 self.n_out_of_sequence += 1
                 continue

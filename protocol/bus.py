@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from protocol import keys
+from protocol.errors import UsageError
 from protocol.messages import Envelope, Message, WireError, decode, encode
 
 log = logging.getLogger(__name__)
@@ -236,14 +237,15 @@ def _json5_list(items: tuple[str, ...]) -> str:
 
 
 def zenoh_config(opts: ZenohOptions) -> Any:
-    """Build one ``zenoh.Config`` from the flags; raises ``ValueError`` with a clear line."""
+    """Build one ``zenoh.Config`` from the flags; raises :class:`~protocol.errors.UsageError` with a clear line."""
     import zenoh
 
     if opts.config_file:
         try:
             conf = zenoh.Config.from_file(opts.config_file)
         except Exception as exc:  # zenoh raises ZError with a long text
-            raise ValueError(f"--config {opts.config_file}: cannot load zenoh config: {str(exc).splitlines()[0][:200]}") from None
+            raise UsageError(f"--config {opts.config_file}: cannot load zenoh config: {str(exc).splitlines()[0][:200]}",
+                             flag="--config", value=opts.config_file) from None
     else:
         conf = zenoh.Config()
     try:
@@ -261,7 +263,7 @@ def zenoh_config(opts: ZenohOptions) -> Any:
         for key, value in opts.cfg:
             conf.insert_json5(key, value)
     except Exception as exc:
-        raise ValueError(f"zenoh config: {str(exc).splitlines()[0][:200]}") from None
+        raise UsageError(f"zenoh config: {str(exc).splitlines()[0][:200]}") from None
     return conf
 
 
@@ -283,7 +285,7 @@ class ZenohBus(Bus):
         self._own_session = session is None
         try:
             self.session = session if session is not None else zenoh.open(zenoh_config(self.opts))
-        except ValueError:
+        except UsageError:
             raise
         except Exception as exc:
             where = ", ".join(self.opts.connect) or "(scouting)"
@@ -390,7 +392,7 @@ def open_router(listen: tuple[str, ...] = (keys.DEFAULT_ROUTER,), config_file: s
     opts = ZenohOptions(mode="router", listen=listen, connect=connect, config_file=config_file, cfg=cfg)
     try:
         return zenoh.open(zenoh_config(opts))
-    except ValueError:
+    except UsageError:
         raise
     except Exception as exc:
         raise ConnectionError(f"cannot start a zenoh router on {', '.join(listen)}: {str(exc).splitlines()[0][:200]}") from None

@@ -3,8 +3,10 @@
 Every entry point takes zenoh's usual flags, as zenoh-python's examples do:
 ``--connect ENDPOINT`` and ``--listen ENDPOINT`` (repeatable), ``--config FILE`` (JSON5),
 ``--cfg KEY:VALUE`` (repeatable), ``--mode``, ``--multicast`` (scouting is off unless
-asked for), plus ``--game NAME``. :func:`run_main` turns the project's typed errors into
-one line on stderr and exit status 2, never a traceback.
+asked for), plus ``--game NAME``. :func:`run_main` turns the project's deliberate errors
+(:class:`~protocol.errors.MttError`) and ``OSError`` (a file, a port, a peer that does not
+answer) into one line on stderr and exit status 2; anything else is a bug and keeps its
+traceback.
 """
 
 from __future__ import annotations
@@ -13,15 +15,15 @@ import argparse
 import logging
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable, NoReturn
+from typing import NoReturn
 
 from protocol import keys
 from protocol.bus import ZenohOptions
+from protocol.errors import MttError, UsageError
 
-
-class UsageError(Exception):
-    """A bad flag or endpoint: shown as one line, exit status 2."""
+__all__ = ["UsageError", "fail", "add_zenoh_args", "add_node_args", "zenoh_options", "setup_logging", "run_main"]
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
@@ -56,12 +58,12 @@ def add_node_args(p: argparse.ArgumentParser) -> None:
 def _check_endpoint(flag: str, ep: str) -> str:
     proto, sep, rest = ep.partition("/")
     if not sep or proto not in ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream") or not rest:
-        raise UsageError(f"{flag} {ep!r}: expected a zenoh endpoint like tcp/127.0.0.1:7447")
+        raise UsageError(f"{flag} {ep!r}: expected a zenoh endpoint like tcp/127.0.0.1:7447", flag=flag, value=ep)
     if proto in ("tcp", "udp", "tls", "quic", "ws"):
         host, colon, port = rest.rpartition(":")
         port = port.split("#")[0]
         if not colon or not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise UsageError(f"{flag} {ep!r}: expected host:port with a port in 1-65535")
+            raise UsageError(f"{flag} {ep!r}: expected host:port with a port in 1-65535", flag=flag, value=ep)
     return ep
 
 
@@ -70,20 +72,20 @@ def zenoh_options(args: argparse.Namespace) -> ZenohOptions:
     connect = tuple(_check_endpoint("--connect", e) for e in args.connect)
     listen = tuple(_check_endpoint("--listen", e) for e in args.listen)
     if args.config and not os.path.isfile(args.config):
-        raise UsageError(f"--config {args.config}: no such file")
+        raise UsageError(f"--config {args.config}: no such file", flag="--config", value=args.config)
     cfg = []
     for item in args.cfg:
         key, sep, value = item.partition(":")
         if not sep or not key:
-            raise UsageError(f"--cfg {item!r}: expected KEY:VALUE")
+            raise UsageError(f"--cfg {item!r}: expected KEY:VALUE", flag="--cfg", value=item)
         cfg.append((key, value))
     mode = args.mode or (None if args.config else "client")
     if not connect and not args.config and mode == "client":
         connect = (keys.DEFAULT_ROUTER,)
     try:
         keys.check_game(args.game)
-    except ValueError as exc:
-        raise UsageError(f"--game: {exc}") from None
+    except keys.KeyExprError as exc:
+        raise UsageError(f"--game: {exc}", flag="--game", value=args.game) from None
     return ZenohOptions(mode=mode, connect=connect, listen=listen, config_file=args.config,
                         cfg=tuple(cfg), multicast=args.multicast)
 
@@ -95,14 +97,18 @@ def setup_logging(verbose: int = 0) -> None:
 
 
 def run_main(main: Callable[[], int | None]) -> NoReturn:
-    """Run a shell's ``main``; typed errors become one line and exit 2."""
-    from protocol.messages import WireError
-    from protocol.scenario import ScenarioError
+    """Run a shell's ``main``: bad input becomes one line and exit 2, a bug keeps its traceback.
 
+    Bad input is what the project raises on purpose (:class:`~protocol.errors.MttError`:
+    a scenario, a flag, an endpoint, a wire message) and ``OSError`` (a file that cannot
+    be read, a port in use, a peer that does not answer: ``ConnectionError``). argparse
+    exits 2 on its own. Anything else (a ``ValueError`` from numpy inside an algorithm, a
+    ``KeyError``, ...) is a bug: it propagates with its traceback and exit status 1.
+    """
     try:
         code = main()
-    except (ScenarioError, UsageError, WireError, ConnectionError, ValueError, FileNotFoundError) as exc:
-        fail(str(exc))
+    except (MttError, OSError) as exc:
+        fail(str(exc) or type(exc).__name__)
     except KeyboardInterrupt:
         code = 130
     raise SystemExit(code or 0)

@@ -5,13 +5,51 @@ endpoint, a wire message; a refused command) derives from :class:`MttError`. She
 catch only this root (and ``OSError``) to print one line and exit 2; anything else is a
 bug and keeps its traceback (DESIGN.md rule 8). Each package hangs its own small
 hierarchy under it, and each error carries what was wrong as attributes, the way
-MAVSDK's ``ActionError`` carries its result code.
+MAVSDK's ``ActionError`` carries its result code::
+
+    MttError
+    +-- UsageError                 protocol.errors: a bad flag or endpoint (flag, value)
+    +-- ScenarioError              protocol.scenario: a bad scenario (file, field, problem, value)
+    +-- WireError                  protocol.messages: a bad wire message (field, value)
+    +-- KeyExprError               protocol.keys: a bad game name or key (key)
+    +-- AgentError                 agents.errors
+    |   +-- CoverageError          bad coverage parameters (name, value)
+    |   +-- PlanningError
+    |       +-- NoChannel          no obstacle-free channel (start, goal)
+    |       +-- NoIntercept        no interception (reason)
+    +-- FusionError                fusion.base
+    |   +-- FusionConfigError      a bad tracker parameter (name, value)
+    |   +-- FusionInputError       bad input to a tracker step (name, value)
+    +-- SimError                   sim.errors
+        +-- WorldError             (sensor_id)
+        +-- TargetError            (name, value)
+        +-- RenderError
+        +-- RecordError            a bad or unreadable game record (file)
+
+``str(err)`` is always the one line a shell prints.
 """
 
 from __future__ import annotations
 
-__all__ = ["MttError"]
+__all__ = ["MttError", "UsageError"]
 
 
 class MttError(Exception):
     """Root of every deliberate error of this project (bad input, refused requests)."""
+
+
+class UsageError(MttError):
+    """A bad flag or endpoint: shown as one line, exit status 2.
+
+    Attributes
+    ----------
+    flag : str
+        The offending flag (``--connect``), or ``""`` when several are involved.
+    value : object
+        The offending value, when there is one (else None).
+    """
+
+    def __init__(self, message: str, *, flag: str = "", value: object = None) -> None:
+        super().__init__(message)
+        self.flag = flag
+        self.value = value

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import re
 
+from protocol.errors import MttError
+
 PREFIX = "mtt"
 DEFAULT_GAME = "default"
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
@@ -18,14 +20,24 @@ SENSOR_TOPICS = ("pose", "observation", "detection", "cmd", "plan", "assignment"
 _GAME_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
 
-class KeyError_(ValueError):
-    """A game name or key that cannot be used."""
+class KeyExprError(MttError):
+    """A game name or key expression that cannot be used.
+
+    Attributes
+    ----------
+    key : str
+        The offending game name, key or topic.
+    """
+
+    def __init__(self, message: str, *, key: str = "") -> None:
+        super().__init__(message)
+        self.key = key
 
 
 def check_game(game: str) -> str:
     """Validate a game name (it becomes one chunk of every key expression)."""
     if not _GAME_RE.match(game):
-        raise KeyError_(f"game name {game!r}: expected 1-64 characters of [A-Za-z0-9_-]")
+        raise KeyExprError(f"game name {game!r}: expected 1-64 characters of [A-Za-z0-9_-]", key=game)
     return game
 
 
@@ -41,7 +53,7 @@ def absolute(game: str, rel: str) -> str:
 def relative(game: str, key: str) -> str:
     head = root(game) + "/"
     if not key.startswith(head):
-        raise KeyError_(f"key {key!r} is not in game {game!r}")
+        raise KeyExprError(f"key {key!r} is not in game {game!r}", key=key)
     return key[len(head):]
 
 
@@ -54,7 +66,7 @@ TRUTH = "world/truth"
 
 def sensor(i: int, topic: str) -> str:
     if topic not in SENSOR_TOPICS:
-        raise KeyError_(f"unknown sensor topic {topic!r}")
+        raise KeyExprError(f"unknown sensor topic {topic!r}", key=topic)
     return f"sensor/{int(i)}/{topic}"
 
 

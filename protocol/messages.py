@@ -23,6 +23,8 @@ from typing import Any, ClassVar
 
 import msgpack
 
+from protocol.errors import MttError
+
 SCHEMA_VERSION = 1
 
 #: Hard limits on what a decoder accepts (a fuzzing publisher must not blow up memory).
@@ -35,8 +37,22 @@ MAX_COUNTS = 8192   # keys in a Tick's/Ack's per-key counts (6 keys per sensor)
 MAX_COORD = 1.0e7  # metres / seconds / ...: anything larger is garbage, not data
 
 
-class WireError(ValueError):
-    """A message could not be decoded or failed validation."""
+class WireError(MttError):
+    """A message could not be decoded or failed validation.
+
+    Attributes
+    ----------
+    field : str
+        The offending field (``Pose.x_m``, ``Tracks.tracks[2].x_m``), or ``""`` for the
+        payload as a whole.
+    value : object
+        The offending value, when there is one (else None).
+    """
+
+    def __init__(self, message: str, *, field: str = "", value: object = None) -> None:
+        super().__init__(message)
+        self.field = field
+        self.value = value
 
 
 # --------------------------------------------------------------------------- helpers
@@ -45,55 +61,55 @@ Point = tuple[float, float]
 
 def _check_float(name: str, value: Any, lo: float = -MAX_COORD, hi: float = MAX_COORD) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise WireError(f"{name}: expected a number, got {type(value).__name__}")
+        raise WireError(f"{name}: expected a number, got {type(value).__name__}", field=name, value=value)
     v = float(value)
     if not math.isfinite(v):
-        raise WireError(f"{name}: expected a finite number, got {v}")
+        raise WireError(f"{name}: expected a finite number, got {v}", field=name, value=value)
     if not lo <= v <= hi:
-        raise WireError(f"{name}: {v} outside [{lo}, {hi}]")
+        raise WireError(f"{name}: {v} outside [{lo}, {hi}]", field=name, value=value)
     return v
 
 
 def _check_int(name: str, value: Any, lo: int = -(1 << 62), hi: int = 1 << 62) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise WireError(f"{name}: expected an integer, got {type(value).__name__}")
+        raise WireError(f"{name}: expected an integer, got {type(value).__name__}", field=name, value=value)
     if not lo <= value <= hi:
-        raise WireError(f"{name}: {value} outside [{lo}, {hi}]")
+        raise WireError(f"{name}: {value} outside [{lo}, {hi}]", field=name, value=value)
     return int(value)
 
 
 def _check_str(name: str, value: Any, choices: tuple[str, ...] | None = None) -> str:
     if not isinstance(value, str):
-        raise WireError(f"{name}: expected a string, got {type(value).__name__}")
+        raise WireError(f"{name}: expected a string, got {type(value).__name__}", field=name, value=value)
     if len(value) > MAX_STR:
-        raise WireError(f"{name}: string longer than {MAX_STR}")
+        raise WireError(f"{name}: string longer than {MAX_STR}", field=name, value=value)
     if choices is not None and value not in choices:
-        raise WireError(f"{name}: expected one of {choices}, got {value!r}")
+        raise WireError(f"{name}: expected one of {choices}, got {value!r}", field=name, value=value)
     return value
 
 
 def _check_bool(name: str, value: Any) -> bool:
     if not isinstance(value, bool):
-        raise WireError(f"{name}: expected a boolean, got {type(value).__name__}")
+        raise WireError(f"{name}: expected a boolean, got {type(value).__name__}", field=name, value=value)
     return value
 
 
 def _check_points(name: str, value: Any, max_len: int = MAX_POINTS) -> tuple[Point, ...]:
     if not isinstance(value, (list, tuple)):
-        raise WireError(f"{name}: expected a list of [x, y], got {type(value).__name__}")
+        raise WireError(f"{name}: expected a list of [x, y], got {type(value).__name__}", field=name, value=value)
     if len(value) > max_len:
-        raise WireError(f"{name}: {len(value)} points, at most {max_len}")
+        raise WireError(f"{name}: {len(value)} points, at most {max_len}", field=name, value=value)
     out = []
     for j, p in enumerate(value):
         if not isinstance(p, (list, tuple)) or len(p) != 2:
-            raise WireError(f"{name}[{j}]: expected [x, y]")
+            raise WireError(f"{name}[{j}]: expected [x, y]", field=f"{name}[{j}]", value=p)
         out.append((_check_float(f"{name}[{j}].x", p[0]), _check_float(f"{name}[{j}].y", p[1])))
     return tuple(out)
 
 
 def _check_floats(name: str, value: Any, length: int) -> tuple[float, ...]:
     if not isinstance(value, (list, tuple)) or len(value) != length:
-        raise WireError(f"{name}: expected a list of {length} numbers")
+        raise WireError(f"{name}: expected a list of {length} numbers", field=name, value=value)
     return tuple(_check_float(f"{name}[{j}]", v) for j, v in enumerate(value))
 
 
@@ -119,20 +135,22 @@ def _validate_field(cls_name: str, f: dataclasses.Field, value: Any) -> Any:
         return _check_floats(name, value, f.metadata["length"])
     if kind == "ints":
         if not isinstance(value, (list, tuple)) or len(value) > f.metadata.get("max_len", MAX_TRACKS):
-            raise WireError(f"{name}: expected a list of at most {f.metadata.get('max_len', MAX_TRACKS)} integers")
+            raise WireError(f"{name}: expected a list of at most {f.metadata.get('max_len', MAX_TRACKS)} integers",
+                            field=name, value=value)
         return tuple(_check_int(f"{name}[{j}]", v, f.metadata.get("lo", -(1 << 62))) for j, v in enumerate(value))
     if kind == "counts":
         if not isinstance(value, dict) or len(value) > MAX_COUNTS:
-            raise WireError(f"{name}: expected a map of at most {MAX_COUNTS} entries")
+            raise WireError(f"{name}: expected a map of at most {MAX_COUNTS} entries", field=name, value=value)
         return tuple(sorted((_check_str(name, k), _check_int(name, v, 0)) for k, v in value.items()))
     if kind == "records":
         sub: type[Message] = f.metadata["of"]
         if not isinstance(value, (list, tuple)):
-            raise WireError(f"{name}: expected a list")
+            raise WireError(f"{name}: expected a list", field=name, value=value)
         if len(value) > f.metadata.get("max_len", MAX_TRACKS):
-            raise WireError(f"{name}: more than {f.metadata.get('max_len', MAX_TRACKS)} entries")
+            raise WireError(f"{name}: more than {f.metadata.get('max_len', MAX_TRACKS)} entries", field=name,
+                            value=len(value))
         return tuple(sub._from_fields(v, f"{name}[{j}]") for j, v in enumerate(value))
-    raise WireError(f"{name}: no validator")  # pragma: no cover - programming error
+    raise WireError(f"{name}: no validator", field=name)  # pragma: no cover - programming error
 
 
 def _to_wire(kind: str | None, value: Any) -> Any:
@@ -168,23 +186,24 @@ class Message:
     @classmethod
     def _from_fields(cls, raw: Any, where: str) -> Message:
         if not isinstance(raw, dict):
-            raise WireError(f"{where}: expected a map")
+            raise WireError(f"{where}: expected a map", field=where, value=raw)
         fields = dataclasses.fields(cls)  # type: ignore[arg-type]
         names = {f.name for f in fields}
         extra = [k for k in raw if k not in names]
         if extra:
-            raise WireError(f"{where}: unknown field(s) {sorted(map(str, extra))[:5]}")
+            raise WireError(f"{where}: unknown field(s) {sorted(map(str, extra))[:5]}",
+                            field=f"{where}.{sorted(map(str, extra))[0]}")
         kwargs = {}
         for f in fields:
             if f.name not in raw:
-                raise WireError(f"{where}: missing field {f.name!r}")
+                raise WireError(f"{where}: missing field {f.name!r}", field=f"{where}.{f.name}")
             kwargs[f.name] = _validate_field(cls.__name__, f, raw[f.name])
         try:
             msg = cls(**kwargs)
         except WireError:
             raise
         except (TypeError, ValueError) as exc:  # __post_init__ checks
-            raise WireError(f"{where}: {exc}") from None
+            raise WireError(f"{where}: {exc}", field=where) from None
         return msg
 
 
@@ -214,7 +233,7 @@ def from_dict(type_name: str, fields: dict[str, Any]) -> Message:
     """Rebuild and validate a message from :func:`to_dict` output; raises WireError."""
     cls = Message.TYPES.get(type_name)
     if cls is None:
-        raise WireError(f"unknown message type {type_name!r}")
+        raise WireError(f"unknown message type {type_name!r}", field="type", value=type_name)
     return cls._from_fields(fields, type_name)
 
 
@@ -228,7 +247,7 @@ def encode(msg: Message, src: str = "", seq: int = 0) -> bytes:
 def decode(data: bytes | bytearray | memoryview) -> Envelope:
     """Decode and validate one payload; raises :class:`WireError` on anything bad."""
     if len(data) > MAX_PAYLOAD_BYTES:
-        raise WireError(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+        raise WireError(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD_BYTES}", value=len(data))
     try:
         raw = msgpack.unpackb(
             bytes(data), raw=False, strict_map_key=True,
@@ -241,11 +260,11 @@ def decode(data: bytes | bytearray | memoryview) -> Envelope:
         raise WireError("expected a msgpack map")
     version = raw.pop("v", None)
     if version != SCHEMA_VERSION:
-        raise WireError(f"schema version {version!r}, this build speaks {SCHEMA_VERSION}")
+        raise WireError(f"schema version {version!r}, this build speaks {SCHEMA_VERSION}", field="v", value=version)
     type_name = raw.pop("type", None)
     cls = Message.TYPES.get(type_name) if isinstance(type_name, str) else None
     if cls is None:
-        raise WireError(f"unknown message type {type_name!r}")
+        raise WireError(f"unknown message type {type_name!r}", field="type", value=type_name)
     src = _check_str("_src", raw.pop("_src", None))
     seq = _check_int("_seq", raw.pop("_seq", None), 0)
     return Envelope(cls._from_fields(raw, cls.__name__), src, seq)

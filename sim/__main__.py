@@ -170,10 +170,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
     try:
         meta = read_metadata(rec)
         record = [(rel, env) for rel, env, _ in read_record(rec)]
+        scenario_doc = json.loads(meta["scenario"]["toml_json"])
     except RecordError as exc:
         raise cli.UsageError(f"{rec}: {exc}") from None
+    except (KeyError, ValueError) as exc:  # metadata written by another program, or damaged
+        raise cli.UsageError(f"{rec}: no readable scenario in the record's metadata ({type(exc).__name__}: {exc})",
+                             value=str(rec)) from None
     game = meta.get("game", {})
-    sc = scen.from_dict(json.loads(meta["scenario"]["toml_json"]), game.get("scenario_source", str(rec)))
+    sc = scen.from_dict(scenario_doc, game.get("scenario_source", str(rec)))
     seed = int(game.get("seed", 0))
     strategy = game.get("strategy", "paper")
     metrics = build_metrics(sc, record, seed=seed, strategy=strategy, uav_link=game.get("uav_link", "sim"))

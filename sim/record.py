@@ -44,6 +44,7 @@ from protocol.messages import (
     MAX_COORD, MAX_KEYS, MAX_POINTS, MAX_STR, MAX_TRACKS, SCHEMA_VERSION,
     Envelope, Message, WireError, from_dict, to_dict,
 )
+from sim.errors import RecordError
 
 __all__ = [
     "RecordError", "RecordWriter", "read_record", "read_metadata", "record_summary", "json_schema",
@@ -59,10 +60,6 @@ LIBRARY = f"mtt-sensornet-record/{SCHEMA_VERSION} {LIBRARY_IDENTIFIER}"
 _RECORD_LIMIT_BYTES = 256 << 20
 _CHUNK_LIMIT_BYTES = 256 << 20
 _U64 = (1 << 64) - 1
-
-
-class RecordError(ValueError):
-    """A game record cannot be written or read (``str(err)`` is one line for people)."""
 
 
 # --------------------------------------------------------------------------- JSON schema
@@ -180,7 +177,8 @@ class RecordWriter:
         try:
             self._file = open(self.path, "wb")
         except OSError as exc:
-            raise RecordError(f"{self.path}: cannot create the record: {exc.strerror or exc}") from None
+            raise RecordError(f"{self.path}: cannot create the record: {exc.strerror or exc}",
+                              file=str(self.path)) from None
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
                               enable_crcs=True, enable_data_crcs=True)
         self._writer.start(profile="", library=LIBRARY)
@@ -212,17 +210,19 @@ class RecordWriter:
 
     def _check_open(self) -> None:
         if self._closed:
-            raise RecordError(f"{self.path}: record already closed")
+            raise RecordError(f"{self.path}: record already closed", file=str(self.path))
 
     # -- writing
     def write_metadata(self, name: str, data: dict[str, str]) -> None:
         """Add a metadata record (e.g. ``"run"``: scenario name, seed, transport)."""
         self._check_open()
         if not isinstance(name, str) or not name:
-            raise RecordError(f"{self.path}: metadata name: expected a non-empty string, got {name!r}")
+            raise RecordError(f"{self.path}: metadata name: expected a non-empty string, got {name!r}",
+                              file=str(self.path))
         bad = [k for k, v in data.items() if not isinstance(k, str) or not isinstance(v, str)]
         if bad:
-            raise RecordError(f"{self.path}: metadata {name!r}: keys and values must be strings (bad key {bad[0]!r})")
+            raise RecordError(f"{self.path}: metadata {name!r}: keys and values must be strings (bad key {bad[0]!r})",
+                              file=str(self.path))
         self._writer.add_metadata(name, dict(data))
 
     def _channel(self, rel_key: str, cls: type[Message]) -> int:
@@ -245,11 +245,14 @@ class RecordWriter:
         """Append one message on the channel of ``rel_key`` at ``log_time_ns`` (game time, ns)."""
         self._check_open()
         if not isinstance(rel_key, str) or not rel_key or rel_key.startswith("/") or len(rel_key) > MAX_STR:
-            raise RecordError(f"{self.path}: key {rel_key!r}: expected a relative key expression like 'sensor/3/cmd'")
+            raise RecordError(f"{self.path}: key {rel_key!r}: expected a relative key expression like 'sensor/3/cmd'",
+                              file=str(self.path))
         if not isinstance(env, Envelope) or not isinstance(env.msg, Message):
-            raise RecordError(f"{self.path}: {rel_key}: expected a protocol.messages.Envelope, got {type(env).__name__}")
+            raise RecordError(f"{self.path}: {rel_key}: expected a protocol.messages.Envelope, got {type(env).__name__}",
+                              file=str(self.path))
         if isinstance(log_time_ns, bool) or not isinstance(log_time_ns, int) or not 0 <= log_time_ns <= _U64:
-            raise RecordError(f"{self.path}: {rel_key}: log_time_ns: expected an integer in [0, 2^64), got {log_time_ns!r}")
+            raise RecordError(f"{self.path}: {rel_key}: log_time_ns: expected an integer in [0, 2^64), got {log_time_ns!r}",
+                              file=str(self.path))
         data = _payload(env)
         ch = self._channel(rel_key, type(env.msg))
         self._writer.add_message(channel_id=ch, log_time=log_time_ns, data=data,
@@ -283,7 +286,7 @@ def _records(path: Path) -> Iterator[Any]:
     try:
         f = open(path, "rb")
     except OSError as exc:
-        raise RecordError(f"{path}: cannot open the record: {exc.strerror or exc}") from None
+        raise RecordError(f"{path}: cannot open the record: {exc.strerror or exc}", file=str(path)) from None
     with f:
         reader = StreamReader(_Bounded(f), emit_chunks=True, validate_crcs=True, record_size_limit=_RECORD_LIMIT_BYTES)
         it = reader.records
@@ -293,14 +296,14 @@ def _records(path: Path) -> Iterator[Any]:
             except StopIteration:
                 return
             except _CORRUPT as exc:
-                raise RecordError(f"{path}: not a complete game record: {_explain(exc)}") from None
+                raise RecordError(f"{path}: not a complete game record: {_explain(exc)}", file=str(path)) from None
             if isinstance(rec, Chunk):
                 if rec.uncompressed_size > _CHUNK_LIMIT_BYTES:
-                    raise RecordError(f"{path}: corrupted chunk (claims {rec.uncompressed_size} bytes)")
+                    raise RecordError(f"{path}: corrupted chunk (claims {rec.uncompressed_size} bytes)", file=str(path))
                 try:
                     yield from breakup_chunk(rec, validate_crc=True)
                 except _CORRUPT as exc:
-                    raise RecordError(f"{path}: corrupted chunk: {_explain(exc)}") from None
+                    raise RecordError(f"{path}: corrupted chunk: {_explain(exc)}", file=str(path)) from None
             else:
                 yield rec
 
@@ -319,24 +322,25 @@ def _explain(exc: BaseException) -> str:
 def _decode(path: Path, schema: Schema | None, channel: Channel, rec: McapMessage) -> Envelope:
     where = f"{path}: {channel.topic} @ {rec.log_time} ns"
     if channel.message_encoding != MESSAGE_ENCODING:
-        raise RecordError(f"{where}: message encoding {channel.message_encoding!r}, expected {MESSAGE_ENCODING!r}")
+        raise RecordError(f"{where}: message encoding {channel.message_encoding!r}, expected {MESSAGE_ENCODING!r}",
+                          file=str(path))
     try:
         body = json.loads(rec.data)
     except (ValueError, UnicodeDecodeError) as exc:
-        raise RecordError(f"{where}: payload is not JSON ({exc})"[:300]) from None
+        raise RecordError(f"{where}: payload is not JSON ({exc})"[:300], file=str(path)) from None
     if not isinstance(body, dict) or set(body) != {"type", "src", "seq", "msg"}:
-        raise RecordError(f"{where}: expected a map with keys type, src, seq, msg")
+        raise RecordError(f"{where}: expected a map with keys type, src, seq, msg", file=str(path))
     type_name, src, seq, fields = body["type"], body["src"], body["seq"], body["msg"]
     if schema is not None and schema.name != type_name:
-        raise RecordError(f"{where}: message type {type_name!r} on a channel of schema {schema.name!r}")
+        raise RecordError(f"{where}: message type {type_name!r} on a channel of schema {schema.name!r}", file=str(path))
     if not isinstance(src, str) or isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
-        raise RecordError(f"{where}: bad envelope (src {src!r}, seq {seq!r})")
+        raise RecordError(f"{where}: bad envelope (src {src!r}, seq {seq!r})", file=str(path))
     if not isinstance(type_name, str) or not isinstance(fields, dict):
-        raise RecordError(f"{where}: bad message (type {type_name!r})")
+        raise RecordError(f"{where}: bad message (type {type_name!r})", file=str(path))
     try:
         msg = from_dict(type_name, fields)
     except WireError as exc:
-        raise RecordError(f"{where}: invalid message: {exc}") from None
+        raise RecordError(f"{where}: invalid message: {exc}", file=str(path)) from None
     return Envelope(msg, src, seq)
 
 
@@ -358,9 +362,10 @@ def read_record(path: str | Path) -> Iterator[tuple[str, Envelope, int]]:
         elif isinstance(rec, McapMessage):
             channel = channels.get(rec.channel_id)
             if channel is None:
-                raise RecordError(f"{path}: message on unknown channel {rec.channel_id}")
+                raise RecordError(f"{path}: message on unknown channel {rec.channel_id}", file=str(path))
             if channel.schema_id != 0 and channel.schema_id not in schemas:
-                raise RecordError(f"{path}: channel {channel.topic!r} refers to unknown schema {channel.schema_id}")
+                raise RecordError(f"{path}: channel {channel.topic!r} refers to unknown schema {channel.schema_id}",
+                                  file=str(path))
             yield channel.topic, _decode(path, schemas.get(channel.schema_id), channel, rec), rec.log_time
 
 
@@ -402,7 +407,7 @@ def record_summary(path: str | Path) -> dict[str, Any]:
         elif isinstance(rec, McapMessage):
             channel = channels.get(rec.channel_id)
             if channel is None:
-                raise RecordError(f"{path}: message on unknown channel {rec.channel_id}")
+                raise RecordError(f"{path}: message on unknown channel {rec.channel_id}", file=str(path))
             counts[channel.topic] += 1
             n += 1
             t_lo = rec.log_time if t_lo is None else min(t_lo, rec.log_time)

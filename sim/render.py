@@ -61,6 +61,7 @@ from protocol.messages import (
     Assignment, Detection, Envelope, Plan, Pose, Tracks, Truth, WorldEvent,
 )
 from protocol.scenario import Scenario
+from sim.errors import RenderError
 
 __all__ = [
     "COLOURS", "FIGURES", "RenderError",
@@ -96,10 +97,6 @@ FIGURES: dict[str, str] = {
 }
 
 _ARROW_S = 10.0  # the velocity arrow shows this many seconds of estimated motion
-
-
-class RenderError(ValueError):
-    """The record cannot be rendered (e.g. it is empty)."""
 
 
 # --------------------------------------------------------------------------- snapshots

@@ -34,6 +34,8 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
+from sim.errors import TargetError
+
 __all__ = [
     "TargetError",
     "TargetParams",
@@ -48,10 +50,6 @@ __all__ = [
 _EDGE_NORMAL_RAD = {"west": 0.0, "south": 0.5 * math.pi, "east": math.pi, "north": -0.5 * math.pi}
 # Keep sampled headings strictly inside the open half-circle (dot product > 0).
 _HALF_CIRCLE_MARGIN_RAD = 1e-9
-
-
-class TargetError(ValueError):
-    """Invalid target parameters or an impossible spawn request."""
 
 
 def _wrap_rad(a: float) -> float:
@@ -91,25 +89,30 @@ class TargetParams:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.v_min_mps) and math.isfinite(self.v_max_mps)):
-            raise TargetError("speeds must be finite")
+            raise TargetError("speeds must be finite", name="v_max_mps", value=(self.v_min_mps, self.v_max_mps))
         if not 0.0 <= self.v_min_mps <= self.v_max_mps:
-            raise TargetError(f"need 0 <= v_min_mps <= v_max_mps, got {self.v_min_mps}, {self.v_max_mps}")
+            raise TargetError(f"need 0 <= v_min_mps <= v_max_mps, got {self.v_min_mps}, {self.v_max_mps}",
+                              name="v_min_mps", value=(self.v_min_mps, self.v_max_mps))
         if not 0.0 < self.turn_max_rad <= math.pi:
-            raise TargetError(f"turn_max_rad must be in (0, pi], got {self.turn_max_rad}")
+            raise TargetError(f"turn_max_rad must be in (0, pi], got {self.turn_max_rad}",
+                              name="turn_max_rad", value=self.turn_max_rad)
         iv = tuple(float(v) for v in self.maneuver_interval_s)
         object.__setattr__(self, "maneuver_interval_s", iv)
         if not iv or not all(math.isfinite(v) and v > 0.0 for v in iv):
-            raise TargetError(f"maneuver_interval_s must be positive finite values, got {iv}")
+            raise TargetError(f"maneuver_interval_s must be positive finite values, got {iv}",
+                              name="maneuver_interval_s", value=iv)
         if self.maneuver_interval_pmf is None:
             if len(iv) != 2 or iv[0] > iv[1]:
-                raise TargetError(f"maneuver_interval_s must be (lo, hi) with lo <= hi, got {iv}")
+                raise TargetError(f"maneuver_interval_s must be (lo, hi) with lo <= hi, got {iv}",
+                                  name="maneuver_interval_s", value=iv)
         else:
             pmf = tuple(float(p) for p in self.maneuver_interval_pmf)
             object.__setattr__(self, "maneuver_interval_pmf", pmf)
             if len(pmf) != len(iv) or any(p < 0.0 for p in pmf) or abs(sum(pmf) - 1.0) > 1e-9:
-                raise TargetError("maneuver_interval_pmf must be non-negative, sum to 1, match maneuver_interval_s")
+                raise TargetError("maneuver_interval_pmf must be non-negative, sum to 1, match maneuver_interval_s",
+                                  name="maneuver_interval_pmf")
         if self.forced_tries < 0 or self.forced_grid < 0:
-            raise TargetError("forced_tries and forced_grid must be >= 0")
+            raise TargetError("forced_tries and forced_grid must be >= 0", name="forced_tries")
 
     def draw_interval_s(self, rng: np.random.Generator) -> float:
         """Draw one maneuver interval ``Delta t_j``."""
@@ -332,7 +335,7 @@ class MarkovTarget:
             Obstacles (see `prepare_obstacles`); ``None`` for open space.
         """
         if not dt_s > 0.0:
-            raise TargetError(f"dt_s must be > 0, got {dt_s}")
+            raise TargetError(f"dt_s must be > 0, got {dt_s}", name="dt_s", value=dt_s)
         t_end = self.t_s + dt_s
         self.waiting = False
         while self.t_s < t_end:
@@ -360,7 +363,7 @@ def step_targets(
     if n == 0:
         return
     if not dt_s > 0.0:
-        raise TargetError(f"dt_s must be > 0, got {dt_s}")
+        raise TargetError(f"dt_s must be > 0, got {dt_s}", name="dt_s", value=dt_s)
     st = np.array([(t.x_m, t.y_m, t.heading_rad, t.speed_mps, t.t_s, t.next_maneuver_t_s) for t in targets])
     x, y, h, s, t0, tn = st.T
     t_end = t0 + dt_s
@@ -434,7 +437,8 @@ def spawn_targets(
     out: list[MarkovTarget] = []
     if isinstance(entry, str):
         if entry not in _EDGE_NORMAL_RAD:
-            raise TargetError(f"entry must be one of {sorted(_EDGE_NORMAL_RAD)} or a list of (x, y, heading), got {entry!r}")
+            raise TargetError(f"entry must be one of {sorted(_EDGE_NORMAL_RAD)} or a list of (x, y, heading), got {entry!r}",
+                              name="entry", value=entry)
         normal = _EDGE_NORMAL_RAD[entry]
         lo, hi = edge_margin_frac * L, (1.0 - edge_margin_frac) * L
         for j in range(n):
@@ -444,15 +448,16 @@ def spawn_targets(
                 if not blocked(px, py):
                     break
             else:
-                raise TargetError(f"could not place target {j} on the {entry} edge outside the obstacles")
+                raise TargetError(f"could not place target {j} on the {entry} edge outside the obstacles",
+                                  name="entry", value=entry)
             heading = normal + float(rng.uniform(-heading_spread_rad, heading_spread_rad))
             out.append(MarkovTarget.create(j, params, px, py, heading, rng, t0_s=t0_s))
         return out
     states = list(entry)
     if len(states) != n:
-        raise TargetError(f"got {len(states)} explicit target states for n={n}")
+        raise TargetError(f"got {len(states)} explicit target states for n={n}", name="states", value=len(states))
     for j, (px, py, heading) in enumerate(states):
         if blocked(float(px), float(py)):
-            raise TargetError(f"target {j} start ({px}, {py}) is inside an obstacle")
+            raise TargetError(f"target {j} start ({px}, {py}) is inside an obstacle", name="states", value=(px, py))
         out.append(MarkovTarget.create(j, params, px, py, heading, rng, t0_s=t0_s))
     return out

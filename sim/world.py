@@ -34,6 +34,7 @@ import shapely
 from shapely.geometry.base import BaseGeometry
 
 from sim.copter import CopterLimits, PointMassCopter
+from sim.errors import WorldError
 from sim.sensing import SensorScan, observe
 from sim.targets import MarkovTarget, prepare_obstacles, step_targets
 
@@ -53,10 +54,6 @@ TARGET_ACTIVE = 0
 TARGET_CAPTURED = 1
 TARGET_ESCAPED = 2
 _TIME_TOL_S = 1e-9
-
-
-class WorldError(ValueError):
-    """Invalid world construction or use (unknown sensor, bad command, game over)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,10 +77,12 @@ class UgvSpec:
     def __post_init__(self) -> None:
         poly = np.asarray(self.platform_xy, dtype=float)
         if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3:
-            raise WorldError(f"UGV {self.sensor_id}: platform_xy must be (V>=3, 2), got {poly.shape}")
+            raise WorldError(f"UGV {self.sensor_id}: platform_xy must be (V>=3, 2), got {poly.shape}",
+                             sensor_id=self.sensor_id)
         object.__setattr__(self, "platform_xy", poly)
         if not (self.v_min_mps <= self.v_max_mps and self.omega_max_radps >= 0.0 and self.fov_radius_m >= 0.0):
-            raise WorldError(f"UGV {self.sensor_id}: need v_min <= v_max, omega_max >= 0, fov_radius >= 0")
+            raise WorldError(f"UGV {self.sensor_id}: need v_min <= v_max, omega_max >= 0, fov_radius >= 0",
+                             sensor_id=self.sensor_id)
 
 
 @dataclass(frozen=True)
@@ -342,7 +341,8 @@ class World:
         try:
             return table[int(sensor_id)]
         except KeyError:
-            raise WorldError(f"no {what} with sensor id {sensor_id} (ids: {sorted(table)})") from None
+            raise WorldError(f"no {what} with sensor id {sensor_id} (ids: {sorted(table)})",
+                             sensor_id=sensor_id) from None
 
     def _vertices(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Body-frame vertices of UGV ``rows`` (repeats allowed) and their pose index."""
@@ -413,7 +413,7 @@ class World:
                 px, py = c[hit[0]]
                 self.ugv_pose[i] = (px, py, th)
                 return float(px), float(py), th
-        raise WorldError(f"UGV {sensor_id}: no collision-free pose within {R} m of ({x_m}, {y_m})")
+        raise WorldError(f"UGV {sensor_id}: no collision-free pose within {R} m of ({x_m}, {y_m})", sensor_id=sensor_id)
 
     def teleport_uav(self, sensor_id: int, x_m: float, y_m: float, alt_m: float | None = None) -> None:
         """Place a UAV at rest at ``(x, y)`` (clamped to the AOI) for the initial deployment; it hovers there.
@@ -480,13 +480,13 @@ class World:
         for sid, (v, w) in (ugv_cmds or {}).items():
             i = self._row(self._ugv_row, sid, "UGV")
             if not (math.isfinite(v) and math.isfinite(w)):
-                raise WorldError(f"UGV {sid}: non-finite command ({v}, {w})")
+                raise WorldError(f"UGV {sid}: non-finite command ({v}, {w})", sensor_id=sid)
             self._cmd[i] = (v, w)
             self._cmd_t_s[i] = self.t_s
         for sid, (gx, gy) in (uav_goals or {}).items():
             i = self._row(self._uav_row, sid, "UAV")
             if not (math.isfinite(gx) and math.isfinite(gy)):
-                raise WorldError(f"UAV {sid}: non-finite goal ({gx}, {gy})")
+                raise WorldError(f"UAV {sid}: non-finite goal ({gx}, {gy})", sensor_id=sid)
             self._uav_goal[i, 0] = min(max(gx, 0.0), L)
             self._uav_goal[i, 1] = min(max(gy, 0.0), L)
 

@@ -63,7 +63,10 @@ SCHEMA = 1
 __all__ = [
     "SCHEMA", "ScenarioError", "Scenario", "Game", "Aoi", "GeoOrigin", "Obstacle", "Sensing", "Targets",
     "Tracking", "Planner", "Placement", "Sensor", "load", "loads", "from_dict", "json_schema", "reference",
-    "setting", "section",
+    # declaring fields (for new sections and fields)
+    "setting", "section", "build", "Where", "Check", "Range", "OneOf", "Const", "Interval", "PositiveList",
+    "ConvexPolygon", "POSITIVE", "NONNEG", "PROBABILITY", "OPEN_PROBABILITY", "HALF_TURN", "AT_LEAST_ONE",
+    "convex_polygons_intersect",
 ]
 
 
@@ -482,14 +485,14 @@ def _kind(tp: Any) -> Kind:
     raise TypeError(f"no TOML kind for the annotation {tp!r}")
 
 
-_KINDS: dict[tuple[type, str], Kind] = {}
-
-
 def _kind_of(cls: type, f: dataclasses.Field[Any]) -> Kind:
-    key = (cls, f.name)
-    if key not in _KINDS:
-        _KINDS[key] = _kind(get_type_hints(cls)[f.name])
-    return _KINDS[key]
+    """The TOML kind of field ``f`` of section ``cls`` (resolved once, kept on the class by :func:`section`)."""
+    kinds: dict[str, Kind] | None = cls.__dict__.get("_toml_kinds")
+    if kinds is None:
+        hints = get_type_hints(cls)
+        kinds = {g.name: _kind(hints[g.name]) for g in _toml_fields(cls)}
+        cls._toml_kinds = kinds  # type: ignore[attr-defined]
+    return kinds[f.name]
 
 
 # --------------------------------------------------------------------------- the derived constructor

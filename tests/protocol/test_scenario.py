@@ -273,3 +273,12 @@ def test_cli_validates_files(tmp_path: Path) -> None:
                          cwd=ROOT, timeout=60)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
     assert bad.stderr.strip().splitlines() == [f"error: {p}: sensing.p_d: expected a probability in [0, 1], got 1.5"]
+
+
+def test_cli_help_and_no_arguments() -> None:
+    h = subprocess.run([sys.executable, "-m", "protocol.scenario", "--help"], capture_output=True, text=True, cwd=ROOT,
+                       timeout=60)
+    assert h.returncode == 0 and h.stdout.startswith("usage:") and "--schema" in h.stdout
+    none = subprocess.run([sys.executable, "-m", "protocol.scenario"], capture_output=True, text=True, cwd=ROOT,
+                          timeout=60)
+    assert none.returncode == 2 and "Traceback" not in none.stderr

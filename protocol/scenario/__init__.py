@@ -31,11 +31,8 @@ one line in :class:`Scenario`::
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import math
-import sys
 import tomllib
 import types
 from collections.abc import Callable, Sequence
@@ -44,7 +41,6 @@ from pathlib import Path
 from typing import (
     Any,
     ClassVar,
-    NoReturn,
     Self,
     TypeVar,
     Union,
@@ -950,35 +946,3 @@ def reference() -> list[str]:
 
     walk(Scenario, "")
     return lines
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m protocol.scenario``: validate files, or print the JSON Schema or the field reference."""
-    p = argparse.ArgumentParser(prog="python -m protocol.scenario",
-                                description="Validate scenario files; print their JSON Schema or field reference.")
-    p.add_argument("files", nargs="*", metavar="FILE", help="scenario files to validate (one line each)")
-    p.add_argument("--schema", action="store_true", help="print the JSON Schema (draft 2020-12) of scenario files")
-    p.add_argument("--doc", action="store_true", help="print one line per key: type, default, range, meaning")
-    args = p.parse_args(argv)
-    if not (args.files or args.schema or args.doc):
-        p.error("give FILE(s), --schema or --doc")
-    if args.schema:
-        print(json.dumps(json_schema(), indent=2))
-    if args.doc:
-        print("\n".join(reference()))
-    for f in args.files:
-        sc = load(f)
-        print(f"{f}: ok ({sc.name}: UGVs {len(sc.ugvs)}, UAVs {len(sc.uavs)}, targets {sc.targets.count})")
-    return 0
-
-
-def _fail(message: str) -> NoReturn:
-    print(f"error: {message}", file=sys.stderr)
-    raise SystemExit(2)
-
-
-if __name__ == "__main__":
-    try:
-        raise SystemExit(main())
-    except ScenarioError as exc:
-        _fail(str(exc))

@@ -86,7 +86,7 @@ def expand_template(template: str, instance: int, sensor_id: int) -> str:
 
     try:
         return re.sub(r"\{([^{}]*)\}", ev, template)
-    except SyntaxError:
+    except (SyntaxError, ZeroDivisionError):
         raise cli.UsageError(f"--master-template {template!r}: bad expression in braces") from None
 
 
@@ -161,7 +161,8 @@ def main() -> int:
     if args.foxglove is not None:
         fg_host, fg_port = parse_address(args.foxglove)
         if not port_free(fg_host, fg_port):
-            raise cli.UsageError(f"--foxglove {args.foxglove}: {fg_host}:{fg_port} is in use (another live view?)")
+            raise cli.UsageError(f"--foxglove {args.foxglove}: {fg_host}:{fg_port} is in use (another live view?)",
+                                 flag="--foxglove", value=args.foxglove)
     if not args.no_router and not _port_free(args.router):
         raise cli.UsageError(f"--router {args.router}: the port is in use (another game? pass --router or --no-router)")
 

@@ -129,15 +129,12 @@ def cmd_play(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from sim.record import RecordError, add_foxglove_channels
+    from sim.record import add_foxglove_channels
 
     rec = args.run / "record.mcap"
     if not rec.is_file():
-        raise cli.UsageError(f"{args.run}: no record.mcap in this run folder")
-    try:
-        s = add_foxglove_channels(rec)
-    except RecordError as exc:
-        raise cli.UsageError(str(exc)) from None
+        raise cli.UsageError(f"{args.run}: no record.mcap in this run folder", flag="run", value=str(args.run))
+    s = add_foxglove_channels(rec)  # a RecordError (an MttError) is one line and exit 2
     n_view = sum(s["counts"][t] for t in s["view_channels"])
     print(f"{rec}: {len(s['view_channels'])} Foxglove channels ({n_view} messages) beside "
           f"{len(s['channels']) - len(s['view_channels'])} raw ones")
@@ -213,10 +210,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
     try:
         meta = read_metadata(rec)
         record = [(rel, env) for rel, env, _ in read_record(rec)]
+        scenario_doc = json.loads(meta["scenario"]["toml_json"])
     except RecordError as exc:
         raise cli.UsageError(f"{rec}: {exc}") from None
+    except (KeyError, ValueError) as exc:  # metadata written by another program, or damaged
+        raise cli.UsageError(f"{rec}: no readable scenario in the record's metadata ({type(exc).__name__}: {exc})",
+                             value=str(rec)) from None
     game = meta.get("game", {})
-    sc = scen.from_dict(json.loads(meta["scenario"]["toml_json"]), game.get("scenario_source", str(rec)))
+    sc = scen.from_dict(scenario_doc, game.get("scenario_source", str(rec)))
     seed = int(game.get("seed", 0))
     strategy = game.get("strategy", "paper")
     metrics = build_metrics(sc, record, seed=seed, strategy=strategy, uav_link=game.get("uav_link", "sim"))

@@ -69,6 +69,7 @@ from protocol.messages import (
     WorldEvent,
 )
 from protocol.scenario import Scenario
+from sim.errors import RenderError
 
 __all__ = [
     "COLOURS", "FIGURES", "RenderError",
@@ -104,10 +105,6 @@ FIGURES: dict[str, str] = {
 }
 
 _ARROW_S = 10.0  # the velocity arrow shows this many seconds of estimated motion
-
-
-class RenderError(ValueError):
-    """The record cannot be rendered (e.g. it is empty)."""
 
 
 # --------------------------------------------------------------------------- snapshots

@@ -45,9 +45,11 @@ def main() -> int:
 
     host, port = parse_address(args.foxglove)
     if not args.max_rate > 0 or args.linger < 0:
-        raise cli.UsageError("--max-rate must be positive and --linger at least 0")
+        raise cli.UsageError("--max-rate must be positive and --linger at least 0", flag="--max-rate/--linger",
+                             value=(args.max_rate, args.linger))
     if port and not port_free(host, port):
-        raise cli.UsageError(f"--foxglove {args.foxglove}: {host}:{port} is in use (another live view?)")
+        raise cli.UsageError(f"--foxglove {args.foxglove}: {host}:{port} is in use (another live view?)",
+                             flag="--foxglove", value=args.foxglove)
     from protocol import keys
     from protocol import scenario as scen
     from protocol.bus import ZenohBus

@@ -28,10 +28,12 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+import shapely
 
 from agents import coverage, planner
 from agents.control import ControlParams, follow_channel
-from agents.decomposition import Decomposition, c_target, observation_labels
+from agents.decomposition import c_target, observation_labels
+from agents.inputs import decomposition_for, free_points_for, track_prior
 from agents.intercept import NoIntercept, intercept_on_graph, intercept_time
 from agents.planner import PlanningError
 from protocol import keys
@@ -40,46 +42,14 @@ from protocol.messages import (
     Assignment, Cmd, Detection, Envelope, LinkStatus, Observation, Plan, Pose, Tick, Tracks, TrackState,
 )
 from protocol.scenario import Scenario
+from protocol.strategies import STRATEGIES
 
-STRATEGIES = ("paper", "static", "lawnmower", "random")
 POSE_STALE_S = 5.0         # a peer pose older than this is not counted in X (eq. 20)
 PURSUIT_REPLAN_S = 1.0     # pursuit channel refresh period
 DIRECT_APPROACH_M = 6.0    # closer than this (and in line of sight) go straight at the target
 LEAD_S = 1.0               # aim this far ahead of the target on the final approach
 MIN_REPLAN_S = 1.0         # at most one extra replan per second when tracks change
 PLAN_N_THETA = 32          # headings of the P_S quadrature while planning (ranking, not reporting)
-
-
-@functools.lru_cache(maxsize=64)
-def _decomposition(aoi: float, cell: float, obstacles: tuple, polygon: tuple | None, fov: float) -> Decomposition:
-    """G_i depends only on the platform and the map: shared by agents of the same kind."""
-    obs = [np.asarray(o, dtype=float) for o in obstacles]
-    poly = None if polygon is None else np.asarray(polygon, dtype=float)
-    return Decomposition(aoi, cell, obs, poly, fov)
-
-
-def decomposition_for(scenario: Scenario, sensor_id: int) -> Decomposition:
-    s = scenario.sensor(sensor_id)
-    return _decomposition(scenario.aoi.size_m, scenario.aoi.cell_m, tuple(o.vertices for o in scenario.obstacles),
-                          s.polygon, s.fov_radius_m)
-
-
-def track_prior(scenario: Scenario) -> coverage.TrackPrior:
-    """What is known of unobserved tracks (eqs. 18-19): heading, speed, leg durations f_t."""
-    p, t = scenario.planner, scenario.targets
-    n = len(p.prior_durations_s)
-    return coverage.TrackPrior(heading_rad=tuple(p.prior_heading_rad), speed_mps=(t.v_min_mps, t.v_max_mps),
-                               durations_s=tuple(p.prior_durations_s), duration_pmf=tuple([1.0 / n] * n))
-
-
-@functools.lru_cache(maxsize=16)
-def _free_points(aoi: float, spacing: float, obstacles: tuple) -> tuple[np.ndarray, np.ndarray]:
-    return coverage.free_space_points(aoi, spacing, [np.asarray(o, dtype=float) for o in obstacles])
-
-
-def free_points_for(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """f_p: uniform over free space (obstacles excluded), on the planner's grid."""
-    return _free_points(scenario.aoi.size_m, scenario.planner.ps_spacing_m, tuple(o.vertices for o in scenario.obstacles))
 
 
 @dataclass
@@ -406,7 +376,5 @@ class AgentNode:
         return float(v), float(w)
 
 
-def _point(xy: np.ndarray):
-    import shapely
-
+def _point(xy: np.ndarray) -> shapely.Point:
     return shapely.Point(float(xy[0]), float(xy[1]))

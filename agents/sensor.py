@@ -7,54 +7,45 @@ queryable for the scenario and the run's settings, and joins the game from the n
 from __future__ import annotations
 
 import argparse
+from typing import NoReturn
 
+from agents.node import AgentNode
 from protocol import cli
+from protocol.shell import GameInfo, node_main
+from protocol.strategies import STRATEGIES
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m agents.sensor", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--id", type=int, required=True, help="sensor id (as in the scenario's [[sensors]])")
-    p.add_argument("--seed", type=int, help="run seed (default: sim's)")
-    p.add_argument("--strategy", help="paper | static | lawnmower | random (default: sim's)")
-    cli.add_node_args(p)
-    return p
-
-
-def main() -> int:
-    args = _parser().parse_args()
-    cli.setup_logging(args.verbose)
-    opts = cli.zenoh_options(args)
-    if args.id < 0:
-        raise cli.UsageError(f"--id {args.id}: expected a sensor id >= 0")
-    from agents.node import STRATEGIES, AgentNode
-    from protocol import scenario as scen
-    from protocol.bus import ZenohBus
-    from protocol.shell import StopFlag, fetch_game, run_node
-
-    stop = StopFlag().install()
-    bus = ZenohBus(args.game, f"sensor/{args.id}", opts)
+def _sensor_id(text: str) -> int:
     try:
-        if args.scenario:
-            sc, seed, strategy, realtime = scen.load(args.scenario), 0, "paper", False
-            try:
-                info = fetch_game(bus, timeout_s=2.0)
-                seed, strategy, realtime = info.seed, info.strategy, info.realtime
-            except ConnectionError:
-                pass
-        else:
-            info = fetch_game(bus, timeout_s=args.join_timeout)
-            sc, seed, strategy, realtime = info.scenario, info.seed, info.strategy, info.realtime
-        seed = args.seed if args.seed is not None else seed
-        strategy = args.strategy or strategy
-        if strategy not in STRATEGIES:
-            raise cli.UsageError(f"--strategy {strategy!r}: expected one of {', '.join(STRATEGIES)}")
-        sc.sensor(args.id)  # a clear error for an id the scenario does not have
-        node = AgentNode(sc, args.id, seed=seed, strategy=strategy)
-        return run_node(bus, node, "sensor", args.id, stop=stop, realtime=realtime, stats_path=args.stats)
-    finally:
-        bus.close()
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a sensor id (an integer >= 0)") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value}: expected a sensor id >= 0")
+    return value
+
+
+def _add_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--id", type=_sensor_id, required=True, help="sensor id (as in the scenario's [[sensors]])")
+    p.add_argument("--seed", type=int, help="run seed (default: sim's)")
+    p.add_argument("--strategy", choices=STRATEGIES, help="detection strategy (default: sim's)")
+
+
+def _make_node(args: argparse.Namespace, info: GameInfo) -> AgentNode:
+    seed = args.seed if args.seed is not None else info.seed
+    info.scenario.sensor(args.id)  # a clear error for an id the scenario does not have
+    return AgentNode(info.scenario, args.id, seed=seed, strategy=args.strategy or info.strategy)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return node_main(prog="python -m agents.sensor", description=__doc__, role="sensor", add_args=_add_args,
+                     make_node=_make_node, node_id=lambda args: int(args.id), ask_sim_with_scenario=True, argv=argv)
+
+
+def run() -> NoReturn:
+    """Console script ``mtt-sensor``."""
+    cli.run_main(main)
 
 
 if __name__ == "__main__":
-    cli.run_main(main)
+    run()

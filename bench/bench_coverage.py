@@ -172,7 +172,7 @@ def main() -> None:
     emit()
 
     # 5. placement on the paper scenario
-    from agents.node import track_prior
+    from agents.inputs import track_prior
     from fusion.placement import optimal_deployment
     from protocol.scenario import load
 

@@ -39,9 +39,9 @@ import time
 from typing import Any
 
 from protocol import keys
-from protocol.cli import UsageError, add_zenoh_args, run_main, setup_logging, zenoh_options
+from protocol.cli import UsageError, add_common_args, add_zenoh_args, run_main, setup_logging, zenoh_options
 
-log = logging.getLogger("bridge")
+log = logging.getLogger(__name__)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -73,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sitl-home", action="store_true",
                    help="print the sim_vehicle.py -l LAT,LON,ALT,HEADING that starts a SITL at this UAV's "
                         "scenario position, and exit (needs --scenario)")
-    p.add_argument("-v", "--verbose", action="count", default=0)
+    add_common_args(p)
     add_zenoh_args(p)
     return p
 
@@ -110,7 +110,7 @@ def _query_scenario(args: argparse.Namespace, bus: Any) -> Any:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    setup_logging(args.verbose)
+    setup_logging(args.verbose, args.quiet)
     sensor_id = _parse_id(args.id)
     opts = zenoh_options(args)
 
@@ -294,5 +294,10 @@ def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namesp
     return 0
 
 
-if __name__ == "__main__":
+def run() -> None:
+    """Console script ``mtt-bridge``."""
     run_main(main)
+
+
+if __name__ == "__main__":
+    run()

@@ -12,17 +12,23 @@ SIGTERM if it disappears), so no process or port is left behind.
 from __future__ import annotations
 
 import argparse
+import ast
 import ctypes
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import NoReturn
 
 from protocol import cli, keys
+from protocol import scenario as scen
+from protocol.bus import open_router
+from sim.game import summary_lines
 
 PR_SET_PDEATHSIG = 1
 
@@ -40,7 +46,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--out", type=Path, help="run folder (default: runs/<scenario>-<seed>)")
-    p.add_argument("--strategy", default="paper", help="paper | static | lawnmower | random")
+    cli.add_strategy_arg(p)
     p.add_argument("--game", default=keys.DEFAULT_GAME, help="game name (default: %(default)s)")
     p.add_argument("--router", default=keys.DEFAULT_ROUTER, metavar="ENDPOINT",
                    help="where the embedded router listens (default: %(default)s)")
@@ -54,7 +60,7 @@ def _parser() -> argparse.ArgumentParser:
                         "'tcp:127.0.0.1:{5760+10*i}' ({i} is the UAV's instance 0, 1, ...; {id} its sensor id)")
     p.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
     p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="give up after this many wall seconds")
-    p.add_argument("-v", "--verbose", action="count", default=0)
+    cli.add_common_args(p)
     return p
 
 
@@ -63,9 +69,6 @@ def expand_template(template: str, instance: int, sensor_id: int) -> str:
 
     Only arithmetic on ``i`` (UAV instance) and ``id`` (sensor id) is allowed in braces.
     """
-    import ast
-    import re
-
     def ev(m: re.Match) -> str:
         expr = m.group(1)
         tree = ast.parse(expr, mode="eval")
@@ -135,16 +138,10 @@ class Children:
 
 def main() -> int:
     args = _parser().parse_args()
-    cli.setup_logging(args.verbose)
-    from protocol import scenario as scen
-
+    cli.setup_logging(args.verbose, args.quiet)
     sc = scen.load(args.scenario)
     keys.check_game(args.game)
-    from agents.node import STRATEGIES
-
-    if args.strategy not in STRATEGIES:
-        raise cli.UsageError(f"--strategy {args.strategy!r}: expected one of {', '.join(STRATEGIES)}")
-    cli._check_endpoint("--router", args.router)
+    cli.check_endpoint("--router", args.router)
     out = args.out or Path("runs") / f"{sc.name}-{args.seed}"
     realtime = args.realtime or args.uav_link == "mavlink"
     if args.master_template and args.uav_link != "mavlink":
@@ -156,8 +153,6 @@ def main() -> int:
 
     router = None
     if not args.no_router:
-        from protocol.bus import open_router
-
         router = open_router(listen=(args.router,))
     zargs = ["--game", args.game, "--connect", args.router]
     kids = Children(out / "logs")
@@ -224,8 +219,6 @@ def _free_port() -> int:
 
 
 def _summary(out: Path, wall_s: float) -> None:
-    from sim.game import summary_lines
-
     metrics = json.loads((out / "metrics.json").read_text())
     for line in summary_lines(metrics):
         print(line)
@@ -244,5 +237,10 @@ def _summary(out: Path, wall_s: float) -> None:
     print(f"  {g['t_end_s'] / max(run.get('wall_s', wall_s), 1e-9):.1f}x real time; run folder {out}/")
 
 
-if __name__ == "__main__":
+def run() -> NoReturn:
+    """Console script ``mtt-launch``."""
     cli.run_main(main)
+
+
+if __name__ == "__main__":
+    run()

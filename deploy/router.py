@@ -2,40 +2,42 @@
 
     python -m deploy.router --listen tcp/0.0.0.0:7447 [--connect tcp/<other-host>:7447] [-c deploy/zenoh/router.json5]
 
-Runs until SIGINT/SIGTERM.
+It takes zenoh's usual flags except ``--mode`` (always a router) and ``--game`` (a
+router carries every game): ``--listen`` (default tcp/127.0.0.1:7447 unless the
+``--config`` file says where), ``--connect``, ``--config``, ``--cfg KEY:VALUE``,
+``--multicast``. Runs until SIGINT/SIGTERM.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from typing import NoReturn
 
-from protocol import cli
+from protocol import cli, keys
+from protocol.bus import open_router
+from protocol.shell import StopFlag
 
 
-def main() -> int:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m deploy.router", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to listen on, repeatable (default: tcp/127.0.0.1:7447)")
-    p.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="another router to connect to, repeatable")
-    p.add_argument("-c", "--config", metavar="FILE", help="zenoh configuration file (JSON5)")
-    args = p.parse_args()
-    listen = tuple(cli._check_endpoint("--listen", e) for e in args.listen) or ("tcp/127.0.0.1:7447",)
-    connect = tuple(cli._check_endpoint("--connect", e) for e in args.connect)
-    if args.config:
-        import os
+    cli.add_common_args(p)
+    cli.add_zenoh_args(p, game=False, mode=False, connect_default=None, listen_default=keys.DEFAULT_ROUTER)
+    return p
 
-        if not os.path.isfile(args.config):
-            raise cli.UsageError(f"--config {args.config}: no such file")
-    from protocol.bus import open_router
-    from protocol.shell import StopFlag
 
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    cli.setup_logging(args.verbose, args.quiet)
+    opts = cli.zenoh_options(args, router=True)
     stop = StopFlag().install()
-    router = open_router(listen=listen, connect=connect, config_file=args.config)
-    print(f"router: listening on {', '.join(listen)}" + (f", connected to {', '.join(connect)}" if connect else ""),
-          flush=True)
+    router = open_router(listen=opts.listen, connect=opts.connect, config_file=opts.config_file, cfg=opts.cfg,
+                         multicast=opts.multicast)
+    where = ", ".join(opts.listen) or f"the endpoints of {opts.config_file}"
+    if not args.quiet:
+        print(f"router: listening on {where}" + (f", connected to {', '.join(opts.connect)}" if opts.connect else ""),
+              flush=True)
     try:
         while not stop.is_set():
             time.sleep(0.2)
@@ -44,5 +46,10 @@ def main() -> int:
     return 0
 
 
-if __name__ == "__main__":
+def run() -> NoReturn:
+    """Console script ``mtt-router``."""
     cli.run_main(main)
+
+
+if __name__ == "__main__":
+    run()

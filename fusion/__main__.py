@@ -8,39 +8,25 @@ the first round and assigns pursuers. Gets the scenario from sim's queryable unl
 from __future__ import annotations
 
 import argparse
+from typing import NoReturn
 
+from fusion.node import FusionNode
 from protocol import cli
+from protocol.shell import GameInfo, node_main
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m fusion", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    cli.add_node_args(p)
-    return p
+def _make_node(args: argparse.Namespace, info: GameInfo) -> FusionNode:
+    return FusionNode(info.scenario)
 
 
-def main() -> int:
-    args = _parser().parse_args()
-    cli.setup_logging(args.verbose)
-    opts = cli.zenoh_options(args)
-    from fusion.node import FusionNode
-    from protocol import scenario as scen
-    from protocol.bus import ZenohBus
-    from protocol.shell import StopFlag, fetch_game, run_node
+def main(argv: list[str] | None = None) -> int:
+    return node_main(prog="python -m fusion", description=__doc__, role="fusion", make_node=_make_node, argv=argv)
 
-    stop = StopFlag().install()
-    bus = ZenohBus(args.game, "fusion", opts)
-    try:
-        realtime = False
-        if args.scenario:
-            sc = scen.load(args.scenario)
-        else:
-            info = fetch_game(bus, timeout_s=args.join_timeout)
-            sc, realtime = info.scenario, info.realtime
-        return run_node(bus, FusionNode(sc), "fusion", 0, stop=stop, realtime=realtime, stats_path=args.stats)
-    finally:
-        bus.close()
+
+def run() -> NoReturn:
+    """Console script ``mtt-fusion``."""
+    cli.run_main(main)
 
 
 if __name__ == "__main__":
-    cli.run_main(main)
+    run()

@@ -16,9 +16,9 @@ from typing import Sequence
 
 import numpy as np
 
-from agents import planner
+from agents import coverage, planner
 from agents.intercept import NoIntercept, intercept_on_graph
-from agents.node import decomposition_for, free_points_for, track_prior
+from agents.inputs import decomposition_for, free_points_for, track_prior
 from agents.planner import PlanningError
 from fusion.assignment import assign_pursuers
 from fusion.base import Measurement, Track
@@ -42,8 +42,6 @@ def _deployment(scenario: Scenario) -> np.ndarray:
     pts, wts = free_points_for(sc)
     coarse = sc.placement.grid_m
     if coarse != sc.planner.ps_spacing_m:
-        from agents import coverage
-
         pts, wts = coverage.free_space_points(sc.aoi.size_m, coarse, sc.obstacle_arrays())
     radii = np.array([s.fov_radius_m for s in sc.sensors])
     clearance = np.array([s.radius_m if s.is_ugv else np.nan for s in sc.sensors])

@@ -15,6 +15,7 @@ This module and the ``__main__`` shells are the only places that import zenoh.
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 from abc import ABC, abstractmethod
@@ -22,7 +23,10 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+import zenoh
+
 from protocol import keys
+from protocol.keys import key_matches
 from protocol.messages import Envelope, Message, WireError, decode, encode
 
 log = logging.getLogger(__name__)
@@ -56,28 +60,6 @@ class BusStats:
             "dropped": sum(self.dropped.values()),
             "dropped_by_key": dict(sorted(self.dropped.items())),
         }
-
-
-def key_matches(expr: str, key: str) -> bool:
-    """Zenoh key-expression matching for the subset we use (``*`` one chunk, ``**`` any).
-
-    >>> key_matches("sensor/*/cmd", "sensor/3/cmd"), key_matches("sensor/**", "sensor/3/cmd")
-    (True, True)
-    >>> key_matches("sensor/*/cmd", "sensor/3/pose")
-    False
-    """
-    e, k = expr.split("/"), key.split("/")
-
-    def match(i: int, j: int) -> bool:
-        if i == len(e):
-            return j == len(k)
-        if e[i] == "**":
-            return any(match(i + 1, jj) for jj in range(j, len(k) + 1))
-        if j == len(k):
-            return False
-        return (e[i] == "*" or e[i] == k[j]) and match(i + 1, j + 1)
-
-    return match(0, 0)
 
 
 class Bus(ABC):
@@ -231,14 +213,11 @@ class ZenohOptions:
 
 
 def _json5_list(items: tuple[str, ...]) -> str:
-    import json
     return json.dumps(list(items))
 
 
 def zenoh_config(opts: ZenohOptions) -> Any:
     """Build one ``zenoh.Config`` from the flags; raises ``ValueError`` with a clear line."""
-    import zenoh
-
     if opts.config_file:
         try:
             conf = zenoh.Config.from_file(opts.config_file)
@@ -276,8 +255,6 @@ class ZenohBus(Bus):
 
     def __init__(self, game: str, node: str, opts: ZenohOptions | None = None, session: Any = None) -> None:
         super().__init__(game, node)
-        import zenoh
-
         self._z = zenoh
         self.opts = opts or ZenohOptions(connect=(keys.DEFAULT_ROUTER,))
         self._own_session = session is None
@@ -383,11 +360,10 @@ class ZenohBus(Bus):
 
 
 def open_router(listen: tuple[str, ...] = (keys.DEFAULT_ROUTER,), config_file: str | None = None,
-                cfg: tuple[tuple[str, str], ...] = (), connect: tuple[str, ...] = ()) -> Any:
+                cfg: tuple[tuple[str, str], ...] = (), connect: tuple[str, ...] = (), multicast: bool = False) -> Any:
     """Open a zenoh session in router mode: the embedded router (no zenohd needed)."""
-    import zenoh
-
-    opts = ZenohOptions(mode="router", listen=listen, connect=connect, config_file=config_file, cfg=cfg)
+    opts = ZenohOptions(mode="router", listen=listen, connect=connect, config_file=config_file, cfg=cfg,
+                        multicast=multicast)
     try:
         return zenoh.open(zenoh_config(opts))
     except ValueError:

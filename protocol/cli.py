@@ -1,6 +1,8 @@
 """Flags and failure handling every process shell shares (argparse lives only in shells).
 
-Every entry point takes zenoh's usual flags, as zenoh-python's examples do:
+Every entry point takes the same generic flags (:func:`add_common_args`): ``-v`` /
+``-q`` (repeatable: more or less logging) and ``--version``. Every process that joins a
+game takes zenoh's usual flags, as zenoh-python's examples do (:func:`add_zenoh_args`):
 ``--connect ENDPOINT`` and ``--listen ENDPOINT`` (repeatable), ``--config FILE`` (JSON5),
 ``--cfg KEY:VALUE`` (repeatable), ``--mode``, ``--multicast`` (scouting is off unless
 asked for), plus ``--game NAME``. :func:`run_main` turns the project's typed errors into
@@ -10,14 +12,21 @@ one line on stderr and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import logging
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable, NoReturn
+from typing import NoReturn
 
 from protocol import keys
 from protocol.bus import ZenohOptions
+from protocol.messages import WireError
+from protocol.scenario import ScenarioError
+from protocol.strategies import STRATEGIES, parse_strategy_list
+
+DISTRIBUTION = "mtt-sensornet"
 
 
 class UsageError(Exception):
@@ -29,15 +38,53 @@ def fail(message: str, code: int = 2) -> NoReturn:
     raise SystemExit(code)
 
 
-def add_zenoh_args(p: argparse.ArgumentParser, default_mode: str = "client") -> None:
+def version() -> str:
+    """This project's version, from the installed package's metadata."""
+    try:
+        return importlib.metadata.version(DISTRIBUTION)
+    except importlib.metadata.PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
+
+
+def add_common_args(p: argparse.ArgumentParser) -> None:
+    """``-v`` / ``-q`` (repeatable) and ``--version``: every entry point takes them."""
+    p.add_argument("-v", "--verbose", action="count", default=0,
+                   help="more logging: -v info, -vv debug (default: warnings and errors)")
+    p.add_argument("-q", "--quiet", action="count", default=0, help="less output: -q errors only")
+    p.add_argument("--version", action="version", version=f"%(prog)s ({DISTRIBUTION} {version()})")
+
+
+def strategy_list(text: str) -> list[str]:
+    """argparse ``type=`` for a comma-separated list of strategies (``sim batch --strategy``)."""
+    try:
+        return parse_strategy_list(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_strategy_arg(p: argparse.ArgumentParser, default: str | None = "paper", help: str = "detection strategy") -> None:
+    """``--strategy NAME``, one of :data:`protocol.strategies.STRATEGIES`."""
+    suffix = f" (default: {default})" if default is not None else ""
+    p.add_argument("--strategy", choices=STRATEGIES, default=default, help=f"{help}{suffix}")
+
+
+def add_zenoh_args(p: argparse.ArgumentParser, default_mode: str = "client", *, game: bool = True,
+                   mode: bool = True, connect_default: str | None = keys.DEFAULT_ROUTER,
+                   listen_default: str | None = None) -> None:
+    """Zenoh's usual flags; a router (``game=False, mode=False``) takes all but ``--game`` and ``--mode``."""
     g = p.add_argument_group("zenoh")
-    g.add_argument("--game", default=keys.DEFAULT_GAME, help="game name: keys live under mtt/<game>/ (default: %(default)s)")
-    g.add_argument("--mode", choices=("client", "peer", "router"), default=None,
-                   help=f"zenoh session mode (default: the --config file's, else {default_mode})")
+    if game:
+        g.add_argument("--game", default=keys.DEFAULT_GAME,
+                       help="game name: keys live under mtt/<game>/ (default: %(default)s)")
+    if mode:
+        g.add_argument("--mode", choices=("client", "peer", "router"), default=None,
+                       help=f"zenoh session mode (default: the --config file's, else {default_mode})")
     g.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
-                   help=f"zenoh endpoint to connect to, repeatable (default: {keys.DEFAULT_ROUTER})")
+                   help="zenoh endpoint to connect to, repeatable"
+                        + (f" (default: {connect_default})" if connect_default else ""))
     g.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="zenoh endpoint to listen on, repeatable")
+                   help="zenoh endpoint to listen on, repeatable"
+                        + (f" (default: {listen_default}, unless --config gives one)" if listen_default else ""))
     g.add_argument("-c", "--config", metavar="FILE", help="zenoh configuration file (JSON5)")
     g.add_argument("--cfg", action="append", default=[], metavar="KEY:VALUE",
                    help="set one zenoh config key to a JSON5 value, e.g. --cfg 'transport/link/tx/lease:2000'")
@@ -49,11 +96,11 @@ def add_node_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", help="read the scenario from this file instead of asking sim")
     p.add_argument("--join-timeout", type=float, default=60.0, metavar="S", help="how long to wait for sim's scenario")
     p.add_argument("--stats", type=Path, metavar="FILE", help="write this process's message counters here at exit")
-    p.add_argument("-v", "--verbose", action="count", default=0)
+    add_common_args(p)
     add_zenoh_args(p)
 
 
-def _check_endpoint(flag: str, ep: str) -> str:
+def check_endpoint(flag: str, ep: str) -> str:
     proto, sep, rest = ep.partition("/")
     if not sep or proto not in ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream") or not rest:
         raise UsageError(f"{flag} {ep!r}: expected a zenoh endpoint like tcp/127.0.0.1:7447")
@@ -65,10 +112,15 @@ def _check_endpoint(flag: str, ep: str) -> str:
     return ep
 
 
-def zenoh_options(args: argparse.Namespace) -> ZenohOptions:
-    """Validate the zenoh flags of ``args`` into :class:`ZenohOptions`."""
-    connect = tuple(_check_endpoint("--connect", e) for e in args.connect)
-    listen = tuple(_check_endpoint("--listen", e) for e in args.listen)
+def zenoh_options(args: argparse.Namespace, *, router: bool = False) -> ZenohOptions:
+    """Validate the zenoh flags of ``args`` into :class:`ZenohOptions`.
+
+    ``router=True`` is for :func:`add_zenoh_args` ``(game=False, mode=False)``: the session
+    is a router and listens on the default router endpoint unless ``--listen`` or
+    ``--config`` says where.
+    """
+    connect = tuple(check_endpoint("--connect", e) for e in args.connect)
+    listen = tuple(check_endpoint("--listen", e) for e in args.listen)
     if args.config and not os.path.isfile(args.config):
         raise UsageError(f"--config {args.config}: no such file")
     cfg = []
@@ -77,6 +129,11 @@ def zenoh_options(args: argparse.Namespace) -> ZenohOptions:
         if not sep or not key:
             raise UsageError(f"--cfg {item!r}: expected KEY:VALUE")
         cfg.append((key, value))
+    if router:
+        if not listen and not args.config:
+            listen = (keys.DEFAULT_ROUTER,)
+        return ZenohOptions(mode="router", connect=connect, listen=listen, config_file=args.config,
+                            cfg=tuple(cfg), multicast=args.multicast)
     mode = args.mode or (None if args.config else "client")
     if not connect and not args.config and mode == "client":
         connect = (keys.DEFAULT_ROUTER,)
@@ -88,17 +145,15 @@ def zenoh_options(args: argparse.Namespace) -> ZenohOptions:
                         cfg=tuple(cfg), multicast=args.multicast)
 
 
-def setup_logging(verbose: int = 0) -> None:
-    level = logging.WARNING - 10 * verbose
-    logging.basicConfig(level=max(level, logging.DEBUG), format="%(asctime)s %(name)s %(levelname)s: %(message)s",
-                        datefmt="%H:%M:%S")
+def setup_logging(verbose: int = 0, quiet: int = 0) -> None:
+    """Log to stderr at WARNING, one level more per ``-v`` and one less per ``-q``."""
+    level = logging.WARNING - 10 * (verbose - quiet)
+    logging.basicConfig(level=min(max(level, logging.DEBUG), logging.CRITICAL),
+                        format="%(asctime)s %(name)s %(levelname)s: %(message)s", datefmt="%H:%M:%S")
 
 
 def run_main(main: Callable[[], int | None]) -> NoReturn:
     """Run a shell's ``main``; typed errors become one line and exit 2."""
-    from protocol.messages import WireError
-    from protocol.scenario import ScenarioError
-
     try:
         code = main()
     except (ScenarioError, UsageError, WireError, ConnectionError, ValueError, FileNotFoundError) as exc:

@@ -72,3 +72,25 @@ def sensor_id_of(rel: str) -> int | None:
     if len(parts) == 3 and parts[0] == "sensor" and parts[1].isdigit():
         return int(parts[1])
     return None
+
+
+def key_matches(expr: str, key: str) -> bool:
+    """Zenoh key-expression matching for the subset we use (``*`` one chunk, ``**`` any).
+
+    >>> key_matches("sensor/*/cmd", "sensor/3/cmd"), key_matches("sensor/**", "sensor/3/cmd")
+    (True, True)
+    >>> key_matches("sensor/*/cmd", "sensor/3/pose")
+    False
+    """
+    e, k = expr.split("/"), key.split("/")
+
+    def match(i: int, j: int) -> bool:
+        if i == len(e):
+            return j == len(k)
+        if e[i] == "**":
+            return any(match(i + 1, jj) for jj in range(j, len(k) + 1))
+        if j == len(k):
+            return False
+        return (e[i] == "*" or e[i] == k[j]) and match(i + 1, j + 1)
+
+    return match(0, 0)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import threading
 from typing import Protocol, Sequence
 
+from protocol.keys import key_matches
 from protocol.messages import Ack, Envelope, Message, Tick
 
 SIM = "sim"
@@ -71,8 +72,6 @@ class Inbox:
 
     def missing(self, tick: Tick, subscriptions: Sequence[str]) -> int:
         """How many of the messages ``tick.expect`` announces on our keys have not arrived."""
-        from protocol.bus import key_matches
-
         subs = tuple(subscriptions)
         cache = self._match_cache.setdefault(subs, {})
         want = {}

@@ -9,27 +9,35 @@ last tick), on SIGINT/SIGTERM, or when the clock stops for ``idle_timeout_s``.
 
 :func:`fetch_game` asks sim's queryable (``mtt/<game>/scenario``) for the scenario and the
 run's settings, so that ``python -m agents.sensor --id 3`` needs no other flag.
+
+:func:`node_main` is the whole ``main()`` of a node process (``agents.sensor``,
+``fusion``): parse the shared flags, open the session, learn the game, build the node,
+run it. A node's shell only adds its own flags and says how to build its node.
 """
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import json
 import logging
 import queue
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import msgpack
 
-from protocol import keys
-from protocol.bus import Bus
+from protocol import cli, keys
+from protocol.bus import Bus, ZenohBus
 from protocol.lockstep import Inbox, Node, ack_for
 from protocol.messages import Envelope, Presence, Tick, WorldEvent
-from protocol.scenario import Scenario, ScenarioError, from_dict
+from protocol.scenario import Scenario, ScenarioError, from_dict, load
+from protocol.strategies import DEFAULT_STRATEGY, STRATEGIES
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +66,10 @@ def parse_game_info(payload: bytes, where: str) -> GameInfo:
     if not isinstance(d, dict) or d.get("v") != 1 or not isinstance(d.get("scenario"), dict):
         raise ScenarioError(f"{where}: unexpected scenario reply (is sim from another version?)")
     sc = from_dict(d["scenario"], f"{where} ({d.get('source', '?')})")
-    return GameInfo(scenario=sc, seed=int(d.get("seed", 0)), strategy=str(d.get("strategy", "paper")),
+    strategy = str(d.get("strategy", DEFAULT_STRATEGY))
+    if strategy not in STRATEGIES:
+        raise ScenarioError(f"{where}: strategy {strategy!r}: expected one of {', '.join(STRATEGIES)}")
+    return GameInfo(scenario=sc, seed=int(d.get("seed", 0)), strategy=strategy,
                     uav_link=str(d.get("uav_link", "sim")), realtime=bool(d.get("realtime", False)))
 
 
@@ -172,3 +183,47 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
                                           "node_stats": getattr(node, "stats", {})}, sort_keys=True, default=str))
     log.info("%s: %d ticks handled, %s", node.name, handled, bus.stats.as_dict())
     return code
+
+
+def node_main(*, prog: str, description: str | None, role: str,
+              make_node: Callable[[argparse.Namespace, GameInfo], Node],
+              add_args: Callable[[argparse.ArgumentParser], None] | None = None,
+              node_id: Callable[[argparse.Namespace], int] | None = None,
+              ask_sim_with_scenario: bool = False, argv: list[str] | None = None) -> int:
+    """The ``main()`` of a node process over Zenoh; returns its exit status.
+
+    Parses the shared node flags (:func:`protocol.cli.add_node_args`) and the node's own
+    (``add_args``), opens a session named ``<role>/<id>`` (``node_id(args)`` gives the id;
+    without it the node is the game's only one of its role, named ``<role>``), learns the game from sim's queryable, or from
+    ``--scenario FILE`` (then, if ``ask_sim_with_scenario``, still asks sim briefly for the
+    run's seed, strategy and pacing), builds the node with ``make_node(args, info)`` and
+    runs it with :func:`run_node` until game over. Bad flags and a game that cannot be
+    learned raise the project's errors (:func:`protocol.cli.run_main` prints them).
+    """
+    p = argparse.ArgumentParser(prog=prog, description=description,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    if add_args is not None:
+        add_args(p)
+    cli.add_node_args(p)
+    args = p.parse_args(argv)
+    cli.setup_logging(args.verbose, args.quiet)
+    opts = cli.zenoh_options(args)
+    nid = 0 if node_id is None else node_id(args)
+    stop = StopFlag().install()
+    bus = ZenohBus(args.game, role if node_id is None else f"{role}/{nid}", opts)
+    try:
+        if args.scenario:
+            info = GameInfo(scenario=load(args.scenario), seed=0, strategy=DEFAULT_STRATEGY, uav_link="sim",
+                            realtime=False)
+            if ask_sim_with_scenario:
+                try:
+                    live = fetch_game(bus, timeout_s=2.0)
+                    info = dataclasses.replace(live, scenario=info.scenario)
+                except ConnectionError:
+                    pass  # no sim (yet): play with the file's scenario and the defaults
+        else:
+            info = fetch_game(bus, timeout_s=args.join_timeout)
+        node = make_node(args, info)
+        return run_node(bus, node, role, nid, stop=stop, realtime=info.realtime, stats_path=args.stats)
+    finally:
+        bus.close()

@@ -15,43 +15,49 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 from protocol import cli
+from protocol.strategies import STRATEGIES
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m sim", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"%(prog)s ({cli.DISTRIBUTION} {cli.version()})")
     sub = p.add_subparsers(dest="cmd", required=True)
 
     play = sub.add_parser("play", help="play one game in this process (MemoryBus, lockstep)")
     play.add_argument("scenario", help="scenario TOML file")
     play.add_argument("--seed", type=int, default=1)
     play.add_argument("--out", type=Path, help="run folder (default: runs/<scenario>-<seed>)")
-    play.add_argument("--strategy", default="paper", help="paper | static | lawnmower | random")
+    cli.add_strategy_arg(play)
     play.add_argument("--no-frames", action="store_true", help="skip the PNG frames")
     play.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
     play.add_argument("--gif-every", type=float, default=2.0, metavar="S", help="GIF frame period in game seconds")
-    play.add_argument("-q", "--quiet", action="store_true")
+    cli.add_common_args(play)
 
     batch = sub.add_parser("batch", help="compare strategies over many seeded games, in parallel processes")
     batch.add_argument("scenario")
     batch.add_argument("--seeds", type=int, default=10, help="number of seeds (1..N)")
     batch.add_argument("--first-seed", type=int, default=1)
-    batch.add_argument("--strategy", default="paper,static,lawnmower,random", help="comma-separated strategies")
+    batch.add_argument("--strategy", type=cli.strategy_list, default=",".join(STRATEGIES),
+                       help="comma-separated strategies (default: %(default)s)")
     batch.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: cores)")
     batch.add_argument("--out", type=Path, help="write results.json (and per-game metrics) here")
+    cli.add_common_args(batch)
 
     rep = sub.add_parser("replay", help="rebuild metrics.json and frames of a run from its record alone")
     rep.add_argument("run", type=Path, help="run folder holding record.mcap")
     rep.add_argument("--out", type=Path, help="write here instead of the run folder")
     rep.add_argument("--no-gif", action="store_true")
+    cli.add_common_args(rep)
 
     serve = sub.add_parser("serve", help="the sim process of a multi-process game (Zenoh)")
     serve.add_argument("scenario")
     serve.add_argument("--seed", type=int, default=1)
     serve.add_argument("--out", type=Path, help="write the run folder here at game over")
-    serve.add_argument("--strategy", default="paper", help="told to agents that join (paper|static|lawnmower|random)")
+    cli.add_strategy_arg(serve, help="told to agents that join")
     serve.add_argument("--uav-link", choices=("sim", "mavlink"), default="sim")
     serve.add_argument("--realtime", action="store_true", help="pace ticks by the wall clock (no barrier)")
     serve.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
@@ -60,19 +66,9 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--settle", type=float, default=1.0, metavar="S",
                        help="pause between the last node joining and tick 0 (declarations settle)")
     serve.add_argument("--no-gif", action="store_true")
-    serve.add_argument("-v", "--verbose", action="count", default=0)
+    cli.add_common_args(serve)
     cli.add_zenoh_args(serve)
     return p
-
-
-def _check_strategies(text: str) -> list[str]:
-    from agents.node import STRATEGIES
-
-    out = [s.strip() for s in text.split(",") if s.strip()]
-    bad = [s for s in out if s not in STRATEGIES]
-    if not out or bad:
-        raise cli.UsageError(f"--strategy {text!r}: expected a comma-separated subset of {', '.join(STRATEGIES)}")
-    return out
 
 
 def cmd_play(args: argparse.Namespace) -> int:
@@ -80,7 +76,6 @@ def cmd_play(args: argparse.Namespace) -> int:
     from sim.game import play_in_process, summary_lines, write_run
 
     sc = scen.load(args.scenario)
-    _check_strategies(args.strategy)
     out = args.out or Path("runs") / f"{sc.name}-{args.seed}"
     bar = None
     if not args.quiet and sys.stderr.isatty():
@@ -122,7 +117,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
     from protocol import scenario as scen
 
     sc = scen.load(args.scenario)  # validate before forking
-    strategies = _check_strategies(args.strategy)
+    strategies = args.strategy
     if args.seeds < 1 or args.jobs < 1:
         raise cli.UsageError("--seeds and --jobs must be at least 1")
     from fusion.node import deployment
@@ -197,8 +192,23 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_serve(args: argparse.Namespace) -> int:
+    from protocol import scenario as scen
+    from sim.serve import ServeConfig, serve
+
+    opts = cli.zenoh_options(args)
+    sc = scen.load(args.scenario)
+    if not args.speed > 0:
+        raise cli.UsageError(f"--speed {args.speed}: expected a positive factor")
+    cfg = ServeConfig(scenario=sc, game=args.game, seed=args.seed, strategy=args.strategy, uav_link=args.uav_link,
+                      realtime=args.realtime, speed=args.speed, wait_nodes_s=args.wait_nodes, settle_s=args.settle,
+                      out=args.out, gif=not args.no_gif)
+    return serve(cfg, opts)
+
+
 def main() -> int:
     args = _parser().parse_args()
+    cli.setup_logging(args.verbose, args.quiet)
     if args.cmd == "play":
         return cmd_play(args)
     if args.cmd == "batch":
@@ -206,11 +216,14 @@ def main() -> int:
     if args.cmd == "replay":
         return cmd_replay(args)
     if args.cmd == "serve":
-        from sim.serve import serve
-
-        return serve(args)
+        return cmd_serve(args)
     raise AssertionError(args.cmd)
 
 
-if __name__ == "__main__":
+def run() -> NoReturn:
+    """Console script ``mtt-sim``."""
     cli.run_main(main)
+
+
+if __name__ == "__main__":
+    run()

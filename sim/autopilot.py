@@ -101,9 +101,10 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from bridge.geo import GeoFrame
+from protocol.cli import add_common_args, run_main, setup_logging
 from sim.copter import CopterLimits, PointMassCopter
 
-log = logging.getLogger("sim.autopilot")
+log = logging.getLogger(__name__)
 
 # --------------------------------------------------------------------------- constants
 STABILIZE, GUIDED, LOITER, RTL, LAND = 0, 4, 5, 6, 9
@@ -1465,7 +1466,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sitl-timing", action="store_true", help="use the measured SITL boot timing (10/20/41.8/3.9 s)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at boot, e.g. FS_GCS_ENABLE=1 (repeatable)")
-    p.add_argument("-v", "--verbose", action="count", default=0)
+    add_common_args(p)
     return p
 
 
@@ -1539,10 +1540,10 @@ def config_from_args(args: argparse.Namespace) -> tuple[AutopilotConfig, tuple[s
 
 
 def main(argv: list[str] | None = None) -> int:
-    from protocol.cli import UsageError, setup_logging
+    from protocol.cli import UsageError
 
     args = build_parser().parse_args(argv)
-    setup_logging(args.verbose)
+    setup_logging(args.verbose, args.quiet)
     try:
         cfg, listen, outs, key = config_from_args(args)
         server = AutopilotServer(SimAutopilot(cfg), listen, outs, cfg.speedup, key)
@@ -1566,7 +1567,10 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    from protocol.cli import run_main
-
+def run() -> None:
+    """Console script ``mtt-autopilot``."""
     run_main(main)
+
+
+if __name__ == "__main__":
+    run()

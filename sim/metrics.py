@@ -132,7 +132,7 @@ def build_metrics(scenario: Scenario, record: Iterable[tuple[str, Envelope]], *,
 def _p_s_series(scenario: Scenario, pose_series: list[tuple[float, int, float, float]], t_end: float) -> list[list[float]]:
     """P_S (eq. 19) of the configuration X(t) sampled every ``P_S_EVERY_S``."""
     from agents import coverage
-    from agents.node import free_points_for, track_prior
+    from agents.inputs import free_points_for, track_prior
 
     if not pose_series:
         return []

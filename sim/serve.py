@@ -13,18 +13,41 @@
 
 from __future__ import annotations
 
-import argparse
 import logging
 import threading
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
-from protocol import cli, keys
-from protocol.bus import ZenohBus
+from protocol import keys
+from protocol.bus import ZenohBus, ZenohOptions
 from protocol.lockstep import Inbox
 from protocol.messages import Ack, Envelope
+from protocol.scenario import Scenario
 from protocol.shell import StopFlag, game_info_payload
+from protocol.strategies import DEFAULT_STRATEGY
+from sim.game import GameResult, summary_lines, write_run
+from sim.metrics import build_metrics
+from sim.node import SimNode
 
-log = logging.getLogger("sim")
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ServeConfig:
+    """What the sim process of a live game is told (``python -m sim serve`` builds it from its flags)."""
+
+    scenario: Scenario
+    game: str = keys.DEFAULT_GAME
+    seed: int = 1
+    strategy: str = DEFAULT_STRATEGY  # told to agents that join
+    uav_link: str = "sim"
+    realtime: bool = False
+    speed: float = 1.0                # real-time speed factor (> 0)
+    wait_nodes_s: float = 60.0        # how long to wait for fusion and every sensor before tick 0
+    settle_s: float = 1.0             # pause between the last node joining and tick 0
+    out: Path | None = None           # run folder written at game over
+    gif: bool = True
 
 
 class Barrier:
@@ -100,24 +123,12 @@ class Barrier:
                 self.cond.wait(0.05)
 
 
-def serve(args: argparse.Namespace) -> int:
-    cli.setup_logging(args.verbose)
-    opts = cli.zenoh_options(args)
-    from protocol import scenario as scen
-    from sim.game import GameResult, summary_lines, write_run
-    from sim.metrics import build_metrics
-    from sim.node import SimNode
-
-    sc = scen.load(args.scenario)
-    from agents.node import STRATEGIES
-
-    if args.strategy not in STRATEGIES:
-        raise cli.UsageError(f"--strategy {args.strategy!r}: expected one of {', '.join(STRATEGIES)}")
-    if not args.speed > 0:
-        raise cli.UsageError(f"--speed {args.speed}: expected a positive factor")
+def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
+    """Run the sim process of a live game until game over; returns the exit status."""
+    sc = cfg.scenario
     stop = StopFlag().install()
-    node = SimNode(sc, args.seed, uav_link=args.uav_link)
-    bus = ZenohBus(args.game, node.name, opts)
+    node = SimNode(sc, cfg.seed, uav_link=cfg.uav_link)
+    bus = ZenohBus(cfg.game, node.name, opts)
     record: list[tuple[str, Envelope]] = []
     rec_lock = threading.Lock()
     inbox = Inbox()
@@ -133,7 +144,7 @@ def serve(args: argparse.Namespace) -> int:
         bus.subscribe("ack/*", barrier.on_ack)
         bus.subscribe("ack/*/*", barrier.on_ack)
         bus.watch_alive(barrier.on_alive)
-        payload = game_info_payload(sc, args.seed, args.strategy, args.uav_link, args.realtime)
+        payload = game_info_payload(sc, cfg.seed, cfg.strategy, cfg.uav_link, cfg.realtime)
         bus.serve(keys.SCENARIO, lambda: payload)
         bus.declare_alive("sim", 0)
 
@@ -141,16 +152,16 @@ def serve(args: argparse.Namespace) -> int:
         bus.declare_publishers([keys.CLOCK, keys.EVENT, keys.TRUTH] + [keys.sensor(s.id, t) for s in sc.sensors
                                                                         for t in ("pose", "observation")])
         wanted = {"fusion"} | {f"sensor/{s.id}" for s in sc.sensors}
-        print(f"sim: game {args.game!r}, scenario {sc.name}, seed {args.seed}; waiting for "
-              f"{len(wanted)} nodes ({'real time x%g' % args.speed if args.realtime else 'lockstep'})", flush=True)
-        missing = barrier.wait_for(wanted, stop, args.wait_nodes)
+        print(f"sim: game {cfg.game!r}, scenario {sc.name}, seed {cfg.seed}; waiting for "
+              f"{len(wanted)} nodes ({'real time x%g' % cfg.speed if cfg.realtime else 'lockstep'})", flush=True)
+        missing = barrier.wait_for(wanted, stop, cfg.wait_nodes_s)
         if stop.is_set():
             return 130
-        if missing and not args.realtime:
-            raise ConnectionError(f"these nodes did not join within {args.wait_nodes:.0f} s: {', '.join(sorted(missing))}")
+        if missing and not cfg.realtime:
+            raise ConnectionError(f"these nodes did not join within {cfg.wait_nodes_s:.0f} s: {', '.join(sorted(missing))}")
         # a token can reach us before the same node's subscriptions have reached every router on
         # the way; let declarations settle so that tick 0 reaches every subscriber
-        time.sleep(args.settle)
+        time.sleep(cfg.settle_s)
         wall0 = time.perf_counter()
         outgoing = node.start()
         ticks = 0
@@ -160,8 +171,8 @@ def serve(args: argparse.Namespace) -> int:
                 bus.publish(rel, msg)
             tick = outgoing[-1][1]
             ticks += 1
-            if args.realtime:
-                due = wall0 + (tick.seq + 1) * sc.game.dt_s / args.speed
+            if cfg.realtime:
+                due = wall0 + (tick.seq + 1) * sc.game.dt_s / cfg.speed
                 while not stop.is_set() and time.perf_counter() < due:
                     time.sleep(min(0.01, max(0.0, due - time.perf_counter())))
             else:
@@ -175,7 +186,7 @@ def serve(args: argparse.Namespace) -> int:
                 break
             with barrier.cond:
                 peer_pub = dict(barrier.published.get(tick.seq, {}))
-            if not args.realtime:
+            if not cfg.realtime:
                 fake = type(tick)(seq=tick.seq, t_s=tick.t_s + 1e-6, dt_s=tick.dt_s, expect=tuple(sorted(peer_pub.items())))
                 deadline = time.monotonic() + 5.0
                 while inbox.missing(fake, node.subscriptions()) and time.monotonic() < deadline:
@@ -185,14 +196,14 @@ def serve(args: argparse.Namespace) -> int:
         time.sleep(0.2)  # stragglers of the last round (real time: no barrier)
         with rec_lock:
             rec = list(record)
-        strategy = args.strategy
-        metrics = build_metrics(sc, rec, seed=args.seed, strategy=strategy, uav_link=args.uav_link)
+        strategy = cfg.strategy
+        metrics = build_metrics(sc, rec, seed=cfg.seed, strategy=strategy, uav_link=cfg.uav_link)
         res = GameResult(metrics=metrics, record=rec, wall_s=wall,
                          stats={"messages": len(rec), "dropped_at_sim": bus.stats.as_dict()["dropped"],
                                 "nodes_left": [n for _, n in barrier.left], "ticks": ticks})
-        if args.out:
-            write_run(args.out, sc, res, seed=args.seed, strategy=strategy,
-                      transport="zenoh-realtime" if args.realtime else "zenoh", gif=not args.no_gif)
+        if cfg.out:
+            write_run(cfg.out, sc, res, seed=cfg.seed, strategy=strategy,
+                      transport="zenoh-realtime" if cfg.realtime else "zenoh", gif=cfg.gif)
         for line in summary_lines(metrics):
             print(line, flush=True)
         return 0

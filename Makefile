@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed-stamp
 SEED   ?= 1
 PYTEST_ARGS ?=
 
-.PHONY: demo test test-fast play batch bench venv clean
+.PHONY: demo test test-fast lint play batch bench venv clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -23,9 +23,15 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-# everything except the slow end-to-end games (they still run in `make test` and CI)
+# everything except the slow tests (whole games, real processes, > ~2 s; `make test` and CI
+# run them): under a minute on 2 cores. The doctests of the packages run in both.
 test-fast: $(STAMP)
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+
+# ruff (rules in pyproject.toml) and mypy (strict on protocol/, agents/, fusion/)
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(PY) -m mypy
 
 play: $(STAMP)
 	$(PY) -m sim play deploy/scenarios/paper.toml --seed $(SEED) --out runs/play-$(SEED)

@@ -99,6 +99,17 @@ def unicycle_step(x, y, theta, v, omega, dt):
     ``v dt sinc(phi/2) [cos(theta + phi/2), sin(theta + phi/2)]``, which is the form
     used: exact for all ``omega`` and tending to the straight line as ``omega -> 0``.
     Works elementwise on arrays. The heading is returned wrapped to ``[-pi, pi)``.
+
+    Examples
+    --------
+    Straight ahead, then a quarter circle of radius 2 m (v = 1 m/s, omega = 0.5 rad/s
+    for pi s) from the origin heading east: it ends at (2, 2) heading north.
+
+    >>> unicycle_step(0.0, 0.0, 0.0, 1.0, 0.0, 2.0)
+    (2.0, 0.0, 0.0)
+    >>> x, y, th = unicycle_step(0.0, 0.0, 0.0, 1.0, 0.5, np.pi)
+    >>> round(x, 9), round(y, 9), round(th, 9)
+    (2.0, 2.0, 1.570796327)
     """
     phi = np.asarray(omega, dtype=float) * dt
     chord = np.asarray(v, dtype=float) * dt * np.sinc(phi / (2 * np.pi))  # np.sinc(x) = sin(pi x)/(pi x)

@@ -41,9 +41,9 @@ distance (``cell_m`` on the 4-neighbour grid).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Sequence
 
 import networkx as nx
 import numpy as np
@@ -252,7 +252,7 @@ class Decomposition:
         g = nx.Graph()
         g.add_nodes_from(self._free_idx.tolist())
         g.add_edges_from(
-            (int(a), int(b), {"d_m": float(d)}) for (a, b), d in zip(self.arcs, self.arc_d_m)
+            (int(a), int(b), {"d_m": float(d)}) for (a, b), d in zip(self.arcs, self.arc_d_m, strict=True)
         )
         return g
 

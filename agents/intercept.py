@@ -10,7 +10,7 @@ and the point ``delta(t)`` are computed together by Newton's method, as in the p
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -44,7 +44,20 @@ def intercept_time_closed_form(
 ) -> float:
     """Earliest root of ``||d + v_T t|| = v_P t + r_c`` (``d = p_T - p_P``) from the
     quadratic ``(|v_T|^2 - v_P^2) t^2 + 2 (d.v_T - v_P r_c) t + |d|^2 - r_c^2 = 0``;
-    ``inf`` when there is none. Reference for :func:`intercept_time`."""
+    ``inf`` when there is none. Reference for :func:`intercept_time`.
+
+    Examples
+    --------
+    A target 30 m ahead running away at 1 m/s from a 4 m/s pursuer: caught after 10 s,
+    or 2 s earlier with a 6 m capture radius. A faster target is never caught.
+
+    >>> float(intercept_time_closed_form((0, 0), 4.0, (30, 0), (1, 0)))
+    10.0
+    >>> float(intercept_time_closed_form((0, 0), 4.0, (30, 0), (1, 0), capture_radius_m=6.0))
+    8.0
+    >>> intercept_time_closed_form((0, 0), 1.0, (30, 0), (2, 0))
+    inf
+    """
     d = _vec2(target_xy, "target_xy") - _vec2(pursuer_xy, "pursuer_xy")
     vt = _vec2(target_velocity_xy, "target_velocity_xy")
     vp, r = _check_speed(pursuer_speed_mps), float(capture_radius_m)

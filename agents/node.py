@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import shapely
@@ -39,7 +39,17 @@ from agents.planner import PlanningError
 from protocol import keys
 from protocol.lockstep import Outgoing
 from protocol.messages import (
-    Assignment, Cmd, Detection, Envelope, LinkStatus, Observation, Plan, Pose, Tick, Tracks, TrackState,
+    Assignment,
+    Cmd,
+    Detection,
+    Envelope,
+    LinkStatus,
+    Observation,
+    Plan,
+    Pose,
+    Tick,
+    Tracks,
+    TrackState,
 )
 from protocol.scenario import Scenario
 from protocol.strategies import STRATEGIES
@@ -153,7 +163,8 @@ class AgentNode:
             return None
         r = self.spec.fov_radius_m
         # a return outside the disk cannot be ours (a corrupt or mis-addressed scan)
-        pts = tuple(p for p in obs.points if math.hypot(p[0] - pose.x_m, p[1] - pose.y_m) <= r + 3 * self.scenario.sensing.noise_std_m)
+        gate_m = r + 3 * self.scenario.sensing.noise_std_m
+        pts = tuple(p for p in obs.points if math.hypot(p[0] - pose.x_m, p[1] - pose.y_m) <= gate_m)
         self.stats["detections"] += len(pts)
         return Detection(sensor_id=self.id, t_s=obs.t_s, scan=obs.scan, sensor_x_m=pose.x_m, sensor_y_m=pose.y_m,
                          fov_radius_m=r, sigma_m=self.scenario.sensing.noise_std_m, points=pts)
@@ -231,7 +242,8 @@ class AgentNode:
             self._plan_sweep(t, start)
             return
         if self.strategy == "random":
-            if len(self.waypoints) and self.plan_key[:1] == ("random",) and np.hypot(*(self.waypoints[-1] - self._xy())) > self.params.accept_radius_m:
+            if (len(self.waypoints) and self.plan_key[:1] == ("random",)
+                    and np.hypot(*(self.waypoints[-1] - self._xy())) > self.params.accept_radius_m):
                 self.last_plan_t = t
                 return
             reach = np.flatnonzero(d.component == d.component[start])
@@ -284,7 +296,8 @@ class AgentNode:
     def _plan_sweep(self, t: float, start: int) -> None:
         if self._sweep is None:
             self._sweep = self._sweep_pattern()
-        if len(self.waypoints) and self.plan_key[:1] == ("sweep",) and np.hypot(*(self.waypoints[-1] - self._xy())) > self.params.accept_radius_m * 2:
+        if (len(self.waypoints) and self.plan_key[:1] == ("sweep",)
+                and np.hypot(*(self.waypoints[-1] - self._xy())) > self.params.accept_radius_m * 2):
             self.last_plan_t = t
             return
         target = self._sweep[self._sweep_i % len(self._sweep)]

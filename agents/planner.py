@@ -37,10 +37,11 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
+
 from agents.decomposition import Decomposition, polyline_length_m
 
 __all__ = [
@@ -97,7 +98,7 @@ class ArcRewards:
 
     def as_dict(self) -> dict[tuple[int, int], float]:
         """``{(tail, head): R}`` for every directed arc."""
-        return {(int(a), int(b)): float(r) for a, b, r in zip(self.tail, self.head, self.reward)}
+        return {(int(a), int(b)): float(r) for a, b, r in zip(self.tail, self.head, self.reward, strict=True)}
 
 
 def arc_rewards(decomp: Decomposition, ps_cell, p_r, w_s: float, w_r: float, w_d: float) -> ArcRewards:
@@ -285,7 +286,22 @@ def _endpoint_cells(decomp: Decomposition, start_xy, goal_xy) -> tuple[int, int]
 
 def shortest_channel(decomp: Decomposition, start: int, goal: int) -> list[int]:
     """Shortest channel between two free cells with eq. (5) lengths, A* with the
-    Euclidean (centroid distance) heuristic."""
+    Euclidean (centroid distance) heuristic.
+
+    Examples
+    --------
+    On an open 3 x 3 grid of 10 m cells, corner to corner takes four arcs (4-neighbours):
+
+    >>> from agents.decomposition import Decomposition
+    >>> d = Decomposition(30.0, 10.0, [], None, 5.0)
+    >>> path = shortest_channel(d, 0, 8)
+    >>> path[0], path[-1], len(path)
+    (0, 8, 5)
+
+    See Also
+    --------
+    pursuit_channel : the same between two points of the AOI.
+    """
     _, _, arc = decomp.directed_arcs
     h = np.hypot(*(decomp.centroids - decomp.centroids[int(goal)]).T)
     return astar_channel(decomp, start, goal, decomp.arc_d_m[arc], h)

@@ -183,13 +183,15 @@ def main() -> int:
                     master = expand_template(args.master_template, inst, s.id)
                 else:
                     port = _free_port()
-                    kids.start(f"autopilot-{s.id}", ["-m", "sim.autopilot", "--id", str(s.id), "--scenario", args.scenario,
-                                                     "--listen", f"tcp:127.0.0.1:{port}", "--speedup", str(args.speed)])
+                    kids.start(f"autopilot-{s.id}", ["-m", "sim.autopilot", "--id", str(s.id),
+                                                     "--scenario", args.scenario, "--listen", f"tcp:127.0.0.1:{port}",
+                                                     "--speedup", str(args.speed)])
                     master = f"tcp:127.0.0.1:{port}"
                 kids.start(f"bridge-{s.id}", ["-m", "bridge", "--id", str(s.id), "--master", master, *zargs,
                                               "--scenario", args.scenario, "--speed", str(args.speed)])
         print(f"launch: {len(kids.procs)} processes for {sc.name} seed {args.seed} "
-              f"({'real time x%g' % args.speed if realtime else 'lockstep'}, router {args.router}); logs in {out / 'logs'}",
+              f"({f'real time x{args.speed:g}' if realtime else 'lockstep'}, router {args.router}); "
+              f"logs in {out / 'logs'}",
               flush=True)
         while sim.poll() is None:
             if stopping["sig"] is not None:
@@ -201,7 +203,8 @@ def main() -> int:
             time.sleep(0.1)
         if sim.returncode != 0:
             tail = (out / "logs" / "sim.log").read_text(errors="replace").strip().splitlines()[-5:]
-            print("launch: sim exited with status %d:\n  %s" % (sim.returncode, "\n  ".join(tail)), file=sys.stderr)
+            lines = "\n  ".join(tail)
+            print(f"launch: sim exited with status {sim.returncode}:\n  {lines}", file=sys.stderr)
             return 1
         time.sleep(0.5)  # let nodes ack the last tick, write their stats and leave
         _summary(out, time.perf_counter() - t0)

@@ -20,8 +20,9 @@ import logging
 import threading
 from abc import ABC, abstractmethod
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import zenoh
 
@@ -222,7 +223,8 @@ def zenoh_config(opts: ZenohOptions) -> Any:
         try:
             conf = zenoh.Config.from_file(opts.config_file)
         except Exception as exc:  # zenoh raises ZError with a long text
-            raise ValueError(f"--config {opts.config_file}: cannot load zenoh config: {str(exc).splitlines()[0][:200]}") from None
+            why = str(exc).splitlines()[0][:200]
+            raise ValueError(f"--config {opts.config_file}: cannot load zenoh config: {why}") from None
     else:
         conf = zenoh.Config()
     try:
@@ -327,7 +329,8 @@ class ZenohBus(Bus):
                 return
             handler(parts[0], parts[1], sample.kind == self._z.SampleKind.PUT)
 
-        self._handles.append(self.session.liveliness().declare_subscriber(self._abs("alive/**"), on_sample, history=True))
+        sub = self.session.liveliness().declare_subscriber(self._abs("alive/**"), on_sample, history=True)
+        self._handles.append(sub)
 
     def serve(self, rel_key: str, reply: Callable[[], bytes]) -> None:
         def on_query(query: Any) -> None:
@@ -369,4 +372,5 @@ def open_router(listen: tuple[str, ...] = (keys.DEFAULT_ROUTER,), config_file: s
     except ValueError:
         raise
     except Exception as exc:
-        raise ConnectionError(f"cannot start a zenoh router on {', '.join(listen)}: {str(exc).splitlines()[0][:200]}") from None
+        why = str(exc).splitlines()[0][:200]
+        raise ConnectionError(f"cannot start a zenoh router on {', '.join(listen) or config_file}: {why}") from None

@@ -24,7 +24,7 @@ from protocol import keys
 from protocol.bus import ZenohOptions
 from protocol.messages import WireError
 from protocol.scenario import ScenarioError
-from protocol.strategies import STRATEGIES, parse_strategy_list
+from protocol.strategies import DEFAULT_STRATEGY, STRATEGIES, parse_strategy_list
 
 DISTRIBUTION = "mtt-sensornet"
 
@@ -62,7 +62,8 @@ def strategy_list(text: str) -> list[str]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def add_strategy_arg(p: argparse.ArgumentParser, default: str | None = "paper", help: str = "detection strategy") -> None:
+def add_strategy_arg(p: argparse.ArgumentParser, default: str | None = DEFAULT_STRATEGY,
+                     help: str = "detection strategy") -> None:
     """``--strategy NAME``, one of :data:`protocol.strategies.STRATEGIES`."""
     suffix = f" (default: {default})" if default is not None else ""
     p.add_argument("--strategy", choices=STRATEGIES, default=default, help=f"{help}{suffix}")

@@ -53,6 +53,13 @@ TRUTH = "world/truth"
 
 
 def sensor(i: int, topic: str) -> str:
+    """The relative key of one of sensor ``i``'s topics.
+
+    >>> sensor(3, "cmd")
+    'sensor/3/cmd'
+    >>> sensor_id_of(sensor(3, "cmd"))
+    3
+    """
     if topic not in SENSOR_TOPICS:
         raise KeyError_(f"unknown sensor topic {topic!r}")
     return f"sensor/{int(i)}/{topic}"
@@ -67,7 +74,11 @@ def alive(role: str, node_id: str | int) -> str:
 
 
 def sensor_id_of(rel: str) -> int | None:
-    """``sensor/3/cmd`` -> 3; anything else -> None."""
+    """``sensor/3/cmd`` -> 3; anything else -> None.
+
+    >>> sensor_id_of("sensor/3/cmd"), sensor_id_of("fusion/tracks")
+    (3, None)
+    """
     parts = rel.split("/")
     if len(parts) == 3 and parts[0] == "sensor" and parts[1].isdigit():
         return int(parts[1])

@@ -20,7 +20,8 @@ many. Sim handles everything stamped ``t <= t_n`` once every live node has acked
 from __future__ import annotations
 
 import threading
-from typing import Protocol, Sequence
+from collections.abc import Sequence
+from typing import Protocol
 
 from protocol.keys import key_matches
 from protocol.messages import Ack, Envelope, Message, Tick

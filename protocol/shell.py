@@ -194,7 +194,8 @@ def node_main(*, prog: str, description: str | None, role: str,
 
     Parses the shared node flags (:func:`protocol.cli.add_node_args`) and the node's own
     (``add_args``), opens a session named ``<role>/<id>`` (``node_id(args)`` gives the id;
-    without it the node is the game's only one of its role, named ``<role>``), learns the game from sim's queryable, or from
+    without it the node is the game's only one of its role, named ``<role>``), learns the
+    game from sim's queryable, or from
     ``--scenario FILE`` (then, if ``ask_sim_with_scenario``, still asks sim briefly for the
     run's seed, strategy and pacing), builds the node with ``make_node(args, info)`` and
     runs it with :func:`run_node` until game over. Bad flags and a game that cannot be

@@ -153,12 +153,13 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
                                                                         for t in ("pose", "observation")])
         wanted = {"fusion"} | {f"sensor/{s.id}" for s in sc.sensors}
         print(f"sim: game {cfg.game!r}, scenario {sc.name}, seed {cfg.seed}; waiting for "
-              f"{len(wanted)} nodes ({'real time x%g' % cfg.speed if cfg.realtime else 'lockstep'})", flush=True)
+              f"{len(wanted)} nodes ({f'real time x{cfg.speed:g}' if cfg.realtime else 'lockstep'})", flush=True)
         missing = barrier.wait_for(wanted, stop, cfg.wait_nodes_s)
         if stop.is_set():
             return 130
         if missing and not cfg.realtime:
-            raise ConnectionError(f"these nodes did not join within {cfg.wait_nodes_s:.0f} s: {', '.join(sorted(missing))}")
+            raise ConnectionError(f"these nodes did not join within {cfg.wait_nodes_s:.0f} s: "
+                                  f"{', '.join(sorted(missing))}")
         # a token can reach us before the same node's subscriptions have reached every router on
         # the way; let declarations settle so that tick 0 reaches every subscriber
         time.sleep(cfg.settle_s)
@@ -187,7 +188,8 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
             with barrier.cond:
                 peer_pub = dict(barrier.published.get(tick.seq, {}))
             if not cfg.realtime:
-                fake = type(tick)(seq=tick.seq, t_s=tick.t_s + 1e-6, dt_s=tick.dt_s, expect=tuple(sorted(peer_pub.items())))
+                fake = type(tick)(seq=tick.seq, t_s=tick.t_s + 1e-6, dt_s=tick.dt_s,
+                                  expect=tuple(sorted(peer_pub.items())))
                 deadline = time.monotonic() + 5.0
                 while inbox.missing(fake, node.subscriptions()) and time.monotonic() < deadline:
                     time.sleep(0.0005)

@@ -169,6 +169,7 @@ def test_the_checker_catches_what_it_should(tmp_path: Path) -> None:
     assert f in ALL and len(ALL) > 40
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("module", ["agents.sensor", "fusion.__main__"])
 def test_node_processes_stay_lean(module: str) -> None:
     """A node process never loads the renderer or the recorder (matplotlib, mcap): its RSS is measured."""

@@ -17,6 +17,16 @@ SMALL = ROOT / "deploy" / "scenarios" / "small.toml"
 PAPER = ROOT / "deploy" / "scenarios" / "paper.toml"
 
 
+HERE = Path(__file__).resolve().parent
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Every test here starts real processes over real Zenoh or MAVLink: all of them are ``slow``."""
+    for item in items:
+        if HERE in Path(item.path).resolve().parents:
+            item.add_marker(pytest.mark.slow)
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

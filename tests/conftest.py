@@ -1,0 +1,50 @@
+"""Suite-wide test configuration: which tests are ``slow``.
+
+``make test-fast`` (``-m "not slow"``) must stay under a minute on 2 cores, so every test
+that plays a whole game, starts processes or takes more than about 2 s is marked slow;
+``make test`` (and CI) still runs everything. ``tests/integration/`` is slow as a whole
+(its own conftest marks it); the other slow tests are listed here, each with why, so
+that their files need no change. A name listed here that no longer matches a collected
+test fails the collection (a renamed test must not silently become fast).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+# node id (a file, or file::test without parameters) -> why it is slow
+SLOW: dict[str, str] = {
+    "tests/sim/test_game.py": "plays whole games (in process and through the CLI)",
+    "tests/sim/test_autopilot.py::test_cli_bad_input_is_one_line": "starts processes",
+    "tests/sim/test_autopilot.py::test_cli_port_in_use_is_one_line": "starts processes",
+    "tests/sim/test_autopilot.py::test_pymavlink_mavutil_ground_station": "starts an autopilot process",
+    "tests/sim/test_autopilot.py::test_mavsdk_flies_the_simulated_autopilot": "starts an autopilot and mavsdk_server",
+    "tests/protocol/test_scenario.py::test_cli_bad_scenario_exit_2_no_traceback": "starts processes",
+    "tests/protocol/test_messages.py::test_fuzz_maps_only_wire_error": "~2-4 s of Hypothesis examples",
+    "tests/fusion/test_placement.py::test_rotated_problem_gives_the_rotated_answer": "~3 s of X0* optimisation",
+    "tests/fusion/test_placement.py::test_same_rng_seed_same_answer": "~2 s of X0* optimisation",
+    "tests/fusion/test_placement.py::test_ugvs_end_clear_of_grown_obstacles_uavs_may_not": "~2 s of X0* optimisation",
+    "tests/fusion/test_placement.py::test_two_sensors_beat_brute_force_over_a_coarse_grid_of_layouts":
+        "~1.5 s each of brute force",
+    "tests/sim/test_render.py::test_render_animation": "~2-4 s of rendering",
+    "tests/sim/test_render.py::test_render_frames_files_and_determinism": "~2 s of rendering",
+    "tests/sim/test_world.py::test_determinism_same_seed_same_game": "plays two whole worlds",
+}
+
+
+def _matches(nodeid: str, key: str) -> bool:
+    return nodeid == key or nodeid.startswith((key + "::", key + "["))
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    files = {item.nodeid.split("::")[0] for item in items}
+    used: set[str] = set()
+    for item in items:
+        for key in SLOW:
+            if _matches(item.nodeid, key):
+                item.add_marker(pytest.mark.slow)
+                used.add(key)
+    # only a test whose file was collected can be missing (pytest tests/agents collects no sim file)
+    stale = [k for k in SLOW if k not in used and k.split("::")[0] in files and "::" in k]
+    if stale:
+        raise pytest.UsageError(f"tests/conftest.py SLOW lists tests that do not exist: {', '.join(stale)}")

@@ -12,11 +12,16 @@ by steering the heading toward the resulting vector.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import shapely
+from numpy.typing import ArrayLike
 from shapely.geometry.base import BaseGeometry
+
+PoseLike = Sequence[float] | np.ndarray  # (x_m, y_m, theta_rad)
 
 __all__ = [
     "ControlParams",
@@ -85,13 +90,14 @@ class ControlParams:
                 raise ValueError(f"ControlParams.{name}: expected a non-negative number, got {val}")
 
 
-def wrap_angle(a):
+def wrap_angle(a: ArrayLike) -> np.ndarray:
     """Wrap angles to ``[-pi, pi)``."""
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 # ---------------------------------------------------------------------- eq. (1)
-def unicycle_step(x, y, theta, v, omega, dt):
+def unicycle_step(x: ArrayLike, y: ArrayLike, theta: ArrayLike, v: ArrayLike, omega: ArrayLike,
+                  dt: float) -> tuple[Any, Any, Any]:
     """Exact integration of the unicycle, eq. (1), over ``dt`` for constant ``(v, omega)``.
 
     With ``phi = omega dt`` the robot moves on a circular arc; the displacement
@@ -123,7 +129,7 @@ def unicycle_step(x, y, theta, v, omega, dt):
 
 
 # ---------------------------------------------------------------------- waypoint tracking
-def advance_waypoint(xy, waypoints: np.ndarray, index: int, accept_radius_m: float) -> int:
+def advance_waypoint(xy: ArrayLike, waypoints: np.ndarray, index: int, accept_radius_m: float) -> int:
     """Index of the waypoint to steer to: skip every waypoint from ``index`` on that is
     within ``accept_radius_m`` (the last one is never skipped)."""
     wps = np.asarray(waypoints, dtype=float)
@@ -134,7 +140,8 @@ def advance_waypoint(xy, waypoints: np.ndarray, index: int, accept_radius_m: flo
     return i
 
 
-def _steer(theta: float, desired_heading: float, speed_mps: float, dist_m: float, params: ControlParams):
+def _steer(theta: float, desired_heading: float, speed_mps: float, dist_m: float,
+           params: ControlParams) -> tuple[float, float]:
     """Heading error -> saturated ``omega``; speed reduced by ``cos(error)`` (zero when
     the error exceeds 90 deg: turn on the spot) and near the waypoint."""
     err = float(wrap_angle(desired_heading - theta))
@@ -144,7 +151,8 @@ def _steer(theta: float, desired_heading: float, speed_mps: float, dist_m: float
     return v, omega
 
 
-def track_waypoints(pose, waypoints: np.ndarray, params: ControlParams, index: int = 0) -> tuple[float, float, int]:
+def track_waypoints(pose: PoseLike, waypoints: np.ndarray, params: ControlParams,
+                    index: int = 0) -> tuple[float, float, int]:
     """Waypoint-tracking controller.
 
     Parameters
@@ -174,7 +182,7 @@ def track_waypoints(pose, waypoints: np.ndarray, params: ControlParams, index: i
 
 
 # ---------------------------------------------------------------------- potential field
-def as_obstacle_array(obstacles) -> np.ndarray:
+def as_obstacle_array(obstacles: Any) -> np.ndarray:
     """Obstacles (shapely polygons, (V, 2) vertex arrays, or a shapely geometry array)
     as a shapely geometry array; pre-convert once and reuse in the control loop."""
     if obstacles is None:
@@ -189,7 +197,8 @@ def as_obstacle_array(obstacles) -> np.ndarray:
     return arr
 
 
-def _field(xy: np.ndarray, goal_xy: np.ndarray, obstacles: np.ndarray, others: np.ndarray, params: ControlParams):
+def _field(xy: np.ndarray, goal_xy: np.ndarray, obstacles: np.ndarray, others: np.ndarray,
+           params: ControlParams) -> tuple[np.ndarray, float]:
     """Attractive + repulsive field at ``xy`` in velocity units (m/s)."""
     to_goal = goal_xy - xy
     dist = float(np.hypot(*to_goal))
@@ -230,10 +239,10 @@ def _field(xy: np.ndarray, goal_xy: np.ndarray, obstacles: np.ndarray, others: n
 
 
 def potential_field_command(
-    pose,
-    goal_xy,
-    obstacles,
-    others_xy,
+    pose: PoseLike,
+    goal_xy: ArrayLike,
+    obstacles: Any,
+    others_xy: ArrayLike | None,
     params: ControlParams,
 ) -> tuple[float, float]:
     """Inner-loop potential-field controller ([25] in the paper).
@@ -272,11 +281,11 @@ def potential_field_command(
 
 
 def follow_channel(
-    pose,
+    pose: PoseLike,
     waypoints: np.ndarray,
     index: int,
-    obstacles,
-    others_xy,
+    obstacles: Any,
+    others_xy: ArrayLike | None,
     params: ControlParams,
 ) -> tuple[float, float, int]:
     """Waypoint sequencing of :func:`track_waypoints` with the potential-field inner loop

@@ -44,10 +44,12 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import networkx as nx
 import numpy as np
 import shapely
+from numpy.typing import ArrayLike
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from shapely.geometry import Polygon
@@ -220,7 +222,7 @@ class Decomposition:
         _, labels = connected_components(adj, directed=False)
         self.component = np.where(free, labels, -1)
         self._free_idx = np.flatnonzero(free)
-        self._cache: dict = {}
+        self._cache: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ graph forms
     def _build_csr(self) -> _Csr:
@@ -271,7 +273,8 @@ class Decomposition:
         if self._c_union is not None and np.any(ok):
             lines = shapely.linestrings(np.stack([a[ok], b[ok]], axis=1))
             ok[ok] = ~shapely.intersects(self._c_union, lines)
-        return ok
+        out: np.ndarray = ok
+        return out
 
     # ------------------------------------------------------------------ lookups
     def _raw_cells(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -297,7 +300,7 @@ class Decomposition:
                 out[bad] = self._free_idx[np.argmin(d2, axis=1)]
         return out
 
-    def cell_of(self, xy) -> int:
+    def cell_of(self, xy: ArrayLike) -> int:
         """Cell containing the point ``xy``; the nearest free cell (by centroid) if that
         cell is not free; ``-1`` if the point is outside the AOI (or nothing is free)."""
         return int(self.cells_of(np.asarray(xy, dtype=float).reshape(1, 2))[0])
@@ -306,8 +309,8 @@ class Decomposition:
     def path_to_waypoints(
         self,
         path: Sequence[int],
-        start_xy=None,
-        end_xy=None,
+        start_xy: ArrayLike | None = None,
+        end_xy: ArrayLike | None = None,
         shortcut: bool = False,
     ) -> np.ndarray:
         """Map a channel (cell indices) to waypoints (W, 2).
@@ -334,20 +337,20 @@ class Decomposition:
             turn = (np.abs(cross) > 1e-9 * self.cell_m**2) | (dot <= 0)
             keep = np.concatenate([[True], turn, [True]])
             pts = pts[keep]
-        pts = [p for p in pts]
+        pts_list = [p for p in pts]
         if start_xy is not None:
             s = np.asarray(start_xy, dtype=float).reshape(2)
-            if len(pts) >= 2:
-                pts[0] = s
+            if len(pts_list) >= 2:
+                pts_list[0] = s
             else:
-                pts = [s, pts[0]]
+                pts_list = [s, pts_list[0]]
         if end_xy is not None:
             e = np.asarray(end_xy, dtype=float).reshape(2)
-            if len(pts) >= 2:
-                pts[-1] = e
+            if len(pts_list) >= 2:
+                pts_list[-1] = e
             else:
-                pts = [pts[0], e]
-        out = np.array(pts, dtype=float)
+                pts_list = [pts_list[0], e]
+        out = np.array(pts_list, dtype=float)
         if shortcut and len(out) > 2:
             out = self._string_pull(out)
         return out
@@ -369,8 +372,8 @@ class Decomposition:
 
 # ---------------------------------------------------------------------- C-targets
 def c_target(
-    position_xy,
-    velocity_xy,
+    position_xy: ArrayLike,
+    velocity_xy: ArrayLike,
     horizon_s: float,
     fov_radius_m: float,
     heading_half_width_rad: float,

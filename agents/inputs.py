@@ -18,7 +18,8 @@ hit can never return another scenario's graph. The functions are pure, so a cold
 and a warm one give the same answer: each process (spawned, forked or started by hand)
 fills its own cache on first use and nothing relies on a parent having filled it. Cached
 values are shared between callers: the free-point arrays are returned read-only, and a
-:class:`~agents.decomposition.Decomposition` is only read by its users.
+:class:`~agents.decomposition.Decomposition` is only read by its users (it memoises its
+own shortest channels, a pure function of the graph, so sharing that memo is correct too).
 """
 
 from __future__ import annotations
@@ -76,7 +77,7 @@ def track_prior(scenario: Scenario) -> coverage.TrackPrior:
     """
     p, t = scenario.planner, scenario.targets
     n = len(p.prior_durations_s)
-    return coverage.TrackPrior(heading_rad=tuple(p.prior_heading_rad), speed_mps=(t.v_min_mps, t.v_max_mps),
+    return coverage.TrackPrior(heading_rad=p.prior_heading_rad, speed_mps=(t.v_min_mps, t.v_max_mps),
                                durations_s=tuple(p.prior_durations_s), duration_pmf=tuple([1.0 / n] * n))
 
 

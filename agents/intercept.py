@@ -13,6 +13,7 @@ import math
 from collections.abc import Callable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from agents.planner import PlanningError
 
@@ -26,7 +27,7 @@ class NoIntercept(PlanningError):
     """The pursuer cannot reach the target (e.g. a faster target running away) within ``t_max_s``."""
 
 
-def _vec2(v, name: str) -> np.ndarray:
+def _vec2(v: ArrayLike, name: str) -> np.ndarray:
     arr = np.asarray(v, dtype=float).reshape(-1)
     if arr.shape != (2,) or not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: expected 2 finite numbers, got {v!r}")
@@ -40,7 +41,8 @@ def _check_speed(v: float) -> float:
 
 
 def intercept_time_closed_form(
-    pursuer_xy, pursuer_speed_mps: float, target_xy, target_velocity_xy, capture_radius_m: float = 0.0
+    pursuer_xy: ArrayLike, pursuer_speed_mps: float, target_xy: ArrayLike, target_velocity_xy: ArrayLike,
+    capture_radius_m: float = 0.0,
 ) -> float:
     """Earliest root of ``||d + v_T t|| = v_P t + r_c`` (``d = p_T - p_P``) from the
     quadratic ``(|v_T|^2 - v_P^2) t^2 + 2 (d.v_T - v_P r_c) t + |d|^2 - r_c^2 = 0``;
@@ -78,10 +80,10 @@ def intercept_time_closed_form(
 
 
 def intercept_time(
-    pursuer_xy,
+    pursuer_xy: ArrayLike,
     pursuer_speed_mps: float,
-    target_xy,
-    target_velocity_xy,
+    target_xy: ArrayLike,
+    target_velocity_xy: ArrayLike,
     capture_radius_m: float = 0.0,
     t_max_s: float = math.inf,
     tol_s: float = 1e-9,
@@ -176,11 +178,11 @@ def _bisect(g: Callable[[float], float], lo: float, hi: float, tol: float, max_i
 def intercept_on_graph(
     path_length_fn: Callable[[np.ndarray], float],
     pursuer_speed_mps: float,
-    target_xy,
-    target_velocity_xy,
+    target_xy: ArrayLike,
+    target_velocity_xy: ArrayLike,
     capture_radius_m: float = 0.0,
     t_max_s: float = math.inf,
-    pursuer_xy=None,
+    pursuer_xy: ArrayLike | None = None,
     tol_s: float = 1e-3,
     max_iter: int = 60,
 ) -> tuple[float, np.ndarray]:

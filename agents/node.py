@@ -61,6 +61,8 @@ LEAD_S = 1.0               # aim this far ahead of the target on the final appro
 MIN_REPLAN_S = 1.0         # at most one extra replan per second when tracks change
 PLAN_N_THETA = 32          # headings of the P_S quadrature while planning (ranking, not reporting)
 
+PlanKey = tuple[object, ...]  # what a plan was made for: ("detect", goal), ("pursue", track_id), ...
+
 
 @dataclass
 class _Peer:
@@ -99,7 +101,7 @@ class AgentNode:
         self.waypoints = np.empty((0, 2))
         self.wp_index = 0
         self.last_plan_t = -math.inf
-        self.plan_key: tuple = ()
+        self.plan_key: PlanKey = ()
         self.link_down: set[int] = set()
         self.stats = {"replans": 0, "planning_failures": 0, "detections": 0}
         self._sweep: np.ndarray | None = None
@@ -204,7 +206,7 @@ class AgentNode:
             out.append((keys.sensor(self.id, "cmd"), Cmd(sensor_id=self.id, t_s=t, v_mps=v, omega_radps=w)))
         return out
 
-    def _set_plan(self, waypoints: np.ndarray, t: float, key: tuple) -> None:
+    def _set_plan(self, waypoints: np.ndarray, t: float, key: PlanKey) -> None:
         wps = np.asarray(waypoints, dtype=float).reshape(-1, 2)
         self.last_plan_t = t
         self.stats["replans"] += 1
@@ -215,12 +217,19 @@ class AgentNode:
         self.wp_index = 0
         self._plan_dirty = True
 
+    def _here(self) -> Pose:
+        """The own pose: planning and control only run once it is known (``on_tick`` returns before)."""
+        assert self.pose is not None, "planning before the first pose"
+        return self.pose
+
     def _xy(self) -> np.ndarray:
-        return np.array([self.pose.x_m, self.pose.y_m])
+        here = self._here()
+        return np.array([here.x_m, here.y_m])
 
     def _network(self, t: float) -> np.ndarray:
         """X: every counted sensor's FOV disk, this one first (rows [x, y, r])."""
-        rows = [[self.pose.x_m, self.pose.y_m, self.spec.fov_radius_m]]
+        here = self._here()
+        rows = [[here.x_m, here.y_m, self.spec.fov_radius_m]]
         for sid in sorted(self.peers):
             p = self.peers[sid]
             if t - p.t_s > POSE_STALE_S or sid in self.link_down:
@@ -321,7 +330,7 @@ class AgentNode:
             pts += [(x, ys[0]), (x, ys[1])]
         return np.asarray(pts)
 
-    def _channel_to(self, start: int, goal: int, t: float, key: tuple) -> None:
+    def _channel_to(self, start: int, goal: int, t: float, key: PlanKey) -> None:
         try:
             path = planner.shortest_channel(self.decomp, start, goal)
         except PlanningError:
@@ -329,7 +338,8 @@ class AgentNode:
             return
         self._set_waypoints_from(path, t, key)
 
-    def _set_waypoints_from(self, path: Sequence[int], t: float, key: tuple, end_xy=None) -> None:
+    def _set_waypoints_from(self, path: Sequence[int], t: float, key: PlanKey,
+                            end_xy: np.ndarray | None = None) -> None:
         wps = self.decomp.path_to_waypoints(path, start_xy=self._xy(), end_xy=end_xy, shortcut=True)
         if len(wps) > 1:
             wps = wps[1:]  # the first point is where we stand
@@ -338,10 +348,11 @@ class AgentNode:
     # ------------------------------------------------------------------ pursuit mode
     def _plan_pursuit(self, t: float) -> None:
         a = self.assignment
+        if a is None:
+            return  # pursuit mode comes with an assignment
         tr = next((x for x in self.tracks if x.track_id == a.track_id), None)
-        if tr is None:
-            if a is not None:  # no estimate yet: head for the coordinator's interception point
-                self._pursue_to(np.array([a.goal_x_m, a.goal_y_m]), t, a.track_id)
+        if tr is None:  # no estimate yet: head for the coordinator's interception point
+            self._pursue_to(np.array([a.goal_x_m, a.goal_y_m]), t, a.track_id)
             return
         dt = max(0.0, t - self.tracks_t_s)
         p_t = np.array([tr.x_m + tr.vx_mps * dt, tr.y_m + tr.vy_mps * dt])
@@ -382,9 +393,10 @@ class AgentNode:
     def _control(self) -> tuple[float, float]:
         if not len(self.waypoints):
             return 0.0, 0.0
-        pose = (self.pose.x_m, self.pose.y_m, self.pose.heading_rad)
+        here = self._here()
+        pose = (here.x_m, here.y_m, here.heading_rad)
         others = np.array([[p.x_m, p.y_m] for sid, p in sorted(self.peers.items())
-                           if p.is_ugv and self.pose.t_s - p.t_s <= POSE_STALE_S]).reshape(-1, 2)
+                           if p.is_ugv and here.t_s - p.t_s <= POSE_STALE_S]).reshape(-1, 2)
         v, w, self.wp_index = follow_channel(pose, self.waypoints, self.wp_index, self.obstacles, others, self.params)
         return float(v), float(w)
 

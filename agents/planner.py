@@ -41,6 +41,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from agents.decomposition import Decomposition, polyline_length_m
 
@@ -68,7 +69,7 @@ class NoChannel(PlanningError):
     """No obstacle-free channel joins the requested cells (or a point is outside the AOI)."""
 
 
-def _cell_array(decomp: Decomposition, values, name: str) -> np.ndarray:
+def _cell_array(decomp: Decomposition, values: ArrayLike, name: str) -> np.ndarray:
     arr = np.asarray(values, dtype=float)
     if arr.shape != (decomp.n_cells,):
         raise ValueError(f"{name}: expected shape ({decomp.n_cells},), got {arr.shape}")
@@ -101,7 +102,8 @@ class ArcRewards:
         return {(int(a), int(b)): float(r) for a, b, r in zip(self.tail, self.head, self.reward, strict=True)}
 
 
-def arc_rewards(decomp: Decomposition, ps_cell, p_r, w_s: float, w_r: float, w_d: float) -> ArcRewards:
+def arc_rewards(decomp: Decomposition, ps_cell: ArrayLike, p_r: ArrayLike, w_s: float, w_r: float,
+                w_d: float) -> ArcRewards:
     """Sensing reward of every arc, eq. (4).
 
     Parameters
@@ -124,7 +126,8 @@ def arc_rewards(decomp: Decomposition, ps_cell, p_r, w_s: float, w_r: float, w_d
 
 
 def channel_reward(
-    decomp: Decomposition, path: Sequence[int], ps_cell, p_r, w_s: float, w_r: float, w_d: float
+    decomp: Decomposition, path: Sequence[int], ps_cell: ArrayLike, p_r: ArrayLike, w_s: float, w_r: float,
+    w_d: float,
 ) -> float:
     """Total eq. (4) reward ``sum_{(l,i) in mu} R(l,i)`` of a channel (the eq. 23 objective)."""
     idx = np.asarray(list(path), dtype=np.int64)
@@ -207,7 +210,7 @@ def astar_channel(
 
 
 # ---------------------------------------------------------------------- detection, eq. (23)
-def detection_arc_costs(decomp: Decomposition, p_r, w_r: float, w_d: float) -> tuple[np.ndarray, float]:
+def detection_arc_costs(decomp: Decomposition, p_r: ArrayLike, w_r: float, w_d: float) -> tuple[np.ndarray, float]:
     """Non-negative A* arc costs for the detection objective (module docstring).
 
     Returns
@@ -226,7 +229,7 @@ def detection_arc_costs(decomp: Decomposition, p_r, w_r: float, w_d: float) -> t
     return np.maximum(raw + shift, 0.0), shift
 
 
-def detection_goal(decomp: Decomposition, start_cell: int, ps_cell, p_r) -> int:
+def detection_goal(decomp: Decomposition, start_cell: int, ps_cell: ArrayLike, p_r: ArrayLike) -> int:
     """``kappa_f`` of eq. (23): the observation cell with the largest ``P_R + P_S``
     among the cells reachable from ``start_cell``; if there is no reachable observation
     cell, the reachable free cell with the largest ``P_S``. Ties -> lowest index."""
@@ -245,8 +248,8 @@ def detection_goal(decomp: Decomposition, start_cell: int, ps_cell, p_r) -> int:
 def detection_channel(
     decomp: Decomposition,
     start_cell: int,
-    ps_cell,
-    p_r,
+    ps_cell: ArrayLike,
+    p_r: ArrayLike,
     w_s: float,
     w_r: float,
     w_d: float,
@@ -275,7 +278,7 @@ def detection_channel(
 
 
 # ---------------------------------------------------------------------- pursuit
-def _endpoint_cells(decomp: Decomposition, start_xy, goal_xy) -> tuple[int, int]:
+def _endpoint_cells(decomp: Decomposition, start_xy: ArrayLike, goal_xy: ArrayLike) -> tuple[int, int]:
     s, g = decomp.cells_of(np.array([np.asarray(start_xy, float).reshape(2), np.asarray(goal_xy, float).reshape(2)]))
     if s < 0:
         raise NoChannel(f"start {tuple(np.asarray(start_xy, float).ravel())} is outside the AOI")
@@ -307,7 +310,7 @@ def shortest_channel(decomp: Decomposition, start: int, goal: int) -> list[int]:
     return astar_channel(decomp, start, goal, decomp.arc_d_m[arc], h)
 
 
-def pursuit_channel(decomp: Decomposition, start_xy, goal_xy) -> list[int]:
+def pursuit_channel(decomp: Decomposition, start_xy: ArrayLike, goal_xy: ArrayLike) -> list[int]:
     """Pursuit-mode channel ``mu_p*``: the shortest obstacle-free channel from the cell
     of ``start_xy`` to the cell of the interception point ``goal_xy`` (points in
     non-free cells snap to the nearest free cell).
@@ -325,7 +328,7 @@ _PATH_CACHE_SIZE = 4096
 
 
 def _cached_shortest_channel(decomp: Decomposition, start: int, goal: int) -> list[int]:
-    cache = decomp._cache.setdefault("pursuit_paths", {})
+    cache: dict[tuple[int, int], list[int]] = decomp._cache.setdefault("pursuit_paths", {})
     key = (start, goal)
     path = cache.get(key)
     if path is None:
@@ -336,7 +339,8 @@ def _cached_shortest_channel(decomp: Decomposition, start: int, goal: int) -> li
     return path
 
 
-def channel_length_m(decomp: Decomposition, start_xy, goal_xy, shortcut: bool = False) -> float:
+def channel_length_m(decomp: Decomposition, start_xy: ArrayLike, goal_xy: ArrayLike,
+                     shortcut: bool = False) -> float:
     """Length ``L(p_P, delta)`` of the obstacle-free channel from ``start_xy`` to ``goal_xy``.
 
     The length of the waypoint polyline ``path_to_waypoints(mu, start_xy, goal_xy,

@@ -69,7 +69,7 @@ def expand_template(template: str, instance: int, sensor_id: int) -> str:
 
     Only arithmetic on ``i`` (UAV instance) and ``id`` (sensor id) is allowed in braces.
     """
-    def ev(m: re.Match) -> str:
+    def ev(m: re.Match[str]) -> str:
         expr = m.group(1)
         tree = ast.parse(expr, mode="eval")
         for n in ast.walk(tree):
@@ -101,11 +101,11 @@ class Children:
     """The launcher's child processes: started in their own process group, stopped together."""
 
     def __init__(self, log_dir: Path) -> None:
-        self.procs: list[tuple[str, subprocess.Popen]] = []
+        self.procs: list[tuple[str, subprocess.Popen[bytes]]] = []
         self.log_dir = log_dir
         log_dir.mkdir(parents=True, exist_ok=True)
 
-    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
+    def start(self, name: str, argv: list[str]) -> subprocess.Popen[bytes]:
         logf = open(self.log_dir / f"{name.replace('/', '-')}.log", "wb")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         p = subprocess.Popen([sys.executable, *argv], stdout=logf, stderr=subprocess.STDOUT, env=env,
@@ -156,7 +156,7 @@ def main() -> int:
         router = open_router(listen=(args.router,))
     zargs = ["--game", args.game, "--connect", args.router]
     kids = Children(out / "logs")
-    stopping = {"sig": None}
+    stopping: dict[str, int | None] = {"sig": None}
 
     def on_signal(signum: int, frame: object) -> None:
         stopping["sig"] = signum
@@ -218,7 +218,8 @@ def main() -> int:
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        port: int = s.getsockname()[1]
+        return port
 
 
 def _summary(out: Path, wall_s: float) -> None:

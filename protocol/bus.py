@@ -40,10 +40,10 @@ PresenceHandler = Callable[[str, str, bool], None]  # (role, node id, alive)
 class BusStats:
     """Counters every shell reports in its summary."""
 
-    sent: Counter = field(default_factory=Counter)
-    received: Counter = field(default_factory=Counter)
-    dropped: Counter = field(default_factory=Counter)
-    _warned: set = field(default_factory=set)
+    sent: Counter[str] = field(default_factory=Counter)
+    received: Counter[str] = field(default_factory=Counter)
+    dropped: Counter[str] = field(default_factory=Counter)
+    _warned: set[str] = field(default_factory=set)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def drop(self, key: str, why: str) -> None:

@@ -54,8 +54,10 @@ class GameInfo:
 
 
 def game_info_payload(scenario: Scenario, seed: int, strategy: str, uav_link: str, realtime: bool) -> bytes:
-    return msgpack.packb({"v": 1, "scenario": scenario.raw, "source": scenario.source, "seed": int(seed),
-                          "strategy": strategy, "uav_link": uav_link, "realtime": bool(realtime)}, use_bin_type=True)
+    payload: bytes = msgpack.packb({"v": 1, "scenario": scenario.raw, "source": scenario.source, "seed": int(seed),
+                                    "strategy": strategy, "uav_link": uav_link, "realtime": bool(realtime)},
+                                   use_bin_type=True)
+    return payload
 
 
 def parse_game_info(payload: bytes, where: str) -> GameInfo:

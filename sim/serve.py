@@ -22,7 +22,7 @@ from pathlib import Path
 from protocol import keys
 from protocol.bus import ZenohBus, ZenohOptions
 from protocol.lockstep import Inbox
-from protocol.messages import Ack, Envelope
+from protocol.messages import Ack, Envelope, Tick
 from protocol.scenario import Scenario
 from protocol.shell import StopFlag, game_info_payload
 from protocol.strategies import DEFAULT_STRATEGY
@@ -171,6 +171,7 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
             for rel, msg in outgoing:
                 bus.publish(rel, msg)
             tick = outgoing[-1][1]
+            assert isinstance(tick, Tick), "SimNode ends every round with its Tick"
             ticks += 1
             if cfg.realtime:
                 due = wall0 + (tick.seq + 1) * sc.game.dt_s / cfg.speed
@@ -188,7 +189,7 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
             with barrier.cond:
                 peer_pub = dict(barrier.published.get(tick.seq, {}))
             if not cfg.realtime:
-                fake = type(tick)(seq=tick.seq, t_s=tick.t_s + 1e-6, dt_s=tick.dt_s,
+                fake = Tick(seq=tick.seq, t_s=tick.t_s + 1e-6, dt_s=tick.dt_s,
                                   expect=tuple(sorted(peer_pub.items())))
                 deadline = time.monotonic() + 5.0
                 while inbox.missing(fake, node.subscriptions()) and time.monotonic() < deadline:

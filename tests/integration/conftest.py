@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -30,15 +31,16 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        port: int = s.getsockname()[1]
+        return port
 
 
 class Procs:
     def __init__(self, logdir: Path) -> None:
         self.logdir = logdir
-        self.items: dict[str, subprocess.Popen] = {}
+        self.items: dict[str, subprocess.Popen[bytes]] = {}
 
-    def start(self, name: str, *argv: str) -> subprocess.Popen:
+    def start(self, name: str, *argv: str) -> subprocess.Popen[bytes]:
         log = open(self.logdir / f"{name}.log", "wb")
         p = subprocess.Popen([sys.executable, *argv], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
                              env=dict(os.environ, PYTHONUNBUFFERED="1"), start_new_session=True)
@@ -65,13 +67,13 @@ class Procs:
 
 
 @pytest.fixture
-def procs(tmp_path: Path):
+def procs(tmp_path: Path) -> Iterator[Procs]:
     pr = Procs(tmp_path)
     yield pr
     pr.stop_all()
 
 
-def wait_for(pred, timeout_s: float, what: str) -> None:
+def wait_for(pred: Callable[[], object], timeout_s: float, what: str) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if pred():

@@ -15,18 +15,14 @@ from protocol.shell import GameInfo, node_main
 from protocol.strategies import STRATEGIES
 
 
-def _sensor_id(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a sensor id (an integer >= 0)") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value}: expected a sensor id >= 0")
-    return value
+def _sensor_id(args: argparse.Namespace) -> int:
+    if args.id < 0:
+        raise cli.UsageError(f"--id {args.id}: expected a sensor id >= 0")
+    return int(args.id)
 
 
 def _add_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--id", type=_sensor_id, required=True, help="sensor id (as in the scenario's [[sensors]])")
+    p.add_argument("--id", type=int, required=True, help="sensor id (as in the scenario's [[sensors]])")
     p.add_argument("--seed", type=int, help="run seed (default: sim's)")
     p.add_argument("--strategy", choices=STRATEGIES, help="detection strategy (default: sim's)")
 
@@ -39,7 +35,7 @@ def _make_node(args: argparse.Namespace, info: GameInfo) -> AgentNode:
 
 def main(argv: list[str] | None = None) -> int:
     return node_main(prog="python -m agents.sensor", description=__doc__, role="sensor", add_args=_add_args,
-                     make_node=_make_node, node_id=lambda args: int(args.id), ask_sim_with_scenario=True, argv=argv)
+                     make_node=_make_node, node_id=_sensor_id, ask_sim_with_scenario=True, argv=argv)
 
 
 def run() -> NoReturn:

@@ -19,6 +19,12 @@ SLOW: dict[str, str] = {
     "tests/sim/test_autopilot.py::test_cli_port_in_use_is_one_line": "starts processes",
     "tests/sim/test_autopilot.py::test_pymavlink_mavutil_ground_station": "starts an autopilot process",
     "tests/sim/test_autopilot.py::test_mavsdk_flies_the_simulated_autopilot": "starts an autopilot and mavsdk_server",
+    # the same tests once sim/autopilot is a package (issue 7, mavlink)
+    "tests/sim/autopilot/test_shell.py::test_cli_bad_input_is_one_line": "starts processes",
+    "tests/sim/autopilot/test_shell.py::test_cli_port_in_use_is_one_line": "starts processes",
+    "tests/sim/autopilot/test_shell.py::test_pymavlink_mavutil_ground_station": "starts an autopilot process",
+    "tests/sim/autopilot/test_shell.py::test_mavsdk_flies_the_simulated_autopilot":
+        "starts an autopilot and mavsdk_server",
     "tests/protocol/test_scenario.py::test_cli_bad_scenario_exit_2_no_traceback": "starts processes",
     "tests/protocol/test_messages.py::test_fuzz_maps_only_wire_error": "~2-4 s of Hypothesis examples",
     "tests/fusion/test_placement.py::test_rotated_problem_gives_the_rotated_answer": "~3 s of X0* optimisation",
@@ -29,6 +35,12 @@ SLOW: dict[str, str] = {
     "tests/sim/test_render.py::test_render_animation": "~2-4 s of rendering",
     "tests/sim/test_render.py::test_render_frames_files_and_determinism": "~2 s of rendering",
     "tests/sim/test_world.py::test_determinism_same_seed_same_game": "plays two whole worlds",
+    # tests the other engineers of issue 7 add (checked once their files are here)
+    "tests/sim/test_batch.py::test_batch_writes_everything_and_resumes": "plays batches of games",
+    "tests/sim/test_batch.py::test_bad_input_is_one_line_and_writes_nothing": "starts processes",
+    "tests/sim/test_batch.py::test_bad_scenario_is_one_line": "starts processes",
+    "tests/viz/test_live.py": "plays games live in Foxglove, starts processes",
+    "tests/viz/test_layout_and_cli.py::test_help_and_bad_flag": "starts processes",
 }
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
+import importlib.util
 import shutil
 import subprocess
 import sys
@@ -50,11 +51,19 @@ def test_unknown_flag(argv: list[str]) -> None:
     assert r.returncode == 2 and "Traceback" not in r.stderr
 
 
+def _main_module(module: str) -> str:
+    """What ``python -m module`` runs: ``module.__main__`` for a package, else the module."""
+    try:
+        return f"{module}.__main__" if importlib.util.find_spec(f"{module}.__main__") else module
+    except ModuleNotFoundError:  # module is not a package
+        return module
+
+
 def _run_in_process(argv: list[str], monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
                     ) -> tuple[int, str, str]:
     """Run ``python -m <module> <args>`` in this process (the module's console-script function)."""
     module, args = argv[1], argv[2:]
-    mod = importlib.import_module(module if module not in ("sim", "fusion", "bridge") else f"{module}.__main__")
+    mod = importlib.import_module(_main_module(module))
     monkeypatch.setattr(sys, "argv", [f"python -m {module}", *args])
     with pytest.raises(SystemExit) as exc:
         mod.run()

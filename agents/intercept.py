@@ -10,9 +10,10 @@ and the point ``delta(t)`` are computed together by Newton's method, as in the p
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from agents.errors import NoIntercept, PlanningError
 
@@ -22,7 +23,7 @@ __all__ = ["NoIntercept", "intercept_time", "intercept_time_closed_form", "inter
 _T_CAP_FACTOR = 1e6  # interception later than 1e6 problem time units counts as none
 
 
-def _vec2(v, name: str) -> np.ndarray:
+def _vec2(v: ArrayLike, name: str) -> np.ndarray:
     arr = np.asarray(v, dtype=float).reshape(-1)
     if arr.shape != (2,) or not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: expected 2 finite numbers, got {v!r}")
@@ -36,11 +37,25 @@ def _check_speed(v: float) -> float:
 
 
 def intercept_time_closed_form(
-    pursuer_xy, pursuer_speed_mps: float, target_xy, target_velocity_xy, capture_radius_m: float = 0.0
+    pursuer_xy: ArrayLike, pursuer_speed_mps: float, target_xy: ArrayLike, target_velocity_xy: ArrayLike,
+    capture_radius_m: float = 0.0,
 ) -> float:
     """Earliest root of ``||d + v_T t|| = v_P t + r_c`` (``d = p_T - p_P``) from the
     quadratic ``(|v_T|^2 - v_P^2) t^2 + 2 (d.v_T - v_P r_c) t + |d|^2 - r_c^2 = 0``;
-    ``inf`` when there is none. Reference for :func:`intercept_time`."""
+    ``inf`` when there is none. Reference for :func:`intercept_time`.
+
+    Examples
+    --------
+    A target 30 m ahead running away at 1 m/s from a 4 m/s pursuer: caught after 10 s,
+    or 2 s earlier with a 6 m capture radius. A faster target is never caught.
+
+    >>> float(intercept_time_closed_form((0, 0), 4.0, (30, 0), (1, 0)))
+    10.0
+    >>> float(intercept_time_closed_form((0, 0), 4.0, (30, 0), (1, 0), capture_radius_m=6.0))
+    8.0
+    >>> intercept_time_closed_form((0, 0), 1.0, (30, 0), (2, 0))
+    inf
+    """
     d = _vec2(target_xy, "target_xy") - _vec2(pursuer_xy, "pursuer_xy")
     vt = _vec2(target_velocity_xy, "target_velocity_xy")
     vp, r = _check_speed(pursuer_speed_mps), float(capture_radius_m)
@@ -61,10 +76,10 @@ def intercept_time_closed_form(
 
 
 def intercept_time(
-    pursuer_xy,
+    pursuer_xy: ArrayLike,
     pursuer_speed_mps: float,
-    target_xy,
-    target_velocity_xy,
+    target_xy: ArrayLike,
+    target_velocity_xy: ArrayLike,
     capture_radius_m: float = 0.0,
     t_max_s: float = math.inf,
     tol_s: float = 1e-9,
@@ -161,11 +176,11 @@ def _bisect(g: Callable[[float], float], lo: float, hi: float, tol: float, max_i
 def intercept_on_graph(
     path_length_fn: Callable[[np.ndarray], float],
     pursuer_speed_mps: float,
-    target_xy,
-    target_velocity_xy,
+    target_xy: ArrayLike,
+    target_velocity_xy: ArrayLike,
     capture_radius_m: float = 0.0,
     t_max_s: float = math.inf,
-    pursuer_xy=None,
+    pursuer_xy: ArrayLike | None = None,
     tol_s: float = 1e-3,
     max_iter: int = 60,
 ) -> tuple[float, np.ndarray]:

@@ -12,17 +12,23 @@ SIGTERM if it disappears), so no process or port is left behind.
 from __future__ import annotations
 
 import argparse
+import ast
 import ctypes
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import NoReturn
 
 from protocol import cli, keys
+from protocol import scenario as scen
+from protocol.bus import open_router
+from sim.game import summary_lines
 
 PR_SET_PDEATHSIG = 1
 
@@ -40,7 +46,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--out", type=Path, help="run folder (default: runs/<scenario>-<seed>)")
-    p.add_argument("--strategy", default="paper", help="paper | static | lawnmower | random")
+    cli.add_strategy_arg(p)
     p.add_argument("--game", default=keys.DEFAULT_GAME, help="game name (default: %(default)s)")
     p.add_argument("--router", default=keys.DEFAULT_ROUTER, metavar="ENDPOINT",
                    help="where the embedded router listens (default: %(default)s)")
@@ -54,7 +60,7 @@ def _parser() -> argparse.ArgumentParser:
                         "'tcp:127.0.0.1:{5760+10*i}' ({i} is the UAV's instance 0, 1, ...; {id} its sensor id)")
     p.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
     p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="give up after this many wall seconds")
-    p.add_argument("-v", "--verbose", action="count", default=0)
+    cli.add_common_args(p)
     return p
 
 
@@ -63,10 +69,7 @@ def expand_template(template: str, instance: int, sensor_id: int) -> str:
 
     Only arithmetic on ``i`` (UAV instance) and ``id`` (sensor id) is allowed in braces.
     """
-    import ast
-    import re
-
-    def ev(m: re.Match) -> str:
+    def ev(m: re.Match[str]) -> str:
         expr = m.group(1)
         tree = ast.parse(expr, mode="eval")
         for n in ast.walk(tree):
@@ -98,11 +101,11 @@ class Children:
     """The launcher's child processes: started in their own process group, stopped together."""
 
     def __init__(self, log_dir: Path) -> None:
-        self.procs: list[tuple[str, subprocess.Popen]] = []
+        self.procs: list[tuple[str, subprocess.Popen[bytes]]] = []
         self.log_dir = log_dir
         log_dir.mkdir(parents=True, exist_ok=True)
 
-    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
+    def start(self, name: str, argv: list[str]) -> subprocess.Popen[bytes]:
         logf = open(self.log_dir / f"{name.replace('/', '-')}.log", "wb")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         p = subprocess.Popen([sys.executable, *argv], stdout=logf, stderr=subprocess.STDOUT, env=env,
@@ -135,16 +138,10 @@ class Children:
 
 def main() -> int:
     args = _parser().parse_args()
-    cli.setup_logging(args.verbose)
-    from protocol import scenario as scen
-
+    cli.setup_logging(args.verbose, args.quiet)
     sc = scen.load(args.scenario)
     keys.check_game(args.game)
-    from agents.node import STRATEGIES
-
-    if args.strategy not in STRATEGIES:
-        raise cli.UsageError(f"--strategy {args.strategy!r}: expected one of {', '.join(STRATEGIES)}")
-    cli._check_endpoint("--router", args.router)
+    cli.check_endpoint("--router", args.router)
     out = args.out or Path("runs") / f"{sc.name}-{args.seed}"
     realtime = args.realtime or args.uav_link == "mavlink"
     if args.master_template and args.uav_link != "mavlink":
@@ -156,12 +153,10 @@ def main() -> int:
 
     router = None
     if not args.no_router:
-        from protocol.bus import open_router
-
         router = open_router(listen=(args.router,))
     zargs = ["--game", args.game, "--connect", args.router]
     kids = Children(out / "logs")
-    stopping = {"sig": None}
+    stopping: dict[str, int | None] = {"sig": None}
 
     def on_signal(signum: int, frame: object) -> None:
         stopping["sig"] = signum
@@ -188,13 +183,15 @@ def main() -> int:
                     master = expand_template(args.master_template, inst, s.id)
                 else:
                     port = _free_port()
-                    kids.start(f"autopilot-{s.id}", ["-m", "sim.autopilot", "--id", str(s.id), "--scenario", args.scenario,
-                                                     "--listen", f"tcp:127.0.0.1:{port}", "--speedup", str(args.speed)])
+                    kids.start(f"autopilot-{s.id}", ["-m", "sim.autopilot", "--id", str(s.id),
+                                                     "--scenario", args.scenario, "--listen", f"tcp:127.0.0.1:{port}",
+                                                     "--speedup", str(args.speed)])
                     master = f"tcp:127.0.0.1:{port}"
                 kids.start(f"bridge-{s.id}", ["-m", "bridge", "--id", str(s.id), "--master", master, *zargs,
                                               "--scenario", args.scenario, "--speed", str(args.speed)])
         print(f"launch: {len(kids.procs)} processes for {sc.name} seed {args.seed} "
-              f"({'real time x%g' % args.speed if realtime else 'lockstep'}, router {args.router}); logs in {out / 'logs'}",
+              f"({f'real time x{args.speed:g}' if realtime else 'lockstep'}, router {args.router}); "
+              f"logs in {out / 'logs'}",
               flush=True)
         while sim.poll() is None:
             if stopping["sig"] is not None:
@@ -206,7 +203,8 @@ def main() -> int:
             time.sleep(0.1)
         if sim.returncode != 0:
             tail = (out / "logs" / "sim.log").read_text(errors="replace").strip().splitlines()[-5:]
-            print("launch: sim exited with status %d:\n  %s" % (sim.returncode, "\n  ".join(tail)), file=sys.stderr)
+            lines = "\n  ".join(tail)
+            print(f"launch: sim exited with status {sim.returncode}:\n  {lines}", file=sys.stderr)
             return 1
         time.sleep(0.5)  # let nodes ack the last tick, write their stats and leave
         _summary(out, time.perf_counter() - t0)
@@ -220,12 +218,11 @@ def main() -> int:
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        port: int = s.getsockname()[1]
+        return port
 
 
 def _summary(out: Path, wall_s: float) -> None:
-    from sim.game import summary_lines
-
     metrics = json.loads((out / "metrics.json").read_text())
     for line in summary_lines(metrics):
         print(line)
@@ -244,5 +241,10 @@ def _summary(out: Path, wall_s: float) -> None:
     print(f"  {g['t_end_s'] / max(run.get('wall_s', wall_s), 1e-9):.1f}x real time; run folder {out}/")
 
 
-if __name__ == "__main__":
+def run() -> NoReturn:
+    """Console script ``mtt-launch``."""
     cli.run_main(main)
+
+
+if __name__ == "__main__":
+    run()

@@ -89,7 +89,7 @@ def test_errors_carry_their_cause() -> None:
                 omega_max_radps=1.0, fov_radius_m=5.0)
     assert e6.value.sensor_id == 4
     with pytest.raises(UsageError) as e7:
-        cli._check_endpoint("--connect", "tcp/nohost")
+        cli.check_endpoint("--connect", "tcp/nohost")
     assert (e7.value.flag, e7.value.value) == ("--connect", "tcp/nohost")
 
 

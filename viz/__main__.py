@@ -17,6 +17,7 @@ import argparse
 import json
 import threading
 import time
+from typing import NoReturn
 
 from protocol import cli
 
@@ -37,9 +38,9 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def main() -> int:
-    args = _parser().parse_args()
-    cli.setup_logging(args.verbose)
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    cli.setup_logging(args.verbose, args.quiet)
     opts = cli.zenoh_options(args)
     from viz.address import parse_address, port_free
 
@@ -92,5 +93,10 @@ def main() -> int:
         bus.close()
 
 
-if __name__ == "__main__":
+def run() -> NoReturn:
+    """Console script ``mtt-viz``."""
     cli.run_main(main)
+
+
+if __name__ == "__main__":
+    run()

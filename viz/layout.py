@@ -18,6 +18,7 @@ import sys
 
 import foxglove.layouts as fl
 
+from protocol import cli
 from viz.convert import FRAME, SCENE_TOPICS, T_EVENTS, T_METRICS
 
 __all__ = ["build_layout", "layout_json"]
@@ -81,6 +82,7 @@ def main() -> int:
     p = argparse.ArgumentParser(prog="python -m viz.layout", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--aoi", type=float, default=100.0, metavar="M", help="AOI side the 3D camera frames (m)")
+    cli.add_common_args(p)
     args = p.parse_args()
     if not args.aoi > 0:
         print("error: --aoi must be positive", file=sys.stderr)

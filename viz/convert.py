@@ -540,7 +540,7 @@ class GameView:
             return
         while self._p_s_next <= t + 1e-9:
             if self._p_s_model is None:
-                from agents.node import free_points_for, track_prior  # noqa: PLC0415 - heavy, only with p_s on
+                from agents.inputs import free_points_for, track_prior  # noqa: PLC0415 - heavy, only with p_s on
 
                 pts, wts = free_points_for(self.scenario)
                 self._p_s_model = (pts, wts, track_prior(self.scenario))

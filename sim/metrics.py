@@ -42,7 +42,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from agents import coverage
-from agents.node import free_points_for, track_prior
+from agents.inputs import free_points_for, track_prior
 from protocol.messages import Assignment, Detection, Envelope, Pose, Tracks, Truth, WorldEvent
 from protocol.scenario import Scenario
 

@@ -15,7 +15,7 @@ are the *shells* and the *edges*, listed here once:
 * zenoh: the shells and ``protocol/bus.py`` (the one transport);
 * pymavlink: ``bridge/mavlink_io.py`` (the bridge's MAVLink edge) and ``sim/autopilot``
   (a simulated vehicle is a MAVLink endpoint);
-* matplotlib: ``sim/render.py`` (frames and animation of a run).
+* matplotlib: ``sim/render.py`` (frames and animation of a run), ``sim/batch_plots.py`` (a batch's plots).
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ SHELLS = frozenset({
     "viz/layout.py",        # python -m viz.layout (writes deploy/foxglove/layout.json)
 })
 MAVLINK_EDGES = ("bridge/mavlink_io.py", "sim/autopilot.py", "sim/autopilot/")
-RENDERERS = ("sim/render.py",)
+RENDERERS = ("sim/render.py", "sim/batch_plots.py")
 
 # package -> packages it must never import
 FORBIDDEN_PACKAGES = {

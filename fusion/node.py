@@ -25,6 +25,7 @@ from fusion.base import Measurement, Track
 from fusion.placement import optimal_deployment
 from fusion.tracker import MultiTargetTracker, TrackerConfig
 from protocol import keys
+from protocol import rng as streams
 from protocol.lockstep import Outgoing
 from protocol.messages import (
     Assignment, Detection, Envelope, LinkStatus, Pose, Presence, Tick, Tracks, TrackState, WorldEvent,
@@ -46,7 +47,7 @@ def _deployment(scenario: Scenario) -> np.ndarray:
     radii = np.array([s.fov_radius_m for s in sc.sensors])
     clearance = np.array([s.radius_m if s.is_ugv else np.nan for s in sc.sensors])
     x0 = np.array([[s.x_m, s.y_m] for s in sc.sensors])
-    rng = np.random.default_rng([int(sc.game.seed), 22])
+    rng = streams.deployment_stream(sc.game.seed)  # X0* multistart: the scenario seed only (protocol.rng)
     return optimal_deployment(radii, sc.aoi.size_m, pts, wts, track_prior(sc), k=sc.planner.ps_k,
                               obstacles=sc.obstacle_arrays(), clearance_m=clearance, x0=x0, rng=rng,
                               maxiter=sc.placement.maxiter)

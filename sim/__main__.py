@@ -169,7 +169,12 @@ def cmd_batch(args: argparse.Namespace) -> int:
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     jobs = [batch.Job(sc.name, text, sc.source, st, seed)
             for sc, text in scenarios for st in strategies for seed in seeds]
-    done = {(g["scenario"], g["strategy"], int(g["seed"])) for g in batch.read_games(games_path)}
+    previous = batch.read_games(games_path)
+    try:
+        batch.check_resumable(previous, {sc.name: batch.scenario_digest(text) for sc, text in scenarios}, games_path)
+    except batch.BatchError as exc:
+        raise cli.UsageError(str(exc), flag="--resume", value=str(games_path)) from None
+    done = {(g["scenario"], g["strategy"], int(g["seed"])) for g in previous}
     todo = [j for j in jobs if j.key not in done]
     try:
         client = batch.connect(args.scheduler, args.workers) if todo else None

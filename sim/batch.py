@@ -23,6 +23,7 @@ Statistics (DESIGN.md rule 11), per scenario and strategy, over seeds:
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -114,8 +115,23 @@ def play_one(scenario_text: str, source: str, seed: int, strategy: str) -> dict[
     res = play_in_process(sc, seed, strategy)
     metrics = dict(res.metrics)
     metrics.pop("messages", None)
-    return {"scenario": sc.name, "strategy": strategy, "seed": int(seed), "metrics": metrics,
+    return {"scenario": sc.name, "scenario_sha256": scenario_digest(scenario_text), "strategy": strategy,
+            "seed": int(seed), "metrics": metrics,
             "run": {"wall_s": round(time.perf_counter() - t0, 3), "pid": os.getpid()}}
+
+
+def scenario_digest(scenario_text: str) -> str:
+    """SHA-256 of a scenario file's text: a resumed batch only keeps games of the same file."""
+    return hashlib.sha256(scenario_text.encode("utf-8")).hexdigest()
+
+
+def check_resumable(games: Sequence[dict[str, Any]], digests: dict[str, str], where: Path) -> None:
+    """Refuse to resume over games of a scenario whose file has changed since (same name, other text)."""
+    for g in games:
+        d = g.get("scenario_sha256")
+        if g["scenario"] in digests and d is not None and d != digests[g["scenario"]]:
+            raise BatchError(str(where), f"holds games of another version of scenario {g['scenario']!r} (the file "
+                                         "changed since): choose another --out")
 
 
 def read_games(path: Path) -> list[dict[str, Any]]:

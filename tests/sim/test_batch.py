@@ -133,6 +133,11 @@ def test_batch_writes_everything_and_resumes(tmp_path: Path) -> None:
     assert {json.dumps(g, sort_keys=True) for g in _strip(games)} <= {json.dumps(g, sort_keys=True)
                                                                       for g in _strip(again)}
     assert json.loads((out / "summary.json").read_text())["strategies"]["paper"]["games"] == 3
+    # a changed scenario file under the same name is not resumed over
+    changed = tmp_path / "small.toml"
+    changed.write_text(SMALL.read_text().replace("p_d = 0.9", "p_d = 0.8"))
+    r = _batch(str(changed), "--seeds", "3", "--strategy", "paper", "--out", str(out), "--resume")
+    assert r.returncode == 2 and "another version of scenario 'small'" in r.stderr and "Traceback" not in r.stderr
     # without --resume an existing games.jsonl is refused
     r = _batch(str(SMALL), "--seeds", "1", "--strategy", "paper", "--out", str(out))
     assert r.returncode == 2 and "--resume" in r.stderr and "Traceback" not in r.stderr

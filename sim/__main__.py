@@ -167,8 +167,9 @@ def cmd_batch(args: argparse.Namespace) -> int:
         raise cli.UsageError(f"{games_path}: exists (add --resume to play only the missing games, "
                              "or choose another --out)")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    # seed-major: an interrupted batch holds whole seeds (every strategy), ready for paired comparisons
     jobs = [batch.Job(sc.name, text, sc.source, st, seed)
-            for sc, text in scenarios for st in strategies for seed in seeds]
+            for seed in seeds for sc, text in scenarios for st in strategies]
     previous = batch.read_games(games_path)
     try:
         batch.check_resumable(previous, {sc.name: batch.scenario_digest(text) for sc, text in scenarios}, games_path)

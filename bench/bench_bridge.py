@@ -36,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
-from bridge.geo import GeoFrame  # noqa: E402
+from protocol.frames import GeoFrame  # noqa: E402
 from protocol import keys  # noqa: E402
 from protocol.bus import ZenohBus, ZenohOptions, open_router  # noqa: E402
 from protocol.messages import LinkStatus, Plan, Pose  # noqa: E402

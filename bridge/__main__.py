@@ -40,6 +40,7 @@ from typing import Any
 
 from protocol import keys
 from protocol.cli import UsageError, add_zenoh_args, run_main, setup_logging, zenoh_options
+from protocol.errors import MttError
 
 log = logging.getLogger("bridge")
 
@@ -116,10 +117,11 @@ def main(argv: list[str] | None = None) -> int:
 
     from bridge import mavlink_io as mio
     from bridge import node as bn
-    from bridge.geo import GeoFrame
+    from protocol.ardupilot import load_signing_key, sitl_port
+    from protocol.frames import GeoFrame
 
-    spec = mio.parse_master(args.master or f"tcp:127.0.0.1:{5760 + 10 * sensor_id}", baud=args.baud)
-    key = mio.load_signing_key(args.signing_key) if args.signing_key else None
+    spec = mio.parse_master(args.master or f"tcp:127.0.0.1:{sitl_port(sensor_id)}", baud=args.baud)
+    key = load_signing_key(args.signing_key) if args.signing_key else None
     for flag, value, lo, hi in (("--source-system", args.source_system, 1, 255),
                                 ("--target-system", args.target_system, 1, 255)):
         if value is not None and not lo <= value <= hi:
@@ -163,11 +165,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namespace, sensor_id: int) -> int:
+    from bridge import events as be
     from bridge import mavlink_io as mio
     from bridge import node as bn
     from protocol.messages import Plan, Tick
 
-    inbox: queue.SimpleQueue = queue.SimpleQueue()
+    inbox: queue.SimpleQueue[Plan | Tick] = queue.SimpleQueue()
     wake_r, wake_w = os.pipe()
     os.set_blocking(wake_r, False)
     os.set_blocking(wake_w, False)
@@ -207,9 +210,9 @@ def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namesp
 
     def execute(actions: list[Any]) -> None:
         for a in actions:
-            if isinstance(a, bn.Publish):
+            if isinstance(a, be.Publish):
                 bus.publish(a.key, a.msg)
-            elif isinstance(a, bn.Reconnect):
+            elif isinstance(a, be.Reconnect):
                 link.close()
                 connect()
             else:
@@ -294,5 +297,12 @@ def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namesp
     return 0
 
 
+def _main() -> int:
+    try:
+        return main()
+    except MttError as exc:  # the project's error root (bad --master, key file...): one line, exit 2
+        raise UsageError(str(exc)) from None
+
+
 if __name__ == "__main__":
-    run_main(main)
+    run_main(_main)

@@ -4,8 +4,9 @@ The only module of the bridge that imports pymavlink (STYLE.md item 3). It turns
 
 * a connection string, as pymavlink and MAVProxy users write them, into a validated
   :class:`ConnSpec` (:func:`parse_master`);
-* a signing key file into 32 key bytes (:func:`load_signing_key`);
-* incoming frames into the plain telemetry events of :mod:`bridge.node` (:func:`to_event`);
+* a signing key file into 32 key bytes (:func:`protocol.ardupilot.load_signing_key`, shared with
+  the simulated autopilot);
+* incoming frames into the plain telemetry events of :mod:`bridge.events` (:func:`to_event`);
 * the node's actions into MAVLink messages (:func:`action_to_message`) sent on a
   :class:`Link`.
 
@@ -38,7 +39,6 @@ import re
 import socket
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing (signing needs it)
@@ -46,27 +46,44 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 framing (
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from bridge import node as bn  # noqa: E402
+from bridge import events as be  # noqa: E402
+from protocol.ardupilot import SIGNING_KEY_BYTES, SigningKeyError, load_signing_key, signing_timestamp  # noqa: E402
+from protocol.errors import MttError  # noqa: E402
 
-SIGNING_KEY_BYTES = 32
 STANDARD_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 921600, 1000000, 1500000, 2000000)
 TCP_CONNECT_TIMEOUT_S = 2.0
 
 
-class MavlinkIOError(Exception):
+class MavlinkIOError(MttError):
     """Base of the errors of this module."""
 
 
-class ConnectionStringError(MavlinkIOError, ValueError):
-    """A ``--master`` string that cannot be used (one line, for people)."""
+class ConnectionStringError(MavlinkIOError):
+    """A ``--master`` string that cannot be used (one line, for people).
+
+    Attributes: ``connection`` (the string as given), ``reason`` (what was wrong).
+    """
+
+    def __init__(self, connection: str, reason: str) -> None:
+        super().__init__(f"--master {connection!r}: {reason}" if connection else f"--master: {reason}")
+        self.connection = connection
+        self.reason = reason
 
 
-class SigningKeyError(MavlinkIOError, ValueError):
-    """A signing key file that is missing or not a 32-byte key."""
+class LinkError(MavlinkIOError):
+    """The link could not be opened, or broke (TCP EOF, socket error).
+
+    Attributes: ``connection`` (the connection string), ``reason``.
+    """
+
+    def __init__(self, connection: str, reason: str) -> None:
+        super().__init__(f"{connection}: {reason}")
+        self.connection = connection
+        self.reason = reason
 
 
-class LinkError(MavlinkIOError, ConnectionError):
-    """The link could not be opened, or broke (TCP EOF, socket error)."""
+__all__ = ["ConnSpec", "ConnectionStringError", "Link", "LinkError", "MavlinkIOError", "SIGNING_KEY_BYTES",
+           "SigningKeyError", "action_to_message", "load_signing_key", "parse_master", "signing_timestamp", "to_event"]
 
 
 # --------------------------------------------------------------------------- connection strings
@@ -97,16 +114,16 @@ def _host_port(text: str, original: str) -> tuple[str, int]:
     m = _HOSTPORT.match(text)
     if not m:
         raise ConnectionStringError(
-            f"--master {original!r}: expected HOST:PORT after the scheme, e.g. tcp:127.0.0.1:5760")
+            original, "expected HOST:PORT after the scheme, e.g. tcp:127.0.0.1:5760")
     port = int(m.group("port"))
     if not 0 < port < 65536:
-        raise ConnectionStringError(f"--master {original!r}: port {port} outside 1-65535")
+        raise ConnectionStringError(original, f"port {port} outside 1-65535")
     return m.group("host").strip("[]"), port
 
 
 def _check_baud(baud: int, original: str) -> int:
     if baud <= 0 or baud > 12_000_000:
-        raise ConnectionStringError(f"--master {original!r}: baud rate {baud} is not a serial speed")
+        raise ConnectionStringError(original, f"baud rate {baud} is not a serial speed")
     return baud
 
 
@@ -121,7 +138,7 @@ def parse_master(text: str, baud: int = 115200) -> ConnSpec:
     original = text
     text = text.strip()
     if not text:
-        raise ConnectionStringError("--master: empty connection string (e.g. tcp:127.0.0.1:5760)")
+        raise ConnectionStringError("", "empty connection string (e.g. tcp:127.0.0.1:5760)")
     scheme, sep, rest = text.partition(":")
     scheme_l = scheme.lower()
     if sep and scheme_l in ("tcp", "tcpin", "udpin", "udpout", "udp"):
@@ -130,7 +147,7 @@ def parse_master(text: str, baud: int = 115200) -> ConnSpec:
         return ConnSpec(kind, host, port, baud=baud)
     if sep and scheme_l in ("udpbcast", "mcast", "ws", "wss", "wsserver", "uds", "unix", "csv"):
         raise ConnectionStringError(
-            f"--master {original!r}: {scheme_l}: is not supported by the bridge "
+            original, f"{scheme_l}: is not supported by the bridge "
             "(use tcp:, tcpin:, udpin:, udpout: or a serial device)")
     if text.startswith("/") or re.match(r"^COM\d+", text, re.IGNORECASE):
         device, b = text, baud
@@ -142,82 +159,55 @@ def parse_master(text: str, baud: int = 115200) -> ConnSpec:
         host, port = _host_port(text, original)
         return ConnSpec("udpin", host, port, baud=baud)
     raise ConnectionStringError(
-        f"--master {original!r}: expected tcp:HOST:PORT, tcpin:HOST:PORT, udpin:HOST:PORT, "
+        original, "expected tcp:HOST:PORT, tcpin:HOST:PORT, udpin:HOST:PORT, "
         "udpout:HOST:PORT or a serial device such as /dev/ttyUSB0[,BAUD]")
 
 
-def load_signing_key(path: str | os.PathLike[str]) -> bytes:
-    """Read a MAVLink 2 signing key: exactly 32 raw bytes, or 64 hex digits (one line).
-
-    Raises :class:`SigningKeyError` with one line naming the file and what was expected.
-    """
-    p = Path(path)
-    try:
-        data = p.read_bytes()
-    except FileNotFoundError:
-        raise SigningKeyError(f"--signing-key {p}: no such file") from None
-    except OSError as exc:
-        raise SigningKeyError(f"--signing-key {p}: cannot read: {exc.strerror or exc}") from None
-    if len(data) == SIGNING_KEY_BYTES:
-        return data
-    text = data.strip()
-    if len(text) == 2 * SIGNING_KEY_BYTES and re.fullmatch(rb"[0-9A-Fa-f]+", text):
-        return bytes.fromhex(text.decode("ascii"))
-    raise SigningKeyError(f"--signing-key {p}: expected a 32-byte key (32 raw bytes or 64 hex digits), "
-                          f"got {len(data)} bytes")
-
-
-def signing_timestamp(now_unix_s: float | None = None) -> int:
-    """MAVLink 2 signing timestamp: 10 us units since 2015-01-01 00:00 UTC."""
-    now = time.time() if now_unix_s is None else now_unix_s
-    return int(max(0.0, now - 1420070400) * 100_000)
-
-
 # --------------------------------------------------------------------------- events
-def to_event(msg: Any) -> bn.Telemetry | None:
+def to_event(msg: Any) -> be.Telemetry | None:
     """A pymavlink message -> the node's telemetry event (None: not one the node uses)."""
     t = msg.get_type()
     sysid = msg.get_srcSystem()
     if t == "HEARTBEAT":
-        return bn.Heartbeat(sysid, msg.get_srcComponent(), msg.type, msg.autopilot, msg.base_mode,
+        return be.Heartbeat(sysid, msg.get_srcComponent(), msg.type, msg.autopilot, msg.base_mode,
                             msg.custom_mode, msg.system_status)
     if t == "GLOBAL_POSITION_INT":
-        return bn.GlobalPosition(sysid, msg.time_boot_ms, msg.lat, msg.lon, msg.alt, msg.relative_alt,
+        return be.GlobalPosition(sysid, msg.time_boot_ms, msg.lat, msg.lon, msg.alt, msg.relative_alt,
                                  msg.vx, msg.vy, msg.vz, msg.hdg)
     if t == "ATTITUDE":
-        return bn.Attitude(sysid, msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw)
+        return be.Attitude(sysid, msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw)
     if t == "HOME_POSITION":
-        return bn.HomePosition(sysid, msg.latitude, msg.longitude, msg.altitude)
+        return be.HomePosition(sysid, msg.latitude, msg.longitude, msg.altitude)
     if t == "COMMAND_ACK":
-        return bn.CommandAck(sysid, msg.get_srcComponent(), msg.command, msg.result,
+        return be.CommandAck(sysid, msg.get_srcComponent(), msg.command, msg.result,
                              getattr(msg, "target_system", 0), getattr(msg, "target_component", 0))
     if t == "STATUSTEXT":
         text = msg.text
         if isinstance(text, bytes):
             text = text.decode("utf-8", "replace")
-        return bn.StatusText(sysid, msg.severity, text.rstrip("\x00"))
+        return be.StatusText(sysid, msg.severity, text.rstrip("\x00"))
     if t == "EXTENDED_SYS_STATE":
-        return bn.ExtendedSysState(sysid, msg.landed_state)
+        return be.ExtendedSysState(sysid, msg.landed_state)
     if t == "GPS_RAW_INT":
-        return bn.GpsRaw(sysid, msg.fix_type, msg.satellites_visible)
+        return be.GpsRaw(sysid, msg.fix_type, msg.satellites_visible)
     return None
 
 
-def action_to_message(mav: Any, action: bn.MavAction) -> Any:
+def action_to_message(mav: Any, action: be.MavAction) -> Any:
     """The MAVLink message for one node action (``mav``: a pymavlink ``MAVLink`` encoder)."""
-    if isinstance(action, bn.SendHeartbeat):
+    if isinstance(action, be.SendHeartbeat):
         return mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                     mavlink.MAV_STATE_ACTIVE)
-    if isinstance(action, bn.SendCommand):
+    if isinstance(action, be.SendCommand):
         return mav.command_long_encode(action.target_system, action.target_component, action.command,
                                        action.confirmation, *action.params)
-    if isinstance(action, bn.SendSetMode):
+    if isinstance(action, be.SendSetMode):
         return mav.set_mode_encode(action.target_system, action.base_mode, action.custom_mode)
-    if isinstance(action, bn.SendPositionTarget):
+    if isinstance(action, be.SendPositionTarget):
         return mav.set_position_target_global_int_encode(
             0, action.target_system, action.target_component, action.frame, action.type_mask,
             action.lat_e7, action.lon_e7, float(action.alt_m), 0, 0, 0, 0, 0, 0, 0, 0)
-    if isinstance(action, bn.SendRequestDataStream):
+    if isinstance(action, be.SendRequestDataStream):
         return mav.request_data_stream_encode(action.target_system, action.target_component, action.stream_id,
                                               action.rate_hz, 1 if action.start else 0)
     raise TypeError(f"not a MAVLink action: {action!r}")
@@ -245,7 +235,7 @@ class Link:
                  source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
                  signing_key: bytes | None = None, link_id: int = 0) -> None:
         if signing_key is not None and len(signing_key) != SIGNING_KEY_BYTES:
-            raise SigningKeyError(f"signing key: expected {SIGNING_KEY_BYTES} bytes, got {len(signing_key)}")
+            raise SigningKeyError("(given in memory)", f"expected {SIGNING_KEY_BYTES} bytes, got {len(signing_key)}")
         self.spec = spec
         self.source_system = source_system
         self.source_component = source_component
@@ -276,12 +266,12 @@ class Link:
             with contextlib.redirect_stdout(sink):  # pymavlink prints its retries
                 conn = mavutil.mavlink_connection(spec.url(), **kwargs)
         except ModuleNotFoundError as exc:
-            raise LinkError(f"--master {spec}: serial ports need pyserial ({exc})") from None
+            raise LinkError(f"--master {spec}", f"serial ports need pyserial ({exc})") from None
         except OSError as exc:
-            raise LinkError(f"--master {spec}: {exc.strerror or exc}") from None
+            raise LinkError(f"--master {spec}", str(exc.strerror or exc)) from None
         except Exception as exc:  # pymavlink raises bare Exceptions for some devices
-            raise LinkError(f"--master {spec}: {str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__}") \
-                from None
+            raise LinkError(f"--master {spec}",
+                            str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__) from None
         finally:
             socket.setdefaulttimeout(old)
         port = getattr(conn, "port", None)
@@ -316,7 +306,7 @@ class Link:
         if self.conn is None:
             return None
         if self.spec.kind == "tcpin" and self.conn.port is None:
-            return self.conn.listen.fileno()
+            return int(self.conn.listen.fileno())
         fd = getattr(self.conn, "fd", None)
         return fd if isinstance(fd, int) and fd >= 0 else None
 
@@ -330,7 +320,7 @@ class Link:
             return self._rejected_before
         # pymavlink counts every refusal (unsigned, or a bad signature) in reject_count when an
         # allow_unsigned_callback is installed, as here
-        return self._rejected_before + self.conn.mav.signing.reject_count
+        return self._rejected_before + int(self.conn.mav.signing.reject_count)
 
     def set_source_system(self, sysid: int) -> None:
         self.source_system = sysid
@@ -347,26 +337,26 @@ class Link:
                 data = conn.recv()  # accepts a pending client
                 return bytes(data) if data else b""
             try:
-                data = sock.recv(65536)
+                data = bytes(sock.recv(65536))
             except (BlockingIOError, InterruptedError):
                 return b""
             except OSError as exc:
                 if kind == "tcpin":
                     self._drop_tcpin_client()
                     return b""
-                raise LinkError(f"{self.spec}: {exc.strerror or exc}") from None
+                raise LinkError(str(self.spec), str(exc.strerror or exc)) from None
             if not data:
                 if kind == "tcpin":
                     self._drop_tcpin_client()
                     return b""
-                raise LinkError(f"{self.spec}: connection closed by the autopilot")
+                raise LinkError(str(self.spec), "connection closed by the autopilot")
             return data
         try:
             data = conn.recv() if kind != "serial" else conn.recv(4096)
         except OSError as exc:
             if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
                 return b""
-            raise LinkError(f"{self.spec}: {exc.strerror or exc}") from None
+            raise LinkError(str(self.spec), str(exc.strerror or exc)) from None
         if isinstance(data, str):
             data = data.encode("latin-1")
         return bytes(data or b"")
@@ -398,7 +388,7 @@ class Link:
         return out
 
     # ------------------------------------------------------------------ write
-    def send(self, action: bn.MavAction) -> None:
+    def send(self, action: be.MavAction) -> None:
         """Encode and send one node action (dropped silently when the link is closed)."""
         if self.conn is None:
             return
@@ -438,7 +428,7 @@ class Link:
                 self._drop_tcpin_client()
                 self._out.clear()
                 return
-            raise LinkError(f"{self.spec}: {exc.strerror or exc}") from None
+            raise LinkError(str(self.spec), str(exc.strerror or exc)) from None
         del self._out[:n]
         if len(self._out) > 1 << 20:
             self._out.clear()  # a peer that stopped reading: drop, do not grow forever

@@ -81,216 +81,58 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Union
 
 import numpy as np
 
-from bridge.geo import GeoFrame, heading_ned_to_aoi
+from bridge.clock import GameClock
+from bridge.events import (
+    MAV_AUTOPILOT_INVALID,
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_SET_MODE,
+    MAV_CMD_GET_HOME_POSITION,
+    MAV_CMD_NAV_TAKEOFF,
+    MAV_CMD_REQUEST_MESSAGE,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+    MAV_COMP_ID_AUTOPILOT1,
+    MAV_COMP_ID_ONBOARD_COMPUTER,
+    MAV_DATA_STREAM_EXTENDED_STATUS,
+    MAV_DATA_STREAM_EXTRA1,
+    MAV_DATA_STREAM_POSITION,
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_IN_PROGRESS,
+    MAV_RESULT_NAMES,
+    MAV_RESULT_UNSUPPORTED,
+    MAV_TYPE_GCS,
+    MAV_TYPE_ONBOARD_CONTROLLER,
+    MSG_ATTITUDE,
+    MSG_EXTENDED_SYS_STATE,
+    MSG_GLOBAL_POSITION_INT,
+    MSG_GPS_RAW_INT,
+    MSG_HOME_POSITION,
+    MSG_SYS_STATUS,
+    Action,
+    Attitude,
+    CommandAck,
+    ExtendedSysState,
+    GlobalPosition,
+    Heartbeat,
+    HomePosition,
+    Publish,
+    Reconnect,
+    SendCommand,
+    SendHeartbeat,
+    SendPositionTarget,
+    SendRequestDataStream,
+    SendSetMode,
+    StatusText,
+    Telemetry,
+)
 from protocol import keys
-from protocol.messages import LinkStatus, Message, Plan, Pose, Tick
-
-# --------------------------------------------------------------------------- MAVLink numbers
-# (plain ints: this module never imports pymavlink; tests check them against pymavlink's)
-MAV_CMD_NAV_LAND = 21
-MAV_CMD_NAV_TAKEOFF = 22
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_GET_HOME_POSITION = 410
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
-
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_TEMPORARILY_REJECTED = 1
-MAV_RESULT_DENIED = 2
-MAV_RESULT_UNSUPPORTED = 3
-MAV_RESULT_FAILED = 4
-MAV_RESULT_IN_PROGRESS = 5
-MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
-                    4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
-
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-MAV_AUTOPILOT_INVALID = 8
-MAV_TYPE_GCS = 6
-MAV_TYPE_ONBOARD_CONTROLLER = 18
-MAV_COMP_ID_AUTOPILOT1 = 1
-MAV_COMP_ID_ONBOARD_COMPUTER = 191
-MAV_STATE_ACTIVE = 4
-
-MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-#: position only: ignore velocity (0x38), acceleration (0x1C0), yaw (0x400), yaw rate (0x800)
-TYPE_MASK_POSITION_ONLY = 0x0DF8  # 3576, as the recorded session sent it
-
-MSG_SYS_STATUS = 1
-MSG_GPS_RAW_INT = 24
-MSG_ATTITUDE = 30
-MSG_GLOBAL_POSITION_INT = 33
-MSG_HOME_POSITION = 242
-MSG_EXTENDED_SYS_STATE = 245
-
-MAV_DATA_STREAM_EXTENDED_STATUS = 2
-MAV_DATA_STREAM_POSITION = 6
-MAV_DATA_STREAM_EXTRA1 = 10
-
-# ArduCopter custom modes (HEARTBEAT.custom_mode)
-COPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
-                7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 16: "POSHOLD", 17: "BRAKE",
-                20: "GUIDED_NOGPS", 21: "SMART_RTL"}
-MODE_STABILIZE, MODE_GUIDED, MODE_LOITER, MODE_RTL, MODE_LAND = 0, 4, 5, 6, 9
-
-
-def mode_name(custom_mode: int | None) -> str:
-    if custom_mode is None:
-        return "?"
-    return COPTER_MODES.get(custom_mode, f"mode{custom_mode}")
-
-
-# --------------------------------------------------------------------------- events in
-@dataclass(frozen=True)
-class Heartbeat:
-    sysid: int
-    compid: int
-    mav_type: int
-    autopilot: int
-    base_mode: int
-    custom_mode: int
-    system_status: int
-
-    @property
-    def armed(self) -> bool:
-        return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
-
-
-@dataclass(frozen=True)
-class GlobalPosition:
-    sysid: int
-    time_boot_ms: int
-    lat_e7: int
-    lon_e7: int
-    alt_mm: int           # AMSL
-    relative_alt_mm: int  # above home
-    vx_cms: int           # north
-    vy_cms: int           # east
-    vz_cms: int           # down
-    hdg_cdeg: int         # 0..35999, 65535 unknown
-
-
-@dataclass(frozen=True)
-class HomePosition:
-    sysid: int
-    lat_e7: int
-    lon_e7: int
-    alt_mm: int
-
-
-@dataclass(frozen=True)
-class Attitude:
-    sysid: int
-    time_boot_ms: int
-    roll_rad: float
-    pitch_rad: float
-    yaw_rad: float
-
-
-@dataclass(frozen=True)
-class CommandAck:
-    sysid: int
-    compid: int
-    command: int
-    result: int
-    target_system: int
-    target_component: int
-
-
-@dataclass(frozen=True)
-class StatusText:
-    sysid: int
-    severity: int
-    text: str
-
-
-@dataclass(frozen=True)
-class ExtendedSysState:
-    sysid: int
-    landed_state: int  # 0 undefined, 1 on ground, 2 in air, 3 takeoff, 4 landing
-
-
-@dataclass(frozen=True)
-class GpsRaw:
-    sysid: int
-    fix_type: int
-    satellites: int
-
-
-Telemetry = Union[Heartbeat, GlobalPosition, HomePosition, Attitude, CommandAck, StatusText,
-                  ExtendedSysState, GpsRaw]
-
-
-# --------------------------------------------------------------------------- actions out
-@dataclass(frozen=True)
-class SendHeartbeat:
-    """Our companion heartbeat (MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID)."""
-
-
-@dataclass(frozen=True)
-class SendCommand:
-    """One COMMAND_LONG."""
-
-    target_system: int
-    target_component: int
-    command: int
-    params: tuple[float, float, float, float, float, float, float]
-    confirmation: int = 0
-
-
-@dataclass(frozen=True)
-class SendSetMode:
-    """The legacy SET_MODE message (never ACKed by ArduCopter)."""
-
-    target_system: int
-    custom_mode: int
-    base_mode: int = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-
-
-@dataclass(frozen=True)
-class SendPositionTarget:
-    """SET_POSITION_TARGET_GLOBAL_INT, frame GLOBAL_RELATIVE_ALT_INT, position only."""
-
-    target_system: int
-    target_component: int
-    lat_e7: int
-    lon_e7: int
-    alt_m: float
-    type_mask: int = TYPE_MASK_POSITION_ONLY
-    frame: int = MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-
-
-@dataclass(frozen=True)
-class SendRequestDataStream:
-    """The legacy REQUEST_DATA_STREAM (fallback when SET_MESSAGE_INTERVAL is refused)."""
-
-    target_system: int
-    target_component: int
-    stream_id: int
-    rate_hz: int
-    start: bool = True
-
-
-@dataclass(frozen=True)
-class Reconnect:
-    """Close the MAVLink connection and open it again (the shell reports the outcome)."""
-
-
-@dataclass(frozen=True)
-class Publish:
-    """Put ``msg`` on the bus under the relative key ``key``."""
-
-    key: str
-    msg: Message
-
-
-MavAction = Union[SendHeartbeat, SendCommand, SendSetMode, SendPositionTarget, SendRequestDataStream]
-Action = Union[MavAction, Reconnect, Publish]
+from protocol.ardupilot import GUIDED as MODE_GUIDED
+from protocol.ardupilot import mode_name
+from protocol.frames import GeoFrame, heading_ned_to_aoi
+from protocol.messages import LinkStatus, Plan, Pose, Tick
 
 
 # --------------------------------------------------------------------------- config
@@ -353,53 +195,6 @@ def backoff_s(attempt: int, base_s: float, factor: float, max_s: float) -> float
     """
     return float(min(max_s, base_s * factor ** max(0, attempt - 1)))
 
-
-# --------------------------------------------------------------------------- game clock
-class GameClock:
-    """Game time from the ``clock`` Ticks: last tick + elapsed wall time * speed.
-
-    ``speed`` given: used as is. Otherwise estimated as the slope of game time over wall
-    time across the last ``window`` ticks (1.0 until two ticks are seen). The estimate never
-    runs more than ``max_extrapolation_s`` past the last tick (a paused game stops the
-    clock), and never goes backwards while ticks arrive.
-    """
-
-    def __init__(self, start_s: float, speed: float | None = None, max_extrapolation_s: float = 2.0,
-                 window: int = 20) -> None:
-        self.start_s = start_s
-        self.speed = speed
-        self.max_extrapolation_s = max_extrapolation_s
-        self._ticks: deque[tuple[float, float]] = deque(maxlen=window)  # (wall, game)
-        self._last_out = 0.0
-
-    def on_tick(self, t_game_s: float, now_s: float) -> None:
-        if self._ticks and t_game_s < self._ticks[-1][1]:
-            self._ticks.clear()  # a new game (or a restarted sim): start over
-            self._last_out = 0.0
-        self._ticks.append((now_s, t_game_s))
-
-    def estimated_speed(self) -> float:
-        if self.speed is not None:
-            return self.speed
-        if len(self._ticks) < 2:
-            return 1.0
-        (w0, g0), (w1, g1) = self._ticks[0], self._ticks[-1]
-        if w1 - w0 < 1e-3 or g1 <= g0:
-            return 1.0
-        return (g1 - g0) / (w1 - w0)
-
-    def now(self, now_s: float) -> float:
-        if not self._ticks:
-            return max(0.0, now_s - self.start_s)
-        w, g = self._ticks[-1]
-        ahead = min(max(0.0, (now_s - w) * self.estimated_speed()), self.max_extrapolation_s)
-        t = max(g + ahead, self._last_out)
-        self._last_out = t
-        return t
-
-    @property
-    def has_ticks(self) -> bool:
-        return bool(self._ticks)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -515,7 +310,7 @@ class BridgeNode:
         # timers
         self.next_hb_s = now_s
         self.next_status_s = now_s
-        self.last_status_key: tuple[str, str] | None = None
+        self.last_status_key: tuple[str, str, bool] | None = None
         self.phase = "connecting"
 
     # ----------------------------------------------------------------- per-link reset
@@ -953,7 +748,8 @@ class BridgeNode:
         out: list[Action] = []
         if self.connected and now_s >= self.next_hb_s:
             out.append(SendHeartbeat())
-            self.next_hb_s = max(self.next_hb_s + self.cfg.heartbeat_period_s, now_s + 0.5 * self.cfg.heartbeat_period_s)
+            period = self.cfg.heartbeat_period_s
+            self.next_hb_s = max(self.next_hb_s + period, now_s + 0.5 * period)
         if self.link_up and self.last_hb_s is not None and now_s - self.last_hb_s > self.cfg.link_timeout_s:
             out += self._go_down(now_s, f"no heartbeat for {now_s - self.last_hb_s:.1f} s")
             self._schedule_reconnect(now_s)
@@ -1012,7 +808,8 @@ class BridgeNode:
             extra = ""
             if self.signing_rejected and "signing" not in self.down_reason:
                 extra = f"; signing rejected {self.signing_rejected} messages"
-            recon = "" if self.reconnect_at_s is None else f"; reconnect in {max(0.0, self.reconnect_at_s - now_s):.1f} s"
+            recon = ("" if self.reconnect_at_s is None
+                     else f"; reconnect in {max(0.0, self.reconnect_at_s - now_s):.1f} s")
             return f"down{since}: {self.down_reason}{extra}{recon}"[:250]
         mode = mode_name(self.custom_mode)
         state = f"{mode} {'armed' if self.armed else 'disarmed'}"
@@ -1033,5 +830,6 @@ class BridgeNode:
             return []
         self.last_status_key = key
         self.next_status_s = now_s + self.cfg.status_period_s
-        msg = LinkStatus(sensor_id=self.cfg.sensor_id, t_s=self.clock.now(now_s), state=state, detail=self.detail(now_s))
+        msg = LinkStatus(sensor_id=self.cfg.sensor_id, t_s=self.clock.now(now_s), state=state,
+                         detail=self.detail(now_s))
         return [Publish(self.key_status, msg)]

@@ -8,9 +8,10 @@ from pathlib import Path
 
 import pytest
 
+from bridge import events as be
 from bridge import mavlink_io as mio
 from bridge import node as bn
-from bridge.geo import GeoFrame
+from protocol.frames import GeoFrame
 from protocol.messages import LinkStatus, Plan, Pose
 from sim.autopilot import AutopilotConfig, BootTiming, SimAutopilot
 from sim.copter import CopterLimits
@@ -85,21 +86,21 @@ def test_signing_timestamp_epoch() -> None:
 # --------------------------------------------------------------------------- numbers and frames
 def test_node_numbers_are_pymavlinks() -> None:
     m = mavlink
-    assert (bn.MAV_CMD_NAV_TAKEOFF, bn.MAV_CMD_NAV_LAND, bn.MAV_CMD_DO_SET_MODE, bn.MAV_CMD_COMPONENT_ARM_DISARM,
-            bn.MAV_CMD_SET_MESSAGE_INTERVAL, bn.MAV_CMD_REQUEST_MESSAGE, bn.MAV_CMD_GET_HOME_POSITION) == (
+    assert (be.MAV_CMD_NAV_TAKEOFF, be.MAV_CMD_NAV_LAND, be.MAV_CMD_DO_SET_MODE, be.MAV_CMD_COMPONENT_ARM_DISARM,
+            be.MAV_CMD_SET_MESSAGE_INTERVAL, be.MAV_CMD_REQUEST_MESSAGE, be.MAV_CMD_GET_HOME_POSITION) == (
         m.MAV_CMD_NAV_TAKEOFF, m.MAV_CMD_NAV_LAND, m.MAV_CMD_DO_SET_MODE, m.MAV_CMD_COMPONENT_ARM_DISARM,
         m.MAV_CMD_SET_MESSAGE_INTERVAL, m.MAV_CMD_REQUEST_MESSAGE, m.MAV_CMD_GET_HOME_POSITION)
-    assert (bn.MSG_GLOBAL_POSITION_INT, bn.MSG_HOME_POSITION, bn.MSG_ATTITUDE, bn.MSG_SYS_STATUS,
-            bn.MSG_EXTENDED_SYS_STATE, bn.MSG_GPS_RAW_INT) == (
+    assert (be.MSG_GLOBAL_POSITION_INT, be.MSG_HOME_POSITION, be.MSG_ATTITUDE, be.MSG_SYS_STATUS,
+            be.MSG_EXTENDED_SYS_STATE, be.MSG_GPS_RAW_INT) == (
         m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, m.MAVLINK_MSG_ID_HOME_POSITION, m.MAVLINK_MSG_ID_ATTITUDE,
         m.MAVLINK_MSG_ID_SYS_STATUS, m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, m.MAVLINK_MSG_ID_GPS_RAW_INT)
-    assert bn.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT == m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    assert be.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT == m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
     pos_only = (m.POSITION_TARGET_TYPEMASK_VX_IGNORE | m.POSITION_TARGET_TYPEMASK_VY_IGNORE
                 | m.POSITION_TARGET_TYPEMASK_VZ_IGNORE | m.POSITION_TARGET_TYPEMASK_AX_IGNORE
                 | m.POSITION_TARGET_TYPEMASK_AY_IGNORE | m.POSITION_TARGET_TYPEMASK_AZ_IGNORE
                 | m.POSITION_TARGET_TYPEMASK_YAW_IGNORE | m.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
-    assert bn.TYPE_MASK_POSITION_ONLY == pos_only == 3576
-    assert (bn.MAV_DATA_STREAM_POSITION, bn.MAV_DATA_STREAM_EXTRA1, bn.MAV_DATA_STREAM_EXTENDED_STATUS) == (
+    assert be.TYPE_MASK_POSITION_ONLY == pos_only == 3576
+    assert (be.MAV_DATA_STREAM_POSITION, be.MAV_DATA_STREAM_EXTRA1, be.MAV_DATA_STREAM_EXTENDED_STATUS) == (
         m.MAV_DATA_STREAM_POSITION, m.MAV_DATA_STREAM_EXTRA1, m.MAV_DATA_STREAM_EXTENDED_STATUS)
 
 
@@ -114,19 +115,19 @@ def _wire(msg, tx, rx):
 def test_actions_encode_to_the_expected_frames() -> None:
     tx = mavlink.MAVLink(None, 1, 191)
     rx = mavlink.MAVLink(None, 1, 1)
-    (m,) = _wire(mio.action_to_message(tx, bn.SendHeartbeat()), tx, rx)
+    (m,) = _wire(mio.action_to_message(tx, be.SendHeartbeat()), tx, rx)
     assert (m.type, m.autopilot, m.get_srcComponent()) == (18, 8, 191)  # ONBOARD_CONTROLLER, INVALID
-    (m,) = _wire(mio.action_to_message(tx, bn.SendPositionTarget(1, 1, -353632610, 1491652300, 20.0)), tx, rx)
+    (m,) = _wire(mio.action_to_message(tx, be.SendPositionTarget(1, 1, -353632610, 1491652300, 20.0)), tx, rx)
     assert m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"
     assert (m.coordinate_frame, m.type_mask, m.lat_int, m.lon_int, m.alt) == (6, 3576, -353632610, 1491652300, 20.0)
-    (m,) = _wire(mio.action_to_message(tx, bn.SendCommand(1, 1, 400, (1, 0, 0, 0, 0, 0, 0), 2)), tx, rx)
+    (m,) = _wire(mio.action_to_message(tx, be.SendCommand(1, 1, 400, (1, 0, 0, 0, 0, 0, 0), 2)), tx, rx)
     assert (m.command, m.confirmation, m.param1) == (400, 2, 1.0)
-    (m,) = _wire(mio.action_to_message(tx, bn.SendSetMode(1, 4)), tx, rx)
+    (m,) = _wire(mio.action_to_message(tx, be.SendSetMode(1, 4)), tx, rx)
     assert (m.get_type(), m.base_mode, m.custom_mode) == ("SET_MODE", 1, 4)
-    (m,) = _wire(mio.action_to_message(tx, bn.SendRequestDataStream(1, 1, 6, 10)), tx, rx)
+    (m,) = _wire(mio.action_to_message(tx, be.SendRequestDataStream(1, 1, 6, 10)), tx, rx)
     assert (m.req_stream_id, m.req_message_rate, m.start_stop) == (6, 10, 1)
     with pytest.raises(TypeError):
-        mio.action_to_message(tx, bn.Reconnect())  # type: ignore[arg-type]
+        mio.action_to_message(tx, be.Reconnect())  # type: ignore[arg-type]
 
 
 def test_telemetry_decodes_to_events() -> None:
@@ -143,13 +144,13 @@ def test_telemetry_decodes_to_events() -> None:
         mavlink.MAVLink_gps_raw_int_message(0, 3, 0, 0, 0, 0, 0, 0, 0, 10),
     ]
     evs = [mio.to_event(m) for msg in msgs for m in _wire(msg, tx, rx)]
-    assert evs[0] == bn.Heartbeat(1, 1, 2, 3, 217, 4, 4) and evs[0].armed
-    assert evs[1] == bn.GlobalPosition(1, 1000, -353632610, 1491652300, 604000, 20000, 100, -200, 5, 9000)
+    assert evs[0] == be.Heartbeat(1, 1, 2, 3, 217, 4, 4) and evs[0].armed
+    assert evs[1] == be.GlobalPosition(1, 1000, -353632610, 1491652300, 604000, 20000, 100, -200, 5, 9000)
     assert evs[2].yaw_rad == pytest.approx(0.3)
-    assert evs[3] == bn.HomePosition(1, -353632610, 1491652300, 584000)
-    assert evs[4] == bn.CommandAck(1, 1, 400, 4, 1, 191)
-    assert evs[5] == bn.StatusText(1, 2, "Arm: Need Position Estimate")
-    assert evs[6] == bn.ExtendedSysState(1, 2) and evs[7] == bn.GpsRaw(1, 3, 10)
+    assert evs[3] == be.HomePosition(1, -353632610, 1491652300, 584000)
+    assert evs[4] == be.CommandAck(1, 1, 400, 4, 1, 191)
+    assert evs[5] == be.StatusText(1, 2, "Arm: Need Position Estimate")
+    assert evs[6] == be.ExtendedSysState(1, 2) and evs[7] == be.GpsRaw(1, 3, 10)
     assert mio.to_event(mavlink.MAVLink_vfr_hud_message(0, 0, 0, 0, 0, 0)) is None
 
 
@@ -208,7 +209,7 @@ def test_link_tcp_signed_send_receive_and_eof() -> None:
     peer, _ = srv.accept()
     peer.settimeout(2.0)
     try:
-        link.send(bn.SendHeartbeat())
+        link.send(be.SendHeartbeat())
         vehicle = _keyed(mavlink.MAVLink(None, 1, 1), key, link_id=9)
         data = peer.recv(4096)
         (m,) = [x for x in (vehicle.parse_buffer(data) or []) if x.get_type() != "BAD_DATA"]
@@ -240,14 +241,14 @@ def test_link_udp_out_and_in() -> None:
     sender = mio.Link(mio.parse_master(f"udpout:127.0.0.1:{rx_port}"))
     sender.open()
     try:
-        sender.send(bn.SendHeartbeat())
+        sender.send(be.SendHeartbeat())
         got: list = []
         deadline = time.monotonic() + 2.0
         while not got and time.monotonic() < deadline:
             got = listener.recv_messages()
             time.sleep(0.01)
         assert got and got[0].get_type() == "HEARTBEAT" and got[0].get_srcComponent() == 191
-        listener.send(bn.SendHeartbeat())  # udpin replies to the last sender
+        listener.send(be.SendHeartbeat())  # udpin replies to the last sender
         back: list = []
         deadline = time.monotonic() + 2.0
         while not back and time.monotonic() < deadline:
@@ -288,9 +289,9 @@ class Wire:
 
     def _do(self, actions: list) -> None:
         for a in actions:
-            if isinstance(a, bn.Publish):
+            if isinstance(a, be.Publish):
                 self.published.append(a.msg)
-            elif isinstance(a, bn.Reconnect):
+            elif isinstance(a, be.Reconnect):
                 self._do(self.node.on_connected(self.t))
             else:
                 for m in _wire(mio.action_to_message(self.br_mav, a), self.br_mav, self.ap_mav):
@@ -352,7 +353,7 @@ def test_legacy_autopilot_without_set_message_interval() -> None:
     ap_cfg, br_cfg = _cfgs(message_interval=False)
     w = Wire(ap_cfg, br_cfg)
     w.run(14.0)
-    assert w.cmd_count[bn.MAV_CMD_SET_MESSAGE_INTERVAL] == 1  # UNSUPPORTED once: straight to the fallback
+    assert w.cmd_count[be.MAV_CMD_SET_MESSAGE_INTERVAL] == 1  # UNSUPPORTED once: straight to the fallback
     assert w.node.streams_state == "legacy" and w.poses() and w.node.airborne
 
 

@@ -8,8 +8,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from bridge import events as be
 from bridge import node as bn
-from bridge.geo import GeoFrame, heading_ned_to_aoi
+from protocol import ardupilot
+from protocol.frames import GeoFrame, heading_ned_to_aoi
 from protocol.messages import LinkStatus, Plan, Pose, Tick
 
 FRAME = GeoFrame(-35.363261, 149.165230, 584.0)
@@ -21,41 +23,41 @@ def cfg(**kw) -> bn.BridgeConfig:
 
 
 def hb(custom_mode: int = 0, base_mode: int = 81, status: int = 3, sysid: int = 1, compid: int = 1,
-       autopilot: int = 3, mav_type: int = 2) -> bn.Heartbeat:
-    return bn.Heartbeat(sysid, compid, mav_type, autopilot, base_mode, custom_mode, status)
+       autopilot: int = 3, mav_type: int = 2) -> be.Heartbeat:
+    return be.Heartbeat(sysid, compid, mav_type, autopilot, base_mode, custom_mode, status)
 
 
-def gp(x: float, y: float, alt: float = 0.0, vx: float = 0.0, vy: float = 0.0, zero: bool = False) -> bn.GlobalPosition:
+def gp(x: float, y: float, alt: float = 0.0, vx: float = 0.0, vy: float = 0.0, zero: bool = False) -> be.GlobalPosition:
     lat, lon = FRAME.aoi_to_latlon_e7(x, y)
     if zero:
         lat = lon = 0
-    return bn.GlobalPosition(1, 0, int(lat), int(lon), int((584 + alt) * 1000), int(alt * 1000),
+    return be.GlobalPosition(1, 0, int(lat), int(lon), int((584 + alt) * 1000), int(alt * 1000),
                              int(vy * 100), int(vx * 100), 0, 0)
 
 
-def ack(command: int, result: int = 0) -> bn.CommandAck:
-    return bn.CommandAck(1, 1, command, result, 1, 191)
+def ack(command: int, result: int = 0) -> be.CommandAck:
+    return be.CommandAck(1, 1, command, result, 1, 191)
 
 
-def home() -> bn.HomePosition:
+def home() -> be.HomePosition:
     lat, lon = FRAME.aoi_to_latlon_e7(*HOME)
-    return bn.HomePosition(1, int(lat), int(lon), 584000)
+    return be.HomePosition(1, int(lat), int(lon), 584000)
 
 
-def commands(actions: list) -> list[bn.SendCommand]:
-    return [a for a in actions if isinstance(a, bn.SendCommand)]
+def commands(actions: list) -> list[be.SendCommand]:
+    return [a for a in actions if isinstance(a, be.SendCommand)]
 
 
 def statuses(actions: list) -> list[LinkStatus]:
-    return [a.msg for a in actions if isinstance(a, bn.Publish) and isinstance(a.msg, LinkStatus)]
+    return [a.msg for a in actions if isinstance(a, be.Publish) and isinstance(a.msg, LinkStatus)]
 
 
 def poses(actions: list) -> list[Pose]:
-    return [a.msg for a in actions if isinstance(a, bn.Publish) and isinstance(a.msg, Pose)]
+    return [a.msg for a in actions if isinstance(a, be.Publish) and isinstance(a.msg, Pose)]
 
 
-def targets(actions: list) -> list[bn.SendPositionTarget]:
-    return [a for a in actions if isinstance(a, bn.SendPositionTarget)]
+def targets(actions: list) -> list[be.SendPositionTarget]:
+    return [a for a in actions if isinstance(a, be.SendPositionTarget)]
 
 
 class Harness:
@@ -65,7 +67,7 @@ class Harness:
         self.t = 100.0
         self.node = bn.BridgeNode(cfg(**kw), self.t)
         self.out: list = self.node.on_connected(self.t)
-        self.beat: bn.Heartbeat | None = None  # the autopilot's 1 Hz heartbeat, once heard
+        self.beat: be.Heartbeat | None = None  # the autopilot's 1 Hz heartbeat, once heard
         self.next_beat = 0.0
 
     def at(self, dt: float) -> float:
@@ -73,7 +75,7 @@ class Harness:
         return self.t
 
     def tel(self, ev, dt: float = 0.01) -> list:
-        if isinstance(ev, bn.Heartbeat) and ev.autopilot != bn.MAV_AUTOPILOT_INVALID:
+        if isinstance(ev, be.Heartbeat) and ev.autopilot != be.MAV_AUTOPILOT_INVALID:
             self.beat = ev
             self.next_beat = self.t + dt + 1.0
         out = self.node.on_telemetry(ev, self.at(dt))
@@ -92,11 +94,11 @@ class Harness:
         """Answer every SET_MESSAGE_INTERVAL with ACCEPTED, one at a time."""
         for _ in range(len(self.node.cfg.stream_intervals_us)):
             p = self.node.pending
-            assert p is not None and p.action.command == bn.MAV_CMD_SET_MESSAGE_INTERVAL
-            self.tel(ack(bn.MAV_CMD_SET_MESSAGE_INTERVAL))
+            assert p is not None and p.action.command == be.MAV_CMD_SET_MESSAGE_INTERVAL
+            self.tel(ack(be.MAV_CMD_SET_MESSAGE_INTERVAL))
 
     def to_guided_disarmed_ready(self) -> None:
-        self.tel(hb(custom_mode=bn.MODE_GUIDED, base_mode=89))
+        self.tel(hb(custom_mode=ardupilot.GUIDED, base_mode=89))
         self.ack_streams()
         self.tel(gp(*HOME))
         self.tel(home())
@@ -104,10 +106,10 @@ class Harness:
     def to_flying(self) -> None:
         self.to_guided_disarmed_ready()
         assert self.node.pending is not None and self.node.pending.purpose == "arm"
-        self.tel(ack(bn.MAV_CMD_COMPONENT_ARM_DISARM, 0))
+        self.tel(ack(be.MAV_CMD_COMPONENT_ARM_DISARM, 0))
         assert self.node.pending is not None and self.node.pending.purpose == "takeoff"
-        self.tel(ack(bn.MAV_CMD_NAV_TAKEOFF, 0))
-        self.tel(hb(custom_mode=bn.MODE_GUIDED, base_mode=217, status=4))
+        self.tel(ack(be.MAV_CMD_NAV_TAKEOFF, 0))
+        self.tel(hb(custom_mode=ardupilot.GUIDED, base_mode=217, status=4))
         self.tel(gp(*HOME, alt=19.5))
         assert self.node.airborne
 
@@ -115,10 +117,10 @@ class Harness:
 # --------------------------------------------------------------------------- link and streams
 def test_heartbeat_sent_from_connect_and_at_1_hz() -> None:
     h = Harness()
-    assert any(isinstance(a, bn.SendHeartbeat) for a in h.out)
+    assert any(isinstance(a, be.SendHeartbeat) for a in h.out)
     n = 0
     for _ in range(500):  # 5 s
-        n += sum(isinstance(a, bn.SendHeartbeat) for a in h.step(0.01))
+        n += sum(isinstance(a, be.SendHeartbeat) for a in h.step(0.01))
     assert n == 5
 
 
@@ -128,15 +130,15 @@ def test_link_up_on_first_autopilot_heartbeat_then_streams_one_command_at_a_time
     st_ = statuses(out)
     assert st_ and st_[0].state == "up"
     cmds = commands(out)
-    assert len(cmds) == 1 and cmds[0].command == bn.MAV_CMD_SET_MESSAGE_INTERVAL
-    assert cmds[0].params[:2] == (bn.MSG_GLOBAL_POSITION_INT, 100_000.0)  # 10 Hz pose
+    assert len(cmds) == 1 and cmds[0].command == be.MAV_CMD_SET_MESSAGE_INTERVAL
+    assert cmds[0].params[:2] == (be.MSG_GLOBAL_POSITION_INT, 100_000.0)  # 10 Hz pose
     assert commands(h.step()) == []  # nothing new while one is in flight
     seen = [cmds[0].params[0]]
     for _ in range(len(h.node.cfg.stream_intervals_us) - 1):
-        out = h.tel(ack(bn.MAV_CMD_SET_MESSAGE_INTERVAL))
+        out = h.tel(ack(be.MAV_CMD_SET_MESSAGE_INTERVAL))
         seen.append(commands(out)[0].params[0])
     assert seen == [m for m, _ in h.node.cfg.stream_intervals_us]
-    h.tel(ack(bn.MAV_CMD_SET_MESSAGE_INTERVAL))
+    h.tel(ack(be.MAV_CMD_SET_MESSAGE_INTERVAL))
     assert h.node.streams_state == "done"
 
 
@@ -163,10 +165,10 @@ def test_link_down_after_3_s_without_heartbeat_and_reconnect_with_backoff() -> N
     times = []
     for _ in range(3000):
         out = h.step(0.01)
-        if any(isinstance(a, bn.Reconnect) for a in out):
+        if any(isinstance(a, be.Reconnect) for a in out):
             times.append(h.t)
             h.out += h.node.on_disconnected(h.t, "refused")
-    gaps = [b - a for a, b in zip(times, times[1:])]
+    gaps = [b - a for a, b in zip(times, times[1:], strict=False)]
     assert gaps[:3] == pytest.approx([1.0, 2.0, 4.0], abs=0.02)  # 0.5 s, then doubling, capped at 4 s
     assert max(gaps) <= 4.0 + 0.02
 
@@ -182,10 +184,10 @@ def test_disconnect_is_down_at_once() -> None:
 def test_stream_refused_falls_back_to_request_data_stream() -> None:
     h = Harness()
     h.tel(hb())
-    out = h.tel(ack(bn.MAV_CMD_SET_MESSAGE_INTERVAL, bn.MAV_RESULT_UNSUPPORTED))
-    rds = [a for a in out + h.step() if isinstance(a, bn.SendRequestDataStream)]
-    assert {a.stream_id for a in rds} == {bn.MAV_DATA_STREAM_POSITION, bn.MAV_DATA_STREAM_EXTRA1,
-                                          bn.MAV_DATA_STREAM_EXTENDED_STATUS}
+    out = h.tel(ack(be.MAV_CMD_SET_MESSAGE_INTERVAL, be.MAV_RESULT_UNSUPPORTED))
+    rds = [a for a in out + h.step() if isinstance(a, be.SendRequestDataStream)]
+    assert {a.stream_id for a in rds} == {be.MAV_DATA_STREAM_POSITION, be.MAV_DATA_STREAM_EXTRA1,
+                                          be.MAV_DATA_STREAM_EXTENDED_STATUS}
     assert all(a.start and a.rate_hz > 0 for a in rds)
 
 
@@ -197,7 +199,7 @@ def test_unanswered_command_is_retransmitted_then_given_up() -> None:
         if h.node.link_up is False:
             break
         out = h.step(0.01)
-        sent += [c for c in commands(out) if c.command == bn.MAV_CMD_SET_MESSAGE_INTERVAL]
+        sent += [c for c in commands(out) if c.command == be.MAV_CMD_SET_MESSAGE_INTERVAL]
     assert [c.confirmation for c in sent[:3]] == [1, 2, 3]  # the first went with the heartbeat
     assert h.node.streams_state == "legacy"
 
@@ -209,7 +211,7 @@ def test_accepted_streams_but_no_position_falls_back() -> None:
     out = []
     for _ in range(400):
         out += h.step(0.01)
-    assert any(isinstance(a, bn.SendRequestDataStream) for a in out)
+    assert any(isinstance(a, be.SendRequestDataStream) for a in out)
 
 
 # --------------------------------------------------------------------------- readiness, mode, arming
@@ -230,7 +232,7 @@ def test_mode_comes_from_custom_mode_only() -> None:
     h.tel(gp(*HOME))
     out = h.tel(home())
     cmds = commands(out)
-    assert cmds and cmds[0].command == bn.MAV_CMD_DO_SET_MODE and cmds[0].params[:2] == (1.0, 4.0)
+    assert cmds and cmds[0].command == be.MAV_CMD_DO_SET_MODE and cmds[0].params[:2] == (1.0, 4.0)
 
 
 def test_accepted_mode_change_must_show_in_the_heartbeat() -> None:
@@ -239,7 +241,7 @@ def test_accepted_mode_change_must_show_in_the_heartbeat() -> None:
     h.ack_streams()
     h.tel(gp(*HOME))
     h.tel(home())
-    h.tel(ack(bn.MAV_CMD_DO_SET_MODE, 0))
+    h.tel(ack(be.MAV_CMD_DO_SET_MODE, 0))
     for _ in range(150):
         h.step(0.01)  # 1.5 s: no heartbeat shows GUIDED yet, no new attempt
     assert h.node.mode_retry.failures == 0
@@ -249,10 +251,10 @@ def test_accepted_mode_change_must_show_in_the_heartbeat() -> None:
     out = []
     for _ in range(120):
         out += h.step(0.01)
-    assert any(c.command == bn.MAV_CMD_DO_SET_MODE for c in commands(out))
-    h.tel(ack(bn.MAV_CMD_DO_SET_MODE, 0))
-    out = h.tel(hb(custom_mode=bn.MODE_GUIDED, base_mode=89))
-    assert [c.command for c in commands(out)] == [bn.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert any(c.command == be.MAV_CMD_DO_SET_MODE for c in commands(out))
+    h.tel(ack(be.MAV_CMD_DO_SET_MODE, 0))
+    out = h.tel(hb(custom_mode=ardupilot.GUIDED, base_mode=89))
+    assert [c.command for c in commands(out)] == [be.MAV_CMD_COMPONENT_ARM_DISARM]
 
 
 def test_do_set_mode_unsupported_falls_back_to_set_mode_without_waiting_for_an_ack() -> None:
@@ -261,12 +263,12 @@ def test_do_set_mode_unsupported_falls_back_to_set_mode_without_waiting_for_an_a
     h.ack_streams()
     h.tel(gp(*HOME))
     h.tel(home())
-    out = h.tel(ack(bn.MAV_CMD_DO_SET_MODE, bn.MAV_RESULT_UNSUPPORTED))
-    sm = [a for a in out if isinstance(a, bn.SendSetMode)]
-    assert len(sm) == 1 and sm[0].custom_mode == bn.MODE_GUIDED
+    out = h.tel(ack(be.MAV_CMD_DO_SET_MODE, be.MAV_RESULT_UNSUPPORTED))
+    sm = [a for a in out if isinstance(a, be.SendSetMode)]
+    assert len(sm) == 1 and sm[0].custom_mode == ardupilot.GUIDED
     assert h.node.pending is None  # SET_MODE is never ACKed by ArduCopter (measured)
-    out = h.tel(hb(custom_mode=bn.MODE_GUIDED))
-    assert [c.command for c in commands(out)] == [bn.MAV_CMD_COMPONENT_ARM_DISARM]
+    out = h.tel(hb(custom_mode=ardupilot.GUIDED))
+    assert [c.command for c in commands(out)] == [be.MAV_CMD_COMPONENT_ARM_DISARM]
 
 
 def test_refused_arm_is_retried_with_backoff_and_reported() -> None:
@@ -277,10 +279,10 @@ def test_refused_arm_is_retried_with_backoff_and_reported() -> None:
         p = h.node.pending
         if p is not None and p.purpose == "arm":
             times.append(h.t)
-            h.tel(ack(bn.MAV_CMD_COMPONENT_ARM_DISARM, bn.MAV_RESULT_FAILED))
-            h.tel(bn.StatusText(1, 2, "Arm: Need Position Estimate"), dt=0.001)
+            h.tel(ack(be.MAV_CMD_COMPONENT_ARM_DISARM, be.MAV_RESULT_FAILED))
+            h.tel(be.StatusText(1, 2, "Arm: Need Position Estimate"), dt=0.001)
         h.step(0.01)
-    gaps = [b - a for a, b in zip(times, times[1:])]
+    gaps = [b - a for a, b in zip(times, times[1:], strict=False)]
     assert gaps[:4] == pytest.approx([1.0, 1.5, 2.25, 3.375], abs=0.03)
     assert max(gaps) <= 4.0 + 0.03
     st_ = statuses(h.step(1.1))
@@ -292,22 +294,22 @@ def test_arm_ack_is_armed_at_once_and_takeoff_follows() -> None:
     """The armed bit shows ~0.2 s after the ACK (measured): take off at once, as recorded."""
     h = Harness()
     h.to_guided_disarmed_ready()
-    out = h.tel(ack(bn.MAV_CMD_COMPONENT_ARM_DISARM, 0))
+    out = h.tel(ack(be.MAV_CMD_COMPONENT_ARM_DISARM, 0))
     cmds = commands(out)
-    assert [c.command for c in cmds] == [bn.MAV_CMD_NAV_TAKEOFF] and cmds[0].params[6] == 20.0
+    assert [c.command for c in cmds] == [be.MAV_CMD_NAV_TAKEOFF] and cmds[0].params[6] == 20.0
 
 
 def test_refused_takeoff_is_retried() -> None:
     h = Harness()
     h.to_guided_disarmed_ready()
-    h.tel(ack(bn.MAV_CMD_COMPONENT_ARM_DISARM, 0))
-    h.tel(hb(custom_mode=bn.MODE_GUIDED, base_mode=217))
-    h.tel(ack(bn.MAV_CMD_NAV_TAKEOFF, bn.MAV_RESULT_FAILED))
+    h.tel(ack(be.MAV_CMD_COMPONENT_ARM_DISARM, 0))
+    h.tel(hb(custom_mode=ardupilot.GUIDED, base_mode=217))
+    h.tel(ack(be.MAV_CMD_NAV_TAKEOFF, be.MAV_RESULT_FAILED))
     assert h.node.takeoff_retry.failures == 1
     out = []
     for _ in range(110):
         out += h.step(0.01)
-    assert [c.command for c in commands(out)] == [bn.MAV_CMD_NAV_TAKEOFF]
+    assert [c.command for c in commands(out)] == [be.MAV_CMD_NAV_TAKEOFF]
 
 
 # --------------------------------------------------------------------------- flying
@@ -320,7 +322,7 @@ def test_flies_the_plan_with_position_only_global_targets() -> None:
     assert len(tg) == 1  # the first waypoint is within 1.5 m: skipped
     lat, lon = FRAME.aoi_to_latlon_e7(40.0, 50.0)
     assert (tg[0].lat_e7, tg[0].lon_e7, tg[0].alt_m) == (lat, lon, 25.0)
-    assert tg[0].type_mask == 3576 and tg[0].frame == bn.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    assert tg[0].type_mask == 3576 and tg[0].frame == be.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
     # re-sent at 2 Hz
     n = sum(len(targets(h.step(0.01))) for _ in range(300))
     assert n == 6
@@ -362,8 +364,8 @@ def test_plan_before_takeoff_is_flown_after_it_and_zero_alt_means_scenario_altit
     h = Harness()
     h.node.on_plan(Plan(sensor_id=6, t_s=1.0, mode="detect", alt_m=0.0, waypoints=((60.0, 50.0),)), h.t)
     h.to_guided_disarmed_ready()
-    h.tel(ack(bn.MAV_CMD_COMPONENT_ARM_DISARM, 0))
-    out = h.tel(ack(bn.MAV_CMD_NAV_TAKEOFF, 0))
+    h.tel(ack(be.MAV_CMD_COMPONENT_ARM_DISARM, 0))
+    out = h.tel(ack(be.MAV_CMD_NAV_TAKEOFF, 0))
     assert targets(out) == []
     assert targets(h.tel(gp(*HOME, alt=10.0))) == []  # still climbing to 20 m
     out = h.tel(gp(*HOME, alt=19.2))
@@ -374,9 +376,9 @@ def test_takeoff_short_of_the_altitude_still_flies_after_the_stall_time() -> Non
     h = Harness()
     h.node.on_plan(Plan(sensor_id=6, t_s=1.0, mode="detect", alt_m=20.0, waypoints=((60.0, 50.0),)), h.t)
     h.to_guided_disarmed_ready()
-    h.tel(ack(bn.MAV_CMD_COMPONENT_ARM_DISARM, 0))
-    h.tel(ack(bn.MAV_CMD_NAV_TAKEOFF, 0))
-    h.tel(hb(custom_mode=bn.MODE_GUIDED, base_mode=217, status=4))
+    h.tel(ack(be.MAV_CMD_COMPONENT_ARM_DISARM, 0))
+    h.tel(ack(be.MAV_CMD_NAV_TAKEOFF, 0))
+    h.tel(hb(custom_mode=ardupilot.GUIDED, base_mode=217, status=4))
     h.tel(gp(*HOME, alt=12.0))  # the autopilot stopped at 12 m
     out = []
     for _ in range(1400):
@@ -392,10 +394,10 @@ def test_vehicle_taken_over_is_left_alone() -> None:
     h = Harness()
     h.to_flying()
     h.node.on_plan(Plan(sensor_id=6, t_s=1.0, mode="detect", alt_m=20.0, waypoints=((60.0, 50.0),)), h.at(0.01))
-    out = h.tel(hb(custom_mode=bn.MODE_RTL, base_mode=217, status=5))
+    out = h.tel(hb(custom_mode=ardupilot.RTL, base_mode=217, status=5))
     for _ in range(300):
         out += h.step(0.01)
-    assert targets(out) == [] and commands(out) == [] and not any(isinstance(a, bn.SendSetMode) for a in out)
+    assert targets(out) == [] and commands(out) == [] and not any(isinstance(a, be.SendSetMode) for a in out)
     assert "yielded" in statuses(out)[-1].detail
 
 
@@ -405,7 +407,7 @@ def test_link_regained_with_vehicle_flying_in_guided_resumes_without_takeoff() -
     h.node.on_plan(Plan(sensor_id=6, t_s=1.0, mode="detect", alt_m=20.0, waypoints=((60.0, 50.0),)), h.at(0.01))
     h.node.on_disconnected(h.at(0.1), "radio")
     h.node.on_connected(h.at(1.0))
-    h.tel(hb(custom_mode=bn.MODE_GUIDED, base_mode=217, status=4))
+    h.tel(hb(custom_mode=ardupilot.GUIDED, base_mode=217, status=4))
     h.ack_streams()
     h.tel(home())
     out = h.tel(gp(40.0, 50.0, 20.0))
@@ -415,17 +417,17 @@ def test_link_regained_with_vehicle_flying_in_guided_resumes_without_takeoff() -
 def test_unmatched_or_foreign_acks_are_ignored() -> None:
     h = Harness()
     h.tel(hb())
-    h.tel(ack(bn.MAV_CMD_COMPONENT_ARM_DISARM))            # not the command in flight
-    h.tel(bn.CommandAck(1, 1, bn.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 255, 0))  # for a GCS
+    h.tel(ack(be.MAV_CMD_COMPONENT_ARM_DISARM))            # not the command in flight
+    h.tel(be.CommandAck(1, 1, be.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 255, 0))  # for a GCS
     assert h.node.counters.unmatched_acks == 2
-    assert h.node.pending is not None and h.node.pending.action.command == bn.MAV_CMD_SET_MESSAGE_INTERVAL
+    assert h.node.pending is not None and h.node.pending.action.command == be.MAV_CMD_SET_MESSAGE_INTERVAL
 
 
 # --------------------------------------------------------------------------- poses
 def test_pose_per_global_position_in_the_aoi_frame() -> None:
     h = Harness()
     h.tel(hb())
-    h.tel(bn.Attitude(1, 0, 0.0, 0.0, math.radians(30.0)))
+    h.tel(be.Attitude(1, 0, 0.0, 0.0, math.radians(30.0)))
     out = h.tel(gp(12.5, 77.25, alt=20.0, vx=3.0, vy=4.0))
     (p,) = poses(out)
     assert (p.x_m, p.y_m, p.alt_m) == pytest.approx((12.5, 77.25, 20.0), abs=0.01)
@@ -437,7 +439,7 @@ def test_pose_heading_from_hdg_without_attitude() -> None:
     h = Harness()
     h.tel(hb())
     lat, lon = FRAME.aoi_to_latlon_e7(1.0, 1.0)
-    (p,) = poses(h.tel(bn.GlobalPosition(1, 0, int(lat), int(lon), 584000, 0, 0, 0, 0, 9000)))
+    (p,) = poses(h.tel(be.GlobalPosition(1, 0, int(lat), int(lon), 584000, 0, 0, 0, 0, 9000)))
     assert p.heading_rad == pytest.approx(0.0, abs=1e-9)  # hdg 90 deg (east) = AOI heading 0
 
 

@@ -15,17 +15,23 @@ Both directions of ``arducopter-guided-session.tlog`` are used:
 from __future__ import annotations
 
 import math
+import os
 import statistics
 from collections import defaultdict
 from pathlib import Path
 
 import pytest
 
-from bridge import mavlink_io as mio  # sets MAVLINK20 before pymavlink is used
-from bridge import node as bn
-from bridge.geo import GeoFrame
-from protocol.messages import LinkStatus, Plan, Pose
-from sim.autopilot import CAPABILITIES, AutopilotConfig, BootTiming, SimAutopilot
+os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 before pymavlink is imported
+
+from pymavlink import mavutil  # noqa: E402
+
+from bridge import events as be  # noqa: E402
+from bridge import mavlink_io as mio  # noqa: E402
+from bridge import node as bn  # noqa: E402
+from protocol.frames import GeoFrame  # noqa: E402
+from protocol.messages import LinkStatus, Plan, Pose  # noqa: E402
+from sim.autopilot import CAPABILITIES, AutopilotConfig, BootTiming, SimAutopilot  # noqa: E402
 
 TLOG = Path("/work/shared/ardupilot/arducopter-guided-session.tlog")
 if not TLOG.exists():  # pragma: no cover - the recording lives beside the design document
@@ -38,8 +44,6 @@ ORIGIN = GeoFrame(35.0, -120.0, 0.1)
 
 @pytest.fixture(scope="module")
 def session():
-    from pymavlink import mavutil
-
     m = mavutil.mavlink_connection(str(TLOG))
     msgs = list(iter(m.recv_msg, None))
     t0 = msgs[0]._timestamp
@@ -64,13 +68,14 @@ def test_recording_has_the_measured_shape(session) -> None:
     acks = [x for _, x in msgs if _vehicle(x) and x.get_type() == "COMMAND_ACK"]
     set_modes = [x for _, x in msgs if _companion(x) and x.get_type() == "SET_MODE"]
     assert len(cmds) == len(acks) == 49 and len(set_modes) == 5  # one ACK each; none for SET_MODE
-    assert all(a.result != bn.MAV_RESULT_IN_PROGRESS for a in acks)
+    assert all(a.result != be.MAV_RESULT_IN_PROGRESS for a in acks)
 
 
 # --------------------------------------------------------------------------- the bridge node
 def _replay_node(msgs, plan_at: float, plan: Plan) -> tuple[bn.BridgeNode, list[tuple[float, object]]]:
     intervals = tuple((int(x.param1), int(x.param2)) for _, x in msgs
-                      if _companion(x) and x.get_type() == "COMMAND_LONG" and x.command == bn.MAV_CMD_SET_MESSAGE_INTERVAL)
+                      if _companion(x) and x.get_type() == "COMMAND_LONG"
+                      and x.command == be.MAV_CMD_SET_MESSAGE_INTERVAL)
     cfg = bn.BridgeConfig(sensor_id=1, frame=ORIGIN, altitude_m=10.0, stream_intervals_us=intervals,
                           retry_base_s=1.0, retry_factor=1.0)  # the recorded companion armed at 1 Hz
     node = bn.BridgeNode(cfg, 0.0)
@@ -104,13 +109,14 @@ def test_node_reads_the_mode_from_custom_mode_only(node_replay) -> None:
     first = next(x for _, x in msgs if x.get_type() == "HEARTBEAT" and _vehicle(x))
     assert first.base_mode & 0x08 and first.custom_mode == 0
     # the recorded companion put the vehicle in GUIDED early: the node never had to change the mode
-    assert not any(isinstance(a, (bn.SendSetMode,)) or (isinstance(a, bn.SendCommand) and a.command == bn.MAV_CMD_DO_SET_MODE)
-                   for _, a in acts)
+    assert not any(isinstance(a, (be.SendSetMode,))
+                   or (isinstance(a, be.SendCommand) and a.command == be.MAV_CMD_DO_SET_MODE) for _, a in acts)
 
 
 def test_node_requests_streams_one_at_a_time_and_matches_every_ack(node_replay) -> None:
     node, acts, _, _ = node_replay
-    sent = [int(a.params[0]) for _, a in acts if isinstance(a, bn.SendCommand) and a.command == bn.MAV_CMD_SET_MESSAGE_INTERVAL]
+    sent = [int(a.params[0]) for _, a in acts
+            if isinstance(a, be.SendCommand) and a.command == be.MAV_CMD_SET_MESSAGE_INTERVAL]
     # the next one only after the ACK of the previous one (a replayed ACK may come late: re-sent)
     assert [m for k, m in enumerate(sent) if k == 0 or sent[k - 1] != m] == [33, 32, 30, 1, 242]
     assert node.streams_state == "done"
@@ -120,13 +126,13 @@ def test_node_waits_through_zero_positions_and_for_home(node_replay, session) ->
     node, acts, _, msgs = node_replay
     first_fix = next(t for t, x in msgs if x.get_type() == "GLOBAL_POSITION_INT" and x.lat != 0)
     first_home = next(t for t, x in msgs if x.get_type() == "HOME_POSITION")
-    poses = [(t, a.msg) for t, a in acts if isinstance(a, bn.Publish) and isinstance(a.msg, Pose)]
+    poses = [(t, a.msg) for t, a in acts if isinstance(a, be.Publish) and isinstance(a.msg, Pose)]
     assert poses and poses[0][0] >= first_fix - 1e-9  # no pose at Null Island
-    arms = [t for t, a in acts if isinstance(a, bn.SendCommand) and a.command == bn.MAV_CMD_COMPONENT_ARM_DISARM]
+    arms = [t for t, a in acts if isinstance(a, be.SendCommand) and a.command == be.MAV_CMD_COMPONENT_ARM_DISARM]
     assert arms and arms[0] >= first_home - 1e-9
     # between home and the successful arm (boot 41.8 s) the recorded ACKs say FAILED: it keeps trying
     assert len([t for t in arms if first_home <= t < 39.7]) >= 10
-    details = [a.msg.detail for t, a in acts if isinstance(a, bn.Publish) and isinstance(a.msg, LinkStatus)
+    details = [a.msg.detail for t, a in acts if isinstance(a, be.Publish) and isinstance(a.msg, LinkStatus)
                and first_home < t < 39.7]
     assert any("Arm: Need Position Estimate" in d and "refused" in d for d in details)
     assert node.counters.arm_refusals >= 10
@@ -134,7 +140,7 @@ def test_node_waits_through_zero_positions_and_for_home(node_replay, session) ->
 
 def test_node_flies_the_same_target_as_the_recorded_companion(node_replay) -> None:
     node, acts, rec, _ = node_replay
-    tg = [(t, a) for t, a in acts if isinstance(a, bn.SendPositionTarget)]
+    tg = [(t, a) for t, a in acts if isinstance(a, be.SendPositionTarget)]
     assert tg, "the node never flew"
     t, a = tg[0]
     assert 40.0 < t < 53.5  # airborne after the recorded takeoff
@@ -147,7 +153,7 @@ def test_node_flies_the_same_target_as_the_recorded_companion(node_replay) -> No
 
 def test_node_poses_follow_the_vehicle(node_replay, session) -> None:
     node, acts, _, msgs = node_replay
-    poses = [(t, a.msg) for t, a in acts if isinstance(a, bn.Publish) and isinstance(a.msg, Pose)]
+    poses = [(t, a.msg) for t, a in acts if isinstance(a, be.Publish) and isinstance(a.msg, Pose)]
     # at +14 s after the recorded target the vehicle sat at 30.1 N / 20.0 E of home (LOCAL_POSITION_NED)
     t_target = next(t for t, x in msgs if x.get_type() == "SET_POSITION_TARGET_GLOBAL_INT")
     t, p = min(poses, key=lambda tp: abs(tp[0] - (t_target + 14.0)))
@@ -160,9 +166,9 @@ def test_node_hands_off_when_the_vehicle_leaves_guided(node_replay) -> None:
     node, acts, _, _ = node_replay
     t_land = 102.67  # NAV_LAND: mode 9, still armed
     after = [a for t, a in acts if t > t_land + 0.01]
-    assert not any(isinstance(a, (bn.SendPositionTarget, bn.SendSetMode, bn.SendCommand)) for a in after)
+    assert not any(isinstance(a, (be.SendPositionTarget, be.SendSetMode, be.SendCommand)) for a in after)
     assert node.yielded
-    assert any(isinstance(a, bn.Publish) and isinstance(a.msg, LinkStatus) and "yielded" in a.msg.detail for a in after)
+    assert any(isinstance(a, be.Publish) and isinstance(a.msg, LinkStatus) and "yielded" in a.msg.detail for a in after)
 
 
 # --------------------------------------------------------------------------- the simulated autopilot
@@ -185,7 +191,8 @@ def ap_replay(session):
 
 
 def _recorded_ack(msgs, t_cmd: float, command: int):
-    return next(x for t, x in msgs if t >= t_cmd and _vehicle(x) and x.get_type() == "COMMAND_ACK" and x.command == command)
+    return next(x for t, x in msgs
+                if t >= t_cmd and _vehicle(x) and x.get_type() == "COMMAND_ACK" and x.command == command)
 
 
 def test_sim_acks_every_command_as_the_recording(ap_replay) -> None:
@@ -224,7 +231,8 @@ def test_sim_heartbeats_after_mode_changes_as_the_recording(ap_replay) -> None:
 def test_sim_base_mode_values(ap_replay) -> None:
     ap, answers, stream, msgs = ap_replay
     sim = {(m.base_mode, m.custom_mode, m.system_status) for _, m in stream if m.get_type() == "HEARTBEAT"}
-    rec = {(x.base_mode, x.custom_mode, x.system_status) for _, x in msgs if _vehicle(x) and x.get_type() == "HEARTBEAT"}
+    rec = {(x.base_mode, x.custom_mode, x.system_status) for _, x in msgs
+           if _vehicle(x) and x.get_type() == "HEARTBEAT"}
     assert {b for b, _, _ in sim} == {b for b, _, _ in rec} == {81, 89, 217}
     assert (217, 4, 4) in sim and (217, 9, 4) in sim and (89, 0, 1) in sim  # armed GUIDED/LAND flying; boot
     # every (base_mode, custom_mode) pair the vehicle showed, the sim shows too -- 81 in RTL
@@ -258,7 +266,7 @@ def test_sim_streams_start_when_the_recording_does(ap_replay) -> None:
 def test_sim_request_message_answers(ap_replay) -> None:
     ap, answers, _, _ = ap_replay
     by_param = {(int(x.param1)): outs for t, x, outs in answers
-                if x.get_type() == "COMMAND_LONG" and x.command == bn.MAV_CMD_REQUEST_MESSAGE}
+                if x.get_type() == "COMMAND_LONG" and x.command == be.MAV_CMD_REQUEST_MESSAGE}
     (av,) = [m for m in by_param[148] if m.get_type() == "AUTOPILOT_VERSION"]
     assert av.flight_sw_version == 0x04070000 and av.capabilities == CAPABILITIES == 0xFBEF & ~0x20
     assert [m.get_type() for m in by_param[242]] == ["COMMAND_ACK"]  # before home: ACCEPTED, nothing sent
@@ -275,7 +283,7 @@ def test_sim_arming_texts_as_the_recording(ap_replay) -> None:
         if _vehicle(x) and x.get_type() == "STATUSTEXT" and x.severity == 2:
             rec_texts[round(t, 0)].add(x.text)
     for t, x, outs in answers:
-        if x.get_type() == "COMMAND_LONG" and x.command == bn.MAV_CMD_COMPONENT_ARM_DISARM:
+        if x.get_type() == "COMMAND_LONG" and x.command == be.MAV_CMD_COMPONENT_ARM_DISARM:
             mine = texts(outs)
             acked = next(m for m in outs if m.get_type() == "COMMAND_ACK").result
             if acked == 0:
@@ -290,7 +298,7 @@ def test_sim_parameters_as_the_recording(ap_replay) -> None:
     ap, answers, _, msgs = ap_replay
     rec = {x.param_id: x for _, x in msgs if _vehicle(x) and x.get_type() == "PARAM_VALUE"}
     n = 0
-    for t, x, outs in answers:
+    for _t, x, outs in answers:
         if x.get_type() != "PARAM_REQUEST_READ":
             continue
         pv = [m for m in outs if m.get_type() == "PARAM_VALUE"]

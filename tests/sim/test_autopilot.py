@@ -18,11 +18,22 @@ from hypothesis import strategies as st
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from bridge.geo import GeoFrame  # noqa: E402
+from protocol.errors import MttError  # noqa: E402
+from protocol.frames import GeoFrame  # noqa: E402
 from sim.autopilot import (  # noqa: E402
-    GUIDED, LAND, LOITER, RTL, STABILIZE, AutopilotConfig, AutopilotServer, BootTiming, SimAutopilot,
+    GUIDED,
+    LAND,
+    LOITER,
+    RTL,
+    STABILIZE,
+    AutopilotConfig,
+    AutopilotError,
+    AutopilotServer,
+    BootTiming,
+    SimAutopilot,
 )
 from sim.copter import CopterLimits  # noqa: E402
 
@@ -318,7 +329,8 @@ def test_land_descends_at_land_speed_and_disarms_in_land() -> None:
     t0 = g.t
     assert g.ack(mavlink.MAV_CMD_NAV_LAND) == 0 and ap.mode == LAND
     g.run(30.0, dt=0.1)
-    ground = next(t for t, m in g.log if t > t0 and m.get_type() == "STATUSTEXT" and m.text.startswith("SIM Hit ground"))
+    ground = next(t for t, m in g.log
+                  if t > t0 and m.get_type() == "STATUSTEXT" and m.text.startswith("SIM Hit ground"))
     assert ground - t0 == pytest.approx(20.0, abs=0.6)  # 10 m at LAND_SPEED 0.5 m/s (measured 20.5 s)
     disarm = next(t for t, m in g.log if t > t0 and m.get_type() == "STATUSTEXT" and m.text == "Disarming motors")
     assert disarm - ground == pytest.approx(3.0, abs=0.2)
@@ -410,7 +422,8 @@ def test_parameters_read_list_set() -> None:
     assert (pv.param_value, pv.param_type, pv.param_index) == (400.0, 9, 65535)  # the scenario's 4 m/s
     assert only(g.send(mavlink.MAVLink_param_request_read_message(1, 1, b"NO_SUCH_PARAM", -1)), "PARAM_VALUE") == []
     allp = only(g.send(mavlink.MAVLink_param_request_list_message(1, 1)), "PARAM_VALUE")
-    assert [p.param_index for p in allp] == list(range(len(ap.params))) and all(p.param_count == len(ap.params) for p in allp)
+    assert [p.param_index for p in allp] == list(range(len(ap.params)))
+    assert all(p.param_count == len(ap.params) for p in allp)
     (one,) = only(g.send(mavlink.MAVLink_param_request_read_message(1, 1, b"", 3)), "PARAM_VALUE")
     assert one.param_index == 3 and one.param_id == allp[3].param_id
     (pv,) = only(g.send(mavlink.MAVLink_param_set_message(1, 1, b"WPNAV_SPEED", 200.0, 9)), "PARAM_VALUE")
@@ -475,8 +488,9 @@ def test_speedup_scales_the_boot_clock() -> None:
     srv = AutopilotServer(make(), None, speedup=10.0, clock=clock)
     clock.t += 0.5
     assert srv.sim_time() == pytest.approx(5.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(AutopilotError) as exc:
         AutopilotServer(make(), None, speedup=0.0)
+    assert isinstance(exc.value, MttError) and exc.value.field == "--speedup" and exc.value.value == 0.0
 
 
 def _client(port: int, key: bytes | None = None, link_id: int = 0, compid: int = 190):
@@ -639,8 +653,6 @@ def autopilot_process():
 
 
 def test_pymavlink_mavutil_ground_station(autopilot_process: int) -> None:
-    from pymavlink import mavutil
-
     m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{autopilot_process}", source_system=255)
     try:
         hb = m.wait_heartbeat(timeout=5)
@@ -685,8 +697,9 @@ def test_pymavlink_mavutil_ground_station(autopilot_process: int) -> None:
 def test_mavsdk_flies_the_simulated_autopilot(autopilot_process: int) -> None:
     """MAVSDK 4.x native binding (no mavsdk_server): connect, see it, position + home, arm, take off, go."""
     mavsdk = pytest.importorskip("mavsdk.asyncio")
-    from mavsdk.asyncio.plugins.action import ActionAsync
-    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    # optional test dependency, imported after importorskip on purpose
+    from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: PLC0415
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: PLC0415
 
     frame = GeoFrame(-35.363261, 149.165230, 584.0)
 

@@ -1,4 +1,4 @@
-"""Frames: the AOI frame <-> WGS84 <-> local NED, through the scenario's geodetic origin.
+"""Coordinate frames of the contract: the AOI frame <-> WGS84 <-> local NED, through the scenario's origin.
 
 DESIGN.md rule 4: the AOI frame is x east, y north, metres, origin at the AOI's
 south-west corner; MAVLink local NED is north = y, east = x, down = -altitude. The
@@ -29,8 +29,24 @@ Pure numpy, vectorised: every function takes scalars or arrays (broadcasting).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+#: a float for scalar input, a numpy array for array input (every function broadcasts)
+Value = Any
+
+
+class HasOrigin(Protocol):
+    """Anything with a geodetic origin (e.g. :class:`protocol.scenario.GeoOrigin`)."""
+
+    @property
+    def lat_deg(self) -> float: ...
+    @property
+    def lon_deg(self) -> float: ...
+    @property
+    def alt_m(self) -> float: ...
 
 # WGS84 ellipsoid
 WGS84_A_M = 6378137.0
@@ -43,7 +59,7 @@ WGS84_EP2 = WGS84_E2 / (1.0 - WGS84_E2)        # second eccentricity squared
 ARDUPILOT_LATLON_TO_M = 0.011131884502145034
 
 
-def geodetic_to_ecef(lat_deg, lon_deg, h_m):
+def geodetic_to_ecef(lat_deg: ArrayLike, lon_deg: ArrayLike, h_m: ArrayLike) -> tuple[Value, Value, Value]:
     """WGS84 geodetic (degrees, ellipsoidal height in metres) -> ECEF metres (x, y, z)."""
     lat = np.radians(np.asarray(lat_deg, dtype=float))
     lon = np.radians(np.asarray(lon_deg, dtype=float))
@@ -56,7 +72,7 @@ def geodetic_to_ecef(lat_deg, lon_deg, h_m):
     return x, y, z
 
 
-def ecef_to_geodetic(x, y, z):
+def ecef_to_geodetic(x: ArrayLike, y: ArrayLike, z: ArrayLike) -> tuple[Value, Value, Value]:
     """ECEF metres -> WGS84 geodetic (degrees, degrees, metres).
 
     Bowring's parametric start and three Newton refinements of the latitude: below a
@@ -105,22 +121,22 @@ class GeoFrame:
     alt_m: float = 0.0
 
     @classmethod
-    def from_origin(cls, origin) -> GeoFrame:
+    def from_origin(cls, origin: HasOrigin) -> GeoFrame:
         """From a :class:`protocol.scenario.GeoOrigin` (or anything with lat_deg/lon_deg/alt_m)."""
         return cls(float(origin.lat_deg), float(origin.lon_deg), float(origin.alt_m))
 
     # the rotation ECEF -> ENU at the origin, and the origin in ECEF
-    def _rot(self) -> np.ndarray:
+    def _rot(self) -> Value:
         lat, lon = np.radians(self.lat_deg), np.radians(self.lon_deg)
         sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
         return np.array([[-so, co, 0.0],
                          [-sl * co, -sl * so, cl],
                          [cl * co, cl * so, sl]])
 
-    def _origin_ecef(self) -> np.ndarray:
+    def _origin_ecef(self) -> Value:
         return np.array(geodetic_to_ecef(self.lat_deg, self.lon_deg, self.alt_m), dtype=float)
 
-    def aoi_to_wgs84(self, x_m, y_m, alt_m=0.0):
+    def aoi_to_wgs84(self, x_m: ArrayLike, y_m: ArrayLike, alt_m: ArrayLike = 0.0) -> tuple[Value, Value, Value]:
         """AOI (x east, y north, alt above the ground plane) -> (lat_deg, lon_deg, alt AMSL m)."""
         x_m, y_m, alt_m = np.broadcast_arrays(np.asarray(x_m, float), np.asarray(y_m, float),
                                               np.asarray(alt_m, float))
@@ -129,7 +145,8 @@ class GeoFrame:
         lat, lon, h = ecef_to_geodetic(ecef[..., 0], ecef[..., 1], ecef[..., 2])
         return _squeeze(lat), _squeeze(lon), _squeeze(h)
 
-    def wgs84_to_aoi(self, lat_deg, lon_deg, alt_amsl_m=None):
+    def wgs84_to_aoi(self, lat_deg: ArrayLike, lon_deg: ArrayLike,
+                     alt_amsl_m: ArrayLike | None = None) -> tuple[Value, Value, Value]:
         """(lat_deg, lon_deg, alt AMSL) -> AOI (x_m, y_m, alt_m); alt defaults to the ground plane."""
         if alt_amsl_m is None:
             alt_amsl_m = self.alt_m
@@ -137,12 +154,12 @@ class GeoFrame:
         enu = (ecef - self._origin_ecef()) @ self._rot().T
         return _squeeze(enu[..., 0]), _squeeze(enu[..., 1]), _squeeze(enu[..., 2])
 
-    def aoi_to_latlon_e7(self, x_m, y_m):
+    def aoi_to_latlon_e7(self, x_m: ArrayLike, y_m: ArrayLike) -> tuple[Value, Value]:
         """AOI (x, y) -> MAVLink ``lat_int``, ``lon_int`` (degrees * 1e7, rounded to int)."""
         lat, lon, _ = self.aoi_to_wgs84(x_m, y_m, 0.0)
         return _int_e7(lat), _int_e7(lon)
 
-    def latlon_e7_to_aoi(self, lat_e7, lon_e7):
+    def latlon_e7_to_aoi(self, lat_e7: ArrayLike, lon_e7: ArrayLike) -> tuple[Value, Value]:
         """MAVLink ``lat``, ``lon`` (degrees * 1e7) -> AOI (x_m, y_m) on the ground plane.
 
         The horizontal position is taken on the ground plane: a height error of h metres
@@ -152,7 +169,8 @@ class GeoFrame:
         return x, y
 
 
-def aoi_to_ned(x_m, y_m, alt_m, ned_origin_x_m=0.0, ned_origin_y_m=0.0):
+def aoi_to_ned(x_m: ArrayLike, y_m: ArrayLike, alt_m: ArrayLike, ned_origin_x_m: float = 0.0,
+               ned_origin_y_m: float = 0.0) -> tuple[Value, Value, Value]:
     """AOI -> local NED metres whose origin sits at AOI (ned_origin_x_m, ned_origin_y_m, 0).
 
     A vehicle's LOCAL_POSITION_NED is relative to its EKF origin (ArduCopter: home); pass
@@ -164,7 +182,8 @@ def aoi_to_ned(x_m, y_m, alt_m, ned_origin_x_m=0.0, ned_origin_y_m=0.0):
     return _squeeze(n), _squeeze(e), _squeeze(d)
 
 
-def ned_to_aoi(n_m, e_m, d_m, ned_origin_x_m=0.0, ned_origin_y_m=0.0):
+def ned_to_aoi(n_m: ArrayLike, e_m: ArrayLike, d_m: ArrayLike, ned_origin_x_m: float = 0.0,
+               ned_origin_y_m: float = 0.0) -> tuple[Value, Value, Value]:
     """Local NED (origin at AOI (ned_origin_x_m, ned_origin_y_m, 0)) -> AOI (x_m, y_m, alt_m)."""
     x = np.asarray(e_m, float) + ned_origin_x_m
     y = np.asarray(n_m, float) + ned_origin_y_m
@@ -172,21 +191,22 @@ def ned_to_aoi(n_m, e_m, d_m, ned_origin_x_m=0.0, ned_origin_y_m=0.0):
     return _squeeze(x), _squeeze(y), _squeeze(alt)
 
 
-def heading_ned_to_aoi(yaw_rad):
+def heading_ned_to_aoi(yaw_rad: ArrayLike) -> Value:
     """NED yaw (0 north, clockwise) -> AOI heading (0 east, counter-clockwise), in (-pi, pi]."""
     return _wrap(np.pi / 2.0 - np.asarray(yaw_rad, float))
 
 
-def heading_aoi_to_ned(heading_rad):
+def heading_aoi_to_ned(heading_rad: ArrayLike) -> Value:
     """AOI heading (0 east, counter-clockwise) -> NED yaw (0 north, clockwise), in (-pi, pi]."""
     return _wrap(np.pi / 2.0 - np.asarray(heading_rad, float))
 
 
-def ardupilot_offset_ne(lat1_e7, lon1_e7, lat2_e7, lon2_e7):
+def ardupilot_offset_ne(lat1_e7: ArrayLike, lon1_e7: ArrayLike, lat2_e7: ArrayLike,
+                        lon2_e7: ArrayLike) -> tuple[Value, Value]:
     """North/east metres from point 1 to point 2 as ArduPilot computes them.
 
     ``Location::get_distance_NE``: dlat * LATLON_TO_M, dlon * LATLON_TO_M * cos(mean lat).
-    For comparisons only; the bridge uses :class:`GeoFrame`.
+    For comparisons only; the bridge and the simulated autopilot use :class:`GeoFrame`.
     """
     lat1 = np.asarray(lat1_e7, float)
     lat2 = np.asarray(lat2_e7, float)
@@ -196,19 +216,19 @@ def ardupilot_offset_ne(lat1_e7, lon1_e7, lat2_e7, lon2_e7):
     return _squeeze(n), _squeeze(e)
 
 
-def _wrap(a):
+def _wrap(a: Value) -> Value:
     return _squeeze(np.pi - np.mod(np.pi - a, 2.0 * np.pi))
 
 
-def _wrap_e7(d):
+def _wrap_e7(d: Value) -> Value:
     return np.mod(d + 1_800_000_000, 3_600_000_000) - 1_800_000_000
 
 
-def _int_e7(deg):
+def _int_e7(deg: ArrayLike) -> Value:
     v = np.rint(np.asarray(deg, float) * 1e7).astype(np.int64)
     return int(v) if v.ndim == 0 else v
 
 
-def _squeeze(a):
+def _squeeze(a: ArrayLike) -> Value:
     a = np.asarray(a)
     return float(a) if a.ndim == 0 else a

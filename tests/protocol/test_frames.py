@@ -1,18 +1,17 @@
-"""Frames: AOI <-> WGS84 <-> local NED (bridge.geo)."""
+"""Frames: AOI <-> WGS84 <-> local NED (protocol.frames)."""
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pathlib import Path
-
-from bridge import geo
-from bridge.geo import GeoFrame
+from protocol import frames as geo
+from protocol.frames import GeoFrame
 from protocol.scenario import load
 
 PAPER = Path(__file__).resolve().parents[2] / "deploy" / "scenarios" / "paper.toml"

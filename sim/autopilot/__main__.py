@@ -1,0 +1,147 @@
+"""``python -m sim.autopilot --id i``: the shell (flags -> configuration -> server, until SIGINT/SIGTERM)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import threading
+from dataclasses import replace
+from typing import Any
+
+from protocol.ardupilot import load_signing_key, sitl_port
+from protocol.cli import UsageError, run_main, setup_logging
+from protocol.errors import MttError
+from protocol.frames import GeoFrame
+from protocol.scenario import load
+from sim.autopilot import SimAutopilot
+from sim.autopilot.config import DEFAULT_ORIGIN, AutopilotConfig, AutopilotError, BootTiming
+from sim.autopilot.params import default_params
+from sim.autopilot.server import AutopilotServer, parse_listen, parse_out
+from sim.copter import CopterLimits
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m sim.autopilot",
+        description="A simulated ArduCopter on MAVLink (serves like SITL's SERIAL0: TCP 5760 + 10*id).")
+    p.add_argument("--id", type=int, required=True, help="sensor id (the scenario's UAV); default port 5760 + 10*id")
+    p.add_argument("--scenario", metavar="FILE", help="scenario TOML: start position, limits, origin, AOI geofence")
+    p.add_argument("--listen", metavar="ADDR", help="TCP to serve on: tcp:HOST:PORT (default tcp:127.0.0.1:5760+10*id)")
+    p.add_argument("--out", action="append", default=[], metavar="udp:HOST:PORT",
+                   help="also send to a UDP peer, like SITL/MAVProxy --out (repeatable)")
+    p.add_argument("--speedup", type=float, default=1.0, help="simulation speed factor, like SITL's (default 1)")
+    p.add_argument("--x-m", type=float, help="start/home x (east) in the AOI frame (default: the scenario sensor's)")
+    p.add_argument("--y-m", type=float, help="start/home y (north) in the AOI frame")
+    p.add_argument("--origin", metavar="LAT,LON,ALT",
+                   help="geodetic origin of the AOI frame without a scenario (default SITL's CMAC home)")
+    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (MAV_SYSID, default 1)")
+    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes): sign all, reject unsigned")
+    p.add_argument("--ekf-ready-s", type=float, default=2.0,
+                   help="boot time until the EKF has a position and arming works (default 2; SITL measured 41.8)")
+    p.add_argument("--gps-s", type=float, help="boot time of the first GPS fix (default ekf_ready * 10/41.8)")
+    p.add_argument("--home-s", type=float, help="boot time of home/EKF origin (default ekf_ready * 20/41.8)")
+    p.add_argument("--spool-s", type=float, default=1.0, help="takeoff spool-up before climbing (default 1; SITL 3.9)")
+    p.add_argument("--sitl-timing", action="store_true", help="use the measured SITL boot timing (10/20/41.8/3.9 s)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a parameter at boot, e.g. FS_GCS_ENABLE=1 (repeatable)")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> tuple[AutopilotConfig, tuple[str, int], tuple[tuple[str, int], ...],
+                                                        bytes | None]:
+    """Validate the flags (raises AutopilotError / ScenarioError with one line)."""
+    if args.id < 0 or args.id > 100_000:
+        raise AutopilotError(f"--id {args.id}: expected a sensor id in 0-100000", "--id", args.id)
+    if not args.speedup > 0 or not math.isfinite(args.speedup):
+        raise AutopilotError(f"--speedup {args.speedup}: expected a positive number", "--speedup", args.speedup)
+    if not 1 <= args.sysid <= 255:
+        raise AutopilotError(f"--sysid {args.sysid}: expected 1-255", "--sysid", args.sysid)
+    limits = CopterLimits()
+    fence = None
+    x, y = 0.0, 0.0
+    if args.scenario:
+        sc = load(args.scenario)
+        s = sc.sensor(args.id)
+        if s.is_ugv:
+            raise AutopilotError(f"--id {args.id}: sensor {args.id} of {args.scenario} is a UGV; "
+                                 f"the autopilot flies UAVs ({[u.id for u in sc.uavs]})", "--id", args.id)
+        frame = GeoFrame.from_origin(sc.aoi.origin)
+        limits = CopterLimits(v_max_mps=s.v_max_mps, climb_rate_mps=s.climb_rate_mps, accel_max_mps2=s.accel_max_mps2)
+        fence = (0.0, 0.0, sc.aoi.size_m, sc.aoi.size_m)
+        x, y = s.x_m, s.y_m
+    else:
+        lat, lon, alt = DEFAULT_ORIGIN
+        if args.origin:
+            try:
+                parts = [float(v) for v in args.origin.split(",")]
+                lat, lon = parts[0], parts[1]
+                alt = parts[2] if len(parts) > 2 else 0.0
+                if len(parts) > 3 or not (-90 <= lat <= 90 and -180 <= lon <= 180):
+                    raise ValueError
+            except (ValueError, IndexError):
+                raise AutopilotError(f"--origin {args.origin!r}: expected LAT,LON[,ALT] in degrees and metres",
+                                     "--origin", args.origin) from None
+        frame = GeoFrame(lat, lon, alt)
+    if args.origin and args.scenario:
+        raise AutopilotError("--origin: the scenario gives the origin; use one or the other", "--origin",
+                             args.origin)
+    x = args.x_m if args.x_m is not None else x
+    y = args.y_m if args.y_m is not None else y
+    if args.sitl_timing:
+        timing = BootTiming.sitl()
+    else:
+        if args.ekf_ready_s < 0:
+            raise AutopilotError(f"--ekf-ready-s {args.ekf_ready_s}: expected >= 0", "--ekf-ready-s", args.ekf_ready_s)
+        base = BootTiming.scaled(args.ekf_ready_s, args.spool_s)
+        timing = replace(base, gps_s=base.gps_s if args.gps_s is None else args.gps_s,
+                         home_s=base.home_s if args.home_s is None else args.home_s)
+    params = []
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        try:
+            params.append((name.strip().upper(), float(value)))
+        except ValueError:
+            raise AutopilotError(f"--param {item!r}: expected NAME=NUMBER", "--param", item) from None
+        if not sep:
+            raise AutopilotError(f"--param {item!r}: expected NAME=NUMBER", "--param", item)
+    cfg = AutopilotConfig(frame=frame, start_x_m=float(x), start_y_m=float(y), limits=limits, fence=fence,
+                          timing=timing, sysid=args.sysid, params=tuple(params), speedup=args.speedup)
+    default_params(cfg)  # validates --param names
+    listen = parse_listen(args.listen) if args.listen else ("127.0.0.1", sitl_port(args.id))
+    outs = tuple(parse_out(o) for o in args.out)
+    key = None
+    if args.signing_key:
+        key = load_signing_key(args.signing_key)
+    return cfg, listen, outs, key
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    setup_logging(args.verbose)
+    try:
+        cfg, listen, outs, key = config_from_args(args)
+        server = AutopilotServer(SimAutopilot(cfg), listen, outs, cfg.speedup, key)
+    except MttError as exc:  # the project's error root (bad flag, key file, port): one line
+        raise UsageError(str(exc)) from None
+    stop = threading.Event()
+
+    def on_signal(_sig: int, _frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    host, port = server.address or listen
+    outs_txt = "".join(f", out udp:{h}:{p}" for h, p in outs)
+    print(f"sim.autopilot id {args.id}: sysid {cfg.sysid} listening on tcp:{host}:{port}{outs_txt} "
+          f"(speedup {cfg.speedup:g}, EKF ready at boot {cfg.timing.ekf_s:g} s{', signed' if key else ''})", flush=True)
+    try:
+        server.serve_forever(stop)
+    finally:
+        server.close()
+    return 0
+
+
+if __name__ == "__main__":
+    run_main(main)

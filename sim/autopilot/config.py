@@ -1,0 +1,80 @@
+"""Configuration of one simulated vehicle: identity, limits, fence, boot timing, speed-up."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from protocol.errors import MttError
+from protocol.frames import GeoFrame
+from sim.copter import CopterLimits
+
+DEFAULT_ORIGIN = (-35.363261, 149.165230, 584.0)  # ArduPilot SITL's default home (CMAC)
+
+
+class AutopilotError(MttError):
+    """A bad autopilot configuration or flag (shown as one line by the shell).
+
+    Attributes: ``field`` (the flag or setting), ``value`` (what was given).
+    """
+
+    def __init__(self, message: str, field: str = "", value: object = None) -> None:
+        super().__init__(message)
+        self.field = field
+        self.value = value
+
+
+@dataclass(frozen=True)
+class BootTiming:
+    """Boot-clock instants of the estimator's milestones, and the takeoff spool-up.
+
+    ``gps_s``: first GPS fix (lat/lon stop reading 0); ``home_s``: EKF origin and home set;
+    ``ekf_s``: EKF using GPS -- arming allowed, LOCAL_POSITION_NED available;
+    ``spool_s``: motor spool-up between an accepted NAV_TAKEOFF and the climb.
+    """
+
+    gps_s: float = 10.0
+    home_s: float = 20.0
+    ekf_s: float = 41.8
+    spool_s: float = 3.9
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.gps_s <= self.home_s <= self.ekf_s:
+            raise AutopilotError(f"boot timing: expected 0 <= gps_s <= home_s <= ekf_s, got "
+                                 f"{self.gps_s}, {self.home_s}, {self.ekf_s}", "timing",
+                                 (self.gps_s, self.home_s, self.ekf_s))
+        if self.spool_s < 0:
+            raise AutopilotError(f"boot timing: spool_s must be >= 0, got {self.spool_s}", "spool_s", self.spool_s)
+
+    @classmethod
+    def sitl(cls) -> BootTiming:
+        """The measured ArduCopter SITL values (ARDUCOPTER.md)."""
+        return cls()
+
+    @classmethod
+    def scaled(cls, ekf_s: float = 2.0, spool_s: float = 1.0) -> BootTiming:
+        """The SITL profile shrunk so that the EKF is ready at ``ekf_s``."""
+        k = ekf_s / 41.8
+        return cls(gps_s=10.0 * k, home_s=20.0 * k, ekf_s=ekf_s, spool_s=spool_s)
+
+
+@dataclass(frozen=True)
+class AutopilotConfig:
+    """One simulated vehicle.
+
+    ``fence``: (x_min, y_min, x_max, y_max) of the AOI geofence in the AOI frame, or None.
+    ``params``: overrides of the default parameters, (name, value) pairs.
+    ``message_interval``: False emulates firmware without SET_MESSAGE_INTERVAL (UNSUPPORTED).
+    """
+
+    frame: GeoFrame
+    start_x_m: float = 0.0
+    start_y_m: float = 0.0
+    limits: CopterLimits = field(default_factory=CopterLimits)
+    fence: tuple[float, float, float, float] | None = None
+    timing: BootTiming = field(default_factory=BootTiming.scaled)
+    sysid: int = 1
+    compid: int = 1
+    params: tuple[tuple[str, float], ...] = ()
+    message_interval: bool = True
+    physics_dt_s: float = 0.02
+    speedup: float = 1.0

@@ -27,23 +27,36 @@ class AutopilotError(MttError):
 class BootTiming:
     """Boot-clock instants of the estimator's milestones, and the takeoff spool-up.
 
+    Measured on ArduCopter SITL (``ARDUCOPTER.md``, both recordings; boot clock):
+
+    ``ahrs_s``: EKF3 initialised and active (before it: "Arm: AHRS: not using configured AHRS
+    type"); ``attitude_s``: tilt alignment complete (before it: "Arm: EKF attitude is bad");
+    ``accel_s`` / ``gyro_s``: the IMUs agree (before them: "Arm: Accels inconsistent", then
+    "Arm: Gyros inconsistent" -- measured until boot 12.4-13.4 s and 23.0-23.6 s);
     ``gps_s``: first GPS fix (lat/lon stop reading 0); ``home_s``: EKF origin and home set;
-    ``ekf_s``: EKF using GPS -- arming allowed, LOCAL_POSITION_NED available;
-    ``spool_s``: motor spool-up between an accepted NAV_TAKEOFF and the climb.
+    ``ekf_s``: EKF using GPS -- a position estimate: arming in and switching (armed) to the
+    modes that need one, LOCAL_POSITION_NED available; ``spool_s``: motor spool-up between an
+    accepted NAV_TAKEOFF and the climb.
     """
 
     gps_s: float = 10.0
     home_s: float = 20.0
     ekf_s: float = 41.8
     spool_s: float = 3.9
+    ahrs_s: float = 4.45
+    attitude_s: float = 5.8
+    accel_s: float = 12.9
+    gyro_s: float = 23.3
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.gps_s <= self.home_s <= self.ekf_s:
             raise AutopilotError(f"boot timing: expected 0 <= gps_s <= home_s <= ekf_s, got "
                                  f"{self.gps_s}, {self.home_s}, {self.ekf_s}", "timing",
                                  (self.gps_s, self.home_s, self.ekf_s))
-        if self.spool_s < 0:
-            raise AutopilotError(f"boot timing: spool_s must be >= 0, got {self.spool_s}", "spool_s", self.spool_s)
+        for name in ("spool_s", "ahrs_s", "attitude_s", "accel_s", "gyro_s"):
+            if getattr(self, name) < 0:
+                raise AutopilotError(f"boot timing: {name} must be >= 0, got {getattr(self, name)}", name,
+                                     getattr(self, name))
 
     @classmethod
     def sitl(cls) -> BootTiming:
@@ -52,9 +65,10 @@ class BootTiming:
 
     @classmethod
     def scaled(cls, ekf_s: float = 2.0, spool_s: float = 1.0) -> BootTiming:
-        """The SITL profile shrunk so that the EKF is ready at ``ekf_s``."""
+        """The SITL profile shrunk so that the EKF is ready at ``ekf_s`` (every milestone in proportion)."""
         k = ekf_s / 41.8
-        return cls(gps_s=10.0 * k, home_s=20.0 * k, ekf_s=ekf_s, spool_s=spool_s)
+        return cls(gps_s=10.0 * k, home_s=20.0 * k, ekf_s=ekf_s, spool_s=spool_s, ahrs_s=4.45 * k,
+                   attitude_s=5.8 * k, accel_s=12.9 * k, gyro_s=23.3 * k)
 
 
 @dataclass(frozen=True)

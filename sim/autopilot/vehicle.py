@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from protocol.ardupilot import COPTER_MODES, GUIDED, LAND, LOITER, RTL, STABILIZE
+from protocol.ardupilot import COPTER_MODES, GUIDED, LAND, LOITER, RTL, STABILIZE, mode_name, requires_position
 from sim.autopilot.config import AutopilotConfig
 from sim.autopilot.params import P_INT32, default_params
 from sim.copter import CopterLimits, PointMassCopter
@@ -30,7 +30,8 @@ GRAVITY_MPS2 = 9.80665
 YAW_SLEW_RADPS = math.radians(60.0)  # ATC_SLEW_YAW 6000 cdeg/s
 LAND_DETECT_S = 3.0                  # touchdown -> disarm (measured 2.9 s)
 FORCE_ARM_MAGIC = (2989.0, 21196.0)
-ARMABLE_MODES = (GUIDED, STABILIZE)
+#: ArduCopters ``allows_arming()``, restricted to the simulated modes (RTL and LAND: "Mode not armable")
+ARMABLE_MODES = (STABILIZE, GUIDED, LOITER)
 
 Out = tuple[int | None, Any]  # (link id, or None for every link; a pymavlink message)
 
@@ -183,8 +184,8 @@ class Vehicle:
 
     def _boot_events(self) -> list[tuple[float, str]]:
         tm = self.cfg.timing
-        ev = [(0.0, "ready"), (0.05 * tm.ekf_s, "ekf_init"), (tm.gps_s, "gps"), (tm.home_s, "home"),
-              (tm.ekf_s, "ekf")]
+        ev = [(0.0, "ready"), (tm.ahrs_s, "ekf_init"), (tm.attitude_s, "attitude"), (tm.gps_s, "gps"),
+              (tm.home_s, "home"), (tm.ekf_s, "ekf")]
         return sorted(ev, key=lambda e: e[0])
 
     def _boot_event(self, name: str) -> list[Out]:
@@ -194,6 +195,8 @@ class Vehicle:
         elif name == "ekf_init":
             out += [(None, text(SEVERITY_INFO, "EKF3 IMU0 initialised")),
                     (None, text(SEVERITY_INFO, "AHRS: EKF3 active"))]
+        elif name == "attitude":
+            out.append((None, text(SEVERITY_INFO, "EKF3 IMU0 tilt alignment complete")))
         elif name == "gps":
             out.append((None, text(SEVERITY_INFO, "GPS 1: detected u-blox")))
         elif name == "home":
@@ -429,29 +432,50 @@ class Vehicle:
         return [(None, self.heartbeat())]  # one extra heartbeat at once (measured)
 
     def mode_change(self, mode: int) -> tuple[bool, list[Out]]:
-        """Try to switch mode; (accepted, messages)."""
+        """Try to switch mode; (accepted, messages).
+
+        ArduCopter's rule (measured): while disarmed every mode is accepted; while armed, a
+        mode that needs a position (:func:`protocol.ardupilot.requires_position`) is refused
+        until the EKF uses GPS, with "Mode change to GUIDED failed: requires position"
+        (severity 4; DO_SET_MODE result FAILED).
+        """
         if mode not in COPTER_MODES:
             return False, [(None, text(SEVERITY_WARNING, f"No such mode {mode}"))]
         if mode not in SIM_MODES:
             why = f"Mode change to {COPTER_MODES[mode]} failed: not simulated"
             return False, [(None, text(SEVERITY_WARNING, why))]
-        if self.armed and mode in (GUIDED, LOITER, RTL, LAND) and not self.ekf_ok:
-            why = f"Mode change to {SIM_MODES[mode]} failed: requires position"
+        if self.armed and requires_position(mode) and not self.ekf_ok:
+            why = f"Mode change to {mode_name(mode)} failed: requires position"
             return False, [(None, text(SEVERITY_WARNING, why))]
         return True, self._set_mode(mode)
 
     def prearm_failures(self) -> list[str]:
-        """The "Arm: ..." texts an arming attempt would get now (empty: it arms)."""
+        """The "Arm: ..." texts an arming attempt would get now, in the measured order (empty: it arms).
+
+        Sensor and attitude checks apply in every mode; home and the position estimate only
+        in the modes that need a position (measured: STABILIZE arms before the EKF uses GPS,
+        GUIDED gets "Arm: Need Position Estimate" until it does). A mode that cannot be armed
+        in (RTL, LAND) is refused once the checks pass.
+        """
         tm = self.cfg.timing
-        if self.mode not in ARMABLE_MODES:
-            return ["Arm: Mode not armable"]
-        if self.t < 0.1 * tm.ekf_s:
-            return ["Arm: EKF attitude is bad"]
-        if not self.home_set:
-            return ["Arm: AHRS: waiting for home"]
-        if not self.ekf_ok:
-            return ["Arm: Need Position Estimate"]
-        return []
+        t = self.t
+        fails = []
+        if t < tm.accel_s:
+            fails.append("Arm: Accels inconsistent")
+        elif t < tm.gyro_s:
+            fails.append("Arm: Gyros inconsistent")
+        if t < tm.attitude_s:
+            fails.append("Arm: EKF attitude is bad")
+        if t < tm.ahrs_s:
+            fails.append("Arm: AHRS: not using configured AHRS type")
+        if requires_position(self.mode):
+            if not self.home_set:
+                fails.append("Arm: AHRS: waiting for home")
+            elif not self.ekf_ok:
+                fails.append("Arm: Need Position Estimate")
+        if not fails and self.mode not in ARMABLE_MODES:
+            fails.append("Arm: Mode not armable")
+        return fails
 
     def _arm(self, force: bool) -> tuple[int, list[Out]]:
         if self.armed:

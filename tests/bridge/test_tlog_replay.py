@@ -273,25 +273,17 @@ def test_sim_request_message_answers(ap_replay) -> None:
 
 
 def test_sim_arming_texts_as_the_recording(ap_replay) -> None:
+    """Every arm attempt gets the recorded severity-2 texts, the same ones in the same order."""
     ap, answers, _, msgs = ap_replay
-
-    def texts(outs):
-        return {m.text for m in outs if m.get_type() == "STATUSTEXT" and m.severity == 2}
-
-    rec_texts = defaultdict(set)
-    for t, x in msgs:
-        if _vehicle(x) and x.get_type() == "STATUSTEXT" and x.severity == 2:
-            rec_texts[round(t, 0)].add(x.text)
+    n = 0
     for t, x, outs in answers:
         if x.get_type() == "COMMAND_LONG" and x.command == be.MAV_CMD_COMPONENT_ARM_DISARM:
-            mine = texts(outs)
-            acked = next(m for m in outs if m.get_type() == "COMMAND_ACK").result
-            if acked == 0:
-                assert not mine
-                continue
-            assert len(mine) == 1
-            recorded = rec_texts[round(t, 0)] | rec_texts[round(t, 0) + 1]
-            assert mine <= recorded, (t, mine, recorded)
+            mine = [m.text for m in outs if m.get_type() == "STATUSTEXT" and m.severity == 2]
+            recorded = [r.text for tr, r in msgs
+                        if t <= tr < t + 0.05 and _vehicle(r) and r.get_type() == "STATUSTEXT" and r.severity == 2]
+            assert mine == recorded, (t, mine, recorded)
+            n += 1
+    assert n == 35  # 34 refused (1, 6, 2 and 25 of each kind of text), then armed
 
 
 def test_sim_parameters_as_the_recording(ap_replay) -> None:

@@ -158,23 +158,64 @@ def test_boot_timeline_sitl_profile() -> None:
     assert n == pytest.approx(50, abs=1)  # 5 Hz
 
 
-def test_arming_rules() -> None:
+def _arm_texts(g: Gcs) -> tuple[int, list[str]]:
+    got = g.cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    (ack,) = only(got, "COMMAND_ACK")
+    return ack.result, [m.text for m in only(got, "STATUSTEXT") if m.severity == 2]
+
+
+def test_arming_rules_depend_on_the_mode() -> None:
+    """Both recordings: sensor checks everywhere, home and position only where the mode needs them."""
+    ap = make()  # the SITL profile scaled to EKF-ready at 2 s: accels 0.62, gyros 1.11, home 0.96 s
+    g = Gcs(ap)
+    g.run(0.1)
+    assert _arm_texts(g) == (4, ["Arm: Accels inconsistent", "Arm: EKF attitude is bad",
+                                 "Arm: AHRS: not using configured AHRS type"])  # first attempt, STABILIZE
+    assert g.ack(mavlink.MAV_CMD_DO_SET_MODE, 1, GUIDED) == 0 and ap.mode == GUIDED  # disarmed: any mode
+    g.run(0.6)
+    assert _arm_texts(g) == (4, ["Arm: Gyros inconsistent", "Arm: AHRS: waiting for home"])
+    g.run(0.5)
+    assert _arm_texts(g) == (4, ["Arm: Need Position Estimate"])
+    assert g.ack(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == 4  # disarmed: FAILED
+    g.send(mavlink.MAVLink_set_mode_message(1, 1, STABILIZE))
+    assert _arm_texts(g) == (0, []) and ap.armed  # STABILIZE arms before the EKF uses GPS
+    g.run(0.1)
+    assert ap.heartbeat().base_mode == 209  # measured: armed, no 0x08 in STABILIZE
+    # armed without a position: the modes that need one are refused, the others are not
+    got = g.cmd(mavlink.MAV_CMD_DO_SET_MODE, 1, GUIDED)
+    assert only(got, "COMMAND_ACK")[0].result == 4 and ap.mode == STABILIZE
+    assert [(m.severity, m.text) for m in only(got, "STATUSTEXT")] == [
+        (4, "Mode change to GUIDED failed: requires position")]
+    assert only(g.send(mavlink.MAVLink_set_mode_message(1, 1, LOITER)), "STATUSTEXT")[0].text == \
+        "Mode change to LOITER failed: requires position"
+    assert g.ack(mavlink.MAV_CMD_DO_SET_MODE, 1, RTL) == 4 and ap.mode == STABILIZE
+    assert g.ack(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == 4  # takeoff only in GUIDED
+    assert not ap.ekf_ok
+    g.run(1.0)  # boot 2.2 s: the EKF uses GPS
+    assert ap.ekf_ok
+    got = g.cmd(mavlink.MAV_CMD_DO_SET_MODE, 1, GUIDED)
+    assert only(got, "COMMAND_ACK")[0].result == 0
+    assert [(h.base_mode, h.custom_mode) for h in only(got, "HEARTBEAT")] == [(217, GUIDED)]  # at once
+    assert g.ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == 0 and not ap.armed
+    # RTL and LAND cannot be armed in; LOITER can, once there is a position
+    g.send(mavlink.MAVLink_set_mode_message(1, 1, RTL))
+    assert _arm_texts(g) == (4, ["Arm: Mode not armable"])
+    g.send(mavlink.MAVLink_set_mode_message(1, 1, LOITER))
+    assert _arm_texts(g) == (0, []) and ap.armed and ap.mode == LOITER
+
+
+def test_stabilize_armed_on_the_ground_disarms_after_disarm_delay() -> None:
+    """The MAVSDK recording: armed in STABILIZE, GUIDED refused, "Disarming motors" 10 s later."""
     ap = make()
     g = Gcs(ap)
-    g.run(0.5)
-    assert g.ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 4
-    assert "Arm: AHRS: waiting for home" in g.texts()
-    g.run(1.0)
-    assert g.ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 4
-    assert g.texts()[-1] == "Arm: Need Position Estimate"
-    assert g.ack(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == 4  # disarmed: FAILED
-    g.run(1.0)
-    g.send(mavlink.MAVLink_set_mode_message(1, 1, LOITER))
-    assert g.ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 4 and g.texts()[-1] == "Arm: Mode not armable"
-    g.send(mavlink.MAVLink_set_mode_message(1, 1, STABILIZE))
-    assert g.ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0 and ap.armed
-    assert g.ack(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == 4  # takeoff only in GUIDED
-    assert g.ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == 0 and not ap.armed
+    g.run(1.2)
+    assert _arm_texts(g) == (0, [])
+    t_arm = g.t
+    assert g.ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0  # again while armed: no new timer
+    g.run(12.0, dt=0.02)
+    t_dis = next(t for t, m in g.log if m.get_type() == "STATUSTEXT" and m.text == "Disarming motors")
+    assert t_dis - t_arm == pytest.approx(10.0, abs=0.03) and not ap.armed
+    assert [m.base_mode for t, m in g.log if m.get_type() == "HEARTBEAT" and t > t_dis][0] == 81
 
 
 def test_force_arm_skips_the_checks() -> None:
@@ -721,14 +762,18 @@ def test_mavsdk_flies_the_simulated_autopilot(autopilot_process: int) -> None:
             async for h in tel.subscribe_home():
                 out["home"] = (h.latitude_deg, h.longitude_deg)
                 break
-            for _ in range(40):  # arming is refused until the EKF has a position
+            await act.set_takeoff_altitude(10.0)
+            # as the recorded MAVSDK client did: "arm, then take off", retried. Arming in STABILIZE
+            # passes before the EKF uses GPS, the switch to GUIDED inside takeoff() does not (measured)
+            for attempt in range(40):
                 try:
                     await act.arm()
+                    await act.takeoff()
                     break
-                except Exception:  # noqa: BLE001 - ActionError(COMMAND_DENIED) while the EKF settles
+                except Exception:  # noqa: BLE001 - mavsdk's ActionError while the EKF settles
+                    if attempt == 39:
+                        raise
                     await asyncio.sleep(0.25)
-            await act.set_takeoff_altitude(10.0)
-            await act.takeoff()
             async for p in tel.subscribe_position():
                 if p.relative_altitude_m > 9.0:
                     break

@@ -602,6 +602,11 @@ class BridgeNode:
             self.legacy_sent += 1
             self.next_legacy_s = now_s + 1.0
             self.positions_since_streams = 0
+        if (self.armed and self.custom_mode != MODE_GUIDED and self.pending is not None
+                and self.pending.purpose in ("mode", "arm", "takeoff")):
+            # armed by someone else (a ground station, measured in the MAVSDK recording): our
+            # mode command is abandoned, never retransmitted behind the station's back
+            self.pending = None
         if self.pending is not None:
             return out
         if self.streams_state == "todo":

@@ -20,6 +20,7 @@ class CopterLimits:
     v_max_mps: float = 10.0       # horizontal speed (WPNAV_SPEED 1000 cm/s)
     climb_rate_mps: float = 2.5   # vertical speed (PILOT_SPEED_UP 250 cm/s)
     accel_max_mps2: float = 2.5   # acceleration (WPNAV_ACCEL 250 cm/s/s)
+    accel_z_mps2: float | None = None  # vertical acceleration (WPNAV_ACCEL_Z); None: accel_max_mps2
 
 
 @dataclass
@@ -53,7 +54,8 @@ class PointMassCopter:
             out[:2] = err[:2] / dxy * speed
         dz = float(err[2])
         if abs(dz) > 1e-9:
-            vz = min(lim.climb_rate_mps, np.sqrt(2.0 * lim.accel_max_mps2 * abs(dz)), 2.0 * abs(dz))
+            az = lim.accel_max_mps2 if lim.accel_z_mps2 is None else lim.accel_z_mps2
+            vz = min(lim.climb_rate_mps, np.sqrt(2.0 * az * abs(dz)), 2.0 * abs(dz))
             out[2] = np.sign(dz) * vz
         return out
 
@@ -65,6 +67,9 @@ class PointMassCopter:
         max_dv = self.limits.accel_max_mps2 * dt
         if n > max_dv:
             dv *= max_dv / n
+        if self.limits.accel_z_mps2 is not None:
+            max_dvz = self.limits.accel_z_mps2 * dt
+            dv[2] = min(max(dv[2], -max_dvz), max_dvz)
         v_new = self.vel + dv
         self.pos = self.pos + 0.5 * (self.vel + v_new) * dt
         self.vel = v_new

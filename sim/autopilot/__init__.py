@@ -68,7 +68,7 @@ the design document) wherever they and the issue text differ. Each place:
   never times out; GUID_TIMEOUT (3 s) applies to velocity targets only. Targets are
   ignored outside GUIDED, never ACKed or echoed (measured).
 * **Takeoff and landing** (measured): ~4 s of spool-up before the climb (0.5 m at 4.5 s,
-  9 m at ~9 s for 10 m; ``--spool-s``, 3.9 s with ``--sitl-timing``, 1 s by default); LAND descends
+  9 m at ~9 s for 10 m; ``--spool-s``, 3.5 s with ``--sitl-timing``, climbing at WPNAV_ACCEL_Z 1 m/s/s, 1 s by default); LAND descends
   at LAND_SPEED 0.5 m/s below LAND_ALT_LOW (10 m), faster above; the mode stays LAND after touchdown
   and the motors disarm ~3 s after it.
 * **Parameters** (measured values and types): FS_GCS_ENABLE 0, FS_GCS_TIMEOUT 5,

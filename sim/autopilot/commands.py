@@ -85,7 +85,9 @@ class CommandService(_Base):
                 self.target = None
                 self.vel_cmd = None
                 self.hold = None
-                self.spool_until = self.t + self.cfg.timing.spool_s
+                # the motors spin up from arming (spool_s); a takeoff adds takeoff_spool_s (both measured)
+                tm = self.cfg.timing
+                self.spool_until = max(self.t + tm.takeoff_spool_s, self.armed_t + tm.spool_s)
                 result = R_OK
             else:
                 result = R_FAIL  # disarmed, not GUIDED or already flying: no text (measured)

@@ -35,14 +35,18 @@ class BootTiming:
     "Arm: Gyros inconsistent" -- measured until boot 12.4-13.4 s and 23.0-23.6 s);
     ``gps_s``: first GPS fix (lat/lon stop reading 0); ``home_s``: EKF origin and home set;
     ``ekf_s``: EKF using GPS -- a position estimate: arming in and switching (armed) to the
-    modes that need one, LOCAL_POSITION_NED available; ``spool_s``: motor spool-up between an
-    accepted NAV_TAKEOFF and the climb.
+    modes that need one, LOCAL_POSITION_NED available. ``spool_s``: motor spool-up from arming
+    to the climb, ``takeoff_spool_s``: the shortest delay between an accepted NAV_TAKEOFF and
+    the climb (fitted to both recordings with the vertical acceleration WPNAV_ACCEL_Z 1 m/s/s:
+    3.5 s when the takeoff follows the arming at once -- 0.5 m at 4.5 s, measured; 1.1 s after
+    the takeoff when the vehicle had been armed 8 s).
     """
 
     gps_s: float = 10.0
     home_s: float = 20.0
     ekf_s: float = 41.8
-    spool_s: float = 3.9
+    spool_s: float = 3.5
+    takeoff_spool_s: float = 1.1
     ahrs_s: float = 4.45
     attitude_s: float = 5.8
     accel_s: float = 12.9
@@ -53,7 +57,7 @@ class BootTiming:
             raise AutopilotError(f"boot timing: expected 0 <= gps_s <= home_s <= ekf_s, got "
                                  f"{self.gps_s}, {self.home_s}, {self.ekf_s}", "timing",
                                  (self.gps_s, self.home_s, self.ekf_s))
-        for name in ("spool_s", "ahrs_s", "attitude_s", "accel_s", "gyro_s"):
+        for name in ("spool_s", "takeoff_spool_s", "ahrs_s", "attitude_s", "accel_s", "gyro_s"):
             if getattr(self, name) < 0:
                 raise AutopilotError(f"boot timing: {name} must be >= 0, got {getattr(self, name)}", name,
                                      getattr(self, name))
@@ -67,7 +71,8 @@ class BootTiming:
     def scaled(cls, ekf_s: float = 2.0, spool_s: float = 1.0) -> BootTiming:
         """The SITL profile shrunk so that the EKF is ready at ``ekf_s`` (every milestone in proportion)."""
         k = ekf_s / 41.8
-        return cls(gps_s=10.0 * k, home_s=20.0 * k, ekf_s=ekf_s, spool_s=spool_s, ahrs_s=4.45 * k,
+        return cls(gps_s=10.0 * k, home_s=20.0 * k, ekf_s=ekf_s, spool_s=spool_s,
+                   takeoff_spool_s=spool_s * 1.1 / 3.5, ahrs_s=4.45 * k,
                    attitude_s=5.8 * k, accel_s=12.9 * k, gyro_s=23.3 * k)
 
 

@@ -42,6 +42,7 @@ def default_params(cfg: AutopilotConfig) -> dict[str, tuple[float, int]]:
         "SIM_SPEEDUP": (float(cfg.speedup), P_REAL32),
         "STAT_RUNTIME": (0.0, P_INT32),
         "WPNAV_ACCEL": (round(lim.accel_max_mps2 * 100.0, 3), P_REAL32),
+        "WPNAV_ACCEL_Z": (100.0, P_REAL32),
         "WPNAV_SPEED": (round(lim.v_max_mps * 100.0, 3), P_REAL32),
         "WPNAV_SPEED_DN": (150.0, P_REAL32),
         "WPNAV_SPEED_UP": (round(lim.climb_rate_mps * 100.0, 3), P_REAL32),

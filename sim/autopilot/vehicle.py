@@ -71,6 +71,7 @@ class Vehicle:
         self.accel = np.zeros(3)
         self.mode = STABILIZE
         self.armed = False
+        self.armed_t = 0.0
         self.landed = True
         self.landed_since = 0.0
         self.touchdown_t: float | None = None
@@ -253,7 +254,8 @@ class Vehicle:
                 high = self.param("LAND_SPEED_HIGH") / 100.0 or down
                 climb = self.param("LAND_SPEED") / 100.0 if self.pos[2] <= low else high
         return CopterLimits(v_max_mps=max(v, 0.01), climb_rate_mps=max(climb, 0.01),
-                            accel_max_mps2=max(self.param("WPNAV_ACCEL") / 100.0, 0.01))
+                            accel_max_mps2=max(self.param("WPNAV_ACCEL") / 100.0, 0.01),
+                            accel_z_mps2=max(self.param("WPNAV_ACCEL_Z") / 100.0, 0.01))
 
     def _landing(self) -> bool:
         return self.mode == LAND or (self.mode == RTL and self.rtl_stage == "land")
@@ -485,6 +487,7 @@ class Vehicle:
             return mavlink.MAV_RESULT_FAILED, [(None, text(SEVERITY_CRITICAL, f)) for f in fails]
         self.armed = True
         self.landed_since = self.t
+        self.armed_t = self.t
         self.touchdown_t = None
         out: list[Out] = [(None, text(SEVERITY_INFO, "Arming motors"))]
         o = self.msg_origin()

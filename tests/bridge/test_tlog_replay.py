@@ -283,7 +283,7 @@ def test_sim_arming_texts_as_the_recording(ap_replay) -> None:
                         if t <= tr < t + 0.05 and _vehicle(r) and r.get_type() == "STATUSTEXT" and r.severity == 2]
             assert mine == recorded, (t, mine, recorded)
             n += 1
-    assert n == 35  # 34 refused (1, 6, 2 and 25 of each kind of text), then armed
+    assert n == 35  # 34 refused, then armed
 
 
 def test_sim_parameters_as_the_recording(ap_replay) -> None:

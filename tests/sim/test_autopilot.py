@@ -349,7 +349,7 @@ def test_geofence_stops_at_the_fence() -> None:
 
 
 def test_takeoff_spool_and_climb_match_the_measurement() -> None:
-    ap = make(timing=BootTiming.scaled(2.0, 3.9), limits=CopterLimits())
+    ap = make(timing=BootTiming.scaled(2.0, 3.5), limits=CopterLimits())
     g = Gcs(ap)
     g.run(2.1)
     g.ack(mavlink.MAV_CMD_DO_SET_MODE, 1, GUIDED)
@@ -372,7 +372,7 @@ def test_land_descends_at_land_speed_and_disarms_in_land() -> None:
     g.run(30.0, dt=0.1)
     ground = next(t for t, m in g.log
                   if t > t0 and m.get_type() == "STATUSTEXT" and m.text.startswith("SIM Hit ground"))
-    assert ground - t0 == pytest.approx(20.0, abs=0.6)  # 10 m at LAND_SPEED 0.5 m/s (measured 20.5 s)
+    assert ground - t0 == pytest.approx(20.5, abs=0.6)  # 10 m at LAND_SPEED 0.5 m/s: measured 20.5 s
     disarm = next(t for t, m in g.log if t > t0 and m.get_type() == "STATUSTEXT" and m.text == "Disarming motors")
     assert disarm - ground == pytest.approx(3.0, abs=0.2)
     assert not ap.armed and ap.mode == LAND  # the mode stays LAND (measured)

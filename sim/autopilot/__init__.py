@@ -44,11 +44,19 @@ the design document) wherever they and the issue text differ. Each place:
   sends one extra HEARTBEAT at once (measured). An unknown mode gets "No such mode N"
   (severity 4) and, for DO_SET_MODE, result FAILED (measured). While disarmed every mode
   is accepted, even before a position estimate (measured).
-* **Arming** is refused (FAILED, with severity-2 "Arm: ..." texts) until the EKF has a
-  position: "Arm: EKF attitude is bad" right after boot, "Arm: AHRS: waiting for home"
-  until home is set, "Arm: Need Position Estimate" until the EKF uses GPS (measured order
-  and texts), and outside GUIDED/STABILIZE ("Arm: Mode not armable", as the issue asks).
-  NAV_TAKEOFF while disarmed: FAILED with no text (measured).
+* **Arming depends on the mode** (both recordings, texts and order as measured, severity 2,
+  result FAILED): in every mode the sensor checks ("Arm: Accels inconsistent" until boot
+  12.9 s, then "Arm: Gyros inconsistent" until 23.3 s, "Arm: EKF attitude is bad" until 5.8 s,
+  "Arm: AHRS: not using configured AHRS type" until 4.45 s); in the modes that need a
+  position (GUIDED, LOITER, RTL, AUTO, ... :data:`protocol.ardupilot.POSITION_MODES`) also
+  "Arm: AHRS: waiting for home" until home, then "Arm: Need Position Estimate" until the EKF
+  uses GPS. So STABILIZE arms at boot ~24 s, GUIDED at 41.8 s (measured 24.0 and 42.0).
+  RTL and LAND: "Arm: Mode not armable". NAV_TAKEOFF while disarmed: FAILED, no text.
+* **Armed, the modes that need a position are refused** until the EKF uses GPS: DO_SET_MODE
+  result FAILED and "Mode change to GUIDED failed: requires position" (severity 4; SET_MODE:
+  the text, no ACK), the mode unchanged (measured, MAVSDK recording). A vehicle armed in
+  STABILIZE on the ground therefore cannot take off in GUIDED before boot 41.8 s, and
+  **disarms itself after DISARM_DELAY** (10 s) with "Disarming motors" (measured 9.9 s).
 * **Boot timeline** (measured on SITL, boot clock): GPS fix 10 s (GLOBAL_POSITION_INT
   streams lat = lon = 0 before it), EKF origin and home 20 s (HOME_POSITION starts then;
   REQUEST_MESSAGE for it before that is ACCEPTED and sends nothing), EKF using GPS 41.8 s
@@ -68,7 +76,8 @@ the design document) wherever they and the issue text differ. Each place:
   never times out; GUID_TIMEOUT (3 s) applies to velocity targets only. Targets are
   ignored outside GUIDED, never ACKed or echoed (measured).
 * **Takeoff and landing** (measured): ~4 s of spool-up before the climb (0.5 m at 4.5 s,
-  9 m at ~9 s for 10 m; ``--spool-s``, 3.5 s with ``--sitl-timing``, climbing at WPNAV_ACCEL_Z 1 m/s/s, 1 s by default); LAND descends
+  9 m at ~9 s for 10 m; ``--spool-s``, 3.5 s with ``--sitl-timing``, 1 s by default, then a
+  climb at WPNAV_ACCEL_Z 1 m/s/s), 1.1 s when the motors were already armed; LAND descends
   at LAND_SPEED 0.5 m/s below LAND_ALT_LOW (10 m), faster above; the mode stays LAND after touchdown
   and the motors disarm ~3 s after it.
 * **Parameters** (measured values and types): FS_GCS_ENABLE 0, FS_GCS_TIMEOUT 5,

@@ -42,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gps-s", type=float, help="boot time of the first GPS fix (default ekf_ready * 10/41.8)")
     p.add_argument("--home-s", type=float, help="boot time of home/EKF origin (default ekf_ready * 20/41.8)")
     p.add_argument("--spool-s", type=float, default=1.0, help="spool-up from arming to the climb (default 1; SITL 3.5)")
-    p.add_argument("--sitl-timing", action="store_true", help="use the measured SITL boot timing (GPS 10, home 20, EKF 41.8, spool 3.5 s)")
+    p.add_argument("--sitl-timing", action="store_true",
+                   help="use the measured SITL boot timing (GPS 10, home 20, EKF 41.8, spool 3.5 s)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at boot, e.g. FS_GCS_ENABLE=1 (repeatable)")
     p.add_argument("-v", "--verbose", action="count", default=0)

@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 import os
 import statistics
-from collections import defaultdict
 from pathlib import Path
 
 import pytest

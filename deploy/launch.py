@@ -22,7 +22,8 @@ import sys
 import time
 from pathlib import Path
 
-from protocol import cli, keys
+from protocol import ardupilot, cli, keys
+from protocol.scenario import Scenario
 
 PR_SET_PDEATHSIG = 1
 
@@ -52,6 +53,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--master-template", metavar="TEMPLATE",
                    help="with --uav-link mavlink: point bridges at autopilots you started, e.g. "
                         "'tcp:127.0.0.1:{5760+10*i}' ({i} is the UAV's instance 0, 1, ...; {id} its sensor id)")
+    p.add_argument("--mavlink-base-port", type=int, default=ardupilot.SITL_BASE_PORT, metavar="PORT",
+                   help="with --uav-link mavlink: the simulated autopilot of UAV instance i listens on "
+                        "tcp:127.0.0.1:PORT+10*i, where SITL instance i would (default %(default)s)")
+    p.add_argument("--gcs", action="append", default=[], metavar="udp:HOST:PORT",
+                   help="with --uav-link mavlink: every simulated autopilot also sends to this UDP peer, like "
+                        "SITL/MAVProxy --out (repeatable), e.g. udp:127.0.0.1:14550 for QGroundControl")
     p.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
     p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="give up after this many wall seconds")
     p.add_argument("-v", "--verbose", action="count", default=0)
@@ -151,6 +158,10 @@ def main() -> int:
         raise cli.UsageError("--master-template goes with --uav-link mavlink")
     if args.master_template:
         expand_template(args.master_template, 0, 0)  # a bad template fails before anything starts
+    autopilots = _mavlink_plan(args, sc) if args.uav_link == "mavlink" and not args.master_template else []
+    if args.gcs and (args.uav_link != "mavlink" or args.master_template):
+        raise cli.UsageError("--gcs goes with --uav-link mavlink and the simulated autopilots "
+                             "(with SITL, give sim_vehicle.py/MAVProxy --out instead)")
     if not args.no_router and not _port_free(args.router):
         raise cli.UsageError(f"--router {args.router}: the port is in use (another game? pass --router or --no-router)")
 
@@ -182,17 +193,22 @@ def main() -> int:
         for s in sc.sensors:
             kids.start(f"sensor-{s.id}", ["-m", "agents.sensor", "--id", str(s.id), *zargs,
                                           "--stats", str(stats / f"sensor-{s.id}.json")])
-        if args.uav_link == "mavlink":
+        if args.uav_link == "mavlink" and args.master_template:
             for inst, s in enumerate(sc.uavs):
-                if args.master_template:
-                    master = expand_template(args.master_template, inst, s.id)
-                else:
-                    port = _free_port()
-                    kids.start(f"autopilot-{s.id}", ["-m", "sim.autopilot", "--id", str(s.id), "--scenario", args.scenario,
-                                                     "--listen", f"tcp:127.0.0.1:{port}", "--speedup", str(args.speed)])
-                    master = f"tcp:127.0.0.1:{port}"
+                master = expand_template(args.master_template, inst, s.id)
                 kids.start(f"bridge-{s.id}", ["-m", "bridge", "--id", str(s.id), "--master", master, *zargs,
                                               "--scenario", args.scenario, "--speed", str(args.speed)])
+        for sensor_id, sysid, port in autopilots:
+            # where SITL instance i would listen, MAV_SYSID 1 + i; the bridge follows its autopilot's id
+            outs = [a for g in args.gcs for a in ("--out", g)]
+            kids.start(f"autopilot-{sensor_id}", ["-m", "sim.autopilot", "--id", str(sensor_id), "--scenario",
+                                                  args.scenario, "--listen", f"tcp:127.0.0.1:{port}", "--sysid",
+                                                  str(sysid), "--speedup", str(args.speed), *outs])
+            kids.start(f"bridge-{sensor_id}", ["-m", "bridge", "--id", str(sensor_id), "--master",
+                                               f"tcp:127.0.0.1:{port}", "--target-system", str(sysid), *zargs,
+                                               "--scenario", args.scenario, "--speed", str(args.speed)])
+            print(f"launch: UAV {sensor_id}: simulated ArduCopter sysid {sysid} on tcp:127.0.0.1:{port}"
+                  + "".join(f", out {g}" for g in args.gcs), flush=True)
         print(f"launch: {len(kids.procs)} processes for {sc.name} seed {args.seed} "
               f"({'real time x%g' % args.speed if realtime else 'lockstep'}, router {args.router}); logs in {out / 'logs'}",
               flush=True)
@@ -217,10 +233,24 @@ def main() -> int:
             router.close()
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def _mavlink_plan(args: argparse.Namespace, sc: Scenario) -> list[tuple[int, int, int]]:
+    """(sensor id, MAVLink sysid, TCP port) of every simulated autopilot; refuses a port in use."""
+    for g in args.gcs:
+        try:
+            ardupilot.parse_udp_peer(g, "--gcs")
+        except ardupilot.EndpointError as exc:
+            raise cli.UsageError(str(exc)) from None
+    base = args.mavlink_base_port
+    uavs = list(sc.uavs)
+    if not 0 < base or ardupilot.sitl_port(max(len(uavs) - 1, 0), base) > 65535:
+        raise cli.UsageError(f"--mavlink-base-port {base}: expected a port such that {base} + 10 * i <= 65535 "
+                             f"for the {len(uavs)} UAVs")
+    plan = [(s.id, ardupilot.default_sysid(i), ardupilot.sitl_port(i, base)) for i, s in enumerate(uavs)]
+    for sensor_id, _, port in plan:
+        if not _port_free(f"tcp/127.0.0.1:{port}"):
+            raise cli.UsageError(f"--mavlink-base-port {base}: port {port} (UAV {sensor_id}'s autopilot) is in use "
+                                 "on 127.0.0.1 (a SITL or another game? pass another --mavlink-base-port)")
+    return plan
 
 
 def _summary(out: Path, wall_s: float) -> None:

@@ -26,7 +26,8 @@ from protocol.errors import MttError
 
 __all__ = [
     "COPTER_MODES", "POSITION_MODES", "STABILIZE", "ACRO", "ALT_HOLD", "AUTO", "GUIDED", "LOITER", "RTL", "LAND",
-    "mode_name", "requires_position", "SITL_BASE_PORT", "sitl_port", "default_sysid", "SIGNING_KEY_BYTES",
+    "mode_name", "requires_position", "SITL_BASE_PORT", "sitl_port", "default_sysid", "EndpointError",
+    "parse_udp_peer", "SIGNING_KEY_BYTES",
     "SigningKeyError", "load_signing_key", "signing_timestamp",
 ]
 
@@ -77,6 +78,36 @@ def default_sysid(instance: int) -> int:
     vehicles needs distinct ids, so a game gives instance i the id 1 + i.
     """
     return 1 + instance
+
+
+class EndpointError(MttError):
+    """A UDP peer that is not ``udp:HOST:PORT``. Attributes: ``flag``, ``value``."""
+
+    def __init__(self, flag: str, value: str) -> None:
+        super().__init__(f"{flag} {value!r}: expected udp:HOST:PORT with a port in 1-65535")
+        self.flag = flag
+        self.value = value
+
+
+def parse_udp_peer(text: str, flag: str = "--out") -> tuple[str, int]:
+    """``udp:HOST:PORT`` (or ``udpout:``, or bare ``HOST:PORT``), as SITL/MAVProxy ``--out`` take it.
+
+    >>> parse_udp_peer("udp:127.0.0.1:14550")
+    ('127.0.0.1', 14550)
+    >>> parse_udp_peer("tcp:127.0.0.1:14550", "--gcs")
+    Traceback (most recent call last):
+    ...
+    protocol.ardupilot.EndpointError: --gcs 'tcp:127.0.0.1:14550': expected udp:HOST:PORT with a port in 1-65535
+    """
+    t = text.strip()
+    for pre in ("udp:", "udpout:"):
+        if t.lower().startswith(pre):
+            t = t[len(pre):]
+            break
+    host, sep, port = t.rpartition(":")
+    if not sep or not host or ":" in host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise EndpointError(flag, text)  # e.g. another scheme (tcp:...), no port, port 0
+    return host, int(port)
 
 
 # --------------------------------------------------------------------------- MAVLink 2 signing

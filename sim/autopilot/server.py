@@ -13,7 +13,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from protocol.ardupilot import signing_timestamp
+from protocol.ardupilot import parse_udp_peer, signing_timestamp
 from sim.autopilot.config import AutopilotError
 from sim.autopilot.vehicle import Out, Vehicle
 
@@ -230,12 +230,5 @@ def parse_listen(text: str, flag: str = "--listen") -> tuple[str, int]:
 
 
 def parse_out(text: str) -> tuple[str, int]:
-    t = text.strip()
-    for pre in ("udp:", "udpout:"):
-        if t.lower().startswith(pre):
-            t = t[len(pre):]
-            break
-    host, sep, port = t.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise AutopilotError(f"--out {text!r}: expected udp:HOST:PORT with a port in 1-65535", "--out", text)
-    return host, int(port)
+    """``--out udp:HOST:PORT`` -> (host, port); :class:`protocol.ardupilot.EndpointError` if malformed."""
+    return parse_udp_peer(text, "--out")

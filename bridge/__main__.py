@@ -203,7 +203,7 @@ def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namesp
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
 
-    link = mio.Link(spec, source_system=args.source_system or 1, signing_key=key)
+    link = mio.Link(spec, source_system=args.source_system or args.target_system or 1, signing_key=key)
     now = time.monotonic()
     node = bn.BridgeNode(cfg, now)
     fixed_sysid = args.source_system is not None

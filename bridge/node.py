@@ -48,6 +48,12 @@ document) and the issue text differ, the measurements win. Each place:
   GLOBAL_POSITION_INT and HOME_POSITION arrive). "Waits for a position estimate and home"
   is therefore not enough to arm: the node treats FAILED arm ACKs during boot as the
   normal path, keeps retrying (backoff capped at ``retry_max_s``) and reports the texts.
+* **GUIDED first, while disarmed, then arm** (measured, second recording): a MAVSDK ground
+  station that armed in STABILIZE before the EKF used GPS got "Mode change to GUIDED failed:
+  requires position" for 18 s and a vehicle that disarmed itself after DISARM_DELAY. While
+  disarmed every mode is accepted, so the node never arms outside GUIDED; a vehicle that
+  someone else armed in another mode is left alone (below), and the node's own pending mode
+  command is dropped then, never retransmitted behind that station's back.
 * **GLOBAL_POSITION_INT streams with lat = lon = 0 before a GPS fix** (measured until
   boot 10 s): a zero lat/lon is "no position", never a pose at Null Island.
 * **The armed bit lags the arm ACK by ~0.2 s** (measured): an accepted arm ACK is taken as
@@ -70,7 +76,7 @@ document) and the issue text differ, the measurements win. Each place:
   LinkStatus detail, until the link is re-established with the vehicle disarmed.
 
 Time: the node takes ``now_s`` (monotonic seconds) on every call. Poses and statuses are
-stamped in game time by :class:`GameClock`: the last ``clock`` Tick's ``t_s`` plus the wall
+stamped in game time by :class:`bridge.clock.GameClock`: the last ``clock`` Tick's ``t_s`` plus the wall
 time elapsed since it arrived times the game speed (given, or estimated from the ticks),
 never more than ``max_extrapolation_s`` ahead of the last tick; before any tick, the
 time since the bridge started.

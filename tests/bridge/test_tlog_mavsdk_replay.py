@@ -238,10 +238,17 @@ def test_node_publishes_every_pose(node_replay) -> None:
 
 
 # --------------------------------------------------------------------------- the node against the strict vehicle
-def _fly_node_against_sim(t_end: float, dt: float = 0.02):
-    """The bridge node and the simulated autopilot in one loop on a virtual clock, real frames both ways."""
+def _fly_node_against_sim(t_end: float, dt: float = 0.02, gcs: bool = False):
+    """The bridge node and the simulated autopilot in one loop on a virtual clock, real frames both ways.
+
+    ``gcs``: a ground station (255/190) on a second link, as ``deploy.launch --gcs`` adds one:
+    heartbeats at 1 Hz and its own stream requests; what it receives is logged as "gcs".
+    """
     ap = SimAutopilot(AutopilotConfig(frame=ORIGIN, timing=BootTiming.sitl()))
     ap.add_link(0)
+    gcs_tx = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    if gcs:
+        ap.add_link(1)
     node = bn.BridgeNode(bn.BridgeConfig(sensor_id=1, frame=ORIGIN, altitude_m=10.0), 0.0)
     to_ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
     to_node = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -259,8 +266,20 @@ def _fly_node_against_sim(t_end: float, dt: float = 0.02):
                 log.append((t, "node", m))
                 deliver(ap.handle(0, m, t), t)
 
+    def to_gcs(m, t):
+        log.append((t, "gcs", m))
+
+    def gcs_send(msg, t):
+        (m,) = mavlink.MAVLink(None).parse_buffer(msg.pack(gcs_tx))
+        gcs_tx.seq = (gcs_tx.seq + 1) % 256
+        deliver(ap.handle(1, m, t), t)
+
     def deliver(outs, t):
-        for _, m in outs:
+        for link, m in outs:
+            if gcs and link in (None, 1):
+                to_gcs(m, t)
+            if link not in (None, 0):
+                continue
             buf = m.pack(to_node)
             to_node.seq = (to_node.seq + 1) % 256
             for d in parse_node.parse_buffer(buf) or []:
@@ -272,10 +291,16 @@ def _fly_node_against_sim(t_end: float, dt: float = 0.02):
     run_actions(node.on_connected(0.0), 0.0)
     run_actions(node.on_plan(Plan(sensor_id=1, t_s=1.0, mode="detect", alt_m=10.0, waypoints=((20.0, 30.0),)), 0.0),
                 0.0)
-    t = 0.0
+    t, k = 0.0, 0
     while t < t_end:
-        t += dt
+        k += 1
+        t = k * dt
         deliver(ap.advance(t), t)
+        if gcs and k % 50 == 0:
+            gcs_send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3), t)
+        if gcs and k == 100:
+            for mid, us in ((33, 200_000), (30, 100_000), (1, 1_000_000)):
+                gcs_send(mavlink.MAVLink_command_long_message(1, 1, 511, 0, mid, us, 0, 0, 0, 0, 0), t)
         run_actions(node.step(t), t)
     return ap, node, log
 
@@ -307,3 +332,15 @@ def test_node_sequence_works_against_the_strict_vehicle(closed_loop) -> None:
     assert node.phase.startswith("flying") and not node.yielded
 
 
+
+
+def test_a_ground_station_on_another_link_changes_nothing_for_the_bridge(closed_loop) -> None:
+    """What ``--gcs`` adds (a second link with its heartbeats and streams) leaves the bridge's link as it was."""
+    _, _, alone = closed_loop
+    ap, node, log = _fly_node_against_sim(70.0, gcs=True)
+    with_gcs = [(t, who, m.get_msgbuf()) for t, who, m in log if who in ("ap", "node")]
+    assert with_gcs == [(t, who, m.get_msgbuf()) for t, who, m in alone if who in ("ap", "node")]
+    seen = [m for _, who, m in log if who == "gcs"]
+    assert sum(1 for m in seen if m.get_type() == "GLOBAL_POSITION_INT") > 300  # its own 5 Hz stream
+    acks = [m for m in seen if m.get_type() == "COMMAND_ACK"]
+    assert [(a.result, a.target_system) for a in acks] == [(0, 255)] * 3  # only its own ACKs

@@ -137,11 +137,22 @@ from bridge.events import (
 from protocol import keys
 from protocol.ardupilot import GUIDED as MODE_GUIDED
 from protocol.ardupilot import mode_name
+from protocol.errors import MttError
 from protocol.frames import GeoFrame, heading_ned_to_aoi
 from protocol.messages import LinkStatus, Plan, Pose, Tick
 
 
 # --------------------------------------------------------------------------- config
+class BridgeConfigError(MttError):
+    """A bridge setting out of range. Attributes: ``field``, ``value``, ``reason``."""
+
+    def __init__(self, field: str, value: object, reason: str) -> None:
+        super().__init__(f"{field} {reason}, got {value}")
+        self.field = field
+        self.value = value
+        self.reason = reason
+
+
 @dataclass(frozen=True)
 class BridgeConfig:
     """Everything the node needs to know, all in SI units.
@@ -188,9 +199,9 @@ class BridgeConfig:
 
     def __post_init__(self) -> None:
         if self.altitude_m <= 0:
-            raise ValueError(f"altitude_m must be positive (a UAV flies), got {self.altitude_m}")
+            raise BridgeConfigError("altitude_m", self.altitude_m, "must be positive (a UAV flies)")
         if self.acceptance_radius_m <= 0:
-            raise ValueError(f"acceptance_radius_m must be positive, got {self.acceptance_radius_m}")
+            raise BridgeConfigError("acceptance_radius_m", self.acceptance_radius_m, "must be positive")
 
 
 def backoff_s(attempt: int, base_s: float, factor: float, max_s: float) -> float:

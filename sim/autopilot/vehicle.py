@@ -14,7 +14,8 @@ from sim.autopilot.config import AutopilotConfig
 from sim.autopilot.params import P_INT32, default_params
 from sim.copter import CopterLimits, PointMassCopter
 
-SIM_MODES = {STABILIZE: "STABILIZE", GUIDED: "GUIDED", LOITER: "LOITER", RTL: "RTL", LAND: "LAND"}
+#: the ArduCopter modes (protocol.ardupilot.COPTER_MODES) this vehicle simulates
+SIM_MODES = frozenset({STABILIZE, GUIDED, LOITER, RTL, LAND})
 POS_CONTROL_MODES = (GUIDED, LOITER, LAND)
 
 BASE_DISARMED = 81   # CUSTOM_MODE_ENABLED | STABILIZE_ENABLED | MANUAL_INPUT_ENABLED (measured)

@@ -11,6 +11,7 @@ import pytest
 from bridge import events as be
 from bridge import mavlink_io as mio
 from bridge import node as bn
+from protocol.errors import MttError
 from protocol.frames import GeoFrame
 from protocol.messages import LinkStatus, Plan, Pose
 from sim.autopilot import AutopilotConfig, BootTiming, SimAutopilot
@@ -63,6 +64,7 @@ def test_bad_connection_strings_give_one_clear_line(text: str, needle: str) -> N
         mio.parse_master(text)
     msg = str(exc.value)
     assert needle in msg and "\n" not in msg and msg.startswith("--master")
+    assert isinstance(exc.value, MttError) and exc.value.connection == text.strip() and exc.value.reason in msg
 
 
 # --------------------------------------------------------------------------- keys

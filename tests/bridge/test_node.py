@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from bridge import events as be
 from bridge import node as bn
 from protocol import ardupilot
+from protocol.errors import MttError
 from protocol.frames import GeoFrame, heading_ned_to_aoi
 from protocol.messages import LinkStatus, Plan, Pose, Tick
 
@@ -487,5 +488,8 @@ def test_backoff() -> None:
 
 
 def test_config_rejects_nonsense() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(bn.BridgeConfigError) as exc:
         bn.BridgeConfig(sensor_id=1, frame=FRAME, altitude_m=0.0)
+    assert isinstance(exc.value, MttError) and (exc.value.field, exc.value.value) == ("altitude_m", 0.0)
+    with pytest.raises(bn.BridgeConfigError, match="acceptance_radius_m"):
+        bn.BridgeConfig(sensor_id=1, frame=FRAME, altitude_m=10.0, acceptance_radius_m=0.0)

@@ -39,6 +39,7 @@ from protocol import ardupilot  # noqa: E402
 from protocol.frames import GeoFrame  # noqa: E402
 from protocol.messages import LinkStatus, Plan, Pose  # noqa: E402
 from sim.autopilot import AutopilotConfig, BootTiming, SimAutopilot  # noqa: E402
+from sim.autopilot.__main__ import build_parser, config_from_args  # noqa: E402
 
 TLOG = Path("/work/shared/ardupilot/arducopter-mavsdk-session.tlog")
 if not TLOG.exists():  # pragma: no cover - the recording lives beside the design document
@@ -82,9 +83,17 @@ def test_recording_has_the_described_shape(session) -> None:
 # --------------------------------------------------------------------------- the simulated autopilot
 @pytest.fixture(scope="module")
 def ap_replay(session):
-    """The client's messages into the simulated autopilot at their recorded times (SITL boot timing)."""
+    """The client's messages into the simulated autopilot at their recorded times.
+
+    The vehicle is configured as ``python -m sim.autopilot --id 0 --sitl-timing --origin ...``
+    would be (SITL boot timing, home at the recording's EKF origin).
+    """
     msgs, boot = session
-    ap = SimAutopilot(AutopilotConfig(frame=ORIGIN, timing=BootTiming.sitl()))
+    args = build_parser().parse_args(["--id", "0", "--sitl-timing",
+                                      f"--origin={ORIGIN.lat_deg},{ORIGIN.lon_deg},{ORIGIN.alt_m}"])
+    cfg, _, _, _ = config_from_args(args)
+    assert cfg.timing == BootTiming.sitl() and cfg.frame == ORIGIN and cfg.sysid == 1
+    ap = SimAutopilot(cfg)
     ap.add_link(0)
     answers: list[tuple[float, object, list]] = []
     stream: list[tuple[float, object]] = []

@@ -3,8 +3,9 @@
 Starts an embedded Zenoh router (a Python session in router mode; no zenohd), then sim,
 fusion and one ``python -m agents.sensor --id i`` per sensor as separate OS processes
 (and with ``--uav-link mavlink`` one ``python -m sim.autopilot`` and one
-``python -m bridge`` per UAV, or bridges pointed at SITL instances you started, with
-``--master-template``). Waits for game over, prints a one-screen summary, and exits 0.
+``python -m bridge`` per UAV -- autopilot i on tcp:127.0.0.1:5760 + 10 i with MAVLink
+system id 1 + i, like SITL instance i, also sending to every ``--gcs`` peer -- or bridges
+pointed at SITL instances you started, with ``--master-template``). Waits for game over, prints a one-screen summary, and exits 0.
 Ctrl-C or SIGTERM stops every child; children also die with the launcher (they get
 SIGTERM if it disappears), so no process or port is left behind.
 """

@@ -18,6 +18,7 @@ from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 before pymavlink is imported
 
+import pytest  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from deploy.launch import expand_template  # noqa: E402
@@ -26,6 +27,8 @@ from protocol.scenario import load  # noqa: E402
 from sim.record import read_record  # noqa: E402
 
 from .conftest import ROOT, SMALL, free_port, wait_for  # noqa: E402
+
+pytestmark = pytest.mark.slow  # whole games over real processes
 
 
 def free_base_port(n: int) -> int:

@@ -42,7 +42,7 @@ from protocol import keys
 from protocol.cli import UsageError, add_zenoh_args, run_main, setup_logging, zenoh_options
 from protocol.errors import MttError
 
-log = logging.getLogger("bridge")
+log = logging.getLogger(__name__)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -304,5 +304,10 @@ def _main() -> int:
         raise UsageError(str(exc)) from None
 
 
-if __name__ == "__main__":
+def run() -> None:
+    """Console script (``mtt-bridge``): :func:`main` with one-line errors."""
     run_main(_main)
+
+
+if __name__ == "__main__":
+    run()

@@ -144,5 +144,10 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
+def run() -> None:
+    """Console script (``mtt-autopilot``): :func:`main` with one-line errors."""
     run_main(main)
+
+
+if __name__ == "__main__":
+    run()

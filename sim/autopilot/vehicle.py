@@ -31,7 +31,7 @@ GRAVITY_MPS2 = 9.80665
 YAW_SLEW_RADPS = math.radians(60.0)  # ATC_SLEW_YAW 6000 cdeg/s
 LAND_DETECT_S = 3.0                  # touchdown -> disarm (measured 2.9 s)
 FORCE_ARM_MAGIC = (2989.0, 21196.0)
-#: ArduCopters ``allows_arming()``, restricted to the simulated modes (RTL and LAND: "Mode not armable")
+#: ArduCopter's ``allows_arming()``, restricted to the simulated modes (RTL and LAND: "Mode not armable")
 ARMABLE_MODES = (STABILIZE, GUIDED, LOITER)
 
 Out = tuple[int | None, Any]  # (link id, or None for every link; a pymavlink message)

@@ -39,8 +39,7 @@ import time
 from typing import Any
 
 from protocol import keys
-from protocol.cli import UsageError, add_zenoh_args, run_main, setup_logging, zenoh_options
-from protocol.errors import MttError
+from protocol.cli import UsageError, add_common_args, add_zenoh_args, run_main, setup_logging, zenoh_options
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sitl-home", action="store_true",
                    help="print the sim_vehicle.py -l LAT,LON,ALT,HEADING that starts a SITL at this UAV's "
                         "scenario position, and exit (needs --scenario)")
-    p.add_argument("-v", "--verbose", action="count", default=0)
+    add_common_args(p)
     add_zenoh_args(p)
     return p
 
@@ -111,7 +110,7 @@ def _query_scenario(args: argparse.Namespace, bus: Any) -> Any:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    setup_logging(args.verbose)
+    setup_logging(args.verbose, args.quiet)
     sensor_id = _parse_id(args.id)
     opts = zenoh_options(args)
 
@@ -297,16 +296,9 @@ def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namesp
     return 0
 
 
-def _main() -> int:
-    try:
-        return main()
-    except MttError as exc:  # the project's error root (bad --master, key file...): one line, exit 2
-        raise UsageError(str(exc)) from None
-
-
 def run() -> None:
-    """Console script (``mtt-bridge``): :func:`main` with one-line errors."""
-    run_main(_main)
+    """Console script ``mtt-bridge``."""
+    run_main(main)
 
 
 if __name__ == "__main__":

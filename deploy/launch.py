@@ -5,7 +5,8 @@ fusion and one ``python -m agents.sensor --id i`` per sensor as separate OS proc
 (and with ``--uav-link mavlink`` one ``python -m sim.autopilot`` and one
 ``python -m bridge`` per UAV -- autopilot i on tcp:127.0.0.1:5760 + 10 i with MAVLink
 system id 1 + i, like SITL instance i, also sending to every ``--gcs`` peer -- or bridges
-pointed at SITL instances you started, with ``--master-template``). Waits for game over, prints a one-screen summary, and exits 0.
+pointed at SITL instances you started, with ``--master-template``). Waits for game over,
+prints a one-screen summary, and exits 0.
 Ctrl-C or SIGTERM stops every child; children also die with the launcher (they get
 SIGTERM if it disappears), so no process or port is left behind.
 """
@@ -13,18 +14,23 @@ SIGTERM if it disappears), so no process or port is left behind.
 from __future__ import annotations
 
 import argparse
+import ast
 import ctypes
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import NoReturn
 
 from protocol import ardupilot, cli, keys
-from protocol.scenario import Scenario
+from protocol import scenario as scen
+from protocol.bus import open_router
+from sim.game import summary_lines
 
 PR_SET_PDEATHSIG = 1
 
@@ -42,7 +48,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--out", type=Path, help="run folder (default: runs/<scenario>-<seed>)")
-    p.add_argument("--strategy", default="paper", help="paper | static | lawnmower | random")
+    cli.add_strategy_arg(p)
     p.add_argument("--game", default=keys.DEFAULT_GAME, help="game name (default: %(default)s)")
     p.add_argument("--router", default=keys.DEFAULT_ROUTER, metavar="ENDPOINT",
                    help="where the embedded router listens (default: %(default)s)")
@@ -62,7 +68,7 @@ def _parser() -> argparse.ArgumentParser:
                         "SITL/MAVProxy --out (repeatable), e.g. udp:127.0.0.1:14550 for QGroundControl")
     p.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
     p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="give up after this many wall seconds")
-    p.add_argument("-v", "--verbose", action="count", default=0)
+    cli.add_common_args(p)
     return p
 
 
@@ -71,10 +77,7 @@ def expand_template(template: str, instance: int, sensor_id: int) -> str:
 
     Only arithmetic on ``i`` (UAV instance) and ``id`` (sensor id) is allowed in braces.
     """
-    import ast
-    import re
-
-    def ev(m: re.Match) -> str:
+    def ev(m: re.Match[str]) -> str:
         expr = m.group(1)
         tree = ast.parse(expr, mode="eval")
         for n in ast.walk(tree):
@@ -87,7 +90,7 @@ def expand_template(template: str, instance: int, sensor_id: int) -> str:
 
     try:
         return re.sub(r"\{([^{}]*)\}", ev, template)
-    except SyntaxError:
+    except (SyntaxError, ZeroDivisionError):
         raise cli.UsageError(f"--master-template {template!r}: bad expression in braces") from None
 
 
@@ -106,11 +109,11 @@ class Children:
     """The launcher's child processes: started in their own process group, stopped together."""
 
     def __init__(self, log_dir: Path) -> None:
-        self.procs: list[tuple[str, subprocess.Popen]] = []
+        self.procs: list[tuple[str, subprocess.Popen[bytes]]] = []
         self.log_dir = log_dir
         log_dir.mkdir(parents=True, exist_ok=True)
 
-    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
+    def start(self, name: str, argv: list[str]) -> subprocess.Popen[bytes]:
         logf = open(self.log_dir / f"{name.replace('/', '-')}.log", "wb")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         p = subprocess.Popen([sys.executable, *argv], stdout=logf, stderr=subprocess.STDOUT, env=env,
@@ -143,16 +146,10 @@ class Children:
 
 def main() -> int:
     args = _parser().parse_args()
-    cli.setup_logging(args.verbose)
-    from protocol import scenario as scen
-
+    cli.setup_logging(args.verbose, args.quiet)
     sc = scen.load(args.scenario)
     keys.check_game(args.game)
-    from agents.node import STRATEGIES
-
-    if args.strategy not in STRATEGIES:
-        raise cli.UsageError(f"--strategy {args.strategy!r}: expected one of {', '.join(STRATEGIES)}")
-    cli._check_endpoint("--router", args.router)
+    cli.check_endpoint("--router", args.router)
     out = args.out or Path("runs") / f"{sc.name}-{args.seed}"
     realtime = args.realtime or args.uav_link == "mavlink"
     if args.master_template and args.uav_link != "mavlink":
@@ -162,18 +159,16 @@ def main() -> int:
     autopilots = _mavlink_plan(args, sc) if args.uav_link == "mavlink" and not args.master_template else []
     if args.gcs and (args.uav_link != "mavlink" or args.master_template):
         raise cli.UsageError("--gcs goes with --uav-link mavlink and the simulated autopilots "
-                             "(with SITL, give sim_vehicle.py/MAVProxy --out instead)")
+                             "(with SITL, give sim_vehicle.py/MAVProxy --out instead)", flag="--gcs", value=args.gcs)
     if not args.no_router and not _port_free(args.router):
         raise cli.UsageError(f"--router {args.router}: the port is in use (another game? pass --router or --no-router)")
 
     router = None
     if not args.no_router:
-        from protocol.bus import open_router
-
         router = open_router(listen=(args.router,))
     zargs = ["--game", args.game, "--connect", args.router]
     kids = Children(out / "logs")
-    stopping = {"sig": None}
+    stopping: dict[str, int | None] = {"sig": None}
 
     def on_signal(signum: int, frame: object) -> None:
         stopping["sig"] = signum
@@ -211,7 +206,8 @@ def main() -> int:
             print(f"launch: UAV {sensor_id}: simulated ArduCopter sysid {sysid} on tcp:127.0.0.1:{port}"
                   + "".join(f", out {g}" for g in args.gcs), flush=True)
         print(f"launch: {len(kids.procs)} processes for {sc.name} seed {args.seed} "
-              f"({'real time x%g' % args.speed if realtime else 'lockstep'}, router {args.router}); logs in {out / 'logs'}",
+              f"({f'real time x{args.speed:g}' if realtime else 'lockstep'}, router {args.router}); "
+              f"logs in {out / 'logs'}",
               flush=True)
         while sim.poll() is None:
             if stopping["sig"] is not None:
@@ -223,7 +219,8 @@ def main() -> int:
             time.sleep(0.1)
         if sim.returncode != 0:
             tail = (out / "logs" / "sim.log").read_text(errors="replace").strip().splitlines()[-5:]
-            print("launch: sim exited with status %d:\n  %s" % (sim.returncode, "\n  ".join(tail)), file=sys.stderr)
+            lines = "\n  ".join(tail)
+            print(f"launch: sim exited with status {sim.returncode}:\n  {lines}", file=sys.stderr)
             return 1
         time.sleep(0.5)  # let nodes ack the last tick, write their stats and leave
         _summary(out, time.perf_counter() - t0)
@@ -234,29 +231,28 @@ def main() -> int:
             router.close()
 
 
-def _mavlink_plan(args: argparse.Namespace, sc: Scenario) -> list[tuple[int, int, int]]:
+def _mavlink_plan(args: argparse.Namespace, sc: scen.Scenario) -> list[tuple[int, int, int]]:
     """(sensor id, MAVLink sysid, TCP port) of every simulated autopilot; refuses a port in use."""
     for g in args.gcs:
         try:
             ardupilot.parse_udp_peer(g, "--gcs")
         except ardupilot.EndpointError as exc:
-            raise cli.UsageError(str(exc)) from None
+            raise cli.UsageError(str(exc), flag="--gcs", value=g) from None
     base = args.mavlink_base_port
     uavs = list(sc.uavs)
     if not 0 < base or ardupilot.sitl_port(max(len(uavs) - 1, 0), base) > 65535:
         raise cli.UsageError(f"--mavlink-base-port {base}: expected a port such that {base} + 10 * i <= 65535 "
-                             f"for the {len(uavs)} UAVs")
+                             f"for the {len(uavs)} UAVs", flag="--mavlink-base-port", value=base)
     plan = [(s.id, ardupilot.default_sysid(i), ardupilot.sitl_port(i, base)) for i, s in enumerate(uavs)]
     for sensor_id, _, port in plan:
         if not _port_free(f"tcp/127.0.0.1:{port}"):
             raise cli.UsageError(f"--mavlink-base-port {base}: port {port} (UAV {sensor_id}'s autopilot) is in use "
-                                 "on 127.0.0.1 (a SITL or another game? pass another --mavlink-base-port)")
+                                 "on 127.0.0.1 (a SITL or another game? pass another --mavlink-base-port)",
+                                 flag="--mavlink-base-port", value=port)
     return plan
 
 
 def _summary(out: Path, wall_s: float) -> None:
-    from sim.game import summary_lines
-
     metrics = json.loads((out / "metrics.json").read_text())
     for line in summary_lines(metrics):
         print(line)
@@ -275,5 +271,10 @@ def _summary(out: Path, wall_s: float) -> None:
     print(f"  {g['t_end_s'] / max(run.get('wall_s', wall_s), 1e-9):.1f}x real time; run folder {out}/")
 
 
-if __name__ == "__main__":
+def run() -> NoReturn:
+    """Console script ``mtt-launch``."""
     cli.run_main(main)
+
+
+if __name__ == "__main__":
+    run()

@@ -20,8 +20,10 @@ many. Sim handles everything stamped ``t <= t_n`` once every live node has acked
 from __future__ import annotations
 
 import threading
-from typing import Protocol, Sequence
+from collections.abc import Sequence
+from typing import Protocol
 
+from protocol.keys import key_matches
 from protocol.messages import Ack, Envelope, Message, Tick
 
 SIM = "sim"
@@ -71,8 +73,6 @@ class Inbox:
 
     def missing(self, tick: Tick, subscriptions: Sequence[str]) -> int:
         """How many of the messages ``tick.expect`` announces on our keys have not arrived."""
-        from protocol.bus import key_matches
-
         subs = tuple(subscriptions)
         cache = self._match_cache.setdefault(subs, {})
         want = {}

@@ -10,8 +10,7 @@ from dataclasses import replace
 from typing import Any
 
 from protocol.ardupilot import load_signing_key, sitl_port
-from protocol.cli import UsageError, run_main, setup_logging
-from protocol.errors import MttError
+from protocol.cli import add_common_args, run_main, setup_logging
 from protocol.frames import GeoFrame
 from protocol.scenario import load
 from sim.autopilot import SimAutopilot
@@ -46,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="use the measured SITL boot timing (GPS 10, home 20, EKF 41.8, spool 3.5 s)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at boot, e.g. FS_GCS_ENABLE=1 (repeatable)")
-    p.add_argument("-v", "--verbose", action="count", default=0)
+    add_common_args(p)
     return p
 
 
@@ -120,12 +119,9 @@ def config_from_args(args: argparse.Namespace) -> tuple[AutopilotConfig, tuple[s
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    setup_logging(args.verbose)
-    try:
-        cfg, listen, outs, key = config_from_args(args)
-        server = AutopilotServer(SimAutopilot(cfg), listen, outs, cfg.speedup, key)
-    except MttError as exc:  # the project's error root (bad flag, key file, port): one line
-        raise UsageError(str(exc)) from None
+    setup_logging(args.verbose, args.quiet)
+    cfg, listen, outs, key = config_from_args(args)  # an MttError: one line, exit 2 (run_main)
+    server = AutopilotServer(SimAutopilot(cfg), listen, outs, cfg.speedup, key)
     stop = threading.Event()
 
     def on_signal(_sig: int, _frame: Any) -> None:
@@ -145,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run() -> None:
-    """Console script (``mtt-autopilot``): :func:`main` with one-line errors."""
+    """Console script ``mtt-autopilot``."""
     run_main(main)
 
 

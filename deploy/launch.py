@@ -31,6 +31,8 @@ from protocol import ardupilot, cli, keys
 from protocol import scenario as scen
 from protocol.bus import open_router
 from sim.game import summary_lines
+from viz.address import DEFAULT_ADDRESS as FOXGLOVE_DEFAULT
+from viz.address import parse_address, port_free, ws_url
 
 PR_SET_PDEATHSIG = 1
 
@@ -67,6 +69,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="with --uav-link mavlink: every simulated autopilot also sends to this UDP peer, like "
                         "SITL/MAVProxy --out (repeatable), e.g. udp:127.0.0.1:14550 for QGroundControl")
     p.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
+    p.add_argument("--foxglove", nargs="?", const=FOXGLOVE_DEFAULT, default=None, metavar="[HOST:]PORT",
+                   help=f"also start a live Foxglove view (python -m viz; display only) on this address "
+                        f"(default {FOXGLOVE_DEFAULT})")
+    p.add_argument("--foxglove-linger", type=float, default=10.0, metavar="S",
+                   help="after game over, keep the live view up this long (default: %(default)s)")
     p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="give up after this many wall seconds")
     cli.add_common_args(p)
     return p
@@ -160,6 +167,11 @@ def main() -> int:
     if args.gcs and (args.uav_link != "mavlink" or args.master_template):
         raise cli.UsageError("--gcs goes with --uav-link mavlink and the simulated autopilots "
                              "(with SITL, give sim_vehicle.py/MAVProxy --out instead)", flag="--gcs", value=args.gcs)
+    if args.foxglove is not None:
+        fg_host, fg_port = parse_address(args.foxglove)
+        if not port_free(fg_host, fg_port):
+            raise cli.UsageError(f"--foxglove {args.foxglove}: {fg_host}:{fg_port} is in use (another live view?)",
+                                 flag="--foxglove", value=args.foxglove)
     if not args.no_router and not _port_free(args.router):
         raise cli.UsageError(f"--router {args.router}: the port is in use (another game? pass --router or --no-router)")
 
@@ -183,8 +195,12 @@ def main() -> int:
             sim_argv += ["--realtime", "--speed", str(args.speed)]
         if args.no_gif:
             sim_argv.append("--no-gif")
-        sim = kids.start("sim", sim_argv)
         stats = out / "stats"
+        viz = None
+        if args.foxglove is not None:  # first, so that it sees the game from its first tick
+            viz = kids.start("viz", ["-m", "viz", "--foxglove", args.foxglove, "--linger", str(args.foxglove_linger),
+                                     *zargs, "--stats", str(stats / "viz.json")])
+        sim = kids.start("sim", sim_argv)
         kids.start("fusion", ["-m", "fusion", *zargs, "--stats", str(stats / "fusion.json")])
         for s in sc.sensors:
             kids.start(f"sensor-{s.id}", ["-m", "agents.sensor", "--id", str(s.id), *zargs,
@@ -224,6 +240,12 @@ def main() -> int:
             return 1
         time.sleep(0.5)  # let nodes ack the last tick, write their stats and leave
         _summary(out, time.perf_counter() - t0)
+        if viz is not None:  # the live view shows the last frame a while, then leaves by itself
+            print(f"launch: the live view stays at {ws_url(fg_host, fg_port)} for {args.foxglove_linger:g} s",
+                  flush=True)
+            deadline = time.monotonic() + args.foxglove_linger + 10.0
+            while viz.poll() is None and stopping["sig"] is None and time.monotonic() < deadline:
+                time.sleep(0.1)
         return 0
     finally:
         kids.stop()

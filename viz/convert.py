@@ -24,7 +24,7 @@ recorder sees) into what the paper's figures show and turns it into :class:`View
 ==============================  =============================================================
 
 Frames: every scene entity is in frame ``aoi`` (x east, y north, metres, z up; DESIGN.md
-rule 4). WGS84 goes through the scenario's geodetic origin (:mod:`bridge.geo`).
+rule 4). WGS84 goes through the scenario's geodetic origin (:mod:`protocol.frames`).
 
 One *frame* of the dynamic topics is made per game tick: :meth:`GameView.feed` returns it
 when game time moves past a ``world/truth`` stamp (so the frame of tick t holds every message
@@ -45,8 +45,8 @@ import foxglove.messages as fm
 import numpy as np
 import shapely
 
-from bridge.geo import GeoFrame
 from protocol import keys
+from protocol.frames import GeoFrame
 from protocol.messages import (
     Assignment,
     Detection,

@@ -36,7 +36,7 @@ from .foxglove_wire import decode_view
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = ROOT / "deploy" / "scenarios" / "small.toml"
 
-# WGS84, written out independently of bridge/geo.py
+# WGS84, written out independently of protocol/frames.py
 A = 6378137.0
 F = 1 / 298.257223563
 E2 = F * (2 - F)

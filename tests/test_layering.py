@@ -53,11 +53,11 @@ FORBIDDEN_PACKAGES = {
     "viz": {"deploy"},
 }
 
-# (path prefix, module) pending moves of the mavlink engineer (issue 7), tested apart (xfail)
-# until they land: bridge/geo.py becomes protocol/frames.py (DESIGN.md rule 4: the frames
-# are part of the contract); the signing-key loader the simulated autopilot borrows from
-# bridge/mavlink_io.py goes with the one copy of the signing helpers; sim/autopilot.py
-# becomes a package whose parser lives in sim/autopilot/__main__.py.
+# (path prefix, module) moves of the mavlink engineer (issue 7), landed and tested apart so
+# they stay done: bridge/geo.py became protocol/frames.py (DESIGN.md rule 4: the frames are
+# part of the contract); the signing-key loader the simulated autopilot borrowed from
+# bridge/mavlink_io.py went to protocol/ardupilot.py with the one copy of the signing
+# helpers; sim/autopilot.py became a package whose parser lives in sim/autopilot/__main__.py.
 PENDING_MOVES = {("sim/", "bridge.geo"), ("sim/", "bridge.mavlink_io"), ("sim/autopilot.py", "argparse")}
 
 

@@ -292,10 +292,16 @@ class AgentNode:
         self._set_waypoints_from(path, t, ("detect", goal))
 
     def _p_r(self, t: float) -> np.ndarray:
-        """P_R per cell (eq. 21) from the C-targets of partially observed tracks this sensor can reach."""
+        """P_R per cell (eq. 21) from the C-targets of partially observed tracks this sensor can reach.
+
+        Each C-target's share is weighted by its track's existence probability (the paper:
+        "this probability can be obtained from the tracking algorithm"), so clutter-born
+        tracks that fusion doubts attract no sensor.
+        """
         pl = self.scenario.planner
         reach_m = self.spec.v_max_mps * pl.relevance_horizon_s
         polys = []
+        weights = []
         for tr in self.tracks:
             if tr.status != "partial":
                 continue
@@ -306,9 +312,10 @@ class AgentNode:
                             pl.c_target_half_width_rad, self.scenario.targets.v_max_mps, position_sigma_m=2.0 * sigma)
             if poly.distance(_point(self._xy())) <= reach_m:
                 polys.append(poly)
-        if not polys:
-            return np.zeros(self.decomp.n_cells)
-        p_r, _owner = observation_labels(self.decomp, polys)
+                weights.append(tr.existence)
+        p_r = np.zeros(self.decomp.n_cells)
+        for poly, w in zip(polys, weights, strict=True):
+            p_r += w * observation_labels(self.decomp, [poly])[0]   # eq. (21) times the track's existence
         return p_r
 
     def _plan_sweep(self, t: float, start: int) -> None:

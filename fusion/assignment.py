@@ -6,6 +6,12 @@ pursuit mode to capture it", and Problem 2.1 asks to minimise the total capture
 time; Section III-C: at every round a sensor is deployed in pursuit mode for a
 fully observed track, the capture time ``t_c`` being found by Newton's method.
 
+Which tracks can be pursued (:func:`pursuit_candidates`): the fully observed ones
+(Def. 5, ``k`` distinct sensors) that the track-existence test has also *confirmed*
+(:mod:`fusion.existence`). Deploying a pursuer is the costly decision the paper's ``k``
+guards; ``k`` distinct sensors alone do not make a track real when clutter can feed
+it, so a tentative track, full or not, waits for its confirmation.
+
 Policy implemented by :func:`assign_pursuers`
 ---------------------------------------------
 1. **One pursuer per fully observed track**, one track per pursuer.
@@ -37,12 +43,17 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from fusion.base import FusionInputError
+from fusion.base import STATUS_FULL, FusionInputError, Track
 
-__all__ = ["assign_pursuers"]
+__all__ = ["assign_pursuers", "pursuit_candidates"]
 
 #: Relative tolerance below which two total capture times are a tie.
 TIE_TOLERANCE = 1e-9
+
+
+def pursuit_candidates(tracks: Sequence[Track]) -> list[Track]:
+    """The tracks a pursuer may be sent to: confirmed and fully observed, in input order."""
+    return [t for t in tracks if t.confirmed and t.status == STATUS_FULL]
 
 
 def assign_pursuers(
@@ -117,7 +128,7 @@ def assign_pursuers(
             n_pairs = min(C.shape)
             big = (n_pairs + 1) * (c_max + eps * len(free) + 1.0)
             rows, cols = linear_sum_assignment(np.where(feasible, Cp, big))
-            for i, j in zip(rows.tolist(), cols.tolist()):
+            for i, j in zip(rows.tolist(), cols.tolist(), strict=True):
                 if feasible[i, j]:
                     result[open_tracks[j]] = free[i]
     return {t: result[t] for t in sorted(result)}

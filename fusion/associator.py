@@ -54,7 +54,7 @@ def chi2_gate(probability: float, dof: int = 2) -> float:
         raise FusionConfigError(f"gate probability: expected in (0, 1), got {probability}")
     if dof == 2:
         return -2.0 * math.log1p(-probability)
-    from scipy.stats import chi2
+    from scipy.stats import chi2  # noqa: PLC0415 - scipy.stats is heavy to import; only for dof != 2
 
     return float(chi2.ppf(probability, dof))
 
@@ -124,7 +124,7 @@ def gnn_assign(cost: np.ndarray, miss_cost: np.ndarray) -> tuple[list[tuple[int,
     rows, cols = linear_sum_assignment(np.hstack([cost, dummy]))
     pairs: list[tuple[int, int]] = []
     unassigned: list[int] = []
-    for i, j in zip(rows.tolist(), cols.tolist()):
+    for i, j in zip(rows.tolist(), cols.tolist(), strict=True):
         if j < m:
             pairs.append((i, j))
         else:
@@ -154,9 +154,13 @@ class GNNAssociator(Associator):
         self.miss_cost_nll = miss_cost_nll
         self.min_sigma_m = float(min_sigma_m)
 
-    def associate(self, x: np.ndarray, P: np.ndarray, measurements: Sequence[Measurement]
-                  ) -> Association:
+    def associate(self, x: np.ndarray, P: np.ndarray, measurements: Sequence[Measurement],
+                  miss_cost_nll: float | None = None) -> Association:
         """Associate one scan's ``measurements`` with tracks (stacked priors ``x`` (m, 4), ``P`` (m, 4, 4)).
+
+        ``miss_cost_nll`` overrides the associator's miss cost for this scan (the tracker
+        passes ``-ln max(lambda / p_D, rho)``: a detection joins a track only if the track
+        explains it better than clutter or a new target would, see :mod:`fusion.existence`).
 
         Returns
         -------
@@ -171,12 +175,15 @@ class GNNAssociator(Associator):
         d2, logdet = gate_costs(x[:, :2], P[:, :2, :2], z, sigma)
         gated = d2 <= self.gate_d2
         cost = np.where(gated, 0.5 * (d2 + logdet), np.inf)
-        if self.miss_cost_nll is None:
+        fixed = self.miss_cost_nll if miss_cost_nll is None else miss_cost_nll
+        if fixed is not None and not math.isfinite(fixed):
+            raise FusionConfigError(f"miss_cost_nll: expected a finite number or None, got {fixed}")
+        if fixed is None:
             boundary = np.where(gated, 0.5 * (self.gate_d2 + logdet), -np.inf)
             miss = boundary.max(axis=1)
             miss = np.where(np.isfinite(miss), miss, 0.0)   # ungated rows: any finite value
         else:
-            miss = np.full(n, float(self.miss_cost_nll))
+            miss = np.full(n, float(fixed))
         pairs, unassigned = gnn_assign(cost, miss)
         used = {j for _, j in pairs}
         return Association(

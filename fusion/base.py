@@ -15,6 +15,11 @@ Track classes (paper, Section II, Definitions 3-5)
 * **fully observed** (Def. 5, ``status == 'full'``): a track estimated from detections
   of at least ``k`` distinct sensors. Once full, a track stays full until deleted.
 
+Orthogonal to the class, every track carries its *existence* (:mod:`fusion.existence`):
+a score (the SPRT statistic) that makes it **tentative** until confirmed, then
+**confirmed** until deleted, and an existence probability that the planner uses to
+weigh it. Pursuit takes only confirmed, fully observed tracks.
+
 Why distinct sensors: the paper counts "``k`` sensor detections" and lets the user
 choose ``k`` "based on the reliability of the sensors detections" (Section II); the
 fully-observed event of Section IV is "``k = 2`` detections obtained and associated
@@ -35,11 +40,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocol.errors import MttError
+
 __all__ = [
     "FusionError",
     "FusionConfigError",
     "FusionInputError",
     "Measurement",
+    "Scan",
     "Track",
     "Association",
     "STATUS_PARTIAL",
@@ -57,7 +65,7 @@ STATUS_FULL = "full"
 
 
 # --------------------------------------------------------------------------- errors
-class FusionError(Exception):
+class FusionError(MttError):
     """Base class of the errors raised by :mod:`fusion`."""
 
 
@@ -97,6 +105,40 @@ class Measurement:
             raise FusionInputError(f"Measurement: t_s, x_m, y_m must be finite, got {self}")
 
 
+@dataclass(frozen=True)
+class Scan:
+    """Where one sensor looked at ``t_s``: its FOV disk, whether or not it detected anything.
+
+    A scan without detections is evidence too (negative information, see
+    :mod:`fusion.existence`): a track predicted inside the disk that gets no detection
+    loses existence. ``p_d`` and ``clutter_rate`` (false alarms per scan) are the
+    sensor's; ``None`` takes the tracker's defaults (the scenario's).
+    """
+
+    t_s: float
+    sensor_id: int
+    sensor_x_m: float
+    sensor_y_m: float
+    fov_radius_m: float
+    p_d: float | None = None
+    clutter_rate: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.t_s) and math.isfinite(self.sensor_x_m) and math.isfinite(self.sensor_y_m)):
+            raise FusionInputError(f"Scan: t_s, sensor_x_m, sensor_y_m must be finite, got {self}")
+        if not self.fov_radius_m >= 0.0:
+            raise FusionInputError(f"Scan.fov_radius_m: expected >= 0, got {self.fov_radius_m}")
+        if self.p_d is not None and not 0.0 < self.p_d <= 1.0:
+            raise FusionInputError(f"Scan.p_d: expected in (0, 1], got {self.p_d}")
+        if self.clutter_rate is not None and not self.clutter_rate >= 0.0:
+            raise FusionInputError(f"Scan.clutter_rate: expected >= 0, got {self.clutter_rate}")
+
+    @classmethod
+    def of(cls, m: Measurement) -> Scan:
+        """The footprint of the scan that produced ``m`` (default ``p_d`` and clutter rate)."""
+        return cls(m.t_s, m.sensor_id, m.sensor_x_m, m.sensor_y_m, m.fov_radius_m)
+
+
 @dataclass(eq=False)
 class Track:
     """A Kalman track: state ``x = [x_m, y_m, vx_mps, vy_mps]`` and covariance ``P``.
@@ -128,6 +170,13 @@ class Track:
         Consecutive scans in which the track's predicted position was inside the
         scanning sensor's FOV but no detection of that scan was assigned to it.
         Reset to 0 by an update.
+    score : float
+        Track score: the sum of the per-scan log-likelihood ratios since initiation,
+        the SPRT statistic of :mod:`fusion.existence`.
+    log_odds : float
+        Log-odds of the existence probability (:attr:`existence`).
+    confirmed : bool
+        The SPRT confirmed the track (tentative before); it stays confirmed until deleted.
     """
 
     track_id: int
@@ -140,12 +189,24 @@ class Track:
     sensors: frozenset[int]
     status: str
     n_misses: int = 0
+    score: float = 0.0
+    log_odds: float = 0.0
+    confirmed: bool = False
+
+    @property
+    def existence(self) -> float:
+        """Existence probability ``r = 1 / (1 + exp(-log_odds))``."""
+        lo = self.log_odds
+        if lo >= 0.0:
+            return 1.0 / (1.0 + math.exp(-lo))
+        e = math.exp(lo)
+        return e / (1.0 + e)
 
     def copy(self) -> Track:
         """Return a copy that shares no mutable state with ``self``."""
         return Track(self.track_id, self.x.copy(), self.P.copy(), self.t_s, self.born_t_s,
                      self.last_update_t_s, self.n_updates, self.sensors, self.status,
-                     self.n_misses)
+                     self.n_misses, self.score, self.log_odds, self.confirmed)
 
 
 @dataclass(frozen=True)
@@ -195,9 +256,14 @@ class Associator(abc.ABC):
     """Pairs the detections of one sensor scan with tracks."""
 
     @abc.abstractmethod
-    def associate(self, x: np.ndarray, P: np.ndarray, measurements: Sequence[Measurement]
-                  ) -> Association:
-        """Associate ``measurements`` with the tracks whose stacked priors are ``x`` (m, 4), ``P`` (m, 4, 4)."""
+    def associate(self, x: np.ndarray, P: np.ndarray, measurements: Sequence[Measurement],
+                  miss_cost_nll: float | None = None) -> Association:
+        """Associate ``measurements`` with the tracks whose stacked priors are ``x`` (m, 4), ``P`` (m, 4, 4).
+
+        ``miss_cost_nll``, when given, is this scan's cost of leaving a detection
+        unassigned (in nats, against the pair cost ``-ln g``), overriding the
+        associator's own rule.
+        """
 
 
 class Initiator(abc.ABC):

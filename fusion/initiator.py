@@ -47,7 +47,7 @@ class SinglePointInitiator(Initiator):
             raise FusionConfigError("initiate: need exactly one track id per measurement")
         v2 = self.v_max_mps**2
         tracks = []
-        for m, tid in zip(measurements, track_ids):
+        for m, tid in zip(measurements, track_ids, strict=True):
             s2 = max(m.sigma_m, self.min_sigma_m) ** 2
             tracks.append(Track(
                 track_id=int(tid),

@@ -2,17 +2,23 @@
 
 Keeps the Kalman tracks from detections alone (never truth), labels them partially or
 fully observed (k distinct sensors), computes the initial deployment X0* (eq. 22) in the
-first round, and is the upper-level controller: one pursuer per fully observed track,
-chosen for the least capture time (interception by Newton's method along the pursuer's
-shortest obstacle-free channel on its own G_i), reassigned on capture or when a pursuer
-is lost (its liveliness token goes away).
+first round, and is the upper-level controller: one pursuer per confirmed, fully observed
+track, chosen for the least capture time (interception by Newton's method along the
+pursuer's shortest obstacle-free channel on its own G_i), reassigned on capture or when a
+pursuer is lost (its liveliness token goes away).
+
+Every :class:`Detection` is a scan: its sensor pose and FOV radius are where the sensor
+looked, so a scan without points still tells the tracker that the tracks inside that
+disk were missed (negative information, ``fusion/existence.py``). Detections are what the
+lockstep ready rule delivers at tick n: the agents' messages stamped t_{n-1}, so the
+multi-process game sees exactly the same scans as the in-process one.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -20,14 +26,23 @@ from agents import planner
 from agents.intercept import NoIntercept, intercept_on_graph
 from agents.node import decomposition_for, free_points_for, track_prior
 from agents.planner import PlanningError
-from fusion.assignment import assign_pursuers
-from fusion.base import Measurement, Track
+from fusion.assignment import assign_pursuers, pursuit_candidates
+from fusion.base import Measurement, Scan, Track
 from fusion.placement import optimal_deployment
-from fusion.tracker import MultiTargetTracker, TrackerConfig
+from fusion.tracker import MultiTargetTracker, TrackerConfig, free_area_m2
 from protocol import keys
 from protocol.lockstep import Outgoing
 from protocol.messages import (
-    Assignment, Detection, Envelope, LinkStatus, Pose, Presence, Tick, Tracks, TrackState, WorldEvent,
+    Assignment,
+    Detection,
+    Envelope,
+    LinkStatus,
+    Pose,
+    Presence,
+    Tick,
+    Tracks,
+    TrackState,
+    WorldEvent,
 )
 from protocol.scenario import Scenario
 
@@ -82,7 +97,10 @@ class FusionNode:
         self.intercepts: dict[int, tuple[float, float]] = {}
         self.captured_by: dict[int, int] = {}     # sensor id -> count
         self.deployed = False
-        self.stats = {"measurements": 0, "captures_matched": 0, "captures_unmatched": 0, "reassignments": 0}
+        self.targets_gone: set[int] = set()       # target ids captured or escaped (world events)
+        self.free_area_m2 = free_area_m2(scenario)
+        self.stats = {"measurements": 0, "scans": 0, "captures_matched": 0, "captures_unmatched": 0,
+                      "reassignments": 0}
 
     def subscriptions(self) -> Sequence[str]:
         return ("sensor/*/detection", "sensor/*/pose", "sensor/*/status", keys.EVENT)
@@ -90,6 +108,7 @@ class FusionNode:
     # ------------------------------------------------------------------ tick
     def on_tick(self, tick: Tick, inbox: Sequence[tuple[str, Envelope]]) -> list[Outgoing]:
         by_time: dict[float, list[Measurement]] = {}
+        scans_at: dict[float, list[Scan]] = {}
         captures: list[WorldEvent] = []
         for rel, env in inbox:
             msg = env.msg
@@ -101,6 +120,11 @@ class FusionNode:
                         sensor_x_m=msg.sensor_x_m, sensor_y_m=msg.sensor_y_m, fov_radius_m=msg.fov_radius_m,
                         detection_id=j))
                 by_time.setdefault(msg.t_s, [])
+                # the scan itself, points or not: where this sensor looked (p_d, clutter: the scenario's)
+                scans_at.setdefault(msg.t_s, []).append(Scan(msg.t_s, msg.sensor_id, msg.sensor_x_m, msg.sensor_y_m,
+                                                             msg.fov_radius_m))
+            elif isinstance(msg, WorldEvent) and msg.kind == "escape":
+                self.targets_gone.add(msg.target_id)
             elif isinstance(msg, Pose) and sid == msg.sensor_id:
                 prev = self.poses.get(sid)
                 if prev is None or msg.t_s >= prev.t_s:
@@ -111,11 +135,17 @@ class FusionNode:
                 (self.link_down.add if msg.state == "down" else self.link_down.discard)(sid)
             elif isinstance(msg, Presence) and msg.role == "sensor" and msg.node_id.isdigit():
                 self.alive[int(msg.node_id)] = msg.alive
+        for ev in captures:
+            self.targets_gone.add(ev.target_id)
+        # rho of new tracks: the targets still in the game over the free area
+        n_active = self.scenario.targets.count - len(self.targets_gone)
+        self.tracker.new_target_density_m2 = max(n_active, 1) / self.free_area_m2
         for t in sorted(by_time):
             ms = by_time[t]
             self.stats["measurements"] += len(ms)
+            self.stats["scans"] += len(scans_at.get(t, ()))
             if self.tracker.t_s is None or t >= self.tracker.t_s:
-                self.tracker.step(t, ms)
+                self.tracker.step(t, ms, scans_at.get(t, ()))
         for ev in captures:
             self._on_capture(ev)
 
@@ -129,7 +159,8 @@ class FusionNode:
             out.append((keys.TRACKS, Tracks(t_s=t, tracks=())))
             return out
 
-        tracks = self.tracker.predict_to(t) if self.tracker.t_s is not None and t >= self.tracker.t_s else self.tracker.tracks
+        trk = self.tracker
+        tracks = trk.predict_to(t) if trk.t_s is not None and t >= trk.t_s else trk.tracks
         self._assign(tracks)
         out.append((keys.TRACKS, Tracks(t_s=t, tracks=tuple(self._track_msg(tr) for tr in tracks))))
         pursuing = {sid: tid for tid, sid in self.assigned.items()}
@@ -197,7 +228,7 @@ class FusionNode:
 
     def _assign(self, tracks: list[Track]) -> None:
         by_id = {tr.track_id: tr for tr in tracks}
-        full = [(tr.track_id, tr.x[:2], tr.x[2:]) for tr in tracks if tr.status == "full"]
+        full = [(tr.track_id, tr.x[:2], tr.x[2:]) for tr in pursuit_candidates(tracks)]
         pursuers = self._pursuers()
         before = dict(self.assigned)
         self._candidate: dict[tuple[int, int], tuple[float, float]] = {}
@@ -219,4 +250,5 @@ class FusionNode:
         return TrackState(track_id=int(tr.track_id), x_m=float(tr.x[0]), y_m=float(tr.x[1]), vx_mps=float(tr.x[2]),
                           vy_mps=float(tr.x[3]), cov=tuple(float(v) for v in P.reshape(16)), status=tr.status,
                           n_sensors=len(tr.sensors), n_updates=int(tr.n_updates),
-                          last_update_t_s=float(tr.last_update_t_s), pursuer_id=self.assigned.get(tr.track_id, -1))
+                          last_update_t_s=float(tr.last_update_t_s), pursuer_id=self.assigned.get(tr.track_id, -1),
+                          existence=float(tr.existence), confirmed=bool(tr.confirmed))

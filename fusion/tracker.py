@@ -11,6 +11,10 @@ sequence of *scans* (the detections of one sensor at one time), in the order
 For each scan every track is predicted to the scan time, the scan is associated
 (chi-square gate + GNN, so a track takes at most one detection per scan), the
 assigned tracks are updated, and every unassigned detection initiates a track.
+Every scan, with detections or without (a :class:`fusion.base.Scan` footprint), also
+updates each track's existence (:mod:`fusion.existence`): a track inside the sensor's
+FOV that gets no detection loses existence (negative information); the SPRT confirms
+tentative tracks and, with the existence probability, decides deletions.
 Because scans are sequential, the detection of a target by a second sensor at the
 same instant updates the track started by the first one, which is how a track
 reaches ``k`` distinct sensors. At the end of the step all tracks are predicted
@@ -23,12 +27,13 @@ scan costs a few vectorised numpy calls.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import shapely
 
 from fusion.associator import GNNAssociator
 from fusion.base import (
@@ -39,16 +44,38 @@ from fusion.base import (
     Initiator,
     Measurement,
     Predictor,
+    Scan,
     Track,
     Updater,
     track_status,
 )
 from fusion.deleter import TrackDeleter
+from fusion.existence import (
+    ExistenceModel,
+    clutter_density,
+    detection_ratio,
+    gaussian_density,
+    miss_ratio,
+    predict_log_odds,
+    probability_in_disk,
+    survival_probability,
+)
 from fusion.initiator import SinglePointInitiator
 from fusion.predictor import ConstantVelocityPredictor
 from fusion.updater import KalmanUpdater
 
-__all__ = ["TrackerConfig", "MultiTargetTracker", "measurement_order_key"]
+__all__ = ["TrackerConfig", "MultiTargetTracker", "measurement_order_key", "free_area_m2", "target_density",
+           "ALPHA", "BETA"]
+
+#: Designed SPRT error rate: probability that a clutter-born track is confirmed. At the
+#: paper scenario's clutter (0.02 per scan, 8 sensors, 2 scans/s: about 64 clutter
+#: tracks in a 200 s game) it allows at most about one confirmed false track per
+#: game, and confirmation is not pursuit (that also needs k distinct sensors).
+ALPHA = 0.01
+#: Designed SPRT error rate: probability that a target's tentative track is deleted
+#: before it is confirmed (a target lost is found again, at the cost of a delay); via the
+#: survival cap it is also about the chance of deleting a confirmed track over its life.
+BETA = 0.01
 
 
 @dataclass(frozen=True)
@@ -78,6 +105,9 @@ class TrackerConfig:
         Optional: delete after this many consecutive in-FOV misses.
     min_sigma_m : float
         Floor on detection standard deviations.
+    existence : ExistenceModel or None
+        Parameters of the track score and existence probability (None: defaults of
+        :class:`fusion.existence.ExistenceModel` with this ``gate_probability``).
     """
 
     v_max_mps: float
@@ -90,6 +120,7 @@ class TrackerConfig:
     miss_cost_nll: float | None = None
     max_consecutive_misses: int | None = None
     min_sigma_m: float = 1.0e-3
+    existence: ExistenceModel | None = None
 
     def __post_init__(self) -> None:
         for name in ("v_max_mps", "q", "max_coast_s", "tentative_timeout_s",
@@ -103,27 +134,56 @@ class TrackerConfig:
             raise FusionConfigError(f"TrackerConfig.k: expected >= 1, got {self.k}")
 
     @classmethod
-    def from_scenario(cls, scenario: object, **overrides: object) -> TrackerConfig:
-        """Build from a :class:`protocol.scenario.Scenario` (``tracking``, ``game.k``, ``targets.v_max_mps``).
+    def from_scenario(cls, scenario: Any, **overrides: Any) -> TrackerConfig:
+        """Build from a :class:`protocol.scenario.Scenario` (``tracking``, ``game.k``, ``targets``, ``sensing``).
 
         ``max_position_trace_m2`` defaults to ``aoi.size_m**2 / 4`` (a position std
-        of about a third of the AOI side); keyword ``overrides`` win.
+        of about a third of the AOI side). The existence model takes, each from the
+        scenario: ``p_d`` and the clutter rate (``sensing``); the AOI side (clutter falls
+        in the FOV disk within the AOI); ``mean_life_s = L / v_mean``, the time a target
+        at the mean of its speed range takes to cross the AOI (how long it stays);
+        ``new_target_density_m2 = targets.count / free area``; and the designed error
+        rates :data:`ALPHA`, :data:`BETA`. Keyword ``overrides`` win.
         """
         sc = scenario
-        kw: dict[str, object] = dict(
-            v_max_mps=sc.targets.v_max_mps,             # type: ignore[attr-defined]
-            q=sc.tracking.process_noise,                # type: ignore[attr-defined]
-            gate_probability=sc.tracking.gate_probability,  # type: ignore[attr-defined]
-            max_coast_s=sc.tracking.max_coast_s,        # type: ignore[attr-defined]
-            tentative_timeout_s=sc.tracking.tentative_timeout_s,  # type: ignore[attr-defined]
-            k=sc.game.k,                                # type: ignore[attr-defined]
-            max_position_trace_m2=sc.aoi.size_m**2 / 4.0,  # type: ignore[attr-defined]
+        L = float(sc.aoi.size_m)
+        v_mean = 0.5 * (float(sc.targets.v_min_mps) + float(sc.targets.v_max_mps))
+        existence = ExistenceModel(
+            p_d=float(sc.sensing.p_d), clutter_rate=float(sc.sensing.clutter_rate),
+            gate_probability=float(sc.tracking.gate_probability), alpha=ALPHA, beta=BETA,
+            mean_life_s=L / v_mean, new_target_density_m2=target_density(sc, int(sc.targets.count)),
+            aoi_size_m=L)
+        kw: dict[str, Any] = dict(
+            v_max_mps=sc.targets.v_max_mps,
+            q=sc.tracking.process_noise,
+            gate_probability=sc.tracking.gate_probability,
+            max_coast_s=sc.tracking.max_coast_s,
+            tentative_timeout_s=sc.tracking.tentative_timeout_s,
+            k=sc.game.k,
+            max_position_trace_m2=L**2 / 4.0,
+            existence=existence,
         )
         kw.update(overrides)
-        return cls(**kw)  # type: ignore[arg-type]
+        return cls(**kw)
 
 
-def measurement_order_key(m: Measurement) -> tuple:
+def free_area_m2(scenario: Any) -> float:
+    """Area of the AOI not covered by obstacles [m^2] (where targets can be)."""
+    L = float(scenario.aoi.size_m)
+    obstacles = [np.asarray(o, dtype=float) for o in scenario.obstacle_arrays()]
+    blocked = 0.0
+    if obstacles:
+        union = shapely.union_all([shapely.Polygon(o) for o in obstacles])
+        blocked = float(union.intersection(shapely.box(0.0, 0.0, L, L)).area)
+    return max(L * L - blocked, 1.0)
+
+
+def target_density(scenario: Any, n_targets: int) -> float:
+    """``rho``: ``n_targets`` spread uniformly over the free area [1/m^2] (floored above 0)."""
+    return max(n_targets, 0) / free_area_m2(scenario)
+
+
+def measurement_order_key(m: Measurement) -> tuple[float | int, ...]:
     """Total order on measurements: ``(t_s, sensor_id, detection_id)``, then the remaining fields."""
     return (m.t_s, m.sensor_id, m.detection_id, m.x_m, m.y_m, m.sigma_m,
             m.sensor_x_m, m.sensor_y_m, m.fov_radius_m)
@@ -140,10 +200,11 @@ class _Meta:
     sensors: frozenset[int]
     status: str
     n_misses: int
+    confirmed: bool
 
 
 class MultiTargetTracker:
-    """Deterministic multi-sensor multi-target Kalman tracker.
+    """Deterministic multi-sensor multi-target Kalman tracker with track existence.
 
     Parameters
     ----------
@@ -152,31 +213,46 @@ class MultiTargetTracker:
         Replacements for the default components (built from ``config``). A
         replacement predictor must accept stacked states ``(m, 4)``/``(m, 4, 4)``.
 
+    Attributes
+    ----------
+    existence : ExistenceModel
+        The existence parameters in use.
+    new_target_density_m2 : float or None
+        ``rho`` of new tracks' initial existence; the owner may lower it as targets
+        leave the game (captures, escapes).
+
     Examples
     --------
     >>> trk = MultiTargetTracker(TrackerConfig(v_max_mps=3.0, k=1))
     >>> m = Measurement(0.0, 1, 10.0, 20.0, 1.0, 0.0, 0.0, 50.0, 0)
-    >>> [(t.track_id, t.status) for t in trk.step(0.0, [m])]
-    [(1, 'full')]
+    >>> [(t.track_id, t.status, t.confirmed) for t in trk.step(0.0, [m])]
+    [(1, 'full', False)]
+    >>> [(t.track_id, t.confirmed) for t in trk.step(1.0, [Measurement(1.0, 1, 10.2, 20.1, 1.0, 0.0, 0.0, 50.0, 0)])]
+    [(1, True)]
     """
 
     def __init__(self, config: TrackerConfig, *, predictor: Predictor | None = None,
                  updater: Updater | None = None, associator: Associator | None = None,
                  initiator: Initiator | None = None, deleter: Deleter | None = None) -> None:
         self.config = config
+        self.existence = config.existence or ExistenceModel(gate_probability=config.gate_probability)
+        self.new_target_density_m2 = self.existence.new_target_density_m2
         self.predictor = predictor or ConstantVelocityPredictor(config.q)
         self.updater = updater or KalmanUpdater(config.min_sigma_m)
         self.associator = associator or GNNAssociator(config.gate_probability, config.miss_cost_nll,
                                                       config.min_sigma_m)
         self.initiator = initiator or SinglePointInitiator(config.v_max_mps, config.min_sigma_m)
         self.deleter = deleter or TrackDeleter(config.max_coast_s, config.max_position_trace_m2,
-                                               config.tentative_timeout_s, config.max_consecutive_misses)
+                                               config.tentative_timeout_s, config.max_consecutive_misses,
+                                               delete_llr=self.existence.delete_llr)
         self._X = np.zeros((0, 4))
         self._P = np.zeros((0, 4, 4))
+        self._S = np.zeros(0)      # track scores (SPRT statistic)
+        self._L = np.zeros(0)      # existence log-odds
         self._meta: list[_Meta] = []
         self._t_s: float | None = None
         self._next_id = 1
-        #: Measurements dropped because they were older than the tracker's time.
+        #: Measurements (and empty scans) dropped because they were older than the tracker's time.
         self.n_out_of_sequence = 0
         #: Tracks deleted by the last :meth:`step` (deleter rules; not :meth:`remove`).
         self.last_deleted: list[Track] = []
@@ -190,51 +266,66 @@ class MultiTargetTracker:
     @property
     def tracks(self) -> list[Track]:
         """Copies of the current tracks at :attr:`t_s`, in track-id order."""
-        return self._snapshot(self._X, self._P)
+        return self._snapshot(self._X, self._P, self._L)
 
     def __len__(self) -> int:
         return len(self._meta)
 
     def predict_to(self, t_s: float) -> list[Track]:
-        """Copies of the current tracks predicted to ``t_s >= self.t_s``; the tracker is not changed."""
+        """Copies of the current tracks predicted to ``t_s >= self.t_s`` (state and existence); no change."""
         if self._t_s is None:
             return []
         dt = t_s - self._t_s
         if dt < 0.0:
             raise FusionInputError(f"predict_to: t_s={t_s} is before the tracker time {self._t_s}")
-        X, P = self._X, self._P
+        X, P, L = self._X, self._P, self._L
         if dt > 0.0 and len(X):
             X, P = self.predictor.predict(X, P, dt)
-        return self._snapshot(X, P, t_s)
+            L = predict_log_odds(L, survival_probability(dt, self.existence.mean_life_s))
+        return self._snapshot(X, P, L, t_s)
 
     # ------------------------------------------------------------------ commands
-    def step(self, t_s: float, measurements: Sequence[Measurement]) -> list[Track]:
-        """Fuse ``measurements`` (all with ``t_s`` at most ``t_s``) and return the tracks at ``t_s``.
+    def step(self, t_s: float, measurements: Sequence[Measurement], scans: Sequence[Scan] = ()) -> list[Track]:
+        """Fuse ``measurements`` and ``scans`` (all at most ``t_s``) and return the tracks at ``t_s``.
 
-        Measurements older than the tracker's current time are dropped and
-        counted in :attr:`n_out_of_sequence` (no retrodiction).
+        ``scans`` are the footprints of every scan made, including those without
+        detections (negative information). A measurement whose scan is not listed
+        implies its footprint (:meth:`fusion.base.Scan.of`). Scans are processed in
+        ``(t_s, sensor_id)`` order; a duplicate footprint is ignored. Inputs older than
+        the tracker's current time are dropped and counted in :attr:`n_out_of_sequence`
+        (no retrodiction).
 
         Raises
         ------
         FusionInputError
-            If ``t_s`` is before the tracker time or a measurement is after ``t_s``.
+            If ``t_s`` is before the tracker time or an input is after ``t_s``.
         """
         if not math.isfinite(t_s):
             raise FusionInputError(f"step: t_s must be finite, got {t_s}")
         if self._t_s is not None and t_s < self._t_s:
             raise FusionInputError(f"step: t_s={t_s} is before the tracker time {self._t_s}")
-        ms: list[Measurement] = []
+        footprints: dict[tuple[float, int], Scan] = {}
+        for sc in sorted(scans, key=_scan_order_key):
+            if sc.t_s > t_s:
+                raise FusionInputError(f"step: scan at {sc.t_s} s is after the step time {t_s} s")
+            if self._t_s is not None and sc.t_s < self._t_s:
+                self.n_out_of_sequence += 1
+                continue
+            footprints.setdefault((sc.t_s, sc.sensor_id), sc)
+        groups: dict[tuple[float, int], list[Measurement]] = {}
         for m in measurements:
             if m.t_s > t_s:
                 raise FusionInputError(f"step: measurement at {m.t_s} s is after the step time {t_s} s")
             if self._t_s is not None and m.t_s < self._t_s:
                 self.n_out_of_sequence += 1
                 continue
-            ms.append(m)
-        ms.sort(key=measurement_order_key)
-        for (scan_t, _sid), scan in itertools.groupby(ms, key=lambda m: (m.t_s, m.sensor_id)):
-            self._predict_all(scan_t)
-            self._process_scan(list(scan))
+            groups.setdefault((m.t_s, m.sensor_id), []).append(m)
+        for key, ms in groups.items():
+            ms.sort(key=measurement_order_key)
+            footprints.setdefault(key, Scan.of(ms[0]))
+        for key in sorted(footprints):
+            self._predict_all(key[0])
+            self._process_scan(footprints[key], groups.get(key, []))
         self._predict_all(t_s)
 
         tracks = self.tracks
@@ -256,15 +347,18 @@ class MultiTargetTracker:
         return deleted
 
     # ------------------------------------------------------------------ internals
-    def _snapshot(self, X: np.ndarray, P: np.ndarray, t_s: float | None = None) -> list[Track]:
+    def _snapshot(self, X: np.ndarray, P: np.ndarray, L: np.ndarray, t_s: float | None = None) -> list[Track]:
         t = self._t_s if t_s is None else t_s
-        return [Track(mt.track_id, X[j].copy(), P[j].copy(), t, mt.born_t_s, mt.last_update_t_s,
-                      mt.n_updates, mt.sensors, mt.status, mt.n_misses)
+        assert t is not None or not self._meta
+        return [Track(mt.track_id, X[j].copy(), P[j].copy(), float(t), mt.born_t_s,  # type: ignore[arg-type]
+                      mt.last_update_t_s, mt.n_updates, mt.sensors, mt.status, mt.n_misses,
+                      float(self._S[j]), float(L[j]), mt.confirmed)
                 for j, mt in enumerate(self._meta)]
 
     def _keep(self, ids: set[int]) -> None:
         idx = [j for j, mt in enumerate(self._meta) if mt.track_id in ids]
         self._X, self._P = self._X[idx], self._P[idx]
+        self._S, self._L = self._S[idx], self._L[idx]
         self._meta = [self._meta[j] for j in idx]
 
     def _predict_all(self, t_s: float) -> None:
@@ -272,26 +366,42 @@ class MultiTargetTracker:
             dt = t_s - self._t_s
             if dt > 0.0 and len(self._meta):
                 self._X, self._P = self.predictor.predict(self._X, self._P, dt)
+                self._L = predict_log_odds(self._L, survival_probability(dt, self.existence.mean_life_s))
         self._t_s = t_s
 
-    def _process_scan(self, scan: list[Measurement]) -> None:
-        """Associate, update and initiate for one sensor scan (all at the tracker time)."""
-        t_s = scan[0].t_s
-        sid = scan[0].sensor_id
+    def _process_scan(self, footprint: Scan, scan: list[Measurement]) -> None:
+        """Associate, update, initiate and update existence for one sensor scan (at the tracker time)."""
+        ex = self.existence
+        t_s = footprint.t_s
+        sid = footprint.sensor_id
         k = self.config.k
+        p_d = ex.p_d if footprint.p_d is None else footprint.p_d
+        rate = ex.clutter_rate if footprint.clutter_rate is None else footprint.clutter_rate
+        lam = clutter_density(rate, footprint.sensor_x_m, footprint.sensor_y_m, footprint.fov_radius_m, ex.aoi_size_m)
         m_before = len(self._meta)
-        assoc = self.associator.associate(self._X, self._P, scan)
+        centre = (footprint.sensor_x_m, footprint.sensor_y_m)
+        p_in = probability_in_disk(self._X[:, :2], self._P[:, :2, :2], centre, footprint.fov_radius_m)
+        ratio = miss_ratio(p_d, ex.gate_probability, p_in)   # unassigned tracks: a miss (1 outside the FOV)
 
-        if assoc.pairs:
+        rho = self.new_target_density_m2
+        # a detection joins a track only if the track explains it better than clutter or a new target
+        # (pair cost -ln g against -ln max(lambda / p_D, rho)), unless the config fixes the miss cost
+        miss_cost = None if self.config.miss_cost_nll is not None else -math.log(max(lam / p_d, rho or 0.0))
+        assoc = self.associator.associate(self._X, self._P, scan, miss_cost) if scan else None
+
+        if assoc is not None and assoc.pairs:
             ti = [j for j, _ in assoc.pairs]
             dets = [scan[i] for _, i in assoc.pairs]
             update_many = getattr(self.updater, "update_many", None)
             if update_many is not None:
-                X1, P1, _, _ = update_many(self._X[ti], self._P[ti], dets)
+                X1, P1, y, S = update_many(self._X[ti], self._P[ti], dets)
             else:
-                outs = [self.updater.update(self._X[j], self._P[j], d) for j, d in zip(ti, dets)]
+                outs = [self.updater.update(self._X[j], self._P[j], d) for j, d in zip(ti, dets, strict=True)]
                 X1 = np.array([o[0] for o in outs])
                 P1 = np.array([o[1] for o in outs])
+                y = np.array([o[2] for o in outs])
+                S = np.array([o[3] for o in outs])
+            ratio[ti] = detection_ratio(p_d, ex.gate_probability, p_in[ti], gaussian_density(y, S), lam)
             self._X[ti] = X1
             self._P[ti] = P1
             for j in ti:
@@ -302,19 +412,34 @@ class MultiTargetTracker:
                 mt.status = track_status(len(mt.sensors), k, mt.status)
                 mt.n_misses = 0
 
-        if assoc.unassigned_tracks and m_before:
-            s = scan[0]
-            ut = np.asarray(assoc.unassigned_tracks)
-            dist = np.hypot(self._X[ut, 0] - s.sensor_x_m, self._X[ut, 1] - s.sensor_y_m)
-            for j in ut[dist <= s.fov_radius_m].tolist():
-                self._meta[j].n_misses += 1
+        if m_before:
+            unassigned = range(m_before) if assoc is None else assoc.unassigned_tracks
+            ut = np.asarray(unassigned, dtype=int)
+            if ut.size:
+                dist = np.hypot(self._X[ut, 0] - centre[0], self._X[ut, 1] - centre[1])
+                for j in ut[dist <= footprint.fov_radius_m].tolist():
+                    self._meta[j].n_misses += 1
+            log_ratio = np.log(np.maximum(ratio, 1e-300))
+            self._S = self._S + log_ratio
+            self._L = self._L + log_ratio
+            confirm = self._S >= ex.confirm_llr
+            for j in np.flatnonzero(confirm).tolist():
+                self._meta[j].confirmed = True
 
-        if assoc.unassigned_detections:
+        if assoc is not None and assoc.unassigned_detections:
             new_ms = [scan[i] for i in assoc.unassigned_detections]
             ids = list(range(self._next_id, self._next_id + len(new_ms)))
             self._next_id += len(new_ms)
             new = self.initiator.initiate(new_ms, ids, k)
+            l0 = ex.initial_log_odds(p_d, lam, rho)
             self._X = np.concatenate([self._X, np.array([t.x for t in new], dtype=float)])
             self._P = np.concatenate([self._P, np.array([t.P for t in new], dtype=float)])
+            self._S = np.concatenate([self._S, np.zeros(len(new))])
+            self._L = np.concatenate([self._L, np.full(len(new), l0)])
             self._meta.extend(_Meta(t.track_id, t.born_t_s, t.last_update_t_s, t.n_updates,
-                                    t.sensors, t.status, t.n_misses) for t in new)
+                                    t.sensors, t.status, t.n_misses, False) for t in new)
+
+
+def _scan_order_key(sc: Scan) -> tuple[float | int | None, ...]:
+    return (sc.t_s, sc.sensor_id, sc.sensor_x_m, sc.sensor_y_m, sc.fov_radius_m,
+            -1.0 if sc.p_d is None else sc.p_d, -1.0 if sc.clutter_rate is None else sc.clutter_rate)

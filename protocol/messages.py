@@ -352,7 +352,12 @@ class Assignment(Message):
 
 @dataclass(frozen=True)
 class TrackState(Message):
-    """One Kalman track as fusion publishes it (state and covariance, row-major 4x4)."""
+    """One Kalman track as fusion publishes it (state and covariance, row-major 4x4).
+
+    ``existence`` is the probability that the track follows a target and ``confirmed``
+    whether the sequential test confirmed it (``fusion/existence.py``); the defaults
+    describe a track of a build without existence (a certain, confirmed track).
+    """
 
     track_id: int = _field("int", lo=0)
     x_m: float = _field("float")
@@ -365,6 +370,8 @@ class TrackState(Message):
     n_updates: int = _field("int", lo=0)
     last_update_t_s: float = _field("float", **TIME)
     pursuer_id: int = _field("int", lo=-1)
+    existence: float = _field("float", default=1.0, lo=0.0, hi=1.0)
+    confirmed: bool = _field("bool", default=True)
 
 
 @dataclass(frozen=True)

@@ -79,9 +79,12 @@ def stub_scenario():
     return SimpleNamespace(
         game=SimpleNamespace(k=3),
         aoi=SimpleNamespace(size_m=200.0),
-        targets=SimpleNamespace(v_max_mps=2.5),
+        targets=SimpleNamespace(v_min_mps=0.5, v_max_mps=2.5, count=4),
+        sensing=SimpleNamespace(p_d=0.8, clutter_rate=0.1),
         tracking=SimpleNamespace(process_noise=0.07, gate_probability=0.99, max_coast_s=12.0,
                                  tentative_timeout_s=4.0),
+        # a 20 m x 20 m block half outside the AOI: 200 m^2 of it blocks the AOI
+        obstacle_arrays=lambda: [np.array([[-10.0, 0.0], [10.0, 0.0], [10.0, 20.0], [-10.0, 20.0]])],
     )
 
 
@@ -115,9 +118,9 @@ class LoggingAssociator(Associator):
     def __init__(self, inner: Associator, log: CallLog) -> None:
         self.inner, self.log = inner, log
 
-    def associate(self, x, P, measurements: Sequence[Measurement]) -> Association:
+    def associate(self, x, P, measurements: Sequence[Measurement], miss_cost_nll=None) -> Association:
         self.log.calls.append("associate")
-        return self.inner.associate(x, P, measurements)
+        return self.inner.associate(x, P, measurements, miss_cost_nll)
 
 
 class LoggingInitiator(Initiator):

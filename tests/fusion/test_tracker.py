@@ -12,7 +12,7 @@ from fusion.base import FusionConfigError, FusionInputError, Track
 from fusion.deleter import TrackDeleter
 from fusion.initiator import SinglePointInitiator
 from fusion.predictor import predict
-from fusion.tracker import MultiTargetTracker, TrackerConfig
+from fusion.tracker import ALPHA, BETA, MultiTargetTracker, TrackerConfig
 
 
 def _scenario(static_sensor, cv_truth, seed=31, n_steps=40, p_d=0.8, clutter=2.0):
@@ -252,6 +252,12 @@ def test_config_validation_and_from_scenario(stub_scenario):
     cfg = TrackerConfig.from_scenario(stub_scenario, max_coast_s=7.0)
     assert (cfg.k, cfg.v_max_mps, cfg.q, cfg.gate_probability, cfg.max_coast_s, cfg.tentative_timeout_s,
             cfg.max_position_trace_m2) == (3, 2.5, 0.07, 0.99, 7.0, 4.0, 10000.0)
+    ex = cfg.existence
+    assert ex is not None
+    assert (ex.p_d, ex.clutter_rate, ex.gate_probability, ex.aoi_size_m) == (0.8, 0.1, 0.99, 200.0)
+    assert (ex.alpha, ex.beta) == (ALPHA, BETA)
+    assert ex.mean_life_s == pytest.approx(200.0 / 1.5)           # L / mean target speed
+    assert ex.new_target_density_m2 == pytest.approx(4 / (200.0**2 - 200.0))   # count / free area
     for bad in (dict(v_max_mps=0.0), dict(v_max_mps=1.0, k=0), dict(v_max_mps=1.0, gate_probability=1.0),
                 dict(v_max_mps=1.0, q=float("nan"))):
         with pytest.raises(FusionConfigError):

@@ -24,14 +24,21 @@ import argparse
 import copy
 import json
 import math
+import multiprocessing as mp
 import statistics
 import sys
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+from tqdm import tqdm
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from protocol import scenario as scen  # noqa: E402
+from protocol.messages import Assignment, Tracks, Truth  # noqa: E402
+from sim.game import play_in_process  # noqa: E402
 
 
 def _live(truth: Any) -> list[tuple[float, float, int]]:
@@ -49,8 +56,6 @@ def _near(x: float, y: float, live: list[tuple[float, float, int]], match_m: flo
 
 def score_record(record: list, dt_s: float, match_m: float = 5.0) -> dict[str, Any]:
     """The false-track figures of one game record (see the module docstring)."""
-    from protocol.messages import Assignment, Tracks, Truth
-
     truth_at: dict[float, Any] = {}
     tracks_at: dict[float, Any] = {}
     pursue_at: dict[float, list[int]] = defaultdict(list)
@@ -100,8 +105,6 @@ def score_record(record: list, dt_s: float, match_m: float = 5.0) -> dict[str, A
 
 
 def _scenario(path: str, clutter: str) -> Any:
-    from protocol import scenario as scen
-
     sc = scen.load(path)
     if clutter == "scenario":
         return sc
@@ -111,8 +114,6 @@ def _scenario(path: str, clutter: str) -> Any:
 
 
 def play_one(job: tuple[str, str, int, float]) -> dict[str, Any]:
-    from sim.game import play_in_process
-
     path, clutter, seed, match_m = job
     sc = _scenario(path, clutter)
     res = play_in_process(sc, seed)
@@ -164,13 +165,9 @@ def main() -> int:
             if not ok:
                 print(f"bench_false_tracks: --clutter {c!r}: expected 'scenario' or a number >= 0", file=sys.stderr)
                 return 2
-    from tqdm import tqdm
-
     jobs = [(args.scenario, c, s, args.match) for c in clutters
             for s in range(args.first_seed, args.first_seed + args.seeds)]
     if args.jobs > 1:
-        import multiprocessing as mp
-
         with mp.Pool(args.jobs) as pool:
             games = list(tqdm(pool.imap(play_one, jobs), total=len(jobs), unit="game"))
     else:

@@ -155,12 +155,17 @@ class GNNAssociator(Associator):
         self.min_sigma_m = float(min_sigma_m)
 
     def associate(self, x: np.ndarray, P: np.ndarray, measurements: Sequence[Measurement],
-                  miss_cost_nll: float | None = None) -> Association:
+                  miss_cost_nll: float | None = None, track_cost_nll: np.ndarray | None = None
+                  ) -> Association:
         """Associate one scan's ``measurements`` with tracks (stacked priors ``x`` (m, 4), ``P`` (m, 4, 4)).
 
         ``miss_cost_nll`` overrides the associator's miss cost for this scan (the tracker
         passes ``-ln max(lambda / p_D, rho)``: a detection joins a track only if the track
         explains it better than clutter or a new target would, see :mod:`fusion.existence`).
+        ``track_cost_nll`` (m,) is added to the pair costs of each track: with ``-ln r_j``
+        the cost is ``-ln(r_j g)``, the likelihood that the detection is track ``j``'s
+        target's (JIPDA's association weight), so a doubtful track does not take a
+        detection from a confirmed one.
 
         Returns
         -------
@@ -175,6 +180,8 @@ class GNNAssociator(Associator):
         d2, logdet = gate_costs(x[:, :2], P[:, :2, :2], z, sigma)
         gated = d2 <= self.gate_d2
         cost = np.where(gated, 0.5 * (d2 + logdet), np.inf)
+        if track_cost_nll is not None:
+            cost = cost + np.asarray(track_cost_nll, dtype=float).reshape(1, m)
         fixed = self.miss_cost_nll if miss_cost_nll is None else miss_cost_nll
         if fixed is not None and not math.isfinite(fixed):
             raise FusionConfigError(f"miss_cost_nll: expected a finite number or None, got {fixed}")

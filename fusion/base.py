@@ -257,12 +257,14 @@ class Associator(abc.ABC):
 
     @abc.abstractmethod
     def associate(self, x: np.ndarray, P: np.ndarray, measurements: Sequence[Measurement],
-                  miss_cost_nll: float | None = None) -> Association:
+                  miss_cost_nll: float | None = None, track_cost_nll: np.ndarray | None = None
+                  ) -> Association:
         """Associate ``measurements`` with the tracks whose stacked priors are ``x`` (m, 4), ``P`` (m, 4, 4).
 
         ``miss_cost_nll``, when given, is this scan's cost of leaving a detection
         unassigned (in nats, against the pair cost ``-ln g``), overriding the
-        associator's own rule.
+        associator's own rule; ``track_cost_nll`` (m,) is added to every pair cost of
+        each track (the tracker passes ``-ln r_j``, its existence).
         """
 
 

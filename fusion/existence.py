@@ -165,7 +165,9 @@ def probability_in_disk(xy: np.ndarray, P_pos: np.ndarray, centre_xy: tuple[floa
     Exact for an isotropic covariance (a non-central chi-square with 2 degrees of
     freedom: ``|X - c|^2 / s^2 ~ chi2'(2, |xy - c|^2 / s^2)``); an anisotropic covariance
     is replaced by the isotropic one of the same determinant, ``s^2 = sqrt(det P_pos)``
-    (the same 1-sigma ellipse area).
+    (the same 1-sigma ellipse area). The tracker's position covariances are isotropic:
+    its constant-velocity model with isotropic measurement noise, process noise and
+    initial covariance is the same on both axes, so ``P_pos = p I`` (tested).
 
     Parameters
     ----------

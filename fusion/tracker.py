@@ -35,8 +35,9 @@ from typing import Any
 import numpy as np
 import shapely
 
-from fusion.associator import GNNAssociator
+from fusion.associator import GNNAssociator, chi2_gate, gate_costs
 from fusion.base import (
+    Association,
     Associator,
     Deleter,
     FusionConfigError,
@@ -245,6 +246,7 @@ class MultiTargetTracker:
         self.deleter = deleter or TrackDeleter(config.max_coast_s, config.max_position_trace_m2,
                                                config.tentative_timeout_s, config.max_consecutive_misses,
                                                delete_llr=self.existence.delete_llr)
+        self._gate_d2 = chi2_gate(config.gate_probability, 2)
         self._X = np.zeros((0, 4))
         self._P = np.zeros((0, 4, 4))
         self._S = np.zeros(0)      # track scores (SPRT statistic)
@@ -387,7 +389,12 @@ class MultiTargetTracker:
         # a detection joins a track only if the track explains it better than clutter or a new target
         # (pair cost -ln g against -ln max(lambda / p_D, rho)), unless the config fixes the miss cost
         miss_cost = None if self.config.miss_cost_nll is not None else -math.log(max(lam / p_d, rho or 0.0))
-        assoc = self.associator.associate(self._X, self._P, scan, miss_cost) if scan else None
+        assoc = None
+        if scan:
+            # pair cost -ln(r_j g): a doubtful track does not take a detection from a confirmed one
+            track_cost = None if miss_cost is None else np.logaddexp(0.0, -self._L)   # -ln r_j
+            assoc = self.associator.associate(self._X, self._P, scan, miss_cost, track_cost)
+        new_ms = self._initiating(scan, assoc, miss_cost) if assoc is not None else []
 
         if assoc is not None and assoc.pairs:
             ti = [j for j, _ in assoc.pairs]
@@ -426,8 +433,7 @@ class MultiTargetTracker:
             for j in np.flatnonzero(confirm).tolist():
                 self._meta[j].confirmed = True
 
-        if assoc is not None and assoc.unassigned_detections:
-            new_ms = [scan[i] for i in assoc.unassigned_detections]
+        if new_ms:
             ids = list(range(self._next_id, self._next_id + len(new_ms)))
             self._next_id += len(new_ms)
             new = self.initiator.initiate(new_ms, ids, k)
@@ -438,6 +444,33 @@ class MultiTargetTracker:
             self._L = np.concatenate([self._L, np.full(len(new), l0)])
             self._meta.extend(_Meta(t.track_id, t.born_t_s, t.last_update_t_s, t.n_updates,
                                     t.sensors, t.status, t.n_misses, False) for t in new)
+
+
+    def _initiating(self, scan: list[Measurement], assoc: Association, miss_cost: float | None
+                    ) -> list[Measurement]:
+        """The unassigned detections that start tracks: those no confirmed track explains.
+
+        A detection that a confirmed track would have taken (inside its gate and, with a
+        miss cost, ``-ln(r_j g) < miss_cost``) but that went to nothing because the track
+        took another detection is the target's own (the track took a false alarm) or a
+        false alarm: a track started on it would only duplicate the target's track (the
+        two then split its detections, and the one that loses them dies by missed
+        scans). Targets that close are taken one at a time, each once it leaves the
+        other's gate.
+        """
+        un = list(assoc.unassigned_detections)
+        conf = [j for j, mt in enumerate(self._meta) if mt.confirmed]
+        if not un or not conf:
+            return [scan[i] for i in un]
+        z = np.array([[scan[i].x_m, scan[i].y_m] for i in un], dtype=float)
+        sigma = np.maximum(np.array([scan[i].sigma_m for i in un], dtype=float), self.config.min_sigma_m)
+        d2, logdet = gate_costs(self._X[conf, :2], self._P[conf, :2, :2], z, sigma)
+        explained = d2 <= self._gate_d2
+        if miss_cost is not None:
+            cost = 0.5 * (d2 + logdet) + np.logaddexp(0.0, -self._L[conf])[None, :]   # -ln(r_j g)
+            explained &= cost < miss_cost
+        keep = np.flatnonzero(~explained.any(axis=1)).tolist()
+        return [scan[un[i]] for i in keep]
 
 
 def _scan_order_key(sc: Scan) -> tuple[float | int | None, ...]:

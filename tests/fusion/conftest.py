@@ -12,8 +12,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from fusion.associator import GNNAssociator
 from fusion.base import Association, Associator, Deleter, Initiator, Measurement, Predictor, Track, Updater
-from fusion.predictor import cv_process_noise, cv_transition
+from fusion.deleter import TrackDeleter
+from fusion.initiator import SinglePointInitiator
+from fusion.predictor import ConstantVelocityPredictor, cv_process_noise, cv_transition
+from fusion.updater import KalmanUpdater
 
 
 @dataclass(frozen=True)
@@ -118,9 +122,10 @@ class LoggingAssociator(Associator):
     def __init__(self, inner: Associator, log: CallLog) -> None:
         self.inner, self.log = inner, log
 
-    def associate(self, x, P, measurements: Sequence[Measurement], miss_cost_nll=None) -> Association:
+    def associate(self, x, P, measurements: Sequence[Measurement], miss_cost_nll=None,
+                  track_cost_nll=None) -> Association:
         self.log.calls.append("associate")
-        return self.inner.associate(x, P, measurements, miss_cost_nll)
+        return self.inner.associate(x, P, measurements, miss_cost_nll, track_cost_nll)
 
 
 class LoggingInitiator(Initiator):
@@ -144,12 +149,6 @@ class LoggingDeleter(Deleter):
 @pytest.fixture
 def logging_components():
     """Factory ``(config) -> (log, kwargs)`` of logging wrappers around the default components."""
-    from fusion.associator import GNNAssociator
-    from fusion.deleter import TrackDeleter
-    from fusion.initiator import SinglePointInitiator
-    from fusion.predictor import ConstantVelocityPredictor
-    from fusion.updater import KalmanUpdater
-
     def build(cfg):
         log = CallLog()
         kw = dict(

@@ -37,7 +37,7 @@ def _brute_force(track_ids, pursuer_ids, current, times):
         used = [s for s in choice if s is not None]
         if len(used) != len(set(used)):
             continue
-        cost = [times[s, t] for s, t in zip(choice, open_t) if s is not None]
+        cost = [times[s, t] for s, t in zip(choice, open_t, strict=True) if s is not None]
         if any(math.isinf(c) for c in cost):
             continue
         cand = (len(cost), sum(cost))
@@ -55,12 +55,13 @@ def test_matches_brute_force_on_random_small_cases():
         track_ids = [t for t in all_tracks if rng.random() < 0.8]
         pursuer_ids = [s for s in all_pursuers if rng.random() < 0.8]
         current = {}
-        for t, s in zip(all_tracks, rng.permutation(all_pursuers).tolist()):
+        for t, s in zip(all_tracks, rng.permutation(all_pursuers).tolist(), strict=False):
             if rng.random() < 0.5:
                 current[t] = int(s)
         times = {(s, t): (math.inf if rng.random() < 0.25 else float(rng.uniform(1, 100)))
                  for s in all_pursuers for t in all_tracks}
-        got = assign_pursuers(_tracks(track_ids), _pursuers(pursuer_ids), current, lambda s, t: times[s, t])
+        got = assign_pursuers(_tracks(track_ids), _pursuers(pursuer_ids), current,
+                              lambda s, t, times=times: times[s, t])
         kept, (n_best, total_best) = _brute_force(track_ids, pursuer_ids, current, times)
         # structure: one pursuer per track, only live ones, kept pairs untouched
         assert len(set(got.values())) == len(got)

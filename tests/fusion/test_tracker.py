@@ -242,8 +242,9 @@ def test_components_are_composed_in_order(make_measurement, logging_components):
     assert [t.n_updates for t in tracks] == [2, 1]
     ref = MultiTargetTracker(cfg)
     ref.step(0.0, [make_measurement(0.0, 0.0)])
-    ref_tracks = ref.step(1.0, [make_measurement(0.5, 0.0, t_s=1.0), make_measurement(60.0, 0.0, t_s=1.0, detection_id=1)])
-    for a, b in zip(tracks, ref_tracks):  # per-pair filterpy path == vectorised path
+    ref_tracks = ref.step(1.0, [make_measurement(0.5, 0.0, t_s=1.0),
+                                make_measurement(60.0, 0.0, t_s=1.0, detection_id=1)])
+    for a, b in zip(tracks, ref_tracks, strict=True):  # per-pair filterpy path == vectorised path
         np.testing.assert_allclose(a.P, b.P, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(a.x, b.x, rtol=1e-12, atol=1e-12)
 

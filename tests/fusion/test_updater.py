@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import chi2
 
-from fusion.predictor import predict, predict_many
+from fusion.predictor import cv_process_noise, cv_transition, predict, predict_many
 from fusion.updater import H_POSITION, KalmanUpdater, update, update_many
 
 
@@ -96,7 +96,6 @@ def test_covariance_stays_symmetric_psd(seed, n, log_sigma, log_q):
 
 def _nees_run(q_true, q_filter, n_runs=200, n_steps=40, dt=1.0, sigma=2.0, seed=7):
     """Run-averaged NEES per step of a CV filter on simulated CV targets (vectorised over runs)."""
-    from fusion.predictor import cv_process_noise, cv_transition
 
     rng = np.random.default_rng(seed)
     F, L = cv_transition(dt), np.linalg.cholesky(cv_process_noise(dt, q_true))

@@ -24,24 +24,36 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
+import shapely
 
 from agents import coverage, planner
 from agents.control import ControlParams, follow_channel
-from agents.decomposition import Decomposition, c_target, observation_labels
+from agents.decomposition import c_target, observation_labels
+from agents.inputs import decomposition_for, free_points_for, track_prior
 from agents.intercept import NoIntercept, intercept_on_graph, intercept_time
 from agents.planner import PlanningError
 from protocol import keys
 from protocol.lockstep import Outgoing
 from protocol.messages import (
-    Assignment, Cmd, Detection, Envelope, LinkStatus, Observation, Plan, Pose, Tick, Tracks, TrackState,
+    Assignment,
+    Cmd,
+    Detection,
+    Envelope,
+    LinkStatus,
+    Observation,
+    Plan,
+    Pose,
+    Tick,
+    Tracks,
+    TrackState,
 )
-from protocol.scenario import Scenario
+from protocol.scenario import Scenario, ScenarioError
+from protocol.strategies import STRATEGIES
 
-STRATEGIES = ("paper", "static", "lawnmower", "random")
 POSE_STALE_S = 5.0         # a peer pose older than this is not counted in X (eq. 20)
 PURSUIT_REPLAN_S = 1.0     # pursuit channel refresh period
 DIRECT_APPROACH_M = 6.0    # closer than this (and in line of sight) go straight at the target
@@ -49,37 +61,7 @@ LEAD_S = 1.0               # aim this far ahead of the target on the final appro
 MIN_REPLAN_S = 1.0         # at most one extra replan per second when tracks change
 PLAN_N_THETA = 32          # headings of the P_S quadrature while planning (ranking, not reporting)
 
-
-@functools.lru_cache(maxsize=64)
-def _decomposition(aoi: float, cell: float, obstacles: tuple, polygon: tuple | None, fov: float) -> Decomposition:
-    """G_i depends only on the platform and the map: shared by agents of the same kind."""
-    obs = [np.asarray(o, dtype=float) for o in obstacles]
-    poly = None if polygon is None else np.asarray(polygon, dtype=float)
-    return Decomposition(aoi, cell, obs, poly, fov)
-
-
-def decomposition_for(scenario: Scenario, sensor_id: int) -> Decomposition:
-    s = scenario.sensor(sensor_id)
-    return _decomposition(scenario.aoi.size_m, scenario.aoi.cell_m, tuple(o.vertices for o in scenario.obstacles),
-                          s.polygon, s.fov_radius_m)
-
-
-def track_prior(scenario: Scenario) -> coverage.TrackPrior:
-    """What is known of unobserved tracks (eqs. 18-19): heading, speed, leg durations f_t."""
-    p, t = scenario.planner, scenario.targets
-    n = len(p.prior_durations_s)
-    return coverage.TrackPrior(heading_rad=tuple(p.prior_heading_rad), speed_mps=(t.v_min_mps, t.v_max_mps),
-                               durations_s=tuple(p.prior_durations_s), duration_pmf=tuple([1.0 / n] * n))
-
-
-@functools.lru_cache(maxsize=16)
-def _free_points(aoi: float, spacing: float, obstacles: tuple) -> tuple[np.ndarray, np.ndarray]:
-    return coverage.free_space_points(aoi, spacing, [np.asarray(o, dtype=float) for o in obstacles])
-
-
-def free_points_for(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """f_p: uniform over free space (obstacles excluded), on the planner's grid."""
-    return _free_points(scenario.aoi.size_m, scenario.planner.ps_spacing_m, tuple(o.vertices for o in scenario.obstacles))
+PlanKey = tuple[object, ...]  # what a plan was made for: ("detect", goal), ("pursue", track_id), ...
 
 
 @dataclass
@@ -119,7 +101,7 @@ class AgentNode:
         self.waypoints = np.empty((0, 2))
         self.wp_index = 0
         self.last_plan_t = -math.inf
-        self.plan_key: tuple = ()
+        self.plan_key: PlanKey = ()
         self.link_down: set[int] = set()
         self.stats = {"replans": 0, "planning_failures": 0, "detections": 0}
         self._sweep: np.ndarray | None = None
@@ -147,7 +129,7 @@ class AgentNode:
                 else:
                     try:
                         is_ugv = self.scenario.sensor(sid).is_ugv
-                    except ValueError:
+                    except ScenarioError:
                         continue  # a sensor the scenario does not know: not ours to count
                     self.peers[sid] = _Peer(msg.x_m, msg.y_m, msg.t_s, is_ugv)
             elif isinstance(msg, Observation) and msg.sensor_id == self.id:
@@ -183,7 +165,8 @@ class AgentNode:
             return None
         r = self.spec.fov_radius_m
         # a return outside the disk cannot be ours (a corrupt or mis-addressed scan)
-        pts = tuple(p for p in obs.points if math.hypot(p[0] - pose.x_m, p[1] - pose.y_m) <= r + 3 * self.scenario.sensing.noise_std_m)
+        gate_m = r + 3 * self.scenario.sensing.noise_std_m
+        pts = tuple(p for p in obs.points if math.hypot(p[0] - pose.x_m, p[1] - pose.y_m) <= gate_m)
         self.stats["detections"] += len(pts)
         return Detection(sensor_id=self.id, t_s=obs.t_s, scan=obs.scan, sensor_x_m=pose.x_m, sensor_y_m=pose.y_m,
                          fov_radius_m=r, sigma_m=self.scenario.sensing.noise_std_m, points=pts)
@@ -223,7 +206,7 @@ class AgentNode:
             out.append((keys.sensor(self.id, "cmd"), Cmd(sensor_id=self.id, t_s=t, v_mps=v, omega_radps=w)))
         return out
 
-    def _set_plan(self, waypoints: np.ndarray, t: float, key: tuple) -> None:
+    def _set_plan(self, waypoints: np.ndarray, t: float, key: PlanKey) -> None:
         wps = np.asarray(waypoints, dtype=float).reshape(-1, 2)
         self.last_plan_t = t
         self.stats["replans"] += 1
@@ -234,12 +217,19 @@ class AgentNode:
         self.wp_index = 0
         self._plan_dirty = True
 
+    def _here(self) -> Pose:
+        """The own pose: planning and control only run once it is known (``on_tick`` returns before)."""
+        assert self.pose is not None, "planning before the first pose"
+        return self.pose
+
     def _xy(self) -> np.ndarray:
-        return np.array([self.pose.x_m, self.pose.y_m])
+        here = self._here()
+        return np.array([here.x_m, here.y_m])
 
     def _network(self, t: float) -> np.ndarray:
         """X: every counted sensor's FOV disk, this one first (rows [x, y, r])."""
-        rows = [[self.pose.x_m, self.pose.y_m, self.spec.fov_radius_m]]
+        here = self._here()
+        rows = [[here.x_m, here.y_m, self.spec.fov_radius_m]]
         for sid in sorted(self.peers):
             p = self.peers[sid]
             if t - p.t_s > POSE_STALE_S or sid in self.link_down:
@@ -261,7 +251,8 @@ class AgentNode:
             self._plan_sweep(t, start)
             return
         if self.strategy == "random":
-            if len(self.waypoints) and self.plan_key[:1] == ("random",) and np.hypot(*(self.waypoints[-1] - self._xy())) > self.params.accept_radius_m:
+            if (len(self.waypoints) and self.plan_key[:1] == ("random",)
+                    and np.hypot(*(self.waypoints[-1] - self._xy())) > self.params.accept_radius_m):
                 self.last_plan_t = t
                 return
             reach = np.flatnonzero(d.component == d.component[start])
@@ -321,7 +312,8 @@ class AgentNode:
     def _plan_sweep(self, t: float, start: int) -> None:
         if self._sweep is None:
             self._sweep = self._sweep_pattern()
-        if len(self.waypoints) and self.plan_key[:1] == ("sweep",) and np.hypot(*(self.waypoints[-1] - self._xy())) > self.params.accept_radius_m * 2:
+        if (len(self.waypoints) and self.plan_key[:1] == ("sweep",)
+                and np.hypot(*(self.waypoints[-1] - self._xy())) > self.params.accept_radius_m * 2):
             self.last_plan_t = t
             return
         target = self._sweep[self._sweep_i % len(self._sweep)]
@@ -345,7 +337,7 @@ class AgentNode:
             pts += [(x, ys[0]), (x, ys[1])]
         return np.asarray(pts)
 
-    def _channel_to(self, start: int, goal: int, t: float, key: tuple) -> None:
+    def _channel_to(self, start: int, goal: int, t: float, key: PlanKey) -> None:
         try:
             path = planner.shortest_channel(self.decomp, start, goal)
         except PlanningError:
@@ -353,7 +345,8 @@ class AgentNode:
             return
         self._set_waypoints_from(path, t, key)
 
-    def _set_waypoints_from(self, path: Sequence[int], t: float, key: tuple, end_xy=None) -> None:
+    def _set_waypoints_from(self, path: Sequence[int], t: float, key: PlanKey,
+                            end_xy: np.ndarray | None = None) -> None:
         wps = self.decomp.path_to_waypoints(path, start_xy=self._xy(), end_xy=end_xy, shortcut=True)
         if len(wps) > 1:
             wps = wps[1:]  # the first point is where we stand
@@ -362,10 +355,11 @@ class AgentNode:
     # ------------------------------------------------------------------ pursuit mode
     def _plan_pursuit(self, t: float) -> None:
         a = self.assignment
+        if a is None:
+            return  # pursuit mode comes with an assignment
         tr = next((x for x in self.tracks if x.track_id == a.track_id), None)
-        if tr is None:
-            if a is not None:  # no estimate yet: head for the coordinator's interception point
-                self._pursue_to(np.array([a.goal_x_m, a.goal_y_m]), t, a.track_id)
+        if tr is None:  # no estimate yet: head for the coordinator's interception point
+            self._pursue_to(np.array([a.goal_x_m, a.goal_y_m]), t, a.track_id)
             return
         dt = max(0.0, t - self.tracks_t_s)
         p_t = np.array([tr.x_m + tr.vx_mps * dt, tr.y_m + tr.vy_mps * dt])
@@ -406,14 +400,13 @@ class AgentNode:
     def _control(self) -> tuple[float, float]:
         if not len(self.waypoints):
             return 0.0, 0.0
-        pose = (self.pose.x_m, self.pose.y_m, self.pose.heading_rad)
+        here = self._here()
+        pose = (here.x_m, here.y_m, here.heading_rad)
         others = np.array([[p.x_m, p.y_m] for sid, p in sorted(self.peers.items())
-                           if p.is_ugv and self.pose.t_s - p.t_s <= POSE_STALE_S]).reshape(-1, 2)
+                           if p.is_ugv and here.t_s - p.t_s <= POSE_STALE_S]).reshape(-1, 2)
         v, w, self.wp_index = follow_channel(pose, self.waypoints, self.wp_index, self.obstacles, others, self.params)
         return float(v), float(w)
 
 
-def _point(xy: np.ndarray):
-    import shapely
-
+def _point(xy: np.ndarray) -> shapely.Point:
     return shapely.Point(float(xy[0]), float(xy[1]))

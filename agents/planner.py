@@ -37,11 +37,14 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
+
 from agents.decomposition import Decomposition, polyline_length_m
+from agents.errors import NoChannel, PlanningError
 
 __all__ = [
     "PlanningError",
@@ -59,15 +62,7 @@ __all__ = [
 ]
 
 
-class PlanningError(Exception):
-    """Base class of the planning errors."""
-
-
-class NoChannel(PlanningError):
-    """No obstacle-free channel joins the requested cells (or a point is outside the AOI)."""
-
-
-def _cell_array(decomp: Decomposition, values, name: str) -> np.ndarray:
+def _cell_array(decomp: Decomposition, values: ArrayLike, name: str) -> np.ndarray:
     arr = np.asarray(values, dtype=float)
     if arr.shape != (decomp.n_cells,):
         raise ValueError(f"{name}: expected shape ({decomp.n_cells},), got {arr.shape}")
@@ -97,10 +92,11 @@ class ArcRewards:
 
     def as_dict(self) -> dict[tuple[int, int], float]:
         """``{(tail, head): R}`` for every directed arc."""
-        return {(int(a), int(b)): float(r) for a, b, r in zip(self.tail, self.head, self.reward)}
+        return {(int(a), int(b)): float(r) for a, b, r in zip(self.tail, self.head, self.reward, strict=True)}
 
 
-def arc_rewards(decomp: Decomposition, ps_cell, p_r, w_s: float, w_r: float, w_d: float) -> ArcRewards:
+def arc_rewards(decomp: Decomposition, ps_cell: ArrayLike, p_r: ArrayLike, w_s: float, w_r: float,
+                w_d: float) -> ArcRewards:
     """Sensing reward of every arc, eq. (4).
 
     Parameters
@@ -123,7 +119,8 @@ def arc_rewards(decomp: Decomposition, ps_cell, p_r, w_s: float, w_r: float, w_d
 
 
 def channel_reward(
-    decomp: Decomposition, path: Sequence[int], ps_cell, p_r, w_s: float, w_r: float, w_d: float
+    decomp: Decomposition, path: Sequence[int], ps_cell: ArrayLike, p_r: ArrayLike, w_s: float, w_r: float,
+    w_d: float,
 ) -> float:
     """Total eq. (4) reward ``sum_{(l,i) in mu} R(l,i)`` of a channel (the eq. 23 objective)."""
     idx = np.asarray(list(path), dtype=np.int64)
@@ -165,9 +162,9 @@ def astar_channel(
     start, goal = int(start), int(goal)
     for name, k in (("start", start), ("goal", goal)):
         if not (0 <= k < decomp.n_cells) or not decomp.free[k]:
-            raise NoChannel(f"{name} cell {k} is not a free cell")
+            raise NoChannel(f"{name} cell {k} is not a free cell", **{name: k})
     if decomp.component[start] != decomp.component[goal]:
-        raise NoChannel(f"cells {start} and {goal} are in different components of G")
+        raise NoChannel(f"cells {start} and {goal} are in different components of G", start=start, goal=goal)
     if start == goal:
         return [start]
     indptr, nbr = decomp.adjacency_lists
@@ -202,11 +199,11 @@ def astar_channel(
                 g[v] = nd
                 parent[v] = u
                 push(heap, (nd + h[v], v))
-    raise NoChannel(f"no channel from cell {start} to cell {goal}")
+    raise NoChannel(f"no channel from cell {start} to cell {goal}", start=start, goal=goal)
 
 
 # ---------------------------------------------------------------------- detection, eq. (23)
-def detection_arc_costs(decomp: Decomposition, p_r, w_r: float, w_d: float) -> tuple[np.ndarray, float]:
+def detection_arc_costs(decomp: Decomposition, p_r: ArrayLike, w_r: float, w_d: float) -> tuple[np.ndarray, float]:
     """Non-negative A* arc costs for the detection objective (module docstring).
 
     Returns
@@ -225,7 +222,7 @@ def detection_arc_costs(decomp: Decomposition, p_r, w_r: float, w_d: float) -> t
     return np.maximum(raw + shift, 0.0), shift
 
 
-def detection_goal(decomp: Decomposition, start_cell: int, ps_cell, p_r) -> int:
+def detection_goal(decomp: Decomposition, start_cell: int, ps_cell: ArrayLike, p_r: ArrayLike) -> int:
     """``kappa_f`` of eq. (23): the observation cell with the largest ``P_R + P_S``
     among the cells reachable from ``start_cell``; if there is no reachable observation
     cell, the reachable free cell with the largest ``P_S``. Ties -> lowest index."""
@@ -233,7 +230,7 @@ def detection_goal(decomp: Decomposition, start_cell: int, ps_cell, p_r) -> int:
     pr = _cell_array(decomp, p_r, "p_r")
     start_cell = int(start_cell)
     if not (0 <= start_cell < decomp.n_cells) or not decomp.free[start_cell]:
-        raise NoChannel(f"start cell {start_cell} is not a free cell")
+        raise NoChannel(f"start cell {start_cell} is not a free cell", start=start_cell)
     reach = decomp.component == decomp.component[start_cell]
     obs = reach & (pr > 0)
     cand = obs if np.any(obs) else reach
@@ -244,8 +241,8 @@ def detection_goal(decomp: Decomposition, start_cell: int, ps_cell, p_r) -> int:
 def detection_channel(
     decomp: Decomposition,
     start_cell: int,
-    ps_cell,
-    p_r,
+    ps_cell: ArrayLike,
+    p_r: ArrayLike,
     w_s: float,
     w_r: float,
     w_d: float,
@@ -274,24 +271,39 @@ def detection_channel(
 
 
 # ---------------------------------------------------------------------- pursuit
-def _endpoint_cells(decomp: Decomposition, start_xy, goal_xy) -> tuple[int, int]:
+def _endpoint_cells(decomp: Decomposition, start_xy: ArrayLike, goal_xy: ArrayLike) -> tuple[int, int]:
     s, g = decomp.cells_of(np.array([np.asarray(start_xy, float).reshape(2), np.asarray(goal_xy, float).reshape(2)]))
     if s < 0:
-        raise NoChannel(f"start {tuple(np.asarray(start_xy, float).ravel())} is outside the AOI")
+        raise NoChannel(f"start {tuple(np.asarray(start_xy, float).ravel())} is outside the AOI", start=start_xy)
     if g < 0:
-        raise NoChannel(f"goal {tuple(np.asarray(goal_xy, float).ravel())} is outside the AOI")
+        raise NoChannel(f"goal {tuple(np.asarray(goal_xy, float).ravel())} is outside the AOI", goal=goal_xy)
     return int(s), int(g)
 
 
 def shortest_channel(decomp: Decomposition, start: int, goal: int) -> list[int]:
     """Shortest channel between two free cells with eq. (5) lengths, A* with the
-    Euclidean (centroid distance) heuristic."""
+    Euclidean (centroid distance) heuristic.
+
+    Examples
+    --------
+    On an open 3 x 3 grid of 10 m cells, corner to corner takes four arcs (4-neighbours):
+
+    >>> from agents.decomposition import Decomposition
+    >>> d = Decomposition(30.0, 10.0, [], None, 5.0)
+    >>> path = shortest_channel(d, 0, 8)
+    >>> path[0], path[-1], len(path)
+    (0, 8, 5)
+
+    See Also
+    --------
+    pursuit_channel : the same between two points of the AOI.
+    """
     _, _, arc = decomp.directed_arcs
     h = np.hypot(*(decomp.centroids - decomp.centroids[int(goal)]).T)
     return astar_channel(decomp, start, goal, decomp.arc_d_m[arc], h)
 
 
-def pursuit_channel(decomp: Decomposition, start_xy, goal_xy) -> list[int]:
+def pursuit_channel(decomp: Decomposition, start_xy: ArrayLike, goal_xy: ArrayLike) -> list[int]:
     """Pursuit-mode channel ``mu_p*``: the shortest obstacle-free channel from the cell
     of ``start_xy`` to the cell of the interception point ``goal_xy`` (points in
     non-free cells snap to the nearest free cell).
@@ -309,7 +321,7 @@ _PATH_CACHE_SIZE = 4096
 
 
 def _cached_shortest_channel(decomp: Decomposition, start: int, goal: int) -> list[int]:
-    cache = decomp._cache.setdefault("pursuit_paths", {})
+    cache: dict[tuple[int, int], list[int]] = decomp._cache.setdefault("pursuit_paths", {})
     key = (start, goal)
     path = cache.get(key)
     if path is None:
@@ -320,7 +332,8 @@ def _cached_shortest_channel(decomp: Decomposition, start: int, goal: int) -> li
     return path
 
 
-def channel_length_m(decomp: Decomposition, start_xy, goal_xy, shortcut: bool = False) -> float:
+def channel_length_m(decomp: Decomposition, start_xy: ArrayLike, goal_xy: ArrayLike,
+                     shortcut: bool = False) -> float:
     """Length ``L(p_P, delta)`` of the obstacle-free channel from ``start_xy`` to ``goal_xy``.
 
     The length of the waypoint polyline ``path_to_waypoints(mu, start_xy, goal_xy,

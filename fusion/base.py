@@ -66,14 +66,27 @@ STATUS_FULL = "full"
 
 # --------------------------------------------------------------------------- errors
 class FusionError(MttError):
-    """Base class of the errors raised by :mod:`fusion`."""
+    """Base class of the errors raised by :mod:`fusion`.
+
+    Attributes
+    ----------
+    name : str
+        The offending parameter or input (``gate_probability``, ``Measurement.sigma_m``), or ``""``.
+    value : object
+        Its value, when there is one (else None).
+    """
+
+    def __init__(self, message: str, *, name: str = "", value: object = None) -> None:
+        super().__init__(message)
+        self.name = name
+        self.value = value
 
 
-class FusionConfigError(FusionError, ValueError):
+class FusionConfigError(FusionError):
     """An invalid tracker / associator / deleter parameter."""
 
 
-class FusionInputError(FusionError, ValueError):
+class FusionInputError(FusionError):
     """Invalid input to a tracker step (e.g. a measurement from the future)."""
 
 
@@ -100,9 +113,10 @@ class Measurement:
 
     def __post_init__(self) -> None:
         if not self.sigma_m >= 0.0:  # also rejects NaN
-            raise FusionInputError(f"Measurement.sigma_m: expected >= 0, got {self.sigma_m}")
+            raise FusionInputError(f"Measurement.sigma_m: expected >= 0, got {self.sigma_m}",
+                                   name="Measurement.sigma_m", value=self.sigma_m)
         if not (math.isfinite(self.t_s) and math.isfinite(self.x_m) and math.isfinite(self.y_m)):
-            raise FusionInputError(f"Measurement: t_s, x_m, y_m must be finite, got {self}")
+            raise FusionInputError(f"Measurement: t_s, x_m, y_m must be finite, got {self}", name="Measurement")
 
 
 @dataclass(frozen=True)
@@ -125,13 +139,16 @@ class Scan:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.t_s) and math.isfinite(self.sensor_x_m) and math.isfinite(self.sensor_y_m)):
-            raise FusionInputError(f"Scan: t_s, sensor_x_m, sensor_y_m must be finite, got {self}")
+            raise FusionInputError(f"Scan: t_s, sensor_x_m, sensor_y_m must be finite, got {self}",
+                                   name="Scan", value=self)
         if not self.fov_radius_m >= 0.0:
-            raise FusionInputError(f"Scan.fov_radius_m: expected >= 0, got {self.fov_radius_m}")
+            raise FusionInputError(f"Scan.fov_radius_m: expected >= 0, got {self.fov_radius_m}",
+                                   name="Scan.fov_radius_m", value=self.fov_radius_m)
         if self.p_d is not None and not 0.0 < self.p_d <= 1.0:
-            raise FusionInputError(f"Scan.p_d: expected in (0, 1], got {self.p_d}")
+            raise FusionInputError(f"Scan.p_d: expected in (0, 1], got {self.p_d}", name="Scan.p_d", value=self.p_d)
         if self.clutter_rate is not None and not self.clutter_rate >= 0.0:
-            raise FusionInputError(f"Scan.clutter_rate: expected >= 0, got {self.clutter_rate}")
+            raise FusionInputError(f"Scan.clutter_rate: expected >= 0, got {self.clutter_rate}",
+                                   name="Scan.clutter_rate", value=self.clutter_rate)
 
     @classmethod
     def of(cls, m: Measurement) -> Scan:

@@ -55,15 +55,17 @@ class TrackDeleter(Deleter):
         for name, v in (("max_coast_s", max_coast_s), ("max_position_trace_m2", max_position_trace_m2),
                         ("tentative_timeout_s", tentative_timeout_s)):
             if not v > 0.0:
-                raise FusionConfigError(f"{name}: expected > 0, got {v}")
+                raise FusionConfigError(f"{name}: expected > 0, got {v}", name=name, value=v)
         if max_consecutive_misses is not None and max_consecutive_misses < 1:
-            raise FusionConfigError(f"max_consecutive_misses: expected >= 1 or None, got {max_consecutive_misses}")
+            raise FusionConfigError(f"max_consecutive_misses: expected >= 1 or None, got {max_consecutive_misses}",
+                                    name="max_consecutive_misses", value=max_consecutive_misses)
         self.max_coast_s = float(max_coast_s)
         self.max_position_trace_m2 = float(max_position_trace_m2)
         self.tentative_timeout_s = float(tentative_timeout_s)
         self.max_consecutive_misses = max_consecutive_misses
         if delete_llr is not None and not (delete_llr < 0.0 and math.isfinite(delete_llr)):
-            raise FusionConfigError(f"delete_llr: expected a finite number < 0 or None, got {delete_llr}")
+            raise FusionConfigError(f"delete_llr: expected a finite number < 0 or None, got {delete_llr}",
+                                    name="delete_llr", value=delete_llr)
         self.delete_llr = delete_llr
 
     def should_delete(self, track: Track, t_s: float) -> bool:

@@ -96,7 +96,7 @@ def wald_thresholds(alpha: float, beta: float) -> tuple[float, float]:
     """
     if not (0.0 < alpha < 1.0 and 0.0 < beta < 1.0 and alpha + beta < 1.0):
         raise FusionConfigError(f"SPRT error rates: expected 0 < alpha, beta and alpha + beta < 1, "
-                                f"got alpha={alpha}, beta={beta}")
+                                f"got alpha={alpha}, beta={beta}", name="alpha, beta", value=(alpha, beta))
     return math.log(beta / (1.0 - alpha)), math.log((1.0 - beta) / alpha)
 
 
@@ -270,18 +270,23 @@ class ExistenceModel:
 
     def __post_init__(self) -> None:
         if not 0.0 < self.p_d <= 1.0:
-            raise FusionConfigError(f"ExistenceModel.p_d: expected in (0, 1], got {self.p_d}")
+            raise FusionConfigError(f"ExistenceModel.p_d: expected in (0, 1], got {self.p_d}",
+                                    name="ExistenceModel.p_d", value=self.p_d)
         if not (self.clutter_rate >= 0.0 and math.isfinite(self.clutter_rate)):
             raise FusionConfigError(
-                f"ExistenceModel.clutter_rate: expected a finite number >= 0, got {self.clutter_rate}")
+                f"ExistenceModel.clutter_rate: expected a finite number >= 0, got {self.clutter_rate}",
+                name="ExistenceModel.clutter_rate", value=self.clutter_rate)
         if not 0.0 < self.gate_probability < 1.0:
-            raise FusionConfigError(f"ExistenceModel.gate_probability: expected in (0, 1), got {self.gate_probability}")
+            raise FusionConfigError(f"ExistenceModel.gate_probability: expected in (0, 1), got {self.gate_probability}",
+                                    name="ExistenceModel.gate_probability", value=self.gate_probability)
         wald_thresholds(self.alpha, self.beta)
         if not self.mean_life_s > 0.0:
-            raise FusionConfigError(f"ExistenceModel.mean_life_s: expected > 0, got {self.mean_life_s}")
+            raise FusionConfigError(f"ExistenceModel.mean_life_s: expected > 0, got {self.mean_life_s}",
+                                    name="ExistenceModel.mean_life_s", value=self.mean_life_s)
         rho = self.new_target_density_m2
         if rho is not None and not (rho > 0.0 and math.isfinite(rho)):
-            raise FusionConfigError(f"ExistenceModel.new_target_density_m2: expected a finite number > 0, got {rho}")
+            raise FusionConfigError(f"ExistenceModel.new_target_density_m2: expected a finite number > 0, got {rho}",
+                                    name="ExistenceModel.new_target_density_m2", value=rho)
 
     @property
     def delete_llr(self) -> float:

@@ -249,6 +249,7 @@ def _clutter_run(rng, n_scans, rate_true, rate_model, alpha, beta, r=10.0, dt=0.
     return [(tid in confirmed, life[tid]) for tid in done]
 
 
+@pytest.mark.slow  # ~3-16 s of Monte Carlo
 def test_monte_carlo_clutter_confirmation_rate_and_lifetime():
     """Clutter only, at a rate where a false track's gate often holds a later false alarm
     (2 per scan in a 10 m disk), with alpha = beta = 0.1 so that confirmations are frequent
@@ -374,6 +375,7 @@ def test_monte_carlo_true_target_confirmation_and_early_deletion():
     assert abs(first - p_first) <= 4 * se1, (first, p_first)
 
 
+@pytest.mark.slow  # ~3-16 s of Monte Carlo
 def test_monte_carlo_a_true_target_stays_tracked():
     """p_D = 0.9 over 600 scans (300 s) in the FOV, 40 runs, without clutter and at the paper's
     clutter density (0.05 per scan in a 15 m disk, 7e-5 per m^2).

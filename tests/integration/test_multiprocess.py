@@ -133,13 +133,20 @@ def test_kill9_sensor_mid_game_barrier_goes_on_and_pursuit_is_reassigned(procs, 
     procs.items[f"sensor-{victim}"].send_signal(signal.SIGKILL)
     s_kill = live_game.seq
     wait_for(lambda: live_game.seq >= s_kill + 2, 2.0, "the barrier to stop waiting for the killed sensor (2 s)")
-    other = [s.id for s in sc.ugvs if s.id != victim][0]
-    wait_for(lambda: any(s == other and t == track for s, t in pursuing[-20:]), 60, "the pursuit to be reassigned")
+    n_kill = len(pursuing)
+    # the victim's track goes to another UGV; if every other UGV is already pursuing (fusion never
+    # takes a pursuer off its track), it waits for one to capture, and the track may by then have
+    # been deleted and found again under a new id (track existence): then the game still ends
+    # with every target captured by the others
+    reassigned = lambda: any(s != victim and t == track for s, t in pursuing[n_kill:])  # noqa: E731
+    wait_for(lambda: reassigned() or procs.items["sim"].poll() is not None, 300, "the pursuit to be reassigned")
     assert procs.items["sim"].wait(600) == 0, procs.log("sim")
     assert time.monotonic() - t_kill > 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert f"sensor/{victim}" in metrics["run"]["nodes_left"]
     assert metrics["game"]["end"] == "game_over"
+    if not reassigned():
+        assert metrics["game"]["all_captured"], metrics["targets"]
 
 
 def test_hung_sensor_is_noticed_within_2_s(procs, live_game) -> None:

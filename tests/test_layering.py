@@ -53,11 +53,11 @@ FORBIDDEN_PACKAGES = {
     "viz": {"deploy"},
 }
 
-# (path prefix, module) pending moves of the mavlink engineer (issue 7), tested apart (xfail)
-# until they land: bridge/geo.py becomes protocol/frames.py (DESIGN.md rule 4: the frames
-# are part of the contract); the signing-key loader the simulated autopilot borrows from
-# bridge/mavlink_io.py goes with the one copy of the signing helpers; sim/autopilot.py
-# becomes a package whose parser lives in sim/autopilot/__main__.py.
+# (path prefix, module) moves of the mavlink engineer (issue 7), landed and tested apart so
+# they stay done: bridge/geo.py became protocol/frames.py (DESIGN.md rule 4: the frames are
+# part of the contract); the signing-key loader the simulated autopilot borrowed from
+# bridge/mavlink_io.py went to protocol/ardupilot.py with the one copy of the signing
+# helpers; sim/autopilot.py became a package whose parser lives in sim/autopilot/__main__.py.
 PENDING_MOVES = {("sim/", "bridge.geo"), ("sim/", "bridge.mavlink_io"), ("sim/autopilot.py", "argparse")}
 
 
@@ -145,9 +145,6 @@ def test_module_keeps_to_its_layer(path: Path) -> None:
     assert not bad, "\n".join(map(str, bad))
 
 
-@pytest.mark.xfail(strict=False, reason="sim imports bridge.geo until the mavlink engineer moves bridge/geo.py to "
-                                        "protocol/frames.py (with the signing-key loader out of bridge and the "
-                                        "sim/autopilot parser into sim/autopilot/__main__.py), issue 7")
 def test_pending_moves_have_landed() -> None:
     bad = [v for p in ALL for v in violations(p) if pending(v)]
     assert not bad, "\n".join(map(str, bad))

@@ -20,9 +20,21 @@ enters at least ``k`` distinct disks,
     F(u) = P(v >= u) = clip((v_max - u) / (v_max - v_min), 0, 1),
 
 where ``s_(k)`` is the k-th smallest near-intersection distance over the sensors
-(``0`` for a disk containing ``p``, ``inf`` outside the heading cone). The heading
-integral is a midpoint rule on ``n_theta`` headings; sensors that cannot be reached
-(``||c - p|| - r > v_max T``) are culled first.
+(``0`` for a disk containing ``p``, ``inf`` outside the heading cone). Two rules
+integrate over the heading:
+
+* :func:`leg_detection_probability` (one leg duration, its own breakpoints per point):
+  a composite Gauss-Legendre rule whose breakpoints are the integrand's jumps and
+  kinks -- the cone edges ``bearing +- alpha`` (where the error of an equal-step rule
+  comes from) and the headings where ``s_i(theta) = v_min T`` or ``v_max T``. Its error
+  is below 1e-4 where a 128-heading midpoint rule reaches 0.006 (bench/bench_coverage.py).
+* P_S and Delta P_S (eqs. 19-20) need one heading grid shared by every point, sensor and
+  candidate (Delta P_S combines the candidate's ``s`` with the others' order statistics
+  heading by heading): a midpoint rule on ``n_theta`` headings (``N_THETA``; the planner
+  ranks with 32). ``leg_detection_probability(..., n_theta=n)`` gives that rule too.
+
+Sensors that cannot be reached (``||c - p|| - r > v_max T``) are culled first. The loops
+are compiled (numba, :mod:`agents.coverage_kernels`).
 
 P_S (eq. 19) integrates this against f_p (uniform over free space) and f_t (a PMF over
 leg durations); Delta P_S (eq. 20) is the change of P_S when one sensor moves.
@@ -31,31 +43,42 @@ leg durations); Delta P_S (eq. 20) is the change of P_S when one sensor moves.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any
 
 import numpy as np
 import shapely
+from numpy.typing import ArrayLike, NDArray
+
+from agents import coverage_kernels as _k
+from protocol.errors import MttError
+
+FloatArray = NDArray[np.float64]
 
 N_THETA = 128  # headings of the midpoint rule
 
 
-class CoverageError(ValueError):
-    """Invalid coverage input."""
+class CoverageError(MttError, ValueError):
+    """Invalid coverage input (``detail`` says what)."""
+
+    def __init__(self, detail: str) -> None:
+        super().__init__(detail)
+        self.detail = detail
 
 
 # --------------------------------------------------------------------------- the cones
-def heading_cone_half_angle(sensor_xy, r_m, point_xy) -> np.ndarray:
+def heading_cone_half_angle(sensor_xy: ArrayLike, r_m: ArrayLike, point_xy: ArrayLike) -> FloatArray:
     """eq. (7): alpha = asin(r / ||p_P - p_T||); pi where the point is inside the disk."""
     rel = np.asarray(sensor_xy, dtype=float) - np.asarray(point_xy, dtype=float)
     d = np.hypot(rel[..., 0], rel[..., 1])
     r = np.asarray(r_m, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
         alpha = np.arcsin(np.clip(r / np.where(d > 0, d, 1.0), -1.0, 1.0))
-    return np.where(d <= r, math.pi, alpha)
+    return np.asarray(np.where(d <= r, math.pi, alpha), dtype=float)
 
 
-def heading_cone_vectors(sensor_xy, r_m, point_xy) -> tuple[np.ndarray, np.ndarray]:
+def heading_cone_vectors(sensor_xy: ArrayLike, r_m: ArrayLike, point_xy: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """eqs. (8)-(9): the unit generators h (bearing rotated by +alpha) and l (by -alpha) of K_theta."""
     rel = np.asarray(sensor_xy, dtype=float) - np.asarray(point_xy, dtype=float)
     d = np.hypot(rel[..., 0], rel[..., 1])[..., None]
@@ -67,15 +90,16 @@ def heading_cone_vectors(sensor_xy, r_m, point_xy) -> tuple[np.ndarray, np.ndarr
     return h, l_
 
 
-def heading_in_cone(sensor_xy, r_m, point_xy, heading_rad) -> np.ndarray:
+def heading_in_cone(sensor_xy: ArrayLike, r_m: ArrayLike, point_xy: ArrayLike, heading_rad: ArrayLike) -> NDArray[np.bool_]:
     """eq. (11): bearing - alpha <= theta <= bearing + alpha (angles wrapped)."""
     rel = np.asarray(sensor_xy, dtype=float) - np.asarray(point_xy, dtype=float)
     bearing = np.arctan2(rel[..., 1], rel[..., 0])
     phi = np.angle(np.exp(1j * (np.asarray(heading_rad, dtype=float) - bearing)))
-    return np.abs(phi) <= heading_cone_half_angle(sensor_xy, r_m, point_xy) + 1e-12
+    return np.asarray(np.abs(phi) <= heading_cone_half_angle(sensor_xy, r_m, point_xy) + 1e-12)
 
 
-def velocity_bounds(sensor_xy, r_m, point_xy, heading_rad, t_s) -> tuple[np.ndarray, np.ndarray]:
+def velocity_bounds(sensor_xy: ArrayLike, r_m: ArrayLike, point_xy: ArrayLike, heading_rad: ArrayLike,
+                    t_s: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """eq. (15): speeds for which the target at time ``t`` is inside the disk, for heading theta.
 
     With ``p = p_P - p_T``, ``along = p . (cos, sin)`` and ``perp = p x (cos, sin)``:
@@ -94,17 +118,17 @@ def velocity_bounds(sensor_xy, r_m, point_xy, heading_rad, t_s) -> tuple[np.ndar
     return np.where(np.isnan(v_hi), np.nan, np.maximum(v_lo, 0.0)), v_hi
 
 
-def velocity_cone_angles(v_min_mps, v_max_mps) -> tuple[np.ndarray, np.ndarray]:
+def velocity_cone_angles(v_min_mps: ArrayLike, v_max_mps: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """eq. (14): eta, mu = atan(1 / v) of the velocity cone generators (12)-(13)."""
     with np.errstate(divide="ignore"):
         return np.arctan(1.0 / np.asarray(v_min_mps, float)), np.arctan(1.0 / np.asarray(v_max_mps, float))
 
 
-def velocity_cone_vectors(heading_rad, eta_rad, mu_rad) -> tuple[np.ndarray, np.ndarray]:
+def velocity_cone_vectors(heading_rad: ArrayLike, eta_rad: ArrayLike, mu_rad: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """eqs. (12)-(13): unit generators xi, omega of K_v in the velocity plane of heading theta."""
     th = np.asarray(heading_rad, float)[..., None]
 
-    def gen(a):
+    def gen(a: ArrayLike) -> FloatArray:
         a = np.asarray(a, float)[..., None]
         return np.concatenate([np.cos(th) * np.sin(np.pi / 2 - a), np.sin(th) * np.sin(np.pi / 2 - a),
                                np.cos(np.pi / 2 - a)], axis=-1)
@@ -112,85 +136,96 @@ def velocity_cone_vectors(heading_rad, eta_rad, mu_rad) -> tuple[np.ndarray, np.
     return gen(eta_rad), gen(mu_rad)
 
 
-def opening_angle(u, w) -> np.ndarray:
+def opening_angle(u: ArrayLike, w: ArrayLike) -> FloatArray:
     """eqs. (16)-(17): the angle from generator ``u`` to ``w`` (0 if misordered, the Heaviside).
 
     The paper writes ``asin ||u x w||``, which equals this angle only below pi/2; atan2 of
     the cross and dot products is exact for every opening up to pi.
     """
-    u, w = np.asarray(u, float), np.asarray(w, float)
-    if u.shape[-1] == 3:
-        s = np.linalg.norm(np.cross(u, w), axis=-1)
+    u_, w_ = np.asarray(u, float), np.asarray(w, float)
+    if u_.shape[-1] == 3:
+        s = np.linalg.norm(np.cross(u_, w_), axis=-1)
     else:
-        s = u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0]
-    ang = np.arctan2(s, np.sum(u * w, axis=-1))
-    return np.where(s >= 0, ang, 0.0)
+        s = u_[..., 0] * w_[..., 1] - u_[..., 1] * w_[..., 0]
+    ang = np.arctan2(s, np.sum(u_ * w_, axis=-1))
+    return np.asarray(np.where(s >= 0, ang, 0.0), dtype=float)
 
 
-def psi(sensor_xy, r_m, point_xy) -> np.ndarray:
+def psi(sensor_xy: ArrayLike, r_m: ArrayLike, point_xy: ArrayLike) -> FloatArray:
     """eq. (16): opening angle of K_theta, psi = 2 alpha."""
     h, l_ = heading_cone_vectors(sensor_xy, r_m, point_xy)
     inside = heading_cone_half_angle(sensor_xy, r_m, point_xy) >= math.pi
-    return np.where(inside, 2 * math.pi, opening_angle(l_, h))
+    return np.asarray(np.where(inside, 2 * math.pi, opening_angle(l_, h)), dtype=float)
 
 
-def zeta(sensor_xy, r_m, point_xy, heading_rad, t_s) -> np.ndarray:
+def zeta(sensor_xy: ArrayLike, r_m: ArrayLike, point_xy: ArrayLike, heading_rad: ArrayLike, t_s: ArrayLike) -> FloatArray:
     """eq. (17): opening angle of K_v for heading theta: eta - mu (0 outside K_theta)."""
     lo, hi = velocity_bounds(sensor_xy, r_m, point_xy, heading_rad, t_s)
     eta, mu = velocity_cone_angles(lo, hi)
     out = np.asarray(eta - mu, dtype=float)
-    return np.where(np.isnan(out), 0.0, out)
+    return np.asarray(np.where(np.isnan(out), 0.0, out), dtype=float)
 
 
 # --------------------------------------------------------------------------- legs
-def _thetas(heading: tuple[float, float], n_theta: int) -> np.ndarray:
+def _thetas(heading: tuple[float, float], n_theta: int) -> FloatArray:
     lo, hi = float(heading[0]), float(heading[1])
     if hi < lo:
         raise CoverageError(f"heading range ({lo}, {hi}): expected lo <= hi")
     if hi == lo:
         return np.array([lo])
-    return lo + (np.arange(n_theta) + 0.5) * (hi - lo) / n_theta
+    return np.asarray(lo + (np.arange(n_theta) + 0.5) * (hi - lo) / n_theta, dtype=float)
 
 
-def _f_speed(u: np.ndarray, speed: tuple[float, float]) -> np.ndarray:
-    """F(u) = P(v >= u) for v uniform on [v_min, v_max]."""
+def _check_speed(speed: tuple[float, float]) -> tuple[float, float]:
     vmin, vmax = float(speed[0]), float(speed[1])
     if vmax < vmin or vmin < 0:
         raise CoverageError(f"speed range ({vmin}, {vmax}): expected 0 <= v_min <= v_max")
+    return vmin, vmax
+
+
+def _f_speed(u: FloatArray, speed: tuple[float, float]) -> FloatArray:
+    """F(u) = P(v >= u) for v uniform on [v_min, v_max]."""
+    vmin, vmax = _check_speed(speed)
     if vmax == vmin:
         return (u <= vmax).astype(float)
     with np.errstate(invalid="ignore"):
-        return np.clip((vmax - u) / (vmax - vmin), 0.0, 1.0)
+        return np.asarray(np.clip((vmax - u) / (vmax - vmin), 0.0, 1.0), dtype=float)
 
 
-def _duration_mix(prior: "TrackPrior") -> tuple[np.ndarray, np.ndarray]:
+def _duration_mix(prior: TrackPrior) -> tuple[FloatArray, FloatArray]:
     """G(s) = sum_j f_t(dt_j) F(s / dt_j) is piecewise linear in s: its breakpoints and values.
 
-    One ``np.interp`` then replaces a clip per leg duration (same values up to rounding).
+    One interpolation then replaces a clip per leg duration (same values up to rounding).
     """
     vmin, vmax = float(prior.speed_mps[0]), float(prior.speed_mps[1])
     xs = sorted({0.0, *(dt * vmin for dt in prior.durations_s), *(dt * vmax for dt in prior.durations_s)})
     xp = np.asarray(xs, dtype=float)
-    fp = sum(pm * _f_speed(xp / dt, prior.speed_mps) for dt, pm in zip(prior.durations_s, prior.duration_pmf))
-    return xp, np.asarray(fp, dtype=float)
+    fp = np.zeros_like(xp)
+    for dt, pm in zip(prior.durations_s, prior.duration_pmf, strict=True):
+        fp += pm * _f_speed(xp / dt, prior.speed_mps)
+    return xp, fp
 
 
-def _mix(s: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
-    """G(s) of :func:`_duration_mix` (G(inf) = 0: beyond every leg's reach)."""
-    out = np.interp(s, xp, fp)
-    return np.where(np.isinf(s), fp[-1], out)
+def _points(points: ArrayLike) -> FloatArray:
+    return np.ascontiguousarray(np.asarray(points, dtype=float).reshape(-1, 2))
 
 
-def near_distances(points, sensors, thetas, reach_m: float) -> tuple[np.ndarray, np.ndarray]:
+def _sensors(sensors: ArrayLike) -> FloatArray:
+    return np.ascontiguousarray(np.asarray(sensors, dtype=float).reshape(-1, 3))
+
+
+def near_distances(points: ArrayLike, sensors: ArrayLike, thetas: ArrayLike, reach_m: float) -> tuple[FloatArray, NDArray[np.int64]]:
     """s_i(theta) for every point, reachable sensor and heading: (P, K, H), padded with inf.
 
-    Returns ``(s, sensor_index)`` where ``sensor_index`` (P, K) is -1 for padding.
+    Returns ``(s, sensor_index)`` where ``sensor_index`` (P, K) is -1 for padding. (A
+    reference in numpy; the probabilities below use the compiled order statistics.)
     """
-    pts = np.asarray(points, dtype=float).reshape(-1, 2)
-    sen = np.asarray(sensors, dtype=float).reshape(-1, 3)
-    P, N, H = len(pts), len(sen), len(thetas)
+    pts = _points(points)
+    sen = _sensors(sensors)
+    th = np.asarray(thetas, dtype=float).reshape(-1)
+    P, N, H = len(pts), len(sen), len(th)
     if N == 0 or P == 0:
-        return np.full((P, 0, H), np.inf), np.zeros((P, 0), dtype=int)
+        return np.full((P, 0, H), np.inf), np.zeros((P, 0), dtype=np.int64)
     rel = sen[None, :, :2] - pts[:, None, :]                  # (P, N, 2)
     d = np.hypot(rel[..., 0], rel[..., 1])
     ok = d - sen[None, :, 2] <= reach_m
@@ -199,37 +234,75 @@ def near_distances(points, sensors, thetas, reach_m: float) -> tuple[np.ndarray,
     pi, si = np.nonzero(ok)                                   # reachable pairs, by point
     rank = np.arange(len(pi)) - (np.cumsum(counts) - counts)[pi]
     s = np.full((P, K, H), np.inf)
-    idx = np.full((P, K), -1, dtype=int)
+    idx = np.full((P, K), -1, dtype=np.int64)
     if len(pi):
-        s[pi, rank] = _near_one(rel[pi, si], sen[si, 2], thetas)   # only the reachable pairs
+        s[pi, rank] = _near_one(rel[pi, si], sen[si, 2], th)   # only the reachable pairs
         idx[pi, rank] = si
     return s, idx
 
 
-def _near_one(rel: np.ndarray, r, thetas: np.ndarray) -> np.ndarray:
+def _near_one(rel: FloatArray, r: ArrayLike, thetas: FloatArray) -> FloatArray:
     """s(theta) of disks of radius r (scalar or (M,)) at relative positions ``rel`` (M, 2) = centre - point."""
     d = np.hypot(rel[:, 0], rel[:, 1])
-    r = np.broadcast_to(np.asarray(r, dtype=float), d.shape)
+    rr = np.broadcast_to(np.asarray(r, dtype=float), d.shape)
     bearing = np.arctan2(rel[:, 1], rel[:, 0])
-    alpha = np.arcsin(np.clip(r / np.where(d > 0, d, 1.0), 0.0, 1.0))
+    alpha = np.arcsin(np.clip(rr / np.where(d > 0, d, 1.0), 0.0, 1.0))
     phi = (thetas[None, :] - bearing[:, None] + np.pi) % (2 * np.pi) - np.pi
-    disc = (r**2)[:, None] - (d[:, None] * np.sin(phi)) ** 2
+    disc = (rr**2)[:, None] - (d[:, None] * np.sin(phi)) ** 2
     s = d[:, None] * np.cos(phi) - np.sqrt(np.maximum(disc, 0.0))
     s = np.where((np.abs(phi) <= alpha[:, None]) & (disc >= 0), np.maximum(s, 0.0), np.inf)
-    return np.where((d <= r)[:, None], 0.0, s)
+    return np.asarray(np.where((d <= rr)[:, None], 0.0, s), dtype=float)
 
 
-def _kth(s: np.ndarray, k: int) -> np.ndarray:
-    """k-th smallest along axis 1 (inf if fewer than k)."""
-    K = s.shape[1]
-    if k > K:
-        return np.full((s.shape[0], s.shape[2]), np.inf)
-    if k == 1:
-        return s.min(axis=1)
-    return np.partition(s, k - 1, axis=1)[:, k - 1, :]
+def _grid_step(th: FloatArray) -> tuple[float, float]:
+    """(lo, step) of a midpoint grid ``lo + (j + 1/2) step`` (step 0 for a single heading)."""
+    if len(th) < 2:
+        return float(th[0]), 0.0
+    step = float(th[1] - th[0])
+    return float(th[0] - 0.5 * step), step
 
 
-def leg_detection_probability(points, sensors, heading, speed, duration, k=1, *, n_theta: int = N_THETA) -> np.ndarray:
+def _order_stats(pts: FloatArray, sen: FloatArray, th: FloatArray, reach: float, k: int) -> FloatArray:
+    """The k smallest near distances (P, k, H) (inf where fewer sensors reach), compiled."""
+    if len(pts) == 0 or len(sen) == 0:
+        return np.full((len(pts), k, len(th)), np.inf)
+    lo, step = _grid_step(th)
+    return np.asarray(_k.kth_near(pts, sen, np.cos(th), np.sin(th), float(reach), int(k), lo, step), dtype=float)
+
+
+_LATTICE_TOL = 1e-9        # metres: a relative vector this close to the lattice is on it
+_LATTICE_MAX_TABLE = 1 << 22  # entries of the per-vector table (32 MB)
+
+
+def _lattice(cand: FloatArray, pts: FloatArray, R: float, H: int) -> tuple[float, float, float] | None:
+    """(g, off_x, off_y) if every candidate - point vector is ``(i g + off_x, j g + off_y)``, else None.
+
+    Cells and the f_p grid of the planner share such a lattice (g = the cell side when the
+    f_p spacing is a multiple of it); then Delta P_S tabulates the candidate's cone once
+    per relative vector instead of once per (candidate, point) pair.
+    """
+    if len(cand) < 64 or len(pts) == 0:
+        return None
+    steps = np.concatenate([np.diff(np.unique(cand[:, 0])), np.diff(np.unique(cand[:, 1]))])
+    steps = steps[steps > _LATTICE_TOL]
+    if not len(steps):
+        return None
+    g = float(steps.min())
+    n = int(math.ceil(R / g)) + 2
+    if (2 * n + 1) ** 2 * H > _LATTICE_MAX_TABLE:
+        return None
+    for col in (cand[:, 0], cand[:, 1], pts[:, 0], pts[:, 1]):
+        q = (col - col[0]) / g
+        if np.abs(q - np.round(q)).max() * g > _LATTICE_TOL:
+            return None
+    off = cand[0] - pts[0]
+    off = off - np.round(off / g) * g
+    return g, float(off[0]), float(off[1])
+
+
+def leg_detection_probability(points: ArrayLike, sensors: ArrayLike, heading: tuple[float, float],
+                              speed: tuple[float, float], duration: float, k: int = 1, *,
+                              n_theta: int | None = None) -> FloatArray:
     """Probability that the straight leg from each point enters >= k distinct FOV disks.
 
     Parameters
@@ -240,6 +313,9 @@ def leg_detection_probability(points, sensors, heading, speed, duration, k=1, *,
     speed : (v_min, v_max) m/s; speed uniform on it.
     duration : leg length in seconds.
     k : how many distinct sensors must see the leg.
+    n_theta : None (default): the edge-aware Gauss rule (breakpoints at the cone edges and
+        at the speed limits, see the module docstring); an integer: the midpoint rule on
+        that many headings, the one P_S (eq. 19) and Delta P_S (eq. 20) use.
 
     Returns
     -------
@@ -258,11 +334,22 @@ def leg_detection_probability(points, sensors, heading, speed, duration, k=1, *,
         raise CoverageError(f"k: expected >= 1, got {k}")
     if not duration > 0:
         raise CoverageError(f"duration: expected > 0, got {duration}")
+    vmin, vmax = _check_speed(speed)
+    pts, sen = _points(points), _sensors(sensors)
+    if n_theta is None:
+        lo, hi = float(heading[0]), float(heading[1])
+        if hi < lo:
+            raise CoverageError(f"heading range ({lo}, {hi}): expected lo <= hi")
+        if len(pts) == 0 or len(sen) == 0:
+            return np.zeros(len(pts))
+        return np.asarray(_k.leg_probability_edges(pts, sen, lo, hi, vmin, vmax, float(duration), int(k),
+                                                   EDGE_PIECE_RAD), dtype=float)
     th = _thetas(heading, n_theta)
-    reach = float(speed[1]) * float(duration)
-    s, _ = near_distances(points, sensors, th, reach)
-    sk = _kth(s, k)
-    return _f_speed(sk / float(duration), speed).mean(axis=1)
+    sk = _order_stats(pts, sen, th, vmax * float(duration), int(k))[:, -1, :]
+    return np.asarray(_f_speed(sk / float(duration), speed).mean(axis=1), dtype=float)
+
+
+EDGE_PIECE_RAD = math.pi / 32  # longest piece of the edge-aware rule (6 Gauss nodes each)
 
 
 # --------------------------------------------------------------------------- P_S
@@ -282,7 +369,8 @@ class TrackPrior:
             raise CoverageError("TrackPrior: duration_pmf must be non-negative and sum to 1")
 
 
-def free_space_points(aoi_size_m: float, spacing_m: float, obstacles: Sequence[np.ndarray] = ()) -> tuple[np.ndarray, np.ndarray]:
+def free_space_points(aoi_size_m: float, spacing_m: float,
+                      obstacles: Sequence[ArrayLike] = ()) -> tuple[FloatArray, FloatArray]:
     """f_p: grid points (cell centres of ``spacing_m``) outside every obstacle, equal weights."""
     n = max(int(math.ceil(aoi_size_m / spacing_m - 1e-9)), 1)
     step = aoi_size_m / n
@@ -297,32 +385,58 @@ def free_space_points(aoi_size_m: float, spacing_m: float, obstacles: Sequence[n
     return pts, w
 
 
-def _norm_weights(weights, n: int) -> np.ndarray:
+def _norm_weights(weights: ArrayLike, n: int) -> FloatArray:
     w = np.asarray(weights, dtype=float).reshape(-1)
     if len(w) != n:
         raise CoverageError(f"weights: expected {n} values, got {len(w)}")
     tot = w.sum()
     if not tot > 0:
         raise CoverageError("weights: expected a positive sum")
-    return w / tot
+    return np.asarray(w / tot, dtype=float)
 
 
-def detection_probability(sensors, free_points, weights, prior: TrackPrior, k: int = 1, *, n_theta: int = N_THETA) -> float:
-    """eq. (19): P_S(X) = sum_j f_t(dt_j) sum_p f_p(p) P_leg(p; X, dt_j)."""
-    pts = np.asarray(free_points, dtype=float).reshape(-1, 2)
+def detection_probability(sensors: ArrayLike, free_points: ArrayLike, weights: ArrayLike, prior: TrackPrior,
+                          k: int = 1, *, n_theta: int = N_THETA) -> float:
+    """eq. (19): P_S(X) = sum_j f_t(dt_j) sum_p f_p(p) P_leg(p; X, dt_j) (midpoint rule on ``n_theta``)."""
+    pts = _points(free_points)
     w = _norm_weights(weights, len(pts))
     th = _thetas(prior.heading_rad, n_theta)
     reach = prior.speed_mps[1] * max(prior.durations_s)
-    s, _ = near_distances(pts, sensors, th, reach)
-    sk = _kth(s, k)
-    total = 0.0
-    for dt, pm in zip(prior.durations_s, prior.duration_pmf):
-        total += pm * float(w @ _f_speed(sk / dt, prior.speed_mps).mean(axis=1))
-    return total
+    sen = _sensors(sensors)
+    if len(pts) == 0 or len(sen) == 0:
+        return 0.0
+    lo, step = _grid_step(th)
+    # sum_j f_t(dt_j) F(s / dt_j) = G(s), the piecewise-linear mixture (one interpolation per heading)
+    return float(_k.detection_sum(pts, w, sen, np.cos(th), np.sin(th), float(reach), int(k), lo, step,
+                                  *_Mix.of(prior).args()))
 
 
-def detection_gain(sensors, i: int, candidates, free_points, weights, prior: TrackPrior, k: int = 1, *,
-                   n_theta: int = N_THETA, chunk: int = 64) -> np.ndarray:
+@dataclass(frozen=True)
+class _Mix:
+    """G(s) = sum_j f_t(dt_j) F(s / dt_j) in the form the compiled kernels take."""
+
+    xp: FloatArray
+    fp: FloatArray
+    step: bool
+    dts: FloatArray
+    pmf: FloatArray
+    vmax: float
+
+    @classmethod
+    def of(cls, prior: TrackPrior) -> _Mix:
+        xp, fp = _duration_mix(prior)
+        return cls(xp, fp, bool(prior.speed_mps[1] == prior.speed_mps[0]), np.asarray(prior.durations_s, float),
+                   np.asarray(prior.duration_pmf, float), float(prior.speed_mps[1]))
+
+    def args(self) -> tuple[Any, ...]:
+        return (self.xp, self.fp, self.step, self.dts, self.pmf, self.vmax)
+
+    def table(self, s: FloatArray) -> FloatArray:
+        return np.asarray(_k.mix_table(np.ascontiguousarray(s), *self.args()), dtype=float)
+
+
+def detection_gain(sensors: ArrayLike, i: int, candidates: ArrayLike, free_points: ArrayLike, weights: ArrayLike,
+                   prior: TrackPrior, k: int = 1, *, n_theta: int = N_THETA, chunk: int = 64) -> FloatArray:
     """eq. (20): Delta P_S = P_S(X with sensor i at each candidate) - P_S(X), shape (C,).
 
     Sensor i only changes points within its reach ``R = r_i + v_max max(dt)``. With the
@@ -334,52 +448,63 @@ def detection_gain(sensors, i: int, candidates, free_points, weights, prior: Tra
 
     (the k-th smallest of the others' near distances with the candidate's added), so
     ``Delta P_S(c) = L(c) - L(p_i)``: only points within R of a candidate or of sensor i's
-    own position are ever looked at, whatever the size of the AOI.
+    own position are ever looked at, whatever the size of the AOI. ``chunk`` is kept for
+    the signature (the compiled kernel needs no chunks).
     """
-    sen = np.asarray(sensors, dtype=float).reshape(-1, 3)
-    cand = np.asarray(candidates, dtype=float).reshape(-1, 2)
-    pts_all = np.asarray(free_points, dtype=float).reshape(-1, 2)
+    del chunk
+    sen = _sensors(sensors)
+    cand = _points(candidates)
+    pts_all = _points(free_points)
     w_all = _norm_weights(weights, len(pts_all))
-    others = np.delete(sen, i, axis=0)
+    others = np.ascontiguousarray(np.delete(sen, i, axis=0))
     r_i = float(sen[i, 2])
     th = _thetas(prior.heading_rad, n_theta)
     reach = prior.speed_mps[1] * max(prior.durations_s)
     R = r_i + reach
-    centres = np.vstack([cand, sen[i:i + 1, :2]])           # the candidates, then where i is now
-    from scipy.spatial import cKDTree
+    centres = np.ascontiguousarray(np.vstack([cand, sen[i:i + 1, :2]]))  # the candidates, then where i is now
+    sub = np.flatnonzero(_k.within(pts_all, centres, float(R)))
+    pts, w = np.ascontiguousarray(pts_all[sub]), np.ascontiguousarray(w_all[sub])
+    mix = _Mix.of(prior)
+    s_o = _order_stats(pts, others, th, reach, int(k))
+    B = mix.table(s_o[:, -1, :])                                        # G(s_(k)) of the others
+    A = mix.table(s_o[:, -2, :]) if k > 1 else np.full_like(B, np.inf)  # G(s_(k-1)): no bound for k = 1
+    lo, step = _grid_step(th)
+    cos_t, sin_t = np.cos(th), np.sin(th)
+    lat = _lattice(cand, pts, R, len(th))
+    if lat is None:
+        local = _k.gain_local(centres, pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, False, 1.0, 0.0, 0.0,
+                              *mix.args())
+    else:  # the candidates on the lattice; where sensor i stands now (anywhere) on its own
+        local = np.append(
+            _k.gain_local(centres[:-1], pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, True, *lat, *mix.args()),
+            _k.gain_local(centres[-1:], pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, False, 1.0, 0.0, 0.0,
+                          *mix.args()))
+    return np.asarray(local[:-1] - local[-1], dtype=float)
 
-    dist, _ = cKDTree(centres).query(pts_all, distance_upper_bound=R + 1e-9)
-    sub = np.flatnonzero(np.isfinite(dist))
-    pts, w = pts_all[sub], w_all[sub]
-    s_o, _ = near_distances(pts, others, th, reach)
-    b = _kth(s_o, k)                                       # s_(k) of the others
-    a = _kth(s_o, k - 1) if k > 1 else np.full_like(b, -np.inf)
-    xp, fp = _duration_mix(prior)
-    if prior.speed_mps[1] == prior.speed_mps[0]:   # a step, not piecewise linear: per duration
-        def mix(x: np.ndarray) -> np.ndarray:
-            return sum(pm * _f_speed(x / dt, prior.speed_mps) for dt, pm in zip(prior.durations_s, prior.duration_pmf))
-    else:
-        def mix(x: np.ndarray) -> np.ndarray:
-            return _mix(x, xp, fp)
-    base_o = mix(b).mean(axis=1)                                # (P,)
-    local = np.zeros(len(centres))
-    # centres x nearby points, in chunks of centres
-    for lo in range(0, len(centres), chunk):
-        cc = centres[lo:lo + chunk]
-        dx = pts[None, :, 0] - cc[:, None, 0]
-        dy = pts[None, :, 1] - cc[:, None, 1]
-        near = np.hypot(dx, dy) <= R + 1e-9
-        ci, pi = np.nonzero(near)
-        if len(ci) == 0:
-            continue
-        rel = np.stack([-dx[ci, pi], -dy[ci, pi]], axis=1)   # centre - point
-        # s_c depends only on the relative vector: on a lattice (cells vs f_p grid) the
-        # pairs share few distinct vectors, so the cone geometry is computed once for each
-        q = np.round(rel, 9)                                # nanometre bins: exact for our purposes
-        key = q[:, 0] + 1j * q[:, 1]
-        _uniq, first, inv = np.unique(key, return_index=True, return_inverse=True)
-        s_c = _near_one(rel[first], r_i, th)[inv.reshape(-1)]
-        sk = np.minimum(np.maximum(s_c, a[pi]), b[pi])
-        gain = mix(sk).mean(axis=1) - base_o[pi]
-        local[lo:lo + chunk] += np.bincount(ci, weights=gain * w[pi], minlength=len(cc))
-    return local[:-1] - local[-1]
+
+def cell_gains(sensors: ArrayLike, i: int, centroids: ArrayLike, candidates: ArrayLike, free_points: ArrayLike,
+               weights: ArrayLike, prior: TrackPrior, k: int = 1, *, n_theta: int = N_THETA,
+               fill: float = -1.0) -> FloatArray:
+    """Delta P_S (eq. 20) of sensor i at the centroid of every candidate cell of its graph G_i, at once.
+
+    Parameters
+    ----------
+    centroids : (C, 2) cell centroids of G_i.
+    candidates : (C,) bool mask or integer indices of the cells to score (e.g. every free
+        cell, for kappa_f over the whole graph).
+    fill : the value of the cells not scored.
+
+    Returns
+    -------
+    (C,) array: :func:`detection_gain` at the candidates' centroids, ``fill`` elsewhere.
+    One call scores the whole graph (a 400 m AOI at 5 m cells is 6,400 cells): only the
+    f_p points within reach of some candidate are looked at, and on the usual lattice
+    (cells and f_p on one grid) each relative vector's cone is tabulated once.
+    """
+    cen = _points(centroids)
+    idx = np.asarray(candidates)
+    idx = np.flatnonzero(idx) if idx.dtype == bool else idx.astype(np.int64).reshape(-1)
+    out = np.full(len(cen), float(fill))
+    if len(idx):
+        out[idx] = detection_gain(sensors, i, cen[idx], free_points, weights, prior, k=k, n_theta=n_theta)
+    return out

@@ -277,11 +277,9 @@ class AgentNode:
         # observation cell); the others keep a P_S below any candidate's and are only crossed
         near = np.hypot(*(d.centroids - self._xy()).T) <= self.scenario.planner.plan_radius_m
         cand = np.flatnonzero(d.free & (near | (p_r > 0)))
-        gain = coverage.detection_gain(X, 0, d.centroids[cand], pts, wts, self.prior, k=kk, n_theta=PLAN_N_THETA)
         # P_S(X_l) with this sensor at cell l, less the constant P_S(X) (argmax and the
-        # telescoping sum of eq. 23 do not depend on it)
-        ps_cell = np.full(d.n_cells, -1.0)
-        ps_cell[cand] = gain
+        # telescoping sum of eq. 23 do not depend on it): Delta P_S of every candidate at once
+        ps_cell = coverage.cell_gains(X, 0, d.centroids, cand, pts, wts, self.prior, k=kk, n_theta=PLAN_N_THETA)
         pl = self.scenario.planner
         try:
             goal = planner.detection_goal(d, start, ps_cell, p_r)

@@ -322,9 +322,15 @@ def test_free_space_points_avoid_obstacles_and_are_uniform():
 def test_eq19_is_the_pmf_and_fp_weighted_sum_of_leg_probabilities(k):
     sensors, pts, w, prior = _network(11)
     wn = w / w.sum()
-    expected = sum(pm * float(wn @ leg_detection_probability(pts, sensors, prior.heading_rad, prior.speed_mps, T, k=k))
+    # the same heading rule on both sides (P_S uses the shared midpoint grid of N_THETA headings)
+    expected = sum(pm * float(wn @ leg_detection_probability(pts, sensors, prior.heading_rad, prior.speed_mps, T, k=k,
+                                                             n_theta=coverage.N_THETA))
                    for T, pm in zip(prior.durations_s, prior.duration_pmf))
     assert detection_probability(sensors, pts, w, prior, k=k) == pytest.approx(expected, abs=1e-12)
+    # and the default (edge-aware) rule agrees to within the midpoint rule's own error
+    edges = sum(pm * float(wn @ leg_detection_probability(pts, sensors, prior.heading_rad, prior.speed_mps, T, k=k))
+                for T, pm in zip(prior.durations_s, prior.duration_pmf))
+    assert edges == pytest.approx(expected, abs=2e-3)
     assert detection_probability(sensors, pts, 3.0 * w, prior, k=k) == pytest.approx(expected, abs=1e-12)
 
 

@@ -1,0 +1,530 @@
+"""Compiled kernels of the track coverage (eqs. 6-20), called by :mod:`agents.coverage`.
+
+numba ``@njit(cache=True)``: the machine code is cached beside this file (numba's
+``__pycache__`` when it is writable, else numba's user cache dir; ``NUMBA_CACHE_DIR``
+overrides both), so only the first process after an install pays the compile
+(``bench/bench_coverage.py`` reports it separately from the steady state).
+
+Every kernel works on the near-intersection distance of eq. (15) at ``t = T``:
+
+    s_i(theta) = along - sqrt(r_i^2 - perp^2)   (0 inside the disk, inf outside the cone),
+    along = (c_i - p) . u(theta),  perp = (c_i - p) x u(theta),
+
+where ``theta`` is in the heading cone K_theta of eqs. (7)-(11) exactly when ``along > 0``
+and ``|perp| <= r_i``. A sensor is looked at only where ``||c_i - p|| - r_i <= reach``
+(sparsity: most sensors are out of reach of most points).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit  # type: ignore[import-untyped]
+
+__all__ = [
+    "kth_near",
+    "leg_probability_edges",
+    "gain_local",
+    "mix_eval",
+]
+
+INF = math.inf
+#: fastmath flags that let LLVM vectorise the heading sums (re-association) but keep the
+#: IEEE semantics of inf and NaN, which the kernels compare against
+_REASSOC = {"reassoc", "nsz", "contract"}
+
+
+@njit(cache=True, inline="always")  # type: ignore[untyped-decorator]
+def _near(rx: float, ry: float, r: float, c: float, s: float) -> float:
+    """s(theta) of one disk at relative position (rx, ry) = centre - point, outside the disk."""
+    along = rx * c + ry * s
+    perp = rx * s - ry * c
+    disc = r * r - perp * perp
+    if along <= 0.0 or disc < 0.0:
+        return INF
+    v = along - math.sqrt(disc)
+    return v if v > 0.0 else 0.0
+
+
+@njit(cache=True, inline="always")  # type: ignore[untyped-decorator]
+def _wraps(lo: float, step: float, H: int) -> tuple[int, int]:
+    """The 2 pi wraps m (range(mlo, mhi)) under which a cone (bearing in [-pi, pi]) can meet the grid."""
+    if step == 0.0:
+        return 0, 1
+    two_pi = 2.0 * math.pi
+    return int(math.floor((lo - two_pi) / two_pi)), int(math.ceil((lo + H * step + two_pi) / two_pi)) + 1
+
+
+@njit(cache=True, inline="always")  # type: ignore[untyped-decorator]
+def _cone_range(rx: float, ry: float, r: float, lo: float, step: float, H: int, m: int) -> tuple[int, int]:
+    """Heading indices ``[j0, j1)`` of the midpoint grid ``lo + (j + 1/2) step`` that may lie in the
+    heading cone (eq. 11) of the disk at (rx, ry), for the 2 pi m wrap of the cone; ``_near``
+    decides exactly. The whole grid when ``step == 0`` (one heading) and for ``m == 0``."""
+    if step == 0.0:
+        return (0, H) if m == 0 else (0, 0)
+    d = math.sqrt(rx * rx + ry * ry)
+    alpha = math.asin(min(r / d, 1.0))
+    beta = math.atan2(ry, rx) + 2.0 * math.pi * m
+    j0 = int(math.ceil((beta - alpha - lo) / step - 0.5 - 1e-6))
+    j1 = int(math.floor((beta + alpha - lo) / step - 0.5 + 1e-6)) + 1
+    return max(j0, 0), min(j1, H)
+
+
+@njit(cache=True)  # type: ignore[untyped-decorator]
+def kth_near(pts: np.ndarray, sen: np.ndarray, cos_t: np.ndarray, sin_t: np.ndarray, reach: float,
+             k: int, lo: float, step: float) -> np.ndarray:
+    """The k smallest near distances per point and heading: out[p, j, h] = s_(j+1)(theta_h), (P, k, H).
+
+    ``theta_h = lo + (h + 1/2) step`` (cos_t, sin_t of them). inf where fewer than j + 1
+    sensors reach. Sensors with ``d - r > reach`` are skipped; outside a disk only the
+    headings of its cone are visited.
+    """
+    P = pts.shape[0]
+    N = sen.shape[0]
+    H = cos_t.shape[0]
+    out = np.full((P, k, H), INF)
+    mlo, mhi = _wraps(lo, step, H)
+    for p in range(P):
+        px = pts[p, 0]
+        py = pts[p, 1]
+        for i in range(N):
+            rx = sen[i, 0] - px
+            ry = sen[i, 1] - py
+            r = sen[i, 2]
+            d = math.sqrt(rx * rx + ry * ry)
+            if d - r > reach:
+                continue
+            inside = d <= r
+            for m in range(mlo, mhi):
+                if inside:
+                    j0, j1 = (0, H) if m == mlo else (0, 0)
+                else:
+                    j0, j1 = _cone_range(rx, ry, r, lo, step, H, m)
+                for h in range(j0, j1):
+                    v = 0.0 if inside else _near(rx, ry, r, cos_t[h], sin_t[h])
+                    if v >= out[p, k - 1, h]:
+                        continue
+                    # insert v into the sorted buffer out[p, :, h]
+                    j = k - 1
+                    while j > 0 and out[p, j - 1, h] > v:
+                        out[p, j, h] = out[p, j - 1, h]
+                        j -= 1
+                    out[p, j, h] = v
+    return out
+
+
+@njit(cache=True, inline="always")  # type: ignore[untyped-decorator]
+def _f_speed(u: float, vmin: float, vmax: float) -> float:
+    """F(u) = P(v >= u), v uniform on [vmin, vmax] (a step when vmin == vmax)."""
+    if vmax == vmin:
+        return 1.0 if u <= vmax else 0.0
+    f = (vmax - u) / (vmax - vmin)
+    if f < 0.0:
+        return 0.0
+    if f > 1.0:
+        return 1.0
+    return f
+
+
+@njit(cache=True, inline="always")  # type: ignore[untyped-decorator]
+def mix_eval(x: float, xp: np.ndarray, fp: np.ndarray, step: bool, dts: np.ndarray, pmf: np.ndarray,
+             vmax: float) -> float:
+    """G(s) = sum_j f_t(dt_j) F(s / dt_j): ``np.interp`` on (xp, fp), or per duration for a step F.
+
+    G(inf) = 0 (beyond every leg's reach), G(s <= 0) = G(0).
+    """
+    if step:
+        g = 0.0
+        for j in range(dts.shape[0]):
+            if x / dts[j] <= vmax:
+                g += pmf[j]
+        return g
+    if x == INF:
+        return fp[fp.shape[0] - 1]
+    n = xp.shape[0]
+    if x <= xp[0]:
+        return fp[0]
+    if x >= xp[n - 1]:
+        return fp[n - 1]
+    j = 1
+    while xp[j] < x:
+        j += 1
+    # np.interp's formula: slope * (x - xp[j-1]) + fp[j-1]
+    slope = (fp[j] - fp[j - 1]) / (xp[j] - xp[j - 1])
+    return slope * (x - xp[j - 1]) + fp[j - 1]
+
+
+@njit(cache=True)  # type: ignore[untyped-decorator]
+def mix_table(s: np.ndarray, xp: np.ndarray, fp: np.ndarray, step: bool, dts: np.ndarray, pmf: np.ndarray,
+              vmax: float) -> np.ndarray:
+    """G of every entry of a 2-D array."""
+    out = np.empty_like(s)
+    for a in range(s.shape[0]):
+        for b in range(s.shape[1]):
+            out[a, b] = mix_eval(s[a, b], xp, fp, step, dts, pmf, vmax)
+    return out
+
+
+@njit(cache=True)  # type: ignore[untyped-decorator]
+def _bucket(pts: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, int, int]:
+    """Points sorted into square buckets of side ``cell``: (order, start, count, x0, y0, nx, ny)."""
+    P = pts.shape[0]
+    x0 = pts[:, 0].min()
+    y0 = pts[:, 1].min()
+    nx = int((pts[:, 0].max() - x0) / cell) + 1
+    ny = int((pts[:, 1].max() - y0) / cell) + 1
+    key = np.empty(P, dtype=np.int64)
+    for p in range(P):
+        key[p] = int((pts[p, 1] - y0) / cell) * nx + int((pts[p, 0] - x0) / cell)
+    order = np.argsort(key, kind="mergesort")
+    count = np.zeros(nx * ny, dtype=np.int64)
+    for p in range(P):
+        count[key[p]] += 1
+    start = np.zeros(nx * ny, dtype=np.int64)
+    acc = 0
+    for b in range(nx * ny):
+        start[b] = acc
+        acc += count[b]
+    return order, start, count, x0, y0, nx, ny
+
+
+@njit(cache=True)  # type: ignore[untyped-decorator]
+def _pair_table(r: float, n: int, g: float, offx: float, offy: float, cos_t: np.ndarray, sin_t: np.ndarray,
+                lo: float, step: float, xp: np.ndarray, fp: np.ndarray, stepmix: bool, dts: np.ndarray,
+                pmf: np.ndarray, vmax: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """G(s_c(theta_h)) for every relative vector ``(ix g + offx, iy g + offy)``, |ix|, |iy| <= n.
+
+    Returns (M, j0, j1): M[e, h] and the span [j0[e], j1[e]) of headings where M > 0.
+    """
+    H = cos_t.shape[0]
+    side = 2 * n + 1
+    M = np.zeros((side * side, H))
+    j0 = np.zeros(side * side, dtype=np.int64)
+    j1 = np.zeros(side * side, dtype=np.int64)
+    mlo, mhi = _wraps(lo, step, H)
+    g0 = mix_eval(0.0, xp, fp, stepmix, dts, pmf, vmax)
+    for ix in range(-n, n + 1):
+        rx = ix * g + offx
+        for iy in range(-n, n + 1):
+            ry = iy * g + offy
+            e = (ix + n) * side + (iy + n)
+            lo_j = H
+            hi_j = 0
+            if rx * rx + ry * ry <= r * r:
+                for h in range(H):
+                    M[e, h] = g0
+                lo_j, hi_j = 0, H
+            else:
+                for m in range(mlo, mhi):
+                    a0, a1 = _cone_range(rx, ry, r, lo, step, H, m)
+                    for h in range(a0, a1):
+                        v = _near(rx, ry, r, cos_t[h], sin_t[h])
+                        if v == INF:
+                            continue
+                        mv = mix_eval(v, xp, fp, stepmix, dts, pmf, vmax)
+                        if mv > 0.0:
+                            M[e, h] = mv
+                            lo_j = min(lo_j, h)
+                            hi_j = max(hi_j, h + 1)
+            j0[e] = lo_j
+            j1[e] = max(hi_j, lo_j)
+    return M, j0, j1
+
+
+@njit(cache=True, fastmath=_REASSOC)  # type: ignore[untyped-decorator]
+def gain_local(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndarray, B: np.ndarray, r: float,
+               R: float, cos_t: np.ndarray, sin_t: np.ndarray, lo: float, step: float, k1: bool,
+               lattice: bool, g: float, offx: float, offy: float, xp: np.ndarray, fp: np.ndarray,
+               stepmix: bool, dts: np.ndarray, pmf: np.ndarray, vmax: float) -> np.ndarray:
+    """L(c) of eq. (20) for every centre c (see :func:`agents.coverage.detection_gain`).
+
+    ``B[p, h] = G(s_(k)^{-i})`` and ``A[p, h] = G(s_(k-1)^{-i})`` (unused for k = 1): since
+    G is non-increasing, ``G(min(max(s_c, a), b)) - G(b) = min(max(G(s_c) - B, 0), A - B)``,
+    and headings outside the candidate's cone (``s_c = inf``, ``G = 0``) add nothing.
+
+    ``lattice``: every relative vector centre - point is ``(ix g + offx, iy g + offy)`` (cells
+    and f_p on one grid), so ``G(s_c)`` is tabulated once per vector instead of per pair.
+    """
+    C = centres.shape[0]
+    H = cos_t.shape[0]
+    out = np.zeros(C)
+    if pts.shape[0] == 0:
+        return out
+    order, start, count, x0, y0, nx, ny = _bucket(pts, R)
+    R2 = (R + 1e-9) * (R + 1e-9)
+    n = int(math.ceil(R / g)) + 2 if lattice else 0
+    side = 2 * n + 1
+    if lattice:
+        M, J0, J1 = _pair_table(r, n, g, offx, offy, cos_t, sin_t, lo, step, xp, fp, stepmix, dts, pmf, vmax)
+    else:
+        M, J0, J1 = np.zeros((1, H)), np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64)
+    cum = np.zeros((M.shape[0], H + 1))
+    if lattice and k1:
+        for e in range(M.shape[0]):
+            for h in range(J0[e], J1[e]):
+                cum[e, h + 1] = cum[e, h] + M[e, h]
+            for h in range(J1[e], H):
+                cum[e, h + 1] = cum[e, h]
+    Bj0 = np.full(B.shape[0], H, dtype=np.int64)  # the span of headings where B > 0, per point
+    Bj1 = np.zeros(B.shape[0], dtype=np.int64)
+    for p in range(B.shape[0]):
+        for h in range(H):
+            if B[p, h] > 0.0:
+                Bj0[p] = min(Bj0[p], h)
+                Bj1[p] = h + 1
+    row = np.zeros(H)
+    mlo, mhi = _wraps(lo, step, H)
+    g0 = mix_eval(0.0, xp, fp, stepmix, dts, pmf, vmax)
+    for c in range(C):
+        cx = centres[c, 0]
+        cy = centres[c, 1]
+        bx = int(math.floor((cx - x0) / R))
+        by = int(math.floor((cy - y0) / R))
+        acc = 0.0
+        for yy in range(max(by - 1, 0), min(by + 2, ny)):
+            for xx in range(max(bx - 1, 0), min(bx + 2, nx)):
+                b = yy * nx + xx
+                for q in range(start[b], start[b] + count[b]):
+                    p = order[q]
+                    rx = cx - pts[p, 0]
+                    ry = cy - pts[p, 1]
+                    if rx * rx + ry * ry > R2:
+                        continue
+                    if lattice:
+                        e = (int(round((rx - offx) / g)) + n) * side + int(round((ry - offy) / g)) + n
+                        mrow = M[e]
+                        h0, h1 = J0[e], J1[e]
+                    else:  # this pair's G(s_c) over its cone
+                        h0, h1 = H, 0
+                        if rx * rx + ry * ry <= r * r:
+                            row[:] = g0
+                            h0, h1 = 0, H
+                        else:
+                            for m in range(mlo, mhi):  # the span of every wrap of the cone
+                                a0, a1 = _cone_range(rx, ry, r, lo, step, H, m)
+                                if a1 > a0:
+                                    h0, h1 = min(h0, a0), max(h1, a1)
+                            for h in range(h0, h1):
+                                row[h] = 0.0
+                            for m in range(mlo, mhi):
+                                a0, a1 = _cone_range(rx, ry, r, lo, step, H, m)
+                                for h in range(a0, a1):
+                                    v = _near(rx, ry, r, cos_t[h], sin_t[h])
+                                    row[h] = 0.0 if v == INF else mix_eval(v, xp, fp, stepmix, dts, pmf, vmax)
+                        mrow = row
+                    tot = 0.0
+                    Bp = B[p]
+                    if k1 and lattice:
+                        # B = 0 outside [Bj0, Bj1): there the term is M itself (prefix sums of M)
+                        b0 = max(h0, Bj0[p])
+                        b1 = min(h1, Bj1[p])
+                        if b1 <= b0:
+                            tot = cum[e, h1] - cum[e, h0]
+                        else:
+                            tot = (cum[e, b0] - cum[e, h0]) + (cum[e, h1] - cum[e, b1])
+                            for h in range(b0, b1):
+                                t = mrow[h] - Bp[h]
+                                tot += t if t > 0.0 else 0.0
+                    elif k1:
+                        for h in range(h0, h1):
+                            t = mrow[h] - Bp[h]
+                            tot += t if t > 0.0 else 0.0
+                    else:
+                        Ap = A[p]
+                        for h in range(h0, h1):
+                            t = mrow[h] - Bp[h]
+                            if t > 0.0:
+                                lim = Ap[h] - Bp[h]
+                                tot += t if t < lim else lim
+                    acc += w[p] * (tot / H)
+        out[c] = acc
+    return out
+
+
+# --------------------------------------------------------------------------- edge-aware quadrature
+# Gauss-Legendre nodes and weights on [0, 1] (6 points)
+_GL_X = np.array([0.033765242898423975, 0.16939530676686776, 0.38069040695840156,
+                  0.6193095930415985, 0.8306046932331322, 0.966234757101576])
+_GL_W = np.array([0.08566224618958517, 0.18038078652406933, 0.23395696800111134,
+                  0.23395696800111134, 0.18038078652406933, 0.08566224618958517])
+
+
+@njit(cache=True)  # type: ignore[untyped-decorator]
+def _add_angle(buf: np.ndarray, n: int, a: float, lo: float, hi: float) -> int:
+    """Append every a + 2 pi m inside (lo, hi) to buf[n:]; returns the new length."""
+    two_pi = 2.0 * math.pi
+    m = math.floor((lo - a) / two_pi)
+    x = a + m * two_pi
+    while x < hi:
+        if x > lo:
+            buf[n] = x
+            n += 1
+        x += two_pi
+    return n
+
+
+@njit(cache=True)  # type: ignore[untyped-decorator]
+def leg_probability_edges(pts: np.ndarray, sen: np.ndarray, lo: float, hi: float, vmin: float, vmax: float,
+                          T: float, k: int, max_width: float) -> np.ndarray:
+    """P(leg enters >= k disks) with a composite Gauss rule whose breakpoints are the integrand's kinks.
+
+    Breakpoints per reachable sensor: the cone edges ``bearing +- alpha`` (eq. 7), where the
+    integrand jumps, and the headings where ``s_i(theta) = v_min T`` or ``v_max T``
+    (``cos phi = (d^2 + s^2 - r^2) / (2 d s)``), where ``F(s_i / T)`` has a kink or (equal
+    speeds) a jump. Between breakpoints the integrand is smooth except where two sensors'
+    ``s_i`` cross (a kink of the order statistic); 6 Gauss-Legendre nodes per piece, pieces at
+    most ``max_width`` wide.
+    """
+    P = pts.shape[0]
+    N = sen.shape[0]
+    out = np.zeros(P)
+    width = hi - lo
+    reach = vmax * T
+    idx = np.empty(N, dtype=np.int64)
+    buf = np.empty(6 * N * 4 + 4)
+    svals = np.empty(k)
+    for p in range(P):
+        px = pts[p, 0]
+        py = pts[p, 1]
+        nr = 0
+        n_in = 0
+        for i in range(N):
+            rx = sen[i, 0] - px
+            ry = sen[i, 1] - py
+            d = math.sqrt(rx * rx + ry * ry)
+            if d - sen[i, 2] > reach:
+                continue
+            if d <= sen[i, 2]:
+                n_in += 1
+                continue
+            idx[nr] = i
+            nr += 1
+        if n_in >= k:
+            out[p] = _f_speed(0.0, vmin, vmax)
+            continue
+        if nr + n_in < k:
+            continue
+        if width == 0.0:
+            c = math.cos(lo)
+            s = math.sin(lo)
+            for j in range(k):
+                svals[j] = INF
+            for j in range(n_in):
+                svals[j] = 0.0
+            for q in range(nr):
+                i = idx[q]
+                v = _near(sen[i, 0] - px, sen[i, 1] - py, sen[i, 2], c, s)
+                if v < svals[k - 1]:
+                    j = k - 1
+                    while j > 0 and svals[j - 1] > v:
+                        svals[j] = svals[j - 1]
+                        j -= 1
+                    svals[j] = v
+            out[p] = _f_speed(svals[k - 1] / T, vmin, vmax)
+            continue
+        nb = 0
+        buf[nb] = lo
+        nb += 1
+        buf[nb] = hi
+        nb += 1
+        for q in range(nr):
+            i = idx[q]
+            rx = sen[i, 0] - px
+            ry = sen[i, 1] - py
+            r = sen[i, 2]
+            d = math.sqrt(rx * rx + ry * ry)
+            bearing = math.atan2(ry, rx)
+            alpha = math.asin(min(r / d, 1.0))
+            nb = _add_angle(buf, nb, bearing + alpha, lo, hi)
+            nb = _add_angle(buf, nb, bearing - alpha, lo, hi)
+            tang = math.sqrt(max(d * d - r * r, 0.0))
+            for sv in (vmin * T, vmax * T):
+                if d - r < sv < tang:
+                    phi = math.acos(min(max((d * d + sv * sv - r * r) / (2.0 * d * sv), -1.0), 1.0))
+                    nb = _add_angle(buf, nb, bearing + phi, lo, hi)
+                    nb = _add_angle(buf, nb, bearing - phi, lo, hi)
+        br = np.sort(buf[:nb])
+        total = 0.0
+        for b in range(nb - 1):
+            a0 = br[b]
+            span = br[b + 1] - a0
+            if span <= 0.0:
+                continue
+            pieces = int(math.ceil(span / max_width))
+            hstep = span / pieces
+            for piece in range(pieces):
+                base = a0 + piece * hstep
+                for g in range(6):
+                    th = base + _GL_X[g] * hstep
+                    c = math.cos(th)
+                    s = math.sin(th)
+                    for j in range(k):
+                        svals[j] = INF
+                    for j in range(min(n_in, k)):
+                        svals[j] = 0.0
+                    for q in range(nr):
+                        i = idx[q]
+                        v = _near(sen[i, 0] - px, sen[i, 1] - py, sen[i, 2], c, s)
+                        if v < svals[k - 1]:
+                            j = k - 1
+                            while j > 0 and svals[j - 1] > v:
+                                svals[j] = svals[j - 1]
+                                j -= 1
+                            svals[j] = v
+                    sk = svals[k - 1]
+                    if sk < INF:
+                        total += _GL_W[g] * hstep * _f_speed(sk / T, vmin, vmax)
+        out[p] = total / width
+    return out
+
+
+@njit(cache=True)  # type: ignore[untyped-decorator]
+def detection_sum(pts: np.ndarray, w: np.ndarray, sen: np.ndarray, cos_t: np.ndarray, sin_t: np.ndarray,
+                  reach: float, k: int, lo: float, step: float, xp: np.ndarray, fp: np.ndarray, stepmix: bool,
+                  dts: np.ndarray, pmf: np.ndarray, vmax: float) -> float:
+    """eq. (19) on the midpoint grid: sum_p w_p mean_h G(s_(k)(theta_h)), G the mixture over f_t."""
+    sk = kth_near(pts, sen, cos_t, sin_t, reach, k, lo, step)
+    H = cos_t.shape[0]
+    total = 0.0
+    for p in range(pts.shape[0]):
+        acc = 0.0
+        for h in range(H):
+            v = sk[p, k - 1, h]
+            if v < INF:
+                acc += mix_eval(v, xp, fp, stepmix, dts, pmf, vmax)
+        total += w[p] * (acc / H)
+    return total
+
+
+@njit(cache=True)  # type: ignore[untyped-decorator]
+def within(pts: np.ndarray, centres: np.ndarray, R: float) -> np.ndarray:
+    """Mask of the points within R (+1e-9) of some centre."""
+    P = pts.shape[0]
+    out = np.zeros(P, dtype=np.bool_)
+    if centres.shape[0] == 0 or P == 0:
+        return out
+    order, start, count, x0, y0, nx, ny = _bucket(centres, R)
+    R2 = (R + 1e-9) * (R + 1e-9)
+    for p in range(P):
+        px = pts[p, 0]
+        py = pts[p, 1]
+        bx = int(math.floor((px - x0) / R))
+        by = int(math.floor((py - y0) / R))
+        found = False
+        for yy in range(max(by - 1, 0), min(by + 2, ny)):
+            if found:
+                break
+            for xx in range(max(bx - 1, 0), min(bx + 2, nx)):
+                if found:
+                    break
+                b = yy * nx + xx
+                for q in range(start[b], start[b] + count[b]):
+                    c = order[q]
+                    dx = centres[c, 0] - px
+                    dy = centres[c, 1] - py
+                    if dx * dx + dy * dy <= R2:
+                        found = True
+                        break
+        out[p] = found
+    return out

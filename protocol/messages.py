@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import msgpack
@@ -102,37 +103,139 @@ def _field(kind: str, default: Any = dataclasses.MISSING, **opts: Any) -> Any:
     return dataclasses.field(default=default, metadata={"kind": kind, **opts})
 
 
-def _validate_field(cls_name: str, f: dataclasses.Field, value: Any) -> Any:
-    kind = f.metadata.get("kind")
-    name = f"{cls_name}.{f.name}"
-    if kind == "float":
-        return _check_float(name, value, f.metadata.get("lo", -MAX_COORD), f.metadata.get("hi", MAX_COORD))
-    if kind == "int":
-        return _check_int(name, value, f.metadata.get("lo", -(1 << 62)), f.metadata.get("hi", 1 << 62))
-    if kind == "str":
-        return _check_str(name, value, f.metadata.get("choices"))
-    if kind == "bool":
+# --------------------------------------------------------------------------- compiled codecs
+# Each message class gets, on first use, one validator per field (a closure over the
+# field's kind and bounds) and one wire converter per field. The validators take a fast
+# path for well-formed values (exact type, in range) and fall back to the _check_*
+# functions above, which produce the error message, for everything else: the same
+# values pass and the same WireErrors are raised, at a fraction of the cost.
+Validator = Callable[[Any], Any]
+
+
+def _float_validator(name: str, lo: float, hi: float) -> Validator:
+    def check(value: Any) -> Any:
+        if type(value) is float and lo <= value <= hi:  # NaN and inf fail the range test
+            return value
+        return _check_float(name, value, lo, hi)
+    return check
+
+
+def _int_validator(name: str, lo: int, hi: int) -> Validator:
+    def check(value: Any) -> Any:
+        if type(value) is int and lo <= value <= hi:
+            return value
+        return _check_int(name, value, lo, hi)
+    return check
+
+
+def _str_validator(name: str, choices: tuple[str, ...] | None) -> Validator:
+    allowed = frozenset(choices) if choices is not None else None
+
+    def check(value: Any) -> Any:
+        if type(value) is str and len(value) <= MAX_STR and (allowed is None or value in allowed):
+            return value
+        return _check_str(name, value, choices)
+    return check
+
+
+def _bool_validator(name: str) -> Validator:
+    def check(value: Any) -> Any:
         return _check_bool(name, value)
-    if kind == "points":
-        return _check_points(name, value, f.metadata.get("max_len", MAX_POINTS))
-    if kind == "floats":
-        return _check_floats(name, value, f.metadata["length"])
-    if kind == "ints":
-        if not isinstance(value, (list, tuple)) or len(value) > f.metadata.get("max_len", MAX_TRACKS):
-            raise WireError(f"{name}: expected a list of at most {f.metadata.get('max_len', MAX_TRACKS)} integers")
-        return tuple(_check_int(f"{name}[{j}]", v, f.metadata.get("lo", -(1 << 62))) for j, v in enumerate(value))
-    if kind == "counts":
+    return check
+
+
+def _points_validator(name: str, max_len: int) -> Validator:
+    lo, hi = -MAX_COORD, MAX_COORD
+
+    def check(value: Any) -> Any:
+        if type(value) is list and len(value) <= max_len:
+            out = []
+            for p in value:
+                if type(p) is list and len(p) == 2:
+                    x, y = p
+                    if type(x) is float and type(y) is float and lo <= x <= hi and lo <= y <= hi:
+                        out.append((x, y))
+                        continue
+                return _check_points(name, value, max_len)  # the exact error
+            return tuple(out)
+        return _check_points(name, value, max_len)
+    return check
+
+
+def _floats_validator(name: str, length: int) -> Validator:
+    lo, hi = -MAX_COORD, MAX_COORD
+
+    def check(value: Any) -> Any:
+        if type(value) is list and len(value) == length:
+            for v in value:
+                if not (type(v) is float and lo <= v <= hi):
+                    return _check_floats(name, value, length)
+            return tuple(value)
+        return _check_floats(name, value, length)
+    return check
+
+
+def _ints_validator(name: str, lo: int, max_len: int) -> Validator:
+    def check(value: Any) -> Any:
+        if not isinstance(value, (list, tuple)) or len(value) > max_len:
+            raise WireError(f"{name}: expected a list of at most {max_len} integers")
+        return tuple(_check_int(f"{name}[{j}]", v, lo) for j, v in enumerate(value))
+    return check
+
+
+def _counts_validator(name: str) -> Validator:
+    top = 1 << 62
+
+    def check(value: Any) -> Any:
+        if type(value) is dict and len(value) <= MAX_COUNTS:
+            items = value.items()
+            if all(type(k) is str and len(k) <= MAX_STR and type(v) is int and 0 <= v <= top for k, v in items):
+                return tuple(sorted(items))
         if not isinstance(value, dict) or len(value) > MAX_COUNTS:
             raise WireError(f"{name}: expected a map of at most {MAX_COUNTS} entries")
         return tuple(sorted((_check_str(name, k), _check_int(name, v, 0)) for k, v in value.items()))
-    if kind == "records":
-        sub: type[Message] = f.metadata["of"]
+    return check
+
+
+def _records_validator(name: str, sub: type[Message], max_len: int) -> Validator:
+    def check(value: Any) -> Any:
         if not isinstance(value, (list, tuple)):
             raise WireError(f"{name}: expected a list")
-        if len(value) > f.metadata.get("max_len", MAX_TRACKS):
-            raise WireError(f"{name}: more than {f.metadata.get('max_len', MAX_TRACKS)} entries")
+        if len(value) > max_len:
+            raise WireError(f"{name}: more than {max_len} entries")
         return tuple(sub._from_fields(v, f"{name}[{j}]") for j, v in enumerate(value))
-    raise WireError(f"{name}: no validator")  # pragma: no cover - programming error
+    return check
+
+
+def _validator(cls_name: str, f: dataclasses.Field[Any]) -> Validator:
+    """The compiled validator of one field (kinds as declared by :func:`_field`)."""
+    kind = f.metadata.get("kind")
+    md = f.metadata
+    name = f"{cls_name}.{f.name}"
+    if kind == "float":
+        return _float_validator(name, md.get("lo", -MAX_COORD), md.get("hi", MAX_COORD))
+    if kind == "int":
+        return _int_validator(name, md.get("lo", -(1 << 62)), md.get("hi", 1 << 62))
+    if kind == "str":
+        return _str_validator(name, md.get("choices"))
+    if kind == "bool":
+        return _bool_validator(name)
+    if kind == "points":
+        return _points_validator(name, md.get("max_len", MAX_POINTS))
+    if kind == "floats":
+        return _floats_validator(name, md["length"])
+    if kind == "ints":
+        return _ints_validator(name, md.get("lo", -(1 << 62)), md.get("max_len", MAX_TRACKS))
+    if kind == "counts":
+        return _counts_validator(name)
+    if kind == "records":
+        return _records_validator(name, md["of"], md.get("max_len", MAX_TRACKS))
+    raise TypeError(f"{name}: no validator for kind {kind!r}")  # a programming error, at class use
+
+
+def _validate_field(cls_name: str, f: dataclasses.Field[Any], value: Any) -> Any:
+    """Validate one field's wire value (the compiled validator, built on the spot)."""
+    return _validator(cls_name, f)(value)
 
 
 def _to_wire(kind: str | None, value: Any) -> Any:
@@ -149,43 +252,134 @@ def _to_wire(kind: str | None, value: Any) -> Any:
     return value
 
 
+@dataclass(frozen=True)
+class _Codec:
+    """A message class's compiled codec: field names, validators, wire kinds, the fast decoder."""
+
+    names: tuple[str, ...]
+    name_set: frozenset[str]
+    validators: tuple[Validator, ...]
+    kinds: tuple[str | None, ...]
+    plain: bool            # every field is a scalar: the wire map is the instance's own dict
+    post_init: bool        # the class checks itself in __post_init__: build it the slow way
+    fast: Callable[[dict[str, Any]], Any]   # the instance, or None when any check fails
+
+
+def _scalar_test(var: str, f: dataclasses.Field[Any], consts: dict[str, Any]) -> str | None:
+    """A Python expression that is true iff ``var`` passes the field's scalar check (None: not a scalar)."""
+    kind, md = f.metadata.get("kind"), f.metadata
+    if kind == "float":
+        lo, hi = float(md.get("lo", -MAX_COORD)), float(md.get("hi", MAX_COORD))
+        return f"(type({var}) is float and {lo!r} <= {var} <= {hi!r})"
+    if kind == "int":
+        lo_i, hi_i = int(md.get("lo", -(1 << 62))), int(md.get("hi", 1 << 62))
+        return f"(type({var}) is int and {lo_i!r} <= {var} <= {hi_i!r})"
+    if kind == "str":
+        test = f"(type({var}) is str and len({var}) <= {MAX_STR}"
+        if md.get("choices") is not None:
+            consts[f"_choices_{var}"] = frozenset(md["choices"])
+            test += f" and {var} in _choices_{var}"
+        return test + ")"
+    if kind == "bool":
+        return f"(type({var}) is bool)"
+    return None
+
+
+def _fast_decoder(cls: type[Message], fields: tuple[dataclasses.Field[Any], ...],
+                  validators: tuple[Validator, ...]) -> Callable[[dict[str, Any]], Any]:
+    """Generate (like dataclasses does) a decoder that checks every scalar field in one expression.
+
+    It returns the instance when the map has exactly the declared fields and every scalar
+    passes; the other fields go through their validators (which raise the field's
+    WireError). Anything else returns None and the caller takes the checked slow path,
+    which raises the same error it always did.
+    """
+    consts: dict[str, Any] = {"_cls": cls, "_new": object.__new__}
+    lines = ["def fast(raw):", f"    if len(raw) != {len(fields)}:", "        return None", "    try:"]
+    for j, f in enumerate(fields):
+        lines.append(f"        a{j} = raw[{f.name!r}]")
+    lines += ["    except KeyError:", "        return None"]
+    tests = [t for j, f in enumerate(fields) if (t := _scalar_test(f"a{j}", f, consts)) is not None]
+    if tests:
+        lines += [f"    if not ({' and '.join(tests)}):", "        return None"]
+    for j, f in enumerate(fields):
+        if _scalar_test(f"a{j}", f, {}) is None:
+            consts[f"_v{j}"] = validators[j]
+            lines.append(f"    a{j} = _v{j}(a{j})")
+    lines += ["    obj = _new(_cls)", "    d = obj.__dict__"]
+    lines += [f"    d[{f.name!r}] = a{j}" for j, f in enumerate(fields)]
+    lines.append("    return obj")
+    ns: dict[str, Any] = {}
+    exec("\n".join(lines), consts, ns)  # noqa: S102 - generated from the class's own field declarations
+    fast: Callable[[dict[str, Any]], Any] = ns["fast"]
+    return fast
+
+
 # --------------------------------------------------------------------------- base
 class Message:
     """Base of every wire message (a frozen dataclass)."""
 
     TYPES: ClassVar[dict[str, type[Message]]] = {}
+    _CODEC: ClassVar[_Codec | None] = None
 
     def __init_subclass__(cls, **kw: Any) -> None:
         super().__init_subclass__(**kw)
         Message.TYPES[cls.__name__] = cls
+        cls._CODEC = None
+
+    @classmethod
+    def _codec(cls) -> _Codec:
+        codec = cls.__dict__.get("_CODEC")
+        if codec is None:
+            fields = dataclasses.fields(cls)  # type: ignore[arg-type]
+            kinds = tuple(f.metadata.get("kind") for f in fields)
+            validators = tuple(_validator(cls.__name__, f) for f in fields)
+            codec = _Codec(
+                names=tuple(f.name for f in fields), name_set=frozenset(f.name for f in fields),
+                validators=validators, kinds=kinds,
+                plain=all(k in ("float", "int", "str", "bool") for k in kinds),
+                post_init=hasattr(cls, "__post_init__"),
+                fast=_fast_decoder(cls, fields, validators),
+            )
+            cls._CODEC = codec
+        return codec
 
     def _fields_map(self) -> dict[str, Any]:
-        return {
-            f.name: _to_wire(f.metadata.get("kind"), getattr(self, f.name))
-            for f in dataclasses.fields(self)  # type: ignore[arg-type]
-        }
+        codec = type(self)._codec()
+        d = self.__dict__
+        if codec.plain:
+            return {n: d[n] for n in codec.names}
+        return {n: _to_wire(k, d[n]) for n, k in zip(codec.names, codec.kinds, strict=True)}
 
     @classmethod
     def _from_fields(cls, raw: Any, where: str) -> Message:
         if not isinstance(raw, dict):
             raise WireError(f"{where}: expected a map")
-        fields = dataclasses.fields(cls)  # type: ignore[arg-type]
-        names = {f.name for f in fields}
-        extra = [k for k in raw if k not in names]
-        if extra:
-            raise WireError(f"{where}: unknown field(s) {sorted(map(str, extra))[:5]}")
-        kwargs = {}
-        for f in fields:
-            if f.name not in raw:
-                raise WireError(f"{where}: missing field {f.name!r}")
-            kwargs[f.name] = _validate_field(cls.__name__, f, raw[f.name])
+        codec = cls._codec()
+        if not codec.post_init:
+            fast = codec.fast(raw)
+            if fast is not None:
+                return fast  # type: ignore[no-any-return]
+        if len(raw) != len(codec.names) or not codec.name_set.issuperset(raw):
+            extra = [k for k in raw if k not in codec.name_set]
+            if extra:
+                raise WireError(f"{where}: unknown field(s) {sorted(map(str, extra))[:5]}")
+        values = {}
+        for n, check in zip(codec.names, codec.validators, strict=True):
+            if n not in raw:
+                raise WireError(f"{where}: missing field {n!r}")
+            values[n] = check(raw[n])
+        if not codec.post_init:
+            # a frozen dataclass without __post_init__: its __init__ only sets the fields
+            msg = object.__new__(cls)
+            msg.__dict__.update(values)
+            return msg
         try:
-            msg = cls(**kwargs)
+            return cls(**values)
         except WireError:
             raise
         except (TypeError, ValueError) as exc:  # __post_init__ checks
             raise WireError(f"{where}: {exc}") from None
-        return msg
 
 
 @dataclass(frozen=True)
@@ -246,8 +440,12 @@ def decode(data: bytes | bytearray | memoryview) -> Envelope:
     cls = Message.TYPES.get(type_name) if isinstance(type_name, str) else None
     if cls is None:
         raise WireError(f"unknown message type {type_name!r}")
-    src = _check_str("_src", raw.pop("_src", None))
-    seq = _check_int("_seq", raw.pop("_seq", None), 0)
+    src = raw.pop("_src", None)
+    if not (type(src) is str and len(src) <= MAX_STR):
+        src = _check_str("_src", src)
+    seq = raw.pop("_seq", None)
+    if not (type(seq) is int and 0 <= seq <= 1 << 62):
+        seq = _check_int("_seq", seq, 0)
     return Envelope(cls._from_fields(raw, cls.__name__), src, seq)
 
 

@@ -95,3 +95,33 @@ def test_fuzz_maps_only_wire_error(d: dict) -> None:
         m.decode(msgpack.packb(d))
     except m.WireError:
         pass
+
+
+def _checked(cls: type[m.Message], raw: dict) -> m.Message:
+    """The message built field by field through the checked validators (the slow path)."""
+    import dataclasses
+
+    return cls(**{f.name: m._validate_field(cls.__name__, f, raw[f.name]) for f in dataclasses.fields(cls)})
+
+
+@pytest.mark.parametrize("msg", samples(), ids=lambda x: type(x).__name__)
+def test_fast_decoder_equals_the_checked_path(msg: m.Message) -> None:
+    """The generated per-class decoder gives what the field-by-field validators give, also for
+    ints in float fields and tuples in list fields (which only the checked path accepts)."""
+    raw = _raw(msg)
+    for k in ("v", "type", "_src", "_seq"):
+        raw.pop(k)
+    cls = type(msg)
+    assert cls._from_fields(dict(raw), "x") == _checked(cls, raw) == msg
+    ints = {k: (int(v) if isinstance(v, float) and v.is_integer() else v) for k, v in raw.items()}
+    got = cls._from_fields(dict(ints), "x")
+    assert got == _checked(cls, ints) == msg
+    assert all(type(getattr(got, k)) is type(getattr(msg, k)) for k in raw)
+
+
+@pytest.mark.parametrize("field,value", [("x_m", 2e7), ("x_m", -math.inf), ("t_s", -1.0), ("source", "radar"),
+                                         ("sensor_id", 1.0), ("sensor_id", 100_001), ("source", "s" * 300)])
+def test_fast_decoder_refuses_what_the_checked_path_refuses(field: str, value: object) -> None:
+    raw = {**_raw(samples()[2]), field: value}
+    with pytest.raises(m.WireError, match=field if field != "source" or value == "radar" else "longer"):
+        m.decode(msgpack.packb(raw))

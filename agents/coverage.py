@@ -42,6 +42,7 @@ leg durations); Delta P_S (eq. 20) is the change of P_S when one sensor moves.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -424,6 +425,10 @@ class _Mix:
 
     @classmethod
     def of(cls, prior: TrackPrior) -> _Mix:
+        return _mix_of(prior)
+
+    @classmethod
+    def build(cls, prior: TrackPrior) -> _Mix:
         xp, fp = _duration_mix(prior)
         return cls(xp, fp, bool(prior.speed_mps[1] == prior.speed_mps[0]), np.asarray(prior.durations_s, float),
                    np.asarray(prior.duration_pmf, float), float(prior.speed_mps[1]))
@@ -433,6 +438,12 @@ class _Mix:
 
     def table(self, s: FloatArray) -> FloatArray:
         return np.asarray(_k.mix_table(np.ascontiguousarray(s), *self.args()), dtype=float)
+
+
+@functools.lru_cache(maxsize=32)
+def _mix_of(prior: TrackPrior) -> _Mix:
+    """The mixture of a prior (a pure function of the frozen prior: memoised, the planner asks every round)."""
+    return _Mix.build(prior)
 
 
 def detection_gain(sensors: ArrayLike, i: int, candidates: ArrayLike, free_points: ArrayLike, weights: ArrayLike,
@@ -475,8 +486,16 @@ def detection_gain(sensors: ArrayLike, i: int, candidates: ArrayLike, free_point
         local = _k.gain_local(centres, pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, False, 1.0, 0.0, 0.0,
                               *mix.args())
     else:  # the candidates on the lattice; where sensor i stands now (anywhere) on its own
+        ux = np.unique(pts[:, 0])
+        dense = len(ux) < 2 or float(np.diff(ux).min()) <= 1.5 * lat[0]
+        # f_p on the cell lattice itself: walk the tabulated vectors; f_p coarser than the
+        # cells: walk the points near each candidate (most vectors would miss a point)
+        on_grid = (_k.gain_lattice(centres[:-1], pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, *lat,
+                                   *mix.args()) if dense else
+                   _k.gain_local(centres[:-1], pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, True, *lat,
+                                 *mix.args()))
         local = np.append(
-            _k.gain_local(centres[:-1], pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, True, *lat, *mix.args()),
+            on_grid,
             _k.gain_local(centres[-1:], pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, False, 1.0, 0.0, 0.0,
                           *mix.args()))
     return np.asarray(local[:-1] - local[-1], dtype=float)

@@ -251,7 +251,8 @@ def gain_local(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndarra
     out = np.zeros(C)
     if pts.shape[0] == 0:
         return out
-    order, start, count, x0, y0, nx, ny = _bucket(pts, R)
+    cell = 0.5 * R  # buckets of R / 2: the 5 x 5 around a centre hold its disk of radius R
+    order, start, count, x0, y0, nx, ny = _bucket(pts, cell)
     R2 = (R + 1e-9) * (R + 1e-9)
     n = int(math.ceil(R / g)) + 2 if lattice else 0
     side = 2 * n + 1
@@ -279,11 +280,16 @@ def gain_local(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndarra
     for c in range(C):
         cx = centres[c, 0]
         cy = centres[c, 1]
-        bx = int(math.floor((cx - x0) / R))
-        by = int(math.floor((cy - y0) / R))
+        bx = int(math.floor((cx - x0) / cell))
+        by = int(math.floor((cy - y0) / cell))
         acc = 0.0
-        for yy in range(max(by - 1, 0), min(by + 2, ny)):
-            for xx in range(max(bx - 1, 0), min(bx + 2, nx)):
+        for yy in range(max(by - 2, 0), min(by + 3, ny)):
+            # the bucket rows and columns that can hold a point within R of the centre
+            dy = max(0.0, max(y0 + yy * cell - cy, cy - (y0 + (yy + 1) * cell)))
+            for xx in range(max(bx - 2, 0), min(bx + 3, nx)):
+                dx = max(0.0, max(x0 + xx * cell - cx, cx - (x0 + (xx + 1) * cell)))
+                if dx * dx + dy * dy > R2:
+                    continue
                 b = yy * nx + xx
                 for q in range(start[b], start[b] + count[b]):
                     p = order[q]
@@ -291,10 +297,28 @@ def gain_local(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndarra
                     ry = cy - pts[p, 1]
                     if rx * rx + ry * ry > R2:
                         continue
+                    tot = 0.0
                     if lattice:
-                        e = (int(round((rx - offx) / g)) + n) * side + int(round((ry - offy) / g)) + n
-                        mrow = M[e]
-                        h0, h1 = J0[e], J1[e]
+                        e = (int(math.floor((rx - offx) / g + 0.5)) + n) * side + int(math.floor((ry - offy) / g + 0.5)) + n
+                        h0 = J0[e]
+                        h1 = J1[e]
+                        if k1:
+                            # B = 0 outside [Bj0, Bj1): there the term is M itself (prefix sums of M)
+                            b0 = max(h0, Bj0[p])
+                            b1 = min(h1, Bj1[p])
+                            if b1 <= b0:
+                                tot = cum[e, h1] - cum[e, h0]
+                            else:
+                                tot = (cum[e, b0] - cum[e, h0]) + (cum[e, h1] - cum[e, b1])
+                                for h in range(b0, b1):
+                                    t = M[e, h] - B[p, h]
+                                    tot += t if t > 0.0 else 0.0
+                        else:
+                            for h in range(h0, h1):
+                                t = M[e, h] - B[p, h]
+                                if t > 0.0:
+                                    lim = A[p, h] - B[p, h]
+                                    tot += t if t < lim else lim
                     else:  # this pair's G(s_c) over its cone
                         h0, h1 = H, 0
                         if rx * rx + ry * ry <= r * r:
@@ -312,32 +336,109 @@ def gain_local(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndarra
                                 for h in range(a0, a1):
                                     v = _near(rx, ry, r, cos_t[h], sin_t[h])
                                     row[h] = 0.0 if v == INF else mix_eval(v, xp, fp, stepmix, dts, pmf, vmax)
-                        mrow = row
-                    tot = 0.0
-                    Bp = B[p]
-                    if k1 and lattice:
-                        # B = 0 outside [Bj0, Bj1): there the term is M itself (prefix sums of M)
-                        b0 = max(h0, Bj0[p])
-                        b1 = min(h1, Bj1[p])
-                        if b1 <= b0:
-                            tot = cum[e, h1] - cum[e, h0]
-                        else:
-                            tot = (cum[e, b0] - cum[e, h0]) + (cum[e, h1] - cum[e, b1])
-                            for h in range(b0, b1):
-                                t = mrow[h] - Bp[h]
-                                tot += t if t > 0.0 else 0.0
-                    elif k1:
                         for h in range(h0, h1):
-                            t = mrow[h] - Bp[h]
-                            tot += t if t > 0.0 else 0.0
-                    else:
-                        Ap = A[p]
-                        for h in range(h0, h1):
-                            t = mrow[h] - Bp[h]
+                            t = row[h] - B[p, h]
                             if t > 0.0:
-                                lim = Ap[h] - Bp[h]
-                                tot += t if t < lim else lim
+                                if k1:
+                                    tot += t
+                                else:
+                                    lim = A[p, h] - B[p, h]
+                                    tot += t if t < lim else lim
                     acc += w[p] * (tot / H)
+        out[c] = acc
+    return out
+
+
+@njit(cache=True, fastmath=_REASSOC)  # type: ignore[untyped-decorator]
+def gain_lattice(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndarray, B: np.ndarray, r: float,
+                 R: float, cos_t: np.ndarray, sin_t: np.ndarray, lo: float, step: float, k1: bool, g: float,
+                 offx: float, offy: float, xp: np.ndarray, fp: np.ndarray, stepmix: bool, dts: np.ndarray,
+                 pmf: np.ndarray, vmax: float) -> np.ndarray:
+    """:func:`gain_local` when every centre - point vector is ``(ix g + offx, iy g + offy)``.
+
+    ``G(s_c)`` is tabulated once per relative vector; each centre then visits only the
+    vectors whose cone meets the heading range within reach (``M > 0`` somewhere), and finds
+    the point at the other end through a lattice map of the points (no distance tests).
+    """
+    C = centres.shape[0]
+    H = cos_t.shape[0]
+    P = pts.shape[0]
+    out = np.zeros(C)
+    if P == 0:
+        return out
+    px0 = pts[:, 0].min()
+    py0 = pts[:, 1].min()
+    pi_ = np.empty(P, dtype=np.int64)
+    pj_ = np.empty(P, dtype=np.int64)
+    for p in range(P):
+        pi_[p] = int(math.floor((pts[p, 0] - px0) / g + 0.5))
+        pj_[p] = int(math.floor((pts[p, 1] - py0) / g + 0.5))
+    nxp = pi_.max() + 1
+    nyp = pj_.max() + 1
+    pmap = np.full(nxp * nyp, -1, dtype=np.int64)
+    for p in range(P):
+        pmap[pi_[p] * nyp + pj_[p]] = p
+    n = int(math.ceil(R / g)) + 2
+    side = 2 * n + 1
+    M, J0, J1 = _pair_table(r, n, g, offx, offy, cos_t, sin_t, lo, step, xp, fp, stepmix, dts, pmf, vmax)
+    R2 = (R + 1e-9) * (R + 1e-9)
+    ne = 0
+    ent = np.empty(side * side, dtype=np.int64)
+    for e in range(side * side):
+        ex = e // side - n
+        ey = e % side - n
+        rx = ex * g + offx
+        ry = ey * g + offy
+        if J1[e] > J0[e] and rx * rx + ry * ry <= R2:
+            ent[ne] = e
+            ne += 1
+    cum = np.zeros((side * side, H + 1))
+    if k1:
+        for q in range(ne):
+            e = ent[q]
+            for h in range(H):
+                cum[e, h + 1] = cum[e, h] + M[e, h]
+    Bj0 = np.full(P, H, dtype=np.int64)  # the span of headings where B > 0, per point
+    Bj1 = np.zeros(P, dtype=np.int64)
+    for p in range(P):
+        for h in range(H):
+            if B[p, h] > 0.0:
+                Bj0[p] = min(Bj0[p], h)
+                Bj1[p] = h + 1
+    for c in range(C):
+        ci = int(math.floor((centres[c, 0] - px0 - offx) / g + 0.5))
+        cj = int(math.floor((centres[c, 1] - py0 - offy) / g + 0.5))
+        acc = 0.0
+        for q in range(ne):
+            e = ent[q]
+            a = ci - (e // side - n)
+            b = cj - (e % side - n)
+            if a < 0 or a >= nxp or b < 0 or b >= nyp:
+                continue
+            p = pmap[a * nyp + b]
+            if p < 0:
+                continue
+            h0 = J0[e]
+            h1 = J1[e]
+            tot = 0.0
+            if k1:
+                # B = 0 outside [Bj0, Bj1): there the term is M itself (prefix sums of M)
+                b0 = max(h0, Bj0[p])
+                b1 = min(h1, Bj1[p])
+                if b1 <= b0:
+                    tot = cum[e, h1] - cum[e, h0]
+                else:
+                    tot = (cum[e, b0] - cum[e, h0]) + (cum[e, h1] - cum[e, b1])
+                    for h in range(b0, b1):
+                        t = M[e, h] - B[p, h]
+                        tot += t if t > 0.0 else 0.0
+            else:
+                for h in range(h0, h1):
+                    t = M[e, h] - B[p, h]
+                    if t > 0.0:
+                        lim = A[p, h] - B[p, h]
+                        tot += t if t < lim else lim
+            acc += w[p] * (tot / H)
         out[c] = acc
     return out
 

@@ -425,3 +425,43 @@ def test_bad_inputs_raise_the_coverage_error():
         leg_detection_probability([[0.0, 0.0]], [[1.0, 1.0, 1.0]], (0.0, 1.0), (0.3, 0.7), 5.0, k=0)
     with pytest.raises(coverage.CoverageError):
         TrackPrior(heading_rad=(0.0, 1.0), speed_mps=(0.3, 0.7), durations_s=(8.0,), duration_pmf=(0.5,))
+
+
+@pytest.mark.parametrize("k", [1, 2])
+@pytest.mark.parametrize("cell", [5.0, 2.5])
+def test_eq20_gain_on_a_cell_lattice_is_the_difference_of_two_detection_probabilities(k, cell):
+    """Candidates on a cell grid (the planner's case, tabulated per relative vector): cells of the
+    f_p spacing (5 m, the lattice walk) and of half of it (2.5 m, the point walk), 64+ candidates."""
+    sensors, pts, w, prior = _network(23)
+    g = np.arange(cell / 2, 60.0, cell)
+    cells = np.column_stack([a.ravel() for a in np.meshgrid(g, g)])
+    cand = cells[np.random.default_rng(5).choice(len(cells), 80, replace=False)]
+    i = 1
+    got = coverage.cell_gains(sensors, i, cand, np.ones(len(cand), dtype=bool), pts, w, prior, k=k, n_theta=32)
+    base = detection_probability(sensors, pts, w, prior, k=k, n_theta=32)
+    expected = np.empty(len(cand))
+    for c_idx, c in enumerate(cand):
+        moved = sensors.copy()
+        moved[i, :2] = c
+        expected[c_idx] = detection_probability(moved, pts, w, prior, k=k, n_theta=32) - base
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9, err_msg=f"k={k} cell={cell}")
+    assert np.ptp(got) > 1e-3                                              # the candidates differ
+
+
+def test_cell_gains_fills_the_cells_not_scored():
+    sensors, pts, w, prior = _network(24)
+    cells = np.array([[10.0, 10.0], [30.0, 30.0], [50.0, 12.0]])
+    got = coverage.cell_gains(sensors, 0, cells, [0, 2], pts, w, prior, fill=-7.0)
+    np.testing.assert_allclose(got[[0, 2]], detection_gain(sensors, 0, cells[[0, 2]], pts, w, prior), atol=1e-15)
+    assert got[1] == -7.0
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_edge_rule_converges_to_the_fine_midpoint_rule(seed):
+    """The default (edge-aware Gauss) rule against a 65,536-heading midpoint rule (error < 1e-4 there)."""
+    pts, sensors, heading, speed, duration, k = random_case(seed)
+    got = leg_detection_probability(pts, sensors, heading, speed, duration, k=k)
+    fine = leg_detection_probability(pts, sensors, heading, speed, duration, k=k, n_theta=65536)
+    coarse = leg_detection_probability(pts, sensors, heading, speed, duration, k=k, n_theta=coverage.N_THETA)
+    assert np.abs(got - fine).max() <= 5e-4
+    assert np.abs(got - fine).max() <= np.abs(coarse - fine).max() + 1e-6   # never worse than the midpoint rule

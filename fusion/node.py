@@ -34,9 +34,6 @@ from protocol.scenario import Scenario
 CAPTURE_MATCH_M = 6.0   # a capture removes the closest track within this of the capturer
 
 
-_DEPLOYMENTS: dict[str, np.ndarray] = {}
-
-
 def _deployment(scenario: Scenario) -> np.ndarray:
     sc = scenario
     pts, wts = free_points_for(sc)
@@ -58,10 +55,9 @@ def deployment(scenario: Scenario) -> dict[int, tuple[float, float]]:
     """X0* per sensor id (eq. 22), or the scenario's positions when placement is 'given'."""
     if scenario.placement.mode == "given":
         return {s.id: (s.x_m, s.y_m) for s in scenario.sensors}
-    key = repr(sorted(scenario.raw.items()))  # X0* depends on the scenario alone: computed once per process
-    if key not in _DEPLOYMENTS:
-        _DEPLOYMENTS[key] = _deployment(scenario)
-    xy = _DEPLOYMENTS[key]
+    # X0* depends on the scenario alone; it takes a fraction of a second (compiled P_S), so it
+    # is computed by each node that asks, with no module-level cache (DESIGN.md rule 7)
+    xy = _deployment(scenario)
     return {s.id: (float(xy[j, 0]), float(xy[j, 1])) for j, s in enumerate(scenario.sensors)}
 
 

@@ -350,7 +350,7 @@ def leg_detection_probability(points: ArrayLike, sensors: ArrayLike, heading: tu
     return np.asarray(_f_speed(sk / float(duration), speed).mean(axis=1), dtype=float)
 
 
-EDGE_PIECE_RAD = math.pi / 32  # longest piece of the edge-aware rule (6 Gauss nodes each)
+EDGE_PIECE_RAD = math.pi / 16  # longest piece of the edge-aware rule (6 Gauss nodes each)
 
 
 # --------------------------------------------------------------------------- P_S

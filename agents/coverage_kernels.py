@@ -552,6 +552,21 @@ def leg_probability_edges(pts: np.ndarray, sen: np.ndarray, lo: float, hi: float
             span = br[b + 1] - a0
             if span <= 0.0:
                 continue
+            # cone membership only changes at breakpoints: a piece that fewer than k cones
+            # cover (tested at its middle) contributes nothing
+            mid = a0 + 0.5 * span
+            cm = math.cos(mid)
+            sm = math.sin(mid)
+            covered = n_in
+            for q in range(nr):
+                i = idx[q]
+                rx = sen[i, 0] - px
+                ry = sen[i, 1] - py
+                perp = rx * sm - ry * cm
+                if rx * cm + ry * sm > 0.0 and perp * perp <= sen[i, 2] * sen[i, 2]:
+                    covered += 1
+            if covered < k:
+                continue
             pieces = int(math.ceil(span / max_width))
             hstep = span / pieces
             for piece in range(pieces):

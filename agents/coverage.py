@@ -91,7 +91,8 @@ def heading_cone_vectors(sensor_xy: ArrayLike, r_m: ArrayLike, point_xy: ArrayLi
     return h, l_
 
 
-def heading_in_cone(sensor_xy: ArrayLike, r_m: ArrayLike, point_xy: ArrayLike, heading_rad: ArrayLike) -> NDArray[np.bool_]:
+def heading_in_cone(sensor_xy: ArrayLike, r_m: ArrayLike, point_xy: ArrayLike,
+                    heading_rad: ArrayLike) -> NDArray[np.bool_]:
     """eq. (11): bearing - alpha <= theta <= bearing + alpha (angles wrapped)."""
     rel = np.asarray(sensor_xy, dtype=float) - np.asarray(point_xy, dtype=float)
     bearing = np.arctan2(rel[..., 1], rel[..., 0])
@@ -125,7 +126,8 @@ def velocity_cone_angles(v_min_mps: ArrayLike, v_max_mps: ArrayLike) -> tuple[Fl
         return np.arctan(1.0 / np.asarray(v_min_mps, float)), np.arctan(1.0 / np.asarray(v_max_mps, float))
 
 
-def velocity_cone_vectors(heading_rad: ArrayLike, eta_rad: ArrayLike, mu_rad: ArrayLike) -> tuple[FloatArray, FloatArray]:
+def velocity_cone_vectors(heading_rad: ArrayLike, eta_rad: ArrayLike,
+                          mu_rad: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """eqs. (12)-(13): unit generators xi, omega of K_v in the velocity plane of heading theta."""
     th = np.asarray(heading_rad, float)[..., None]
 
@@ -159,7 +161,8 @@ def psi(sensor_xy: ArrayLike, r_m: ArrayLike, point_xy: ArrayLike) -> FloatArray
     return np.asarray(np.where(inside, 2 * math.pi, opening_angle(l_, h)), dtype=float)
 
 
-def zeta(sensor_xy: ArrayLike, r_m: ArrayLike, point_xy: ArrayLike, heading_rad: ArrayLike, t_s: ArrayLike) -> FloatArray:
+def zeta(sensor_xy: ArrayLike, r_m: ArrayLike, point_xy: ArrayLike, heading_rad: ArrayLike,
+         t_s: ArrayLike) -> FloatArray:
     """eq. (17): opening angle of K_v for heading theta: eta - mu (0 outside K_theta)."""
     lo, hi = velocity_bounds(sensor_xy, r_m, point_xy, heading_rad, t_s)
     eta, mu = velocity_cone_angles(lo, hi)
@@ -215,7 +218,8 @@ def _sensors(sensors: ArrayLike) -> FloatArray:
     return np.ascontiguousarray(np.asarray(sensors, dtype=float).reshape(-1, 3))
 
 
-def near_distances(points: ArrayLike, sensors: ArrayLike, thetas: ArrayLike, reach_m: float) -> tuple[FloatArray, NDArray[np.int64]]:
+def near_distances(points: ArrayLike, sensors: ArrayLike, thetas: ArrayLike,
+                   reach_m: float) -> tuple[FloatArray, NDArray[np.int64]]:
     """s_i(theta) for every point, reachable sensor and heading: (P, K, H), padded with inf.
 
     Returns ``(s, sensor_index)`` where ``sensor_index`` (P, K) is -1 for padding. (A

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit  # type: ignore[import-untyped]
+from numba import njit
 
 __all__ = [
     "kth_near",
@@ -35,7 +35,7 @@ INF = math.inf
 _REASSOC = {"reassoc", "nsz", "contract"}
 
 
-@njit(cache=True, inline="always")  # type: ignore[untyped-decorator]
+@njit(cache=True, inline="always")
 def _near(rx: float, ry: float, r: float, c: float, s: float) -> float:
     """s(theta) of one disk at relative position (rx, ry) = centre - point, outside the disk."""
     along = rx * c + ry * s
@@ -47,7 +47,7 @@ def _near(rx: float, ry: float, r: float, c: float, s: float) -> float:
     return v if v > 0.0 else 0.0
 
 
-@njit(cache=True, inline="always")  # type: ignore[untyped-decorator]
+@njit(cache=True, inline="always")
 def _wraps(lo: float, step: float, H: int) -> tuple[int, int]:
     """The 2 pi wraps m (range(mlo, mhi)) under which a cone (bearing in [-pi, pi]) can meet the grid."""
     if step == 0.0:
@@ -56,7 +56,7 @@ def _wraps(lo: float, step: float, H: int) -> tuple[int, int]:
     return int(math.floor((lo - two_pi) / two_pi)), int(math.ceil((lo + H * step + two_pi) / two_pi)) + 1
 
 
-@njit(cache=True, inline="always")  # type: ignore[untyped-decorator]
+@njit(cache=True, inline="always")
 def _cone_range(rx: float, ry: float, r: float, lo: float, step: float, H: int, m: int) -> tuple[int, int]:
     """Heading indices ``[j0, j1)`` of the midpoint grid ``lo + (j + 1/2) step`` that may lie in the
     heading cone (eq. 11) of the disk at (rx, ry), for the 2 pi m wrap of the cone; ``_near``
@@ -71,7 +71,7 @@ def _cone_range(rx: float, ry: float, r: float, lo: float, step: float, H: int, 
     return max(j0, 0), min(j1, H)
 
 
-@njit(cache=True)  # type: ignore[untyped-decorator]
+@njit(cache=True)
 def kth_near(pts: np.ndarray, sen: np.ndarray, cos_t: np.ndarray, sin_t: np.ndarray, reach: float,
              k: int, lo: float, step: float) -> np.ndarray:
     """The k smallest near distances per point and heading: out[p, j, h] = s_(j+1)(theta_h), (P, k, H).
@@ -114,7 +114,7 @@ def kth_near(pts: np.ndarray, sen: np.ndarray, cos_t: np.ndarray, sin_t: np.ndar
     return out
 
 
-@njit(cache=True, inline="always")  # type: ignore[untyped-decorator]
+@njit(cache=True, inline="always")
 def _f_speed(u: float, vmin: float, vmax: float) -> float:
     """F(u) = P(v >= u), v uniform on [vmin, vmax] (a step when vmin == vmax)."""
     if vmax == vmin:
@@ -127,7 +127,7 @@ def _f_speed(u: float, vmin: float, vmax: float) -> float:
     return f
 
 
-@njit(cache=True, inline="always")  # type: ignore[untyped-decorator]
+@njit(cache=True, inline="always")
 def mix_eval(x: float, xp: np.ndarray, fp: np.ndarray, step: bool, dts: np.ndarray, pmf: np.ndarray,
              vmax: float) -> float:
     """G(s) = sum_j f_t(dt_j) F(s / dt_j): ``np.interp`` on (xp, fp), or per duration for a step F.
@@ -141,21 +141,21 @@ def mix_eval(x: float, xp: np.ndarray, fp: np.ndarray, step: bool, dts: np.ndarr
                 g += pmf[j]
         return g
     if x == INF:
-        return fp[fp.shape[0] - 1]
+        return float(fp[fp.shape[0] - 1])
     n = xp.shape[0]
     if x <= xp[0]:
-        return fp[0]
+        return float(fp[0])
     if x >= xp[n - 1]:
-        return fp[n - 1]
+        return float(fp[n - 1])
     j = 1
     while xp[j] < x:
         j += 1
     # np.interp's formula: slope * (x - xp[j-1]) + fp[j-1]
     slope = (fp[j] - fp[j - 1]) / (xp[j] - xp[j - 1])
-    return slope * (x - xp[j - 1]) + fp[j - 1]
+    return float(slope * (x - xp[j - 1]) + fp[j - 1])
 
 
-@njit(cache=True)  # type: ignore[untyped-decorator]
+@njit(cache=True)
 def mix_table(s: np.ndarray, xp: np.ndarray, fp: np.ndarray, step: bool, dts: np.ndarray, pmf: np.ndarray,
               vmax: float) -> np.ndarray:
     """G of every entry of a 2-D array."""
@@ -166,7 +166,7 @@ def mix_table(s: np.ndarray, xp: np.ndarray, fp: np.ndarray, step: bool, dts: np
     return out
 
 
-@njit(cache=True)  # type: ignore[untyped-decorator]
+@njit(cache=True)
 def _bucket(pts: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, int, int]:
     """Points sorted into square buckets of side ``cell``: (order, start, count, x0, y0, nx, ny)."""
     P = pts.shape[0]
@@ -189,7 +189,7 @@ def _bucket(pts: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.nd
     return order, start, count, x0, y0, nx, ny
 
 
-@njit(cache=True)  # type: ignore[untyped-decorator]
+@njit(cache=True)
 def _pair_table(r: float, n: int, g: float, offx: float, offy: float, cos_t: np.ndarray, sin_t: np.ndarray,
                 lo: float, step: float, xp: np.ndarray, fp: np.ndarray, stepmix: bool, dts: np.ndarray,
                 pmf: np.ndarray, vmax: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -232,7 +232,7 @@ def _pair_table(r: float, n: int, g: float, offx: float, offy: float, cos_t: np.
     return M, j0, j1
 
 
-@njit(cache=True, fastmath=_REASSOC)  # type: ignore[untyped-decorator]
+@njit(cache=True, fastmath=_REASSOC)
 def gain_local(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndarray, B: np.ndarray, r: float,
                R: float, cos_t: np.ndarray, sin_t: np.ndarray, lo: float, step: float, k1: bool,
                lattice: bool, g: float, offx: float, offy: float, xp: np.ndarray, fp: np.ndarray,
@@ -299,7 +299,8 @@ def gain_local(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndarra
                         continue
                     tot = 0.0
                     if lattice:
-                        e = (int(math.floor((rx - offx) / g + 0.5)) + n) * side + int(math.floor((ry - offy) / g + 0.5)) + n
+                        e = ((int(math.floor((rx - offx) / g + 0.5)) + n) * side
+                             + int(math.floor((ry - offy) / g + 0.5)) + n)
                         h0 = J0[e]
                         h1 = J1[e]
                         if k1:
@@ -349,7 +350,7 @@ def gain_local(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndarra
     return out
 
 
-@njit(cache=True, fastmath=_REASSOC)  # type: ignore[untyped-decorator]
+@njit(cache=True, fastmath=_REASSOC)
 def gain_lattice(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndarray, B: np.ndarray, r: float,
                  R: float, cos_t: np.ndarray, sin_t: np.ndarray, lo: float, step: float, k1: bool, g: float,
                  offx: float, offy: float, xp: np.ndarray, fp: np.ndarray, stepmix: bool, dts: np.ndarray,
@@ -451,7 +452,7 @@ _GL_W = np.array([0.08566224618958517, 0.18038078652406933, 0.23395696800111134,
                   0.23395696800111134, 0.18038078652406933, 0.08566224618958517])
 
 
-@njit(cache=True)  # type: ignore[untyped-decorator]
+@njit(cache=True)
 def _add_angle(buf: np.ndarray, n: int, a: float, lo: float, hi: float) -> int:
     """Append every a + 2 pi m inside (lo, hi) to buf[n:]; returns the new length."""
     two_pi = 2.0 * math.pi
@@ -465,7 +466,7 @@ def _add_angle(buf: np.ndarray, n: int, a: float, lo: float, hi: float) -> int:
     return n
 
 
-@njit(cache=True)  # type: ignore[untyped-decorator]
+@njit(cache=True)
 def leg_probability_edges(pts: np.ndarray, sen: np.ndarray, lo: float, hi: float, vmin: float, vmax: float,
                           T: float, k: int, max_width: float) -> np.ndarray:
     """P(leg enters >= k disks) with a composite Gauss rule whose breakpoints are the integrand's kinks.
@@ -595,7 +596,7 @@ def leg_probability_edges(pts: np.ndarray, sen: np.ndarray, lo: float, hi: float
     return out
 
 
-@njit(cache=True)  # type: ignore[untyped-decorator]
+@njit(cache=True)
 def detection_sum(pts: np.ndarray, w: np.ndarray, sen: np.ndarray, cos_t: np.ndarray, sin_t: np.ndarray,
                   reach: float, k: int, lo: float, step: float, xp: np.ndarray, fp: np.ndarray, stepmix: bool,
                   dts: np.ndarray, pmf: np.ndarray, vmax: float) -> float:
@@ -613,7 +614,7 @@ def detection_sum(pts: np.ndarray, w: np.ndarray, sen: np.ndarray, cos_t: np.nda
     return total
 
 
-@njit(cache=True)  # type: ignore[untyped-decorator]
+@njit(cache=True)
 def within(pts: np.ndarray, centres: np.ndarray, R: float) -> np.ndarray:
     """Mask of the points within R (+1e-9) of some centre."""
     P = pts.shape[0]

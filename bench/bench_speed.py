@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import statistics
 import subprocess
@@ -57,13 +56,17 @@ def _median_time(fn: Callable[[], Any], repeats: int) -> float:
 
 
 def run_figures(tree: Path, only: list[str], repeats: int) -> dict[str, Any]:
-    """Measure in this process with the code of ``tree`` (it goes first on sys.path)."""
+    """Measure in this process with the code of ``tree`` (it goes first on sys.path).
+
+    The project's modules are imported here, after sys.path names the tree: deliberately
+    function-local imports (the point of the function is which code they load).
+    """
     sys.path.insert(0, str(tree))
     sys.path.insert(1, str(ROOT / "bench"))
-    import numpy as np
+    import numpy as np  # noqa: PLC0415 - the tree under test is on sys.path only now
+    from bench_coverage import HEADING, LAYOUT_100, PRIOR, SPEED, grid, mc_leg_probability  # noqa: PLC0415 - the tree under test is on sys.path only now
 
-    from agents import coverage
-    from bench_coverage import HEADING, LAYOUT_100, PRIOR, SPEED, grid, mc_leg_probability
+    from agents import coverage  # noqa: PLC0415 - the tree under test is on sys.path only now
 
     out: dict[str, Any] = {}
     pts = grid(100.0, 2.0)
@@ -91,10 +94,10 @@ def run_figures(tree: Path, only: list[str], repeats: int) -> dict[str, Any]:
                 out[name] = {"s": _median_time(lambda i=i: coverage.detection_gain(LAYOUT_100, i, cand, fp_pts, fp_w,
                                                                                     PRIOR), repeats)}
     if "round_paper" in only or "round_400_all" in only:
-        from _common import planning_round_times
-        from bench_scaling import scenario_doc
+        from _common import planning_round_times  # noqa: PLC0415 - the tree under test is on sys.path only now
+        from bench_scaling import scenario_doc  # noqa: PLC0415 - the tree under test is on sys.path only now
 
-        from protocol import scenario as scen
+        from protocol import scenario as scen  # noqa: PLC0415 - the tree under test is on sys.path only now
 
         if "round_paper" in only:
             sc = scen.load(tree / "deploy/scenarios/paper.toml")
@@ -107,9 +110,9 @@ def run_figures(tree: Path, only: list[str], repeats: int) -> dict[str, Any]:
             planning_round_times(sc, 1)
             out["round_400_all"] = {"s": float(statistics.median(planning_round_times(sc, repeats)))}
     if "x0_k1" in only or "x0_k2" in only:
-        from agents.node import track_prior
-        from fusion.placement import optimal_deployment
-        from protocol.scenario import load
+        from agents.node import track_prior  # noqa: PLC0415 - the tree under test is on sys.path only now
+        from fusion.placement import optimal_deployment  # noqa: PLC0415 - the tree under test is on sys.path only now
+        from protocol.scenario import load  # noqa: PLC0415 - the tree under test is on sys.path only now
 
         sc = load(tree / "deploy/scenarios/paper.toml")
         fp_pts, fp_w = coverage.free_space_points(sc.aoi.size_m, sc.placement.grid_m, sc.obstacle_arrays())
@@ -131,7 +134,7 @@ def run_figures(tree: Path, only: list[str], repeats: int) -> dict[str, Any]:
             p = coverage.detection_probability(np.column_stack([res["xy"], radii]), fp_pts, fp_w, prior, k=k)
             out[f"x0_k{k}"] = {"s": t, "p_s": float(p)}
     if "wire" in only:
-        from protocol import messages as m
+        from protocol import messages as m  # noqa: PLC0415 - the tree under test is on sys.path only now
 
         cov = tuple(float(v) for v in np.eye(4).ravel())
         msgs = [m.Pose(sensor_id=1, t_s=1.0, x_m=2.0, y_m=3.0, heading_rad=0.5, alt_m=0.0, speed_mps=1.0, source="sim"),
@@ -150,8 +153,8 @@ def run_figures(tree: Path, only: list[str], repeats: int) -> dict[str, Any]:
 
         out["wire"] = {"s": _median_time(decode_all, repeats) / (200 * len(payloads))}
     if "game" in only:
-        from protocol import scenario as scen
-        from sim.game import play_in_process
+        from protocol import scenario as scen  # noqa: PLC0415 - the tree under test is on sys.path only now
+        from sim.game import play_in_process  # noqa: PLC0415 - the tree under test is on sys.path only now
 
         sc = scen.load(tree / "deploy/scenarios/paper.toml")
         res_g = play_in_process(sc, 1)

@@ -53,6 +53,8 @@ may end over obstacles.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import shapely
@@ -69,7 +71,7 @@ _POLISH_PASSES = 2          # compass-search passes per step size
 _FTOL = 1e-7                # SLSQP stopping tolerance on -P_S (P_S is in [0, 1])
 
 
-def _obstacle_union(obstacles: Sequence) -> shapely.Geometry | None:
+def _obstacle_union(obstacles: Sequence[Any]) -> shapely.Geometry | None:
     """Union of the obstacles (shapely geometries or ``(n, 2)`` vertex arrays)."""
     polys = [o if isinstance(o, shapely.Geometry) else shapely.Polygon(np.asarray(o, dtype=float))
              for o in obstacles]
@@ -82,7 +84,7 @@ def _obstacle_union(obstacles: Sequence) -> shapely.Geometry | None:
 def project_to_clearance(
     xy_m: np.ndarray,
     aoi_size_m: float,
-    obstacles: Sequence,
+    obstacles: Sequence[Any],
     clearance_m: np.ndarray,
     *,
     step_m: float = 0.25,
@@ -143,7 +145,7 @@ def _nearest_feasible(p: np.ndarray, grown: shapely.Geometry, L: float, step_m: 
         ok = ((cand >= 0.0) & (cand <= L)).all(axis=1) & ~shapely.contains_xy(grown, cand[:, 0], cand[:, 1])
         if ok.any():
             dist = np.hypot(cand[ok, 0] - p[0], cand[ok, 1] - p[1])
-            return cand[ok][int(np.argmin(dist))]
+            return np.asarray(cand[ok][int(np.argmin(dist))], dtype=float)
         if half > 2.0 * L:
             raise FusionConfigError("no point of the AOI is clear of the obstacles grown by the clearance "
                                     f"{c} m: a ground sensor cannot be placed")
@@ -172,7 +174,8 @@ def _clear_candidates(cand: np.ndarray, union: shapely.Geometry | None, clearanc
     return cand[keep] if keep.any() or not all_if_none else cand
 
 
-def _greedy_layout(radii: np.ndarray, L: float, free_points, weights, prior, k: int,
+def _greedy_layout(radii: np.ndarray, L: float, free_points: np.ndarray, weights: np.ndarray,
+                   prior: coverage.TrackPrior, k: int,
                    union: shapely.Geometry | None, clearance: np.ndarray) -> np.ndarray:
     """Place sensors one at a time (largest FOV first) at the best coarse-grid candidate.
 
@@ -195,7 +198,8 @@ def _greedy_layout(radii: np.ndarray, L: float, free_points, weights, prior, k: 
     return xy
 
 
-def _best_response(xy: np.ndarray, radii: np.ndarray, L: float, free_points, weights, prior, k: int,
+def _best_response(xy: np.ndarray, radii: np.ndarray, L: float, free_points: np.ndarray, weights: np.ndarray,
+                   prior: coverage.TrackPrior, k: int,
                    union: shapely.Geometry | None, clearance: np.ndarray, sweeps: int) -> np.ndarray:
     """Block coordinate ascent: move each sensor in turn to its best coarse-grid cell (eq. 20).
 
@@ -221,7 +225,8 @@ def _best_response(xy: np.ndarray, radii: np.ndarray, L: float, free_points, wei
     return xy
 
 
-def _pattern_polish(xy: np.ndarray, radii: np.ndarray, L: float, free_points, weights, prior, k: int,
+def _pattern_polish(xy: np.ndarray, radii: np.ndarray, L: float, free_points: np.ndarray, weights: np.ndarray,
+                    prior: coverage.TrackPrior, k: int,
                     union: shapely.Geometry | None, clearance: np.ndarray, h0: float, h_min: float) -> np.ndarray:
     """Compass search: try each sensor at its 8 neighbours ``h`` away, halving ``h`` from ``h0`` to ``h_min``.
 
@@ -260,6 +265,15 @@ class _EvalBudget(Exception):
     """Raised inside the objective to stop SLSQP after its evaluation budget."""
 
 
+@dataclass
+class _Seen:
+    """What one SLSQP start has evaluated: how many layouts, the best P_S and its layout."""
+
+    n: int
+    p: float
+    xy: np.ndarray
+
+
 def optimal_deployment(
     radii_m: Sequence[float] | np.ndarray,
     aoi_size_m: float,
@@ -268,7 +282,7 @@ def optimal_deployment(
     prior: coverage.TrackPrior,
     k: int = 1,
     *,
-    obstacles: Sequence = (),
+    obstacles: Sequence[Any] = (),
     clearance_m: Sequence[float] | np.ndarray | None = None,
     x0: np.ndarray | None = None,
     rng: np.random.Generator | None = None,
@@ -378,21 +392,21 @@ def optimal_deployment(
     budget = int(maxiter) * (n + 1) if max_evals is None else int(max_evals)
     weight = np.ones(len(starts))
     weight[0] = 2.0  # the greedy start is usually the best: it gets a double share
-    best_xy, best_p = None, -np.inf
+    best_xy, best_p = starts[0], -np.inf
     used = 0
     for j, s in enumerate(starts):
         # its share of what is left of the budget (a start that converges early leaves the rest)
         share = max(int((budget - used) * weight[j] / weight[j:].sum()), 2 * n + 2)
-        seen = {"n": 0, "p": -np.inf, "xy": s}
+        seen = _Seen(n=0, p=-np.inf, xy=s)
 
-        def objective(u: np.ndarray, seen=seen, share=share) -> float:
-            if seen["n"] >= share:
+        def objective(u: np.ndarray, seen: _Seen = seen, share: int = share) -> float:
+            if seen.n >= share:
                 raise _EvalBudget
-            seen["n"] += 1
+            seen.n += 1
             xy = np.clip(u.reshape(n, 2), 0.0, 1.0) * L
             p = p_s(xy)
-            if p > seen["p"]:  # every evaluated layout (finite-difference probes too) is a candidate
-                seen["p"], seen["xy"] = p, xy
+            if p > seen.p:  # every evaluated layout (finite-difference probes too) is a candidate
+                seen.p, seen.xy = p, xy
             return -p
 
         try:
@@ -400,8 +414,8 @@ def optimal_deployment(
                      options={"maxiter": int(maxiter), "eps": float(fd_step_m) / L, "ftol": _FTOL})
         except _EvalBudget:
             pass
-        used += seen["n"]
-        xy, p = seen["xy"], seen["p"]
+        used += seen.n
+        xy, p = seen.xy, seen.p
         if union is not None and np.isfinite(clearance).any():
             moved = project_to_clearance(xy, L, [union], clearance, step_m=projection_step_m)
             if not np.array_equal(moved, xy):

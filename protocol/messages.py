@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import msgpack
@@ -416,7 +416,8 @@ def encode(msg: Message, src: str = "", seq: int = 0) -> bytes:
     """Encode a message with its envelope as a msgpack map."""
     body = msg._fields_map()
     body.update({"v": SCHEMA_VERSION, "type": type(msg).__name__, "_src": src, "_seq": seq})
-    return msgpack.packb(body, use_bin_type=True)
+    payload: bytes = msgpack.packb(body, use_bin_type=True)
+    return payload
 
 
 def decode(data: bytes | bytearray | memoryview) -> Envelope:

@@ -152,7 +152,8 @@ def test_long_legs_see_the_whole_heading_cone(D, r):
     for bearing in (0.0, 1.0, -2.5):
         c = D * np.array([math.cos(bearing), math.sin(bearing)])
         sensors = [[c[0], c[1], r]]
-        fine = leg_detection_probability([[0.0, 0.0]], sensors, (-math.pi, math.pi), (v_min, v_min + 1), T, n_theta=8192)
+        full = (-math.pi, math.pi)
+        fine = leg_detection_probability([[0.0, 0.0]], sensors, full, (v_min, v_min + 1), T, n_theta=8192)
         assert fine[0] == pytest.approx(expected, abs=1e-3)
         coarse = leg_detection_probability([[0.0, 0.0]], sensors, (-math.pi, math.pi), (v_min, v_min + 1), T)
         assert coarse[0] == pytest.approx(expected, abs=MC_TOL)
@@ -325,11 +326,11 @@ def test_eq19_is_the_pmf_and_fp_weighted_sum_of_leg_probabilities(k):
     # the same heading rule on both sides (P_S uses the shared midpoint grid of N_THETA headings)
     expected = sum(pm * float(wn @ leg_detection_probability(pts, sensors, prior.heading_rad, prior.speed_mps, T, k=k,
                                                              n_theta=coverage.N_THETA))
-                   for T, pm in zip(prior.durations_s, prior.duration_pmf))
+                   for T, pm in zip(prior.durations_s, prior.duration_pmf, strict=True))
     assert detection_probability(sensors, pts, w, prior, k=k) == pytest.approx(expected, abs=1e-12)
     # and the default (edge-aware) rule agrees to within the midpoint rule's own error
     edges = sum(pm * float(wn @ leg_detection_probability(pts, sensors, prior.heading_rad, prior.speed_mps, T, k=k))
-                for T, pm in zip(prior.durations_s, prior.duration_pmf))
+                for T, pm in zip(prior.durations_s, prior.duration_pmf, strict=True))
     assert edges == pytest.approx(expected, abs=2e-3)
     assert detection_probability(sensors, pts, 3.0 * w, prior, k=k) == pytest.approx(expected, abs=1e-12)
 

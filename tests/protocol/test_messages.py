@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import msgpack
@@ -38,7 +39,8 @@ def samples() -> list[m.Message]:
 
 
 def test_every_type_has_a_sample() -> None:
-    assert {type(x).__name__ for x in samples()} >= set(m.message_types()) - {"TrackState", "TruthTarget", "TruthSensor"}
+    nested = {"TrackState", "TruthTarget", "TruthSensor"}
+    assert {type(x).__name__ for x in samples()} >= set(m.message_types()) - nested
 
 
 @pytest.mark.parametrize("msg", samples(), ids=lambda x: type(x).__name__)
@@ -87,8 +89,9 @@ def test_fuzz_only_wire_error(data: bytes) -> None:
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.dictionaries(st.text(max_size=8), st.one_of(st.integers(-2**63, 2**63 - 1), st.floats(allow_nan=True), st.text(max_size=5),
-                                                      st.lists(st.floats(), max_size=3), st.none()), max_size=8))
+@given(st.dictionaries(st.text(max_size=8),
+                       st.one_of(st.integers(-2**63, 2**63 - 1), st.floats(allow_nan=True), st.text(max_size=5),
+                                 st.lists(st.floats(), max_size=3), st.none()), max_size=8))
 def test_fuzz_maps_only_wire_error(d: dict) -> None:
     d = {**d, "v": 1, "type": "Pose", "_src": "x", "_seq": 1}
     try:
@@ -99,8 +102,6 @@ def test_fuzz_maps_only_wire_error(d: dict) -> None:
 
 def _checked(cls: type[m.Message], raw: dict) -> m.Message:
     """The message built field by field through the checked validators (the slow path)."""
-    import dataclasses
-
     return cls(**{f.name: m._validate_field(cls.__name__, f, raw[f.name]) for f in dataclasses.fields(cls)})
 
 

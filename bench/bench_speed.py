@@ -61,12 +61,25 @@ def run_figures(tree: Path, only: list[str], repeats: int) -> dict[str, Any]:
     The project's modules are imported here, after sys.path names the tree: deliberately
     function-local imports (the point of the function is which code they load).
     """
-    sys.path.insert(0, str(tree))
-    sys.path.insert(1, str(ROOT / "bench"))
+    sys.path.insert(0, str(ROOT / "bench"))
     import numpy as np  # noqa: PLC0415 - the tree under test is on sys.path only now
-    from bench_coverage import HEADING, LAYOUT_100, PRIOR, SPEED, grid, mc_leg_probability  # noqa: PLC0415 - the tree under test is on sys.path only now
+    from _common import planning_round_times  # noqa: PLC0415
+    from bench_coverage import HEADING, LAYOUT_100, SPEED, grid, mc_leg_probability  # noqa: PLC0415
+    from bench_scaling import scenario_doc  # noqa: PLC0415
 
+    # bench_coverage and bench_scaling put this checkout first on sys.path (and imported its
+    # coverage module):
+    # take both back, so that every project module below comes from ``tree``
+    sys.path[:] = [p for p in sys.path if Path(p).resolve() != ROOT]
+    sys.path.insert(0, str(tree))
+    for name in [n for n in sys.modules if n.split(".")[0] in ("agents", "fusion", "protocol", "sim", "bridge")]:
+        del sys.modules[name]
     from agents import coverage  # noqa: PLC0415 - the tree under test is on sys.path only now
+
+    if Path(coverage.__file__).resolve().parents[1] != tree:
+        raise SystemExit(f"bench_speed: imported {coverage.__file__}, not the tree {tree}")
+    PRIOR = coverage.TrackPrior(heading_rad=HEADING, speed_mps=SPEED, durations_s=(8.0, 16.0, 25.0),
+                                duration_pmf=(1 / 3, 1 / 3, 1 / 3))
 
     out: dict[str, Any] = {}
     pts = grid(100.0, 2.0)
@@ -94,9 +107,6 @@ def run_figures(tree: Path, only: list[str], repeats: int) -> dict[str, Any]:
                 out[name] = {"s": _median_time(lambda i=i: coverage.detection_gain(LAYOUT_100, i, cand, fp_pts, fp_w,
                                                                                     PRIOR), repeats)}
     if "round_paper" in only or "round_400_all" in only:
-        from _common import planning_round_times  # noqa: PLC0415 - the tree under test is on sys.path only now
-        from bench_scaling import scenario_doc  # noqa: PLC0415 - the tree under test is on sys.path only now
-
         from protocol import scenario as scen  # noqa: PLC0415 - the tree under test is on sys.path only now
 
         if "round_paper" in only:

@@ -53,19 +53,11 @@ import shapely
 from numpy.typing import ArrayLike, NDArray
 
 from agents import coverage_kernels as _k
-from protocol.errors import MttError
+from agents.errors import CoverageError
 
 FloatArray = NDArray[np.float64]
 
 N_THETA = 128  # headings of the midpoint rule
-
-
-class CoverageError(MttError, ValueError):
-    """Invalid coverage input (``detail`` says what)."""
-
-    def __init__(self, detail: str) -> None:
-        super().__init__(detail)
-        self.detail = detail
 
 
 # --------------------------------------------------------------------------- the cones
@@ -174,7 +166,7 @@ def zeta(sensor_xy: ArrayLike, r_m: ArrayLike, point_xy: ArrayLike, heading_rad:
 def _thetas(heading: tuple[float, float], n_theta: int) -> FloatArray:
     lo, hi = float(heading[0]), float(heading[1])
     if hi < lo:
-        raise CoverageError(f"heading range ({lo}, {hi}): expected lo <= hi")
+        raise CoverageError(f"heading range ({lo}, {hi}): expected lo <= hi", name="heading range", value=(lo, hi))
     if hi == lo:
         return np.array([lo])
     return np.asarray(lo + (np.arange(n_theta) + 0.5) * (hi - lo) / n_theta, dtype=float)
@@ -183,7 +175,8 @@ def _thetas(heading: tuple[float, float], n_theta: int) -> FloatArray:
 def _check_speed(speed: tuple[float, float]) -> tuple[float, float]:
     vmin, vmax = float(speed[0]), float(speed[1])
     if vmax < vmin or vmin < 0:
-        raise CoverageError(f"speed range ({vmin}, {vmax}): expected 0 <= v_min <= v_max")
+        raise CoverageError(f"speed range ({vmin}, {vmax}): expected 0 <= v_min <= v_max", name="speed range",
+                            value=(vmin, vmax))
     return vmin, vmax
 
 
@@ -336,15 +329,16 @@ def leg_detection_probability(points: ArrayLike, sensors: ArrayLike, heading: tu
     0.0
     """
     if k < 1:
-        raise CoverageError(f"k: expected >= 1, got {k}")
+        raise CoverageError(f"k: expected >= 1, got {k}", name="k", value=k)
     if not duration > 0:
-        raise CoverageError(f"duration: expected > 0, got {duration}")
+        raise CoverageError(f"duration: expected > 0, got {duration}", name="duration", value=duration)
     vmin, vmax = _check_speed(speed)
     pts, sen = _points(points), _sensors(sensors)
     if n_theta is None:
         lo, hi = float(heading[0]), float(heading[1])
         if hi < lo:
-            raise CoverageError(f"heading range ({lo}, {hi}): expected lo <= hi")
+            raise CoverageError(f"heading range ({lo}, {hi}): expected lo <= hi", name="heading range",
+                                value=(lo, hi))
         if len(pts) == 0 or len(sen) == 0:
             return np.zeros(len(pts))
         return np.asarray(_k.leg_probability_edges(pts, sen, lo, hi, vmin, vmax, float(duration), int(k),
@@ -369,9 +363,11 @@ class TrackPrior:
 
     def __post_init__(self) -> None:
         if len(self.durations_s) != len(self.duration_pmf) or not self.durations_s:
-            raise CoverageError("TrackPrior: durations_s and duration_pmf must be non-empty and of equal length")
+            raise CoverageError("TrackPrior: durations_s and duration_pmf must be non-empty and of equal length",
+                                name="duration_pmf", value=self.duration_pmf)
         if abs(sum(self.duration_pmf) - 1.0) > 1e-9 or min(self.duration_pmf) < 0:
-            raise CoverageError("TrackPrior: duration_pmf must be non-negative and sum to 1")
+            raise CoverageError("TrackPrior: duration_pmf must be non-negative and sum to 1", name="duration_pmf",
+                                value=self.duration_pmf)
 
 
 def free_space_points(aoi_size_m: float, spacing_m: float,
@@ -393,10 +389,10 @@ def free_space_points(aoi_size_m: float, spacing_m: float,
 def _norm_weights(weights: ArrayLike, n: int) -> FloatArray:
     w = np.asarray(weights, dtype=float).reshape(-1)
     if len(w) != n:
-        raise CoverageError(f"weights: expected {n} values, got {len(w)}")
+        raise CoverageError(f"weights: expected {n} values, got {len(w)}", name="weights", value=w)
     tot = w.sum()
     if not tot > 0:
-        raise CoverageError("weights: expected a positive sum")
+        raise CoverageError("weights: expected a positive sum", name="weights", value=w)
     return np.asarray(w / tot, dtype=float)
 
 

@@ -15,14 +15,20 @@ This module and the ``__main__`` shells are the only places that import zenoh.
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 from abc import ABC, abstractmethod
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
+
+import zenoh
 
 from protocol import keys
+from protocol.errors import UsageError
+from protocol.keys import key_matches
 from protocol.messages import Envelope, Message, WireError, decode, encode
 
 log = logging.getLogger(__name__)
@@ -35,10 +41,10 @@ PresenceHandler = Callable[[str, str, bool], None]  # (role, node id, alive)
 class BusStats:
     """Counters every shell reports in its summary."""
 
-    sent: Counter = field(default_factory=Counter)
-    received: Counter = field(default_factory=Counter)
-    dropped: Counter = field(default_factory=Counter)
-    _warned: set = field(default_factory=set)
+    sent: Counter[str] = field(default_factory=Counter)
+    received: Counter[str] = field(default_factory=Counter)
+    dropped: Counter[str] = field(default_factory=Counter)
+    _warned: set[str] = field(default_factory=set)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def drop(self, key: str, why: str) -> None:
@@ -56,28 +62,6 @@ class BusStats:
             "dropped": sum(self.dropped.values()),
             "dropped_by_key": dict(sorted(self.dropped.items())),
         }
-
-
-def key_matches(expr: str, key: str) -> bool:
-    """Zenoh key-expression matching for the subset we use (``*`` one chunk, ``**`` any).
-
-    >>> key_matches("sensor/*/cmd", "sensor/3/cmd"), key_matches("sensor/**", "sensor/3/cmd")
-    (True, True)
-    >>> key_matches("sensor/*/cmd", "sensor/3/pose")
-    False
-    """
-    e, k = expr.split("/"), key.split("/")
-
-    def match(i: int, j: int) -> bool:
-        if i == len(e):
-            return j == len(k)
-        if e[i] == "**":
-            return any(match(i + 1, jj) for jj in range(j, len(k) + 1))
-        if j == len(k):
-            return False
-        return (e[i] == "*" or e[i] == k[j]) and match(i + 1, j + 1)
-
-    return match(0, 0)
 
 
 class Bus(ABC):
@@ -231,19 +215,17 @@ class ZenohOptions:
 
 
 def _json5_list(items: tuple[str, ...]) -> str:
-    import json
     return json.dumps(list(items))
 
 
 def zenoh_config(opts: ZenohOptions) -> Any:
-    """Build one ``zenoh.Config`` from the flags; raises ``ValueError`` with a clear line."""
-    import zenoh
-
+    """Build one ``zenoh.Config`` from the flags; raises :class:`~protocol.errors.UsageError` with a clear line."""
     if opts.config_file:
         try:
             conf = zenoh.Config.from_file(opts.config_file)
         except Exception as exc:  # zenoh raises ZError with a long text
-            raise ValueError(f"--config {opts.config_file}: cannot load zenoh config: {str(exc).splitlines()[0][:200]}") from None
+            raise UsageError(f"--config {opts.config_file}: cannot load zenoh config: {str(exc).splitlines()[0][:200]}",
+                             flag="--config", value=opts.config_file) from None
     else:
         conf = zenoh.Config()
     try:
@@ -261,7 +243,7 @@ def zenoh_config(opts: ZenohOptions) -> Any:
         for key, value in opts.cfg:
             conf.insert_json5(key, value)
     except Exception as exc:
-        raise ValueError(f"zenoh config: {str(exc).splitlines()[0][:200]}") from None
+        raise UsageError(f"zenoh config: {str(exc).splitlines()[0][:200]}") from None
     return conf
 
 
@@ -276,14 +258,12 @@ class ZenohBus(Bus):
 
     def __init__(self, game: str, node: str, opts: ZenohOptions | None = None, session: Any = None) -> None:
         super().__init__(game, node)
-        import zenoh
-
         self._z = zenoh
         self.opts = opts or ZenohOptions(connect=(keys.DEFAULT_ROUTER,))
         self._own_session = session is None
         try:
             self.session = session if session is not None else zenoh.open(zenoh_config(self.opts))
-        except ValueError:
+        except UsageError:
             raise
         except Exception as exc:
             where = ", ".join(self.opts.connect) or "(scouting)"
@@ -350,7 +330,8 @@ class ZenohBus(Bus):
                 return
             handler(parts[0], parts[1], sample.kind == self._z.SampleKind.PUT)
 
-        self._handles.append(self.session.liveliness().declare_subscriber(self._abs("alive/**"), on_sample, history=True))
+        sub = self.session.liveliness().declare_subscriber(self._abs("alive/**"), on_sample, history=True)
+        self._handles.append(sub)
 
     def serve(self, rel_key: str, reply: Callable[[], bytes]) -> None:
         def on_query(query: Any) -> None:
@@ -383,14 +364,14 @@ class ZenohBus(Bus):
 
 
 def open_router(listen: tuple[str, ...] = (keys.DEFAULT_ROUTER,), config_file: str | None = None,
-                cfg: tuple[tuple[str, str], ...] = (), connect: tuple[str, ...] = ()) -> Any:
+                cfg: tuple[tuple[str, str], ...] = (), connect: tuple[str, ...] = (), multicast: bool = False) -> Any:
     """Open a zenoh session in router mode: the embedded router (no zenohd needed)."""
-    import zenoh
-
-    opts = ZenohOptions(mode="router", listen=listen, connect=connect, config_file=config_file, cfg=cfg)
+    opts = ZenohOptions(mode="router", listen=listen, connect=connect, config_file=config_file, cfg=cfg,
+                        multicast=multicast)
     try:
         return zenoh.open(zenoh_config(opts))
-    except ValueError:
+    except UsageError:
         raise
     except Exception as exc:
-        raise ConnectionError(f"cannot start a zenoh router on {', '.join(listen)}: {str(exc).splitlines()[0][:200]}") from None
+        why = str(exc).splitlines()[0][:200]
+        raise ConnectionError(f"cannot start a zenoh router on {', '.join(listen) or config_file}: {why}") from None

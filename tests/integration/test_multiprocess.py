@@ -94,13 +94,13 @@ def _start_game(procs, scenario: Path, port: int, out: Path, seed: int = 1) -> t
 class LiveGame:
     """A small game over real processes, and a watcher session that follows its clock."""
 
-    def __init__(self, procs, tmp_path: Path) -> None:
+    def __init__(self, procs, tmp_path: Path, scenario: Path = SMALL) -> None:
         from protocol.bus import ZenohBus, ZenohOptions
 
         self.port = free_port()
         self.router = open_router(listen=(f"tcp/127.0.0.1:{self.port}",))
         self.out = tmp_path / "run"
-        self.sc, self.z = _start_game(procs, SMALL, self.port, self.out)
+        self.sc, self.z = _start_game(procs, scenario, self.port, self.out)
         self.watcher = ZenohBus(f"g{self.port}", "watcher", ZenohOptions(connect=(f"tcp/127.0.0.1:{self.port}",)))
         self.seqs = [0]
         self.watcher.subscribe("clock", lambda k, e: self.seqs.__setitem__(0, e.msg.seq))
@@ -164,7 +164,17 @@ def test_hung_sensor_is_noticed_within_2_s(procs, live_game) -> None:
     assert procs.items["sim"].wait(600) == 0, procs.log("sim")
 
 
-def test_sensor_rejoins_mid_game(procs, live_game) -> None:
+def test_sensor_rejoins_mid_game(procs, tmp_path: Path) -> None:
+    # the paper scenario: its game lasts long enough (in lockstep, on a loaded 2-core machine) for a
+    # new process to start, fetch the scenario and join; the small game can end before it has
+    live_game = LiveGame(procs, tmp_path, PAPER)
+    try:
+        _rejoin(procs, live_game)
+    finally:
+        live_game.close()
+
+
+def _rejoin(procs, live_game: LiveGame) -> None:
     out, uav = live_game.out, live_game.sc.uavs[0].id
     wait_for(lambda: live_game.seq >= 10, 120, "tick 10")
     procs.items[f"sensor-{uav}"].send_signal(signal.SIGKILL)

@@ -102,7 +102,7 @@ def _simulate(step_fn, pose, dt=0.1, t_end=200.0):
 def test_reaches_goal_in_free_space(heading):
     goal = np.array([30.0, 20.0])
     for controller in ("track", "field"):
-        def step(pose):
+        def step(pose, controller=controller):
             if controller == "track":
                 v, om, _ = track_waypoints(pose, goal[None, :], PARAMS)
             else:
@@ -177,7 +177,7 @@ def test_head_on_keeps_separation_and_both_arrive():
                 cmds.append((0.0, 0.0))
             else:
                 cmds.append(potential_field_command(poses[i], goals[i], [], other, params))
-        poses = [unicycle_step(*p, v, om, dt) for p, (v, om) in zip(poses, cmds)]
+        poses = [unicycle_step(*p, v, om, dt) for p, (v, om) in zip(poses, cmds, strict=False)]
         min_sep = min(min_sep, math.dist(poses[0][:2], poses[1][:2]))
         if all(done):
             break

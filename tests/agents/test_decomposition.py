@@ -13,6 +13,7 @@ from shapely import affinity
 from shapely.geometry import LineString, Point, Polygon
 
 from agents.decomposition import Decomposition, c_target, observation_labels, polyline_length_m
+from agents.planner import pursuit_channel
 
 RECT = np.array([[-1.0, -0.6], [1.0, -0.6], [1.0, 0.6], [-1.0, 0.6]])  # UGV body, R = hypot(1, .6)
 OBSTACLES = [
@@ -103,7 +104,7 @@ def test_arcs_are_exactly_the_shared_edges(ugv):
 def test_eq5_arc_length_is_max_platform_displacement(ugv):
     """eq. (5): max over the platform's points of the displacement, orientation fixed."""
     rng = np.random.default_rng(0)
-    for (a, b), d in zip(ugv.arcs[:50], ugv.arc_d_m[:50]):
+    for (a, b), d in zip(ugv.arcs[:50], ugv.arc_d_m[:50], strict=False):
         th = rng.uniform(-np.pi, np.pi)
         rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
         body = RECT @ rot.T
@@ -146,12 +147,11 @@ def test_path_to_waypoints_removes_collinear_and_replaces_start():
 
 
 def test_shortcut_waypoints_keep_clear_of_obstacles(ugv):
-    from agents.planner import pursuit_channel
 
     path = pursuit_channel(ugv, (5.0, 5.0), (95.0, 95.0))
     for shortcut in (False, True):
         wps = ugv.path_to_waypoints(path, start_xy=(5.0, 5.0), shortcut=shortcut)
-        for a, b in zip(wps[:-1], wps[1:]):
+        for a, b in zip(wps[:-1], wps[1:], strict=False):
             seg = LineString([a, b])
             assert min(seg.distance(Polygon(o)) for o in OBSTACLES) >= ugv.radius_m - 1e-9
     assert len(ugv.path_to_waypoints(path, shortcut=True)) <= len(ugv.path_to_waypoints(path))
@@ -210,7 +210,8 @@ def test_observation_labels_eq21_against_brute_force(ugv):
     ]
     p_r, owner = observation_labels(ugv, cts)
     # independent: loop over cells with shapely Points
-    member = np.array([[ct.intersects(Point(c)) and f for c, f in zip(ugv.centroids, ugv.free)] for ct in cts[:2]])
+    member = np.array([[ct.intersects(Point(c)) and f for c, f in zip(ugv.centroids, ugv.free, strict=True)]
+                       for ct in cts[:2]])
     counts = member.sum(axis=1)
     assert np.all(counts > 0)
     expected = (member / counts[:, None]).sum(axis=0)

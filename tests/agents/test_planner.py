@@ -35,7 +35,8 @@ def _grid_with_blocked(n: int, blocked: np.ndarray) -> Decomposition:
     obstacles = []
     for k in np.flatnonzero(blocked):
         cx, cy = (k % n) + 0.5, (k // n) + 0.5
-        obstacles.append(np.array([[cx - 0.2, cy - 0.2], [cx + 0.2, cy - 0.2], [cx + 0.2, cy + 0.2], [cx - 0.2, cy + 0.2]]))
+        obstacles.append(np.array([[cx - 0.2, cy - 0.2], [cx + 0.2, cy - 0.2], [cx + 0.2, cy + 0.2],
+                                   [cx - 0.2, cy + 0.2]]))
     d = Decomposition(float(n), 1.0, obstacles, TINY, 1.0)
     assert np.array_equal(d.free, ~blocked)
     return d
@@ -87,7 +88,7 @@ def test_detection_channel_is_brute_force_optimum(n, trials):
         cand = obs or list(comp)
         assert pr[f] + ps[f] == pytest.approx(max(pr[k] + ps[k] for k in cand))
         assert path[0] == start and path[-1] == f
-        assert all(d.graph.has_edge(a, b) for a, b in zip(path[:-1], path[1:]))
+        assert all(d.graph.has_edge(a, b) for a, b in zip(path[:-1], path[1:], strict=False))
         assert len(set(path)) == len(path)
         _, shift = detection_arc_costs(d, pr, w_r, w_d)
         got = channel_reward(d, path, ps, pr, w_s, w_r, w_d) - shift * (len(path) - 1)
@@ -113,9 +114,9 @@ def test_detection_costs_nonnegative_and_match_networkx_astar():
     start = int(np.flatnonzero(d.free)[0])
     path = detection_channel(d, start, ps, pr, 1.0, 1.0, 0.05)
     tail, head, _ = d.directed_arcs
-    w = {(int(a), int(b)): float(c) for a, b, c in zip(tail, head, cost)}
+    w = {(int(a), int(b)): float(c) for a, b, c in zip(tail, head, cost, strict=False)}
     ref = nx.astar_path(d.graph, start, path[-1], weight=lambda u, v, _e: w[(u, v)])
-    cost_of = lambda p: sum(w[(a, b)] for a, b in zip(p[:-1], p[1:]))  # noqa: E731
+    cost_of = lambda p: sum(w[(a, b)] for a, b in zip(p[:-1], p[1:], strict=False))  # noqa: E731
     assert cost_of(path) == pytest.approx(cost_of(ref))
 
 
@@ -144,7 +145,8 @@ def test_no_channel_errors():
     with pytest.raises(NoChannel):
         pursuit_channel(d, (10.0, 50.0), (120.0, 50.0))
     with pytest.raises(PlanningError):
-        detection_channel(d, d.cell_of((10.0, 50.0)), np.zeros(400), np.zeros(400), 1, 1, 0.01, goal=d.cell_of((90.0, 50.0)))
+        detection_channel(d, d.cell_of((10.0, 50.0)), np.zeros(400), np.zeros(400), 1, 1, 0.01,
+                          goal=d.cell_of((90.0, 50.0)))
     assert issubclass(NoChannel, PlanningError)
     # the best cell is across the wall: kappa_f is chosen among reachable cells
     ps = np.zeros(400)
@@ -169,7 +171,7 @@ def test_pursuit_channel_is_shortest():
             continue
         path = pursuit_channel(d, d.centroids[s], d.centroids[g])
         assert path[0] == s and path[-1] == g
-        assert sum(d.graph[a][b]["d_m"] for a, b in zip(path[:-1], path[1:])) == pytest.approx(ref)
+        assert sum(d.graph[a][b]["d_m"] for a, b in zip(path[:-1], path[1:], strict=False)) == pytest.approx(ref)
         assert channel_length_m(d, d.centroids[s], d.centroids[g]) == pytest.approx(
             polyline_length_m(d.path_to_waypoints(path, d.centroids[s], d.centroids[g]))
         )
@@ -189,7 +191,8 @@ def test_channel_length_detour_and_cache():
     assert channel_length_m(d, a, b) == length  # cached channel, same value
     assert (d.cell_of(a), d.cell_of(b)) in d._cache["pursuit_paths"]
     free_d = Decomposition(100.0, 5.0, [], None, 10.0)
-    assert channel_length_m(free_d, (1.0, 1.0), (99.0, 60.0), shortcut=True) == pytest.approx(math.dist((1.0, 1.0), (99.0, 60.0)))
+    straight = math.dist((1.0, 1.0), (99.0, 60.0))
+    assert channel_length_m(free_d, (1.0, 1.0), (99.0, 60.0), shortcut=True) == pytest.approx(straight)
     assert channel_length_m(free_d, (1.0, 1.0), (3.0, 2.0)) == pytest.approx(math.dist((1.0, 1.0), (3.0, 2.0)))
 
 
@@ -226,7 +229,7 @@ def test_pursuit_waypoints_never_enter_c_obstacles(boxes, pick, shortcut):
         return
     wps = d.path_to_waypoints(path, start_xy=a, end_xy=b, shortcut=shortcut)
     polys = [Polygon(o) for o in obstacles]
-    for p, q in zip(wps[:-1], wps[1:]):
+    for p, q in zip(wps[:-1], wps[1:], strict=False):
         seg = LineString([p, q]) if np.any(p != q) else LineString([p, p + 1e-9])
         for poly in polys:
             assert seg.distance(poly) >= d.radius_m - 1e-9

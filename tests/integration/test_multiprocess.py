@@ -3,23 +3,28 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import msgpack
+import numpy as np
 import pytest
 
 from protocol import scenario as scen
-from protocol.bus import open_router
+from protocol.bus import ZenohBus, ZenohOptions, open_router
 from sim.game import comparable, play_in_process
 
 from .conftest import PAPER, ROOT, SMALL, free_port, wait_for
 
 
-def _launch(scenario: Path, seed: int, out: Path, port: int, *extra: str, timeout: float = 900) -> subprocess.CompletedProcess:
+def _launch(scenario: Path, seed: int, out: Path, port: int, *extra: str,
+            timeout: float = 900) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "deploy.launch", str(scenario), "--seed", str(seed), "--out", str(out),
                            "--router", f"tcp/127.0.0.1:{port}", "--game", f"t{port}", "--no-gif", *extra],
                           cwd=ROOT, capture_output=True, text=True, timeout=timeout)
@@ -65,9 +70,7 @@ def test_sigterm_stops_every_child_and_frees_the_port(tmp_path: Path) -> None:
     p.wait(30)
     assert p.returncode != 0
     for k in kids:
-        wait_for(lambda: not os.path.exists(f"/proc/{k}") or "zombie" in _state(k), 15, f"child {k} to exit")
-    import socket
-
+        wait_for(lambda k=k: not os.path.exists(f"/proc/{k}") or "zombie" in _state(k), 15, f"child {k} to exit")
     with socket.socket() as s:  # nobody listens on the router port any more (TIME_WAIT is fine)
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         s.bind(("127.0.0.1", port))
@@ -87,7 +90,8 @@ def _start_game(procs, scenario: Path, port: int, out: Path, seed: int = 1) -> t
     procs.start("sim", "-m", "sim", "serve", str(scenario), "--seed", str(seed), "--out", str(out), "--no-gif", *z)
     procs.start("fusion", "-m", "fusion", *z)
     for s in sc.sensors:
-        procs.start(f"sensor-{s.id}", "-m", "agents.sensor", "--id", str(s.id), *z, "--stats", str(out / f"s{s.id}.json"))
+        procs.start(f"sensor-{s.id}", "-m", "agents.sensor", "--id", str(s.id), *z,
+                    "--stats", str(out / f"s{s.id}.json"))
     return sc, z
 
 
@@ -95,8 +99,6 @@ class LiveGame:
     """A small game over real processes, and a watcher session that follows its clock."""
 
     def __init__(self, procs, tmp_path: Path, scenario: Path = SMALL) -> None:
-        from protocol.bus import ZenohBus, ZenohOptions
-
         self.port = free_port()
         self.router = open_router(listen=(f"tcp/127.0.0.1:{self.port}",))
         self.out = tmp_path / "run"
@@ -122,11 +124,12 @@ def live_game(procs, tmp_path: Path):
 
 
 def test_kill9_sensor_mid_game_barrier_goes_on_and_pursuit_is_reassigned(procs, live_game) -> None:
-    sc, out, watcher = live_game.sc, live_game.out, live_game.watcher
+    out, watcher = live_game.out, live_game.watcher
     # wait until someone pursues (fusion publishes the assignment), then kill that pursuer
     pursuing: list[tuple[int, int]] = []
     watcher.subscribe("sensor/*/assignment",
-                      lambda k, e: pursuing.append((e.msg.sensor_id, e.msg.track_id)) if e.msg.mode == "pursue" else None)
+                      lambda k, e: pursuing.append((e.msg.sensor_id, e.msg.track_id))
+                      if e.msg.mode == "pursue" else None)
     wait_for(lambda: pursuing, 240, "a pursuit assignment")
     victim, track = pursuing[0]
     t_kill = time.monotonic()
@@ -190,13 +193,6 @@ def _rejoin(procs, live_game: LiveGame) -> None:
 
 
 def test_fuzzing_publisher_changes_nothing(procs, tmp_path: Path) -> None:
-    import math
-
-    import msgpack
-    import numpy as np
-
-    from protocol.bus import ZenohBus, ZenohOptions
-
     port = free_port()
     router = open_router(listen=(f"tcp/127.0.0.1:{port}",))
     try:
@@ -216,7 +212,8 @@ def test_fuzzing_publisher_changes_nothing(procs, tmp_path: Path) -> None:
                                    "v_mps": math.nan, "omega_radps": math.inf}),
             lambda: msgpack.packb({"v": 1, "type": "Observation", "_src": "sim", "_seq": 1, "sensor_id": 0, "t_s": 0.0,
                                    "scan": 0, "points": [[0.0, 0.0]] * 100000}),
-            lambda: msgpack.packb({"v": 9, "type": "Tick", "_src": "sim", "_seq": 1, "seq": 1, "t_s": 0.0, "dt_s": 0.5}),
+            lambda: msgpack.packb({"v": 9, "type": "Tick", "_src": "sim", "_seq": 1, "seq": 1, "t_s": 0.0,
+                                   "dt_s": 0.5}),
             lambda: msgpack.packb([1, 2, 3]),
         ]
         sent = 0
@@ -240,7 +237,9 @@ def test_fuzzing_publisher_changes_nothing(procs, tmp_path: Path) -> None:
 
 
 def test_sensor_with_bad_flags_exits_2_one_line() -> None:
-    for argv in (["--id", "3", "--connect", "localhost"], ["--id", "-1"], ["--id", "0", "--config", "/nonexistent.json5"]):
+    bad_flags = (["--id", "3", "--connect", "localhost"], ["--id", "-1"],
+                 ["--id", "0", "--config", "/nonexistent.json5"])
+    for argv in bad_flags:
         r = subprocess.run([sys.executable, "-m", "agents.sensor", *argv], cwd=ROOT, capture_output=True, text=True,
                            timeout=60)
         assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr

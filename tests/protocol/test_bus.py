@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
 import socket
 import time
 
 import pytest
 
-from protocol import keys
+from protocol import cli, keys
 from protocol.bus import MemoryHub, ZenohBus, ZenohOptions, key_matches, open_router
 from protocol.lockstep import Inbox
 from protocol.messages import Cmd, Envelope, Tick, WireError, decode
@@ -83,9 +84,6 @@ def test_zenoh_bus_loopback_pubsub_query_liveliness() -> None:
 
 
 def test_bad_endpoint_is_a_clear_error() -> None:
-    from protocol import cli
-    import argparse
-
     p = argparse.ArgumentParser()
     cli.add_zenoh_args(p)
     for bad in (["--connect", "127.0.0.1:7447"], ["--connect", "tcp/127.0.0.1:99999"], ["--game", "a/b"]):

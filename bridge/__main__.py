@@ -116,10 +116,11 @@ def main(argv: list[str] | None = None) -> int:
 
     from bridge import mavlink_io as mio
     from bridge import node as bn
-    from bridge.geo import GeoFrame
+    from protocol.ardupilot import load_signing_key, sitl_port
+    from protocol.frames import GeoFrame
 
-    spec = mio.parse_master(args.master or f"tcp:127.0.0.1:{5760 + 10 * sensor_id}", baud=args.baud)
-    key = mio.load_signing_key(args.signing_key) if args.signing_key else None
+    spec = mio.parse_master(args.master or f"tcp:127.0.0.1:{sitl_port(sensor_id)}", baud=args.baud)
+    key = load_signing_key(args.signing_key) if args.signing_key else None
     for flag, value, lo, hi in (("--source-system", args.source_system, 1, 255),
                                 ("--target-system", args.target_system, 1, 255)):
         if value is not None and not lo <= value <= hi:
@@ -163,11 +164,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namespace, sensor_id: int) -> int:
+    from bridge import events as be
     from bridge import mavlink_io as mio
     from bridge import node as bn
     from protocol.messages import Plan, Tick
 
-    inbox: queue.SimpleQueue = queue.SimpleQueue()
+    inbox: queue.SimpleQueue[Plan | Tick] = queue.SimpleQueue()
     wake_r, wake_w = os.pipe()
     os.set_blocking(wake_r, False)
     os.set_blocking(wake_w, False)
@@ -200,16 +202,16 @@ def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namesp
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
 
-    link = mio.Link(spec, source_system=args.source_system or 1, signing_key=key)
+    link = mio.Link(spec, source_system=args.source_system or args.target_system or 1, signing_key=key)
     now = time.monotonic()
     node = bn.BridgeNode(cfg, now)
     fixed_sysid = args.source_system is not None
 
     def execute(actions: list[Any]) -> None:
         for a in actions:
-            if isinstance(a, bn.Publish):
+            if isinstance(a, be.Publish):
                 bus.publish(a.key, a.msg)
-            elif isinstance(a, bn.Reconnect):
+            elif isinstance(a, be.Reconnect):
                 link.close()
                 connect()
             else:

@@ -13,6 +13,8 @@ $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test,bench]'
+	@echo "compiling the coverage kernels (numba, once per install; later processes load them from the cache)"
+	$(PY) -c 'from protocol import scenario; from sim.game import play_in_process; play_in_process(scenario.load("deploy/scenarios/small.toml"), 1)'
 	@touch $(STAMP)
 
 venv: $(STAMP)

@@ -29,17 +29,19 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
-from protocol.frames import GeoFrame  # noqa: E402
 from protocol import keys  # noqa: E402
 from protocol.bus import ZenohBus, ZenohOptions, open_router  # noqa: E402
-from protocol.messages import LinkStatus, Plan, Pose  # noqa: E402
+from protocol.frames import GeoFrame  # noqa: E402
+from protocol.messages import Envelope, LinkStatus, Plan, Pose  # noqa: E402
 from protocol.scenario import load  # noqa: E402
 
 PAPER = ROOT / "deploy" / "scenarios" / "paper.toml"
@@ -49,7 +51,8 @@ UAV = 6
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        port: int = s.getsockname()[1]
+        return port
 
 
 def pct(values: list[float], q: float) -> float:
@@ -69,7 +72,7 @@ class Zenoh:
         self.bus.subscribe(keys.sensor(UAV, "status"), self._on)
         self.t_s = 1.0
 
-    def _on(self, _key: str, env) -> None:
+    def _on(self, _key: str, env: Envelope) -> None:
         now = time.monotonic()
         with self.lock:
             if isinstance(env.msg, Pose):
@@ -92,7 +95,7 @@ class Zenoh:
         self.router.close()
 
 
-def wait_for(pred, timeout_s: float, what: str) -> None:
+def wait_for(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         if pred():
@@ -101,13 +104,13 @@ def wait_for(pred, timeout_s: float, what: str) -> None:
     raise SystemExit(f"bench: timed out waiting for {what}")
 
 
-def start_bridge(z: Zenoh, port: int) -> subprocess.Popen:
+def start_bridge(z: Zenoh, port: int) -> subprocess.Popen[bytes]:
     return subprocess.Popen([sys.executable, "-m", "bridge", "--id", str(UAV), "--scenario", str(PAPER),
                              "--master", f"tcp:127.0.0.1:{port}", *z.args()], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
-def stop(p: subprocess.Popen) -> None:
+def stop(p: subprocess.Popen[Any]) -> None:
     if p.poll() is None:
         p.terminate()
         try:
@@ -123,7 +126,7 @@ def flying(z: Zenoh) -> bool:
 
 
 # --------------------------------------------------------------------------- 1 + 2: latencies
-def bench_latency(n_waypoints: int) -> dict:
+def bench_latency(n_waypoints: int) -> dict[str, Any]:
     from sim.autopilot import AutopilotConfig, AutopilotServer, BootTiming, SimAutopilot
     from sim.copter import CopterLimits
 
@@ -136,17 +139,17 @@ def bench_latency(n_waypoints: int) -> dict:
         timing=BootTiming.scaled(2.0, 1.0)))
     srv = AutopilotServer(core, ("127.0.0.1", 0))
     lock = threading.Lock()
-    target_seen: dict[tuple[int, int], float] = {}
+    target_seen: dict[tuple[int, ...], float] = {}
     sent_pos: dict[tuple[int, int, int], float] = {}
     arrived = threading.Event()
 
-    def on_recv(_link: int, m, t: float) -> None:
+    def on_recv(_link: int, m: Any, t: float) -> None:
         if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT":
             with lock:
                 target_seen.setdefault((m.lat_int, m.lon_int), t)
             arrived.set()
 
-    def on_send(_link: int, m, t: float) -> None:
+    def on_send(_link: int, m: Any, t: float) -> None:
         if m.get_type() == "GLOBAL_POSITION_INT" and m.lat != 0:
             with lock:
                 sent_pos[(m.lat, m.lon, m.relative_alt)] = t  # the latest send of this state
@@ -164,7 +167,7 @@ def bench_latency(n_waypoints: int) -> dict:
         lat_ms: list[float] = []
         t_meas0 = time.monotonic()
         n_poses0 = len(z.poses)
-        for k in range(n_waypoints):
+        for _k in range(n_waypoints):
             ang = rng.uniform(0, 2 * math.pi)
             wp = (50.0 + 25.0 * math.cos(ang) + rng.uniform(-1, 1), 50.0 + 25.0 * math.sin(ang) + rng.uniform(-1, 1))
             key = tuple(int(v) for v in frame.aoi_to_latlon_e7(*wp))
@@ -204,7 +207,7 @@ def bench_latency(n_waypoints: int) -> dict:
 
 
 # --------------------------------------------------------------------------- 3: CPU
-def bench_cpu(speedup: float, window_s: float) -> dict:
+def bench_cpu(speedup: float, window_s: float) -> dict[str, Any]:
     import psutil
 
     z = Zenoh()
@@ -259,7 +262,8 @@ def main() -> None:
     lines = [
         "# Bridge and simulated autopilot (issue 4)",
         "",
-        f"Command: `.venv/bin/python bench/bench_bridge.py --waypoints {args.waypoints} --cpu-window {args.cpu_window:g}`",
+        f"Command: `.venv/bin/python bench/bench_bridge.py --waypoints {args.waypoints} "
+        f"--cpu-window {args.cpu_window:g}`",
         "",
         f"Machine: {os.cpu_count()} cores, \"{_cpu_name()}\", Python {platform.python_version()}, "
         f"numpy {numpy.__version__}, pymavlink {version('pymavlink')}, "
@@ -268,7 +272,8 @@ def main() -> None:
         "",
         "| figure | p50 | p99 | n |",
         "|---|---|---|---|",
-        f"| waypoint published on Zenoh -> SET_POSITION_TARGET_GLOBAL_INT leaving the bridge (at the autopilot's socket) "
+        "| waypoint published on Zenoh -> SET_POSITION_TARGET_GLOBAL_INT leaving the bridge "
+        "(at the autopilot's socket) "
         f"| {statistics.median(wp):.2f} ms | {pct(wp, 99):.2f} ms | {len(wp)} (missed {lat['wp_missed']}) |",
         f"| autopilot GLOBAL_POSITION_INT sent -> Pose decoded from Zenoh | {statistics.median(tel):.2f} ms "
         f"| {pct(tel, 99):.2f} ms | {len(tel)} |",

@@ -27,7 +27,9 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -56,7 +58,7 @@ def grid(size_m: float, step_m: float) -> np.ndarray:
     return np.column_stack([a.ravel() for a in np.meshgrid(g, g)])
 
 
-def timeit(fn, repeats: int) -> tuple[float, float, object]:
+def timeit(fn: Callable[..., Any], repeats: int) -> tuple[float, float, Any]:
     out = fn()  # warm-up (and the value)
     ts = []
     for _ in range(repeats):
@@ -66,7 +68,8 @@ def timeit(fn, repeats: int) -> tuple[float, float, object]:
     return float(np.median(ts)), float(np.percentile(ts, 90)), out
 
 
-def mc_leg_probability(points, sensors, heading, speed, duration, k, rng, n, rows=100):
+def mc_leg_probability(points: Any, sensors: np.ndarray, heading: tuple[float, float], speed: tuple[float, float],
+                       duration: float, k: int, rng: np.random.Generator, n: int, rows: int = 100) -> np.ndarray:
     """Vectorised Monte Carlo: n (heading, speed) draws per point, exact segment-disk test.
 
     Points are processed in spatially compact chunks of ``rows``; each chunk is tested only
@@ -115,7 +118,8 @@ def main() -> None:
     cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), "?")
     emit("# Coverage benchmark (agents.coverage, fusion.placement)")
     emit()
-    emit(f"- command: `{' '.join(['.venv/bin/python', 'bench/bench_coverage.py'] + sys.argv[1:])}` (from the project root)")
+    emit(f"- command: `{' '.join(['.venv/bin/python', 'bench/bench_coverage.py'] + sys.argv[1:])}` "
+         "(from the project root)")
     emit(f"- machine: nproc = {os.cpu_count()}, CPU: {cpu}, shared with other jobs (load average at start: "
          f"{', '.join(f'{x:.2f}' for x in os.getloadavg())})")
     emit(f"- python {platform.python_version()}, numpy {np.__version__}; "
@@ -132,11 +136,12 @@ def main() -> None:
     emit("|---|---|---|---|---|---|")
     acc = None
     for T in DURATIONS:
-        q_med, q_p90, q_val = timeit(lambda: coverage.leg_detection_probability(pts, S8, HEADING, SPEED, T), R)
+        q_med, q_p90, q_val = timeit(lambda T=T: coverage.leg_detection_probability(pts, S8, HEADING, SPEED, T), R)
         mc_row = "- | - | - |"
         if T == 16.0:
             rng = np.random.default_rng(0)
-            m_med, m_p90, m_val = timeit(lambda: mc_leg_probability(pts, S8, HEADING, SPEED, T, 1, rng, 2500), R)
+            m_med, m_p90, m_val = timeit(
+                lambda T=T, rng=rng: mc_leg_probability(pts, S8, HEADING, SPEED, T, 1, rng, 2500), R)
             mc_row = f"{fmt_ms(m_med)} | {fmt_ms(m_p90)} | {m_med / q_med:.0f}x |"
             fine = coverage.leg_detection_probability(pts, S8, HEADING, SPEED, T, n_theta=8192)
             acc = (np.abs(q_val - fine), np.abs(m_val - fine))
@@ -161,10 +166,15 @@ def main() -> None:
         fp_pts, fp_w = coverage.free_space_points(L, 5.0)
         cand = grid(L, L / 100.0)
         lp = grid(L, 2.0)
-        l_med, _, _ = timeit(lambda: coverage.leg_detection_probability(lp, S, HEADING, SPEED, 25.0), R)
-        p_med, p_p90, _ = timeit(lambda: coverage.detection_probability(S, fp_pts, fp_w, PRIOR), R)
-        g1 = timeit(lambda: coverage.detection_gain(S, 0, cand, fp_pts, fp_w, PRIOR), R)
-        g2 = timeit(lambda: coverage.detection_gain(S, 6, cand, fp_pts, fp_w, PRIOR), R)
+        l_med, _, _ = timeit(lambda lp=lp, S=S: coverage.leg_detection_probability(lp, S, HEADING, SPEED, 25.0), R)
+        p_med, p_p90, _ = timeit(
+            lambda S=S, fp_pts=fp_pts, fp_w=fp_w: coverage.detection_probability(S, fp_pts, fp_w, PRIOR), R)
+        g1 = timeit(
+            lambda S=S, cand=cand, fp_pts=fp_pts, fp_w=fp_w: coverage.detection_gain(S, 0, cand, fp_pts, fp_w, PRIOR),
+            R)
+        g2 = timeit(
+            lambda S=S, cand=cand, fp_pts=fp_pts, fp_w=fp_w: coverage.detection_gain(S, 6, cand, fp_pts, fp_w, PRIOR),
+            R)
         emit(f"| {len(S)} | {L:.0f} m | {len(fp_pts)} | {len(lp)}: {fmt_ms(l_med)} | {fmt_ms(p_med)} | "
              f"{fmt_ms(p_p90)} | {fmt_ms(g1[0])} | {fmt_ms(g1[1])} | {fmt_ms(g2[0])} | {fmt_ms(g2[1])} |")
     emit()

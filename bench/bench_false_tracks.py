@@ -54,7 +54,7 @@ def _near(x: float, y: float, live: list[tuple[float, float, int]], match_m: flo
     return who if best <= match_m else None
 
 
-def score_record(record: list, dt_s: float, match_m: float = 5.0) -> dict[str, Any]:
+def score_record(record: list[Any], dt_s: float, match_m: float = 5.0) -> dict[str, Any]:
     """The false-track figures of one game record (see the module docstring)."""
     truth_at: dict[float, Any] = {}
     tracks_at: dict[float, Any] = {}

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import argparse
 import resource
-import sys
 import statistics
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +40,8 @@ def main() -> None:
           f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     times = planning_round_times(sc, 50)
     ms = np.array(times) * 1e3
-    print(f"detection-mode planning round (agent 0, paper): median {np.median(ms):.1f} ms, p99 {np.percentile(ms, 99):.1f} ms")
+    print(f"detection-mode planning round (agent 0, paper): median {np.median(ms):.1f} ms, "
+          f"p99 {np.percentile(ms, 99):.1f} ms")
 
 
 if __name__ == "__main__":

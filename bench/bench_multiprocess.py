@@ -17,6 +17,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -25,8 +26,8 @@ sys.path.insert(0, str(ROOT / "bench"))
 from _common import free_port as _port  # noqa: E402
 
 
-def toml_dump(doc: dict) -> str:
-    def val(v):
+def toml_dump(doc: dict[str, Any]) -> str:
+    def val(v: Any) -> str:
         if isinstance(v, bool):
             return "true" if v else "false"
         if isinstance(v, str):
@@ -48,7 +49,7 @@ def toml_dump(doc: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run_launch(scenario: Path, out: Path, seed: int = 1) -> tuple[float, float, dict]:
+def run_launch(scenario: Path, out: Path, seed: int = 1) -> tuple[float, float, dict[str, Any]]:
     import psutil
 
     port = _port()
@@ -102,8 +103,9 @@ def main() -> None:
               f"{g['captured']}/{g['targets']} captured")
         ip = play_in_process(sc, 1)
         ip_rate = ip.metrics["game"]["t_end_s"] / ip.wall_s
-        print(f"{sc.name}: in-process: {ip.metrics['game']['t_end_s']:.1f} s simulated in {ip.wall_s:.1f} s = {ip_rate:.1f}x; "
-              f"multi-process / in-process = {mp_rate / ip_rate:.2f}; same metrics: {comparable(live) == comparable(ip.metrics)}")
+        print(f"{sc.name}: in-process: {ip.metrics['game']['t_end_s']:.1f} s simulated in {ip.wall_s:.1f} s "
+              f"= {ip_rate:.1f}x; multi-process / in-process = {mp_rate / ip_rate:.2f}; "
+              f"same metrics: {comparable(live) == comparable(ip.metrics)}")
 
 
 if __name__ == "__main__":

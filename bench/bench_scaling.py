@@ -16,6 +16,7 @@ import resource
 import statistics
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -26,7 +27,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 from _common import planning_round_times  # noqa: E402
 
 
-def scenario_doc(n_sensors: int, n_targets: int, aoi_m: float, t_max_s: float) -> dict:
+def scenario_doc(n_sensors: int, n_targets: int, aoi_m: float, t_max_s: float) -> dict[str, Any]:
     rng = np.random.default_rng(n_sensors)
     obstacles = []
     step = 50.0
@@ -80,7 +81,8 @@ def main() -> None:
         print(f"{int(n)} sensors, {int(m)} targets, {L:.0f} m AOI ({len(sc.obstacles)} obstacles): "
               f"{g['t_end_s']:.0f} s simulated in {res.wall_s:.1f} s = {g['t_end_s'] / res.wall_s:.1f}x real time; "
               f"planning round median {statistics.median(times) * 1e3:.1f} ms; "
-              f"{g['captured']} captured; peak RSS so far {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB",
+              f"{g['captured']} captured; "
+              f"peak RSS so far {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB",
               flush=True)
 
 

@@ -45,7 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ("ldp", "mc", "gain_ugv", "gain_uav", "round_paper", "round_400_all", "x0_k1", "x0_k2", "wire", "game")
 
 
-def _median_time(fn: Callable[[], Any], repeats: int) -> float:
+def _median_time(fn: Callable[..., Any], repeats: int) -> float:
     fn()  # warm-up
     ts = []
     for _ in range(repeats):
@@ -92,8 +92,8 @@ def run_figures(tree: Path, only: list[str], repeats: int) -> dict[str, Any]:
                       "max_err": err_q}
         if "mc" in only:
             rng = np.random.default_rng(0)
-            m = mc_leg_probability(pts, LAYOUT_100, HEADING, SPEED, 16.0, 1, rng, 2500)
-            err_m = float(np.abs(m - ref).max())
+            m_val = mc_leg_probability(pts, LAYOUT_100, HEADING, SPEED, 16.0, 1, rng, 2500)
+            err_m = float(np.abs(m_val - ref).max())
             t_mc = _median_time(lambda: mc_leg_probability(pts, LAYOUT_100, HEADING, SPEED, 16.0, 1, rng, 2500),
                                 max(repeats // 2, 1))
             n_eq = 2500 * (err_m / max(err_q, 1e-12)) ** 2

@@ -1,11 +1,15 @@
 """Benchmark World.step (helper script, not part of the project)."""
-import time, sys
+import sys
+import time
+
 import numpy as np
+
 sys.path.insert(0, "/work/main")
 from sim.targets import TargetParams, spawn_targets
-from sim.world import World, UgvSpec, UavSpec
+from sim.world import UavSpec, UgvSpec, World
 
-def make(nu, na, m, seed=0):
+
+def make(nu: int, na: int, m: int, seed: int = 0) -> World:
     rng = np.random.default_rng(seed)
     L = 200.0
     obs = []
@@ -19,15 +23,20 @@ def make(nu, na, m, seed=0):
     w = World(L, obs, tg, ug, ua, 1.0, 2.0, 1e9, rng=rng, p_d=0.9, noise_std_m=1.0, clutter_rate=0.5)
     return w
 
-def run(nu, na, m, steps=2000, observe=False):
+def run(nu: int, na: int, m: int, steps: int = 2000, observe: bool = False) -> None:
     w = make(nu, na, m)
     rng = np.random.default_rng(1)
-    cmds_all = [{int(i): (float(a), float(b)) for i, a, b in zip(range(nu), rng.uniform(0, 4, nu), rng.uniform(-1, 1, nu))} for _ in range(50)]
+    cmds_all = [
+        {int(i): (float(a), float(b))
+         for i, a, b in zip(range(nu), rng.uniform(0, 4, nu), rng.uniform(-1, 1, nu), strict=True)}
+        for _ in range(50)
+    ]
     goals = {nu + i: (100.0, 100.0) for i in range(na)}
     done = 0
     t0 = time.perf_counter()
     for k in range(steps):
-        if w.game_over: break
+        if w.game_over:
+            break
         w.step(0.1, cmds_all[k % 50], goals)
         done += 1
     t1 = time.perf_counter()
@@ -35,10 +44,11 @@ def run(nu, na, m, steps=2000, observe=False):
     ob = 0.0
     if observe:
         t2 = time.perf_counter()
-        for k in range(steps):
+        for _k in range(steps):
             w.observe()
         ob = (time.perf_counter() - t2) / steps * 1e3
-    print(f"steps={steps} UGV={nu} UAV={na} targets={m}: step {1e3*(t1-t0)/steps:.3f} ms, observe {ob:.3f} ms, active={w.target_active.sum()} blocked={w.ugv_blocked_steps.sum()}")
+    print(f"steps={steps} UGV={nu} UAV={na} targets={m}: step {1e3*(t1-t0)/steps:.3f} ms, observe {ob:.3f} ms, "
+          f"active={w.target_active.sum()} blocked={w.ugv_blocked_steps.sum()}")
 
 run(6, 2, 3, observe=True)
 run(96, 32, 64, steps=1000, observe=True)

@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -52,10 +53,10 @@ class _Echo:
     def __init__(self, i: int) -> None:
         self.name = f"sensor/{i}"
 
-    def subscriptions(self):
+    def subscriptions(self) -> tuple[str, ...]:
         return ()
 
-    def on_tick(self, tick, inbox):
+    def on_tick(self, tick: Any, inbox: Any) -> list[Any]:
         return []
 
 
@@ -68,7 +69,7 @@ def child_echo(ep: str, i: int, game: str) -> None:
 
 
 # --------------------------------------------------------------------------- benches
-def _spawn(*argv: str) -> subprocess.Popen:
+def _spawn(*argv: str) -> subprocess.Popen[bytes]:
     return subprocess.Popen([sys.executable, __file__, *argv], cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, env=dict(os.environ, PYTHONPATH=str(ROOT)))
 
@@ -163,7 +164,8 @@ def bench_latency(n: int = 300) -> list[float]:
     ep = f"tcp/127.0.0.1:{_port()}"
     game = f"lat{os.getpid()}"
     router = open_router(listen=(ep,))
-    fusion = subprocess.Popen([sys.executable, "-m", "fusion", "--scenario", str(sc_path), "--connect", ep, "--game", game],
+    fusion = subprocess.Popen([sys.executable, "-m", "fusion", "--scenario", str(sc_path), "--connect", ep,
+                               "--game", game],
                               cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         bus = ZenohBus(game, "sim", ZenohOptions(connect=(ep,)))
@@ -172,7 +174,7 @@ def bench_latency(n: int = 300) -> list[float]:
         bus.watch_alive(barrier.on_alive)
         got: dict[float, float] = {}
 
-        def on_tracks(rel, env):
+        def on_tracks(rel: str, env: Any) -> None:
             if isinstance(env.msg, Tracks):
                 for tr in env.msg.tracks:
                     got.setdefault(tr.last_update_t_s, time.perf_counter())

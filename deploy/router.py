@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import time
 
+from deploy.credentials import anchored_paths
 from protocol import cli
 
 
@@ -17,12 +18,14 @@ def main() -> int:
     p = argparse.ArgumentParser(prog="python -m deploy.router", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to listen on, repeatable (default: tcp/127.0.0.1:7447)")
+                   help="endpoint to listen on, repeatable (default: the --config file's, else tcp/127.0.0.1:7447)")
     p.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
                    help="another router to connect to, repeatable")
     p.add_argument("-c", "--config", metavar="FILE", help="zenoh configuration file (JSON5)")
     args = p.parse_args()
-    listen = tuple(cli._check_endpoint("--listen", e) for e in args.listen) or ("tcp/127.0.0.1:7447",)
+    listen = tuple(cli._check_endpoint("--listen", e) for e in args.listen)
+    if not listen and not args.config:
+        listen = ("tcp/127.0.0.1:7447",)
     connect = tuple(cli._check_endpoint("--connect", e) for e in args.connect)
     if args.config:
         import os
@@ -33,9 +36,12 @@ def main() -> int:
     from protocol.shell import StopFlag
 
     stop = StopFlag().install()
-    router = open_router(listen=listen, connect=connect, config_file=args.config)
-    print(f"router: listening on {', '.join(listen)}" + (f", connected to {', '.join(connect)}" if connect else ""),
-          flush=True)
+    cfg: tuple[tuple[str, str], ...] = ()
+    if args.config:  # file paths in it (TLS, the usrpwd dictionary) are relative to its folder
+        cfg = anchored_paths(args.config)
+    router = open_router(listen=listen, connect=connect, config_file=args.config, cfg=cfg)
+    print(f"router: listening on {', '.join(listen) or 'the endpoints of ' + args.config}"
+          + (f", connected to {', '.join(connect)}" if connect else ""), flush=True)
     try:
         while not stop.is_set():
             time.sleep(0.2)

@@ -23,7 +23,9 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from protocol import keys
+from protocol.identity import with_identity
 from protocol.messages import Envelope, Message, WireError, decode, encode
+from protocol.rights import identity_name, source_problem
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +42,7 @@ class BusStats:
     dropped: Counter = field(default_factory=Counter)
     _warned: set = field(default_factory=set)
     _lock: threading.Lock = field(default_factory=threading.Lock)
+    mismatched: Counter[str] = field(default_factory=Counter)  # of dropped: source not matching key (rights.py)
 
     def drop(self, key: str, why: str) -> None:
         with self._lock:
@@ -55,6 +58,7 @@ class BusStats:
             "received": sum(self.received.values()),
             "dropped": sum(self.dropped.values()),
             "dropped_by_key": dict(sorted(self.dropped.items())),
+            "mismatched": sum(self.mismatched.values()),
         }
 
 
@@ -107,12 +111,16 @@ class Bus(ABC):
         except WireError as exc:
             self.stats.drop(rel_key, str(exc))
             return
-        self.stats.received[rel_key] += 1
-        handler(rel_key, env)
+        self._deliver_decoded(rel_key, env, handler)
 
     def _deliver_decoded(self, rel_key: str, env: Envelope | WireError, handler: Handler) -> None:
         if isinstance(env, WireError):
             self.stats.drop(rel_key, str(env))
+            return
+        why = source_problem(rel_key, env)  # defence in depth behind the router's ACL (DESIGN.md rule 9)
+        if why is not None:
+            self.stats.mismatched[rel_key] += 1
+            self.stats.drop(rel_key, why)
             return
         self.stats.received[rel_key] += 1
         handler(rel_key, env)
@@ -228,6 +236,8 @@ class ZenohOptions:
     cfg: tuple[tuple[str, str], ...] = ()  # --cfg KEY:VALUE (JSON5 value)
     multicast: bool = False
     lease_ms: int = 1000                  # transport lease: a hung peer is noticed within ~lease
+    credentials: str | None = None        # folder of this process's identity (protocol/identity.py)
+    credentials_explicit: bool = False    # named by --credentials / MTT_CREDENTIALS: it must hold the identity
 
 
 def _json5_list(items: tuple[str, ...]) -> str:
@@ -279,7 +289,8 @@ class ZenohBus(Bus):
         import zenoh
 
         self._z = zenoh
-        self.opts = opts or ZenohOptions(connect=(keys.DEFAULT_ROUTER,))
+        base = opts or ZenohOptions(connect=(keys.DEFAULT_ROUTER,))
+        self.opts = with_identity(base, node)
         self._own_session = session is None
         try:
             self.session = session if session is not None else zenoh.open(zenoh_config(self.opts))
@@ -287,7 +298,11 @@ class ZenohBus(Bus):
             raise
         except Exception as exc:
             where = ", ".join(self.opts.connect) or "(scouting)"
-            raise ConnectionError(f"cannot open a zenoh session to {where}: {str(exc).splitlines()[0][:200]}") from None
+            who = (f" as {identity_name(node)} (credentials in {self.opts.credentials}; a router started with "
+                   "--insecure refuses them: pass --insecure)" if self.opts is not base else
+                   " without credentials (a secure router refuses that: see --credentials)")
+            why = str(exc).splitlines()[0][:200]
+            raise ConnectionError(f"cannot open a zenoh session to {where}{who}: {why}") from None
         self._publishers: dict[str, Any] = {}
         self._handles: list[Any] = []
         self._tokens: list[Any] = []

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Callable, NoReturn
 
-from protocol import keys
+from protocol import identity, keys
 from protocol.bus import ZenohOptions
 
 
@@ -42,6 +42,11 @@ def add_zenoh_args(p: argparse.ArgumentParser, default_mode: str = "client") -> 
     g.add_argument("--cfg", action="append", default=[], metavar="KEY:VALUE",
                    help="set one zenoh config key to a JSON5 value, e.g. --cfg 'transport/link/tx/lease:2000'")
     g.add_argument("--multicast", action="store_true", help="enable multicast scouting (off by default)")
+    g.add_argument("--credentials", metavar="DIR",
+                   help="this process's identity: a folder made by `python -m deploy.credentials` (default: "
+                        "$MTT_CREDENTIALS, else $XDG_CONFIG_HOME/mtt/<game>/ if it exists)")
+    g.add_argument("--insecure", action="store_true",
+                   help="connect without credentials (to a router started with --insecure)")
 
 
 def add_node_args(p: argparse.ArgumentParser) -> None:
@@ -84,8 +89,11 @@ def zenoh_options(args: argparse.Namespace) -> ZenohOptions:
         keys.check_game(args.game)
     except ValueError as exc:
         raise UsageError(f"--game: {exc}") from None
+    creds = identity.find(args.credentials, args.game, args.insecure)
     return ZenohOptions(mode=mode, connect=connect, listen=listen, config_file=args.config,
-                        cfg=tuple(cfg), multicast=args.multicast)
+                        cfg=tuple(cfg), multicast=args.multicast,
+                        credentials=str(creds.folder) if creds else None,
+                        credentials_explicit=bool(creds and creds.explicit))
 
 
 def setup_logging(verbose: int = 0) -> None:

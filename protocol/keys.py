@@ -53,6 +53,13 @@ TRUTH = "world/truth"
 
 
 def sensor(i: int, topic: str) -> str:
+    """The relative key of one of sensor ``i``'s topics.
+
+    >>> sensor(3, "cmd")
+    'sensor/3/cmd'
+    >>> sensor_id_of(sensor(3, "cmd"))
+    3
+    """
     if topic not in SENSOR_TOPICS:
         raise KeyError_(f"unknown sensor topic {topic!r}")
     return f"sensor/{int(i)}/{topic}"
@@ -67,8 +74,34 @@ def alive(role: str, node_id: str | int) -> str:
 
 
 def sensor_id_of(rel: str) -> int | None:
-    """``sensor/3/cmd`` -> 3; anything else -> None."""
+    """``sensor/3/cmd`` -> 3; anything else -> None.
+
+    >>> sensor_id_of("sensor/3/cmd"), sensor_id_of("fusion/tracks")
+    (3, None)
+    """
     parts = rel.split("/")
     if len(parts) == 3 and parts[0] == "sensor" and parts[1].isdigit():
         return int(parts[1])
     return None
+
+
+def key_matches(expr: str, key: str) -> bool:
+    """Zenoh key-expression matching for the subset we use (``*`` one chunk, ``**`` any).
+
+    >>> key_matches("sensor/*/cmd", "sensor/3/cmd"), key_matches("sensor/**", "sensor/3/cmd")
+    (True, True)
+    >>> key_matches("sensor/*/cmd", "sensor/3/pose")
+    False
+    """
+    e, k = expr.split("/"), key.split("/")
+
+    def match(i: int, j: int) -> bool:
+        if i == len(e):
+            return j == len(k)
+        if e[i] == "**":
+            return any(match(i + 1, jj) for jj in range(j, len(k) + 1))
+        if j == len(k):
+            return False
+        return (e[i] == "*" or e[i] == k[j]) and match(i + 1, j + 1)
+
+    return match(0, 0)

@@ -32,7 +32,7 @@ def test_router_and_client_configs_carry_game_keys(router_cfg: str) -> None:
     router = zenoh.open(zenoh_config(ZenohOptions(mode="router", config_file=str(ZDIR / router_cfg), listen=(ep,))))
     try:
         opts = ZenohOptions(mode="client", config_file=str(ZDIR / "client.json5"), connect=(ep,))
-        a, b = ZenohBus("cfg", "a", opts), ZenohBus("cfg", "b", opts)
+        a, b = ZenohBus("cfg", "sensor/1", opts), ZenohBus("cfg", "b", opts)
         got = []
         b.subscribe("sensor/*/cmd", lambda k, e: got.append(e.msg))
         time.sleep(0.5)

@@ -20,7 +20,7 @@ def test_key_matching() -> None:
 
 def test_memory_bus_counts_and_drops_bad_messages() -> None:
     hub = MemoryHub()
-    a, b = hub.endpoint("g", "a"), hub.endpoint("g", "b")
+    a, b = hub.endpoint("g", "sensor/1"), hub.endpoint("g", "b")  # a sends as sensor 1 (source check)
     got: list[tuple[str, Envelope]] = []
     b.subscribe("sensor/*/cmd", lambda k, e: got.append((k, e)))
     a.publish("sensor/1/cmd", Cmd(1, 0.0, 1.0, 0.0))
@@ -54,7 +54,7 @@ def test_zenoh_bus_loopback_pubsub_query_liveliness() -> None:
     ep = f"tcp/127.0.0.1:{_free_port()}"
     router = open_router(listen=(ep,))
     try:
-        a = ZenohBus("t1", "a", ZenohOptions(connect=(ep,)))
+        a = ZenohBus("t1", "sensor/4", ZenohOptions(connect=(ep,)))
         b = ZenohBus("t1", "b", ZenohOptions(connect=(ep,)))
         got, alive = [], []
         b.subscribe("sensor/*/cmd", lambda k, e: got.append((k, e.msg)))

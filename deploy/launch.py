@@ -22,6 +22,7 @@ import sys
 import time
 from pathlib import Path
 
+from deploy.credentials import ROUTER_FILE, anchored_paths, generate
 from protocol import cli, keys
 
 PR_SET_PDEATHSIG = 1
@@ -45,6 +46,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--router", default=keys.DEFAULT_ROUTER, metavar="ENDPOINT",
                    help="where the embedded router listens (default: %(default)s)")
     p.add_argument("--no-router", action="store_true", help="do not start a router: connect to --router")
+    p.add_argument("--credentials", metavar="DIR",
+                   help="use this set of identities (python -m deploy.credentials) instead of making one for the run")
+    p.add_argument("--insecure", action="store_true",
+                   help="no authentication, no access control (experiments only: anyone reaching the router can "
+                        "read and steer the game)")
     p.add_argument("--realtime", action="store_true", help="real-time ticks (no barrier)")
     p.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
     p.add_argument("--uav-link", choices=("sim", "mavlink"), default="sim",
@@ -155,11 +161,14 @@ def main() -> int:
         raise cli.UsageError(f"--router {args.router}: the port is in use (another game? pass --router or --no-router)")
 
     router = None
+    creds_dir, router_cfg = _security(args, out)
     if not args.no_router:
         from protocol.bus import open_router
 
-        router = open_router(listen=(args.router,))
+        router = open_router(listen=(args.router,), config_file=router_cfg,
+                             cfg=anchored_paths(router_cfg) if router_cfg else ())
     zargs = ["--game", args.game, "--connect", args.router]
+    zargs += ["--insecure"] if creds_dir is None else ["--credentials", str(creds_dir)]
     kids = Children(out / "logs")
     stopping = {"sig": None}
 
@@ -194,7 +203,8 @@ def main() -> int:
                 kids.start(f"bridge-{s.id}", ["-m", "bridge", "--id", str(s.id), "--master", master, *zargs,
                                               "--scenario", args.scenario, "--speed", str(args.speed)])
         print(f"launch: {len(kids.procs)} processes for {sc.name} seed {args.seed} "
-              f"({'real time x%g' % args.speed if realtime else 'lockstep'}, router {args.router}); logs in {out / 'logs'}",
+              f"({'real time x%g' % args.speed if realtime else 'lockstep'}, router {args.router}, "
+              f"{'INSECURE' if creds_dir is None else 'identities in ' + str(creds_dir)}); logs in {out / 'logs'}",
               flush=True)
         while sim.poll() is None:
             if stopping["sig"] is not None:
@@ -217,6 +227,31 @@ def main() -> int:
             router.close()
 
 
+def _security(args: argparse.Namespace, out: Path) -> tuple[Path | None, str | None]:
+    """(credentials folder for the children, the router's config) -- (None, None) with --insecure.
+
+    By default a new set of identities is made for the run in ``<out>/credentials`` (a CA that
+    exists only for it, one identity per process, the router's config with the ACL).
+    """
+    if args.insecure:
+        if args.credentials:
+            raise cli.UsageError("--insecure and --credentials: choose one")
+        print(f"launch: WARNING: --insecure: no authentication and no access control: anyone who reaches "
+              f"{args.router} can read and steer this game", file=sys.stderr, flush=True)
+        return None, None
+    if args.credentials:
+        folder = Path(args.credentials)
+        router_cfg = folder / "router" / ROUTER_FILE
+        if not args.no_router and not router_cfg.is_file():
+            raise cli.UsageError(f"--credentials {folder}: no router/{ROUTER_FILE} in it (made by deploy.credentials?)")
+        return folder, str(router_cfg) if router_cfg.is_file() else None
+    if args.no_router:
+        raise cli.UsageError("--no-router: the router you run decides who may join: pass the --credentials DIR "
+                             "it was configured with (or --insecure)")
+    made = generate(args.scenario, out / "credentials", game=args.game)
+    return made.folder, str(made.router_config())
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -229,7 +264,7 @@ def _summary(out: Path, wall_s: float) -> None:
     metrics = json.loads((out / "metrics.json").read_text())
     for line in summary_lines(metrics):
         print(line)
-    sent = dropped = 0
+    sent = dropped = mismatched = 0
     for f in sorted((out / "stats").glob("*.json")):
         try:
             st = json.loads(f.read_text())
@@ -237,9 +272,11 @@ def _summary(out: Path, wall_s: float) -> None:
             continue
         sent += st.get("sent", 0)
         dropped += st.get("dropped", 0)
+        mismatched += st.get("mismatched", 0)
     run = metrics.get("run", {})
     print(f"  messages: {run.get('messages', 0)} recorded, {sent} sent by fusion and agents, "
-          f"{dropped + run.get('dropped_at_sim', 0)} bad messages dropped")
+          f"{dropped + run.get('dropped_at_sim', 0)} bad messages dropped"
+          + (f" ({mismatched} of them with a source that does not match the key)" if mismatched else ""))
     g = metrics["game"]
     print(f"  {g['t_end_s'] / max(run.get('wall_s', wall_s), 1e-9):.1f}x real time; run folder {out}/")
 

@@ -2,16 +2,22 @@
 
     python -m deploy.router --listen tcp/0.0.0.0:7447 [--connect tcp/<other-host>:7447] [-c deploy/zenoh/router.json5]
 
-Runs until SIGINT/SIGTERM.
+Secure by default: with no ``-c``, it runs the router config of a set made by
+``python -m deploy.credentials`` (user/password authentication, mutual TLS to other
+hosts, the game's ACL), looked for like every process's identity: ``--credentials DIR``,
+else ``$MTT_CREDENTIALS``, else ``$XDG_CONFIG_HOME/mtt/<game>/``; ``DIR/<name>/router.json5``
+with ``--name`` (default ``router``). With none found, or with ``--insecure``, it runs
+open and says so. Runs until SIGINT/SIGTERM.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
-from deploy.credentials import anchored_paths
-from protocol import cli
+from deploy.credentials import ROUTER_FILE, anchored_paths
+from protocol import cli, identity, keys
 
 
 def main() -> int:
@@ -22,7 +28,21 @@ def main() -> int:
     p.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
                    help="another router to connect to, repeatable")
     p.add_argument("-c", "--config", metavar="FILE", help="zenoh configuration file (JSON5)")
+    p.add_argument("--credentials", metavar="DIR", help="a set made by deploy.credentials (see above)")
+    p.add_argument("--name", default="router", help="this router's identity in the set (default: %(default)s)")
+    p.add_argument("--game", default=keys.DEFAULT_GAME, help="game whose default set to use (default: %(default)s)")
+    p.add_argument("--insecure", action="store_true", help="no authentication, no access control")
     args = p.parse_args()
+    if not args.config and not args.insecure:
+        src = identity.find(args.credentials, args.game)
+        cand = src.folder / args.name / ROUTER_FILE if src else None
+        if cand is not None and cand.is_file():
+            args.config = str(cand)
+        elif src is not None and src.explicit:
+            raise cli.UsageError(f"credentials {src.folder}: no {args.name}/{ROUTER_FILE} (see --name)")
+    if not args.config:
+        print("router: WARNING: no authentication and no access control: anyone who reaches it can read and "
+              "steer a game (make a set with python -m deploy.credentials)", file=sys.stderr, flush=True)
     listen = tuple(cli._check_endpoint("--listen", e) for e in args.listen)
     if not listen and not args.config:
         listen = ("tcp/127.0.0.1:7447",)

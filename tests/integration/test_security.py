@@ -17,9 +17,9 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -42,8 +42,6 @@ def _env(tmp: Path, **extra: str) -> dict[str, str]:
 
 
 def _listening(port: int) -> bool:
-    import socket
-
     with socket.socket() as s:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
@@ -99,7 +97,8 @@ ep, creds, seconds = sys.argv[1], sys.argv[2], float(sys.argv[3])
 bus = ZenohBus("default", "sensor/1", ZenohOptions(connect=(ep,), credentials=creds, credentials_explicit=True))
 truth = []
 bus.subscribe("world/truth", lambda k, e: truth.append(e))
-bus.session.declare_subscriber("mtt/default/world/**", lambda s: truth.append(s) if "truth" in str(s.key_expr) else None)
+bus.session.declare_subscriber("mtt/default/world/**",
+                               lambda s: truth.append(s) if "truth" in str(s.key_expr) else None)
 det = lambda i, t: Detection(i, t, 1, 10.0, 10.0, 30.0, 1.0, ((50.0, 50.0),))
 sent, seq, t0 = 0, 1000, time.monotonic()
 while time.monotonic() - t0 < seconds:

@@ -1,5 +1,11 @@
 """The game across two "hosts": two network namespaces joined by a veth pair, each with
-its own router and address, the sensors split between them. Same result as one host."""
+its own router and address, the sensors split between them. Same result as one host.
+
+Secure as across real hosts: one set of credentials (``deploy.credentials --router
+router-a=10.47.0.1 --router router-b=10.47.0.2``); the routers' link is mutual TLS with
+their certificates (router-b connects to ``tls/10.47.0.1:7448``, and each router's ACL knows
+the other by its certificate's common name); every process authenticates to its own host's
+router with its identity, and the routers' ACLs give each its role's rights only."""
 
 from __future__ import annotations
 
@@ -78,11 +84,15 @@ def test_game_across_two_namespaces_equals_one_host(two_hosts, tmp_path: Path) -
 
     sc = scen.load(SMALL)
     out = tmp_path / "run"
+    creds = tmp_path / "creds"
+    subprocess.run([sys.executable, "-m", "deploy.credentials", str(SMALL), "--out", str(creds), "--game", "netns",
+                    "--router", "router-a=10.47.0.1", "--router", "router-b=10.47.0.2", "-q"], cwd=ROOT, check=True)
     try:
-        run(a, "router-a", "-m", "deploy.router", "--listen", "tcp/127.0.0.1:7447", "--listen", "tcp/10.47.0.1:7447")
-        run(b, "router-b", "-m", "deploy.router", "--listen", "tcp/127.0.0.1:7447", "--connect", "tcp/10.47.0.1:7447")
+        run(a, "router-a", "-m", "deploy.router", "-c", str(creds / "router-a" / "router.json5"))
+        run(b, "router-b", "-m", "deploy.router", "-c", str(creds / "router-b" / "router.json5"),
+            "--connect", "tls/10.47.0.1:7448")
         time.sleep(1.0)
-        za = ["--connect", "tcp/127.0.0.1:7447", "--game", "netns"]
+        za = ["--connect", "tcp/127.0.0.1:7447", "--game", "netns", "--credentials", str(creds)]
         sim = run(a, "sim", "-m", "sim", "serve", str(SMALL), "--seed", "1", "--out", str(out), "--no-gif", *za)
         run(b, "fusion", "-m", "fusion", *za)
         for j, s in enumerate(sc.sensors):
@@ -90,6 +100,11 @@ def test_game_across_two_namespaces_equals_one_host(two_hosts, tmp_path: Path) -
         assert sim.wait(600) == 0, (tmp_path / "sim.log").read_text()
         live = json.loads((out / "metrics.json").read_text())
         assert comparable(live) == comparable(play_in_process(sc, 1).metrics)
+        # the hosts' link is TLS only: nothing listens in the clear on the veth address
+        r = subprocess.run(["ip", "netns", "exec", b, sys.executable, "-c",
+                            "import socket; s = socket.socket(); s.settimeout(2); "
+                            "print(s.connect_ex(('10.47.0.1', 7447)))"], capture_output=True, text=True)
+        assert r.stdout.strip() != "0"
     finally:
         for p in procs:
             if p.poll() is None:

@@ -23,8 +23,10 @@ from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from deploy.credentials import RouterSpec, anchored_paths, generate
+from deploy.launch import _parser, _security
 from protocol import keys
 from protocol.bus import ZenohBus, ZenohOptions, open_router
+from protocol.cli import UsageError
 from protocol.identity import CredentialsError, find, load, with_identity
 from protocol.messages import Assignment, Cmd, Detection, Tick, Tracks, Truth, encode
 
@@ -221,3 +223,20 @@ def test_the_game_passes_and_nothing_else(game: Game) -> None:
     s0.put_bytes("sensor/0/cmd", encode(Cmd(1, 1.0, 1.0, 0.0), "sensor/0", 100))  # body lies
     assert _until(lambda: sim.stats.mismatched["sensor/0/cmd"] == 2)
     assert [m for k, m in at_sim if k == "sensor/0/cmd"] == [Cmd(0, 0.5, 1.0, 0.0)]
+
+
+def test_launch_security_choices(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    def ns(*extra: str) -> Any:
+        return _parser().parse_args([str(SMALL), *extra])
+
+    assert _security(ns("--insecure"), tmp_path) == (None, None)
+    assert "WARNING: --insecure: no authentication and no access control" in capsys.readouterr().err
+    folder, router_cfg = _security(ns("--game", "g2"), tmp_path)  # the default: a new set for the run
+    assert folder == tmp_path / "credentials" and router_cfg == str(folder / "router" / "router.json5")
+    assert "mtt/g2/sensor/1/detection" in Path(router_cfg).read_text()
+    assert _security(ns("--credentials", str(folder)), tmp_path / "other") == (folder, router_cfg)
+    for extra, what in ((["--insecure", "--credentials", str(folder)], "choose one"),
+                        (["--no-router"], "--credentials DIR"),
+                        (["--credentials", str(tmp_path / "nothing")], "no router/router.json5")):
+        with pytest.raises(UsageError, match=what):
+            _security(ns(*extra), tmp_path)

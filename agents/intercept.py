@@ -10,11 +10,12 @@ and the point ``delta(t)`` are computed together by Newton's method, as in the p
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from agents.planner import PlanningError
+from agents.errors import NoIntercept, PlanningError
 
 __all__ = ["NoIntercept", "intercept_time", "intercept_time_closed_form", "intercept_on_graph"]
 
@@ -22,11 +23,7 @@ __all__ = ["NoIntercept", "intercept_time", "intercept_time_closed_form", "inter
 _T_CAP_FACTOR = 1e6  # interception later than 1e6 problem time units counts as none
 
 
-class NoIntercept(PlanningError):
-    """The pursuer cannot reach the target (e.g. a faster target running away) within ``t_max_s``."""
-
-
-def _vec2(v, name: str) -> np.ndarray:
+def _vec2(v: ArrayLike, name: str) -> np.ndarray:
     arr = np.asarray(v, dtype=float).reshape(-1)
     if arr.shape != (2,) or not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: expected 2 finite numbers, got {v!r}")
@@ -40,11 +37,25 @@ def _check_speed(v: float) -> float:
 
 
 def intercept_time_closed_form(
-    pursuer_xy, pursuer_speed_mps: float, target_xy, target_velocity_xy, capture_radius_m: float = 0.0
+    pursuer_xy: ArrayLike, pursuer_speed_mps: float, target_xy: ArrayLike, target_velocity_xy: ArrayLike,
+    capture_radius_m: float = 0.0,
 ) -> float:
     """Earliest root of ``||d + v_T t|| = v_P t + r_c`` (``d = p_T - p_P``) from the
     quadratic ``(|v_T|^2 - v_P^2) t^2 + 2 (d.v_T - v_P r_c) t + |d|^2 - r_c^2 = 0``;
-    ``inf`` when there is none. Reference for :func:`intercept_time`."""
+    ``inf`` when there is none. Reference for :func:`intercept_time`.
+
+    Examples
+    --------
+    A target 30 m ahead running away at 1 m/s from a 4 m/s pursuer: caught after 10 s,
+    or 2 s earlier with a 6 m capture radius. A faster target is never caught.
+
+    >>> float(intercept_time_closed_form((0, 0), 4.0, (30, 0), (1, 0)))
+    10.0
+    >>> float(intercept_time_closed_form((0, 0), 4.0, (30, 0), (1, 0), capture_radius_m=6.0))
+    8.0
+    >>> intercept_time_closed_form((0, 0), 1.0, (30, 0), (2, 0))
+    inf
+    """
     d = _vec2(target_xy, "target_xy") - _vec2(pursuer_xy, "pursuer_xy")
     vt = _vec2(target_velocity_xy, "target_velocity_xy")
     vp, r = _check_speed(pursuer_speed_mps), float(capture_radius_m)
@@ -65,10 +76,10 @@ def intercept_time_closed_form(
 
 
 def intercept_time(
-    pursuer_xy,
+    pursuer_xy: ArrayLike,
     pursuer_speed_mps: float,
-    target_xy,
-    target_velocity_xy,
+    target_xy: ArrayLike,
+    target_velocity_xy: ArrayLike,
     capture_radius_m: float = 0.0,
     t_max_s: float = math.inf,
     tol_s: float = 1e-9,
@@ -119,13 +130,14 @@ def intercept_time(
     for _ in range(max_iter):
         dfdt = fprime(t)
         if dfdt >= 0:
-            raise NoIntercept("the target cannot be reached: the gap never closes")
+            raise NoIntercept("the target cannot be reached: the gap never closes", reason="unreachable",
+                              t_max_s=t_max_s)
         t_new = t - ft / dfdt  # Newton step on the convex gap function
         if t_new > _T_CAP_FACTOR * max(1.0, scale_t):
             # the gap only closes asymptotically (e.g. equal speeds): no practical interception
-            raise NoIntercept("the target cannot be reached in a finite time")
+            raise NoIntercept("the target cannot be reached in a finite time", reason="infinite", t_max_s=t_max_s)
         if t_new > t_max_s and f(t_max_s) > 0:
-            raise NoIntercept(f"no interception before t_max_s={t_max_s}")
+            raise NoIntercept(f"no interception before t_max_s={t_max_s}", reason="too_late", t_max_s=t_max_s)
         f_new = f(t_new)
         if f_new < 0:  # overshoot (round-off only, f convex): bisect [t, t_new]
             root = _bisect(f, t, t_new, tol_s * max(1.0, scale_t))
@@ -140,10 +152,11 @@ def intercept_time(
         while f(hi) > 0:
             hi *= 2.0
             if hi > t_max_s or hi > 1e6 * max(1.0, scale_t):
-                raise NoIntercept("the target cannot be reached (no bracket)")
+                raise NoIntercept("the target cannot be reached (no bracket)", reason="no_bracket", t_max_s=t_max_s)
         root = _bisect(f, t, hi, tol_s * max(1.0, scale_t))
     if root > t_max_s:
-        raise NoIntercept(f"interception at {root:.3f} s is after t_max_s={t_max_s}")
+        raise NoIntercept(f"interception at {root:.3f} s is after t_max_s={t_max_s}", reason="too_late",
+                          t_max_s=t_max_s)
     return float(root), pt + vt * root
 
 
@@ -163,11 +176,11 @@ def _bisect(g: Callable[[float], float], lo: float, hi: float, tol: float, max_i
 def intercept_on_graph(
     path_length_fn: Callable[[np.ndarray], float],
     pursuer_speed_mps: float,
-    target_xy,
-    target_velocity_xy,
+    target_xy: ArrayLike,
+    target_velocity_xy: ArrayLike,
     capture_radius_m: float = 0.0,
     t_max_s: float = math.inf,
-    pursuer_xy=None,
+    pursuer_xy: ArrayLike | None = None,
     tol_s: float = 1e-3,
     max_iter: int = 60,
 ) -> tuple[float, np.ndarray]:
@@ -265,7 +278,7 @@ def intercept_on_graph(
             hi = t_new
         else:
             if t_new >= t_cap:
-                raise NoIntercept(f"no interception before t={t_cap:.3f} s")
+                raise NoIntercept(f"no interception before t={t_cap:.3f} s", reason="too_late", t_max_s=t_cap)
             lo = t_new
         if hi is not None and hi - lo <= tol_s:
             return hi, pt + vt * hi
@@ -274,7 +287,8 @@ def intercept_on_graph(
             # Newton landed (almost) on the root from the feasible side
             return hi, pt + vt * hi
     if hi is None:
-        raise NoIntercept("no interception found (the channel length never closes the gap)")
+        raise NoIntercept("no interception found (the channel length never closes the gap)", reason="unreachable",
+                          t_max_s=t_max_s)
     # finish by bisection
     t_s = _bisect(g, lo, hi, tol_s)
     return t_s, pt + vt * t_s

@@ -54,7 +54,7 @@ ROUTER_FILE = "router.json5"
 USERS_FILE = "users.txt"
 
 
-class CredentialsSetupError(MttError, ValueError):
+class CredentialsSetupError(MttError):
     """A bad --router or --out."""
 
     def __init__(self, flag: str, value: str, what: str) -> None:
@@ -409,8 +409,8 @@ def main() -> int:
     args = _parser().parse_args()
     try:
         keys.check_game(args.game)
-    except ValueError as exc:
-        raise cli.UsageError(f"--game: {exc}") from None
+    except keys.KeyExprError as exc:
+        raise cli.UsageError(f"--game: {exc}", flag="--game", value=args.game) from None
     if args.days < 1:
         raise cli.UsageError(f"--days {args.days}: expected at least 1")
     routers = tuple(parse_router(r) for r in args.router) or (RouterSpec("router"),)

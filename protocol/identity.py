@@ -40,7 +40,7 @@ ENV = "MTT_CREDENTIALS"
 IDENTITY_FILE = "identity.toml"
 
 
-class CredentialsError(MttError, ValueError):
+class CredentialsError(MttError):
     """A credentials folder that is missing, incomplete or for another process."""
 
     def __init__(self, where: Path | str, what: str) -> None:

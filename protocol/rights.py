@@ -32,7 +32,7 @@ _PROCESS_RE = re.compile(r"^(sim|fusion|viz|sensor/(\d+)|bridge(\d+))$")
 _IDENTITY_RE = re.compile(r"^(sim|fusion|viz|sensor-(\d+)|bridge-(\d+))$")
 
 
-class RightsError(MttError, ValueError):
+class RightsError(MttError):
     """A process or identity name that is not one of a game's roles."""
 
     def __init__(self, name: str) -> None:

@@ -61,7 +61,7 @@ class Zenoh:
         self.port = free_port()
         self.game = f"bench{self.port}"
         self.router = open_router(listen=(f"tcp/127.0.0.1:{self.port}",))
-        self.bus = ZenohBus(self.game, "bench", ZenohOptions(connect=(f"tcp/127.0.0.1:{self.port}",)))
+        self.bus = ZenohBus(self.game, f"sensor/{UAV}", ZenohOptions(connect=(f"tcp/127.0.0.1:{self.port}",)))
         self.lock = threading.Lock()
         self.poses: list[tuple[float, Pose]] = []
         self.status: LinkStatus | None = None

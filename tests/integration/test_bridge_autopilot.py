@@ -38,7 +38,7 @@ class Game:
         self.port = free_port()
         self.game = name
         self.router = open_router(listen=(f"tcp/127.0.0.1:{self.port}",))
-        self.bus = ZenohBus(name, "test", ZenohOptions(connect=(f"tcp/127.0.0.1:{self.port}",)))
+        self.bus = ZenohBus(name, f"sensor/{UAV}", ZenohOptions(connect=(f"tcp/127.0.0.1:{self.port}",)))
         self.lock = threading.Lock()
         self.poses: list[tuple[float, Pose]] = []
         self.status: list[tuple[float, LinkStatus]] = []

@@ -99,7 +99,13 @@ truth = []
 bus.subscribe("world/truth", lambda k, e: truth.append(e))
 bus.session.declare_subscriber("mtt/default/world/**",
                                lambda s: truth.append(s) if "truth" in str(s.key_expr) else None)
+ticks = []
+bus.subscribe("clock", lambda k, e: ticks.append(e))                                # it may hear the clock
 det = lambda i, t: Detection(i, t, 1, 10.0, 10.0, 30.0, 1.0, ((50.0, 50.0),))
+t0 = time.monotonic()
+while not ticks and time.monotonic() - t0 < 120:                                   # attack a running game
+    time.sleep(0.05)
+first = len(ticks)
 sent, seq, t0 = 0, 1000, time.monotonic()
 while time.monotonic() - t0 < seconds:
     t = 0.5
@@ -113,7 +119,7 @@ while time.monotonic() - t0 < seconds:
     bus.put_bytes("sensor/1/detection", encode(det(2, t), "sensor/1", seq))            # its key, another's body
     sent += 6
     time.sleep(0.005)
-print(json.dumps({"sent": sent, "truth": len(truth)}), flush=True)
+print(json.dumps({"sent": sent, "truth": len(truth), "ticks": len(ticks) - first}), flush=True)
 bus.close()
 """
 
@@ -148,12 +154,11 @@ def test_by_hand_with_default_identities_and_a_stolen_one(tmp_path: Path, in_pro
         for i in (0, 1, 2):  # sensor 2 finds its identity through MTT_CREDENTIALS, the others by default
             start(f"sensor-{i}", "-m", "agents.sensor", "--id", str(i), *z,
                   env=_env(tmp_path, MTT_CREDENTIALS=str(creds)) if i == 2 else env)
-        wait_for(lambda: "waiting for" in (tmp_path / "sim.log").read_text(), 60, "sim")
         att = subprocess.run([sys.executable, "-c", ATTACKER, ep, str(creds), "8"], cwd=ROOT, env=env,
                              capture_output=True, text=True, timeout=120)
         assert att.returncode == 0, att.stderr
         got = json.loads(att.stdout.strip().splitlines()[-1])
-        assert got["sent"] > 100 and got["truth"] == 0
+        assert got["sent"] > 100 and got["ticks"] > 10 and got["truth"] == 0  # during the game, no truth
         assert sim.wait(600) == 0, (tmp_path / "sim.log").read_text()
         wait_for(lambda: (tmp_path / "fusion.json").is_file(), 30, "fusion's stats")
     finally:

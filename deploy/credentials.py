@@ -34,7 +34,7 @@ import shutil
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
@@ -401,12 +401,13 @@ def _parser() -> argparse.ArgumentParser:
                    help="a router of the game and the addresses other hosts reach it at (repeatable; "
                         "default: one router named 'router' on this host)")
     p.add_argument("--days", type=int, default=30, help="certificate validity in days (default: %(default)s)")
-    p.add_argument("-q", "--quiet", action="store_true")
+    cli.add_common_args(p)
     return p
 
 
-def main() -> int:
-    args = _parser().parse_args()
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    cli.setup_logging(args.verbose, args.quiet)
     try:
         keys.check_game(args.game)
     except keys.KeyExprError as exc:
@@ -425,5 +426,10 @@ def main() -> int:
     return 0
 
 
-if __name__ == "__main__":
+def run() -> NoReturn:
+    """Console script ``mtt-credentials``."""
     cli.run_main(main)
+
+
+if __name__ == "__main__":
+    run()

@@ -23,12 +23,13 @@ ROOT = Path(__file__).resolve().parents[1]
 ENTRY_POINTS = [
     ["-m", "sim"], ["-m", "sim", "play"], ["-m", "sim", "batch"], ["-m", "sim", "replay"], ["-m", "sim", "serve"],
     ["-m", "agents.sensor"], ["-m", "fusion"], ["-m", "bridge"], ["-m", "sim.autopilot"],
-    ["-m", "deploy.launch"], ["-m", "deploy.router"],
+    ["-m", "deploy.launch"], ["-m", "deploy.router"], ["-m", "deploy.credentials"],
 ]
 # every command that does something (not the bare `python -m sim` dispatcher) takes -v / -q
 COMMANDS = [a for a in ENTRY_POINTS if a != ["-m", "sim"]]
 SCRIPTS = {"mtt-sensor": "agents.sensor", "mtt-fusion": "fusion", "mtt-sim": "sim", "mtt-launch": "deploy.launch",
-           "mtt-router": "deploy.router", "mtt-bridge": "bridge", "mtt-autopilot": "sim.autopilot"}
+           "mtt-router": "deploy.router", "mtt-bridge": "bridge", "mtt-autopilot": "sim.autopilot",
+           "mtt-credentials": "deploy.credentials"}
 VERSION = importlib.metadata.version("mtt-sensornet")
 
 

@@ -3,8 +3,10 @@
 Starts an embedded Zenoh router (a Python session in router mode; no zenohd), then sim,
 fusion and one ``python -m agents.sensor --id i`` per sensor as separate OS processes
 (and with ``--uav-link mavlink`` one ``python -m sim.autopilot`` and one
-``python -m bridge`` per UAV, or bridges pointed at SITL instances you started, with
-``--master-template``). Waits for game over, prints a one-screen summary, and exits 0.
+``python -m bridge`` per UAV -- autopilot i on tcp:127.0.0.1:5760 + 10 i with MAVLink
+system id 1 + i, like SITL instance i, also sending to every ``--gcs`` peer -- or bridges
+pointed at SITL instances you started, with ``--master-template``). Waits for game over,
+prints a one-screen summary, and exits 0.
 Ctrl-C or SIGTERM stops every child; children also die with the launcher (they get
 SIGTERM if it disappears), so no process or port is left behind.
 """
@@ -26,10 +28,12 @@ from pathlib import Path
 from typing import NoReturn
 
 from deploy.credentials import ROUTER_FILE, anchored_paths, generate
-from protocol import cli, keys
+from protocol import ardupilot, cli, keys
 from protocol import scenario as scen
 from protocol.bus import open_router
 from sim.game import summary_lines
+from viz.address import DEFAULT_ADDRESS as FOXGLOVE_DEFAULT
+from viz.address import parse_address, port_free, ws_url
 
 PR_SET_PDEATHSIG = 1
 
@@ -64,7 +68,18 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--master-template", metavar="TEMPLATE",
                    help="with --uav-link mavlink: point bridges at autopilots you started, e.g. "
                         "'tcp:127.0.0.1:{5760+10*i}' ({i} is the UAV's instance 0, 1, ...; {id} its sensor id)")
+    p.add_argument("--mavlink-base-port", type=int, default=ardupilot.SITL_BASE_PORT, metavar="PORT",
+                   help="with --uav-link mavlink: the simulated autopilot of UAV instance i listens on "
+                        "tcp:127.0.0.1:PORT+10*i, where SITL instance i would (default %(default)s)")
+    p.add_argument("--gcs", action="append", default=[], metavar="udp:HOST:PORT",
+                   help="with --uav-link mavlink: every simulated autopilot also sends to this UDP peer, like "
+                        "SITL/MAVProxy --out (repeatable), e.g. udp:127.0.0.1:14550 for QGroundControl")
     p.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
+    p.add_argument("--foxglove", nargs="?", const=FOXGLOVE_DEFAULT, default=None, metavar="[HOST:]PORT",
+                   help=f"also start a live Foxglove view (python -m viz; display only) on this address "
+                        f"(default {FOXGLOVE_DEFAULT})")
+    p.add_argument("--foxglove-linger", type=float, default=10.0, metavar="S",
+                   help="after game over, keep the live view up this long (default: %(default)s)")
     p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="give up after this many wall seconds")
     cli.add_common_args(p)
     return p
@@ -154,6 +169,15 @@ def main() -> int:
         raise cli.UsageError("--master-template goes with --uav-link mavlink")
     if args.master_template:
         expand_template(args.master_template, 0, 0)  # a bad template fails before anything starts
+    autopilots = _mavlink_plan(args, sc) if args.uav_link == "mavlink" and not args.master_template else []
+    if args.gcs and (args.uav_link != "mavlink" or args.master_template):
+        raise cli.UsageError("--gcs goes with --uav-link mavlink and the simulated autopilots "
+                             "(with SITL, give sim_vehicle.py/MAVProxy --out instead)", flag="--gcs", value=args.gcs)
+    if args.foxglove is not None:
+        fg_host, fg_port = parse_address(args.foxglove)
+        if not port_free(fg_host, fg_port):
+            raise cli.UsageError(f"--foxglove {args.foxglove}: {fg_host}:{fg_port} is in use (another live view?)",
+                                 flag="--foxglove", value=args.foxglove)
     if not args.no_router and not _port_free(args.router):
         raise cli.UsageError(f"--router {args.router}: the port is in use (another game? pass --router or --no-router)")
 
@@ -180,24 +204,32 @@ def main() -> int:
             sim_argv += ["--realtime", "--speed", str(args.speed)]
         if args.no_gif:
             sim_argv.append("--no-gif")
-        sim = kids.start("sim", sim_argv)
         stats = out / "stats"
+        viz = None
+        if args.foxglove is not None:  # first, so that it sees the game from its first tick
+            viz = kids.start("viz", ["-m", "viz", "--foxglove", args.foxglove, "--linger", str(args.foxglove_linger),
+                                     *zargs, "--stats", str(stats / "viz.json")])
+        sim = kids.start("sim", sim_argv)
         kids.start("fusion", ["-m", "fusion", *zargs, "--stats", str(stats / "fusion.json")])
         for s in sc.sensors:
             kids.start(f"sensor-{s.id}", ["-m", "agents.sensor", "--id", str(s.id), *zargs,
                                           "--stats", str(stats / f"sensor-{s.id}.json")])
-        if args.uav_link == "mavlink":
+        if args.uav_link == "mavlink" and args.master_template:
             for inst, s in enumerate(sc.uavs):
-                if args.master_template:
-                    master = expand_template(args.master_template, inst, s.id)
-                else:
-                    port = _free_port()
-                    kids.start(f"autopilot-{s.id}", ["-m", "sim.autopilot", "--id", str(s.id),
-                                                     "--scenario", args.scenario, "--listen", f"tcp:127.0.0.1:{port}",
-                                                     "--speedup", str(args.speed)])
-                    master = f"tcp:127.0.0.1:{port}"
+                master = expand_template(args.master_template, inst, s.id)
                 kids.start(f"bridge-{s.id}", ["-m", "bridge", "--id", str(s.id), "--master", master, *zargs,
                                               "--scenario", args.scenario, "--speed", str(args.speed)])
+        for sensor_id, sysid, port in autopilots:
+            # where SITL instance i would listen, MAV_SYSID 1 + i; the bridge follows its autopilot's id
+            outs = [a for g in args.gcs for a in ("--out", g)]
+            kids.start(f"autopilot-{sensor_id}", ["-m", "sim.autopilot", "--id", str(sensor_id), "--scenario",
+                                                  args.scenario, "--listen", f"tcp:127.0.0.1:{port}", "--sysid",
+                                                  str(sysid), "--speedup", str(args.speed), *outs])
+            kids.start(f"bridge-{sensor_id}", ["-m", "bridge", "--id", str(sensor_id), "--master",
+                                               f"tcp:127.0.0.1:{port}", "--target-system", str(sysid), *zargs,
+                                               "--scenario", args.scenario, "--speed", str(args.speed)])
+            print(f"launch: UAV {sensor_id}: simulated ArduCopter sysid {sysid} on tcp:127.0.0.1:{port}"
+                  + "".join(f", out {g}" for g in args.gcs), flush=True)
         print(f"launch: {len(kids.procs)} processes for {sc.name} seed {args.seed} "
               f"({f'real time x{args.speed:g}' if realtime else 'lockstep'}, router {args.router}, "
               f"{'INSECURE' if creds_dir is None else 'identities in ' + str(creds_dir)}); logs in {out / 'logs'}",
@@ -217,6 +249,12 @@ def main() -> int:
             return 1
         time.sleep(0.5)  # let nodes ack the last tick, write their stats and leave
         _summary(out, time.perf_counter() - t0)
+        if viz is not None:  # the live view shows the last frame a while, then leaves by itself
+            print(f"launch: the live view stays at {ws_url(fg_host, fg_port)} for {args.foxglove_linger:g} s",
+                  flush=True)
+            deadline = time.monotonic() + args.foxglove_linger + 10.0
+            while viz.poll() is None and stopping["sig"] is None and time.monotonic() < deadline:
+                time.sleep(0.1)
         return 0
     finally:
         kids.stop()
@@ -249,11 +287,25 @@ def _security(args: argparse.Namespace, out: Path) -> tuple[Path | None, str | N
     return made.folder, str(made.router_config())
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
+def _mavlink_plan(args: argparse.Namespace, sc: scen.Scenario) -> list[tuple[int, int, int]]:
+    """(sensor id, MAVLink sysid, TCP port) of every simulated autopilot; refuses a port in use."""
+    for g in args.gcs:
+        try:
+            ardupilot.parse_udp_peer(g, "--gcs")
+        except ardupilot.EndpointError as exc:
+            raise cli.UsageError(str(exc), flag="--gcs", value=g) from None
+    base = args.mavlink_base_port
+    uavs = list(sc.uavs)
+    if not 0 < base or ardupilot.sitl_port(max(len(uavs) - 1, 0), base) > 65535:
+        raise cli.UsageError(f"--mavlink-base-port {base}: expected a port such that {base} + 10 * i <= 65535 "
+                             f"for the {len(uavs)} UAVs", flag="--mavlink-base-port", value=base)
+    plan = [(s.id, ardupilot.default_sysid(i), ardupilot.sitl_port(i, base)) for i, s in enumerate(uavs)]
+    for sensor_id, _, port in plan:
+        if not _port_free(f"tcp/127.0.0.1:{port}"):
+            raise cli.UsageError(f"--mavlink-base-port {base}: port {port} (UAV {sensor_id}'s autopilot) is in use "
+                                 "on 127.0.0.1 (a SITL or another game? pass another --mavlink-base-port)",
+                                 flag="--mavlink-base-port", value=port)
+    return plan
 
 
 def _summary(out: Path, wall_s: float) -> None:

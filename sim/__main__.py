@@ -6,6 +6,7 @@ Subcommands::
     python -m sim batch  SCENARIO --seeds 20 --strategy paper,static,lawnmower,random
     python -m sim replay runs/paper-1                              # rebuild from the record
     python -m sim serve  SCENARIO --seed 1 [zenoh flags]           # the sim process of a live game
+    python -m sim export runs/paper-1                              # add Foxglove channels to an old record
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ def _parser() -> argparse.ArgumentParser:
     play.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
     play.add_argument("--gif-every", type=float, default=2.0, metavar="S", help="GIF frame period in game seconds")
     cli.add_common_args(play)
+    _add_foxglove_args(play)
 
     batch = sub.add_parser("batch", help="compare strategies over many seeded games, in parallel processes")
     batch.add_argument("scenario")
@@ -52,6 +54,10 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", type=Path, help="write here instead of the run folder")
     rep.add_argument("--no-gif", action="store_true")
     cli.add_common_args(rep)
+
+    export = sub.add_parser("export", help="add the Foxglove channels (3D, Map, events, series) to a run's record")
+    export.add_argument("run", type=Path, help="run folder holding record.mcap (rewritten in place)")
+    cli.add_common_args(export)
 
     serve = sub.add_parser("serve", help="the sim process of a multi-process game (Zenoh)")
     serve.add_argument("scenario")
@@ -71,6 +77,15 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _add_foxglove_args(p: argparse.ArgumentParser) -> None:
+    from viz.address import DEFAULT_ADDRESS
+
+    p.add_argument("--foxglove", nargs="?", const=DEFAULT_ADDRESS, default=None, metavar="[HOST:]PORT",
+                   help=f"serve a live Foxglove view of the game (default address {DEFAULT_ADDRESS})")
+    p.add_argument("--foxglove-linger", type=float, default=10.0, metavar="S",
+                   help="after game over, keep the live view up this long (default: %(default)s)")
+
+
 def cmd_play(args: argparse.Namespace) -> int:
     from protocol import scenario as scen
     from sim.game import play_in_process, summary_lines, write_run
@@ -83,9 +98,22 @@ def cmd_play(args: argparse.Namespace) -> int:
 
         bar = tqdm(total=int(round(sc.game.t_max_s / sc.game.dt_s)), unit="tick", desc=f"{sc.name} seed {args.seed}",
                    leave=False)
-    res = play_in_process(sc, args.seed, args.strategy, on_tick=(lambda t: bar.update(1)) if bar else None)
-    if bar:
-        bar.close()
+    live, hub = None, None
+    if args.foxglove is not None:
+        from viz.live import serve_in_process
+
+        live, hub = serve_in_process(sc, args.foxglove)
+    try:
+        res = play_in_process(sc, args.seed, args.strategy, on_tick=(lambda t: bar.update(1)) if bar else None,
+                              hub=hub)
+        if live is not None:
+            print(f"sim: game over; live view at {live.url} for {args.foxglove_linger:g} s more", flush=True)
+            live.stop(linger_s=args.foxglove_linger)
+    finally:
+        if bar:
+            bar.close()
+        if live is not None:
+            live.stop()
     paths = write_run(out, sc, res, seed=args.seed, strategy=args.strategy, transport="memory",
                       frames=not args.no_frames, gif=not args.no_gif, gif_every_s=args.gif_every)
     if not args.quiet:
@@ -93,6 +121,19 @@ def cmd_play(args: argparse.Namespace) -> int:
             print(line)
         print(f"  {res.metrics['game']['t_end_s'] / res.wall_s:.0f}x real time ({res.wall_s:.1f} s wall); "
               f"run folder {out}/ ({', '.join(sorted(p.name for p in paths.values()))})")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from sim.record import add_foxglove_channels
+
+    rec = args.run / "record.mcap"
+    if not rec.is_file():
+        raise cli.UsageError(f"{args.run}: no record.mcap in this run folder", flag="run", value=str(args.run))
+    s = add_foxglove_channels(rec)  # a RecordError (an MttError) is one line and exit 2
+    n_view = sum(s["counts"][t] for t in s["view_channels"])
+    print(f"{rec}: {len(s['view_channels'])} Foxglove channels ({n_view} messages) beside "
+          f"{len(s['channels']) - len(s['view_channels'])} raw ones")
     return 0
 
 
@@ -219,6 +260,8 @@ def main() -> int:
         return cmd_batch(args)
     if args.cmd == "replay":
         return cmd_replay(args)
+    if args.cmd == "export":
+        return cmd_export(args)
     if args.cmd == "serve":
         return cmd_serve(args)
     raise AssertionError(args.cmd)

@@ -38,6 +38,7 @@ SHELLS = frozenset({
     "agents/sensor.py",     # python -m agents.sensor
     "deploy/launch.py",     # python -m deploy.launch
     "deploy/router.py",     # python -m deploy.router
+    "deploy/credentials.py",  # python -m deploy.credentials (reads a router config with zenoh)
     "viz/layout.py",        # python -m viz.layout (writes deploy/foxglove/layout.json)
 })
 MAVLINK_EDGES = ("bridge/mavlink_io.py", "sim/autopilot.py", "sim/autopilot/")

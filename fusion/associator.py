@@ -55,7 +55,7 @@ def chi2_gate(probability: float, dof: int = 2) -> float:
                                 name="gate_probability", value=probability)
     if dof == 2:
         return -2.0 * math.log1p(-probability)
-    from scipy.stats import chi2
+    from scipy.stats import chi2  # noqa: PLC0415 - scipy.stats is heavy to import; only for dof != 2
 
     return float(chi2.ppf(probability, dof))
 
@@ -125,7 +125,7 @@ def gnn_assign(cost: np.ndarray, miss_cost: np.ndarray) -> tuple[list[tuple[int,
     rows, cols = linear_sum_assignment(np.hstack([cost, dummy]))
     pairs: list[tuple[int, int]] = []
     unassigned: list[int] = []
-    for i, j in zip(rows.tolist(), cols.tolist()):
+    for i, j in zip(rows.tolist(), cols.tolist(), strict=True):
         if j < m:
             pairs.append((i, j))
         else:
@@ -156,9 +156,18 @@ class GNNAssociator(Associator):
         self.miss_cost_nll = miss_cost_nll
         self.min_sigma_m = float(min_sigma_m)
 
-    def associate(self, x: np.ndarray, P: np.ndarray, measurements: Sequence[Measurement]
+    def associate(self, x: np.ndarray, P: np.ndarray, measurements: Sequence[Measurement],
+                  miss_cost_nll: float | None = None, track_cost_nll: np.ndarray | None = None
                   ) -> Association:
         """Associate one scan's ``measurements`` with tracks (stacked priors ``x`` (m, 4), ``P`` (m, 4, 4)).
+
+        ``miss_cost_nll`` overrides the associator's miss cost for this scan (the tracker
+        passes ``-ln max(lambda / p_D, rho)``: a detection joins a track only if the track
+        explains it better than clutter or a new target would, see :mod:`fusion.existence`).
+        ``track_cost_nll`` (m,) is added to the pair costs of each track: with ``-ln r_j``
+        the cost is ``-ln(r_j g)``, the likelihood that the detection is track ``j``'s
+        target's (JIPDA's association weight), so a doubtful track does not take a
+        detection from a confirmed one.
 
         Returns
         -------
@@ -173,12 +182,18 @@ class GNNAssociator(Associator):
         d2, logdet = gate_costs(x[:, :2], P[:, :2, :2], z, sigma)
         gated = d2 <= self.gate_d2
         cost = np.where(gated, 0.5 * (d2 + logdet), np.inf)
-        if self.miss_cost_nll is None:
+        if track_cost_nll is not None:
+            cost = cost + np.asarray(track_cost_nll, dtype=float).reshape(1, m)
+        fixed = self.miss_cost_nll if miss_cost_nll is None else miss_cost_nll
+        if fixed is not None and not math.isfinite(fixed):
+            raise FusionConfigError(f"miss_cost_nll: expected a finite number or None, got {fixed}",
+                                    name="miss_cost_nll", value=fixed)
+        if fixed is None:
             boundary = np.where(gated, 0.5 * (self.gate_d2 + logdet), -np.inf)
             miss = boundary.max(axis=1)
             miss = np.where(np.isfinite(miss), miss, 0.0)   # ungated rows: any finite value
         else:
-            miss = np.full(n, float(self.miss_cost_nll))
+            miss = np.full(n, float(fixed))
         pairs, unassigned = gnn_assign(cost, miss)
         used = {j for _, j in pairs}
         return Association(

@@ -94,13 +94,13 @@ def _start_game(procs, scenario: Path, port: int, out: Path, seed: int = 1) -> t
 class LiveGame:
     """A small game over real processes, and a watcher session that follows its clock."""
 
-    def __init__(self, procs, tmp_path: Path) -> None:
+    def __init__(self, procs, tmp_path: Path, scenario: Path = SMALL) -> None:
         from protocol.bus import ZenohBus, ZenohOptions
 
         self.port = free_port()
         self.router = open_router(listen=(f"tcp/127.0.0.1:{self.port}",))
         self.out = tmp_path / "run"
-        self.sc, self.z = _start_game(procs, SMALL, self.port, self.out)
+        self.sc, self.z = _start_game(procs, scenario, self.port, self.out)
         self.watcher = ZenohBus(f"g{self.port}", "watcher", ZenohOptions(connect=(f"tcp/127.0.0.1:{self.port}",)))
         self.seqs = [0]
         self.watcher.subscribe("clock", lambda k, e: self.seqs.__setitem__(0, e.msg.seq))
@@ -133,13 +133,20 @@ def test_kill9_sensor_mid_game_barrier_goes_on_and_pursuit_is_reassigned(procs, 
     procs.items[f"sensor-{victim}"].send_signal(signal.SIGKILL)
     s_kill = live_game.seq
     wait_for(lambda: live_game.seq >= s_kill + 2, 2.0, "the barrier to stop waiting for the killed sensor (2 s)")
-    other = [s.id for s in sc.ugvs if s.id != victim][0]
-    wait_for(lambda: any(s == other and t == track for s, t in pursuing[-20:]), 60, "the pursuit to be reassigned")
+    n_kill = len(pursuing)
+    # the victim's track goes to another UGV; if every other UGV is already pursuing (fusion never
+    # takes a pursuer off its track), it waits for one to capture, and the track may by then have
+    # been deleted and found again under a new id (track existence): then the game still ends
+    # with every target captured by the others
+    reassigned = lambda: any(s != victim and t == track for s, t in pursuing[n_kill:])  # noqa: E731
+    wait_for(lambda: reassigned() or procs.items["sim"].poll() is not None, 300, "the pursuit to be reassigned")
     assert procs.items["sim"].wait(600) == 0, procs.log("sim")
     assert time.monotonic() - t_kill > 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert f"sensor/{victim}" in metrics["run"]["nodes_left"]
     assert metrics["game"]["end"] == "game_over"
+    if not reassigned():
+        assert metrics["game"]["all_captured"], metrics["targets"]
 
 
 def test_hung_sensor_is_noticed_within_2_s(procs, live_game) -> None:
@@ -157,7 +164,17 @@ def test_hung_sensor_is_noticed_within_2_s(procs, live_game) -> None:
     assert procs.items["sim"].wait(600) == 0, procs.log("sim")
 
 
-def test_sensor_rejoins_mid_game(procs, live_game) -> None:
+def test_sensor_rejoins_mid_game(procs, tmp_path: Path) -> None:
+    # the paper scenario: its game lasts long enough (in lockstep, on a loaded 2-core machine) for a
+    # new process to start, fetch the scenario and join; the small game can end before it has
+    live_game = LiveGame(procs, tmp_path, PAPER)
+    try:
+        _rejoin(procs, live_game)
+    finally:
+        live_game.close()
+
+
+def _rejoin(procs, live_game: LiveGame) -> None:
     out, uav = live_game.out, live_game.sc.uavs[0].id
     wait_for(lambda: live_game.seq >= 10, 120, "tick 10")
     procs.items[f"sensor-{uav}"].send_signal(signal.SIGKILL)

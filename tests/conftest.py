@@ -10,6 +10,8 @@ test fails the collection (a renamed test must not silently become fast).
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 # node id (a file, or file::test without parameters) -> why it is slow
@@ -60,3 +62,11 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     stale = [k for k in SLOW if k not in used and k.split("::")[0] in files and "::" in k]
     if stale:
         raise pytest.UsageError(f"tests/conftest.py SLOW lists tests that do not exist: {', '.join(stale)}")
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _no_default_credentials(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Nodes look for credentials in ``$XDG_CONFIG_HOME/mtt/<game>/`` (protocol/identity.py):
+    a set a developer made there must not leak into the tests' processes (every child
+    inherits this environment)."""
+    os.environ["XDG_CONFIG_HOME"] = str(tmp_path_factory.mktemp("xdg-config"))

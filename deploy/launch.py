@@ -299,7 +299,7 @@ def _mavlink_plan(args: argparse.Namespace, sc: scen.Scenario) -> list[tuple[int
     if not 0 < base or ardupilot.sitl_port(max(len(uavs) - 1, 0), base) > 65535:
         raise cli.UsageError(f"--mavlink-base-port {base}: expected a port such that {base} + 10 * i <= 65535 "
                              f"for the {len(uavs)} UAVs", flag="--mavlink-base-port", value=base)
-    plan = [(s.id, ardupilot.default_sysid(i), ardupilot.sitl_port(i, base)) for i, s in enumerate(uavs)]
+    plan = [(s.id, sc.mavlink_sysid(s.id), ardupilot.sitl_port(i, base)) for i, s in enumerate(uavs)]
     for sensor_id, _, port in plan:
         if not _port_free(f"tcp/127.0.0.1:{port}"):
             raise cli.UsageError(f"--mavlink-base-port {base}: port {port} (UAV {sensor_id}'s autopilot) is in use "

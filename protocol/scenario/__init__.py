@@ -683,6 +683,10 @@ class Sensor:
     polygon: tuple[tuple[float, float], ...] | None = setting(
         "UGV: the platform's convex polygon [x, y] in the body frame (x forward, m); a UAV has none", default=None,
         check=ConvexPolygon())
+    mavlink_sysid: int | None = setting(
+        "UAV: MAVLink system id of its autopilot (1-255; a ground station tells vehicles apart by it); "
+        "default 1 + the UAV's index among the scenario's UAVs, as SITL instance i would be given", default=None,
+        check=Range("a MAVLink system id in [1, 255]", lo=1, hi=255))
 
     _JSON_EXTRA: ClassVar[dict[str, Any]] = {
         "if": {"properties": {"platform": {"const": "ugv"}}},
@@ -696,6 +700,9 @@ class Sensor:
             raise where.key("polygon").error("missing (a UGV needs its platform polygon, body frame)")
         if self.platform == "uav" and self.polygon is not None:
             raise where.key("polygon").error("a UAV flies over obstacles and has no platform polygon", self.polygon)
+        if self.platform == "ugv" and self.mavlink_sysid is not None:
+            raise where.key("mavlink_sysid").error("a UGV has no autopilot (only a UAV takes mavlink_sysid)",
+                                                   self.mavlink_sysid)
         if self.platform == "uav" and self.altitude_m <= 0:
             raise where.key("altitude_m").error(
                 f"expected a positive flight altitude for a UAV, got {self.altitude_m}", self.altitude_m)
@@ -755,11 +762,19 @@ class Scenario:
                         f"vertex ({vx}, {vy}) is outside the AOI [0, {L}]", (vx, vy))
             obstacles.append(o if o.name else dataclasses.replace(o, name=f"obstacle-{j}"))
         seen: set[int] = set()
+        sysids: dict[int, int] = {}
         for j, s in enumerate(self.sensors):
             at = where.key("sensors").item(j)
             if s.id in seen:
                 raise at.key("id").error(f"duplicate id {s.id}", s.id)
             seen.add(s.id)
+            if not s.is_ugv:
+                sysid = s.mavlink_sysid if s.mavlink_sysid is not None else 1 + len(sysids)
+                if sysid in sysids:
+                    raise at.key("mavlink_sysid").error(
+                        f"MAVLink system id {sysid} is also UAV {sysids[sysid]}'s: a ground station would merge "
+                        "them into one vehicle", sysid)
+                sysids[sysid] = s.id
             for axis in ("x_m", "y_m"):
                 v = getattr(s, axis)
                 if not 0 <= v <= L:
@@ -796,6 +811,14 @@ class Scenario:
     @property
     def uavs(self) -> tuple[Sensor, ...]:
         return tuple(s for s in self.sensors if not s.is_ugv)
+
+    def mavlink_sysid(self, sensor_id: int) -> int:
+        """The MAVLink system id of UAV ``sensor_id``'s autopilot: its ``mavlink_sysid``, else 1 + its index
+        among the UAVs (SITL instance i's id in a game)."""
+        for i, s in enumerate(self.uavs):
+            if s.id == sensor_id:
+                return s.mavlink_sysid if s.mavlink_sysid is not None else 1 + i
+        raise KeyError(f"no UAV with sensor id {sensor_id}")
 
     def obstacle_arrays(self) -> list[np.ndarray]:
         return [o.array() for o in self.obstacles]

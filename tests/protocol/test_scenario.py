@@ -282,3 +282,28 @@ def test_cli_help_and_no_arguments() -> None:
     none = subprocess.run([sys.executable, "-m", "protocol.scenario"], capture_output=True, text=True, cwd=ROOT,
                           timeout=60)
     assert none.returncode == 2 and "Traceback" not in none.stderr
+
+
+def test_mavlink_sysid_defaults_to_one_plus_the_uav_index_and_can_be_set() -> None:
+    raw = paper_doc()
+    sc = scen.from_dict(raw, "paper.toml")
+    assert [sc.mavlink_sysid(u.id) for u in sc.uavs] == [1, 2]
+    first_uav = next(s for s in raw["sensors"] if s["platform"] == "uav")
+    first_uav["mavlink_sysid"] = 42
+    sc = scen.from_dict(raw, "paper.toml")
+    assert [sc.mavlink_sysid(u.id) for u in sc.uavs] == [42, 2]
+
+
+@pytest.mark.parametrize(("where", "value", "message"), [
+    ("uav0", 2, "MAVLink system id 2 is also UAV"),      # the second UAV's default is 2
+    ("uav0", 0, "expected a MAVLink system id in [1, 255], got 0"),
+    ("ugv0", 3, "a UGV has no autopilot"),
+])
+def test_bad_mavlink_sysid_is_one_line(where: str, value: int, message: str) -> None:
+    raw = paper_doc()
+    platform = where[:3]
+    target = next(s for s in raw["sensors"] if s["platform"] == platform)
+    target["mavlink_sysid"] = value
+    with pytest.raises(scen.ScenarioError) as e:
+        scen.from_dict(raw, "paper.toml")
+    assert message in str(e.value) and "mavlink_sysid" in str(e.value) and "\n" not in str(e.value)

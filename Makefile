@@ -22,7 +22,8 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m deploy.launch deploy/scenarios/paper.toml --seed $(SEED) --out runs/paper-$(SEED)
 
-test: $(STAMP)
+# the whole suite, after the lint (ruff and mypy are part of the test: CI runs them)
+test: lint
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 # everything except the slow tests (whole games, real processes, > ~2 s; `make test` and CI
@@ -46,7 +47,8 @@ live: $(STAMP)
 		--foxglove $(FOXGLOVE) --foxglove-linger 120
 
 batch: $(STAMP)
-	$(PY) -m sim batch deploy/scenarios/paper.toml --seeds 20 --strategy paper,static,lawnmower,random
+	$(PY) -m sim batch deploy/scenarios/paper.toml --seeds 20 --strategy paper,static,lawnmower,random \
+		--out runs/batch-paper --resume
 
 bench: $(STAMP)
 	for b in bench/bench_*.py; do $(PY) $$b || exit 1; done

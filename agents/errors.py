@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from protocol.errors import MttError
+from protocol.errors import BadValue, MttError
 
 __all__ = ["AgentError", "CoverageError", "PlanningError", "NoChannel", "NoIntercept", "InterceptReason"]
 
@@ -27,7 +27,7 @@ class AgentError(MttError):
     """Base class of the errors raised by :mod:`agents`."""
 
 
-class CoverageError(AgentError):
+class CoverageError(AgentError, BadValue):
     """Invalid coverage input.
 
     Attributes
@@ -38,10 +38,6 @@ class CoverageError(AgentError):
         Its value.
     """
 
-    def __init__(self, message: str, *, name: str = "", value: object = None) -> None:
-        super().__init__(message)
-        self.name = name
-        self.value = value
 
 
 class PlanningError(AgentError):

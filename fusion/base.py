@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from protocol.errors import MttError
+from protocol.errors import BadValue
 
 __all__ = [
     "FusionError",
@@ -65,7 +65,7 @@ STATUS_FULL = "full"
 
 
 # --------------------------------------------------------------------------- errors
-class FusionError(MttError):
+class FusionError(BadValue):
     """Base class of the errors raised by :mod:`fusion`.
 
     Attributes
@@ -76,10 +76,6 @@ class FusionError(MttError):
         Its value, when there is one (else None).
     """
 
-    def __init__(self, message: str, *, name: str = "", value: object = None) -> None:
-        super().__init__(message)
-        self.name = name
-        self.value = value
 
 
 class FusionConfigError(FusionError):

@@ -26,12 +26,14 @@ MAVSDK's ``ActionError`` carries its result code::
         +-- RenderError
         +-- RecordError            a bad or unreadable game record (file)
 
-``str(err)`` is always the one line a shell prints.
+``BadValue`` (name, value) is mixed into the errors that name a bad parameter
+(``CoverageError``, ``FusionError``, ``TargetError``). ``str(err)`` is always the one line a
+shell prints.
 """
 
 from __future__ import annotations
 
-__all__ = ["MttError", "UsageError"]
+__all__ = ["MttError", "UsageError", "BadValue"]
 
 
 class MttError(Exception):
@@ -52,4 +54,24 @@ class UsageError(MttError):
     def __init__(self, message: str, *, flag: str = "", value: object = None) -> None:
         super().__init__(message)
         self.flag = flag
+        self.value = value
+
+
+class BadValue(MttError):
+    """A named parameter or input with a bad value: the shared shape of the packages' errors.
+
+    A package error that names its cause mixes this in (``class CoverageError(AgentError,
+    BadValue)``), so that a caller can branch on ``err.name`` whatever the package.
+
+    Attributes
+    ----------
+    name : str
+        The offending parameter or input (``k``, ``v_min_mps``, ``Measurement.sigma_m``), or ``""``.
+    value : object
+        Its value, when there is one (else None).
+    """
+
+    def __init__(self, message: str, *, name: str = "", value: object = None) -> None:
+        super().__init__(message)
+        self.name = name
         self.value = value

@@ -14,7 +14,7 @@
 
 from __future__ import annotations
 
-from protocol.errors import MttError
+from protocol.errors import BadValue, MttError
 
 __all__ = ["SimError", "WorldError", "TargetError", "RenderError", "RecordError"]
 
@@ -37,7 +37,7 @@ class WorldError(SimError):
         self.sensor_id = sensor_id
 
 
-class TargetError(SimError):
+class TargetError(SimError, BadValue):
     """Invalid target parameters or an impossible spawn request.
 
     Attributes
@@ -48,10 +48,6 @@ class TargetError(SimError):
         Its value, when there is one (else None).
     """
 
-    def __init__(self, message: str, *, name: str = "", value: object = None) -> None:
-        super().__init__(message)
-        self.name = name
-        self.value = value
 
 
 class RenderError(SimError):

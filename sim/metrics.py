@@ -3,8 +3,8 @@
 :func:`build_metrics` takes every message of a game (any order: it sorts them by
 ``(t_s, src, seq)``, the handling order of DESIGN.md rule 2) and returns the content of
 ``metrics.json``. Every tick at which sim published the truth and fusion its tracks is
-one sample; fusion's tracks (all it publishes are confirmed: ``partial`` or ``full``) are
-compared with the *live* targets (state ``active``) at the same time:
+one sample; fusion's *confirmed* tracks (``partial`` or ``full``; the tentative ones it also
+publishes, for the planner, are left out) are compared with the *live* targets (state ``active``) at the same time:
 
 * ``tracking``: GOSPA (Rahmathullah, Garcia-Fernandez, Svensson 2017) with ``p = 2``,
   ``alpha = 2`` and cut-off ``c`` (:func:`gospa_c_m`), split into localisation, missed and
@@ -295,8 +295,11 @@ def _tracking(truth_at: dict[float, Truth], tracks_at: dict[float, Tracks], targ
     for t in samples:
         truth, tracks = truth_at[t], tracks_at[t]
         live = [tt for tt in truth.targets if tt.state == "active"]
+        # fusion also publishes its tentative tracks (for the planner, weighted by existence):
+        # the metrics compare the confirmed ones with the truth
+        est = [tr for tr in tracks.tracks if tr.confirmed]
         Y = np.array([(tt.x_m, tt.y_m) for tt in live]).reshape(-1, 2)
-        X = np.array([(tr.x_m, tr.y_m) for tr in tracks.tracks]).reshape(-1, 2)
+        X = np.array([(tr.x_m, tr.y_m) for tr in est]).reshape(-1, 2)
         g = gospa(X, Y, c)
         o = ospa(X, Y, c)
         for key, v in (("gospa", g.distance), ("loc", g.localisation), ("missed", g.missed), ("false", g.false),
@@ -304,11 +307,11 @@ def _tracking(truth_at: dict[float, Truth], tracks_at: dict[float, Tracks], targ
             sums[key] += v
         if t + 1e-9 >= next_series:
             series.append([round(t, 6), round(g.distance, 6), round(g.localisation, 6), round(g.missed, 6),
-                           round(g.false, 6), round(o, 6), len(tracks.tracks), len(live)])
+                           round(g.false, 6), round(o, 6), len(est), len(live)])
             next_series += SERIES_EVERY_S
-        assoc = {live[j].target_id: tracks.tracks[i] for i, j in g.pairs}
+        assoc = {live[j].target_id: est[i] for i, j in g.pairs}
         matched_now = {tr.track_id for tr in assoc.values()}
-        for tr in tracks.tracks:
+        for tr in est:
             track_first.setdefault(tr.track_id, t)
             track_last[tr.track_id] = t
             if tr.pursuer_id >= 0:

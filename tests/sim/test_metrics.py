@@ -115,9 +115,10 @@ def test_fov_counts_against_a_direct_count() -> None:
 DT = 1.0
 
 
-def _track(tid: int, x: float, y: float, status: str, pursuer: int = -1) -> TrackState:
+def _track(tid: int, x: float, y: float, status: str, pursuer: int = -1, confirmed: bool = True) -> TrackState:
     return TrackState(track_id=tid, x_m=x, y_m=y, vx_mps=0.0, vy_mps=0.0, cov=tuple([0.0] * 16), status=status,
-                      n_sensors=2 if status == "full" else 1, n_updates=1, last_update_t_s=0.0, pursuer_id=pursuer)
+                      n_sensors=2 if status == "full" else 1, n_updates=1, last_update_t_s=0.0, pursuer_id=pursuer,
+                      existence=1.0 if confirmed else 0.3, confirmed=confirmed)
 
 
 SENSORS = {0: (20.0, 30.0), 1: (55.0, 55.0), 2: (30.0, 30.0)}  # small.toml: 0, 1 UGVs r = 10; 2 a UAV r = 18
@@ -137,7 +138,8 @@ def hand_made_record() -> list[tuple[str, Envelope]]:
 
     Tracks: 7 follows target 0 at 0.5 m from t = 3 (partial; full from t = 8) to t = 9; no
     track on it at t = 10, 11 (a break); 9 (full, pursued by sensor 0) from t = 12 (a switch
-    7 -> 9); 42 is clutter at (55, 5) from t = 2 to 6, pursued by sensor 1 at t = 4, 5.
+    7 -> 9); 42 is clutter at (55, 5) from t = 2 to 6, pursued by sensor 1 at t = 4, 5; 77 is a
+    tentative (unconfirmed) track at (10, 10) all game long, which the metrics must ignore.
     """
     rec: list[tuple[str, Envelope]] = []
     seq = {"sim": 0, "fusion": 0}
@@ -168,6 +170,7 @@ def hand_made_record() -> list[tuple[str, Envelope]]:
             tracks.append(_track(9, x0, y0 - 0.3, "full", pursuer=0))
         if 2 <= t <= 6:
             tracks.append(_track(42, 55.0, 5.0, "partial", pursuer=1 if t in (4, 5) else -1))
+        tracks.append(_track(77, 10.0, 10.0, "partial", confirmed=False))
         put("fusion/tracks", "fusion", Tracks(t_s=t, tracks=tuple(tracks)))
     return rec
 
@@ -234,10 +237,20 @@ def test_gospa_of_the_game_sample_by_sample(hand_made) -> None:
     vals = []
     for t in sorted(truth):
         Y = np.array([(tt.x_m, tt.y_m) for tt in truth[t].targets if tt.state == "active"]).reshape(-1, 2)
-        X = np.array([(tr.x_m, tr.y_m) for tr in tracks[t].tracks]).reshape(-1, 2)
+        X = np.array([(tr.x_m, tr.y_m) for tr in tracks[t].tracks if tr.confirmed]).reshape(-1, 2)
         vals.append(math.sqrt(brute_force_gospa_p(X, Y, c)))
     assert m["tracking"]["samples"] == 21
     assert m["tracking"]["gospa_mean_m"] == pytest.approx(np.mean(vals), abs=1e-6)
     # t = 5: track 7 at 0.5 m of target 0, clutter 42 false, target 1 just arrived and untracked (missed)
     row = next(r for r in m["tracking"]["series"] if r[0] == 5.0)
     assert row[2] == pytest.approx(0.25) and row[3] == pytest.approx(c**2 / 2) and row[4] == pytest.approx(c**2 / 2)
+
+
+def test_tentative_tracks_are_not_estimates(hand_made) -> None:
+    """Fusion publishes its tentative tracks too (the planner weighs them by existence): the
+    metrics compare only the confirmed ones with the truth, so track 77 (tentative, far from
+    every target, all game long) is neither a false track nor a GOSPA false estimate."""
+    _, m = hand_made
+    assert m["tracking"]["false_tracks"]["count"] == 1 and m["tracking"]["tracks"] == 3
+    row = next(r for r in m["tracking"]["series"] if r[0] == 0.0)  # t = 0: no confirmed track, target 0 missed
+    assert row[4] == 0.0 and row[6] == 0

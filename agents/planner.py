@@ -18,27 +18,32 @@ cells compete by their reward (:func:`detection_goal`).
 * The ``dP_S`` term telescopes: ``sum w_S dP_S = w_S (P_S(kappa_f) - P_S(kappa_0))``,
   a potential difference that depends on the end cell only. So for every end cell the
   best channel is a shortest path with arc costs ``w_d d(l,i) - w_R P_R(i)``, and one
-  Dijkstra from ``kappa_0`` gives the value of every end cell at once
-  (:func:`detection_values`); ``kappa_f`` is the argmax of
-  ``w_S (P_S(f) - P_S(kappa_0)) - dist(f)``.
+  Dijkstra from ``kappa_0`` gives a channel to every end cell at once
+  (:func:`detection_values`).
 * Those costs are negative wherever ``w_R P_R(i) > w_d d(l,i)``; maximising over simple
   paths is then a longest-path (prize-collecting) problem, NP-hard in general, and no
-  cost transform preserves its argmax. We add the smallest constant
-  ``M = max(0, max_arcs (w_R P_R(i) - w_d d(l,i)))`` to every arc, so that all costs
-  ``c(l,i) = w_d d(l,i) + M - w_R P_R(i)`` are non-negative; the search then returns
-  exactly ``argmax_{f, mu} [ sum_{(l,i) in mu} R(l,i) - M |mu| ]`` (``|mu|`` = number of
-  arcs). On the uniform grid every arc has ``d = cell_m``, so the shifted objective is
-  eq. (23) with the effective weight ``w_d_eff = w_d + M / cell_m``
-  (see :func:`detection_arc_costs`).
-* **When the shift leaves the argmax unchanged.** ``M = 0`` -- the exact, unshifted
-  eq. (23), goal and channel -- if and only if ``w_R P_R(i) <= w_d d(l,i)`` on every arc,
-  i.e. on the uniform grid ``w_R max P_R <= w_d cell_m``; in particular whenever no
-  partially observed track is relevant (``P_R = 0``: pure coverage search). When
-  ``M > 0`` the unshifted optimum threads every observation cell whose ``w_R P_R``
-  exceeds ``w_d d`` (it sweeps the C-target cell by cell), which the shifted search does
-  not return; the tests show such a case. On ``paper.toml`` (``w_d cell_m = 0.01``) a
-  UGV's C-target has some 30 cells, ``P_R = 1/c_j ~ 0.03``, so ``M > 0`` while a relevant
-  partial track exists, and the choice is then eq. (23) with ``w_d_eff``.
+  cost transform preserves its argmax. Dijkstra runs on the costs shifted by the smallest
+  constant ``M = max(0, max_arcs (w_R P_R(i) - w_d d(l,i)))``,
+  ``c(l,i) = w_d d(l,i) + M - w_R P_R(i) >= 0``: per end cell ``f`` its channel ``mu_f``
+  maximises ``J(mu) - M |mu|`` (``|mu|`` = number of arcs; on the uniform grid eq. (23)
+  with ``w_d_eff = w_d + M / cell_m``, see :func:`detection_arc_costs`).
+* The shift must not decide the goal: with ``M > 0`` every shifted arc reward is
+  ``<= 0``, so the shifted objective gives observation cells no pull at all (only
+  ``Delta P_S`` would move a sensor). ``kappa_f`` is therefore the argmax over the end
+  cells of the *unshifted* value ``J(mu_f) = [J(mu_f) - M |mu_f|] + M |mu_f|``
+  (:func:`detection_goal`), "stay" (``J = 0``) included.
+* **When the shift leaves the argmax unchanged.** (a) ``M = 0`` -- if and only if
+  ``w_R P_R(i) <= w_d d(l,i)`` on every arc, i.e. on the uniform grid
+  ``w_R max P_R <= w_d cell_m``, in particular whenever no partially observed track is
+  relevant (``P_R = 0``: pure coverage search) -- the choice is exactly the unshifted
+  eq. (23) argmax over every cell and every simple channel. (b) In general, with
+  ``(f*, mu*)`` the unshifted optimum, ``J(mu*) - M |mu*| <= J(mu_{f*}) - M |mu_{f*}|``,
+  so the chosen channel is within ``M max(0, |mu*| - |mu_{f*}|)`` of the optimum and is
+  optimal whenever ``mu*`` has no more arcs than ``mu_{f*}``. It falls short when the
+  unshifted optimum threads extra observation cells whose ``w_R P_R`` exceeds ``w_d d``
+  (sweeping a C-target cell by cell); the tests check (a), (b) and such a case by brute
+  force. On ``paper.toml`` (``w_d cell_m = 0.01``) a UGV's C-target has some 30 cells,
+  ``P_R = 1/c_j ~ 0.03``, so ``M > 0`` while a relevant partial track exists.
 * With a given goal (:func:`detection_channel` with ``goal``), A* uses the heuristic
   ``h(n) = hops(n, kappa_f) * c_min`` with ``hops`` the Manhattan distance in cells (a
   lower bound on the number of arcs on the 4-neighbour grid) and ``c_min >= 0`` the
@@ -247,19 +252,24 @@ def _start_cell(decomp: Decomposition, start_cell: int) -> int:
 
 @dataclass(frozen=True)
 class DetectionValues:
-    """Best shifted eq. (23) value of a channel from ``start`` to every cell (one Dijkstra).
+    """Channels of eq. (23) from ``start`` to every cell of G_i, and their values (one Dijkstra).
 
     Attributes
     ----------
     start : int, ``kappa_0`` (the sensor's cell; the empty channel "stay" ends there)
-    value : (C,) float, ``max_mu [sum_{mu} R - M |mu|]`` over channels from ``start`` to each
-        cell (``0`` at ``start``: staying; ``-inf`` where unreachable)
-    parent : (C,) int, the predecessor of each cell on one maximising channel (-1: none)
-    shift : float, ``M`` of :func:`detection_arc_costs` (``0``: ``value`` is exactly eq. 23)
+    shifted : (C,) float, ``max_mu [J(mu) - M |mu|]`` over channels to each cell
+        (``-inf`` where unreachable); with ``M = 0`` the exact eq. (23) optimum per cell
+    value : (C,) float, the *unshifted* eq. (23) value ``J`` of that maximising channel
+        (``shifted + M * hops``); ``0`` at ``start`` ("stay")
+    hops : (C,) int, its number of arcs ``|mu|`` (-1 where unreachable)
+    parent : (C,) int, the predecessor of each cell on it (-1: none)
+    shift : float, ``M`` of :func:`detection_arc_costs`
     """
 
     start: int
+    shifted: np.ndarray
     value: np.ndarray
+    hops: np.ndarray
     parent: np.ndarray
     shift: float
 
@@ -276,15 +286,15 @@ class DetectionValues:
 
 def detection_values(decomp: Decomposition, start_cell: int, ps_cell: ArrayLike, p_r: ArrayLike, w_s: float,
                      w_r: float, w_d: float) -> DetectionValues:
-    """Eq. (23) value of the best channel from ``start_cell`` to every cell of G_i at once.
+    """Eq. (23) channels from ``start_cell`` to every cell of G_i at once, and their values.
 
-    The value of a channel ``mu`` from ``kappa_0`` to ``kappa_f`` is
-    ``w_S (P_S(kappa_f) - P_S(kappa_0)) + sum_{(l,i) in mu} (w_R P_R(i) - w_d d(l,i)) - M |mu|``
+    For each end cell ``f`` the channel maximises
+    ``J(mu) - M |mu| = w_S (P_S(f) - P_S(kappa_0)) - sum_{(l,i) in mu} (w_d d(l,i) + M - w_R P_R(i))``
     (eq. 4 summed, the ``Delta P_S`` part telescoped; ``M`` the shift of
-    :func:`detection_arc_costs`). The arc part is a shortest-path problem with the
-    non-negative costs ``w_d d + M - w_R P_R``, solved for every end cell by one Dijkstra
-    from ``kappa_0`` (costs >= 0, so the shortest walk is a simple path and the value is
-    the maximum over all simple channels). With ``M = 0`` this is exactly eq. (23).
+    :func:`detection_arc_costs`): a shortest-path problem with non-negative costs, solved
+    for every end cell by one Dijkstra from ``kappa_0`` (costs >= 0, so the shortest walk
+    is a simple path and this is the maximum over all simple channels). ``value`` is the
+    unshifted ``J`` of the same channel. With ``M = 0`` both are exactly eq. (23).
     """
     ps = _cell_array(decomp, ps_cell, "ps_cell")
     start = _start_cell(decomp, start_cell)
@@ -295,8 +305,10 @@ def detection_values(decomp: Decomposition, start_cell: int, ps_cell: ArrayLike,
     inf = math.inf
     dist = [inf] * n
     parent = [-1] * n
+    hops = [-1] * n
     done = [False] * n
     dist[start] = 0.0
+    hops[start] = 0
     heap = [(0.0, start)]
     pop, push = heapq.heappop, heapq.heappush
     while heap:
@@ -310,22 +322,29 @@ def detection_values(decomp: Decomposition, start_cell: int, ps_cell: ArrayLike,
             if nd < dist[v]:
                 dist[v] = nd
                 parent[v] = u
+                hops[v] = hops[u] + 1
                 push(heap, (nd, v))
     g = np.asarray(dist)
-    value = np.where(np.isfinite(g), w_s * (ps - ps[start]) - g, -np.inf)
-    value[start] = 0.0  # "stay": the empty channel
-    return DetectionValues(start=start, value=value, parent=np.asarray(parent, dtype=np.int64), shift=shift)
+    h = np.asarray(hops, dtype=np.int64)
+    reach = np.isfinite(g)
+    shifted = np.where(reach, w_s * (ps - ps[start]) - g, -np.inf)
+    shifted[start] = 0.0  # "stay": the empty channel
+    value = np.where(reach, shifted + shift * h, -np.inf)
+    return DetectionValues(start=start, shifted=shifted, value=value, hops=h,
+                           parent=np.asarray(parent, dtype=np.int64), shift=shift)
 
 
 def detection_goal(decomp: Decomposition, start_cell: int, ps_cell: ArrayLike, p_r: ArrayLike, w_s: float,
                    w_r: float, w_d: float, candidates: ArrayLike | None = None) -> int:
     """``kappa_f`` of eq. (23): the end of the best channel over every reachable cell.
 
-    ``kappa_f = argmax_f max_{mu: kappa_0 -> f} sum_{(l,i) in mu} R(l,i)`` (eq. 4 rewards,
-    shifted by ``M |mu|`` when ``M > 0``, see :func:`detection_values`), over the
-    reachable cells of ``candidates`` (default: every cell) and ``kappa_0`` itself
-    ("stay", value 0, always a candidate). Observation cells compete by their reward
-    like any cell. Ties -> stay, then the lowest index.
+    ``kappa_f = argmax_f J(mu_f)``: the unshifted eq. (23) value (eq. 4 rewards summed) of
+    the channel ``mu_f`` of :func:`detection_values` to each reachable cell of
+    ``candidates`` (default: every cell) and of ``kappa_0`` itself ("stay", ``J = 0``,
+    always a candidate). Observation cells compete by their reward like any cell. With
+    ``M = 0`` this is exactly the eq. (23) argmax over every cell and simple channel; with
+    ``M > 0`` it is within ``M (|mu*| - |mu_f*|)`` of it (module docstring). Ties -> stay,
+    then the lowest index.
     """
     return _best_goal(detection_values(decomp, start_cell, ps_cell, p_r, w_s, w_r, w_d), decomp, candidates)
 

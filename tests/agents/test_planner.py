@@ -128,46 +128,81 @@ def test_detection_goal_and_channel_are_unshifted_eq23_brute_force(n, trials):
     assert moved > 0 and stayed > 0
 
 
+def _brute_force_per_end(d: Decomposition, s: int, ps, pr, w_s, w_r, w_d, shift):
+    """Per end cell: ``{f: (max J - M |mu|, max J, |mu| of the unshifted maximiser)}`` over
+    every simple path from ``s`` (``J`` = eq. 23 summed arc by arc)."""
+    best: dict[int, list[float]] = {s: [0.0, 0.0, 0]}
+    for p in _simple_paths_from(d, s):
+        if len(p) < 2:
+            continue
+        j = sum(w_s * (ps[b] - ps[a]) + w_r * pr[b] - w_d * math.dist(d.centroids[a], d.centroids[b])
+                for a, b in zip(p[:-1], p[1:], strict=False))
+        e = best.setdefault(p[-1], [-math.inf, -math.inf, 0])
+        e[0] = max(e[0], j - shift * (len(p) - 1))
+        if j > e[1]:
+            e[1], e[2] = j, len(p) - 1
+    return best
+
+
 @pytest.mark.parametrize("n, trials", [(3, 30), (4, 20)])
-def test_detection_with_shift_is_brute_force_of_shifted_eq23(n, trials):
-    """With M > 0 the choice is exactly the maximum of sum R - M |mu| (eq. 23 with
-    w_d_eff = w_d + M / cell_m) over every cell and simple path, and never better than the
-    unshifted optimum; the candidate mask restricts the end cells (stay always allowed)."""
+def test_detection_with_shift_is_within_the_documented_bound(n, trials):
+    """With M > 0: per end cell the channel maximises sum R - M |mu| (brute force); the goal
+    maximises the *unshifted* eq. (23) value of those channels; the result is within
+    M (|mu*| - |mu_f*|) of the unshifted optimum over every cell and simple path, and equal
+    to it whenever the optimum is no longer than the channel to its end cell."""
     rng = np.random.default_rng(300 + n)
-    shifted = 0
+    shifted = exact = 0
     for _ in range(trials):
         d, start, ps, pr = _random_case(rng, n)
         w_s, w_r, w_d = rng.uniform(0.5, 2.0), rng.uniform(0.5, 2.0), rng.uniform(0.0, 0.3)
         _, shift = detection_arc_costs(d, pr, w_r, w_d)
         if shift == 0:
-            continue  # no reachable prize worth more than an arc (covered by the exact test)
+            continue  # no prize worth more than an arc (the exact test covers it)
         shifted += 1
-        best, best_path = _brute_force_eq23(d, start, ps, pr, w_s, w_r, w_d, shift=shift)
+        ref = _brute_force_per_end(d, start, ps, pr, w_s, w_r, w_d, shift)
+        vals = detection_values(d, start, ps, pr, w_s, w_r, w_d)
+        assert set(ref) == set(np.flatnonzero(np.isfinite(vals.value)).tolist())
+        for f, (best_shifted, _, _) in ref.items():
+            mu_f = vals.channel_to(f)
+            assert vals.shifted[f] == pytest.approx(best_shifted, abs=1e-9)
+            assert vals.hops[f] == len(mu_f) - 1
+            assert vals.value[f] == pytest.approx(channel_reward(d, mu_f, ps, pr, w_s, w_r, w_d), abs=1e-9)
         path = detection_channel(d, start, ps, pr, w_s, w_r, w_d)
-        got = channel_reward(d, path, ps, pr, w_s, w_r, w_d) - shift * (len(path) - 1)
-        assert got == pytest.approx(best, abs=1e-9) and path[-1] == best_path[-1]
-        w_eff = w_d + shift / d.cell_m
-        assert got == pytest.approx(channel_reward(d, path, ps, pr, w_s, w_r, w_eff))
-        assert _brute_force_eq23(d, start, ps, pr, w_s, w_r, w_d)[0] >= channel_reward(d, path, ps, pr, w_s, w_r, w_d)
+        got = channel_reward(d, path, ps, pr, w_s, w_r, w_d)
+        assert got == pytest.approx(max(vals.value[f] for f in ref), abs=1e-9) and got >= -1e-12
+        f_star = max(ref, key=lambda f: ref[f][1])
+        j_star, hops_star = ref[f_star][1], ref[f_star][2]
+        assert got <= j_star + 1e-9
+        assert got >= j_star - shift * max(0, hops_star - vals.hops[f_star]) - 1e-9
+        if hops_star <= vals.hops[f_star]:
+            assert got == pytest.approx(j_star, abs=1e-9)
+            exact += 1
         free = np.flatnonzero(d.free)
         cand = rng.choice(free, max(1, free.size // 3), replace=False)
-        best_c, path_c_ref = _brute_force_eq23(d, start, ps, pr, w_s, w_r, w_d, shift=shift, goals=set(cand.tolist()))
         path_c = detection_channel(d, start, ps, pr, w_s, w_r, w_d, candidates=cand)
-        assert path_c[-1] == path_c_ref[-1]
-        assert channel_reward(d, path_c, ps, pr, w_s, w_r, w_d) - shift * (len(path_c) - 1) == pytest.approx(best_c)
-    assert shifted >= trials // 2
+        allowed = [f for f in ref if f in set(cand.tolist()) | {start}]
+        assert path_c[-1] in allowed
+        assert channel_reward(d, path_c, ps, pr, w_s, w_r, w_d) == pytest.approx(max(vals.value[f] for f in allowed))
+    assert shifted >= trials // 2 and exact > 0
 
 
 def test_shift_changes_the_argmax_when_positive():
-    """The documented limit: with w_R P_R > w_d d the unshifted eq. (23) sweeps the
-    observation cells (prize collecting); the shifted search does not."""
+    """The documented limit, by hand: with w_R P_R > w_d d the unshifted eq. (23) sweeps
+    every observation cell (prize collecting), which a shortest-path search cannot return."""
     d = Decomposition(2.0, 1.0, [], None, 1.0)  # cells 0 1 / 2 3
     ps, pr = np.zeros(4), np.array([0.0, 0.5, 0.5, 0.5])
     best, best_path = _brute_force_eq23(d, 0, ps, pr, 1.0, 1.0, 0.01)
     assert best == pytest.approx(1.5 - 0.03) and len(best_path) == 4  # 0 -> 1 -> 3 -> 2 or 0 -> 2 -> 3 -> 1
     _, shift = detection_arc_costs(d, pr, 1.0, 0.01)
     assert shift == pytest.approx(0.49)
-    assert detection_channel(d, 0, ps, pr, 1.0, 1.0, 0.01) == [0]  # every channel ties at 0 once shifted: stay
+    # shifted, every channel ties at 0: the shifted argmax would be "stay"; the goal is
+    # chosen by the unshifted value of the per-cell channels instead: the far corner, 2 arcs
+    path = detection_channel(d, 0, ps, pr, 1.0, 1.0, 0.01)
+    assert path in ([0, 1, 3], [0, 2, 3])
+    got = channel_reward(d, path, ps, pr, 1.0, 1.0, 0.01)
+    assert got == pytest.approx(1.0 - 0.02)
+    # short of the sweep by at most M (|mu*| - |mu_f*|) = 0.49 * (3 - 1), f* its end cell (1 arc away)
+    assert best - got <= shift * 2 + 1e-12
 
 
 def test_stay_when_every_move_loses():

@@ -61,7 +61,7 @@ def _disk_cells(node: AgentNode, centre: tuple[float, float]) -> np.ndarray:
     return np.flatnonzero(dist <= 14.8)
 
 
-def test_p_r_is_eq21_share_times_existence():
+def test_p_r_is_eq21_share_times_existence() -> None:
     node = _node(_scenario(), (12.5, 52.5))
     node.tracks, node.tracks_t_s = (_track(FAR, 0.6),), T
     inside = _disk_cells(node, FAR)
@@ -81,7 +81,9 @@ def test_p_r_is_eq21_share_times_existence():
 def _goal(node: AgentNode) -> int:
     node._plan_detection(T)
     assert node.plan_key[0] == "detect"
-    return int(node.plan_key[1])  # type: ignore[call-overload]
+    goal = node.plan_key[1]
+    assert isinstance(goal, int)
+    return goal
 
 
 def _expected_goal(node: AgentNode, p_r: np.ndarray) -> int:
@@ -99,14 +101,14 @@ def _expected_goal(node: AgentNode, p_r: np.ndarray) -> int:
             assert c >= 0  # M = 0: the exact objective
             g.add_edge(a, b, w=c)
     cost = nx.single_source_dijkstra_path_length(g, start, weight="w")
-    value = {f: pl.w_s * (ps[f] - ps[start]) - c for f, c in cost.items()}
+    value = {int(f): float(pl.w_s * (ps[f] - ps[start]) - c) for f, c in cost.items()}
     return max(value, key=lambda f: (value[f], f == start))
 
 
 CORNER = (2.5, 2.5)  # a poor spot: from here a coverage gain is worth a few metres
 
 
-def test_far_c_target_with_high_p_r_beats_the_nearby_gain():
+def test_far_c_target_with_high_p_r_beats_the_nearby_gain() -> None:
     """By hand: w_R = 60, existence 1: P_R = 60/25 = 2.4 per C-target cell, w_d d = 0.001
     per 5 m arc, and |w_S Delta P_S| <= 1 (a probability). Every channel that stays out of
     the C-target is worth at most 1; the straight channel into it, crossing 2 of its cells
@@ -120,7 +122,7 @@ def test_far_c_target_with_high_p_r_beats_the_nearby_gain():
     np.testing.assert_allclose(node.waypoints[-1], node.decomp.centroids[goal])  # the plan ends at kappa_f
 
 
-def test_doubtful_c_target_loses_to_the_nearby_gain():
+def test_doubtful_c_target_loses_to_the_nearby_gain() -> None:
     """The same track at existence 0.0004: P_R = 60 * 0.0004 / 25 = 0.00096 < 0.001 per arc, so
     M = 0 and the choice is exact eq. (23): the coverage optimum of the independent
     Dijkstra, a nearby cell, not a C-target cell."""
@@ -134,7 +136,7 @@ def test_doubtful_c_target_loses_to_the_nearby_gain():
     assert 0.0 < math.dist(node.decomp.centroids[goal], CORNER) <= 20.0  # it moves, and not far
 
 
-def test_stay_wins_when_every_move_loses_coverage():
+def test_stay_wins_when_every_move_loses_coverage() -> None:
     """With no tracks, put the sensor at the centroid of its own best P_S cell: every move
     loses coverage (or gains nothing) and costs distance, so kappa_f = kappa_0 ("stay")."""
     scen = _scenario()
@@ -148,7 +150,7 @@ def test_stay_wins_when_every_move_loses_coverage():
     np.testing.assert_allclose(node.waypoints, d.centroids[best][None, :])
 
 
-def test_plan_radius_option_restricts_the_goal():
+def test_plan_radius_option_restricts_the_goal() -> None:
     """plan_radius_m > 0 (the receding horizon, off by default): kappa_f among the cells
     within the radius and the observation cells; 0 = the whole graph."""
     assert _scenario().planner.plan_radius_m == 0.0

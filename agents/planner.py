@@ -374,12 +374,11 @@ def detection_channel(
 ) -> list[int]:
     """Detection-mode channel ``mu_d*`` of eq. (23).
 
-    Without ``goal``: the best channel over every end cell among ``candidates`` (default
-    all; ``kappa_0`` -- "stay", ``[start_cell]`` -- always included), i.e. ``kappa_f`` of
-    :func:`detection_goal` and its channel, from one Dijkstra. With ``goal``: the best
-    channel to it, by A* (the ``w_S Delta P_S`` part is then constant and dropped). Both
-    maximise ``sum R - M |mu|``: exactly eq. (23) when the shift ``M`` of
-    :func:`detection_arc_costs` is 0.
+    Without ``goal``: ``kappa_f`` of :func:`detection_goal` among ``candidates`` (default
+    all; ``kappa_0`` -- "stay", ``[start_cell]`` -- always included) and its channel, from
+    one Dijkstra. With ``goal``: the channel to it, by A* (the ``w_S Delta P_S`` part is
+    then constant and dropped). The channel to its end cell maximises ``sum R - M |mu|``:
+    exactly eq. (23) when the shift ``M`` of :func:`detection_arc_costs` is 0.
 
     Raises
     ------

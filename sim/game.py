@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any
 
 from agents.node import AgentNode
 from fusion.node import FusionNode
@@ -22,16 +23,20 @@ from protocol.bus import MemoryHub
 from protocol.lockstep import Inbox, Node, ack_for
 from protocol.messages import Envelope, Tick, decode
 from protocol.scenario import Scenario
-from sim.metrics import build_metrics, sorted_record
+from sim.metrics import build_metrics, sorted_record, summary_lines
 from sim.node import SimNode
+from sim.record import RecordWriter
+
+# summary_lines lives in sim.metrics; importable from here for the shells that use it
+__all__ = ["GameResult", "comparable", "make_nodes", "play_in_process", "summary_lines", "write_run"]
 
 
 @dataclass
 class GameResult:
-    metrics: dict
+    metrics: dict[str, Any]
     record: list[tuple[str, Envelope]]
     wall_s: float
-    stats: dict = field(default_factory=dict)
+    stats: dict[str, Any] = field(default_factory=dict)
 
 
 def make_nodes(scenario: Scenario, seed: int, strategy: str = "paper") -> list[Node]:
@@ -95,10 +100,8 @@ def play_in_process(scenario: Scenario, seed: int, strategy: str = "paper",
 
 def write_run(out: Path, scenario: Scenario, result: GameResult, *, seed: int, strategy: str, transport: str,
               frames: bool = True, gif: bool = True, gif_every_s: float = 2.0,
-              extra_run: dict | None = None) -> dict[str, Path]:
+              extra_run: dict[str, Any] | None = None) -> dict[str, Path]:
     """Write the run folder: record.mcap, metrics.json, frames, animation."""
-    from sim.record import RecordWriter
-
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
     rec_path = out / "record.mcap"
@@ -111,13 +114,14 @@ def write_run(out: Path, scenario: Scenario, result: GameResult, *, seed: int, s
     paths["record"] = rec_path
     metrics = dict(result.metrics)
     metrics["run"] = {"transport": transport, "wall_s": round(result.wall_s, 3),
-                      "sim_s_per_wall_s": round(metrics["game"]["t_end_s"] / result.wall_s, 2) if result.wall_s > 0 else None,
+                      "sim_s_per_wall_s": (round(metrics["game"]["t_end_s"] / result.wall_s, 2)
+                                           if result.wall_s > 0 else None),
                       **result.stats, **(extra_run or {})}
     mpath = out / "metrics.json"
     mpath.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     paths["metrics"] = mpath
     if frames or gif:
-        from sim import render
+        from sim import render  # noqa: PLC0415 (matplotlib loads only when a run folder gets frames)
 
         if frames:
             for p in render.render_frames(scenario, result.record, out):
@@ -127,25 +131,6 @@ def write_run(out: Path, scenario: Scenario, result: GameResult, *, seed: int, s
     return paths
 
 
-def comparable(metrics: dict) -> dict:
+def comparable(metrics: dict[str, Any]) -> dict[str, Any]:
     """metrics without the wall-clock/transport part (for equality across transports)."""
     return {k: v for k, v in metrics.items() if k != "run"}
-
-
-def summary_lines(metrics: dict) -> Sequence[str]:
-    g = metrics["game"]
-    lines = [f"{g['scenario']} seed {g['seed']} ({g['strategy']}): {g['captured']}/{g['targets']} captured, "
-             f"{g['escaped']} escaped, game over at t = {g['t_end_s']:.1f} s"]
-    for tid, r in metrics["targets"].items():
-        parts = []
-        parts.append(f"first detection {r['first_detection_t_s']:.1f} s" if r.get("first_detection_t_s") is not None else "never detected")
-        if r.get("fully_observed_t_s") is not None:
-            parts.append(f"fully observed {r['fully_observed_t_s']:.1f} s")
-        if r.get("capture_t_s") is not None:
-            parts.append(f"captured {r['capture_t_s']:.1f} s by sensor {r['captured_by']}")
-        elif r.get("escape_t_s") is not None:
-            parts.append(f"escaped {r['escape_t_s']:.1f} s")
-        lines.append(f"  target {tid}: " + ", ".join(parts))
-    dist = ", ".join(f"{sid}: {s['distance_m']:.0f} m" for sid, s in metrics["sensors"].items())
-    lines.append(f"  distance: {dist} (total {g['total_distance_m']:.0f} m)")
-    return lines

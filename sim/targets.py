@@ -127,7 +127,8 @@ class TargetParams:
         return float(rng.uniform(self.v_min_mps, self.v_max_mps))
 
 
-def allowed_heading_interval(heading_rad: float, initial_heading_rad: float, turn_max_rad: float) -> tuple[float, float]:
+def allowed_heading_interval(heading_rad: float, initial_heading_rad: float,
+                             turn_max_rad: float) -> tuple[float, float]:
     """Interval of headings allowed at the next maneuver (Sec. IV).
 
     Returns ``(lo, hi)`` in absolute radians (``lo <= hi``, not wrapped): the
@@ -280,7 +281,8 @@ class MarkovTarget:
         coords[:, 0, 1] = self.y_m
         coords[:, 1, 0] = ex
         coords[:, 1, 1] = ey
-        return ~shapely.intersects(obstacles, shapely.linestrings(coords))
+        clear: np.ndarray = ~shapely.intersects(obstacles, shapely.linestrings(coords))
+        return clear
 
     def _forced_maneuver(self, length_m: float, rng: np.random.Generator, obstacles: BaseGeometry) -> bool:
         """Pick a heading whose segment of ``length_m`` clears the obstacles.
@@ -297,7 +299,8 @@ class MarkovTarget:
         if chosen is None and self.params.forced_grid > 0:
             grid = np.linspace(lo, hi, self.params.forced_grid)
             # nearest to the current heading first; stable sort keeps grid order on ties
-            grid = grid[np.argsort(np.abs(grid - (self.initial_heading_rad + _wrap_rad(self.heading_rad - self.initial_heading_rad))), kind="stable")]
+            here = self.initial_heading_rad + _wrap_rad(self.heading_rad - self.initial_heading_rad)
+            grid = grid[np.argsort(np.abs(grid - here), kind="stable")]
             ok = np.flatnonzero(self._segments_clear(grid, length_m, obstacles))
             if ok.size:
                 chosen = float(grid[ok[0]])
@@ -349,7 +352,7 @@ class MarkovTarget:
 def step_targets(
     targets: Sequence[MarkovTarget],
     dt_s: float,
-    rng: np.random.Generator,
+    rng: np.random.Generator | Sequence[np.random.Generator],
     obstacles_prepared: BaseGeometry | None = None,
 ) -> None:
     """Step many targets; same draws, in the same order, as calling ``step`` on each in turn.
@@ -358,10 +361,18 @@ def step_targets(
     moved in one vectorised pass (one shapely call for all segments); the rest
     go through `MarkovTarget.step` in list order.  Only the slow path draws
     random numbers, so the RNG stream equals the sequential one.
+
+    ``rng`` is one generator shared by all targets, or one per target (same
+    order as ``targets``): with one stream per target, a target's path depends on
+    its own stream and the obstacles alone, not on which other targets are still
+    active (paired seeds, DESIGN.md rule 11).
     """
     n = len(targets)
     if n == 0:
         return
+    rngs = [rng] * n if isinstance(rng, np.random.Generator) else list(rng)
+    if len(rngs) != n:
+        raise TargetError(f"got {len(rngs)} generators for {n} targets")
     if not dt_s > 0.0:
         raise TargetError(f"dt_s must be > 0, got {dt_s}", name="dt_s", value=dt_s)
     st = np.array([(t.x_m, t.y_m, t.heading_rad, t.speed_mps, t.t_s, t.next_maneuver_t_s) for t in targets])
@@ -386,7 +397,7 @@ def step_targets(
                 tg.y_m = float(ny[i])
             tg.t_s = float(t_end[i])
         else:
-            tg.step(dt_s, rng, obstacles_prepared)
+            tg.step(dt_s, rngs[i], obstacles_prepared)
 
 
 def spawn_targets(
@@ -437,8 +448,8 @@ def spawn_targets(
     out: list[MarkovTarget] = []
     if isinstance(entry, str):
         if entry not in _EDGE_NORMAL_RAD:
-            raise TargetError(f"entry must be one of {sorted(_EDGE_NORMAL_RAD)} or a list of (x, y, heading), got {entry!r}",
-                              name="entry", value=entry)
+            raise TargetError(f"entry must be one of {sorted(_EDGE_NORMAL_RAD)} or a list of (x, y, heading), "
+                              f"got {entry!r}", name="entry", value=entry)
         normal = _EDGE_NORMAL_RAD[entry]
         lo, hi = edge_margin_frac * L, (1.0 - edge_margin_frac) * L
         for j in range(n):

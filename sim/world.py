@@ -18,7 +18,13 @@ Implements the paper's Sec. II game:
   UGV at that instant (ties: lower sensor id);
 * escape: a target outside ``[0, L]^2`` at the end of a step is inactive (escaped);
   escapes are evaluated before captures;
-* game over: every target captured or escaped, or ``t >= t_max``.
+* arrivals: a target with an arrival time after ``t0`` is *pending* (not moved, not
+  sensed, not capturable) until the first step end at or after its arrival time, when it
+  becomes active at its entry state (its own clock starts then);
+* game over: every target captured or escaped (none pending), or ``t >= t_max``.
+
+Each target draws its maneuvers from its own generator (``target_rngs``), so a target's
+path never depends on which other targets are still active (paired seeds).
 
 UGV-UGV and UGV-UAV contacts are not enforced here (the agents keep separation).
 """
@@ -48,11 +54,13 @@ __all__ = [
     "TARGET_ACTIVE",
     "TARGET_CAPTURED",
     "TARGET_ESCAPED",
+    "TARGET_PENDING",
 ]
 
 TARGET_ACTIVE = 0
 TARGET_CAPTURED = 1
 TARGET_ESCAPED = 2
+TARGET_PENDING = 3
 _TIME_TOL_S = 1e-9
 
 
@@ -159,7 +167,14 @@ class World:
     t_max_s : float
         Game over at ``t >= t_max_s``.
     rng : numpy.random.Generator
-        Spawned into two streams: target motion and sensing.
+        Spawned into two streams: target motion (only used to spawn the per-target
+        streams when ``target_rngs`` is not given) and sensing.
+    target_rngs : sequence of numpy.random.Generator, optional
+        One generator per target, in the order of ``targets``: each target's maneuvers.
+        Default: children spawned from the motion stream, one per target.
+    arrival_t_s : sequence of float, optional
+        Arrival time per target, in the order of ``targets`` (default: all at ``t0_s``).
+        A target arriving later must have been created with ``t0_s`` equal to its arrival.
     p_d, noise_std_m, clutter_rate : float
         Sensing model used by `observe`.
     cmd_timeout_s : float
@@ -190,6 +205,8 @@ class World:
         clutter_rate: float = 0.0,
         cmd_timeout_s: float = 1.0,
         t0_s: float = 0.0,
+        target_rngs: Sequence[np.random.Generator] | None = None,
+        arrival_t_s: Sequence[float] | None = None,
     ) -> None:
         if not aoi_size_m > 0.0:
             raise WorldError(f"aoi_size_m must be > 0, got {aoi_size_m}")
@@ -210,13 +227,22 @@ class World:
         self._motion_rng, self._sensing_rng = rng.spawn(2)
 
         # --- targets
-        self.targets = sorted(targets, key=lambda t: t.target_id)
+        m = len(targets)
+        rngs = list(self._motion_rng.spawn(m)) if target_rngs is None else list(target_rngs)
+        arrivals = [float(t0_s)] * m if arrival_t_s is None else [float(a) for a in arrival_t_s]
+        if len(rngs) != m or len(arrivals) != m:
+            raise WorldError(f"need one generator and one arrival time per target ({m}), "
+                             f"got {len(rngs)} and {len(arrivals)}")
+        order = sorted(range(m), key=lambda j: targets[j].target_id)
+        self.targets = [targets[j] for j in order]
+        self._target_rngs = [rngs[j] for j in order]
+        self.target_arrival_t_s = np.array([arrivals[j] for j in order], dtype=float)
         ids = [t.target_id for t in self.targets]
         if len(set(ids)) != len(ids):
             raise WorldError(f"duplicate target ids {ids}")
         self.target_ids = np.array(ids, dtype=int)
-        m = len(self.targets)
-        self.target_status = np.full(m, TARGET_ACTIVE, dtype=np.int8)
+        pending = self.target_arrival_t_s > self.t_s + _TIME_TOL_S
+        self.target_status = np.where(pending, TARGET_PENDING, TARGET_ACTIVE).astype(np.int8)
         self.captured_by = np.full(m, -1, dtype=int)
         self._capture_since_s = np.full(m, np.nan)
 
@@ -252,7 +278,8 @@ class World:
 
         self._copters = [
             PointMassCopter(
-                limits=CopterLimits(v_max_mps=s.v_max_mps, climb_rate_mps=s.climb_rate_mps, accel_max_mps2=s.accel_max_mps2),
+                limits=CopterLimits(v_max_mps=s.v_max_mps, climb_rate_mps=s.climb_rate_mps,
+                                    accel_max_mps2=s.accel_max_mps2),
                 pos=np.array([s.x_m, s.y_m, s.alt_m], dtype=float),
             )
             for s in ua
@@ -266,7 +293,8 @@ class World:
         self.events: list[Event] = []
 
         for i, s in enumerate(ug):
-            if not self._poses_free(self.ugv_pose[i : i + 1, 0], self.ugv_pose[i : i + 1, 1], self.ugv_pose[i : i + 1, 2], np.array([i]))[0]:
+            pose = self.ugv_pose[i : i + 1]
+            if not self._poses_free(pose[:, 0], pose[:, 1], pose[:, 2], np.array([i]))[0]:
                 self.teleport_ugv(s.sensor_id, s.x_m, s.y_m, s.theta_rad)
 
     # ------------------------------------------------------------------ queries
@@ -285,7 +313,8 @@ class World:
 
     @property
     def target_active(self) -> np.ndarray:
-        return self.target_status == TARGET_ACTIVE
+        out: np.ndarray = self.target_status == TARGET_ACTIVE
+        return out
 
     @property
     def uav_state(self) -> np.ndarray:
@@ -302,13 +331,13 @@ class World:
 
     def sensor_distance_m(self) -> dict[int, float]:
         """Distance travelled per sensor id (UGVs: arc length; UAVs: horizontal path length)."""
-        d = {int(s): float(v) for s, v in zip(self.ugv_ids, self.ugv_distance_m)}
-        d.update({int(s): float(v) for s, v in zip(self.uav_ids, self.uav_distance_m)})
+        d = {int(s): float(v) for s, v in zip(self.ugv_ids, self.ugv_distance_m, strict=True)}
+        d.update({int(s): float(v) for s, v in zip(self.uav_ids, self.uav_distance_m, strict=True)})
         return dict(sorted(d.items()))
 
     def sensor_blocked_steps(self) -> dict[int, int]:
         """Refused (blocked) UGV steps per sensor id; 0 for UAVs."""
-        d = {int(s): int(v) for s, v in zip(self.ugv_ids, self.ugv_blocked_steps)}
+        d = {int(s): int(v) for s, v in zip(self.ugv_ids, self.ugv_blocked_steps, strict=True)}
         d.update({int(s): 0 for s in self.uav_ids})
         return dict(sorted(d.items()))
 
@@ -355,7 +384,8 @@ class World:
     def _inside_aoi(self, v: np.ndarray, owner: np.ndarray, n: int) -> np.ndarray:
         # a convex footprint is inside the square iff all its vertices are
         bad_v = ~np.all((v >= 0.0) & (v <= self.aoi_size_m), axis=1)
-        return np.bincount(owner, weights=bad_v, minlength=n) == 0
+        out: np.ndarray = np.bincount(owner, weights=bad_v, minlength=n) == 0
+        return out
 
     def _poses_free(self, x: np.ndarray, y: np.ndarray, th: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """Footprint of UGV ``rows[k]`` at pose ``k`` is inside the AOI and off the obstacles."""
@@ -365,7 +395,8 @@ class World:
         if self.obstacles_geom is None or rows.size == 0:
             return ok
         polys = shapely.polygons(shapely.linearrings(v, indices=owner))
-        return ok & ~shapely.intersects(self.obstacles_geom, polys)
+        free: np.ndarray = ok & ~shapely.intersects(self.obstacles_geom, polys)
+        return free
 
     # ------------------------------------------------------------------ commands
     def teleport_ugv(
@@ -430,7 +461,8 @@ class World:
         self._uav_goal[i] = (x, y, z)
 
     def set_uav_pose(
-        self, sensor_id: int, x_m: float, y_m: float, alt_m: float, vx_mps: float | None = None, vy_mps: float | None = None
+        self, sensor_id: int, x_m: float, y_m: float, alt_m: float, vx_mps: float | None = None,
+        vy_mps: float | None = None,
     ) -> None:
         """Set a UAV pose from an external autopilot (adds the horizontal displacement to its distance)."""
         i = self._row(self._uav_row, sensor_id, "UAV")
@@ -477,11 +509,11 @@ class World:
         t_new = self.t_s + dt_s
 
         # --- inputs
-        for sid, (v, w) in (ugv_cmds or {}).items():
+        for sid, (v_cmd, w_cmd) in (ugv_cmds or {}).items():
             i = self._row(self._ugv_row, sid, "UGV")
-            if not (math.isfinite(v) and math.isfinite(w)):
-                raise WorldError(f"UGV {sid}: non-finite command ({v}, {w})", sensor_id=sid)
-            self._cmd[i] = (v, w)
+            if not (math.isfinite(v_cmd) and math.isfinite(w_cmd)):
+                raise WorldError(f"UGV {sid}: non-finite command ({v_cmd}, {w_cmd})", sensor_id=sid)
+            self._cmd[i] = (v_cmd, w_cmd)
             self._cmd_t_s[i] = self.t_s
         for sid, (gx, gy) in (uav_goals or {}).items():
             i = self._row(self._uav_row, sid, "UAV")
@@ -492,7 +524,8 @@ class World:
 
         # --- targets (eq. 3)
         active = np.flatnonzero(self.target_status == TARGET_ACTIVE)
-        step_targets([self.targets[j] for j in active], dt_s, self._motion_rng, self.obstacles_geom)
+        step_targets([self.targets[j] for j in active], dt_s, [self._target_rngs[j] for j in active],
+                     self.obstacles_geom)
 
         # --- UGVs (eq. 1)
         if self.ugv_ids.size:
@@ -551,16 +584,20 @@ class World:
             since = np.where(near, since, np.nan)
             self._capture_since_s[active] = since
             done = near & (self.t_s - since >= self.capture_timeframe_s - _TIME_TOL_S)
-            for k in np.flatnonzero(done):
-                j = active[k]
-                sid = int(self.ugv_ids[closest[k]])
+            for q in np.flatnonzero(done):
+                j = active[q]
+                sid = int(self.ugv_ids[closest[q]])
                 self.target_status[j] = TARGET_CAPTURED
                 self.captured_by[j] = sid
                 self._capture_since_s[j] = np.nan
                 events.append(Event(self.t_s, "capture", int(self.target_ids[j]), sid))
 
+        # --- arrivals: pending targets whose time has come enter at their entry state
+        arriving = (self.target_status == TARGET_PENDING) & (self.target_arrival_t_s <= self.t_s + _TIME_TOL_S)
+        self.target_status[arriving] = TARGET_ACTIVE
+
         # --- game over
-        if not np.any(self.target_status == TARGET_ACTIVE):
+        if not np.any((self.target_status == TARGET_ACTIVE) | (self.target_status == TARGET_PENDING)):
             self.game_over, self.game_over_reason = True, "all_targets_resolved"
         elif self.t_s >= self.t_max_s - _TIME_TOL_S:
             self.game_over, self.game_over_reason = True, "t_max"
@@ -570,7 +607,8 @@ class World:
         return events
 
     def _moves_free(
-        self, rows: np.ndarray, x0: np.ndarray, y0: np.ndarray, th0: np.ndarray, x1: np.ndarray, y1: np.ndarray, th1: np.ndarray
+        self, rows: np.ndarray, x0: np.ndarray, y0: np.ndarray, th0: np.ndarray, x1: np.ndarray, y1: np.ndarray,
+        th1: np.ndarray,
     ) -> np.ndarray:
         """New footprint inside the AOI and swept hull (old + new footprint) off the obstacles."""
         body, owner = self._vertices(rows)

@@ -605,6 +605,10 @@ class Targets:
         check=Range("a number in [0, pi/2)", lo=0, hi=math.pi / 2, hi_open=True))
     exit: str = setting('"any" edge, or only the "far" edge opposite the entry', default="any",
                         check=OneOf(("any", "far")))
+    arrival_rate_per_s: float = setting(
+        "0: every target enters at t = 0; > 0: Poisson arrivals of this rate (target 0 at t = 0, then exponential "
+        "gaps of mean 1 / rate, on the tick grid; a target due at or after t_max never enters) (1/s)",
+        default=0.0, check=NONNEG)
 
     def _checked(self, where: Where) -> Self:
         if self.v_min_mps > self.v_max_mps:

@@ -232,6 +232,48 @@ def _pair_table(r: float, n: int, g: float, offx: float, offy: float, cos_t: np.
     return M, j0, j1
 
 
+@njit(cache=True, inline="always")
+def _positive_span(B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per point p, the span ``[Bj0[p], Bj1[p])`` of headings where ``B[p, h] > 0`` (empty: ``H, 0``)."""
+    P, H = B.shape
+    Bj0 = np.full(P, H, dtype=np.int64)
+    Bj1 = np.zeros(P, dtype=np.int64)
+    for p in range(P):
+        for h in range(H):
+            if B[p, h] > 0.0:
+                Bj0[p] = min(Bj0[p], h)
+                Bj1[p] = h + 1
+    return Bj0, Bj1
+
+
+@njit(cache=True, inline="always")
+def _tabulated_term(e: int, p: int, k1: bool, M: np.ndarray, J0: np.ndarray, J1: np.ndarray, cum: np.ndarray,
+                    A: np.ndarray, B: np.ndarray, Bj0: np.ndarray, Bj1: np.ndarray) -> float:
+    """Sum over headings of ``min(max(G(s_c) - B, 0), A - B)`` for point p, with ``G(s_c)`` the
+    tabulated row ``M[e]`` of its relative vector (non-zero on ``[J0[e], J1[e])``)."""
+    h0 = J0[e]
+    h1 = J1[e]
+    tot = 0.0
+    if k1:
+        # B = 0 outside [Bj0, Bj1): there the term is M itself (prefix sums of M)
+        b0 = max(h0, Bj0[p])
+        b1 = min(h1, Bj1[p])
+        if b1 <= b0:
+            tot = cum[e, h1] - cum[e, h0]
+        else:
+            tot = (cum[e, b0] - cum[e, h0]) + (cum[e, h1] - cum[e, b1])
+            for h in range(b0, b1):
+                t = M[e, h] - B[p, h]
+                tot += t if t > 0.0 else 0.0
+    else:
+        for h in range(h0, h1):
+            t = M[e, h] - B[p, h]
+            if t > 0.0:
+                lim = A[p, h] - B[p, h]
+                tot += t if t < lim else lim
+    return tot
+
+
 @njit(cache=True, fastmath=_REASSOC)
 def gain_local(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndarray, B: np.ndarray, r: float,
                R: float, cos_t: np.ndarray, sin_t: np.ndarray, lo: float, step: float, k1: bool,
@@ -267,13 +309,7 @@ def gain_local(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndarra
                 cum[e, h + 1] = cum[e, h] + M[e, h]
             for h in range(J1[e], H):
                 cum[e, h + 1] = cum[e, h]
-    Bj0 = np.full(B.shape[0], H, dtype=np.int64)  # the span of headings where B > 0, per point
-    Bj1 = np.zeros(B.shape[0], dtype=np.int64)
-    for p in range(B.shape[0]):
-        for h in range(H):
-            if B[p, h] > 0.0:
-                Bj0[p] = min(Bj0[p], h)
-                Bj1[p] = h + 1
+    Bj0, Bj1 = _positive_span(B)
     row = np.zeros(H)
     mlo, mhi = _wraps(lo, step, H)
     g0 = mix_eval(0.0, xp, fp, stepmix, dts, pmf, vmax)
@@ -301,25 +337,7 @@ def gain_local(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndarra
                     if lattice:
                         e = ((int(math.floor((rx - offx) / g + 0.5)) + n) * side
                              + int(math.floor((ry - offy) / g + 0.5)) + n)
-                        h0 = J0[e]
-                        h1 = J1[e]
-                        if k1:
-                            # B = 0 outside [Bj0, Bj1): there the term is M itself (prefix sums of M)
-                            b0 = max(h0, Bj0[p])
-                            b1 = min(h1, Bj1[p])
-                            if b1 <= b0:
-                                tot = cum[e, h1] - cum[e, h0]
-                            else:
-                                tot = (cum[e, b0] - cum[e, h0]) + (cum[e, h1] - cum[e, b1])
-                                for h in range(b0, b1):
-                                    t = M[e, h] - B[p, h]
-                                    tot += t if t > 0.0 else 0.0
-                        else:
-                            for h in range(h0, h1):
-                                t = M[e, h] - B[p, h]
-                                if t > 0.0:
-                                    lim = A[p, h] - B[p, h]
-                                    tot += t if t < lim else lim
+                        tot = _tabulated_term(e, p, k1, M, J0, J1, cum, A, B, Bj0, Bj1)
                     else:  # this pair's G(s_c) over its cone
                         h0, h1 = H, 0
                         if rx * rx + ry * ry <= r * r:
@@ -399,13 +417,7 @@ def gain_lattice(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndar
             e = ent[q]
             for h in range(H):
                 cum[e, h + 1] = cum[e, h] + M[e, h]
-    Bj0 = np.full(P, H, dtype=np.int64)  # the span of headings where B > 0, per point
-    Bj1 = np.zeros(P, dtype=np.int64)
-    for p in range(P):
-        for h in range(H):
-            if B[p, h] > 0.0:
-                Bj0[p] = min(Bj0[p], h)
-                Bj1[p] = h + 1
+    Bj0, Bj1 = _positive_span(B)
     for c in range(C):
         ci = int(math.floor((centres[c, 0] - px0 - offx) / g + 0.5))
         cj = int(math.floor((centres[c, 1] - py0 - offy) / g + 0.5))
@@ -419,26 +431,7 @@ def gain_lattice(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndar
             p = pmap[a * nyp + b]
             if p < 0:
                 continue
-            h0 = J0[e]
-            h1 = J1[e]
-            tot = 0.0
-            if k1:
-                # B = 0 outside [Bj0, Bj1): there the term is M itself (prefix sums of M)
-                b0 = max(h0, Bj0[p])
-                b1 = min(h1, Bj1[p])
-                if b1 <= b0:
-                    tot = cum[e, h1] - cum[e, h0]
-                else:
-                    tot = (cum[e, b0] - cum[e, h0]) + (cum[e, h1] - cum[e, b1])
-                    for h in range(b0, b1):
-                        t = M[e, h] - B[p, h]
-                        tot += t if t > 0.0 else 0.0
-            else:
-                for h in range(h0, h1):
-                    t = M[e, h] - B[p, h]
-                    if t > 0.0:
-                        lim = A[p, h] - B[p, h]
-                        tot += t if t < lim else lim
+            tot = _tabulated_term(e, p, k1, M, J0, J1, cum, A, B, Bj0, Bj1)
             acc += w[p] * (tot / H)
         out[c] = acc
     return out

@@ -15,34 +15,25 @@ from __future__ import annotations
 
 import argparse
 import ast
-import ctypes
 import json
 import os
 import re
+import shutil
 import signal
 import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import NoReturn
 
 from deploy.credentials import ROUTER_FILE, anchored_paths, generate
+from deploy.supervisor import PolicyError, RestartPolicy, Supervisor, describe_exit, summary_line
 from protocol import ardupilot, cli, keys
 from protocol import scenario as scen
 from protocol.bus import open_router
 from sim.game import summary_lines
 from viz.address import DEFAULT_ADDRESS as FOXGLOVE_DEFAULT
 from viz.address import parse_address, port_free, ws_url
-
-PR_SET_PDEATHSIG = 1
-
-
-def _die_with_parent() -> None:  # runs in the child between fork and exec (Linux)
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-    except OSError:
-        pass
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -81,6 +72,20 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--foxglove-linger", type=float, default=10.0, metavar="S",
                    help="after game over, keep the live view up this long (default: %(default)s)")
     p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="give up after this many wall seconds")
+    d = RestartPolicy()
+    g = p.add_argument_group("supervision (a crashed fusion, sensor, bridge or viz is restarted; sim and the "
+                             "simulated autopilots are not)")
+    g.add_argument("--no-restart", action="store_true", help="a crashed node is not restarted: the game stops")
+    g.add_argument("--restart-backoff", type=float, default=d.backoff_initial_s, metavar="S",
+                   help="delay before the first restart of a crash streak, doubled at each next one "
+                        "(default %(default)s)")
+    g.add_argument("--restart-backoff-max", type=float, default=d.backoff_max_s, metavar="S",
+                   help="longest delay between restarts (default %(default)s)")
+    g.add_argument("--max-restarts", type=int, default=d.max_restarts, metavar="N",
+                   help="restarts of one node allowed within --restart-window; one more crash and it is lost "
+                        "for good (default %(default)s)")
+    g.add_argument("--restart-window", type=float, default=d.window_s, metavar="S",
+                   help="the window of --max-restarts (default %(default)s)")
     cli.add_common_args(p)
     return p
 
@@ -118,45 +123,6 @@ def _port_free(endpoint: str) -> bool:
             return False
 
 
-class Children:
-    """The launcher's child processes: started in their own process group, stopped together."""
-
-    def __init__(self, log_dir: Path) -> None:
-        self.procs: list[tuple[str, subprocess.Popen[bytes]]] = []
-        self.log_dir = log_dir
-        log_dir.mkdir(parents=True, exist_ok=True)
-
-    def start(self, name: str, argv: list[str]) -> subprocess.Popen[bytes]:
-        logf = open(self.log_dir / f"{name.replace('/', '-')}.log", "wb")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        p = subprocess.Popen([sys.executable, *argv], stdout=logf, stderr=subprocess.STDOUT, env=env,
-                             preexec_fn=_die_with_parent, start_new_session=True)
-        logf.close()
-        self.procs.append((name, p))
-        return p
-
-    def alive(self) -> list[str]:
-        return [n for n, p in self.procs if p.poll() is None]
-
-    def stop(self, grace_s: float = 5.0) -> None:
-        for _, p in self.procs:
-            if p.poll() is None:
-                try:
-                    os.killpg(p.pid, signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
-        deadline = time.monotonic() + grace_s
-        for _, p in self.procs:
-            try:
-                p.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                try:
-                    os.killpg(p.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                p.wait()
-
-
 def main() -> int:
     args = _parser().parse_args()
     cli.setup_logging(args.verbose, args.quiet)
@@ -188,7 +154,16 @@ def main() -> int:
                              cfg=anchored_paths(router_cfg) if router_cfg else ())
     zargs = ["--game", args.game, "--connect", args.router]
     zargs += ["--insecure"] if creds_dir is None else ["--credentials", str(creds_dir)]
-    kids = Children(out / "logs")
+    try:
+        policy = RestartPolicy(enabled=not args.no_restart, backoff_initial_s=args.restart_backoff,
+                               backoff_max_s=args.restart_backoff_max, max_restarts=args.max_restarts,
+                               window_s=args.restart_window)
+    except PolicyError as exc:
+        raise cli.UsageError(f"--restart-*: {exc}") from None
+    kids = Supervisor(out / "logs", policy)
+    ckpt = out / "checkpoints"   # a new game: no checkpoint of an earlier one may be resumed
+    shutil.rmtree(ckpt, ignore_errors=True)
+    durable = ["--checkpoint-dir", str(ckpt)]
     stopping: dict[str, int | None] = {"sig": None}
 
     def on_signal(signum: int, frame: object) -> None:
@@ -209,10 +184,10 @@ def main() -> int:
         if args.foxglove is not None:  # first, so that it sees the game from its first tick
             viz = kids.start("viz", ["-m", "viz", "--foxglove", args.foxglove, "--linger", str(args.foxglove_linger),
                                      *zargs, "--stats", str(stats / "viz.json")])
-        sim = kids.start("sim", sim_argv)
-        kids.start("fusion", ["-m", "fusion", *zargs, "--stats", str(stats / "fusion.json")])
+        sim = kids.start("sim", sim_argv, respawn=False)
+        kids.start("fusion", ["-m", "fusion", *zargs, *durable, "--stats", str(stats / "fusion.json")])
         for s in sc.sensors:
-            kids.start(f"sensor-{s.id}", ["-m", "agents.sensor", "--id", str(s.id), *zargs,
+            kids.start(f"sensor-{s.id}", ["-m", "agents.sensor", "--id", str(s.id), *zargs, *durable,
                                           "--stats", str(stats / f"sensor-{s.id}.json")])
         if args.uav_link == "mavlink" and args.master_template:
             for inst, s in enumerate(sc.uavs):
@@ -224,7 +199,8 @@ def main() -> int:
             outs = [a for g in args.gcs for a in ("--out", g)]
             kids.start(f"autopilot-{sensor_id}", ["-m", "sim.autopilot", "--id", str(sensor_id), "--scenario",
                                                   args.scenario, "--listen", f"tcp:127.0.0.1:{port}", "--sysid",
-                                                  str(sysid), "--speedup", str(args.speed), *outs])
+                                                  str(sysid), "--speedup", str(args.speed), *outs],
+                       respawn=False)
             kids.start(f"bridge-{sensor_id}", ["-m", "bridge", "--id", str(sensor_id), "--master",
                                                f"tcp:127.0.0.1:{port}", "--target-system", str(sysid), *zargs,
                                                "--scenario", args.scenario, "--speed", str(args.speed)])
@@ -235,6 +211,11 @@ def main() -> int:
               f"{'INSECURE' if creds_dir is None else 'identities in ' + str(creds_dir)}); logs in {out / 'logs'}",
               flush=True)
         while sim.poll() is None:
+            lost = kids.poll()
+            if lost is not None and lost.name != "sim":
+                print(f"launch: {lost.name} is lost for good ({lost.lost}); stopping the game", file=sys.stderr,
+                      flush=True)
+                return 1
             if stopping["sig"] is not None:
                 print("launch: stopping every process", flush=True)
                 return 130
@@ -242,12 +223,15 @@ def main() -> int:
                 print(f"launch: no game over within {args.timeout:.0f} s; stopping", file=sys.stderr)
                 return 1
             time.sleep(0.1)
+        kids.active = False   # game over (or sim gone): nothing is restarted any more
         if sim.returncode != 0:
-            tail = (out / "logs" / "sim.log").read_text(errors="replace").strip().splitlines()[-5:]
-            lines = "\n  ".join(tail)
-            print(f"launch: sim exited with status {sim.returncode}:\n  {lines}", file=sys.stderr)
+            tail = (out / "logs" / "sim.log").read_text(errors="replace").strip().splitlines()[-1:]
+            print(f"launch: sim {describe_exit(sim.returncode)}: the game cannot go on without it "
+                  f"(last line of {out / 'logs' / 'sim.log'}: {tail[0][:200] if tail else '(empty)'})",
+                  file=sys.stderr, flush=True)
             return 1
         time.sleep(0.5)  # let nodes ack the last tick, write their stats and leave
+        _write_supervisor(out, kids.report())
         _summary(out, time.perf_counter() - t0)
         if viz is not None:  # the live view shows the last frame a while, then leaves by itself
             print(f"launch: the live view stays at {ws_url(fg_host, fg_port)} for {args.foxglove_linger:g} s",
@@ -308,6 +292,16 @@ def _mavlink_plan(args: argparse.Namespace, sc: scen.Scenario) -> list[tuple[int
     return plan
 
 
+def _write_supervisor(out: Path, report: dict[str, object]) -> None:
+    """Add the supervisor's counts to metrics.json (``run.supervisor``: not part of the game's outcome)."""
+    path = out / "metrics.json"
+    metrics = json.loads(path.read_text())
+    metrics.setdefault("run", {})["supervisor"] = report
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
 def _summary(out: Path, wall_s: float) -> None:
     metrics = json.loads((out / "metrics.json").read_text())
     for line in summary_lines(metrics):
@@ -325,6 +319,7 @@ def _summary(out: Path, wall_s: float) -> None:
     print(f"  messages: {run.get('messages', 0)} recorded, {sent} sent by fusion and agents, "
           f"{dropped + run.get('dropped_at_sim', 0)} bad messages dropped"
           + (f" ({mismatched} of them with a source that does not match the key)" if mismatched else ""))
+    print(summary_line(run.get("supervisor", {})))
     g = metrics["game"]
     print(f"  {g['t_end_s'] / max(run.get('wall_s', wall_s), 1e-9):.1f}x real time; run folder {out}/")
 

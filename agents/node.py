@@ -73,7 +73,15 @@ class _Peer:
 
 
 class AgentNode:
-    """One sensor's logic (no I/O): ``on_tick(tick, inbox) -> messages``."""
+    """One sensor's logic (no I/O): ``on_tick(tick, inbox) -> messages``.
+
+    Checkpoints (protocol.checkpoint) hold every attribute but ``CHECKPOINT_DERIVED`` (what
+    the constructor rebuilds from the scenario): new planning state set on ``self`` is
+    checkpointed with no other change; an object that is neither plain data, numpy, nor a
+    project dataclass/class needs ``checkpoint_state()``/``restore_checkpoint_state()``.
+    """
+
+    CHECKPOINT_DERIVED = ("scenario", "spec", "decomp", "prior", "params", "obstacles")
 
     def __init__(self, scenario: Scenario, sensor_id: int, seed: int = 0, strategy: str = "paper") -> None:
         if strategy not in STRATEGIES:

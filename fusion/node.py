@@ -79,6 +79,8 @@ class FusionNode:
     """Tracks, track status, X0*, pursuit assignment (no I/O)."""
 
     name = "fusion"
+    #: rebuilt from the scenario by the constructor, not checkpointed (protocol.checkpoint)
+    CHECKPOINT_DERIVED = ("scenario",)
 
     def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario
@@ -87,6 +89,8 @@ class FusionNode:
         self.ugv_ids = [s.id for s in scenario.ugvs]
         self.poses: dict[int, Pose] = {}
         self.alive: dict[int, bool] = {}          # from liveliness (absent: assumed alive)
+        # the lockstep clock waits for these while they are away (sim.serve): never counted as lost
+        self.required = frozenset(s.id for s in scenario.sensors if not s.may_be_lost)
         self.link_down: set[int] = set()
         self.assigned: dict[int, int] = {}        # track id -> sensor id
         self.intercepts: dict[int, tuple[float, float]] = {}
@@ -129,7 +133,8 @@ class FusionNode:
             elif isinstance(msg, LinkStatus) and sid == msg.sensor_id:
                 (self.link_down.add if msg.state == "down" else self.link_down.discard)(sid)
             elif isinstance(msg, Presence) and msg.role == "sensor" and msg.node_id.isdigit():
-                self.alive[int(msg.node_id)] = msg.alive
+                if msg.alive or int(msg.node_id) not in self.required:
+                    self.alive[int(msg.node_id)] = msg.alive
         for ev in captures:
             self.targets_gone.add(ev.target_id)
         # rho of new tracks: the targets still in the game over the free area

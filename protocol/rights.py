@@ -71,11 +71,12 @@ def rights(process: str) -> Rights:
         # the world: clock, events, truth (recorder/renderer only), raw observations, UGV poses
         # (and UAV poses when sim flies them); it records every message of the game
         return Rights(publish=(keys.CLOCK, "world/*", "sensor/*/observation", "sensor/*/pose"),
-                      subscribe=("**",), tokens=(keys.alive("sim", 0),), watch=_ALIVE, serve=(keys.SCENARIO,))
+                      subscribe=("**",), tokens=(keys.alive("sim", 0),), watch=_ALIVE,
+                      serve=(keys.SCENARIO, "replay/**"))
     if process == "fusion":
         return Rights(publish=(keys.TRACKS, "sensor/*/assignment", keys.ack("fusion")),
                       subscribe=("sensor/*/detection", *_NODE_INPUTS), tokens=(keys.alive("fusion", 0),),
-                      watch=_ALIVE, query=(keys.SCENARIO,))
+                      watch=_ALIVE, query=(keys.SCENARIO, "replay/fusion"))
     if process == "viz":  # an observer: reads everything, publishes nothing
         return Rights(subscribe=("**",), tokens=(keys.alive("viz", "*"),), watch=_ALIVE, query=(keys.SCENARIO,))
     if m.group(2) is not None:
@@ -83,7 +84,7 @@ def rights(process: str) -> Rights:
         return Rights(publish=(*(keys.sensor(i, t) for t in ("pose", "detection", "cmd", "plan")), keys.ack(process)),
                       subscribe=(keys.sensor(i, "observation"), keys.sensor(i, "assignment"), keys.TRACKS,
                                  *_NODE_INPUTS),
-                      tokens=(keys.alive("sensor", i),), watch=_ALIVE, query=(keys.SCENARIO,))
+                      tokens=(keys.alive("sensor", i),), watch=_ALIVE, query=(keys.SCENARIO, f"replay/{process}"))
     i = int(m.group(3))
     return Rights(publish=(keys.sensor(i, "pose"), keys.sensor(i, "status")),
                   subscribe=(keys.sensor(i, "plan"), keys.CLOCK), tokens=(keys.alive("bridge", i),),

@@ -34,6 +34,7 @@ import msgpack
 
 from protocol import cli, keys
 from protocol.bus import Bus, ZenohBus
+from protocol.checkpoint import Dedup, Durability
 from protocol.lockstep import Inbox, Node, ack_for
 from protocol.messages import Envelope, Presence, Tick, WorldEvent
 from protocol.scenario import Scenario, ScenarioError, from_dict, load
@@ -112,18 +113,29 @@ class StopFlag:
 
 def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopFlag | None = None,
              idle_timeout_s: float = 30.0, realtime: bool = False, stats_path: Path | None = None,
-             expect_timeout_s: float = 5.0, linger_s: float = 0.5) -> int:
-    """Drive ``node`` on ``bus`` until game over; returns a process exit status."""
+             expect_timeout_s: float = 5.0, linger_s: float = 0.5, checkpoint_dir: Path | None = None,
+             sim_gone_s: float = 2.0) -> int:
+    """Drive ``node`` on ``bus`` until game over; returns a process exit status.
+
+    Over Zenoh the node is durable (:mod:`protocol.checkpoint`): it drops inputs it already
+    had, resumes from its checkpoint in ``checkpoint_dir`` (if any) and sim's replay of the
+    inputs since, and checkpoints after every tick. It leaves (status 4) when sim's
+    liveliness token has been gone ``sim_gone_s`` before game over.
+    """
     stop = stop or StopFlag()
     inbox = Inbox()
     ticks: queue.Queue[Tick] = queue.Queue()
     game_over = threading.Event()
     last_t = [0.0]
     presence_seq = [0]
+    sim_gone: list[float | None] = [None]
+    durable = Durability(bus, node, node.subscriptions(), checkpoint_dir) if isinstance(bus, ZenohBus) else None
 
     subs = list(node.subscriptions())
+    puts = {}
     for expr in subs:
-        bus.subscribe(expr, inbox.put)
+        puts[expr] = Dedup().wrap(inbox.put)   # one per subscription: a message is delivered once per match
+        bus.subscribe(expr, puts[expr])
 
     def on_clock(rel: str, env: Envelope) -> None:
         if isinstance(env.msg, Tick) and env.src == "sim":
@@ -134,29 +146,50 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
             game_over.set()
 
     def on_alive(r: str, nid: str, alive: bool) -> None:
+        if r == "sim":
+            sim_gone[0] = None if alive else time.monotonic()
         presence_seq[0] += 1
         inbox.put(f"alive/{r}/{nid}", Envelope(Presence(t_s=last_t[0], role=r, node_id=nid, alive=alive),
                                                "local", presence_seq[0]))
+
+    def replayed_put(rel: str, env: Envelope) -> None:
+        for expr in subs:
+            if keys.key_matches(expr, rel):
+                puts[expr](rel, env)
 
     bus.subscribe(keys.CLOCK, on_clock)
     bus.subscribe(keys.EVENT, on_event)
     bus.watch_alive(on_alive)
     bus.declare_alive(role, node_id)
     log.info("%s joined game %r", node.name, bus.game)
+    replay = durable.recover(replayed_put, realtime) if durable is not None else []
     last_tick_wall = time.monotonic()
     handled = 0
+    done_seq = -1
     code = 0
     while not stop.is_set():
-        try:
-            tick = ticks.get(timeout=0.2)
-        except queue.Empty:
-            if game_over.is_set():
-                break
-            if time.monotonic() - last_tick_wall > (idle_timeout_s if handled else 2 * idle_timeout_s):
-                log.warning("%s: no tick for %.0f s; leaving", node.name, idle_timeout_s)
-                code = 3
-                break
-            continue
+        if replay:
+            tick = replay.pop(0)
+        else:
+            try:
+                tick = ticks.get(timeout=0.2)
+            except queue.Empty:
+                if game_over.is_set():
+                    break
+                gone = sim_gone[0]
+                if gone is not None and time.monotonic() - gone > sim_gone_s:
+                    log.error("%s: sim's liveliness token is gone (sim died?) and the game is not over; leaving",
+                              node.name)
+                    code = 4
+                    break
+                if time.monotonic() - last_tick_wall > (idle_timeout_s if handled else 2 * idle_timeout_s):
+                    log.warning("%s: no tick for %.0f s; leaving", node.name, idle_timeout_s)
+                    code = 3
+                    break
+                continue
+        if tick.seq <= done_seq and not realtime:
+            continue   # replayed already (the live copy of a tick sim had sent before we asked)
+        silent = bool(replay)   # a replayed tick the first life acked: compute, do not send
         last_tick_wall = time.monotonic()
         last_t[0] = tick.t_s
         if not realtime:
@@ -168,20 +201,28 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
             if short:
                 log.warning("%s: tick %d: %d announced message(s) never arrived; going on", node.name, tick.seq, short)
         ready = inbox.take_all() if realtime else inbox.take_ready(tick)
-        published: dict[str, int] = {}
-        for rel, msg in node.on_tick(tick, ready):
-            bus.publish(rel, msg)
-            published[rel] = published.get(rel, 0) + 1
-        bus.publish(keys.ack(node.name), ack_for(node.name, tick, published))
+        outputs = node.on_tick(tick, ready)
+        if silent and durable is not None:
+            durable.skip_outputs(outputs)
+        else:
+            published: dict[str, int] = {}
+            for rel, msg in outputs:
+                bus.publish(rel, msg)
+                published[rel] = published.get(rel, 0) + 1
+            bus.publish(keys.ack(node.name), ack_for(node.name, tick, published))
+        done_seq = tick.seq
+        if durable is not None and not realtime:
+            durable.saved(tick)
         handled += 1
-        if game_over.is_set() and ticks.empty():
+        if game_over.is_set() and ticks.empty() and not replay:
             # stay a moment: what this last round put must leave the session before it closes
             # (and before the liveliness token goes, or sim stops waiting for it)
             time.sleep(linger_s)
             break
     if stats_path is not None:
         stats_path.parent.mkdir(parents=True, exist_ok=True)
-        stats_path.write_text(json.dumps({"node": node.name, "ticks": handled, **bus.stats.as_dict(),
+        extra = {"replayed_ticks": durable.replayed, "restored_tick": durable.restored_tick} if durable else {}
+        stats_path.write_text(json.dumps({"node": node.name, "ticks": handled, **bus.stats.as_dict(), **extra,
                                           "node_stats": getattr(node, "stats", {})}, sort_keys=True, default=str))
     log.info("%s: %d ticks handled, %s", node.name, handled, bus.stats.as_dict())
     return code
@@ -208,6 +249,9 @@ def node_main(*, prog: str, description: str | None, role: str,
     if add_args is not None:
         add_args(p)
     cli.add_node_args(p)
+    p.add_argument("--checkpoint-dir", type=Path, metavar="DIR",
+                   help="checkpoint this node here after every tick and resume from it when restarted "
+                        "(deploy.launch: RUN/checkpoints; without it a restarted node replays the game from sim)")
     args = p.parse_args(argv)
     cli.setup_logging(args.verbose, args.quiet)
     opts = cli.zenoh_options(args)
@@ -227,6 +271,7 @@ def node_main(*, prog: str, description: str | None, role: str,
         else:
             info = fetch_game(bus, timeout_s=args.join_timeout)
         node = make_node(args, info)
-        return run_node(bus, node, role, nid, stop=stop, realtime=info.realtime, stats_path=args.stats)
+        return run_node(bus, node, role, nid, stop=stop, realtime=info.realtime, stats_path=args.stats,
+                        checkpoint_dir=args.checkpoint_dir)
     finally:
         bus.close()

@@ -2,9 +2,12 @@
 
 * serves the scenario and the run's settings on ``mtt/<game>/scenario`` (queryable);
 * follows liveliness tokens (``mtt/<game>/alive/<role>/<id>``): the lockstep barrier
-  waits for an Ack from every *live* node, so a node that dies (kill -9, a hung process
-  whose lease runs out) stops being waited for, and one that joins is waited for from
-  the next tick on;
+  waits for an Ack from every *live* node and from every *required* one, live or not
+  (fusion, and each sensor whose scenario entry does not say ``may_be_lost = true``): the
+  clock is held while a required node is away (restarted, it resumes from its checkpoint
+  and sim's replay, ``replay/<node>``, and acks); a node that may be lost and dies (kill -9,
+  a hung process whose lease runs out) stops being waited for, and one that joins is
+  waited for from the next tick on;
 * lockstep (default): Tick n+1 only after every live node acked n; real time
   (``--realtime --speed S``): ticks paced by the wall clock, no barrier;
 * records every message of the game (its own included) and at game over writes the run
@@ -14,6 +17,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -21,6 +25,7 @@ from pathlib import Path
 
 from protocol import keys
 from protocol.bus import ZenohBus, ZenohOptions
+from protocol.checkpoint import Dedup, ReplayServer, serve_replay
 from protocol.lockstep import Inbox
 from protocol.messages import Ack, Envelope, Tick
 from protocol.scenario import Scenario
@@ -48,12 +53,24 @@ class ServeConfig:
     settle_s: float = 1.0             # pause between the last node joining and tick 0
     out: Path | None = None           # run folder written at game over
     gif: bool = True
+    hold_s: float = 600.0             # the longest the clock is held for a required node that is away
+
+
+class HeldTooLong(ConnectionError):
+    """A required node stayed away longer than the clock may be held."""
+
+    def __init__(self, missing: set[str], held_s: float) -> None:
+        super().__init__(f"the clock was held {held_s:.0f} s for {', '.join(sorted(missing))} (required: fusion, and "
+                         "every sensor the scenario does not mark may_be_lost) and it did not come back")
+        self.missing = missing
+        self.held_s = held_s
 
 
 class Barrier:
-    """Acks per tick against the set of live nodes (from liveliness)."""
+    """Acks per tick against the set of live nodes (from liveliness) and the required ones."""
 
-    def __init__(self) -> None:
+    def __init__(self, required: set[str] | None = None) -> None:
+        self.required = set(required or ())
         self.live: set[str] = set()
         self.acks: dict[int, set[str]] = {}
         self.published: dict[int, dict[str, int]] = {}
@@ -96,22 +113,41 @@ class Barrier:
 
     def snapshot(self) -> set[str]:
         with self.cond:
-            return set(self.live)
+            return self.live | self.required
 
-    def wait(self, seq: int, expected: set[str], stop: StopFlag, timeout_s: float) -> set[str]:
-        """Block until every expected node that is still live acked ``seq``; returns the missing."""
+    def wait(self, seq: int, expected: set[str], stop: StopFlag, timeout_s: float,
+             hold_s: float = 600.0) -> set[str]:
+        """Block until every expected node that is still live (or required) acked ``seq``; returns the missing.
+
+        While a required node is away (no token) the clock is held, logged when it starts
+        and ends; :class:`HeldTooLong` after ``hold_s`` of it.
+        """
         deadline = time.monotonic() + timeout_s
+        held_since: float | None = None
         with self.cond:
             while True:
-                missing = (expected & self.live) - self.acks.get(seq, set())
+                acked = self.acks.get(seq, set())
+                missing = (expected & (self.live | self.required)) - acked
+                away = (missing & self.required) - self.live
+                now = time.monotonic()
+                if away and held_since is None:
+                    held_since = now
+                    log.warning("tick %d: holding the clock: %s away (required)", seq, ", ".join(sorted(away)))
+                if held_since is not None and not away:
+                    log.warning("tick %d: clock released after %.2f s (every required node is back)", seq,
+                                now - held_since)
+                    held_since = None
+                    deadline = now + timeout_s
                 if not missing or stop.is_set():
                     self.acks.pop(seq - 2, None)
                     self.published.pop(seq - 2, None)
                     return missing
-                left = deadline - time.monotonic()
-                if left <= 0:
+                if held_since is not None:
+                    if now - held_since > hold_s:
+                        raise HeldTooLong(away, now - held_since)
+                elif now >= deadline:
                     return missing
-                self.cond.wait(min(left, 0.05))
+                self.cond.wait(0.05)
 
     def wait_for(self, names: set[str], stop: StopFlag, timeout_s: float) -> set[str]:
         deadline = time.monotonic() + timeout_s
@@ -132,20 +168,25 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
     record: list[tuple[str, Envelope]] = []
     rec_lock = threading.Lock()
     inbox = Inbox()
-    barrier = Barrier()
+    required = set() if cfg.realtime else {"fusion"} | {f"sensor/{s.id}" for s in sc.sensors if not s.may_be_lost}
+    barrier = Barrier(required)
+    record_dedup = Dedup()
     try:
         def on_any(rel: str, env: Envelope) -> None:
-            with rec_lock:
-                record.append((rel, env))
+            with rec_lock:   # what a restarted node sends again (same src and seq) is recorded once
+                if record_dedup.admit(env):
+                    record.append((rel, env))
 
         bus.subscribe("**", on_any)
         for expr in node.subscriptions():
-            bus.subscribe(expr, inbox.put)
+            bus.subscribe(expr, Dedup().wrap(inbox.put))
         bus.subscribe("ack/*", barrier.on_ack)
         bus.subscribe("ack/*/*", barrier.on_ack)
         bus.watch_alive(barrier.on_alive)
         payload = game_info_payload(sc, cfg.seed, cfg.strategy, cfg.uav_link, cfg.realtime)
         bus.serve(keys.SCENARIO, lambda: payload)
+        # the inputs a restarted node missed (protocol.checkpoint); the run id tells a checkpoint of this game
+        serve_replay(bus, ReplayServer(f"{cfg.seed}-{os.getpid()}-{time.time_ns()}", record, rec_lock, sc.game.dt_s))
         bus.declare_alive("sim", 0)
 
         # publishers up front: their routes exist before the first tick
@@ -178,7 +219,7 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
                 while not stop.is_set() and time.perf_counter() < due:
                     time.sleep(min(0.01, max(0.0, due - time.perf_counter())))
             else:
-                lost = barrier.wait(tick.seq, expected, stop, timeout_s=60.0)
+                lost = barrier.wait(tick.seq, expected, stop, timeout_s=60.0, hold_s=cfg.hold_s)
                 if lost and not stop.is_set():
                     log.warning("tick %d: no ack from %s within 60 s (still live); going on", tick.seq, sorted(lost))
             if stop.is_set():

@@ -381,6 +381,18 @@ class Integer(Kind):
         return {"type": "integer"}
 
 
+class Boolean(Kind):
+    name = "true or false"
+
+    def coerce(self, where: Where, value: Any) -> bool:
+        if not isinstance(value, bool):
+            raise self.bad(where, value)
+        return value
+
+    def json(self) -> dict[str, Any]:
+        return {"type": "boolean"}
+
+
 class String(Kind):
     name = "a string"
 
@@ -464,7 +476,7 @@ def _kind(tp: Any) -> Kind:
     if tp is float:
         return Number()
     if tp is bool:
-        raise TypeError("bool scenario fields are not supported yet")
+        return Boolean()
     if tp is int:
         return Integer()
     if tp is str:
@@ -691,6 +703,10 @@ class Sensor:
         "UAV: MAVLink system id of its autopilot (1-255; a ground station tells vehicles apart by it); "
         "default 1 + the UAV's index among the scenario's UAVs, as SITL instance i would be given", default=None,
         check=Range("a MAVLink system id in [1, 255]", lo=1, hi=255))
+    may_be_lost: bool = setting(
+        "lockstep: the game may go on without this sensor if its process is lost (the clock stops waiting for it, "
+        "as for a sensor destroyed in the field); false: the clock waits while it is away (restarted by "
+        "deploy.launch, it resumes from its checkpoint)", default=False)
 
     _JSON_EXTRA: ClassVar[dict[str, Any]] = {
         "if": {"properties": {"platform": {"const": "ugv"}}},

@@ -1,0 +1,477 @@
+"""Durable lockstep nodes: checkpoints, duplicate suppression and replay (issue 11, "Durable").
+
+A node of a lockstep game is a deterministic function of its inputs, so a restarted node
+resumes *exactly* from
+
+1. its last **checkpoint**: the node object's state after some tick ``k`` (msgpack, written
+   atomically -- tmp file + ``os.replace`` -- to ``<dir>/<node>.msgpack``, every tick), with
+   the bus's sequence number and the game's run id; and
+2. the **inputs since**: sim records every message of the game and answers a query on
+   ``replay/<node>`` (:class:`ReplayServer`) with the Ticks after ``k`` and every message on
+   the node's keys that was not yet ready at tick ``k`` (the lockstep ready rule).
+
+The restarted node handles the replayed ticks it had already acked silently (outputs
+computed, not sent: the sequence numbers advance as if they were, so they come out equal to
+the first life's), then the tick sim waits for with its outputs and Ack, then goes on live.
+Whatever the first life had already sent of that tick comes again with the same
+``(src, seq)``: every receiver drops it (:class:`Dedup`). Without a checkpoint (none yet, or
+one of another run) the node replays the game from its first tick: slower, same result.
+
+What is checkpointed is generic: every attribute of the node object except those it names in
+``CHECKPOINT_DERIVED`` (rebuilt from the scenario by its constructor), encoded by
+:func:`to_plain` -- numbers, strings, lists/tuples/dicts/sets, numpy arrays and scalars,
+``numpy.random.Generator`` (bit-generator state), and dataclasses / plain objects of this
+project's packages, with shared references kept shared. An object may instead define
+``checkpoint_state() -> Any`` and ``restore_checkpoint_state(state) -> None`` (called on an
+instance made with ``cls.__new__``). Anything else raises :class:`CheckpointError` naming the
+attribute path, so new state cannot be left out silently.
+
+Durable against process crashes (kill -9), not against a host crash (no fsync).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import logging
+import os
+import threading
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from protocol import keys
+from protocol.errors import MttError
+from protocol.lockstep import SIM, is_ready
+from protocol.messages import Envelope, Tick, WireError, decode, encode
+from protocol.rights import RightsError, rights
+
+log = logging.getLogger(__name__)
+
+FORMAT = 1
+REPLAY = "replay"                   # replay/<node name>: sim's queryable of the inputs since a tick
+_PACKAGES = ("agents", "fusion", "protocol", "sim", "bridge")
+_MAX_INT = (1 << 63) - 1
+
+
+class CheckpointError(MttError):
+    """State that cannot be checkpointed or restored; ``path`` says where in the node."""
+
+    def __init__(self, path: str, why: str) -> None:
+        super().__init__(f"checkpoint: {path}: {why}")
+        self.path = path
+        self.why = why
+
+
+# --------------------------------------------------------------------------- generic codec
+def _class_name(cls: type) -> str:
+    return f"{cls.__module__}:{cls.__qualname__}"
+
+
+def _find_class(name: str, path: str) -> Any:
+    module, _, qual = name.partition(":")
+    if module.split(".")[0] not in _PACKAGES:
+        raise CheckpointError(path, f"class {name!r} is not one of this project's")
+    try:
+        obj: Any = importlib.import_module(module)
+        for part in qual.split("."):
+            obj = getattr(obj, part)
+    except (ImportError, AttributeError):
+        raise CheckpointError(path, f"no class {name!r} in this build") from None
+    if not isinstance(obj, type):
+        raise CheckpointError(path, f"{name!r} is not a class")
+    return obj
+
+
+def _fields_of(obj: Any) -> dict[str, Any]:
+    if hasattr(obj, "__dict__"):
+        return dict(vars(obj))
+    if dataclasses.is_dataclass(obj):
+        return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
+    names = [n for c in type(obj).__mro__ for n in getattr(c, "__slots__", ())]
+    return {n: getattr(obj, n) for n in names if hasattr(obj, n)}
+
+
+class _Encoder:
+    def __init__(self) -> None:
+        self.memo: dict[int, int] = {}
+        self.keep: list[Any] = []   # memoised objects stay alive while encoding (ids stay unique)
+
+    def ref(self, x: Any) -> tuple[int, bool]:
+        i = self.memo.get(id(x))
+        if i is not None:
+            return i, True
+        i = self.memo[id(x)] = len(self.memo)
+        self.keep.append(x)
+        return i, False
+
+    def enc(self, x: Any, path: str) -> Any:
+        t = type(x)
+        if x is None or t is bool or t is float or t is str or t is bytes:
+            return x
+        if t is int:
+            return x if -_MAX_INT <= x <= _MAX_INT else {"$": "I", "v": str(x)}
+        if t is tuple:
+            return {"$": "t", "v": [self.enc(v, f"{path}[{j}]") for j, v in enumerate(x)]}
+        if t is frozenset:
+            return {"$": "fs", "v": [self.enc(v, f"{path}{{}}") for v in x]}
+        if isinstance(x, np.generic):
+            return {"$": "n", "dt": x.dtype.str, "b": x.tobytes()}
+        i, seen = self.ref(x)
+        if seen:
+            return {"$": "r", "i": i}
+        if t is list:
+            return {"$": "l", "i": i, "v": [self.enc(v, f"{path}[{j}]") for j, v in enumerate(x)]}
+        if t is dict:
+            return {"$": "d", "i": i, "k": [self.enc(k, f"{path}.<key>") for k in x],
+                    "v": [self.enc(v, f"{path}[{k!r}]") for k, v in x.items()]}
+        if t is set:
+            return {"$": "s", "i": i, "v": [self.enc(v, f"{path}{{}}") for v in x]}
+        if t is np.ndarray:
+            if x.dtype.hasobject:
+                raise CheckpointError(path, "a numpy array of Python objects")
+            return {"$": "a", "i": i, "dt": x.dtype.str, "sh": list(x.shape), "b": np.ascontiguousarray(x).tobytes()}
+        if t is np.random.Generator:
+            bg = x.bit_generator
+            return {"$": "g", "i": i, "bg": type(bg).__name__, "st": self.enc(bg.state, f"{path}.state")}
+        if t.__module__.split(".")[0] in _PACKAGES and not callable(x):
+            if hasattr(x, "checkpoint_state") and hasattr(x, "restore_checkpoint_state"):
+                return {"$": "h", "i": i, "c": _class_name(t), "v": self.enc(x.checkpoint_state(), f"{path}()")}
+            fields = _fields_of(x)
+            return {"$": "o", "i": i, "c": _class_name(t),
+                    "f": {k: self.enc(v, f"{path}.{k}") for k, v in fields.items()}}
+        raise CheckpointError(path, f"cannot checkpoint a {t.__module__}.{t.__qualname__} (give the owner "
+                                    "checkpoint_state()/restore_checkpoint_state(), or name it in CHECKPOINT_DERIVED)")
+
+
+class _Decoder:
+    def __init__(self) -> None:
+        self.memo: dict[int, Any] = {}
+
+    def dec(self, x: Any, path: str) -> Any:
+        if not isinstance(x, dict):
+            return x
+        tag = x.get("$")
+        if tag == "I":
+            return int(x["v"])
+        if tag == "t":
+            return tuple(self.dec(v, path) for v in x["v"])
+        if tag == "fs":
+            return frozenset(self.dec(v, path) for v in x["v"])
+        if tag == "n":
+            return np.frombuffer(x["b"], dtype=np.dtype(x["dt"]))[0].copy()
+        if tag == "r":
+            return self.memo[x["i"]]
+        i = x["i"]
+        if tag == "l":
+            out: Any = []
+            self.memo[i] = out
+            out.extend(self.dec(v, path) for v in x["v"])
+            return out
+        if tag == "d":
+            out = self.memo[i] = {}
+            for k, v in zip(x["k"], x["v"], strict=True):
+                out[self.dec(k, path)] = self.dec(v, path)
+            return out
+        if tag == "s":
+            out = self.memo[i] = set()
+            out.update(self.dec(v, path) for v in x["v"])
+            return out
+        if tag == "a":
+            arr = np.frombuffer(x["b"], dtype=np.dtype(x["dt"])).reshape(x["sh"]).copy()
+            self.memo[i] = arr
+            return arr
+        if tag == "g":
+            bg_cls = getattr(np.random, x["bg"], None)
+            if bg_cls is None or not isinstance(bg_cls, type) or not issubclass(bg_cls, np.random.BitGenerator):
+                raise CheckpointError(path, f"unknown bit generator {x['bg']!r}")
+            bg = bg_cls()
+            gen = self.memo[i] = np.random.Generator(bg)
+            bg.state = self.dec(x["st"], path)
+            return gen
+        if tag in ("o", "h"):
+            cls = _find_class(x["c"], path)
+            obj = cls.__new__(cls)
+            self.memo[i] = obj
+            if tag == "h":
+                obj.restore_checkpoint_state(self.dec(x["v"], path))
+                return obj
+            for k, v in x["f"].items():
+                object.__setattr__(obj, k, self.dec(v, f"{path}.{k}"))
+            return obj
+        raise CheckpointError(path, f"unknown tag {tag!r} (a checkpoint of another version?)")
+
+
+def to_plain(obj: Any, path: str = "state") -> Any:
+    """``obj`` as msgpack-ready data (see the module docstring for what is allowed)."""
+    return _Encoder().enc(obj, path)
+
+
+def from_plain(data: Any, path: str = "state") -> Any:
+    """The inverse of :func:`to_plain`."""
+    return _Decoder().dec(data, path)
+
+
+def node_state(node: object) -> bytes:
+    """The checkpointable state of a node object: its attributes but ``CHECKPOINT_DERIVED``."""
+    derived = set(getattr(node, "CHECKPOINT_DERIVED", ()))
+    attrs = {k: v for k, v in vars(node).items() if k not in derived}
+    blob: bytes = msgpack.packb(to_plain(attrs, type(node).__name__), use_bin_type=True)
+    return blob
+
+
+def load_node_state(node: object, blob: bytes) -> None:
+    """Overwrite ``node``'s state (built by its constructor for the same game) from :func:`node_state`."""
+    attrs = from_plain(msgpack.unpackb(blob, raw=False, strict_map_key=False), type(node).__name__)
+    if not isinstance(attrs, dict):
+        raise CheckpointError(type(node).__name__, "not a node's state")
+    for k, v in attrs.items():
+        setattr(node, k, v)
+
+
+# --------------------------------------------------------------------------- the files
+def checkpoint_path(folder: Path, node_name: str) -> Path:
+    return Path(folder) / f"{node_name.replace('/', '-')}.msgpack"
+
+
+class CheckpointStore:
+    """One node's checkpoint file, replaced atomically at every save."""
+
+    def __init__(self, folder: Path, node_name: str) -> None:
+        self.path = checkpoint_path(folder, node_name)
+        self.node_name = node_name
+        self.saves = 0
+
+    def save(self, *, run: str, tick: int, bus_seq: int, state: bytes) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_bytes(msgpack.packb({"format": FORMAT, "node": self.node_name, "run": run, "tick": int(tick),
+                                       "bus_seq": int(bus_seq), "state": state}, use_bin_type=True))
+        os.replace(tmp, self.path)
+        self.saves += 1
+
+    def load(self) -> dict[str, Any] | None:
+        """The last checkpoint, or None (none, unreadable, or another node's: logged)."""
+        try:
+            raw = self.path.read_bytes()
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            log.warning("%s: cannot read the checkpoint (%s); starting from the game's first tick", self.path, exc)
+            return None
+        try:
+            d = msgpack.unpackb(raw, raw=False)
+            ok = (isinstance(d, dict) and d.get("format") == FORMAT and d.get("node") == self.node_name
+                  and isinstance(d.get("tick"), int) and isinstance(d.get("state"), bytes))
+        except Exception:  # msgpack raises many types on garbage
+            ok = False
+        if not ok:
+            log.warning("%s: not a checkpoint of %s; starting from the game's first tick", self.path, self.node_name)
+            return None
+        return dict(d)
+
+
+# --------------------------------------------------------------------------- duplicates
+class Dedup:
+    """Drops a message already delivered: same ``(src, seq)`` (a restarted node re-sending its last tick).
+
+    Sequence numbers of one source grow; per source the numbers at or below ``floor`` and
+    those seen above it are dropped. ``window`` bounds the memory.
+    """
+
+    def __init__(self, window: int = 4096) -> None:
+        self.window = window
+        self._floor: dict[str, int] = {}
+        self._seen: dict[str, set[int]] = {}
+        self._lock = threading.Lock()
+        self.dropped = 0
+
+    def admit(self, env: Envelope) -> bool:
+        if env.src == "local":
+            return True
+        with self._lock:
+            floor = self._floor.get(env.src, 0)
+            seen = self._seen.setdefault(env.src, set())
+            if env.seq <= floor or env.seq in seen:
+                self.dropped += 1
+                return False
+            seen.add(env.seq)
+            if len(seen) > self.window:
+                keep = sorted(seen)[-self.window // 2:]
+                self._floor[env.src] = keep[0] - 1
+                self._seen[env.src] = set(keep)
+            return True
+
+    def wrap(self, handler: Callable[[str, Envelope], None]) -> Callable[[str, Envelope], None]:
+        def admit_then(rel: str, env: Envelope) -> None:
+            if self.admit(env):
+                handler(rel, env)
+        return admit_then
+
+
+# --------------------------------------------------------------------------- sim's side
+class ReplayServer:
+    """Answers ``replay/<node>?from=K;run=R`` from sim's record of the game.
+
+    The reply (msgpack): ``run`` (this game's id), ``from`` (K, or -1 when R is not this game:
+    then the whole game), ``last_seq`` (the highest sequence number sim received from that
+    node), and ``msgs``: ``[rel, payload]`` of every Tick after K and every message the node
+    may subscribe to (its rights) not yet ready at tick K, in the order sim received them.
+    """
+
+    def __init__(self, run: str, record: list[tuple[str, Envelope]], lock: threading.Lock, dt_s: float) -> None:
+        self.run = run
+        self.record = record
+        self.lock = lock
+        self.dt_s = dt_s
+        self.served = 0
+
+    def answer(self, node: str, params: dict[str, str]) -> bytes:
+        try:
+            subs = rights(node).subscribe
+        except RightsError:
+            subs = ()
+        try:
+            k = int(params.get("from", "-1"))
+        except ValueError:
+            k = -1
+        if params.get("run") != self.run:
+            k = -1
+        tick_k = Tick(seq=k, t_s=round(k * self.dt_s, 9), dt_s=self.dt_s, expect=()) if k >= 0 else None
+        with self.lock:
+            rec = list(self.record)
+        msgs: list[list[Any]] = []
+        last_seq = 0
+        for rel, env in rec:
+            if env.src == node:
+                last_seq = max(last_seq, env.seq)
+            if rel == keys.CLOCK:
+                if isinstance(env.msg, Tick) and env.msg.seq > k:
+                    msgs.append([rel, encode(env.msg, env.src, env.seq)])
+                continue
+            if not any(keys.key_matches(e, rel) for e in subs):
+                continue
+            if tick_k is not None and is_ready(env, tick_k):
+                continue
+            msgs.append([rel, encode(env.msg, env.src, env.seq)])
+        self.served += 1
+        log.info("replay for %s from tick %d: %d messages", node, k, len(msgs))
+        payload: bytes = msgpack.packb({"run": self.run, "from": k, "last_seq": last_seq, "msgs": msgs},
+                                       use_bin_type=True)
+        return payload
+
+
+def serve_replay(bus: Any, server: ReplayServer) -> None:
+    """Declare sim's ``replay/**`` queryable on a :class:`~protocol.bus.ZenohBus`."""
+    head = keys.absolute(bus.game, REPLAY) + "/"
+
+    def on_query(query: Any) -> None:
+        try:
+            key = str(query.key_expr)
+            node = key[len(head):] if key.startswith(head) else ""
+            params = {k: str(query.parameters.get(k) or "") for k in ("from", "run")}
+            query.reply(query.key_expr, server.answer(node, params))
+        except Exception:
+            log.exception("replay queryable failed")
+
+    bus._handles.append(bus.session.declare_queryable(head + "**", on_query))
+
+
+@dataclasses.dataclass
+class Replay:
+    run: str
+    start: int                          # the tick the inputs follow (-1: the whole game)
+    last_seq: int
+    msgs: list[tuple[str, Envelope]]
+
+    @property
+    def ticks(self) -> list[Tick]:
+        seen: dict[int, Tick] = {}
+        for rel, env in self.msgs:
+            if rel == keys.CLOCK and isinstance(env.msg, Tick) and env.src == SIM:
+                seen.setdefault(env.msg.seq, env.msg)
+        return [seen[s] for s in sorted(seen)]
+
+
+def fetch_replay(bus: Any, node: str, start: int, run: str, timeout_s: float = 10.0) -> Replay | None:
+    """Ask sim for the inputs of ``node`` since tick ``start``; None if no sim answers (logged)."""
+    import zenoh  # noqa: PLC0415 - only the shells of live games (ZenohBus) ask; algorithms never import zenoh
+
+    sel = zenoh.Selector(keys.absolute(bus.game, f"{REPLAY}/{node}"), {"from": str(start), "run": run})
+    try:
+        for rep in bus.session.get(sel, timeout=timeout_s):
+            if rep.ok is None:
+                continue
+            d = msgpack.unpackb(rep.ok.payload.to_bytes(), raw=False)
+            msgs = []
+            for rel, payload in d["msgs"]:
+                try:
+                    msgs.append((str(rel), decode(payload)))
+                except WireError as exc:
+                    log.warning("replay: a bad message on %s dropped: %s", rel, exc)
+            return Replay(run=str(d["run"]), start=int(d["from"]), last_seq=int(d["last_seq"]), msgs=msgs)
+    except Exception as exc:
+        log.warning("replay query for %s failed: %s", node, exc)
+        return None
+    log.warning("no answer from sim's replay queryable for %s within %.0f s", node, timeout_s)
+    return None
+
+
+# --------------------------------------------------------------------------- the node's side
+class Durability:
+    """What :func:`protocol.shell.run_node` does to make a lockstep node durable.
+
+    ``recover`` (once, after subscribing and declaring the token) restores the last
+    checkpoint and returns the replayed ticks; ``saved`` after each handled tick writes the
+    checkpoint. ``dedup`` filters every input.
+    """
+
+    def __init__(self, bus: Any, node: Any, subscriptions: Sequence[str], folder: Path | None) -> None:
+        self.bus = bus
+        self.node = node
+        self.subs = tuple(subscriptions)
+        self.store = CheckpointStore(folder, node.name) if folder is not None else None
+        self.run = ""
+        self.restored_tick = -1
+        self.replayed = 0
+
+    def recover(self, put: Callable[[str, Envelope], None], realtime: bool) -> list[Tick]:
+        """Restore the checkpoint and feed the inputs since into ``put``; returns the ticks to replay."""
+        ck = self.store.load() if self.store is not None else None
+        start = int(ck["tick"]) if ck is not None else -1
+        rep = fetch_replay(self.bus, self.node.name, start, str(ck["run"]) if ck else "")
+        if rep is None:
+            return []
+        self.run = rep.run
+        if realtime:  # no barrier, no replay: only never reuse a sequence number sim has seen
+            self.bus._seq = max(self.bus._seq, rep.last_seq)
+            return []
+        if ck is not None and rep.start == start:
+            load_node_state(self.node, ck["state"])
+            self.bus._seq = int(ck["bus_seq"])
+            self.restored_tick = start
+            log.info("%s: restored the checkpoint of tick %d", self.node.name, start)
+        elif ck is not None:
+            log.warning("%s: the checkpoint is of another game; replaying this one from its first tick",
+                        self.node.name)
+        ticks = rep.ticks
+        if not ticks:
+            return []   # the game has not started: nothing happened yet
+        for rel, env in rep.msgs:
+            if rel != keys.CLOCK and any(keys.key_matches(e, rel) for e in self.subs):
+                put(rel, env)
+        self.replayed = len(ticks)
+        log.warning("%s: resuming: replaying ticks %d..%d (from %s)", self.node.name, ticks[0].seq, ticks[-1].seq,
+                    f"the checkpoint of tick {start}" if self.restored_tick >= 0 else "the game's first tick")
+        return ticks
+
+    def skip_outputs(self, outputs: Iterable[object]) -> None:
+        """A replayed tick the first life had acked: advance the sequence numbers as if sent."""
+        self.bus._seq += sum(1 for _ in outputs) + 1   # + its Ack
+
+    def saved(self, tick: Tick) -> None:
+        if self.store is not None:
+            self.store.save(run=self.run, tick=tick.seq, bus_seq=self.bus._seq, state=node_state(self.node))

@@ -1,0 +1,194 @@
+"""Durability over real processes (issue 11): kill -9 a node, the launcher restarts it, nothing is lost.
+
+The launcher (secure by default: a restarted node reuses its identity) supervises fusion and
+the sensors; a killed node resumes from its checkpoint (RUN/checkpoints) and sim's replay of
+the inputs since, while the lockstep clock waits for it (required roles). The game's metrics
+then equal the uninterrupted game's, whatever tick the kill lands on: during X0* (fusion's
+first tick), early, mid-game. Ticks are read from the checkpoint files, so the test needs no
+session of its own on the secure router.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import pytest
+
+from protocol import scenario as scen
+from sim.game import comparable, play_in_process
+
+from .conftest import ROOT, SMALL, free_port, wait_for
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def reference() -> dict[str, Any]:
+    return comparable(play_in_process(scen.load(SMALL), 1).metrics)
+
+
+class Launch:
+    def __init__(self, tmp: Path, *extra: str, scenario: Path = SMALL) -> None:
+        self.port = free_port()
+        self.out = tmp / "run"
+        self.log = tmp / "launch.log"
+        with open(self.log, "wb") as f:
+            self.p = subprocess.Popen([sys.executable, "-m", "deploy.launch", str(scenario), "--seed", "1", "--out",
+                                       str(self.out), "--no-gif", "--router", f"tcp/127.0.0.1:{self.port}",
+                                       "--game", f"d{self.port}", *extra],
+                                      cwd=ROOT, stdout=f, stderr=subprocess.STDOUT)
+
+    def tick(self, node: str) -> int:
+        """The tick of ``node``'s last checkpoint (-1: none yet)."""
+        try:
+            d = msgpack.unpackb((self.out / "checkpoints" / f"{node}.msgpack").read_bytes(), raw=False)
+            return int(d["tick"])
+        except (OSError, ValueError, KeyError, msgpack.UnpackException):
+            return -1
+
+    def pid(self, name: str) -> int | None:
+        """The pid of the launcher's child ``name`` (``fusion``, ``sensor-2``...)."""
+        want = ["-m", "fusion"] if name == "fusion" else ["-m", "agents.sensor", "--id", name.split("-")[1]]
+        ps = subprocess.run(["ps", "-e", "-o", "pid=,ppid=,args="], capture_output=True, text=True).stdout
+        for line in ps.splitlines():
+            pid, ppid, args = line.split(None, 2)
+            words = args.split()
+            if int(ppid) == self.p.pid and any(words[j:j + len(want)] == want for j in range(len(words))):
+                return int(pid)
+        return None
+
+    def kill(self, name: str) -> None:
+        pid = self.pid(name)
+        assert pid is not None, f"no {name} child"
+        os.kill(pid, signal.SIGKILL)
+
+    def wait(self, timeout: float = 600) -> int:
+        try:
+            return self.p.wait(timeout)
+        finally:
+            if self.p.poll() is None:
+                self.p.send_signal(signal.SIGTERM)
+                self.p.wait(30)
+
+    def text(self) -> str:
+        return self.log.read_text(errors="replace")
+
+    def metrics(self) -> dict[str, Any]:
+        m: dict[str, Any] = json.loads((self.out / "metrics.json").read_text())
+        return m
+
+
+def _kill_at(tmp: Path, node: str, tick: int) -> Launch:
+    g = Launch(tmp)
+    wait_for(lambda: g.tick(node) >= tick or g.p.poll() is not None, 300, f"{node} at tick {tick}")
+    assert g.p.poll() is None, g.text()
+    g.kill(node)
+    return g
+
+
+@pytest.mark.parametrize("node,tick", [("fusion", 3), ("fusion", 40), ("sensor-0", 25), ("sensor-2", 1)])
+def test_kill9_at_a_tick_resumes_and_equals_the_uninterrupted_game(tmp_path: Path, reference: dict[str, Any],
+                                                                   node: str, tick: int) -> None:
+    g = _kill_at(tmp_path, node, tick)
+    assert g.wait() == 0, g.text()
+    m = g.metrics()
+    assert comparable(m) == reference
+    sup = m["run"]["supervisor"]
+    assert sup["crashes"] == 1 and sup["restarts"] == 1, sup
+    assert sup["nodes"][node]["exits"] == ["killed by SIGKILL"]
+    text = g.text()
+    assert f"launch: {node} crashed (killed by SIGKILL); restarting in" in text
+    assert "supervisor: 1 crashes" in text
+    stats = json.loads((g.out / "stats" / f"{node}.json").read_text())
+    assert stats["restored_tick"] >= tick and stats["replayed_ticks"] >= 1   # it resumed, not started over
+
+
+def test_kill9_fusion_during_x0_star(tmp_path: Path, reference: dict[str, Any]) -> None:
+    """Killed while the first tick (X0*, eq. 22) is computed: no checkpoint yet, it replays the game."""
+    g = Launch(tmp_path)
+    wait_for(lambda: g.tick("sensor-0") >= 0 or g.p.poll() is not None, 300, "tick 0")
+    assert g.tick("fusion") < 1   # fusion has not finished tick 1 (tick 0 is X0*)
+    g.kill("fusion")
+    assert g.wait() == 0, g.text()
+    m = g.metrics()
+    assert comparable(m) == reference
+    assert m["game"]["captured"] == reference["game"]["captured"] and m["run"]["supervisor"]["restarts"] == 1
+
+
+def test_node_lost_for_good_stops_the_game_with_one_line(tmp_path: Path) -> None:
+    g = Launch(tmp_path, "--max-restarts", "0")
+    wait_for(lambda: g.tick("fusion") >= 2 or g.p.poll() is not None, 300, "tick 2")
+    g.kill("fusion")
+    assert g.wait(120) == 1
+    lines = [ln for ln in g.text().splitlines() if "lost for good" in ln]
+    assert len(lines) == 1 and lines[0].startswith("launch: fusion is lost for good (killed by SIGKILL"), g.text()
+
+
+def test_sim_killed_the_launcher_exits_non_zero_with_one_line(tmp_path: Path) -> None:
+    g = Launch(tmp_path)
+    wait_for(lambda: g.tick("fusion") >= 2 or g.p.poll() is not None, 300, "tick 2")
+    ps = subprocess.run(["ps", "-e", "-o", "pid=,ppid=,args="], capture_output=True, text=True).stdout
+    sim = [int(ln.split()[0]) for ln in ps.splitlines()
+           if int(ln.split()[1]) == g.p.pid and " -m sim serve " in ln]
+    assert len(sim) == 1
+    t0 = time.monotonic()
+    os.kill(sim[0], signal.SIGKILL)
+    assert g.wait(60) == 1
+    assert time.monotonic() - t0 < 10
+    assert "launch: sim killed by SIGKILL: the game cannot go on without it" in g.text()
+
+
+def test_nodes_leave_within_5_s_when_sim_dies(procs: Any, tmp_path: Path) -> None:
+    """By hand (no launcher): fusion and the sensors notice sim's token gone and exit 4 with a clear line."""
+    from protocol.bus import open_router  # noqa: PLC0415 - zenoh only for this test's own router
+
+    port = free_port()
+    router = open_router(listen=(f"tcp/127.0.0.1:{port}",))
+    try:
+        z = ["--connect", f"tcp/127.0.0.1:{port}", "--game", f"s{port}", "--insecure"]
+        ck = tmp_path / "ck"
+        procs.start("sim", "-m", "sim", "serve", str(SMALL), "--out", str(tmp_path / "run"), "--no-gif", *z)
+        procs.start("fusion", "-m", "fusion", *z, "--checkpoint-dir", str(ck))
+        for s in scen.load(SMALL).sensors:
+            procs.start(f"sensor-{s.id}", "-m", "agents.sensor", "--id", str(s.id), *z, "--checkpoint-dir", str(ck))
+        wait_for(lambda: (ck / "fusion.msgpack").exists(), 120, "fusion's first checkpoint")
+        procs.items["sim"].send_signal(signal.SIGKILL)
+        t0 = time.monotonic()
+        for name, p in procs.items.items():
+            if name != "sim":
+                assert p.wait(10) == 4, procs.log(name)
+                assert "sim's liveliness token is gone" in procs.log(name)
+        assert time.monotonic() - t0 < 5.0
+    finally:
+        router.close()
+
+
+def test_chaos_random_kills_every_few_seconds_change_nothing(tmp_path: Path, reference: dict[str, Any]) -> None:
+    """A random non-sim process (fusion or a sensor) is killed every 2-4 s until game over."""
+    rnd = random.Random(11)
+    names = ["fusion"] + [f"sensor-{s.id}" for s in scen.load(SMALL).sensors]
+    g = Launch(tmp_path, "--max-restarts", "50")
+    wait_for(lambda: g.tick("fusion") >= 0 or g.p.poll() is not None, 300, "tick 0")
+    kills = 0
+    while g.p.poll() is None:
+        time.sleep(rnd.uniform(2.0, 4.0))
+        pid = g.pid(rnd.choice(names))
+        if pid is not None and g.p.poll() is None:
+            try:
+                os.kill(pid, signal.SIGKILL)
+                kills += 1
+            except ProcessLookupError:
+                pass
+    assert g.wait() == 0, g.text()
+    m = g.metrics()
+    assert kills >= 2 and m["run"]["supervisor"]["crashes"] >= 2
+    assert comparable(m) == reference

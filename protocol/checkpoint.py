@@ -398,9 +398,7 @@ class Replay:
 
 def fetch_replay(bus: Any, node: str, start: int, run: str, timeout_s: float = 10.0) -> Replay | None:
     """Ask sim for the inputs of ``node`` since tick ``start``; None if no sim answers (logged)."""
-    import zenoh  # noqa: PLC0415 - only the shells of live games (ZenohBus) ask; algorithms never import zenoh
-
-    sel = zenoh.Selector(keys.absolute(bus.game, f"{REPLAY}/{node}"), {"from": str(start), "run": run})
+    sel = f"{keys.absolute(bus.game, f'{REPLAY}/{node}')}?from={int(start)};run={run}"   # run: digits and '-'
     try:
         for rep in bus.session.get(sel, timeout=timeout_s):
             if rep.ok is None:

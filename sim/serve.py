@@ -26,6 +26,7 @@ from pathlib import Path
 from protocol import keys
 from protocol.bus import ZenohBus, ZenohOptions
 from protocol.checkpoint import Dedup, ReplayServer, serve_replay
+from protocol.errors import MttError
 from protocol.lockstep import Inbox
 from protocol.messages import Ack, Envelope, Tick
 from protocol.scenario import Scenario
@@ -56,7 +57,7 @@ class ServeConfig:
     hold_s: float = 600.0             # the longest the clock is held for a required node that is away
 
 
-class HeldTooLong(ConnectionError):
+class HeldTooLong(MttError):
     """A required node stayed away longer than the clock may be held."""
 
     def __init__(self, missing: set[str], held_s: float) -> None:

@@ -95,10 +95,22 @@ def _start_game(procs, scenario: Path, port: int, out: Path, seed: int = 1) -> t
     return sc, z
 
 
+def may_be_lost(scenario: Path, tmp_path: Path) -> Path:
+    """A copy of ``scenario`` whose sensors may all be lost (the clock drops them instead of waiting)."""
+    out = tmp_path / f"lossy-{scenario.name}"
+    out.write_text(scenario.read_text().replace("[[sensors]]\n", "[[sensors]]\nmay_be_lost = true\n"))
+    return out
+
+
 class LiveGame:
-    """A small game over real processes, and a watcher session that follows its clock."""
+    """A small game over real processes, and a watcher session that follows its clock.
+
+    Its sensors may be lost (the tests here kill them and expect the game to go on without
+    them; tests/integration/test_durable.py covers the default, where the clock waits).
+    """
 
     def __init__(self, procs, tmp_path: Path, scenario: Path = SMALL) -> None:
+        scenario = may_be_lost(scenario, tmp_path)
         self.port = free_port()
         self.router = open_router(listen=(f"tcp/127.0.0.1:{self.port}",))
         self.out = tmp_path / "run"

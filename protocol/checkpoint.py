@@ -435,6 +435,45 @@ class Durability:
         self.run = ""
         self.restored_tick = -1
         self.replayed = 0
+        self.resyncs = 0
+        self.last_sent: list[tuple[str, Any, int]] = []   # (rel, message, seq) of the last tick sent
+
+    def connected(self) -> bool:
+        """Whether the session reaches a router or a peer now (Zenoh reconnects by itself)."""
+        try:
+            info = self.bus.session.info
+            return bool(list(info.routers_zid()) or list(info.peers_zid()))
+        except Exception:  # a closed session
+            return False
+
+    def fill(self, put: Callable[[str, Envelope], None], done_seq: int) -> list[Tick]:
+        """Ask sim again for the inputs since ``done_seq`` (what we already have is dropped); its ticks."""
+        rep = fetch_replay(self.bus, self.node.name, done_seq, self.run)
+        if rep is None or rep.start != done_seq:
+            return []
+        for rel, env in rep.msgs:
+            if rel != keys.CLOCK and any(keys.key_matches(e, rel) for e in self.subs):
+                put(rel, env)
+        return rep.ticks
+
+    def sent(self, rel: str, msg: Any) -> None:
+        """Note one message of this tick as sent (with the sequence number the bus just gave it)."""
+        self.last_sent.append((rel, msg, self.bus._seq))
+
+    def resync(self, put: Callable[[str, Envelope], None], done_seq: int) -> list[Tick]:
+        """After the link came back (a router restart): send the last tick again, fetch what was missed.
+
+        What this node sent of its last tick may have died with the router: it goes again with
+        the same sequence numbers (receivers that had it drop it); the ticks after ``done_seq``
+        and the inputs sim recorded meanwhile come from sim's replay.
+        """
+        self.resyncs += 1
+        for rel, msg, seq in self.last_sent:
+            self.bus.put_bytes(rel, encode(msg, self.bus.node, seq))
+        ticks = [t for t in self.fill(put, done_seq) if t.seq > done_seq]
+        log.warning("%s: link back: sent tick %d again (%d messages), %d tick(s) missed meanwhile", self.node.name,
+                    done_seq, len(self.last_sent), len(ticks))
+        return ticks
 
     def recover(self, put: Callable[[str, Envelope], None], realtime: bool) -> list[Tick]:
         """Restore the checkpoint and feed the inputs since into ``put``; returns the ticks to replay."""

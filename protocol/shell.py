@@ -21,6 +21,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import math
 import queue
 import signal
 import threading
@@ -129,6 +130,8 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
     last_t = [0.0]
     presence_seq = [0]
     sim_gone: list[float | None] = [None]
+    resync_at: list[float | None] = [None]      # when to send the last tick again and fetch what was missed
+    link_warned = [False]
     durable = Durability(bus, node, node.subscriptions(), checkpoint_dir) if isinstance(bus, ZenohBus) else None
 
     subs = list(node.subscriptions())
@@ -147,6 +150,8 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
 
     def on_alive(r: str, nid: str, alive: bool) -> None:
         if r == "sim":
+            if alive and sim_gone[0] is not None:
+                resync_at[0] = time.monotonic() + 0.5   # sim's token is back: the link was down (router restart)
             sim_gone[0] = None if alive else time.monotonic()
         presence_seq[0] += 1
         inbox.put(f"alive/{r}/{nid}", Envelope(Presence(t_s=last_t[0], role=r, node_id=nid, alive=alive),
@@ -163,11 +168,16 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
     bus.declare_alive(role, node_id)
     log.info("%s joined game %r", node.name, bus.game)
     replay = durable.recover(replayed_put, realtime) if durable is not None else []
+    silent_until = replay[-1].seq - 1 if replay else -1   # replayed ticks the first life had acked
     last_tick_wall = time.monotonic()
     handled = 0
     done_seq = -1
     code = 0
     while not stop.is_set():
+        due = resync_at[0]
+        if due is not None and time.monotonic() >= due and durable is not None and not realtime:
+            resync_at[0] = None   # (after a pause: every session's declarations are back at the router)
+            replay += durable.resync(replayed_put, done_seq)
         if replay:
             tick = replay.pop(0)
         else:
@@ -178,10 +188,16 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
                     break
                 gone = sim_gone[0]
                 if gone is not None and time.monotonic() - gone > sim_gone_s:
-                    log.error("%s: sim's liveliness token is gone (sim died?) and the game is not over; leaving",
-                              node.name)
-                    code = 4
-                    break
+                    if durable is not None and not durable.connected():
+                        if not link_warned[0]:
+                            log.warning("%s: the link to the router is down; waiting for Zenoh to reconnect",
+                                        node.name)
+                            link_warned[0] = True
+                    else:
+                        log.error("%s: sim's liveliness token is gone (sim died?) and the game is not over; "
+                                  "leaving", node.name)
+                        code = 4
+                        break
                 if time.monotonic() - last_tick_wall > (idle_timeout_s if handled else 2 * idle_timeout_s):
                     log.warning("%s: no tick for %.0f s; leaving", node.name, idle_timeout_s)
                     code = 3
@@ -189,13 +205,18 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
                 continue
         if tick.seq <= done_seq and not realtime:
             continue   # replayed already (the live copy of a tick sim had sent before we asked)
-        silent = bool(replay)   # a replayed tick the first life acked: compute, do not send
+        silent = tick.seq <= silent_until   # a replayed tick the first life acked: compute, do not send
+        link_warned[0] = False
         last_tick_wall = time.monotonic()
         last_t[0] = tick.t_s
         if not realtime:
             # the Tick announces what is ready for it; wait for stragglers of other routes
             deadline = time.monotonic() + expect_timeout_s
+            ask_at = time.monotonic() + 1.0 if durable is not None else math.inf
             while inbox.missing(tick, subs) and time.monotonic() < deadline and not stop.is_set():
+                if durable is not None and time.monotonic() >= ask_at:   # lost on the way? sim recorded it
+                    ask_at = math.inf
+                    durable.fill(replayed_put, done_seq)
                 time.sleep(0.0005)
             short = inbox.missing(tick, subs)
             if short:
@@ -206,10 +227,17 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
             durable.skip_outputs(outputs)
         else:
             published: dict[str, int] = {}
+            if durable is not None:
+                durable.last_sent.clear()
             for rel, msg in outputs:
                 bus.publish(rel, msg)
+                if durable is not None:
+                    durable.sent(rel, msg)
                 published[rel] = published.get(rel, 0) + 1
-            bus.publish(keys.ack(node.name), ack_for(node.name, tick, published))
+            ack = ack_for(node.name, tick, published)
+            bus.publish(keys.ack(node.name), ack)
+            if durable is not None:
+                durable.sent(keys.ack(node.name), ack)
         done_seq = tick.seq
         if durable is not None and not realtime:
             durable.saved(tick)
@@ -221,7 +249,8 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
             break
     if stats_path is not None:
         stats_path.parent.mkdir(parents=True, exist_ok=True)
-        extra = {"replayed_ticks": durable.replayed, "restored_tick": durable.restored_tick} if durable else {}
+        extra = ({"replayed_ticks": durable.replayed, "restored_tick": durable.restored_tick,
+                  "resyncs": durable.resyncs} if durable else {})
         stats_path.write_text(json.dumps({"node": node.name, "ticks": handled, **bus.stats.as_dict(), **extra,
                                           "node_stats": getattr(node, "stats", {})}, sort_keys=True, default=str))
     log.info("%s: %d ticks handled, %s", node.name, handled, bus.stats.as_dict())

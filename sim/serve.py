@@ -99,7 +99,9 @@ class Barrier:
             elif not alive and name in self.live:
                 self.live.discard(name)
                 self.left.append((time.monotonic(), name))
-                log.warning("%s left (liveliness token gone): the barrier stops waiting for it", name)
+                log.warning("%s left (liveliness token gone): %s", name,
+                            "required: the clock waits for it" if name in self.required
+                            else "the barrier stops waiting for it")
             self.cond.notify_all()
 
     def on_ack(self, rel: str, env: Envelope) -> None:

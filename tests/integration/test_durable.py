@@ -14,6 +14,7 @@ import json
 import os
 import random
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -26,7 +27,7 @@ import pytest
 from protocol import scenario as scen
 from sim.game import comparable, play_in_process
 
-from .conftest import ROOT, SMALL, free_port, wait_for
+from .conftest import PAPER, ROOT, SMALL, free_port, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -37,14 +38,15 @@ def reference() -> dict[str, Any]:
 
 
 class Launch:
-    def __init__(self, tmp: Path, *extra: str, scenario: Path = SMALL) -> None:
-        self.port = free_port()
+    def __init__(self, tmp: Path, *extra: str, scenario: Path = SMALL, game: str | None = None,
+                 port: int | None = None) -> None:
+        self.port = port or free_port()
         self.out = tmp / "run"
         self.log = tmp / "launch.log"
         with open(self.log, "wb") as f:
             self.p = subprocess.Popen([sys.executable, "-m", "deploy.launch", str(scenario), "--seed", "1", "--out",
                                        str(self.out), "--no-gif", "--router", f"tcp/127.0.0.1:{self.port}",
-                                       "--game", f"d{self.port}", *extra],
+                                       "--game", game or f"d{self.port}", *extra],
                                       cwd=ROOT, stdout=f, stderr=subprocess.STDOUT)
 
     def tick(self, node: str) -> int:
@@ -172,23 +174,85 @@ def test_nodes_leave_within_5_s_when_sim_dies(procs: Any, tmp_path: Path) -> Non
         router.close()
 
 
-def test_chaos_random_kills_every_few_seconds_change_nothing(tmp_path: Path, reference: dict[str, Any]) -> None:
-    """A random non-sim process (fusion or a sensor) is killed every 2-4 s until game over."""
-    rnd = random.Random(11)
-    names = ["fusion"] + [f"sensor-{s.id}" for s in scen.load(SMALL).sensors]
-    g = Launch(tmp_path, "--max-restarts", "50")
+def test_router_restart_the_game_goes_on_and_equals_the_uninterrupted_game(tmp_path: Path,
+                                                                          reference: dict[str, Any]) -> None:
+    """A standalone secure router (deploy.router) killed mid-game and started again: every session
+    reconnects (Zenoh client reconnection), each node sends its last tick again and asks sim for what
+    it missed, and the game ends as if nothing happened."""
+    port = free_port()
+    game = f"r{port}"
+    creds = tmp_path / "creds"
+    env = dict(os.environ, XDG_CONFIG_HOME=str(tmp_path / "xdg"))
+    env.pop("MTT_CREDENTIALS", None)
+    subprocess.run([sys.executable, "-m", "deploy.credentials", str(SMALL), "--out", str(creds), "--game", game],
+                   cwd=ROOT, check=True, capture_output=True, env=env)
+    router_argv = [sys.executable, "-m", "deploy.router", "--credentials", str(creds), "--game", game,
+                   "--listen", f"tcp/127.0.0.1:{port}"]
+    routers = [subprocess.Popen(router_argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=env)]
+    try:
+        wait_for(lambda: _listening(port), 30, "the router")
+        g = Launch(tmp_path, "--no-router", "--credentials", str(creds), game=game, port=port)
+        wait_for(lambda: g.tick("fusion") >= 20 or g.p.poll() is not None, 300, "tick 20")
+        assert g.p.poll() is None, g.text()
+        routers[0].kill()
+        routers[0].wait()
+        time.sleep(1.0)
+        routers.append(subprocess.Popen(router_argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+                                        env=env))
+        assert g.wait() == 0, g.text()
+        m = g.metrics()
+        assert comparable(m) == reference
+        assert m["run"]["supervisor"]["crashes"] == 0   # nobody died: they waited for the router
+        resyncs = [json.loads((g.out / "stats" / f"{n}.json").read_text()).get("resyncs", 0)
+                   for n in ("fusion", "sensor-0", "sensor-1", "sensor-2")]
+        assert all(r >= 1 for r in resyncs), resyncs
+    finally:
+        for r in routers:
+            if r.poll() is None:
+                r.terminate()
+                r.wait(30)
+
+
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def _chaos(tmp: Path, scenario: Path, reference: dict[str, Any], gap_s: tuple[float, float], seed: int) -> int:
+    """Kill a random non-sim process, wait until the game moves again, pause ``gap_s``, again; until game over."""
+    rnd = random.Random(seed)
+    names = ["fusion"] + [f"sensor-{s.id}" for s in scen.load(scenario).sensors]
+    g = Launch(tmp, "--max-restarts", "50", scenario=scenario)
     wait_for(lambda: g.tick("fusion") >= 0 or g.p.poll() is not None, 300, "tick 0")
     kills = 0
     while g.p.poll() is None:
-        time.sleep(rnd.uniform(2.0, 4.0))
-        pid = g.pid(rnd.choice(names))
-        if pid is not None and g.p.poll() is None:
-            try:
-                os.kill(pid, signal.SIGKILL)
-                kills += 1
-            except ProcessLookupError:
-                pass
-    assert g.wait() == 0, g.text()
+        time.sleep(rnd.uniform(*gap_s))
+        victim = rnd.choice(names)
+        pid = g.pid(victim)
+        if pid is None or g.p.poll() is not None:
+            continue
+        at = max(g.tick(n) for n in names if n != victim)
+        try:
+            os.kill(pid, signal.SIGKILL)
+            kills += 1
+        except ProcessLookupError:
+            continue
+        # moving again: the others are 3 ticks further (impossible without the victim's Ack)
+        wait_for(lambda at=at, victim=victim: max(g.tick(n) for n in names if n != victim) >= at + 3
+                 or g.p.poll() is not None, 120, f"the game to move again after killing {victim}")
+    assert g.wait(1800) == 0, g.text()
     m = g.metrics()
-    assert kills >= 2 and m["run"]["supervisor"]["crashes"] >= 2
+    assert m["run"]["supervisor"]["crashes"] == kills >= 3, (kills, m["run"]["supervisor"])
     assert comparable(m) == reference
+    return kills
+
+
+def test_chaos_random_kills_every_few_seconds_change_nothing(tmp_path: Path, reference: dict[str, Any]) -> None:
+    """small.toml: a random non-sim process is killed, again 0.3-1 s after the game moves on, until game over."""
+    _chaos(tmp_path, SMALL, reference, (0.3, 1.0), seed=11)
+
+
+def test_chaos_on_the_paper_scenario(tmp_path: Path) -> None:
+    """paper.toml (8 sensors, 3 targets; minutes of wall time): a random kill 3-6 s after the game moves on."""
+    ref = comparable(play_in_process(scen.load(PAPER), 1).metrics)
+    assert _chaos(tmp_path, PAPER, ref, (3.0, 6.0), seed=5) >= 5

@@ -39,7 +39,11 @@ from viz.address import parse_address, port_free, ws_url
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m deploy.launch", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("scenario", nargs="?", help="scenario TOML file (not with --resume)")
+    p.add_argument("--resume", type=Path, metavar="RUN_DIR",
+                   help="continue the lockstep game of this run folder from every node's last checkpoint (its "
+                        "scenario, seed, strategy and identities; after the launcher was stopped or the host "
+                        "rebooted)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--out", type=Path, help="run folder (default: runs/<scenario>-<seed>)")
     cli.add_strategy_arg(p)
@@ -126,11 +130,17 @@ def _port_free(endpoint: str) -> bool:
 def main() -> int:
     args = _parser().parse_args()
     cli.setup_logging(args.verbose, args.quiet)
+    if args.resume is not None:
+        _resume_settings(args)
+    elif not args.scenario:
+        raise cli.UsageError("give a SCENARIO file (or --resume RUN_DIR)")
     sc = scen.load(args.scenario)
     keys.check_game(args.game)
     cli.check_endpoint("--router", args.router)
     out = args.out or Path("runs") / f"{sc.name}-{args.seed}"
     realtime = args.realtime or args.uav_link == "mavlink"
+    if args.resume is not None and realtime:
+        raise cli.UsageError(f"--resume {args.resume}: only a lockstep game can be resumed")
     if args.master_template and args.uav_link != "mavlink":
         raise cli.UsageError("--master-template goes with --uav-link mavlink")
     if args.master_template:
@@ -160,9 +170,11 @@ def main() -> int:
                                window_s=args.restart_window)
     except PolicyError as exc:
         raise cli.UsageError(f"--restart-*: {exc}") from None
-    kids = Supervisor(out / "logs", policy)
-    ckpt = out / "checkpoints"   # a new game: no checkpoint of an earlier one may be resumed
-    shutil.rmtree(ckpt, ignore_errors=True)
+    kids = Supervisor(out / "logs", policy, append=args.resume is not None)
+    ckpt = out / "checkpoints"
+    if args.resume is None:   # a new game: no checkpoint of an earlier one may be resumed
+        shutil.rmtree(ckpt, ignore_errors=True)
+        _write_launch(out, args, realtime, creds_dir)
     durable = ["--checkpoint-dir", str(ckpt)]
     stopping: dict[str, int | None] = {"sig": None}
 
@@ -177,6 +189,8 @@ def main() -> int:
                     "--strategy", args.strategy, "--uav-link", args.uav_link, *zargs]
         if realtime:
             sim_argv += ["--realtime", "--speed", str(args.speed)]
+        else:
+            sim_argv += durable + (["--resume"] if args.resume is not None else [])
         if args.no_gif:
             sim_argv.append("--no-gif")
         stats = out / "stats"
@@ -290,6 +304,45 @@ def _mavlink_plan(args: argparse.Namespace, sc: scen.Scenario) -> list[tuple[int
                                  "on 127.0.0.1 (a SITL or another game? pass another --mavlink-base-port)",
                                  flag="--mavlink-base-port", value=port)
     return plan
+
+
+LAUNCH_FILE = "launch.json"
+
+
+def _write_launch(out: Path, args: argparse.Namespace, realtime: bool, creds_dir: Path | None) -> None:
+    """What ``--resume`` needs to start the same game again."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / LAUNCH_FILE).write_text(json.dumps({
+        "scenario": str(Path(args.scenario).resolve()), "seed": args.seed, "strategy": args.strategy,
+        "game": args.game, "uav_link": args.uav_link, "realtime": realtime, "insecure": creds_dir is None,
+        "credentials": str(Path(creds_dir).resolve()) if creds_dir else None, "no_gif": bool(args.no_gif)},
+        indent=2) + "\n")
+
+
+def _resume_settings(args: argparse.Namespace) -> None:
+    """Fill ``args`` from RUN_DIR/launch.json (``--resume RUN_DIR``)."""
+    run = Path(args.resume)
+    if args.scenario:
+        raise cli.UsageError(f"--resume {run}: the run folder knows its scenario; give no SCENARIO")
+    try:
+        d = json.loads((run / LAUNCH_FILE).read_text())
+        scenario, seed = str(d["scenario"]), int(d["seed"])
+    except (OSError, ValueError, KeyError, TypeError):
+        raise cli.UsageError(f"--resume {run}: no readable {LAUNCH_FILE} (not a run folder of deploy.launch?)",
+                             flag="--resume", value=str(run)) from None
+    if not (run / "checkpoints" / "sim.msgpack").is_file():
+        raise cli.UsageError(f"--resume {run}: no checkpoint of sim in {run / 'checkpoints'}", flag="--resume",
+                             value=str(run))
+    if d.get("realtime"):
+        raise cli.UsageError(f"--resume {run}: only a lockstep game can be resumed", flag="--resume", value=str(run))
+    args.scenario, args.seed, args.out = scenario, seed, run
+    args.strategy = d.get("strategy", args.strategy)
+    args.game = d.get("game", args.game)
+    args.no_gif = args.no_gif or bool(d.get("no_gif"))
+    if d.get("insecure"):
+        args.insecure = True
+    elif not args.credentials and not args.insecure:
+        args.credentials = str(d.get("credentials") or run / "credentials")   # the first life's identities
 
 
 def _write_supervisor(out: Path, report: dict[str, object]) -> None:

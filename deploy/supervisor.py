@@ -103,7 +103,9 @@ class Child:
 class Supervisor:
     """The launcher's children: own process groups, restarted on crash, stopped together."""
 
-    def __init__(self, log_dir: Path, policy: RestartPolicy | None = None, out: Any = None) -> None:
+    def __init__(self, log_dir: Path, policy: RestartPolicy | None = None, out: Any = None,
+                 append: bool = False) -> None:
+        self.append = append  # logs of a resumed game go on after the first life's
         self.children: dict[str, Child] = {}
         self.log_dir = log_dir
         self.policy = policy or RestartPolicy()
@@ -128,7 +130,7 @@ class Supervisor:
             logf.close()
 
     def start(self, name: str, argv: list[str], respawn: bool = True) -> subprocess.Popen[bytes]:
-        p = self._spawn(name, argv, append=False)
+        p = self._spawn(name, argv, append=self.append)
         self.children[name] = Child(name, list(argv), respawn, p, time.monotonic())
         return p
 

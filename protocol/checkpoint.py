@@ -216,20 +216,37 @@ def from_plain(data: Any, path: str = "state") -> Any:
 
 
 def node_state(node: object) -> bytes:
-    """The checkpointable state of a node object: its attributes but ``CHECKPOINT_DERIVED``."""
-    derived = set(getattr(node, "CHECKPOINT_DERIVED", ()))
-    attrs = {k: v for k, v in vars(node).items() if k not in derived}
-    blob: bytes = msgpack.packb(to_plain(attrs, type(node).__name__), use_bin_type=True)
+    """The checkpointable state of a node object: its attributes but ``CHECKPOINT_DERIVED``.
+
+    A dotted entry ``"world.obstacles_geom"`` leaves out one attribute of the object in
+    ``node.world``: that object's other attributes are checkpointed and restored into the
+    one the node's constructor built (which keeps the derived attribute).
+    """
+    derived = tuple(getattr(node, "CHECKPOINT_DERIVED", ()))
+    top = {d for d in derived if "." not in d}
+    nested: dict[str, set[str]] = {}
+    for d in derived:
+        if "." in d:
+            a, _, b = d.partition(".")
+            nested.setdefault(a, set()).add(b)
+    attrs = {k: v for k, v in vars(node).items() if k not in top and k not in nested}
+    merge = {a: {k: v for k, v in _fields_of(getattr(node, a)).items() if k not in skip}
+             for a, skip in nested.items()}
+    blob: bytes = msgpack.packb(to_plain({"a": attrs, "m": merge}, type(node).__name__), use_bin_type=True)
     return blob
 
 
 def load_node_state(node: object, blob: bytes) -> None:
     """Overwrite ``node``'s state (built by its constructor for the same game) from :func:`node_state`."""
-    attrs = from_plain(msgpack.unpackb(blob, raw=False, strict_map_key=False), type(node).__name__)
-    if not isinstance(attrs, dict):
+    d = from_plain(msgpack.unpackb(blob, raw=False, strict_map_key=False), type(node).__name__)
+    if not isinstance(d, dict) or set(d) != {"a", "m"}:
         raise CheckpointError(type(node).__name__, "not a node's state")
-    for k, v in attrs.items():
+    for k, v in d["a"].items():
         setattr(node, k, v)
+    for a, fields in d["m"].items():
+        obj = getattr(node, a)
+        for k, v in fields.items():
+            object.__setattr__(obj, k, v)
 
 
 # --------------------------------------------------------------------------- the files
@@ -245,11 +262,11 @@ class CheckpointStore:
         self.node_name = node_name
         self.saves = 0
 
-    def save(self, *, run: str, tick: int, bus_seq: int, state: bytes) -> None:
+    def save(self, *, run: str, tick: int, bus_seq: int, state: bytes, sent: bytes = b"") -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(self.path.name + ".tmp")
         tmp.write_bytes(msgpack.packb({"format": FORMAT, "node": self.node_name, "run": run, "tick": int(tick),
-                                       "bus_seq": int(bus_seq), "state": state}, use_bin_type=True))
+                                       "bus_seq": int(bus_seq), "state": state, "sent": sent}, use_bin_type=True))
         os.replace(tmp, self.path)
         self.saves += 1
 
@@ -272,6 +289,49 @@ class CheckpointStore:
             log.warning("%s: not a checkpoint of %s; starting from the game's first tick", self.path, self.node_name)
             return None
         return dict(d)
+
+
+class Journal:
+    """An append-only file of ``(rel, envelope)`` (sim's record of the game, for ``--resume``).
+
+    Each entry is one msgpack array ``[rel, payload]`` written with one unbuffered write: a
+    process crash loses at most the entry being written, which :meth:`read` skips.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self._f: Any = None
+
+    def open(self, truncate: bool) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = open(self.path, "wb" if truncate else "ab", buffering=0)
+
+    def append(self, rel: str, env: Envelope) -> None:
+        if self._f is not None:
+            self._f.write(msgpack.packb([rel, encode(env.msg, env.src, env.seq)], use_bin_type=True))
+
+    def read(self) -> list[tuple[str, Envelope]]:
+        out: list[tuple[str, Envelope]] = []
+        try:
+            data = self.path.read_bytes()
+        except FileNotFoundError:
+            return out
+        up = msgpack.Unpacker(raw=False)
+        up.feed(data)
+        try:
+            for item in up:
+                try:
+                    out.append((str(item[0]), decode(item[1])))
+                except (WireError, IndexError, TypeError):
+                    log.warning("%s: a bad entry skipped", self.path)
+        except (msgpack.OutOfData, ValueError):
+            log.warning("%s: a truncated last entry skipped", self.path)
+        return out
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
 
 
 # --------------------------------------------------------------------------- duplicates
@@ -491,6 +551,10 @@ class Durability:
             self.bus._seq = int(ck["bus_seq"])
             self.restored_tick = start
             log.info("%s: restored the checkpoint of tick %d", self.node.name, start)
+            if ck.get("sent"):   # what the first life sent last, in case it never arrived (sim restarted too)
+                self.last_sent = list(from_plain(msgpack.unpackb(ck["sent"], raw=False, strict_map_key=False)))
+                for rel, msg, seq in self.last_sent:
+                    self.bus.put_bytes(rel, encode(msg, self.bus.node, seq))
         elif ck is not None:
             log.warning("%s: the checkpoint is of another game; replaying this one from its first tick",
                         self.node.name)
@@ -511,4 +575,5 @@ class Durability:
 
     def saved(self, tick: Tick) -> None:
         if self.store is not None:
-            self.store.save(run=self.run, tick=tick.seq, bus_seq=self.bus._seq, state=node_state(self.node))
+            sent: bytes = msgpack.packb(to_plain(self.last_sent, "sent"), use_bin_type=True)
+            self.store.save(run=self.run, tick=tick.seq, bus_seq=self.bus._seq, state=node_state(self.node), sent=sent)

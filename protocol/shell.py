@@ -171,7 +171,7 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
     silent_until = replay[-1].seq - 1 if replay else -1   # replayed ticks the first life had acked
     last_tick_wall = time.monotonic()
     handled = 0
-    done_seq = -1
+    done_seq = durable.restored_tick if durable is not None else -1   # handled by the checkpoint already
     code = 0
     while not stop.is_set():
         due = resync_at[0]

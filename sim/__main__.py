@@ -79,6 +79,10 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--settle", type=float, default=1.0, metavar="S",
                        help="pause between the last node joining and tick 0 (declarations settle)")
     serve.add_argument("--no-gif", action="store_true")
+    serve.add_argument("--checkpoint-dir", type=Path, metavar="DIR",
+                       help="lockstep: keep sim's state of every round and its record of the game here")
+    serve.add_argument("--resume", action="store_true",
+                       help="continue the game checkpointed in --checkpoint-dir (deploy.launch --resume)")
     cli.add_common_args(serve)
     cli.add_zenoh_args(serve)
     return p
@@ -277,7 +281,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
         raise cli.UsageError(f"--speed {args.speed}: expected a positive factor")
     cfg = ServeConfig(scenario=sc, game=args.game, seed=args.seed, strategy=args.strategy, uav_link=args.uav_link,
                       realtime=args.realtime, speed=args.speed, wait_nodes_s=args.wait_nodes, settle_s=args.settle,
-                      out=args.out, gif=not args.no_gif)
+                      out=args.out, gif=not args.no_gif, checkpoint_dir=args.checkpoint_dir, resume=args.resume)
+    if args.resume and not args.checkpoint_dir:
+        raise cli.UsageError("--resume: give the game's --checkpoint-dir")
     return serve(cfg, opts)
 
 

@@ -120,6 +120,8 @@ class SimNode:
     """Ground truth and the clock of one game."""
 
     name = SIM
+    #: rebuilt by the constructor, not checkpointed (protocol.checkpoint; ``deploy.launch --resume``)
+    CHECKPOINT_DERIVED = ("scenario", "world.obstacles_geom")
 
     def __init__(self, scenario: Scenario, seed: int, uav_link: str = "sim") -> None:
         if uav_link not in UAV_LINKS:

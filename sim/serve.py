@@ -17,17 +17,30 @@
 from __future__ import annotations
 
 import logging
+import math
 import os
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgpack
+
 from protocol import keys
 from protocol.bus import ZenohBus, ZenohOptions
-from protocol.checkpoint import Dedup, ReplayServer, serve_replay
+from protocol.checkpoint import (
+    CheckpointStore,
+    Dedup,
+    Journal,
+    ReplayServer,
+    from_plain,
+    load_node_state,
+    node_state,
+    serve_replay,
+    to_plain,
+)
 from protocol.errors import MttError
-from protocol.lockstep import Inbox
+from protocol.lockstep import Inbox, Outgoing
 from protocol.messages import Ack, Envelope, Tick
 from protocol.scenario import Scenario
 from protocol.shell import StopFlag, game_info_payload
@@ -55,6 +68,8 @@ class ServeConfig:
     out: Path | None = None           # run folder written at game over
     gif: bool = True
     hold_s: float = 600.0             # the longest the clock is held for a required node that is away
+    checkpoint_dir: Path | None = None  # lockstep: sim's state each round and its record (deploy.launch --resume)
+    resume: bool = False              # continue the game of checkpoint_dir
 
 
 class HeldTooLong(MttError):
@@ -174,22 +189,44 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
     required = set() if cfg.realtime else {"fusion"} | {f"sensor/{s.id}" for s in sc.sensors if not s.may_be_lost}
     barrier = Barrier(required)
     record_dedup = Dedup()
+    durable = cfg.checkpoint_dir is not None and not cfg.realtime
+    if cfg.resume and not durable:
+        raise ResumeError(cfg.checkpoint_dir, "resuming needs a lockstep game and its checkpoint folder")
+    store = CheckpointStore(cfg.checkpoint_dir, "sim") if durable and cfg.checkpoint_dir else None
+    journal = Journal(cfg.checkpoint_dir / "sim-record.log") if durable and cfg.checkpoint_dir else None
+    resumed = _resume(cfg, node, store, journal) if cfg.resume else None
+    inbox_dedups = [(expr, Dedup()) for expr in node.subscriptions()]
+    if resumed is not None:   # the record so far, and sim's inputs not yet consumed, as the first life had them
+        t_prev = round((resumed.tick - 1) * sc.game.dt_s, 9)
+        for rel, env in resumed.record:
+            if record_dedup.admit(env):
+                record.append((rel, env))
+            for expr, dd in inbox_dedups:
+                if keys.key_matches(expr, rel) and dd.admit(env) and env.t_s > t_prev:
+                    inbox.put(rel, env)
+            if isinstance(env.msg, Ack) and env.msg.seq == resumed.tick:
+                barrier.on_ack(rel, env)
+    if journal is not None:
+        journal.open(truncate=not cfg.resume)
     try:
         def on_any(rel: str, env: Envelope) -> None:
             with rec_lock:   # what a restarted node sends again (same src and seq) is recorded once
                 if record_dedup.admit(env):
                     record.append((rel, env))
+                    if journal is not None:
+                        journal.append(rel, env)
 
         bus.subscribe("**", on_any)
-        for expr in node.subscriptions():
-            bus.subscribe(expr, Dedup().wrap(inbox.put))
+        for expr, dd in inbox_dedups:
+            bus.subscribe(expr, dd.wrap(inbox.put))
         bus.subscribe("ack/*", barrier.on_ack)
         bus.subscribe("ack/*/*", barrier.on_ack)
         bus.watch_alive(barrier.on_alive)
         payload = game_info_payload(sc, cfg.seed, cfg.strategy, cfg.uav_link, cfg.realtime)
         bus.serve(keys.SCENARIO, lambda: payload)
         # the inputs a restarted node missed (protocol.checkpoint); the run id tells a checkpoint of this game
-        serve_replay(bus, ReplayServer(f"{cfg.seed}-{os.getpid()}-{time.time_ns()}", record, rec_lock, sc.game.dt_s))
+        run_id = resumed.run if resumed is not None else f"{cfg.seed}-{os.getpid()}-{time.time_ns()}"
+        serve_replay(bus, ReplayServer(run_id, record, rec_lock, sc.game.dt_s))
         bus.declare_alive("sim", 0)
 
         # publishers up front: their routes exist before the first tick
@@ -208,9 +245,17 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
         # the way; let declarations settle so that tick 0 reaches every subscriber
         time.sleep(cfg.settle_s)
         wall0 = time.perf_counter()
-        outgoing = node.start()
-        ticks = 0
+        if resumed is not None:
+            outgoing, ticks = resumed.outgoing, resumed.ticks - 1
+            bus._seq = resumed.bus_seq   # the same sequence numbers as the first life: receivers drop repeats
+            print(f"sim: resuming {cfg.checkpoint_dir} at tick {resumed.tick} ({len(record)} messages recorded)",
+                  flush=True)
+        else:
+            outgoing = node.start()
+            ticks = 0
         while True:
+            if store is not None:
+                _save(store, run_id, node, outgoing, ticks + 1, bus._seq)
             expected = barrier.snapshot()
             for rel, msg in outgoing:
                 bus.publish(rel, msg)
@@ -256,3 +301,46 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
         return 0
     finally:
         bus.close()
+        if journal is not None:
+            journal.close()
+
+
+class ResumeError(MttError):
+    """A game that cannot be resumed from ``folder``."""
+
+    def __init__(self, folder: Path | None, why: str) -> None:
+        super().__init__(f"--resume {folder}: {why}")
+        self.folder = folder
+        self.why = why
+
+
+@dataclass
+class _Resumed:
+    run: str
+    tick: int
+    bus_seq: int
+    ticks: int
+    outgoing: list[Outgoing]
+    record: list[tuple[str, Envelope]]
+
+
+def _save(store: CheckpointStore, run: str, node: SimNode, outgoing: list[Outgoing], ticks: int, bus_seq: int) -> None:
+    """sim's checkpoint of a round: its state and what it is about to send (before it sends it)."""
+    tick = outgoing[-1][1]
+    assert isinstance(tick, Tick)
+    state: bytes = msgpack.packb({"node": node_state(node), "outgoing": to_plain(outgoing, "outgoing"),
+                                  "ticks": ticks}, use_bin_type=True)
+    store.save(run=run, tick=tick.seq, bus_seq=bus_seq, state=state)
+
+
+def _resume(cfg: ServeConfig, node: SimNode, store: CheckpointStore | None, journal: Journal | None) -> _Resumed:
+    ck = store.load() if store is not None else None
+    if ck is None or journal is None:
+        raise ResumeError(cfg.checkpoint_dir, "no checkpoint of sim there")
+    d = msgpack.unpackb(ck["state"], raw=False)
+    load_node_state(node, d["node"])
+    record = journal.read()
+    if not math.isfinite(node.world.t_s):
+        raise ResumeError(cfg.checkpoint_dir, "sim's checkpoint is damaged")
+    return _Resumed(run=str(ck["run"]), tick=int(ck["tick"]), bus_seq=int(ck["bus_seq"]), ticks=int(d["ticks"]),
+                    outgoing=list(from_plain(d["outgoing"], "outgoing")), record=record)

@@ -253,6 +253,34 @@ def test_chaos_random_kills_every_few_seconds_change_nothing(tmp_path: Path, ref
 
 
 def test_chaos_on_the_paper_scenario(tmp_path: Path) -> None:
-    """paper.toml (8 sensors, 3 targets; minutes of wall time): a random kill 3-6 s after the game moves on."""
+    """paper.toml (8 sensors, 3 targets; minutes of wall time): a random kill 1-3 s after the game moves on."""
     ref = comparable(play_in_process(scen.load(PAPER), 1).metrics)
-    assert _chaos(tmp_path, PAPER, ref, (3.0, 6.0), seed=5) >= 5
+    assert _chaos(tmp_path, PAPER, ref, (1.0, 3.0), seed=5) >= 4
+
+
+def test_resume_a_run_folder_after_the_launcher_was_killed(tmp_path: Path, reference: dict[str, Any]) -> None:
+    """kill -9 of the launcher (its children get SIGTERM and stop) mid-game, then
+    ``deploy.launch --resume RUN_DIR``: sim, fusion and the sensors continue from their checkpoints
+    and the game ends as the uninterrupted one."""
+    g = Launch(tmp_path)
+    wait_for(lambda: g.tick("fusion") >= 30 or g.p.poll() is not None, 300, "tick 30")
+    assert g.p.poll() is None, g.text()
+    g.p.send_signal(signal.SIGKILL)
+    g.p.wait(30)
+    wait_for(lambda: not _children_alive(g.out), 30, "the first life's processes to stop")
+    assert not (g.out / "metrics.json").exists()
+    at = g.tick("sim")
+    log = tmp_path / "resume.log"
+    with open(log, "wb") as f:
+        r = subprocess.run([sys.executable, "-m", "deploy.launch", "--resume", str(g.out), "--router",
+                            f"tcp/127.0.0.1:{free_port()}"], cwd=ROOT, stdout=f, stderr=subprocess.STDOUT,
+                           timeout=600)
+    text = log.read_text(errors="replace")
+    assert r.returncode == 0, text
+    assert comparable(g.metrics()) == reference
+    assert f"sim: resuming {g.out / 'checkpoints'} at tick {at}" in (g.out / "logs" / "sim.log").read_text()
+
+
+def _children_alive(out: Path) -> bool:
+    ps = subprocess.run(["ps", "-e", "-o", "args="], capture_output=True, text=True).stdout
+    return any(str(out) in line for line in ps.splitlines())

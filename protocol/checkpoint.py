@@ -262,11 +262,12 @@ class CheckpointStore:
         self.node_name = node_name
         self.saves = 0
 
-    def save(self, *, run: str, tick: int, bus_seq: int, state: bytes, sent: bytes = b"") -> None:
+    def save(self, *, run: str, tick: int, bus_seq: int, state: bytes, sent: bytes = b"", t_s: float = 0.0) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(self.path.name + ".tmp")
         tmp.write_bytes(msgpack.packb({"format": FORMAT, "node": self.node_name, "run": run, "tick": int(tick),
-                                       "bus_seq": int(bus_seq), "state": state, "sent": sent}, use_bin_type=True))
+                                       "t_s": float(t_s), "bus_seq": int(bus_seq), "state": state, "sent": sent},
+                                      use_bin_type=True))
         os.replace(tmp, self.path)
         self.saves += 1
 
@@ -496,7 +497,12 @@ class Durability:
         self.restored_tick = -1
         self.replayed = 0
         self.resyncs = 0
+        self._restored: Tick | None = None
         self.last_sent: list[tuple[str, Any, int]] = []   # (rel, message, seq) of the last tick sent
+
+    def stale(self, env: Envelope) -> bool:
+        """An input the restored checkpoint has handled already (sim sends its last tick again on --resume)."""
+        return self._restored is not None and env.src != "local" and is_ready(env, self._restored)
 
     def connected(self) -> bool:
         """Whether the session reaches a router or a peer now (Zenoh reconnects by itself)."""
@@ -550,6 +556,7 @@ class Durability:
             load_node_state(self.node, ck["state"])
             self.bus._seq = int(ck["bus_seq"])
             self.restored_tick = start
+            self._restored = Tick(seq=start, t_s=float(ck.get("t_s", 0.0)), dt_s=0.0, expect=())
             log.info("%s: restored the checkpoint of tick %d", self.node.name, start)
             if ck.get("sent"):   # what the first life sent last, in case it never arrived (sim restarted too)
                 self.last_sent = list(from_plain(msgpack.unpackb(ck["sent"], raw=False, strict_map_key=False)))
@@ -576,4 +583,5 @@ class Durability:
     def saved(self, tick: Tick) -> None:
         if self.store is not None:
             sent: bytes = msgpack.packb(to_plain(self.last_sent, "sent"), use_bin_type=True)
-            self.store.save(run=self.run, tick=tick.seq, bus_seq=self.bus._seq, state=node_state(self.node), sent=sent)
+            self.store.save(run=self.run, tick=tick.seq, bus_seq=self.bus._seq, state=node_state(self.node), sent=sent,
+                            t_s=tick.t_s)

@@ -136,8 +136,12 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
 
     subs = list(node.subscriptions())
     puts = {}
+    def fresh_put(rel: str, env: Envelope) -> None:
+        if durable is None or not durable.stale(env):
+            inbox.put(rel, env)
+
     for expr in subs:
-        puts[expr] = Dedup().wrap(inbox.put)   # one per subscription: a message is delivered once per match
+        puts[expr] = Dedup().wrap(fresh_put)   # one per subscription: a message is delivered once per match
         bus.subscribe(expr, puts[expr])
 
     def on_clock(rel: str, env: Envelope) -> None:
@@ -168,6 +172,9 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
     bus.declare_alive(role, node_id)
     log.info("%s joined game %r", node.name, bus.game)
     replay = durable.recover(replayed_put, realtime) if durable is not None else []
+    if durable is not None and durable.restored_tick >= 0:   # what came before the checkpoint was loaded
+        for rel, env in inbox.take_all():
+            fresh_put(rel, env)
     silent_until = replay[-1].seq - 1 if replay else -1   # replayed ticks the first life had acked
     last_tick_wall = time.monotonic()
     handled = 0
@@ -218,6 +225,8 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
                     ask_at = math.inf
                     durable.fill(replayed_put, done_seq)
                 time.sleep(0.0005)
+            if stop.is_set():
+                break   # never handle a tick with inputs missing: a resumed game would start from it
             short = inbox.missing(tick, subs)
             if short:
                 log.warning("%s: tick %d: %d announced message(s) never arrived; going on", node.name, tick.seq, short)

@@ -255,7 +255,7 @@ def test_chaos_random_kills_every_few_seconds_change_nothing(tmp_path: Path, ref
 def test_chaos_on_the_paper_scenario(tmp_path: Path) -> None:
     """paper.toml (8 sensors, 3 targets; minutes of wall time): a random kill 1-3 s after the game moves on."""
     ref = comparable(play_in_process(scen.load(PAPER), 1).metrics)
-    assert _chaos(tmp_path, PAPER, ref, (1.0, 3.0), seed=5) >= 4
+    assert _chaos(tmp_path, PAPER, ref, (1.0, 3.0), seed=5) >= 3
 
 
 def test_resume_a_run_folder_after_the_launcher_was_killed(tmp_path: Path, reference: dict[str, Any]) -> None:

@@ -70,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="flight altitude above home (default: the scenario's altitude_m for this UAV)")
     p.add_argument("--speed", type=float, default=None,
                    help="game speed factor for stamping poses (default: estimated from the clock ticks)")
+    p.add_argument("--checkpoint-dir", metavar="DIR",
+                   help="keep the last Plan here; a restarted bridge flies it again at once (deploy.launch: "
+                        "RUN/checkpoints)")
     p.add_argument("--sitl-home", action="store_true",
                    help="print the sim_vehicle.py -l LAT,LON,ALT,HEADING that starts a SITL at this UAV's "
                         "scenario position, and exit (needs --scenario)")
@@ -167,9 +170,24 @@ def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namesp
     from bridge import events as be
     from bridge import mavlink_io as mio
     from bridge import node as bn
-    from protocol.messages import Plan, Tick
+    from protocol.checkpoint import CheckpointStore, seq_epoch
+    from protocol.messages import Plan, Tick, WireError, decode, encode
 
     inbox: queue.SimpleQueue[Plan | Tick] = queue.SimpleQueue()
+    # durable: the last Plan survives a crash; a restarted bridge that finds its UAV flying in GUIDED
+    # takes it back without a takeoff (BridgeNode) and flies this plan until the agent sends another
+    store = CheckpointStore(args.checkpoint_dir, f"bridge{sensor_id}") if args.checkpoint_dir else None
+    last = store.load() if store is not None else None
+    if last is not None:
+        try:
+            saved = decode(last["state"]).msg
+        except WireError as exc:
+            log.warning("bridge %d: the saved plan is unreadable (%s)", sensor_id, exc)
+        else:
+            if isinstance(saved, Plan):
+                inbox.put(saved)
+                log.warning("bridge %d: restarted: flying the last plan again until the agent sends another",
+                            sensor_id)
     wake_r, wake_w = os.pipe()
     os.set_blocking(wake_r, False)
     os.set_blocking(wake_w, False)
@@ -184,6 +202,8 @@ def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namesp
         if isinstance(env.msg, Plan):
             inbox.put(env.msg)
             wake()
+            if store is not None:
+                store.save(run="", tick=0, bus_seq=0, state=encode(env.msg, env.src, env.seq), t_s=env.msg.t_s)
 
     def on_clock(_key: str, env: Any) -> None:
         if isinstance(env.msg, Tick):
@@ -192,6 +212,7 @@ def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namesp
     bus.subscribe(keys.sensor(sensor_id, "plan"), on_plan)
     bus.subscribe(keys.CLOCK, on_clock)
     bus.declare_alive("bridge", sensor_id)
+    seq_epoch(bus)   # a restarted bridge never reuses a number of its first life (receivers would drop it)
 
     stop = threading.Event()
 

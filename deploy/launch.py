@@ -207,7 +207,7 @@ def main() -> int:
             for inst, s in enumerate(sc.uavs):
                 master = expand_template(args.master_template, inst, s.id)
                 kids.start(f"bridge-{s.id}", ["-m", "bridge", "--id", str(s.id), "--master", master, *zargs,
-                                              "--scenario", args.scenario, "--speed", str(args.speed)])
+                                              "--scenario", args.scenario, "--speed", str(args.speed), *durable])
         for sensor_id, sysid, port in autopilots:
             # where SITL instance i would listen, MAV_SYSID 1 + i; the bridge follows its autopilot's id
             outs = [a for g in args.gcs for a in ("--out", g)]
@@ -217,7 +217,7 @@ def main() -> int:
                        respawn=False)
             kids.start(f"bridge-{sensor_id}", ["-m", "bridge", "--id", str(sensor_id), "--master",
                                                f"tcp:127.0.0.1:{port}", "--target-system", str(sysid), *zargs,
-                                               "--scenario", args.scenario, "--speed", str(args.speed)])
+                                               "--scenario", args.scenario, "--speed", str(args.speed), *durable])
             print(f"launch: UAV {sensor_id}: simulated ArduCopter sysid {sysid} on tcp:127.0.0.1:{port}"
                   + "".join(f", out {g}" for g in args.gcs), flush=True)
         print(f"launch: {len(kids.procs)} processes for {sc.name} seed {args.seed} "

@@ -36,6 +36,7 @@ import importlib
 import logging
 import os
 import threading
+import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -457,6 +458,18 @@ class Replay:
         return [seen[s] for s in sorted(seen)]
 
 
+def seq_epoch(bus: Any) -> int:
+    """Number a publisher's messages from the wall clock in microseconds (a bridge; any node in real time).
+
+    A restarted process that does not replay its first life (nothing to replay without a
+    barrier) must never reuse a sequence number of it, or every receiver would drop its
+    messages as repeats (:class:`Dedup`): a life sends far fewer than a million messages a
+    second, so numbers from the clock grow across lives. Returns the number set.
+    """
+    bus._seq = max(bus._seq, time.time_ns() // 1000)
+    return int(bus._seq)
+
+
 def fetch_replay(bus: Any, node: str, start: int, run: str, timeout_s: float = 10.0) -> Replay | None:
     """Ask sim for the inputs of ``node`` since tick ``start``; None if no sim answers (logged)."""
     sel = f"{keys.absolute(bus.game, f'{REPLAY}/{node}')}?from={int(start)};run={run}"   # run: digits and '-'
@@ -543,15 +556,15 @@ class Durability:
 
     def recover(self, put: Callable[[str, Envelope], None], realtime: bool) -> list[Tick]:
         """Restore the checkpoint and feed the inputs since into ``put``; returns the ticks to replay."""
+        if realtime:  # no barrier, no replay: only never reuse a sequence number of the first life
+            seq_epoch(self.bus)
+            return []
         ck = self.store.load() if self.store is not None else None
         start = int(ck["tick"]) if ck is not None else -1
         rep = fetch_replay(self.bus, self.node.name, start, str(ck["run"]) if ck else "")
         if rep is None:
             return []
         self.run = rep.run
-        if realtime:  # no barrier, no replay: only never reuse a sequence number sim has seen
-            self.bus._seq = max(self.bus._seq, rep.last_seq)
-            return []
         if ck is not None and rep.start == start:
             load_node_state(self.node, ck["state"])
             self.bus._seq = int(ck["bus_seq"])

@@ -131,7 +131,7 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
     presence_seq = [0]
     sim_gone: list[float | None] = [None]
     resync_at: list[float | None] = [None]      # when to send the last tick again and fetch what was missed
-    link_warned = [False]
+    link_warned: list[Any] = [False, None]     # [link seen down while sim's token is gone, when logged]
     durable = Durability(bus, node, node.subscriptions(), checkpoint_dir) if isinstance(bus, ZenohBus) else None
 
     subs = list(node.subscriptions())
@@ -156,6 +156,7 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
         if r == "sim":
             if alive and sim_gone[0] is not None:
                 resync_at[0] = time.monotonic() + 0.5   # sim's token is back: the link was down (router restart)
+                link_warned[:] = [False, None]
             sim_gone[0] = None if alive else time.monotonic()
         presence_seq[0] += 1
         inbox.put(f"alive/{r}/{nid}", Envelope(Presence(t_s=last_t[0], role=r, node_id=nid, alive=alive),
@@ -194,12 +195,14 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
                 if game_over.is_set():
                     break
                 gone = sim_gone[0]
+                if gone is not None and durable is not None and not durable.connected():
+                    link_warned[0] = True   # sim's token went with our link (a router restart), not with sim
                 if gone is not None and time.monotonic() - gone > sim_gone_s:
-                    if durable is not None and not durable.connected():
-                        if not link_warned[0]:
-                            log.warning("%s: the link to the router is down; waiting for Zenoh to reconnect",
-                                        node.name)
-                            link_warned[0] = True
+                    if link_warned[0]:
+                        if link_warned[1] is None:
+                            log.warning("%s: the link to the router went down; waiting for Zenoh to reconnect "
+                                        "and for sim to come back", node.name)
+                            link_warned[1] = time.monotonic()
                     else:
                         log.error("%s: sim's liveliness token is gone (sim died?) and the game is not over; "
                                   "leaving", node.name)
@@ -213,7 +216,6 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
         if tick.seq <= done_seq and not realtime:
             continue   # replayed already (the live copy of a tick sim had sent before we asked)
         silent = tick.seq <= silent_until   # a replayed tick the first life acked: compute, do not send
-        link_warned[0] = False
         last_tick_wall = time.monotonic()
         last_t[0] = tick.t_s
         if not realtime:

@@ -284,3 +284,39 @@ def test_resume_a_run_folder_after_the_launcher_was_killed(tmp_path: Path, refer
 def _children_alive(out: Path) -> bool:
     ps = subprocess.run(["ps", "-e", "-o", "args="], capture_output=True, text=True).stdout
     return any(str(out) in line for line in ps.splitlines())
+
+
+def test_bridge_killed_in_a_mavlink_game_takes_the_uav_back_without_a_takeoff(tmp_path: Path) -> None:
+    """--uav-link mavlink: kill -9 of the UAV's bridge in flight. The simulated ArduCopter keeps flying
+    in GUIDED (as the real one does when its companion goes quiet: FS_GCS counts only the GCS's
+    heartbeats); the supervisor restarts the bridge, which finds it armed and flying in GUIDED and
+    resumes the last plan (kept in RUN/checkpoints) with no mode change, arming or takeoff."""
+    from sim.record import read_record  # noqa: PLC0415 - mcap reader, this test only
+
+    from .test_mavlink_game import free_base_port  # noqa: PLC0415 - shared helper of the MAVLink tests
+
+    g = Launch(tmp_path, "--uav-link", "mavlink", "--speed", "3", "--mavlink-base-port", str(free_base_port(1)))
+    plan = g.out / "checkpoints" / "bridge2.msgpack"
+    wait_for(lambda: plan.exists() or g.p.poll() is not None, 120, "the bridge's first plan")
+    time.sleep(4.0)   # 12 game seconds: armed, up, flying the plan
+    assert g.p.poll() is None, g.text()
+    ps = subprocess.run(["ps", "-e", "-o", "pid=,ppid=,args="], capture_output=True, text=True).stdout
+    pids = [int(ln.split()[0]) for ln in ps.splitlines() if int(ln.split()[1]) == g.p.pid and " -m bridge " in ln]
+    assert len(pids) == 1
+    os.kill(pids[0], signal.SIGKILL)
+    assert g.wait() == 0, g.text()
+    m = g.metrics()
+    assert m["run"]["supervisor"]["nodes"]["bridge-2"]["restarts"] == 1
+    rec = [(rel, env) for rel, env, _ in read_record(g.out / "record.mcap")]
+    status = [env for rel, env in rec if rel == "sensor/2/status"]
+    poses = [env.msg for rel, env in rec if rel == "sensor/2/pose"]
+    # the second life's numbers go on from the first's, or every receiver would drop its messages as repeats
+    assert max(p.t_s for p in poses) >= m["game"]["t_end_s"] - 2.0
+    details = [e.msg.detail for e in status]
+    first_fly = next(i for i, d in enumerate(details) if d.startswith("flying"))
+    assert not any(w in d for d in details[first_fly:] for w in ("taking off", "arming", "setting GUIDED")), details
+    log = (g.out / "logs" / "bridge-2.log").read_text()
+    assert log.index("---- launch: restarted bridge-2") < log.index("flying the last plan again")
+    top = next(i for i, p in enumerate(poses) if p.alt_m > 10.0)
+    assert min(p.alt_m for p in poses[top:]) > 5.0   # never back on the ground
+    assert m["game"]["end"] == "game_over"

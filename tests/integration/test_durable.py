@@ -117,9 +117,12 @@ def test_kill9_at_a_tick_resumes_and_equals_the_uninterrupted_game(tmp_path: Pat
 def test_kill9_fusion_during_x0_star(tmp_path: Path, reference: dict[str, Any]) -> None:
     """Killed while the first tick (X0*, eq. 22) is computed: no checkpoint yet, it replays the game."""
     g = Launch(tmp_path)
-    wait_for(lambda: g.tick("sensor-0") >= 0 or g.p.poll() is not None, 300, "tick 0")
-    assert g.tick("fusion") < 1   # fusion has not finished tick 1 (tick 0 is X0*)
+    deadline = time.monotonic() + 300
+    while g.tick("sensor-0") < 0 and g.p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.005)   # the sensors ack tick 0 at once; fusion is computing X0* meanwhile
+    fusion_tick = g.tick("fusion")
     g.kill("fusion")
+    assert fusion_tick == -1, "fusion had finished X0* before the kill"
     assert g.wait() == 0, g.text()
     m = g.metrics()
     assert comparable(m) == reference

@@ -20,6 +20,7 @@ turned into ``-``: ``sensor-3``, ``bridge-6``.
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass
 
@@ -123,6 +124,25 @@ def game_processes(sensor_ids: list[int], uav_ids: list[int]) -> list[str]:
 _ANY_PUBLISHER = (keys.CLOCK, "world/*", keys.TRACKS, "sensor/*/*", "ack/**")
 
 
+@functools.lru_cache(maxsize=4096)
+def _key_check(rel: str, src: str) -> tuple[str | None, int | None] | None:
+    """The part of :func:`source_problem` that depends on the key and the source alone.
+
+    None for a key that is no game key; else (the problem or None, the key's sensor id).
+    A pure function of two strings, memoised: every delivered message asks it, and a game
+    has a few hundred (key, source) pairs (the in-process game spent a quarter of its time here).
+    """
+    if not any(key_matches(e, rel) for e in _ANY_PUBLISHER):
+        return None
+    try:
+        allowed = rights(src).publish
+    except RightsError:
+        return f"{rel} from {src!r}: not a game process", None
+    if not any(key_matches(e, rel) for e in allowed):
+        return f"{rel} from {src!r}: that process may not publish this key", None
+    return None, keys.sensor_id_of(rel)
+
+
 def source_problem(rel: str, env: Envelope) -> str | None:
     """Why ``env`` may not arrive on ``rel`` (None: it may).
 
@@ -136,15 +156,13 @@ def source_problem(rel: str, env: Envelope) -> str | None:
     >>> source_problem("sensor/4/cmd", Envelope(Cmd(4, 0.0, 1.0, 0.0), "sensor/3", 1))
     "sensor/4/cmd from 'sensor/3': that process may not publish this key"
     """
-    if not any(key_matches(e, rel) for e in _ANY_PUBLISHER):
-        return None
-    try:
-        allowed = rights(env.src).publish
-    except RightsError:
-        return f"{rel} from {env.src!r}: not a game process"
-    if not any(key_matches(e, rel) for e in allowed):
-        return f"{rel} from {env.src!r}: that process may not publish this key"
-    sid = keys.sensor_id_of(rel)
+    # (a src that is no string, which the decoder never gives, takes the unmemoised path)
+    checked = _key_check(rel, env.src) if isinstance(env.src, str) else _key_check.__wrapped__(rel, env.src)
+    if checked is None:
+        return None  # no game key: nothing to check
+    problem, sid = checked
+    if problem is not None:
+        return problem
     body = getattr(env.msg, "sensor_id", None)
     if sid is not None and body is not None and body != sid:
         return f"{rel} from {env.src!r}: the message is about sensor {body}"

@@ -19,9 +19,9 @@ from typing import Any
 from agents.node import AgentNode
 from fusion.node import FusionNode
 from protocol import keys
-from protocol.bus import MemoryHub
+from protocol.bus import Handler, MemoryBus, MemoryHub
 from protocol.lockstep import Inbox, Node, ack_for
-from protocol.messages import Envelope, Tick, decode
+from protocol.messages import Envelope, Tick, WireError
 from protocol.scenario import Scenario
 from sim.metrics import build_metrics, sorted_record, summary_lines
 from sim.node import SimNode
@@ -39,6 +39,29 @@ class GameResult:
     stats: dict[str, Any] = field(default_factory=dict)
 
 
+class _Recorder(MemoryBus):
+    """Every message of the game, in publication order, as the hub decoded it for its subscribers.
+
+    The hub decodes each payload once for all its subscribers; recording that envelope
+    (instead of the payload bytes, decoded again after the game) decodes the log once.
+    Unlike a subscriber it sees every message, whatever its source: the record is the
+    wire as published (a payload that does not decode is a bug of a node here, and raises).
+    """
+
+    def __init__(self, hub: MemoryHub, game: str) -> None:
+        super().__init__(hub, game, "recorder")
+        self.record: list[tuple[str, Envelope]] = []
+        self.subscribe("**", self._keep)
+
+    def _keep(self, rel_key: str, env: Envelope) -> None:
+        self.record.append((rel_key, env))
+
+    def _deliver_decoded(self, rel_key: str, env: Envelope | WireError, handler: Handler) -> None:
+        if isinstance(env, WireError):  # no source check and no drop: the record keeps what was published
+            raise env
+        handler(rel_key, env)
+
+
 def make_nodes(scenario: Scenario, seed: int, strategy: str = "paper") -> list[Node]:
     """Fusion and one agent per sensor (sim is driven separately)."""
     nodes: list[Node] = [FusionNode(scenario)]
@@ -53,8 +76,8 @@ def play_in_process(scenario: Scenario, seed: int, strategy: str = "paper",
     ``hub``: bring your own, e.g. with an observer subscribed (a live view); it plays no part.
     """
     hub = MemoryHub() if hub is None else hub
-    hub.log = []
     game = keys.DEFAULT_GAME
+    recorder = _Recorder(hub, game)
     sim = SimNode(scenario, seed)
     sim_bus = hub.endpoint(game, sim.name)
     sim_inbox = Inbox()
@@ -92,7 +115,7 @@ def play_in_process(scenario: Scenario, seed: int, strategy: str = "paper",
             break
         outgoing = sim.advance(sim_inbox.take_until(tick.t_s), round_published)
     wall = time.perf_counter() - t0
-    record = [(rel, decode(payload)) for rel, payload in hub.log]
+    record = recorder.record
     metrics = build_metrics(scenario, record, seed=seed, strategy=strategy)
     stats = {"messages": len(record), "dropped": sum(b.stats.as_dict()["dropped"] for _, b, _ in wired)}
     return GameResult(metrics=metrics, record=record, wall_s=wall, stats=stats)

@@ -37,12 +37,9 @@ nothing but the record (no timestamps, no software tag).
 
 from __future__ import annotations
 
-import bisect
 import functools
 import math
-from collections import deque
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any, cast
 
@@ -57,19 +54,24 @@ from matplotlib.patches import Patch, Rectangle
 from PIL import Image
 from scipy.spatial import cKDTree
 
-from protocol import keys
-from protocol.messages import (
-    Assignment,
-    Detection,
-    Envelope,
-    Plan,
-    Pose,
-    Tracks,
-    Truth,
-    WorldEvent,
-)
 from protocol.scenario import Scenario
-from sim.errors import RenderError
+from sim.snapshots import (
+    _ARROW_S,
+    COLOURS,
+    FIGURES,
+    RenderError,
+    SensorView,
+    Snapshot,
+    TargetView,
+    TrackView,
+    _c_target_fn,
+    _moments,
+    _sector_fallback,
+    build_snapshots,
+    c_target_region,
+    key_moments,
+    snapshot_at,
+)
 
 __all__ = [
     "COLOURS", "FIGURES", "RenderError",
@@ -77,351 +79,6 @@ __all__ = [
     "build_snapshots", "snapshot_at", "key_moments", "c_target_region",
     "FrameRenderer", "render_frames", "render_animation",
 ]
-
-#: The paper's colour code (Section IV), as RGB hex strings.
-COLOURS: dict[str, str] = {
-    "ugv_detect": "#e8141c",    # red squares: UGVs in detection mode
-    "ugv_pursue": "#12a012",    # green squares: UGVs in pursuit mode
-    "uav": "#8a2be2",           # purple squares: UAVs
-    "target": "#1f3cff",        # blue polygons: targets
-    "captured": "#8c8c8c",      # hollow grey: captured / escaped targets
-    "track": "#0b1f66",         # dark blue: estimated tracks
-    "detection": "#ffd500",     # yellow diamonds
-    "detection_edge": "#8a6d00",
-    "c_target": "#8fd0ff",      # light-blue cone-like regions
-    "c_target_edge": "#4aa8e8",
-    "obstacle": "#000000",      # black polygons
-    "aoi": "#404040",
-    "background": "#ffffff",
-}
-
-#: Figure file stem -> what the paper's figure shows (used in titles).
-FIGURES: dict[str, str] = {
-    "fig2_t0": "Fig. 2: initial time t0",
-    "fig3_t1": "Fig. 3: first three detections, t1",
-    "fig4_t2": "Fig. 4: first capture, t2",
-    "fig5_t3": "Fig. 5: sensors in pursuit, t3",
-    "fig6_tf": "Fig. 6: final time tf",
-}
-
-_ARROW_S = 10.0  # the velocity arrow shows this many seconds of estimated motion
-
-
-# --------------------------------------------------------------------------- snapshots
-@dataclass(frozen=True)
-class SensorView:
-    sensor_id: int
-    platform: str          # 'ugv' | 'uav'
-    x_m: float
-    y_m: float
-    heading_rad: float
-    mode: str              # 'detect' | 'pursue' | 'deploy' | 'idle'
-    fov_radius_m: float
-
-
-@dataclass(frozen=True)
-class TargetView:
-    target_id: int
-    x_m: float
-    y_m: float
-    heading_rad: float
-    state: str             # 'active' | 'captured' | 'escaped'
-
-
-@dataclass(frozen=True)
-class TrackView:
-    track_id: int
-    x_m: float
-    y_m: float
-    vx_mps: float
-    vy_mps: float
-    status: str            # 'partial' | 'full'
-    pursuer_id: int
-    history_xy: np.ndarray = field(repr=False)  # (n, 2) estimated positions so far (read-only)
-
-
-@dataclass(frozen=True)
-class Snapshot:
-    """The game as the renderer sees it at ``t_s`` (everything stamped up to ``t_s``)."""
-
-    t_s: float
-    sensors: tuple[SensorView, ...]
-    targets: tuple[TargetView, ...]
-    tracks: tuple[TrackView, ...]                  # live tracks (latest fusion/tracks)
-    dead_tracks: tuple[np.ndarray, ...] = field(repr=False)  # histories of deleted tracks
-    detections_xy: np.ndarray = field(repr=False)  # (k, 2) detections of the last window
-    plans: tuple[tuple[int, np.ndarray], ...] = field(repr=False)  # (sensor_id, (w, 2))
-    n_detections_total: int                        # detection points received so far
-    n_captured: int
-    n_escaped: int
-    started: bool                                  # a 'start' event was seen
-    game_over: bool
-    deploy_t_s: float | None                       # latest 'deploy' assignment so far
-
-    @property
-    def n_pursuing(self) -> int:
-        return sum(1 for s in self.sensors if s.mode == "pursue")
-
-
-class _History:
-    """Growing (n, 2) buffer whose prefixes stay valid views (never written again)."""
-
-    __slots__ = ("buf", "n")
-
-    def __init__(self) -> None:
-        self.buf = np.empty((16, 2))
-        self.n = 0
-
-    def append(self, x: float, y: float) -> None:
-        if self.n == len(self.buf):
-            self.buf = np.concatenate([self.buf, np.empty_like(self.buf)])
-        self.buf[self.n] = (x, y)
-        self.n += 1
-
-    def view(self) -> np.ndarray:
-        v = self.buf[: self.n]
-        v.flags.writeable = False
-        return v
-
-
-def _pairs(record: Iterable[Sequence[Any]]) -> list[tuple[str, Envelope]]:
-    out = []
-    for item in record:
-        rel, env = item[0], item[1]
-        if not isinstance(env, Envelope):
-            raise RenderError(f"record item for {rel!r}: expected an Envelope, got {type(env).__name__}")
-        out.append((rel, env))
-    return out
-
-
-def build_snapshots(scenario: Scenario, record: Iterable[Sequence[Any]],
-                    detection_window_s: float = 5.0) -> list[Snapshot]:
-    """Fold a game record into one :class:`Snapshot` per tick.
-
-    Snapshot times are the distinct ``t_s`` of the ``world/truth`` messages (of all
-    messages if the record has no truth). Messages are applied in order of ``t_s``
-    (stable: file order among equal stamps), so that a snapshot at ``t`` holds
-    everything stamped up to ``t`` whatever order the transport delivered it in.
-
-    Parameters
-    ----------
-    scenario : Scenario
-    record : iterable of (rel_key, Envelope[, log_time_ns])
-    detection_window_s : float
-        Detections younger than this are kept in ``Snapshot.detections_xy``.
-    """
-    items = _pairs(record)
-    if not items:
-        raise RenderError("the record is empty: nothing to render")
-    items.sort(key=lambda kv: kv[1].t_s)  # stable
-    truth_t = sorted({env.t_s for rel, env in items if rel == keys.TRUTH and isinstance(env.msg, Truth)})
-    times = truth_t or sorted({env.t_s for _, env in items})
-    last_t = items[-1][1].t_s
-    if last_t > times[-1]:
-        times.append(last_t)
-
-    by_id = {s.id: s for s in scenario.sensors}
-    pose = {s.id: (s.x_m, s.y_m, s.heading_rad) for s in scenario.sensors}
-    mode_assign: dict[int, str] = {}
-    mode_plan: dict[int, str] = {}
-    plans: dict[int, np.ndarray] = {}
-    targets: dict[int, TargetView] = {}
-    captured: set[int] = set()
-    escaped: set[int] = set()
-    det: deque[tuple[float, float, float]] = deque()
-    n_det = 0
-    live: dict[int, Any] = {}          # track_id -> TrackState
-    hist: dict[int, _History] = {}
-    dead: dict[int, np.ndarray] = {}
-    started = game_over = False
-    deploy_t: float | None = None
-
-    snaps: list[Snapshot] = []
-    k = 0
-    for t in times:
-        while k < len(items) and items[k][1].t_s <= t + 1e-9:
-            rel, env = items[k]
-            msg = env.msg
-            k += 1
-            sid = keys.sensor_id_of(rel)
-            if rel == keys.TRUTH and isinstance(msg, Truth):
-                for tt in msg.targets:
-                    targets[tt.target_id] = TargetView(tt.target_id, tt.x_m, tt.y_m, tt.heading_rad, tt.state)
-                    if tt.state == "captured":
-                        captured.add(tt.target_id)
-                    elif tt.state == "escaped":
-                        escaped.add(tt.target_id)
-                for ts in msg.sensors:
-                    if ts.sensor_id in pose:
-                        pose[ts.sensor_id] = (ts.x_m, ts.y_m, ts.heading_rad)
-            elif rel == keys.TRACKS and isinstance(msg, Tracks):
-                now = {tr.track_id: tr for tr in msg.tracks}
-                for tid in live.keys() - now.keys():
-                    dead[tid] = hist[tid].view()
-                for tid, tr in now.items():
-                    hist.setdefault(tid, _History()).append(tr.x_m, tr.y_m)
-                    dead.pop(tid, None)
-                live = now
-            elif rel == keys.EVENT and isinstance(msg, WorldEvent):
-                if msg.kind == "capture" and msg.target_id >= 0:
-                    captured.add(msg.target_id)
-                elif msg.kind == "escape" and msg.target_id >= 0:
-                    escaped.add(msg.target_id)
-                elif msg.kind == "start":
-                    started = True
-                elif msg.kind == "game_over":
-                    game_over = True
-            elif sid is None or sid not in by_id:
-                continue
-            elif isinstance(msg, Pose) and rel.endswith("/pose"):
-                pose[sid] = (msg.x_m, msg.y_m, msg.heading_rad)
-            elif isinstance(msg, Assignment) and rel.endswith("/assignment"):
-                mode_assign[sid] = msg.mode
-                if msg.mode == "deploy":
-                    deploy_t = msg.t_s if deploy_t is None else max(deploy_t, msg.t_s)
-            elif isinstance(msg, Plan) and rel.endswith("/plan"):
-                mode_plan[sid] = msg.mode
-                plans[sid] = np.asarray(msg.waypoints, dtype=float).reshape(-1, 2)
-            elif isinstance(msg, Detection) and rel.endswith("/detection"):
-                for px, py in msg.points:
-                    det.append((msg.t_s, px, py))
-                n_det += len(msg.points)
-        while det and det[0][0] < t - detection_window_s:
-            det.popleft()
-
-        sensors = tuple(
-            SensorView(s.id, s.platform, *pose[s.id], mode_assign.get(s.id, mode_plan.get(s.id, "idle")),
-                       s.fov_radius_m)
-            for s in scenario.sensors)
-        tviews = []
-        for tid in sorted(targets):
-            tv = targets[tid]
-            state = "captured" if tid in captured else ("escaped" if tid in escaped else tv.state)
-            tviews.append(tv if state == tv.state else TargetView(tv.target_id, tv.x_m, tv.y_m, tv.heading_rad, state))
-        tracks = tuple(
-            TrackView(tr.track_id, tr.x_m, tr.y_m, tr.vx_mps, tr.vy_mps, tr.status, tr.pursuer_id, hist[tid].view())
-            for tid, tr in sorted(live.items()))
-        det_xy = np.array([(x, y) for _, x, y in det], dtype=float).reshape(-1, 2)
-        snaps.append(Snapshot(
-            t_s=float(t), sensors=sensors, targets=tuple(tviews), tracks=tracks,
-            dead_tracks=tuple(dead[tid] for tid in sorted(dead)), detections_xy=det_xy,
-            plans=tuple((sid, plans[sid]) for sid in sorted(plans)),
-            n_detections_total=n_det, n_captured=len(captured), n_escaped=len(escaped),
-            started=started, game_over=game_over, deploy_t_s=deploy_t,
-        ))
-    return snaps
-
-
-def snapshot_at(snapshots: Sequence[Snapshot], t_s: float) -> Snapshot:
-    """The last snapshot at or before ``t_s`` (the first one if ``t_s`` precedes them all)."""
-    if not snapshots:
-        raise RenderError("no snapshots")
-    j = bisect.bisect_right([s.t_s for s in snapshots], t_s + 1e-9) - 1
-    return snapshots[max(j, 0)]
-
-
-# --------------------------------------------------------------------------- key moments
-def _moments(snapshots: Sequence[Snapshot]) -> dict[str, tuple[float, bool]]:
-    """Key moments and whether each one actually happened (else it falls back to tf)."""
-    if not snapshots:
-        raise RenderError("no snapshots")
-
-    def first(pred: Callable[[Snapshot], bool], after: float = -math.inf) -> float | None:
-        for s in snapshots:
-            if s.t_s >= after and pred(s):
-                return s.t_s
-        return None
-
-    over = first(lambda s: s.game_over)
-    tf = over if over is not None else snapshots[-1].t_s
-    t_dep = snapshots[-1].deploy_t_s
-    if t_dep is not None:
-        t0 = first(lambda s: s.t_s > t_dep + 1e-9)
-    else:
-        t0 = first(lambda s: s.started)
-    t0_found = t0 is not None
-    t0 = t0 if t0 is not None else snapshots[0].t_s
-    t1 = first(lambda s: s.n_detections_total >= 3, after=t0)
-    t2 = first(lambda s: s.n_captured >= 1)
-    t3 = first(lambda s: s.n_pursuing >= 2)
-    if t3 is None:
-        t3 = first(lambda s: s.n_pursuing >= 1)
-    return {
-        "fig2_t0": (t0, t0_found),
-        "fig3_t1": (t1 if t1 is not None else tf, t1 is not None),
-        "fig4_t2": (t2 if t2 is not None else tf, t2 is not None),
-        "fig5_t3": (t3 if t3 is not None else tf, t3 is not None),
-        "fig6_tf": (tf, True),
-    }
-
-
-def key_moments(snapshots: Sequence[Snapshot]) -> dict[str, float]:
-    """The moments of the paper's Figs. 2-6, in seconds of game time.
-
-    * ``fig2_t0``: the initial time after deployment: the first snapshot strictly after
-      the latest ``deploy`` assignment (sim applies X0*, eq. 22, at the next step); with
-      no deploy assignment in the record, the first snapshot after the ``start`` event;
-      else the first snapshot.
-    * ``fig3_t1``: the first time (not before t0) at which at least 3 detections have
-      been received in total (detection points of all sensors, clutter included: the
-      paper's "three detections").
-    * ``fig4_t2``: the first capture (``world/event`` capture or a captured truth target).
-    * ``fig5_t3``: the first time two sensors are in pursuit mode at once; if that never
-      happens, the first time one is.
-    * ``fig6_tf``: the game-over event, else the last snapshot.
-
-    A moment that never happens (no capture, no pursuit, fewer than 3 detections) falls
-    back to ``fig6_tf``; the frame's title then says so.
-    """
-    return {k: v for k, (v, _) in _moments(snapshots).items()}
-
-
-# --------------------------------------------------------------------------- C-targets
-def _sector_fallback(position_xy: Any, velocity_xy: Any, horizon_s: float, fov_radius_m: float,
-                     heading_half_width_rad: float, speed_max_mps: float) -> shapely.Geometry:
-    """Prop. 1: a bounded 2-D cone (sector) grown by the FOV radius (Minkowski sum).
-
-    Same keywords as ``agents.decomposition.c_target`` (used when that is missing).
-    """
-    p = np.asarray(position_xy, dtype=float).reshape(2)
-    v = np.asarray(velocity_xy, dtype=float).reshape(2)
-    reach = speed_max_mps * horizon_s
-    if float(np.hypot(*v)) < 1e-3 or heading_half_width_rad >= math.pi:
-        cone = shapely.buffer(shapely.points(p), reach, quad_segs=8)
-    else:
-        head = math.atan2(v[1], v[0])
-        m = max(4, int(math.ceil(48 * heading_half_width_rad / math.pi)) + 1)
-        ang = head + np.linspace(-heading_half_width_rad, heading_half_width_rad, m)
-        cone = shapely.polygons(np.vstack([p, p + reach * np.column_stack([np.cos(ang), np.sin(ang)])]))
-    return shapely.buffer(cone, fov_radius_m, quad_segs=8)
-
-
-def _c_target_fn() -> Any:
-    try:  # agents.decomposition is another engineer's module: use it when it is there
-        from agents import decomposition  # noqa: PLC0415 - optional: the fallback is drawn without it
-    except ImportError:
-        return None
-    return getattr(decomposition, "c_target", None)
-
-
-def _ugv_fov_m(scenario: Scenario) -> float:
-    radii = [s.fov_radius_m for s in scenario.ugvs] or [s.fov_radius_m for s in scenario.sensors]
-    return float(max(radii))
-
-
-def c_target_region(scenario: Scenario, track: TrackView, fn: Any = None) -> shapely.Geometry:
-    """The C-target of a partially observed track, for display (Def. 10, Prop. 1).
-
-    A circular sector with apex at the estimate, axis along the estimated velocity,
-    half-angle ``planner.c_target_half_width_rad`` and radius
-    ``targets.v_max_mps * planner.c_target_horizon_s``, grown by the UGV FOV radius.
-    Uses :func:`agents.decomposition.c_target` when it exists (``fn`` overrides).
-    """
-    fn = fn if fn is not None else (_c_target_fn() or _sector_fallback)
-    return fn(np.array([track.x_m, track.y_m]), np.array([track.vx_mps, track.vy_mps]),
-              horizon_s=scenario.planner.c_target_horizon_s, fov_radius_m=_ugv_fov_m(scenario),
-              heading_half_width_rad=scenario.planner.c_target_half_width_rad,
-              speed_max_mps=scenario.targets.v_max_mps)
 
 
 # --------------------------------------------------------------------------- drawing helpers

@@ -60,7 +60,7 @@ from protocol.messages import (
     WorldEvent,
 )
 from protocol.scenario import Scenario
-from sim.render import COLOURS, TrackView, c_target_region
+from sim.snapshots import COLOURS, TrackView, c_target_region
 from viz import geometry as geo
 
 __all__ = [

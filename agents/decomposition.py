@@ -44,15 +44,15 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import networkx as nx
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from shapely.geometry import Polygon
+
+if TYPE_CHECKING:
+    import networkx as nx
 
 __all__ = [
     "Decomposition",
@@ -216,11 +216,7 @@ class Decomposition:
             self._csr.nbr,
             self._csr.arc,
         )
-        adj = coo_matrix(
-            (np.ones(len(self.arcs)), (self.arcs[:, 0], self.arcs[:, 1])), shape=(self.n_cells, self.n_cells)
-        )
-        _, labels = connected_components(adj, directed=False)
-        self.component = np.where(free, labels, -1)
+        self.component = np.where(free, connected_labels(self.n_cells, self.arcs), -1)
         self._free_idx = np.flatnonzero(free)
         self._cache: dict[str, Any] = {}
 
@@ -251,6 +247,8 @@ class Decomposition:
     def graph(self) -> nx.Graph:
         """Connectivity graph G (Def 8) as a networkx Graph on the free cells; arcs carry
         ``d_m`` (eq. 5). Built on first access (the planner itself uses arrays)."""
+        import networkx as nx  # noqa: PLC0415 - lazy: only this view needs it, and a sensor process never asks
+
         g = nx.Graph()
         g.add_nodes_from(self._free_idx.tolist())
         g.add_edges_from(
@@ -464,3 +462,32 @@ def observation_labels(decomp: Decomposition, c_targets: Sequence[Polygon]) -> t
         owner[better] = j
         best[better] = share
     return p_r, owner
+
+
+def connected_labels(n: int, arcs: np.ndarray) -> np.ndarray:
+    """Connected-component label of each of ``n`` nodes of the undirected graph ``arcs`` (E, 2).
+
+    Components are numbered 0, 1, ... in the order of their smallest node (isolated nodes
+    are components of their own), the numbering of ``scipy.sparse.csgraph.connected_components``.
+    Union-find in numpy: hook the larger root under the smaller across every arc, then jump
+    pointers to the roots, until no arc joins two roots. (numpy only: a sensor process loads
+    no scipy for this.)
+
+    >>> connected_labels(5, np.array([[3, 1], [4, 2]])).tolist()
+    [0, 1, 2, 1, 2]
+    """
+    parent = np.arange(n, dtype=np.int64)
+    arcs = np.asarray(arcs, dtype=np.int64).reshape(-1, 2)
+    a, b = arcs[:, 0], arcs[:, 1]
+    while True:
+        ra, rb = parent[a], parent[b]
+        join = ra != rb
+        if not join.any():
+            break
+        np.minimum.at(parent, np.maximum(ra, rb)[join], np.minimum(ra, rb)[join])  # parent[x] <= x always
+        while True:  # pointer jumping: every node to its root
+            up = parent[parent]
+            if np.array_equal(up, parent):
+                break
+            parent = up
+    return np.asarray(np.unique(parent, return_inverse=True)[1], dtype=np.int64)

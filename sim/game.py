@@ -16,8 +16,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agents.node import AgentNode
-from fusion.node import FusionNode
 from protocol import keys
 from protocol.bus import Handler, MemoryBus, MemoryHub
 from protocol.lockstep import Inbox, Node, ack_for
@@ -64,6 +62,11 @@ class _Recorder(MemoryBus):
 
 def make_nodes(scenario: Scenario, seed: int, strategy: str = "paper") -> list[Node]:
     """Fusion and one agent per sensor (sim is driven separately)."""
+    # lazy: the sim process of a launched game imports this module for write_run and
+    # GameResult only, and must not load the agents' and fusion's stacks (numba, filterpy)
+    from agents.node import AgentNode  # noqa: PLC0415 - see above
+    from fusion.node import FusionNode  # noqa: PLC0415 - see above
+
     nodes: list[Node] = [FusionNode(scenario)]
     nodes += [AgentNode(scenario, s.id, seed=seed, strategy=strategy) for s in scenario.sensors]
     return nodes

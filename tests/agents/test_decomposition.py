@@ -4,15 +4,19 @@ Prop 1) and P_R (eq. 21), each against an independent computation."""
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import time
 
 import numpy as np
 import pytest
 import shapely
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from shapely import affinity
 from shapely.geometry import LineString, Point, Polygon
 
-from agents.decomposition import Decomposition, c_target, observation_labels, polyline_length_m
+from agents.decomposition import Decomposition, c_target, connected_labels, observation_labels, polyline_length_m
 from agents.planner import pursuit_channel
 
 RECT = np.array([[-1.0, -0.6], [1.0, -0.6], [1.0, 0.6], [-1.0, 0.6]])  # UGV body, R = hypot(1, .6)
@@ -239,3 +243,26 @@ def test_build_and_label_are_fast():
     t_label = time.perf_counter() - t0
     assert d.n_cells == 10000
     assert t_build < 0.5 and t_label < 0.1
+
+
+def test_connected_labels_number_components_like_scipy() -> None:
+    """The numpy union-find gives scipy's labels (components in order of their smallest node),
+    on random graphs with isolated nodes, self-loops and repeated arcs."""
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        n = int(rng.integers(1, 400))
+        arcs = rng.integers(0, n, (int(rng.integers(0, 2 * n)), 2))
+        adj = coo_matrix((np.ones(len(arcs)), (arcs[:, 0], arcs[:, 1])), shape=(n, n))
+        assert connected_labels(n, arcs).tolist() == connected_components(adj, directed=False)[1].tolist()
+    # a long path (many pointer-jumping rounds) is one component
+    path = np.column_stack([np.arange(999, 0, -1), np.arange(998, -1, -1)])
+    assert set(connected_labels(1000, path).tolist()) == {0}
+
+
+def test_a_sensor_process_loads_neither_scipy_nor_networkx() -> None:
+    """agents.sensor imports only what a sensor uses (issue 9: lean processes). (numba imports
+    the bare ``scipy`` package to check its version; none of scipy's subpackages is loaded.)"""
+    heavy = ("scipy.sparse", "scipy.optimize", "scipy.spatial", "networkx", "matplotlib", "mcap", "filterpy")
+    code = f"import sys, agents.sensor; print(' '.join(m for m in {heavy!r} if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == ""

@@ -3,6 +3,7 @@
     .venv/bin/python bench/bench_rss.py                       # paper.toml, seed 1
     .venv/bin/python bench/bench_rss.py deploy/scenarios/fast.toml --seed 2
     .venv/bin/python bench/bench_rss.py --imports              # + what each entry point imports
+    .venv/bin/python bench/bench_rss.py --tree /tmp/base       # another checkout's code (before / after)
 
 Launches ``python -m deploy.launch SCENARIO`` on a free port and samples each of its
 processes every ``--every`` seconds until game over:
@@ -88,7 +89,8 @@ def role_of(cmdline: list[str]) -> str | None:
     return mod
 
 
-def measure(scenario: Path, seed: int, every_s: float, timeout_s: float) -> dict[str, dict[str, float]]:
+def measure(scenario: Path, seed: int, every_s: float, timeout_s: float,
+            tree: Path = ROOT) -> dict[str, dict[str, float]]:
     """Launch one game and return role -> {rss_mb, pss_mb, pss_anon_mb, pss_file_mb} (peaks)."""
     import psutil
 
@@ -97,7 +99,7 @@ def measure(scenario: Path, seed: int, every_s: float, timeout_s: float) -> dict
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "deploy.launch", str(scenario), "--seed", str(seed), "--out", f"{tmp}/run",
                "--router", f"tcp/127.0.0.1:{port}", "--game", f"rss{port}", "--no-gif", "-q"]
-        p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        p = subprocess.Popen(cmd, cwd=tree, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         t0 = time.monotonic()
         while p.poll() is None:
             if time.monotonic() - t0 > timeout_s:
@@ -108,14 +110,14 @@ def measure(scenario: Path, seed: int, every_s: float, timeout_s: float) -> dict
             except psutil.Error:
                 procs = []
             for q in procs:
+                try:
+                    role = role_of(q.cmdline())  # every time: a child sampled between fork and exec
+                except psutil.Error:             # still has the launcher's command line (and memory)
+                    continue
+                if role is None:
+                    continue
                 rec = peaks.get(q.pid)
-                if rec is None:
-                    try:
-                        role = role_of(q.cmdline())
-                    except psutil.Error:
-                        continue
-                    if role is None:
-                        continue
+                if rec is None or rec["role"] != role:  # new, or exec'd since: its figures start afresh
                     rec = peaks[q.pid] = {"role": role, "rss": 0, "pss": 0, "pss_anon": 0, "pss_file": 0}
                 hwm = _status_kb(q.pid, "VmHWM")
                 if hwm is not None:
@@ -128,20 +130,23 @@ def measure(scenario: Path, seed: int, every_s: float, timeout_s: float) -> dict
         if p.returncode != 0:
             raise SystemExit(f"bench_rss: the launch failed (exit {p.returncode}):\n{text[-2000:]}")
         run = json.loads(Path(f"{tmp}/run/metrics.json").read_text())["run"]
+    for r in peaks.values():  # two processes of one role (should not happen): keep both rows
+        while sum(1 for x in peaks.values() if x["role"] == r["role"]) > 1:
+            r["role"] += "'"
     out = {r["role"]: {"rss_mb": r["rss"] / 1024, "pss_mb": r["pss"] / 1024, "pss_anon_mb": r["pss_anon"] / 1024,
                        "pss_file_mb": r["pss_file"] / 1024} for r in peaks.values()}
     out["_run"] = {"wall_s": float(run.get("wall_s", 0.0))}
     return out
 
 
-def import_footprint(module: str) -> dict[str, Any]:
+def import_footprint(module: str, tree: Path = ROOT) -> dict[str, Any]:
     """RSS after importing the entry point's module alone (``python -c 'import M'``), and its heavy imports."""
     target = {"agents.sensor": "agents.sensor", "fusion": "fusion.__main__", "sim": "sim.__main__",
               "deploy.launch": "deploy.launch"}[module]
-    code = ("import sys, importlib, resource; importlib.import_module(%r); "
+    code = (f"import sys, importlib, resource; importlib.import_module({target!r}); "
             "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, "
-            "' '.join(m for m in %r if m in sys.modules))") % (target, HEAVY)
-    res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=False)
+            f"' '.join(m for m in {HEAVY!r} if m in sys.modules))")
+    res = subprocess.run([sys.executable, "-c", code], cwd=tree, capture_output=True, text=True, check=False)
     if res.returncode != 0:
         return {"rss_mb": float("nan"), "heavy": f"import failed: {res.stderr.strip().splitlines()[-1:]}"}
     kb, _, heavy = res.stdout.strip().partition(" ")
@@ -155,14 +160,21 @@ def main() -> None:
     ap.add_argument("--every", type=float, default=0.1, metavar="S", help="sampling period (default 0.1 s)")
     ap.add_argument("--timeout", type=float, default=600.0, metavar="S")
     ap.add_argument("--imports", action="store_true", help="also the RSS of importing each entry point alone")
+    ap.add_argument("--tree", type=Path, default=ROOT,
+                    help="the checkout whose code runs (its processes start there; default: this one)")
     args = ap.parse_args()
     path = Path(args.scenario)
     if not path.is_file():
         print(f"bench_rss: {path}: no such scenario file", file=sys.stderr)
         raise SystemExit(2)
-    res = measure(path.resolve(), args.seed, args.every, args.timeout)
+    tree = args.tree.resolve()
+    if not (tree / "deploy" / "launch.py").is_file():
+        print(f"bench_rss: --tree {tree}: not a checkout of this project (no deploy/launch.py)", file=sys.stderr)
+        raise SystemExit(2)
+    res = measure(path.resolve(), args.seed, args.every, args.timeout, tree)
     run = res.pop("_run")
-    print(f"{path.name} seed {args.seed}: launched game, game loop {run['wall_s']:.1f} s wall; peaks per process (MB)")
+    print(f"{tree}: {path.name} seed {args.seed}: launched game, game loop {run['wall_s']:.1f} s wall; "
+          "peaks per process (MB)")
     print(f"{'process':<12} {'RSS (VmHWM)':>12} {'PSS':>8} {'PSS anon':>9} {'PSS file':>9}")
     for role in sorted(res, key=lambda r: (r.startswith("sensor"), len(r), r)):
         v = res[role]
@@ -177,7 +189,7 @@ def main() -> None:
     if args.imports:
         print("\nimporting each entry point alone (python -c 'import M'): peak RSS, heavy modules loaded")
         for m in ENTRY_POINTS:
-            f = import_footprint(m)
+            f = import_footprint(m, tree)
             print(f"{m:<14} {f['rss_mb']:>6.0f} MB  {f['heavy']}")
 
 

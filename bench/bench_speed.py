@@ -22,7 +22,12 @@ Figures (``--only`` picks some):
   every cell of G_i (``plan_radius_m`` = 10 km);
 - ``x0_k1``, ``x0_k2``: ``optimal_deployment`` (eq. 22) on ``paper.toml``, k = 1 and 2;
 - ``wire``: ``decode`` of one Pose, Detection, Tick and Tracks (5 tracks), microseconds;
-- ``game``: the in-process paper game, seed 1: simulated s per wall s of the game loop;
+- ``game``, ``game_fast``, ``game_sparse``: the in-process game of ``paper.toml``, ``fast.toml``,
+  ``sparse.toml``, seed 1: simulated s per wall s of the game loop (the first game of a fresh
+  process, so loading the compiled kernels counts), the same per CPU second of the process
+  (``time.process_time``; on a loaded machine wall time measures the load, CPU time the
+  code: the game is one thread), and per wall s of a second game in the same process (warm);
+  the ratio column of these compares the per-CPU-second figures;
 - ``compile`` (current tree only): first call of the compiled kernels in a fresh process,
   with an empty numba cache (compile) and with the cache (load).
 """
@@ -42,16 +47,25 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-FIGURES = ("ldp", "mc", "gain_ugv", "gain_uav", "round_paper", "round_400_all", "x0_k1", "x0_k2", "wire", "game")
+FIGURES = ("ldp", "mc", "gain_ugv", "gain_uav", "round_paper", "round_400_all", "x0_k1", "x0_k2", "wire", "game",
+           "game_fast", "game_sparse")
+GAMES = {"game": "paper", "game_fast": "fast", "game_sparse": "sparse"}
+
+
+#: the clock of the timed figures: wall (``perf_counter``) or this process's CPU time
+#: (``process_time``; on a loaded machine the wall clock measures the load). Set by ``--clock``.
+CLOCK: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
+_clock = [time.perf_counter]
 
 
 def _median_time(fn: Callable[..., Any], repeats: int) -> float:
     fn()  # warm-up
     ts = []
+    now = _clock[0]
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = now()
         fn()
-        ts.append(time.perf_counter() - t0)
+        ts.append(now() - t0)
     return float(statistics.median(ts))
 
 
@@ -162,20 +176,27 @@ def run_figures(tree: Path, only: list[str], repeats: int) -> dict[str, Any]:
                     m.decode(b)
 
         out["wire"] = {"s": _median_time(decode_all, repeats) / (200 * len(payloads))}
-    if "game" in only:
+    for fig, name in GAMES.items():
+        if fig not in only:
+            continue
         from protocol import scenario as scen  # noqa: PLC0415 - the tree under test is on sys.path only now
         from sim.game import play_in_process  # noqa: PLC0415 - the tree under test is on sys.path only now
 
-        sc = scen.load(tree / "deploy/scenarios/paper.toml")
+        sc = scen.load(tree / f"deploy/scenarios/{name}.toml")
+        c0 = time.process_time()
         res_g = play_in_process(sc, 1)
-        out["game"] = {"x_real_time": res_g.metrics["game"]["t_end_s"] / res_g.wall_s, "wall_s": res_g.wall_s,
-                       "captured": res_g.metrics["game"]["captured"]}
+        cpu = time.process_time() - c0
+        warm = play_in_process(sc, 1)
+        t_end = res_g.metrics["game"]["t_end_s"]
+        out[fig] = {"x_real_time": t_end / res_g.wall_s, "wall_s": res_g.wall_s, "cpu_s": cpu,
+                    "x_cpu": t_end / cpu, "x_warm": t_end / warm.wall_s, "captured": res_g.metrics["game"]["captured"]}
     return out
 
 
-def _child(tree: Path, only: list[str], repeats: int, env: dict[str, str] | None = None) -> dict[str, Any]:
+def _child(tree: Path, only: list[str], repeats: int, env: dict[str, str] | None = None,
+           clock: str = "wall") -> dict[str, Any]:
     cmd = [sys.executable, str(Path(__file__).resolve()), "--tree", str(tree), "--only", ",".join(only),
-           "--repeats", str(repeats), "--json"]
+           "--repeats", str(repeats), "--clock", clock, "--json"]
     r = subprocess.run(cmd, capture_output=True, text=True, cwd=str(tree), env=env, check=False)
     if r.returncode != 0:
         raise SystemExit(f"bench_speed: the run on {tree} failed:\n{r.stderr[-2000:]}")
@@ -209,8 +230,9 @@ def _compile_times() -> dict[str, float]:
 
 
 def _fmt(name: str, v: dict[str, Any]) -> str:
-    if name == "game":
-        return f"{v['x_real_time']:.1f}x real time"
+    if name in GAMES:
+        return (f"{v['x_real_time']:.1f}x real time; {v['x_cpu']:.1f}x per CPU s; warm {v['x_warm']:.1f}x "
+                f"({v['captured']} captured)")
     if name == "wire":
         return f"{v['s'] * 1e6:.1f} us"
     s = v["s"]
@@ -230,6 +252,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5, help="repeats inside a run (default 5)")
     ap.add_argument("--only", default=",".join(FIGURES), help=f"comma-separated figures of {FIGURES}")
     ap.add_argument("--write", type=Path, help="also write the markdown table here")
+    ap.add_argument("--clock", choices=tuple(CLOCK), default="wall",
+                    help="time the figures by the wall clock (default) or by this process's CPU time")
+    ap.add_argument("--no-compile", action="store_true", help="skip the compile-time figure (it compiles afresh)")
     ap.add_argument("--tree", type=Path, help=argparse.SUPPRESS)
     ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -238,6 +263,7 @@ def main() -> None:
     if bad:
         ap.error(f"--only: unknown figure(s) {bad}; expected some of {FIGURES}")
     if args.tree is not None:  # a child: measure and print JSON
+        _clock[0] = CLOCK[args.clock]
         print(json.dumps(run_figures(args.tree.resolve(), only, args.repeats)))
         return
     trees = [("current", ROOT)]
@@ -249,11 +275,11 @@ def main() -> None:
     for rnd in range(args.rounds):
         for name, tree in trees:
             print(f"round {rnd + 1}/{args.rounds}: {name} ({tree}) ...", file=sys.stderr, flush=True)
-            runs[name].append(_child(tree, only, args.repeats))
+            runs[name].append(_child(tree, only, args.repeats, clock=args.clock))
     lines = [f"- command: `{' '.join(['.venv/bin/python', 'bench/bench_speed.py'] + sys.argv[1:])}`",
              f"- machine: nproc = {os.cpu_count()}, load average at the end: "
              f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}; {args.rounds} alternating rounds per tree, "
-             f"medians", ""]
+             f"medians; clock: {args.clock}", ""]
     head = "| figure | " + " | ".join(n for n, _ in trees) + (" | ratio (baseline / current, median of rounds) |"
                                                              if len(trees) > 1 else "")
     lines += [head, "|---" * (len(trees) + 1 + (len(trees) > 1)) + "|"]
@@ -261,15 +287,15 @@ def main() -> None:
         cells = []
         for name, _ in trees:
             vals = [r[f] for r in runs[name] if f in r]
-            key = "x_real_time" if f == "game" else "s"
             med = dict(vals[0])
-            med[key] = statistics.median(v[key] for v in vals)
+            for key in (("x_real_time", "x_cpu", "x_warm") if f in GAMES else ("s",)):
+                med[key] = statistics.median(v[key] for v in vals)
             cells.append(_fmt(f, med))
         row = f"| {f} | " + " | ".join(cells)
         if len(trees) > 1:
-            key = "x_real_time" if f == "game" else "s"
+            key = "x_cpu" if f in GAMES else "s"
             ratios = [b[f][key] / c[f][key] for b, c in zip(runs["baseline"], runs["current"], strict=True)]
-            if f == "game":
+            if f in GAMES:
                 ratios = [1.0 / x for x in ratios]
             row += f" | {statistics.median(ratios):.1f}x"
         lines.append(row + " |")
@@ -282,9 +308,10 @@ def main() -> None:
                       f"{mc['samples_for_equal_error']:.3g} samples per point (1 / sqrt(n) law from the measured "
                       f"error), about {mc['s_for_equal_error']:.3g} s: a speed-up of about "
                       f"{mc['s_for_equal_error'] / ldp['s']:.3g}x (extrapolated, not run)."]
-    ct = _compile_times()
-    lines += ["", "Compiled kernels, first call in a fresh process (current tree): "
-              + "; ".join(f"{k} {v:.2f} s" for k, v in ct.items()) + "."]
+    if not args.no_compile:
+        ct = _compile_times()
+        lines += ["", "Compiled kernels, first call in a fresh process (current tree): "
+                  + "; ".join(f"{k} {v:.2f} s" for k, v in ct.items()) + "."]
     text = "\n".join(lines)
     print(text)
     if args.write is not None:

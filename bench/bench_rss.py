@@ -11,6 +11,7 @@ processes every ``--every`` seconds until game over:
 * **peak RSS**: ``VmHWM`` of ``/proc/<pid>/status``, the kernel's own high-water mark
   (so a peak between two samples is not missed; the last sample before the process
   exits is the figure),
+* **CPU s**: user + system time of each process over its life (start-up included), as last sampled,
 * **peak PSS**: the largest ``Pss`` of ``/proc/<pid>/smaps_rollup`` seen, and its file
   and anonymous parts. PSS divides each shared page by the number of processes that map
   it: the shared libraries (numpy's, numba's LLVM, zenoh's) cost one copy per host, not
@@ -118,7 +119,12 @@ def measure(scenario: Path, seed: int, every_s: float, timeout_s: float,
                     continue
                 rec = peaks.get(q.pid)
                 if rec is None or rec["role"] != role:  # new, or exec'd since: its figures start afresh
-                    rec = peaks[q.pid] = {"role": role, "rss": 0, "pss": 0, "pss_anon": 0, "pss_file": 0}
+                    rec = peaks[q.pid] = {"role": role, "rss": 0, "pss": 0, "pss_anon": 0, "pss_file": 0, "cpu": 0.0}
+                try:
+                    ct = q.cpu_times()
+                    rec["cpu"] = max(rec["cpu"], ct.user + ct.system)
+                except psutil.Error:
+                    pass
                 hwm = _status_kb(q.pid, "VmHWM")
                 if hwm is not None:
                     rec["rss"] = max(rec["rss"], hwm)
@@ -134,7 +140,7 @@ def measure(scenario: Path, seed: int, every_s: float, timeout_s: float,
         while sum(1 for x in peaks.values() if x["role"] == r["role"]) > 1:
             r["role"] += "'"
     out = {r["role"]: {"rss_mb": r["rss"] / 1024, "pss_mb": r["pss"] / 1024, "pss_anon_mb": r["pss_anon"] / 1024,
-                       "pss_file_mb": r["pss_file"] / 1024} for r in peaks.values()}
+                       "pss_file_mb": r["pss_file"] / 1024, "cpu_s": r["cpu"]} for r in peaks.values()}
     out["_run"] = {"wall_s": float(run.get("wall_s", 0.0))}
     return out
 
@@ -175,17 +181,20 @@ def main() -> None:
     run = res.pop("_run")
     print(f"{tree}: {path.name} seed {args.seed}: launched game, game loop {run['wall_s']:.1f} s wall; "
           "peaks per process (MB)")
-    print(f"{'process':<12} {'RSS (VmHWM)':>12} {'PSS':>8} {'PSS anon':>9} {'PSS file':>9}")
+    print(f"{'process':<12} {'RSS (VmHWM)':>12} {'PSS':>8} {'PSS anon':>9} {'PSS file':>9} {'CPU s':>7}")
     for role in sorted(res, key=lambda r: (r.startswith("sensor"), len(r), r)):
         v = res[role]
-        print(f"{role:<12} {v['rss_mb']:>12.0f} {v['pss_mb']:>8.0f} {v['pss_anon_mb']:>9.0f} {v['pss_file_mb']:>9.0f}")
+        print(f"{role:<12} {v['rss_mb']:>12.0f} {v['pss_mb']:>8.0f} {v['pss_anon_mb']:>9.0f} {v['pss_file_mb']:>9.0f} "
+              f"{v['cpu_s']:>7.2f}")
     sensors = [v for r, v in res.items() if r.startswith("sensor")]
     if sensors:
         med = {k: statistics.median(v[k] for v in sensors) for k in sensors[0]}
         print(f"{'sensor (med)':<12} {med['rss_mb']:>12.0f} {med['pss_mb']:>8.0f} {med['pss_anon_mb']:>9.0f} "
-              f"{med['pss_file_mb']:>9.0f}")
+              f"{med['pss_file_mb']:>9.0f} {med['cpu_s']:>7.2f}")
     tot_rss, tot_pss = sum(v["rss_mb"] for v in res.values()), sum(v["pss_mb"] for v in res.values())
-    print(f"{'all':<12} {tot_rss:>12.0f} {tot_pss:>8.0f}   (sum of peaks: RSS counts shared pages once per process)")
+    tot_cpu = sum(v["cpu_s"] for v in res.values())
+    print(f"{'all':<12} {tot_rss:>12.0f} {tot_pss:>8.0f} {'':>9} {'':>9} {tot_cpu:>7.2f}   "
+          "(sums; RSS counts shared pages once per process; CPU s: user + sys over each process's life)")
     if args.imports:
         print("\nimporting each entry point alone (python -c 'import M'): peak RSS, heavy modules loaded")
         for m in ENTRY_POINTS:

@@ -24,9 +24,10 @@ Figures (``--only`` picks some):
 - ``wire``: ``decode`` of one Pose, Detection, Tick and Tracks (5 tracks), microseconds;
 - ``game``, ``game_fast``, ``game_sparse``: the in-process game of ``paper.toml``, ``fast.toml``,
   ``sparse.toml``, seed 1: simulated s per wall s of the game loop (the first game of a fresh
-  process, so loading the compiled kernels counts), the same per CPU second of the process
-  (``time.process_time``; on a loaded machine wall time measures the load, CPU time the
-  code: the game is one thread), and per wall s of a second game in the same process (warm);
+  process, so loading the compiled kernels counts), simulated s per CPU second of the whole
+  ``play_in_process`` call (``time.process_time``: building the nodes and the metrics included;
+  on a loaded machine wall time measures the load, CPU time the code: the game is one thread),
+  and per wall s of the game loop of a second game in the same process (warm);
   the ratio column of these compares the per-CPU-second figures;
 - ``compile`` (current tree only): first call of the compiled kernels in a fresh process,
   with an empty numba cache (compile) and with the cache (load).

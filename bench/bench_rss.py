@@ -12,10 +12,13 @@ processes every ``--every`` seconds until game over:
   (so a peak between two samples is not missed; the last sample before the process
   exits is the figure),
 * **CPU s**: user + system time of each process over its life (start-up included), as last sampled,
-* **peak PSS**: the largest ``Pss`` of ``/proc/<pid>/smaps_rollup`` seen, and its file
-  and anonymous parts. PSS divides each shared page by the number of processes that map
-  it: the shared libraries (numpy's, numba's LLVM, zenoh's) cost one copy per host, not
-  one per process, and the PSS of all processes adds up to what the game costs the host.
+* **PSS**: ``Pss`` of ``/proc/<pid>/smaps_rollup`` (and its file part) of every process at
+  the sample where the sum over the game's processes was largest (a process's own maximum
+  would be taken at game over, when the others have exited and the shared pages are divided
+  among fewer), and the largest ``Pss_Anon`` (private memory) seen. PSS divides each shared
+  page by the number of processes that map it: the shared libraries (numpy's, numba's LLVM,
+  zenoh's) cost one copy per host, not one per process, and the PSS of all processes adds up
+  to what the game costs the host.
 
 Roles: ``launch`` (the launcher, with the embedded Zenoh router), ``sim``, ``fusion``,
 ``sensor`` (one row per sensor process, and their median). ``--imports`` also prints,
@@ -92,7 +95,7 @@ def role_of(cmdline: list[str]) -> str | None:
 
 def measure(scenario: Path, seed: int, every_s: float, timeout_s: float,
             tree: Path = ROOT) -> dict[str, dict[str, float]]:
-    """Launch one game and return role -> {rss_mb, pss_mb, pss_anon_mb, pss_file_mb} (peaks)."""
+    """Launch one game and return role -> {rss_mb, pss_mb, pss_anon_mb, pss_file_mb, cpu_s} (see the module doc)."""
     import psutil
 
     port = free_port()
@@ -102,7 +105,9 @@ def measure(scenario: Path, seed: int, every_s: float, timeout_s: float,
                "--router", f"tcp/127.0.0.1:{port}", "--game", f"rss{port}", "--no-gif", "-q"]
         p = subprocess.Popen(cmd, cwd=tree, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         t0 = time.monotonic()
+        best_total, best_snap = -1, {}
         while p.poll() is None:
+            snap: dict[int, dict[str, int]] = {}
             if time.monotonic() - t0 > timeout_s:
                 p.terminate()
                 raise SystemExit(f"bench_rss: the game did not end within {timeout_s:.0f} s")
@@ -129,13 +134,19 @@ def measure(scenario: Path, seed: int, every_s: float, timeout_s: float,
                 if hwm is not None:
                     rec["rss"] = max(rec["rss"], hwm)
                 pss = _pss_kb(q.pid)
-                if pss.get("Pss", 0) > rec["pss"]:
-                    rec.update(pss=pss["Pss"], pss_anon=pss.get("Pss_Anon", 0), pss_file=pss.get("Pss_File", 0))
+                snap[q.pid] = pss
+                rec["pss_anon"] = max(rec["pss_anon"], pss.get("Pss_Anon", 0))
+            total = sum(v.get("Pss", 0) for v in snap.values())
+            if total > best_total:
+                best_total, best_snap = total, snap
             time.sleep(every_s)
         text = p.communicate()[0]
         if p.returncode != 0:
             raise SystemExit(f"bench_rss: the launch failed (exit {p.returncode}):\n{text[-2000:]}")
         run = json.loads(Path(f"{tmp}/run/metrics.json").read_text())["run"]
+    for pid, r in peaks.items():  # PSS of every process at the sample where the game's total PSS was largest
+        r["pss"] = best_snap.get(pid, {}).get("Pss", 0)
+        r["pss_file"] = best_snap.get(pid, {}).get("Pss_File", 0)
     for r in peaks.values():  # two processes of one role (should not happen): keep both rows
         while sum(1 for x in peaks.values() if x["role"] == r["role"]) > 1:
             r["role"] += "'"

@@ -23,7 +23,6 @@ from protocol.messages import Envelope, Tick, WireError
 from protocol.scenario import Scenario
 from sim.metrics import build_metrics, sorted_record, summary_lines
 from sim.node import SimNode
-from sim.record import RecordWriter
 
 # summary_lines lives in sim.metrics; importable from here for the shells that use it
 __all__ = ["GameResult", "comparable", "make_nodes", "play_in_process", "summary_lines", "write_run"]
@@ -128,6 +127,8 @@ def write_run(out: Path, scenario: Scenario, result: GameResult, *, seed: int, s
               frames: bool = True, gif: bool = True, gif_every_s: float = 2.0,
               extra_run: dict[str, Any] | None = None) -> dict[str, Path]:
     """Write the run folder: record.mcap, metrics.json, frames, animation."""
+    from sim.record import RecordWriter  # noqa: PLC0415 - mcap only when a run folder is written (not for the launcher)
+
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
     rec_path = out / "record.mcap"

@@ -39,10 +39,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
-from agents import coverage
-from agents.inputs import free_points_for, track_prior
 from protocol.messages import Assignment, Detection, Envelope, Pose, Tracks, Truth, WorldEvent
 from protocol.scenario import Scenario
 
@@ -93,6 +90,15 @@ class Gospa:
     pairs: tuple[tuple[int, int], ...]
 
 
+def _assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The optimal assignment of a cost matrix (scipy's Hungarian method, imported on first use:
+    the launcher imports this module for :func:`summary_lines` alone)."""
+    from scipy.optimize import linear_sum_assignment  # noqa: PLC0415 - lazy, see above
+
+    rows, cols = linear_sum_assignment(cost)
+    return rows, cols
+
+
 def _cost(tracks_xy: np.ndarray, truth_xy: np.ndarray, c: float, p: float) -> np.ndarray:
     d = np.hypot(tracks_xy[:, None, 0] - truth_xy[None, :, 0], tracks_xy[:, None, 1] - truth_xy[None, :, 1])
     out: np.ndarray = np.minimum(d, c) ** p
@@ -119,7 +125,7 @@ def gospa(tracks_xy: np.ndarray, truth_xy: np.ndarray, c: float, p: float = GOSP
     loc = 0.0
     if len(X) and len(Y):
         cost = _cost(X, Y, c, p)
-        rows, cols = linear_sum_assignment(cost)
+        rows, cols = _assignment(cost)
         for i, j in zip(rows, cols, strict=True):
             if cost[i, j] < c**p:
                 pairs.append((int(i), int(j)))
@@ -147,7 +153,7 @@ def ospa(tracks_xy: np.ndarray, truth_xy: np.ndarray, c: float, p: float = GOSPA
     total = c**p * (n - m)
     if m:
         cost = _cost(X, Y, c, p)
-        rows, cols = linear_sum_assignment(cost)
+        rows, cols = _assignment(cost)
         total += float(cost[rows, cols].sum())
     return float((total / n) ** (1.0 / p))
 
@@ -393,6 +399,11 @@ def _p_s_series(scenario: Scenario, pose_series: list[tuple[float, int, float, f
     """P_S (eq. 19) of the configuration X(t) sampled every ``P_S_EVERY_S``."""
     if not pose_series:
         return []
+    # lazy: P_S needs the compiled coverage kernels (numba, ~160 MB per process); the launcher
+    # imports this module for summary_lines alone and must not load them
+    from agents import coverage  # noqa: PLC0415 - see above
+    from agents.inputs import free_points_for, track_prior  # noqa: PLC0415 - see above
+
     pts, wts = free_points_for(scenario)
     prior = track_prior(scenario)
     radius = {s.id: s.fov_radius_m for s in scenario.sensors}

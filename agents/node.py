@@ -264,20 +264,25 @@ class AgentNode:
         pts, wts = free_points_for(self.scenario)
         kk = self.scenario.planner.ps_k
         p_r = self._p_r(t)
-        # receding horizon: kappa_f among the free cells within plan_radius_m (and every
-        # observation cell); the others keep a P_S below any candidate's and are only crossed
-        near = np.hypot(*(d.centroids - self._xy()).T) <= self.scenario.planner.plan_radius_m
-        cand = np.flatnonzero(d.free & (near | (p_r > 0)))
+        pl = self.scenario.planner
+        # kappa_f over every reachable cell of G_i, "stay" included (eq. 23); the optional
+        # receding horizon (plan_radius_m > 0) keeps the cells within that radius and every
+        # observation cell as candidates, the others are only crossed
+        if pl.plan_radius_m > 0:
+            near = np.hypot(*(d.centroids - self._xy()).T) <= pl.plan_radius_m
+            cand = d.free & (near | (p_r > 0))
+            cand[start] = True
+        else:
+            cand = d.free & (d.component == d.component[start])
         # P_S(X_l) with this sensor at cell l, less the constant P_S(X) (argmax and the
         # telescoping sum of eq. 23 do not depend on it): Delta P_S of every candidate at once
         ps_cell = coverage.cell_gains(X, 0, d.centroids, cand, pts, wts, self.prior, k=kk, n_theta=PLAN_N_THETA)
-        pl = self.scenario.planner
         try:
-            goal = planner.detection_goal(d, start, ps_cell, p_r)
-            path = planner.detection_channel(d, start, ps_cell, p_r, pl.w_s, pl.w_r, pl.w_d, goal=goal)
+            path = planner.detection_channel(d, start, ps_cell, p_r, pl.w_s, pl.w_r, pl.w_d, candidates=cand)
         except PlanningError:
             self.stats["planning_failures"] += 1
             return
+        goal = path[-1]
         self._set_waypoints_from(path, t, ("detect", goal))
 
     def _p_r(self, t: float) -> np.ndarray:

@@ -8,27 +8,46 @@ caller computes ``P_S`` with the sensor sitting at each cell centroid (eqs 19-20
 Detection objective and the A* cost transform
 ---------------------------------------------
 Eq. (23) maximises ``J(mu) = sum_{(l,i) in mu} R(l,i)`` over channels from the
-sensor's cell ``kappa_0`` to ``kappa_f``, with eq. (4)
+sensor's cell ``kappa_0``, with eq. (4)
 ``R(l,i) = w_S dP_S(l,i) + w_R P_R(i) - w_d d(l,i)`` and eq. (20)
-``dP_S(l,i) = P_S(i) - P_S(l)``.
+``dP_S(l,i) = P_S(i) - P_S(l)``. ``kappa_f`` is the end of the maximising channel: the
+goal and the channel are chosen together, over every reachable cell of G_i, and "stay"
+(the empty channel at ``kappa_0``, ``J = 0``) is a candidate like any other; observation
+cells compete by their reward (:func:`detection_goal`).
 
 * The ``dP_S`` term telescopes: ``sum w_S dP_S = w_S (P_S(kappa_f) - P_S(kappa_0))``,
-  a constant once both ends are fixed (it is a potential difference), so it is dropped
-  from the search without changing the argmax.
-* What is left, ``sum_i w_R P_R(i) - w_d d``, has negative arc costs
-  ``w_d d(l,i) - w_R P_R(i)`` wherever ``w_R P_R(i) > w_d d(l,i)``; maximising it over
-  simple paths is then a longest-path (prize-collecting) problem, NP-hard in general,
-  and no cost transform preserves its argmax. We add the smallest constant
-  ``M = max(0, max_arcs (w_R P_R(i) - w_d d(l,i)))`` to every arc, so that all costs
-  ``c(l,i) = w_d d(l,i) + M - w_R P_R(i)`` are non-negative, and A* then returns
-  exactly ``argmax_mu [ sum_{(l,i) in mu} R(l,i) - M |mu| ]`` (``|mu|`` = number of
-  arcs). ``M = 0`` -- the exact eq. (23) -- whenever ``w_R max P_R <= w_d d_min``. On
-  the uniform grid every arc has ``d = cell_m``, so the shifted objective is eq. (23)
-  with the effective weight ``w_d_eff = w_d + M / cell_m``
-  (see :func:`detection_arc_costs`).
-* Heuristic: ``h(n) = hops(n, kappa_f) * c_min`` with ``hops`` the Manhattan distance
-  in cells (a lower bound on the number of arcs on the 4-neighbour grid) and
-  ``c_min >= 0`` the smallest arc cost: admissible and consistent.
+  a potential difference that depends on the end cell only. So for every end cell the
+  best channel is a shortest path with arc costs ``w_d d(l,i) - w_R P_R(i)``, and one
+  Dijkstra from ``kappa_0`` gives a channel to every end cell at once
+  (:func:`detection_values`).
+* Those costs are negative wherever ``w_R P_R(i) > w_d d(l,i)``; maximising over simple
+  paths is then a longest-path (prize-collecting) problem, NP-hard in general, and no
+  cost transform preserves its argmax. Dijkstra runs on the costs shifted by the smallest
+  constant ``M = max(0, max_arcs (w_R P_R(i) - w_d d(l,i)))``,
+  ``c(l,i) = w_d d(l,i) + M - w_R P_R(i) >= 0``: per end cell ``f`` its channel ``mu_f``
+  maximises ``J(mu) - M |mu|`` (``|mu|`` = number of arcs; on the uniform grid eq. (23)
+  with ``w_d_eff = w_d + M / cell_m``, see :func:`detection_arc_costs`).
+* The shift must not decide the goal: with ``M > 0`` every shifted arc reward is
+  ``<= 0``, so the shifted objective gives observation cells no pull at all (only
+  ``Delta P_S`` would move a sensor). ``kappa_f`` is therefore the argmax over the end
+  cells of the *unshifted* value ``J(mu_f) = [J(mu_f) - M |mu_f|] + M |mu_f|``
+  (:func:`detection_goal`), "stay" (``J = 0``) included.
+* **When the shift leaves the argmax unchanged.** (a) ``M = 0`` -- if and only if
+  ``w_R P_R(i) <= w_d d(l,i)`` on every arc, i.e. on the uniform grid
+  ``w_R max P_R <= w_d cell_m``, in particular whenever no partially observed track is
+  relevant (``P_R = 0``: pure coverage search) -- the choice is exactly the unshifted
+  eq. (23) argmax over every cell and every simple channel. (b) In general, with
+  ``(f*, mu*)`` the unshifted optimum, ``J(mu*) - M |mu*| <= J(mu_{f*}) - M |mu_{f*}|``,
+  so the chosen channel is within ``M max(0, |mu*| - |mu_{f*}|)`` of the optimum and is
+  optimal whenever ``mu*`` has no more arcs than ``mu_{f*}``. It falls short when the
+  unshifted optimum threads extra observation cells whose ``w_R P_R`` exceeds ``w_d d``
+  (sweeping a C-target cell by cell); the tests check (a), (b) and such a case by brute
+  force. On ``paper.toml`` (``w_d cell_m = 0.01``) a UGV's C-target has some 30 cells,
+  ``P_R = 1/c_j ~ 0.03``, so ``M > 0`` while a relevant partial track exists.
+* With a given goal (:func:`detection_channel` with ``goal``), A* uses the heuristic
+  ``h(n) = hops(n, kappa_f) * c_min`` with ``hops`` the Manhattan distance in cells (a
+  lower bound on the number of arcs on the 4-neighbour grid) and ``c_min >= 0`` the
+  smallest arc cost: admissible and consistent.
 
 Pursuit channels use eq. (5) arc lengths with the Euclidean heuristic.
 """
@@ -53,6 +72,8 @@ __all__ = [
     "arc_rewards",
     "channel_reward",
     "detection_arc_costs",
+    "DetectionValues",
+    "detection_values",
     "detection_goal",
     "detection_channel",
     "astar_channel",
@@ -222,20 +243,122 @@ def detection_arc_costs(decomp: Decomposition, p_r: ArrayLike, w_r: float, w_d: 
     return np.maximum(raw + shift, 0.0), shift
 
 
-def detection_goal(decomp: Decomposition, start_cell: int, ps_cell: ArrayLike, p_r: ArrayLike) -> int:
-    """``kappa_f`` of eq. (23): the observation cell with the largest ``P_R + P_S``
-    among the cells reachable from ``start_cell``; if there is no reachable observation
-    cell, the reachable free cell with the largest ``P_S``. Ties -> lowest index."""
-    ps = _cell_array(decomp, ps_cell, "ps_cell")
-    pr = _cell_array(decomp, p_r, "p_r")
+def _start_cell(decomp: Decomposition, start_cell: int) -> int:
     start_cell = int(start_cell)
     if not (0 <= start_cell < decomp.n_cells) or not decomp.free[start_cell]:
         raise NoChannel(f"start cell {start_cell} is not a free cell", start=start_cell)
-    reach = decomp.component == decomp.component[start_cell]
-    obs = reach & (pr > 0)
-    cand = obs if np.any(obs) else reach
-    score = np.where(cand, pr + ps, -np.inf)
-    return int(np.argmax(score))
+    return start_cell
+
+
+@dataclass(frozen=True)
+class DetectionValues:
+    """Channels of eq. (23) from ``start`` to every cell of G_i, and their values (one Dijkstra).
+
+    Attributes
+    ----------
+    start : int, ``kappa_0`` (the sensor's cell; the empty channel "stay" ends there)
+    shifted : (C,) float, ``max_mu [J(mu) - M |mu|]`` over channels to each cell
+        (``-inf`` where unreachable); with ``M = 0`` the exact eq. (23) optimum per cell
+    value : (C,) float, the *unshifted* eq. (23) value ``J`` of that maximising channel
+        (``shifted + M * hops``); ``0`` at ``start`` ("stay")
+    hops : (C,) int, its number of arcs ``|mu|`` (-1 where unreachable)
+    parent : (C,) int, the predecessor of each cell on it (-1: none)
+    shift : float, ``M`` of :func:`detection_arc_costs`
+    """
+
+    start: int
+    shifted: np.ndarray
+    value: np.ndarray
+    hops: np.ndarray
+    parent: np.ndarray
+    shift: float
+
+    def channel_to(self, goal: int) -> list[int]:
+        """The maximising channel from ``start`` to ``goal`` (``[start]`` for "stay")."""
+        goal = int(goal)
+        if not np.isfinite(self.value[goal]):
+            raise NoChannel(f"no channel from cell {self.start} to cell {goal}", start=self.start, goal=goal)
+        path = [goal]
+        while path[-1] != self.start:
+            path.append(int(self.parent[path[-1]]))
+        return path[::-1]
+
+
+def detection_values(decomp: Decomposition, start_cell: int, ps_cell: ArrayLike, p_r: ArrayLike, w_s: float,
+                     w_r: float, w_d: float) -> DetectionValues:
+    """Eq. (23) channels from ``start_cell`` to every cell of G_i at once, and their values.
+
+    For each end cell ``f`` the channel maximises
+    ``J(mu) - M |mu| = w_S (P_S(f) - P_S(kappa_0)) - sum_{(l,i) in mu} (w_d d(l,i) + M - w_R P_R(i))``
+    (eq. 4 summed, the ``Delta P_S`` part telescoped; ``M`` the shift of
+    :func:`detection_arc_costs`): a shortest-path problem with non-negative costs, solved
+    for every end cell by one Dijkstra from ``kappa_0`` (costs >= 0, so the shortest walk
+    is a simple path and this is the maximum over all simple channels). ``value`` is the
+    unshifted ``J`` of the same channel. With ``M = 0`` both are exactly eq. (23).
+    """
+    ps = _cell_array(decomp, ps_cell, "ps_cell")
+    start = _start_cell(decomp, start_cell)
+    cost, shift = detection_arc_costs(decomp, p_r, w_r, w_d)
+    indptr, nbr = decomp.adjacency_lists
+    c = cost.tolist()
+    n = decomp.n_cells
+    inf = math.inf
+    dist = [inf] * n
+    parent = [-1] * n
+    hops = [-1] * n
+    done = [False] * n
+    dist[start] = 0.0
+    hops[start] = 0
+    heap = [(0.0, start)]
+    pop, push = heapq.heappop, heapq.heappush
+    while heap:
+        du, u = pop(heap)
+        if done[u]:
+            continue
+        done[u] = True
+        for a in range(indptr[u], indptr[u + 1]):
+            v = nbr[a]
+            nd = du + c[a]
+            if nd < dist[v]:
+                dist[v] = nd
+                parent[v] = u
+                hops[v] = hops[u] + 1
+                push(heap, (nd, v))
+    g = np.asarray(dist)
+    h = np.asarray(hops, dtype=np.int64)
+    reach = np.isfinite(g)
+    shifted = np.where(reach, w_s * (ps - ps[start]) - g, -np.inf)
+    shifted[start] = 0.0  # "stay": the empty channel
+    value = np.where(reach, shifted + shift * h, -np.inf)
+    return DetectionValues(start=start, shifted=shifted, value=value, hops=h,
+                           parent=np.asarray(parent, dtype=np.int64), shift=shift)
+
+
+def detection_goal(decomp: Decomposition, start_cell: int, ps_cell: ArrayLike, p_r: ArrayLike, w_s: float,
+                   w_r: float, w_d: float, candidates: ArrayLike | None = None) -> int:
+    """``kappa_f`` of eq. (23): the end of the best channel over every reachable cell.
+
+    ``kappa_f = argmax_f J(mu_f)``: the unshifted eq. (23) value (eq. 4 rewards summed) of
+    the channel ``mu_f`` of :func:`detection_values` to each reachable cell of
+    ``candidates`` (default: every cell) and of ``kappa_0`` itself ("stay", ``J = 0``,
+    always a candidate). Observation cells compete by their reward like any cell. With
+    ``M = 0`` this is exactly the eq. (23) argmax over every cell and simple channel; with
+    ``M > 0`` it is within ``M (|mu*| - |mu_f*|)`` of it (module docstring). Ties -> stay,
+    then the lowest index.
+    """
+    return _best_goal(detection_values(decomp, start_cell, ps_cell, p_r, w_s, w_r, w_d), decomp, candidates)
+
+
+def _best_goal(vals: DetectionValues, decomp: Decomposition, candidates: ArrayLike | None) -> int:
+    value = vals.value
+    if candidates is not None:
+        mask = np.zeros(decomp.n_cells, dtype=bool)
+        cand = np.asarray(candidates)
+        mask[np.flatnonzero(cand) if cand.dtype == bool else cand.astype(np.int64).reshape(-1)] = True
+        mask[vals.start] = True
+        value = np.where(mask, value, -np.inf)
+    best = int(np.argmax(value))
+    return vals.start if value[best] <= value[vals.start] else best
 
 
 def detection_channel(
@@ -247,23 +370,24 @@ def detection_channel(
     w_r: float,
     w_d: float,
     goal: int | None = None,
+    candidates: ArrayLike | None = None,
 ) -> list[int]:
-    """Detection-mode channel, eq. (23), by A*.
+    """Detection-mode channel ``mu_d*`` of eq. (23).
 
-    ``mu_d* = argmax_mu sum R(l,i)`` from ``start_cell`` to ``goal`` (default
-    :func:`detection_goal`). The ``w_S dP_S`` part is constant for fixed ends and is
-    dropped; negative costs are removed by the per-arc shift of
-    :func:`detection_arc_costs` (exact eq. 23 when the shift is 0). ``w_s`` is accepted
-    for the signature of eq. (4) but cannot change the argmax.
+    Without ``goal``: ``kappa_f`` of :func:`detection_goal` among ``candidates`` (default
+    all; ``kappa_0`` -- "stay", ``[start_cell]`` -- always included) and its channel, from
+    one Dijkstra. With ``goal``: the channel to it, by A* (the ``w_S Delta P_S`` part is
+    then constant and dropped). The channel to its end cell maximises ``sum R - M |mu|``:
+    exactly eq. (23) when the shift ``M`` of :func:`detection_arc_costs` is 0.
 
     Raises
     ------
     NoChannel
         If the start is not a free cell or ``goal`` is not reachable.
     """
-    del w_s  # telescopes: w_s * (P_S(kappa_f) - P_S(kappa_0)) is constant
     if goal is None:
-        goal = detection_goal(decomp, start_cell, ps_cell, p_r)
+        vals = detection_values(decomp, start_cell, ps_cell, p_r, w_s, w_r, w_d)
+        return vals.channel_to(_best_goal(vals, decomp, candidates))
     cost, _ = detection_arc_costs(decomp, p_r, w_r, w_d)
     c_min = float(cost.min()) if cost.size else 0.0
     hops = np.abs(decomp.rows - decomp.rows[goal]) + np.abs(decomp.cols - decomp.cols[goal])

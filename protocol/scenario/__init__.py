@@ -653,8 +653,8 @@ class Planner:
     ps_k: int = setting("sensors that must see a leg in P_S (1: first detection)", default=1, check=AT_LEAST_ONE)
     relevance_horizon_s: float = setting("a C-target further than v_max times this is left to others (s)",
                                          default=30.0, check=POSITIVE)
-    plan_radius_m: float = setting("kappa_f among cells this close (and every observation cell) (m)", default=40.0,
-                                   check=POSITIVE)
+    plan_radius_m: float = setting("0: kappa_f over all of G_i; > 0: among cells this close and observation cells (m)",
+                                   default=0.0, check=NONNEG)
 
 
 @section

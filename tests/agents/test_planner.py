@@ -23,6 +23,7 @@ from agents.planner import (
     detection_arc_costs,
     detection_channel,
     detection_goal,
+    detection_values,
     pursuit_channel,
     shortest_channel,
 )
@@ -56,51 +57,163 @@ def test_arc_rewards_eq4_by_hand():
         arc_rewards(d, ps[:3], pr, 1.0, 1.0, 1.0)
 
 
-def _brute_force_best(d: Decomposition, s: int, f: int, ps, pr, w_s, w_r, w_d, shift) -> float:
-    if s == f:
-        return 0.0
-    return max(
-        channel_reward(d, p, ps, pr, w_s, w_r, w_d) - shift * (len(p) - 1)
-        for p in nx.all_simple_paths(d.graph, s, f)
-    )
+def _simple_paths_from(d: Decomposition, s: int):
+    """Every simple path of G starting at ``s`` (``[s]`` included), by depth-first search."""
+    adj = {u: sorted(d.graph[u]) for u in d.graph}
+    path, on = [s], {s}
+
+    def dfs():
+        yield list(path)
+        for v in adj[path[-1]]:
+            if v not in on:
+                path.append(v)
+                on.add(v)
+                yield from dfs()
+                on.discard(path.pop())
+
+    yield from dfs()
 
 
-@pytest.mark.parametrize("n, trials", [(3, 25), (4, 25), (5, 4)])
-def test_detection_channel_is_brute_force_optimum(n, trials):
-    """A* returns the maximum over all simple channels of sum R - M |mu| (M = the
-    documented shift; M = 0 in half of the cases, i.e. exactly eq. 23)."""
-    rng = np.random.default_rng(100 + n)
-    exact_cases = shifted_cases = 0
-    for trial in range(trials):
-        blocked = rng.random(n * n) < 0.2
-        start = int(rng.integers(n * n))
-        blocked[start] = False
-        d = _grid_with_blocked(n, blocked)
-        ps = rng.random(n * n) * 0.3
-        pr = np.where(rng.random(n * n) < 0.5, rng.random(n * n), 0.0) * d.free
+def _brute_force_eq23(d: Decomposition, s: int, ps, pr, w_s, w_r, w_d, shift=0.0, goals=None):
+    """``(best value, best path)`` of eq. (23) over every end cell and every simple path
+    from ``s``, each arc's eq. (4) reward summed one by one (no telescoping), less
+    ``shift`` per arc; "stay" (``[s]``, value 0) included. ``goals``: allowed end cells."""
+    best, best_path = 0.0, [s]
+    for p in _simple_paths_from(d, s):
+        if len(p) < 2 or (goals is not None and p[-1] not in goals):
+            continue
+        v = 0.0
+        for a, b in zip(p[:-1], p[1:], strict=False):
+            dab = math.dist(d.centroids[a], d.centroids[b])
+            v += w_s * (ps[b] - ps[a]) + w_r * pr[b] - w_d * dab - shift  # eq. (4), eq. (20)
+        if v > best + 1e-12:
+            best, best_path = v, p
+    return best, best_path
+
+
+def _random_case(rng, n, pr_max=1.0):
+    blocked = rng.random(n * n) < 0.2
+    start = int(rng.integers(n * n))
+    blocked[start] = False
+    d = _grid_with_blocked(n, blocked)
+    ps = rng.random(n * n) * 0.3
+    pr = np.where(rng.random(n * n) < 0.5, rng.random(n * n) * pr_max, 0.0) * d.free
+    return d, start, ps, pr
+
+
+@pytest.mark.parametrize("n, trials", [(3, 30), (4, 30), (5, 3)])
+def test_detection_goal_and_channel_are_unshifted_eq23_brute_force(n, trials):
+    """With M = 0 (w_R max P_R <= w_d cell_m), kappa_f and the channel are the maximum of the
+    *unshifted* eq. (23) over every cell ("stay" included) and every simple path."""
+    rng = np.random.default_rng(200 + n)
+    moved = stayed = 0
+    for _ in range(trials):
+        d, start, ps, pr = _random_case(rng, n, pr_max=0.1)
         w_s, w_r = rng.uniform(0.5, 2.0), rng.uniform(0.5, 2.0)
-        w_d = rng.uniform(0.0, 0.3) if trial % 2 else rng.uniform(2.0, 3.0)  # 2nd: M = 0
+        w_d = rng.uniform(1.0, 1.5) * w_r * pr.max()  # M = 0: every P_R arc still costs
+        assert detection_arc_costs(d, pr, w_r, w_d)[1] == 0.0
+        best, best_path = _brute_force_eq23(d, start, ps, pr, w_s, w_r, w_d)
         path = detection_channel(d, start, ps, pr, w_s, w_r, w_d)
-        f = detection_goal(d, start, ps, pr)
-        # kappa_f by brute force: best reachable observation cell by P_R + P_S
-        comp = nx.node_connected_component(d.graph, start)
-        obs = [k for k in comp if pr[k] > 0]
-        cand = obs or list(comp)
-        assert pr[f] + ps[f] == pytest.approx(max(pr[k] + ps[k] for k in cand))
-        assert path[0] == start and path[-1] == f
+        f = detection_goal(d, start, ps, pr, w_s, w_r, w_d)
+        assert path[0] == start and path[-1] == f == best_path[-1]
         assert all(d.graph.has_edge(a, b) for a, b in zip(path[:-1], path[1:], strict=False))
         assert len(set(path)) == len(path)
-        _, shift = detection_arc_costs(d, pr, w_r, w_d)
-        got = channel_reward(d, path, ps, pr, w_s, w_r, w_d) - shift * (len(path) - 1)
-        assert got == pytest.approx(_brute_force_best(d, start, f, ps, pr, w_s, w_r, w_d, shift), abs=1e-9)
-        if shift == 0:
-            exact_cases += 1
+        assert channel_reward(d, path, ps, pr, w_s, w_r, w_d) == pytest.approx(best, abs=1e-9)
+        vals = detection_values(d, start, ps, pr, w_s, w_r, w_d)
+        assert vals.value[f] == pytest.approx(best, abs=1e-9)
+        if len(path) == 1:
+            stayed += 1
         else:
-            shifted_cases += 1
-            # the shifted objective is eq. (23) with w_d_eff = w_d + M / cell_m
-            w_eff = w_d + shift / d.cell_m
-            assert got == pytest.approx(channel_reward(d, path, ps, pr, w_s, w_r, w_eff))
-    assert exact_cases > 0 and shifted_cases > 0
+            moved += 1
+    assert moved > 0 and stayed > 0
+
+
+def _brute_force_per_end(d: Decomposition, s: int, ps, pr, w_s, w_r, w_d, shift):
+    """Per end cell: ``{f: (max J - M |mu|, max J, |mu| of the unshifted maximiser)}`` over
+    every simple path from ``s`` (``J`` = eq. 23 summed arc by arc)."""
+    best: dict[int, list[float]] = {s: [0.0, 0.0, 0]}
+    for p in _simple_paths_from(d, s):
+        if len(p) < 2:
+            continue
+        j = sum(w_s * (ps[b] - ps[a]) + w_r * pr[b] - w_d * math.dist(d.centroids[a], d.centroids[b])
+                for a, b in zip(p[:-1], p[1:], strict=False))
+        e = best.setdefault(p[-1], [-math.inf, -math.inf, 0])
+        e[0] = max(e[0], j - shift * (len(p) - 1))
+        if j > e[1]:
+            e[1], e[2] = j, len(p) - 1
+    return best
+
+
+@pytest.mark.parametrize("n, trials", [(3, 30), (4, 20)])
+def test_detection_with_shift_is_within_the_documented_bound(n, trials):
+    """With M > 0: per end cell the channel maximises sum R - M |mu| (brute force); the goal
+    maximises the *unshifted* eq. (23) value of those channels; the result is within
+    M (|mu*| - |mu_f*|) of the unshifted optimum over every cell and simple path, and equal
+    to it whenever the optimum is no longer than the channel to its end cell."""
+    rng = np.random.default_rng(300 + n)
+    shifted = exact = 0
+    for _ in range(trials):
+        d, start, ps, pr = _random_case(rng, n)
+        w_s, w_r, w_d = rng.uniform(0.5, 2.0), rng.uniform(0.5, 2.0), rng.uniform(0.0, 0.3)
+        _, shift = detection_arc_costs(d, pr, w_r, w_d)
+        if shift == 0:
+            continue  # no prize worth more than an arc (the exact test covers it)
+        shifted += 1
+        ref = _brute_force_per_end(d, start, ps, pr, w_s, w_r, w_d, shift)
+        vals = detection_values(d, start, ps, pr, w_s, w_r, w_d)
+        assert set(ref) == set(np.flatnonzero(np.isfinite(vals.value)).tolist())
+        for f, (best_shifted, _, _) in ref.items():
+            mu_f = vals.channel_to(f)
+            assert vals.shifted[f] == pytest.approx(best_shifted, abs=1e-9)
+            assert vals.hops[f] == len(mu_f) - 1
+            assert vals.value[f] == pytest.approx(channel_reward(d, mu_f, ps, pr, w_s, w_r, w_d), abs=1e-9)
+        path = detection_channel(d, start, ps, pr, w_s, w_r, w_d)
+        got = channel_reward(d, path, ps, pr, w_s, w_r, w_d)
+        assert got == pytest.approx(max(vals.value[f] for f in ref), abs=1e-9) and got >= -1e-12
+        f_star = max(ref, key=lambda f: ref[f][1])
+        j_star, hops_star = ref[f_star][1], ref[f_star][2]
+        assert got <= j_star + 1e-9
+        assert got >= j_star - shift * max(0, hops_star - vals.hops[f_star]) - 1e-9
+        if hops_star <= vals.hops[f_star]:
+            assert got == pytest.approx(j_star, abs=1e-9)
+            exact += 1
+        free = np.flatnonzero(d.free)
+        cand = rng.choice(free, max(1, free.size // 3), replace=False)
+        path_c = detection_channel(d, start, ps, pr, w_s, w_r, w_d, candidates=cand)
+        allowed = [f for f in ref if f in set(cand.tolist()) | {start}]
+        assert path_c[-1] in allowed
+        assert channel_reward(d, path_c, ps, pr, w_s, w_r, w_d) == pytest.approx(max(vals.value[f] for f in allowed))
+    assert shifted >= trials // 2 and exact > 0
+
+
+def test_shift_changes_the_argmax_when_positive():
+    """The documented limit, by hand: with w_R P_R > w_d d the unshifted eq. (23) sweeps
+    every observation cell (prize collecting), which a shortest-path search cannot return."""
+    d = Decomposition(2.0, 1.0, [], None, 1.0)  # cells 0 1 / 2 3
+    ps, pr = np.zeros(4), np.array([0.0, 0.5, 0.5, 0.5])
+    best, best_path = _brute_force_eq23(d, 0, ps, pr, 1.0, 1.0, 0.01)
+    assert best == pytest.approx(1.5 - 0.03) and len(best_path) == 4  # 0 -> 1 -> 3 -> 2 or 0 -> 2 -> 3 -> 1
+    _, shift = detection_arc_costs(d, pr, 1.0, 0.01)
+    assert shift == pytest.approx(0.49)
+    # shifted, every channel ties at 0: the shifted argmax would be "stay"; the goal is
+    # chosen by the unshifted value of the per-cell channels instead: the far corner, 2 arcs
+    path = detection_channel(d, 0, ps, pr, 1.0, 1.0, 0.01)
+    assert path in ([0, 1, 3], [0, 2, 3])
+    got = channel_reward(d, path, ps, pr, 1.0, 1.0, 0.01)
+    assert got == pytest.approx(1.0 - 0.02)
+    # short of the sweep by at most M (|mu*| - |mu_f*|) = 0.49 * (3 - 1), f* its end cell (1 arc away)
+    assert best - got <= shift * 2 + 1e-12
+
+
+def test_stay_when_every_move_loses():
+    d = Decomposition(20.0, 5.0, [], None, 5.0)
+    ps = np.full(16, 0.1)
+    ps[5] = 0.4  # the sensor's cell is the best: every move loses coverage
+    ps[6] = 0.405  # a neighbour gains less than the 5 m it costs at w_d = 0.002
+    assert detection_channel(d, 5, ps, np.zeros(16), 1.0, 1.0, 0.002) == [5]
+    assert detection_goal(d, 5, ps, np.zeros(16), 1.0, 1.0, 0.002) == 5
+    ps[6] = 0.42  # now worth the move
+    assert detection_channel(d, 5, ps, np.zeros(16), 1.0, 1.0, 0.002) == [5, 6]
 
 
 def test_detection_costs_nonnegative_and_match_networkx_astar():

@@ -5,6 +5,7 @@
     MttError (protocol.errors)
     +-- AgentError
         +-- CoverageError      invalid coverage input (name, value)
+        +-- SearchMemoryError  the search memory cannot use its input (name, value)
         +-- PlanningError
             +-- NoChannel      no obstacle-free channel joins two cells (start, goal)
             +-- NoIntercept    the pursuer cannot reach the target (reason, t_max_s)
@@ -20,7 +21,8 @@ from typing import Literal
 
 from protocol.errors import BadValue, MttError
 
-__all__ = ["AgentError", "CoverageError", "PlanningError", "NoChannel", "NoIntercept", "InterceptReason"]
+__all__ = ["AgentError", "CoverageError", "SearchMemoryError", "PlanningError", "NoChannel", "NoIntercept",
+           "InterceptReason"]
 
 
 class AgentError(MttError):
@@ -38,6 +40,17 @@ class CoverageError(AgentError, BadValue):
         Its value.
     """
 
+
+class SearchMemoryError(AgentError, BadValue):
+    """The search memory (``agents.search_memory``) was handed what it cannot use.
+
+    Attributes
+    ----------
+    name : str
+        The offending input (``t_s``, ``entry``, ``u``).
+    value : object
+        Its value.
+    """
 
 
 class PlanningError(AgentError):

@@ -36,6 +36,7 @@ from agents.decomposition import c_target, observation_labels
 from agents.inputs import decomposition_for, free_points_for, track_prior
 from agents.intercept import NoIntercept, intercept_on_graph, intercept_time
 from agents.planner import PlanningError
+from agents.search_memory import SearchMemory
 from protocol import keys, rng
 from protocol.lockstep import Outgoing
 from protocol.messages import (
@@ -61,6 +62,7 @@ LEAD_S = 1.0               # aim this far ahead of the target on the final appro
 MIN_REPLAN_S = 1.0         # at most one extra replan per second when tracks change
 PLAN_N_THETA = 32          # headings of the P_S quadrature while planning (ranking, not reporting)
 
+PLANNING = ("paper", "paper-memory")  # the strategies that plan by eq. (23)
 PlanKey = tuple[object, ...]  # what a plan was made for: ("detect", goal), ("pursue", track_id), ...
 
 
@@ -108,6 +110,8 @@ class AgentNode:
         self._sweep_i = 0
         self._plan_dirty = False
         self._last_relevant: tuple[int, ...] = ()
+        # paper-memory: f_p is the undetected-target intensity, advanced every tick
+        self.memory = SearchMemory(scenario) if strategy == "paper-memory" else None
 
     def subscriptions(self) -> Sequence[str]:
         i = self.id
@@ -147,6 +151,8 @@ class AgentNode:
                 out.append((keys.sensor(self.id, "detection"), det))
         if self.pose is None:
             return out  # not placed yet: nothing to plan from
+        if self.memory is not None:
+            self.memory.advance(tick.t_s, self._network(tick.t_s))  # this tick's scans by the counted network X
         out += self._decide(tick, tracks_changed)
         return out
 
@@ -188,7 +194,7 @@ class AgentNode:
                 self._plan_pursuit(t)
         elif mode == "detect":
             due = new_mode or t - self.last_plan_t >= self.scenario.planner.replan_period_s - 1e-9
-            if not due and tracks_changed and self.strategy == "paper" and t - self.last_plan_t >= MIN_REPLAN_S - 1e-9:
+            if not due and tracks_changed and self.strategy in PLANNING and t - self.last_plan_t >= MIN_REPLAN_S - 1e-9:
                 # a new game round (paper III): replan when the reachable partial tracks change
                 rel = self._relevant_partials()
                 due = rel != self._last_relevant
@@ -259,9 +265,13 @@ class AgentNode:
             goal = int(reach[self.rng.integers(len(reach))])
             self._channel_to(start, goal, t, ("random", goal))
             return
-        # paper: eq. (23) with eq. (4) rewards on G_i
+        # paper: eq. (23) with eq. (4) rewards on G_i; paper-memory: the same, with f_p the
+        # search memory's undetected-target intensity instead of uniform (agents.search_memory)
         X = self._network(t)
         pts, wts = free_points_for(self.scenario)
+        if self.memory is not None:
+            mem = self.memory.weights()
+            wts = wts if mem is None else mem
         kk = self.scenario.planner.ps_k
         p_r = self._p_r(t)
         pl = self.scenario.planner
@@ -277,6 +287,10 @@ class AgentNode:
         # P_S(X_l) with this sensor at cell l, less the constant P_S(X) (argmax and the
         # telescoping sum of eq. 23 do not depend on it): Delta P_S of every candidate at once
         ps_cell = coverage.cell_gains(X, 0, d.centroids, cand, pts, wts, self.prior, k=kk, n_theta=PLAN_N_THETA)
+        if self.memory is not None:
+            # f_p is the intensity u, not normalised: Delta P_S becomes the expected number of
+            # first detections, the unit of P_R times existence (agents.search_memory)
+            ps_cell = np.where(cand, ps_cell * self.memory.mass(), ps_cell)
         try:
             path = planner.detection_channel(d, start, ps_cell, p_r, pl.w_s, pl.w_r, pl.w_d, candidates=cand)
         except PlanningError:

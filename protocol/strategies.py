@@ -2,14 +2,16 @@
 
 Sim tells every joining agent which strategy the run uses (``mtt/<game>/scenario``), so
 the names are part of the contract every process shares. ``paper`` is the method of the
-paper (eqs. 4, 20-23); the others are the baselines it is compared with (``sim batch``):
+paper (eqs. 4, 20-23); ``paper-memory`` is the same planning with a search memory in place
+of the static f_p (``agents.search_memory``: beyond the paper); the others are the
+baselines they are compared with (``sim batch``):
 ``static`` holds X0*, ``lawnmower`` sweeps an own strip, ``random`` drives to random free
 waypoints. All of them pursue the same way.
 """
 
 from __future__ import annotations
 
-STRATEGIES: tuple[str, ...] = ("paper", "static", "lawnmower", "random")
+STRATEGIES: tuple[str, ...] = ("paper", "paper-memory", "static", "lawnmower", "random")
 DEFAULT_STRATEGY = "paper"
 
 
@@ -20,10 +22,10 @@ def parse_strategy_list(text: str) -> list[str]:
 
     >>> parse_strategy_list("paper, static")
     ['paper', 'static']
-    >>> parse_strategy_list("paper,greedy")
+    >>> parse_strategy_list("paper,greedy")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    ValueError: unknown strategy 'greedy': expected a comma-separated subset of paper, static, lawnmower, random
+    ValueError: unknown strategy 'greedy': expected a comma-separated subset of paper, paper-memory, static, ...
     """
     out = [s.strip() for s in text.split(",") if s.strip()]
     bad = [s for s in out if s not in STRATEGIES]

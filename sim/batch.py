@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import math
 import os
 import time
@@ -173,8 +174,14 @@ def connect(scheduler: str | None, workers: int | None) -> Any:
         except ValueError as exc:
             raise BatchError(f"--scheduler {scheduler}", f"expected an address like tcp://host:8786 ({exc})") from None
     n = workers or os.cpu_count() or 1
+    # the in-process scheduler logs every connection at INFO (and a closed comm with a
+    # traceback, at INFO, when the cluster shuts down): only its warnings are ours to show
+    logging.getLogger("distributed").setLevel(max(logging.WARNING, logging.getLogger().getEffectiveLevel()))
+    # dashboard on a free port (with None the scheduler's HTTP server still tries 8787 and warns
+    # when another batch holds it); worker logs only at CRITICAL: a game's exception reaches
+    # us through its future, and the rest (comm closed while the cluster shuts down) is noise
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,  # type: ignore[no-untyped-call]
-                           dashboard_address=None, silence_logs=40)
+                           dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL)
     return Client(cluster)  # type: ignore[no-untyped-call]
 
 

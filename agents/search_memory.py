@@ -269,12 +269,12 @@ class SearchMemory:
             return None
         return np.asarray(w / tot, dtype=float)
 
-    def state(self) -> dict[str, object]:
-        """Everything :meth:`advance` depends on, as plain values (for a checkpoint)."""
+    def checkpoint_state(self) -> dict[str, object]:
+        """Everything :meth:`advance` depends on, as plain values (``protocol.checkpoint`` saves a node's memory through this)."""
         return {"t_s": self.t_s, "u": self.u.tolist()}
 
-    def load_state(self, state: dict[str, object]) -> None:
-        """Restore what :meth:`state` returned."""
+    def restore_checkpoint_state(self, state: dict[str, object]) -> None:
+        """Restore what :meth:`checkpoint_state` returned."""
         u = np.asarray(state["u"], dtype=float)
         if u.shape != self.u.shape:
             raise SearchMemoryError(f"checkpoint shape {u.shape} does not match {self.u.shape}", name="u",

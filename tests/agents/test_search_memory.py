@@ -151,7 +151,7 @@ def test_checkpoint_round_trip_continues_identically() -> None:
     for i in range(20):
         a.advance(i * 0.5, disk)
     b = SearchMemory(sc)
-    b.load_state(a.state())
+    b.restore_checkpoint_state(a.checkpoint_state())
     for i in range(20, 40):
         a.advance(i * 0.5, disk)
         b.advance(i * 0.5, disk)

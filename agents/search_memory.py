@@ -270,7 +270,7 @@ class SearchMemory:
         return np.asarray(w / tot, dtype=float)
 
     def checkpoint_state(self) -> dict[str, object]:
-        """Everything :meth:`advance` depends on, as plain values (``protocol.checkpoint`` saves a node's memory through this)."""
+        """Everything :meth:`advance` depends on, as plain values (what ``protocol.checkpoint`` saves)."""
         return {"t_s": self.t_s, "u": self.u.tolist()}
 
     def restore_checkpoint_state(self, state: dict[str, object]) -> None:

@@ -53,7 +53,7 @@ from protocol.messages import (
     TrackState,
 )
 from protocol.scenario import Scenario, ScenarioError
-from protocol.strategies import STRATEGIES
+from protocol.strategies import DEFAULT_STRATEGY, STRATEGIES
 
 POSE_STALE_S = 5.0         # a peer pose older than this is not counted in X (eq. 20)
 PURSUIT_REPLAN_S = 1.0     # pursuit channel refresh period
@@ -77,7 +77,7 @@ class _Peer:
 class AgentNode:
     """One sensor's logic (no I/O): ``on_tick(tick, inbox) -> messages``."""
 
-    def __init__(self, scenario: Scenario, sensor_id: int, seed: int = 0, strategy: str = "paper") -> None:
+    def __init__(self, scenario: Scenario, sensor_id: int, seed: int = 0, strategy: str = DEFAULT_STRATEGY) -> None:
         if strategy not in STRATEGIES:
             raise ValueError(f"strategy: expected one of {STRATEGIES}, got {strategy!r}")
         self.scenario = scenario

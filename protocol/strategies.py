@@ -12,7 +12,7 @@ waypoints. All of them pursue the same way.
 from __future__ import annotations
 
 STRATEGIES: tuple[str, ...] = ("paper", "paper-memory", "static", "lawnmower", "random")
-DEFAULT_STRATEGY = "paper"
+DEFAULT_STRATEGY = "paper-memory"  # the best on every shipped scenario over 100 paired seeds (BENCHMARKS.md)
 
 
 def parse_strategy_list(text: str) -> list[str]:

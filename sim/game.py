@@ -23,6 +23,7 @@ from protocol.bus import MemoryHub
 from protocol.lockstep import Inbox, Node, ack_for
 from protocol.messages import Envelope, Tick, decode
 from protocol.scenario import Scenario
+from protocol.strategies import DEFAULT_STRATEGY
 from sim.metrics import build_metrics, sorted_record, summary_lines
 from sim.node import SimNode
 from sim.record import RecordWriter
@@ -39,14 +40,14 @@ class GameResult:
     stats: dict[str, Any] = field(default_factory=dict)
 
 
-def make_nodes(scenario: Scenario, seed: int, strategy: str = "paper") -> list[Node]:
+def make_nodes(scenario: Scenario, seed: int, strategy: str = DEFAULT_STRATEGY) -> list[Node]:
     """Fusion and one agent per sensor (sim is driven separately)."""
     nodes: list[Node] = [FusionNode(scenario)]
     nodes += [AgentNode(scenario, s.id, seed=seed, strategy=strategy) for s in scenario.sensors]
     return nodes
 
 
-def play_in_process(scenario: Scenario, seed: int, strategy: str = "paper",
+def play_in_process(scenario: Scenario, seed: int, strategy: str = DEFAULT_STRATEGY,
                     on_tick: Callable[[Tick], None] | None = None, hub: MemoryHub | None = None) -> GameResult:
     """Play one game to the end in this process; returns metrics and the full record.
 

@@ -21,6 +21,7 @@ from protocol.bus import Handler, MemoryBus, MemoryHub
 from protocol.lockstep import Inbox, Node, ack_for
 from protocol.messages import Envelope, Tick, WireError
 from protocol.scenario import Scenario
+from protocol.strategies import DEFAULT_STRATEGY
 from sim.metrics import build_metrics, sorted_record, summary_lines
 from sim.node import SimNode
 
@@ -59,7 +60,7 @@ class _Recorder(MemoryBus):
         handler(rel_key, env)
 
 
-def make_nodes(scenario: Scenario, seed: int, strategy: str = "paper") -> list[Node]:
+def make_nodes(scenario: Scenario, seed: int, strategy: str = DEFAULT_STRATEGY) -> list[Node]:
     """Fusion and one agent per sensor (sim is driven separately)."""
     # lazy: the sim process of a launched game imports this module for write_run and
     # GameResult only, and must not load the agents' and fusion's stacks (numba, filterpy)
@@ -71,7 +72,7 @@ def make_nodes(scenario: Scenario, seed: int, strategy: str = "paper") -> list[N
     return nodes
 
 
-def play_in_process(scenario: Scenario, seed: int, strategy: str = "paper",
+def play_in_process(scenario: Scenario, seed: int, strategy: str = DEFAULT_STRATEGY,
                     on_tick: Callable[[Tick], None] | None = None, hub: MemoryHub | None = None) -> GameResult:
     """Play one game to the end in this process; returns metrics and the full record.
 

@@ -36,6 +36,7 @@ from agents.decomposition import c_target, observation_labels
 from agents.inputs import decomposition_for, free_points_for, track_prior
 from agents.intercept import NoIntercept, intercept_on_graph, intercept_time
 from agents.planner import PlanningError
+from agents.search_memory import SearchMemory
 from protocol import keys, rng
 from protocol.lockstep import Outgoing
 from protocol.messages import (
@@ -52,7 +53,7 @@ from protocol.messages import (
     TrackState,
 )
 from protocol.scenario import Scenario, ScenarioError
-from protocol.strategies import STRATEGIES
+from protocol.strategies import DEFAULT_STRATEGY, STRATEGIES
 
 POSE_STALE_S = 5.0         # a peer pose older than this is not counted in X (eq. 20)
 PURSUIT_REPLAN_S = 1.0     # pursuit channel refresh period
@@ -61,6 +62,7 @@ LEAD_S = 1.0               # aim this far ahead of the target on the final appro
 MIN_REPLAN_S = 1.0         # at most one extra replan per second when tracks change
 PLAN_N_THETA = 32          # headings of the P_S quadrature while planning (ranking, not reporting)
 
+PLANNING = ("paper", "paper-memory")  # the strategies that plan by eq. (23)
 PlanKey = tuple[object, ...]  # what a plan was made for: ("detect", goal), ("pursue", track_id), ...
 
 
@@ -83,7 +85,7 @@ class AgentNode:
 
     CHECKPOINT_DERIVED = ("scenario", "spec", "decomp", "prior", "params", "obstacles")
 
-    def __init__(self, scenario: Scenario, sensor_id: int, seed: int = 0, strategy: str = "paper") -> None:
+    def __init__(self, scenario: Scenario, sensor_id: int, seed: int = 0, strategy: str = DEFAULT_STRATEGY) -> None:
         if strategy not in STRATEGIES:
             raise ValueError(f"strategy: expected one of {STRATEGIES}, got {strategy!r}")
         self.scenario = scenario
@@ -116,6 +118,8 @@ class AgentNode:
         self._sweep_i = 0
         self._plan_dirty = False
         self._last_relevant: tuple[int, ...] = ()
+        # paper-memory: f_p is the undetected-target intensity, advanced every tick
+        self.memory = SearchMemory(scenario) if strategy == "paper-memory" else None
 
     def subscriptions(self) -> Sequence[str]:
         i = self.id
@@ -155,6 +159,8 @@ class AgentNode:
                 out.append((keys.sensor(self.id, "detection"), det))
         if self.pose is None:
             return out  # not placed yet: nothing to plan from
+        if self.memory is not None:
+            self.memory.advance(tick.t_s, self._network(tick.t_s))  # this tick's scans by the counted network X
         out += self._decide(tick, tracks_changed)
         return out
 
@@ -196,7 +202,7 @@ class AgentNode:
                 self._plan_pursuit(t)
         elif mode == "detect":
             due = new_mode or t - self.last_plan_t >= self.scenario.planner.replan_period_s - 1e-9
-            if not due and tracks_changed and self.strategy == "paper" and t - self.last_plan_t >= MIN_REPLAN_S - 1e-9:
+            if not due and tracks_changed and self.strategy in PLANNING and t - self.last_plan_t >= MIN_REPLAN_S - 1e-9:
                 # a new game round (paper III): replan when the reachable partial tracks change
                 rel = self._relevant_partials()
                 due = rel != self._last_relevant
@@ -267,25 +273,38 @@ class AgentNode:
             goal = int(reach[self.rng.integers(len(reach))])
             self._channel_to(start, goal, t, ("random", goal))
             return
-        # paper: eq. (23) with eq. (4) rewards on G_i
+        # paper: eq. (23) with eq. (4) rewards on G_i; paper-memory: the same, with f_p the
+        # search memory's undetected-target intensity instead of uniform (agents.search_memory)
         X = self._network(t)
         pts, wts = free_points_for(self.scenario)
+        if self.memory is not None:
+            mem = self.memory.weights()
+            wts = wts if mem is None else mem
         kk = self.scenario.planner.ps_k
         p_r = self._p_r(t)
-        # receding horizon: kappa_f among the free cells within plan_radius_m (and every
-        # observation cell); the others keep a P_S below any candidate's and are only crossed
-        near = np.hypot(*(d.centroids - self._xy()).T) <= self.scenario.planner.plan_radius_m
-        cand = np.flatnonzero(d.free & (near | (p_r > 0)))
+        pl = self.scenario.planner
+        # kappa_f over every reachable cell of G_i, "stay" included (eq. 23); the optional
+        # receding horizon (plan_radius_m > 0) keeps the cells within that radius and every
+        # observation cell as candidates, the others are only crossed
+        if pl.plan_radius_m > 0:
+            near = np.hypot(*(d.centroids - self._xy()).T) <= pl.plan_radius_m
+            cand = d.free & (near | (p_r > 0))
+            cand[start] = True
+        else:
+            cand = d.free & (d.component == d.component[start])
         # P_S(X_l) with this sensor at cell l, less the constant P_S(X) (argmax and the
         # telescoping sum of eq. 23 do not depend on it): Delta P_S of every candidate at once
         ps_cell = coverage.cell_gains(X, 0, d.centroids, cand, pts, wts, self.prior, k=kk, n_theta=PLAN_N_THETA)
-        pl = self.scenario.planner
+        if self.memory is not None:
+            # f_p is the intensity u, not normalised: Delta P_S becomes the expected number of
+            # first detections, the unit of P_R times existence (agents.search_memory)
+            ps_cell = np.where(cand, ps_cell * self.memory.mass(), ps_cell)
         try:
-            goal = planner.detection_goal(d, start, ps_cell, p_r)
-            path = planner.detection_channel(d, start, ps_cell, p_r, pl.w_s, pl.w_r, pl.w_d, goal=goal)
+            path = planner.detection_channel(d, start, ps_cell, p_r, pl.w_s, pl.w_r, pl.w_d, candidates=cand)
         except PlanningError:
             self.stats["planning_failures"] += 1
             return
+        goal = path[-1]
         self._set_waypoints_from(path, t, ("detect", goal))
 
     def _p_r(self, t: float) -> np.ndarray:

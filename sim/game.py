@@ -16,16 +16,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agents.node import AgentNode
-from fusion.node import FusionNode
 from protocol import keys
-from protocol.bus import MemoryHub
+from protocol.bus import Handler, MemoryBus, MemoryHub
 from protocol.lockstep import Inbox, Node, ack_for
-from protocol.messages import Envelope, Tick, decode
+from protocol.messages import Envelope, Tick, WireError
 from protocol.scenario import Scenario
+from protocol.strategies import DEFAULT_STRATEGY
 from sim.metrics import build_metrics, sorted_record, summary_lines
 from sim.node import SimNode
-from sim.record import RecordWriter
 
 # summary_lines lives in sim.metrics; importable from here for the shells that use it
 __all__ = ["GameResult", "comparable", "make_nodes", "play_in_process", "summary_lines", "write_run"]
@@ -39,22 +37,50 @@ class GameResult:
     stats: dict[str, Any] = field(default_factory=dict)
 
 
-def make_nodes(scenario: Scenario, seed: int, strategy: str = "paper") -> list[Node]:
+class _Recorder(MemoryBus):
+    """Every message of the game, in publication order, as the hub decoded it for its subscribers.
+
+    The hub decodes each payload once for all its subscribers; recording that envelope
+    (instead of the payload bytes, decoded again after the game) decodes the log once.
+    Unlike a subscriber it sees every message, whatever its source: the record is the
+    wire as published (a payload that does not decode is a bug of a node here, and raises).
+    """
+
+    def __init__(self, hub: MemoryHub, game: str) -> None:
+        super().__init__(hub, game, "recorder")
+        self.record: list[tuple[str, Envelope]] = []
+        self.subscribe("**", self._keep)
+
+    def _keep(self, rel_key: str, env: Envelope) -> None:
+        self.record.append((rel_key, env))
+
+    def _deliver_decoded(self, rel_key: str, env: Envelope | WireError, handler: Handler) -> None:
+        if isinstance(env, WireError):  # no source check and no drop: the record keeps what was published
+            raise env
+        handler(rel_key, env)
+
+
+def make_nodes(scenario: Scenario, seed: int, strategy: str = DEFAULT_STRATEGY) -> list[Node]:
     """Fusion and one agent per sensor (sim is driven separately)."""
+    # lazy: the sim process of a launched game imports this module for write_run and
+    # GameResult only, and must not load the agents' and fusion's stacks (numba, filterpy)
+    from agents.node import AgentNode  # noqa: PLC0415 - see above
+    from fusion.node import FusionNode  # noqa: PLC0415 - see above
+
     nodes: list[Node] = [FusionNode(scenario)]
     nodes += [AgentNode(scenario, s.id, seed=seed, strategy=strategy) for s in scenario.sensors]
     return nodes
 
 
-def play_in_process(scenario: Scenario, seed: int, strategy: str = "paper",
+def play_in_process(scenario: Scenario, seed: int, strategy: str = DEFAULT_STRATEGY,
                     on_tick: Callable[[Tick], None] | None = None, hub: MemoryHub | None = None) -> GameResult:
     """Play one game to the end in this process; returns metrics and the full record.
 
     ``hub``: bring your own, e.g. with an observer subscribed (a live view); it plays no part.
     """
     hub = MemoryHub() if hub is None else hub
-    hub.log = []
     game = keys.DEFAULT_GAME
+    recorder = _Recorder(hub, game)
     sim = SimNode(scenario, seed)
     sim_bus = hub.endpoint(game, sim.name)
     sim_inbox = Inbox()
@@ -92,7 +118,7 @@ def play_in_process(scenario: Scenario, seed: int, strategy: str = "paper",
             break
         outgoing = sim.advance(sim_inbox.take_until(tick.t_s), round_published)
     wall = time.perf_counter() - t0
-    record = [(rel, decode(payload)) for rel, payload in hub.log]
+    record = recorder.record
     metrics = build_metrics(scenario, record, seed=seed, strategy=strategy)
     stats = {"messages": len(record), "dropped": sum(b.stats.as_dict()["dropped"] for _, b, _ in wired)}
     return GameResult(metrics=metrics, record=record, wall_s=wall, stats=stats)
@@ -102,6 +128,8 @@ def write_run(out: Path, scenario: Scenario, result: GameResult, *, seed: int, s
               frames: bool = True, gif: bool = True, gif_every_s: float = 2.0,
               extra_run: dict[str, Any] | None = None) -> dict[str, Path]:
     """Write the run folder: record.mcap, metrics.json, frames, animation."""
+    from sim.record import RecordWriter  # noqa: PLC0415 - mcap only when a run folder is written (not for the launcher)
+
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
     rec_path = out / "record.mcap"

@@ -22,9 +22,11 @@ What is checkpointed is generic: every attribute of the node object except those
 :func:`to_plain` -- numbers, strings, lists/tuples/dicts/sets, numpy arrays and scalars,
 ``numpy.random.Generator`` (bit-generator state), and dataclasses / plain objects of this
 project's packages, with shared references kept shared. An object may instead define
-``checkpoint_state() -> Any`` and ``restore_checkpoint_state(state) -> None`` (called on an
-instance made with ``cls.__new__``). Anything else raises :class:`CheckpointError` naming the
-attribute path, so new state cannot be left out silently.
+``checkpoint_state() -> Any`` and ``restore_checkpoint_state(state) -> None``: for an attribute
+of the node, the latter is called on the object the node's constructor built (which keeps
+what it derived from the scenario); deeper down, on an instance made with ``cls.__new__``.
+Anything else raises :class:`CheckpointError` naming the attribute path, so new state cannot
+be left out silently.
 
 Durable against process crashes (kill -9), not against a host crash (no fsync).
 """
@@ -149,8 +151,9 @@ class _Encoder:
 
 
 class _Decoder:
-    def __init__(self) -> None:
+    def __init__(self, reuse: dict[int, Any] | None = None) -> None:
         self.memo: dict[int, Any] = {}
+        self.reuse = reuse or {}   # memo id -> an object to restore in place (a node's constructed attribute)
 
     def dec(self, x: Any, path: str) -> Any:
         if not isinstance(x, dict):
@@ -195,7 +198,8 @@ class _Decoder:
             return gen
         if tag in ("o", "h"):
             cls = _find_class(x["c"], path)
-            obj = cls.__new__(cls)
+            have = self.reuse.get(i)
+            obj = have if tag == "h" and isinstance(have, cls) else cls.__new__(cls)
             self.memo[i] = obj
             if tag == "h":
                 obj.restore_checkpoint_state(self.dec(x["v"], path))
@@ -239,7 +243,16 @@ def node_state(node: object) -> bytes:
 
 def load_node_state(node: object, blob: bytes) -> None:
     """Overwrite ``node``'s state (built by its constructor for the same game) from :func:`node_state`."""
-    d = from_plain(msgpack.unpackb(blob, raw=False, strict_map_key=False), type(node).__name__)
+    raw = msgpack.unpackb(blob, raw=False, strict_map_key=False)
+    reuse: dict[int, Any] = {}
+    try:   # attributes that restore themselves do it in the object the constructor built
+        top = raw["v"][raw["k"].index("a")]
+        for k, v in zip(top["k"], top["v"], strict=True):
+            if isinstance(v, dict) and v.get("$") == "h" and hasattr(node, k):
+                reuse[v["i"]] = getattr(node, k)
+    except (KeyError, ValueError, TypeError, IndexError):
+        pass
+    d = _Decoder(reuse).dec(raw, type(node).__name__)
     if not isinstance(d, dict) or set(d) != {"a", "m"}:
         raise CheckpointError(type(node).__name__, "not a node's state")
     for k, v in d["a"].items():

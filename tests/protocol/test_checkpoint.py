@@ -95,7 +95,8 @@ def test_dedup_drops_a_resent_message_once_seen() -> None:
 
 
 def test_game_restored_from_its_checkpoint_at_every_tick_equals_the_game(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Each node's state goes through a checkpoint (attributes deleted, restored) after every tick."""
+    """After every tick each node's state goes through a checkpoint into a node just built by its
+    constructor (as in a restarted process), which then plays on: the game is the same game."""
     sc = scen.load(SMALL)
     ref = game.play_in_process(sc, 1).metrics
     made: list[object] = []
@@ -107,12 +108,12 @@ def test_game_restored_from_its_checkpoint_at_every_tick_equals_the_game(monkeyp
         return nodes  # type: ignore[return-value]
 
     def restore_all(tick: object) -> None:
+        fresh = {n.name: n for n in real(sc, 1)}  # type: ignore[attr-defined]
         for node in made:
-            blob = node_state(node)
-            derived = set(getattr(node, "CHECKPOINT_DERIVED", ()))
-            for k in [k for k in vars(node) if k not in derived]:
-                delattr(node, k)
-            load_node_state(node, blob)
+            new = fresh[node.name]  # type: ignore[attr-defined]
+            load_node_state(new, node_state(node))
+            node.__dict__.clear()   # the game keeps the old object: it becomes the restored one
+            node.__dict__.update(new.__dict__)
 
     monkeypatch.setattr(game, "make_nodes", capture)
     got = game.play_in_process(sc, 1, on_tick=restore_all).metrics

@@ -258,6 +258,8 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
             # (and before the liveliness token goes, or sim stops waiting for it)
             time.sleep(linger_s)
             break
+    if code == 0 and stop.is_set() and not game_over.is_set():
+        code = 130   # stopped before game over: not a finished node (a supervisor restarts it)
     if stats_path is not None:
         stats_path.parent.mkdir(parents=True, exist_ok=True)
         extra = ({"replayed_ticks": durable.replayed, "restored_tick": durable.restored_tick,

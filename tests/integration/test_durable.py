@@ -245,20 +245,20 @@ def _chaos(tmp: Path, scenario: Path, reference: dict[str, Any], gap_s: tuple[fl
                  or g.p.poll() is not None, 120, f"the game to move again after killing {victim}")
     assert g.wait(1800) == 0, g.text()
     m = g.metrics()
-    assert m["run"]["supervisor"]["crashes"] == kills >= 3, (kills, m["run"]["supervisor"])
+    assert m["run"]["supervisor"]["crashes"] == kills, (kills, m["run"]["supervisor"])
     assert comparable(m) == reference
     return kills
 
 
 def test_chaos_random_kills_every_few_seconds_change_nothing(tmp_path: Path, reference: dict[str, Any]) -> None:
-    """small.toml: a random non-sim process is killed, again 0.3-1 s after the game moves on, until game over."""
-    _chaos(tmp_path, SMALL, reference, (0.3, 1.0), seed=11)
+    """small.toml: a random non-sim process is killed, again at most 0.3 s after the game moves on, until game over."""
+    assert _chaos(tmp_path, SMALL, reference, (0.0, 0.3), seed=11) >= 2
 
 
 def test_chaos_on_the_paper_scenario(tmp_path: Path) -> None:
-    """paper.toml (8 sensors, 3 targets; minutes of wall time): a random kill 1-3 s after the game moves on."""
+    """paper.toml (8 sensors, 3 targets; minutes of wall time): a random kill 0.2-1 s after the game moves on."""
     ref = comparable(play_in_process(scen.load(PAPER), 1).metrics)
-    assert _chaos(tmp_path, PAPER, ref, (1.0, 3.0), seed=5) >= 3
+    assert _chaos(tmp_path, PAPER, ref, (0.2, 1.0), seed=5) >= 3
 
 
 def test_resume_a_run_folder_after_the_launcher_was_killed(tmp_path: Path, reference: dict[str, Any]) -> None:

@@ -37,7 +37,7 @@ def _scenario(**planner: float) -> Scenario:
 
 
 def _node(scen: Scenario, xy: tuple[float, float]) -> AgentNode:
-    node = AgentNode(scen, 0)
+    node = AgentNode(scen, 0, strategy="paper")  # the faithful method (the default is paper-memory)
     node.pose = Pose(sensor_id=0, t_s=T, x_m=xy[0], y_m=xy[1], heading_rad=0.0, alt_m=0.0, speed_mps=0.0,
                      source="sim")
     return node

@@ -13,6 +13,7 @@ import pytest
 from agents.node import AgentNode
 from fusion.node import FusionNode
 from protocol import scenario as scen
+from protocol.strategies import DEFAULT_STRATEGY
 from sim.game import comparable, play_in_process, write_run
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -57,7 +58,7 @@ def test_truth_never_reaches_agents_or_fusion(small_game) -> None:
 def test_run_folder_and_replay_equal(small_game, tmp_path: Path) -> None:
     sc, res = small_game
     out = tmp_path / "run"
-    write_run(out, sc, res, seed=1, strategy="paper", transport="memory", gif=True, gif_every_s=10.0)
+    write_run(out, sc, res, seed=1, strategy=DEFAULT_STRATEGY, transport="memory", gif=True, gif_every_s=10.0)
     for name in ("record.mcap", "metrics.json", "game.gif", "fig2_t0.png", "fig6_tf.png"):
         assert (out / name).is_file(), name
     live = json.loads((out / "metrics.json").read_text())

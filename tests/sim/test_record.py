@@ -40,6 +40,7 @@ from protocol.messages import (
     message_types,
     to_dict,
 )
+from protocol.strategies import DEFAULT_STRATEGY
 from sim.game import GameResult, play_in_process, write_run
 from sim.metrics import sorted_record
 from sim.record import (
@@ -360,7 +361,7 @@ def small_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[scen.Scenario, 
     sc = scen.load(ROOT / "deploy" / "scenarios" / "small.toml")
     res = play_in_process(sc, 1)
     out = tmp_path_factory.mktemp("small-run")
-    write_run(out, sc, res, seed=1, strategy="paper", transport="memory", frames=False, gif=False)
+    write_run(out, sc, res, seed=1, strategy=DEFAULT_STRATEGY, transport="memory", frames=False, gif=False)
     return sc, res, out
 
 

@@ -136,6 +136,9 @@ def _nearest_feasible(p: np.ndarray, grown: shapely.Geometry, L: float, step_m: 
     d = q - p
     n = float(np.hypot(*d))
     exact = q + (d / n if n > 0 else 0.0) * 1e-6
+    # where that boundary point lies on the AOI's edge the nudge leaves the AOI: clipped back,
+    # it is the answer (a point on the obstacle's boundary is not inside it)
+    exact = np.vstack([exact, np.clip(exact, 0.0, L)])
     half = 2.0 * max(c, step_m) + 4.0 * step_m
     while True:
         m = int(np.ceil(half / step_m))

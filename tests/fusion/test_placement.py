@@ -144,6 +144,14 @@ def test_projection_moves_to_the_nearest_clear_point():
     assert np.hypot(*(out[0] - [0.5, 7.0])) <= 0.25 * math.sqrt(2) + 1e-9
 
 
+def test_projection_onto_an_obstacle_edge_that_lies_on_the_aoi_edge() -> None:
+    """Hypothesis found it: the nearest clear point (1, 0) is on the AOI's edge, where the
+    outward nudge of the boundary point leaves the AOI; the answer must still be that point."""
+    rect = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]])
+    out = project_to_clearance(np.array([[0.0, 0.0], [1.0, 0.125]]), L, [rect], np.array([np.nan, 0.0]))
+    np.testing.assert_allclose(out[1], [1.0, 0.0], atol=1e-9)
+
+
 _rect = st.tuples(st.floats(0, 16), st.floats(0, 16), st.floats(0.5, 6), st.floats(0.5, 6))
 
 

@@ -62,7 +62,8 @@ class _Echo:
 
 def child_echo(ep: str, i: int, game: str) -> None:
     from protocol.bus import ZenohBus, ZenohOptions
-    from protocol.shell import StopFlag, run_node
+    from protocol.cli import StopFlag
+    from protocol.shell import run_node
 
     bus = ZenohBus(game, f"sensor/{i}", ZenohOptions(connect=(ep,)))
     run_node(bus, _Echo(i), "sensor", i, stop=StopFlag().install(), idle_timeout_s=30)
@@ -110,8 +111,8 @@ def bench_pingpong(n: int = 2000) -> list[float]:
 def bench_tick(nodes: int, ticks: int = 300) -> list[float]:
     from protocol import keys
     from protocol.bus import ZenohBus, ZenohOptions, open_router
+    from protocol.cli import StopFlag
     from protocol.messages import Tick
-    from protocol.shell import StopFlag
 
     ep = f"tcp/127.0.0.1:{_port()}"
     game = f"bench{os.getpid()}"
@@ -155,8 +156,8 @@ def bench_latency(n: int = 300) -> list[float]:
     from protocol import keys
     from protocol import scenario as scen
     from protocol.bus import ZenohBus, ZenohOptions, open_router
+    from protocol.cli import StopFlag
     from protocol.messages import Detection, Tick, Tracks
-    from protocol.shell import StopFlag
     from sim.serve import Barrier
 
     sc_path = ROOT / "deploy" / "scenarios" / "small.toml"

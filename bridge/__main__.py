@@ -32,14 +32,12 @@ import math
 import os
 import queue
 import select
-import signal
 import sys
-import threading
 import time
 from typing import Any
 
 from protocol import keys
-from protocol.cli import UsageError, add_common_args, add_zenoh_args, run_main, setup_logging, zenoh_options
+from protocol.cli import StopFlag, UsageError, add_common_args, add_zenoh_args, run_main, setup_logging, zenoh_options
 
 log = logging.getLogger(__name__)
 
@@ -214,14 +212,7 @@ def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namesp
     bus.declare_alive("bridge", sensor_id)
     seq_epoch(bus)   # a restarted bridge never reuses a number of its first life (receivers would drop it)
 
-    stop = threading.Event()
-
-    def on_signal(_sig: int, _frame: Any) -> None:
-        stop.set()
-        wake()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = StopFlag().install(on_signal=wake)   # signal-safe: no lock in the handler (protocol.cli.StopFlag)
 
     link = mio.Link(spec, source_system=args.source_system or args.target_system or 1, signing_key=key)
     now = time.monotonic()

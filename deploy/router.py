@@ -25,7 +25,7 @@ from typing import NoReturn
 from deploy.credentials import ROUTER_FILE, anchored_paths
 from protocol import cli, identity, keys
 from protocol.bus import open_router
-from protocol.shell import StopFlag
+from protocol.cli import StopFlag
 
 
 def _parser() -> argparse.ArgumentParser:

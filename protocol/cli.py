@@ -17,10 +17,12 @@ import argparse
 import importlib.metadata
 import logging
 import os
+import signal
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from protocol import identity, keys
 from protocol.bus import ZenohOptions
@@ -29,7 +31,8 @@ from protocol.strategies import DEFAULT_STRATEGY, STRATEGIES, parse_strategy_lis
 
 DISTRIBUTION = "mtt-sensornet"
 
-__all__ = ["UsageError", "fail", "add_zenoh_args", "add_node_args", "zenoh_options", "setup_logging", "run_main"]
+__all__ = ["UsageError", "StopFlag", "fail", "add_zenoh_args", "add_node_args", "zenoh_options", "setup_logging",
+           "run_main"]
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
@@ -176,3 +179,48 @@ def run_main(main: Callable[[], int | None]) -> NoReturn:
     except KeyboardInterrupt:
         code = 130
     raise SystemExit(code or 0)
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM; a shell's loops poll it.
+
+    Signal-safe: the handler only assigns a bool. A Python signal handler runs in the main
+    thread between two bytecodes, possibly while that thread holds a lock, so it must take
+    none: with a ``threading.Event`` here, a second SIGTERM (the launcher's, after the
+    parent-death signal) arriving while the first handler was inside ``Event.set`` left a
+    sensor process deadlocked on the Event's own lock, alive after its game. ``on_signal``
+    (optional, same rules) runs after the flag is set, e.g. to write to a wake-up pipe.
+    """
+
+    def __init__(self) -> None:
+        self._set = False
+
+    def install(self, on_signal: Callable[[], None] | None = None) -> StopFlag:
+        def handler(signum: int, frame: Any) -> None:
+            self._set = True
+            if on_signal is not None:
+                on_signal()
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                signal.signal(sig, handler)
+            except ValueError:  # not the main thread (tests)
+                pass
+        return self
+
+    def set(self) -> None:
+        """Stop (from code: a test, another thread)."""
+        self._set = True
+
+    def is_set(self) -> bool:
+        return self._set
+
+    def wait(self, timeout_s: float) -> bool:
+        """Sleep until set or ``timeout_s`` passed (polling: no lock a signal could find held); is it set?"""
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        while not self._set:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            time.sleep(min(0.05, left))
+        return self._set

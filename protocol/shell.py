@@ -23,7 +23,6 @@ import json
 import logging
 import math
 import queue
-import signal
 import threading
 import time
 from collections.abc import Callable
@@ -36,6 +35,7 @@ import msgpack
 from protocol import cli, keys
 from protocol.bus import Bus, ZenohBus
 from protocol.checkpoint import Dedup, Durability
+from protocol.cli import StopFlag
 from protocol.lockstep import Inbox, Node, ack_for
 from protocol.messages import Envelope, Presence, Tick, WorldEvent
 from protocol.scenario import Scenario, ScenarioError, from_dict, load
@@ -89,27 +89,6 @@ def fetch_game(bus: Bus, timeout_s: float = 30.0) -> GameInfo:
             raise ConnectionError(f"no answer from {where} within {timeout_s:.0f} s: is sim running in game "
                                   f"{bus.game!r} and reachable?")
         time.sleep(0.2)
-
-
-class StopFlag:
-    """Set by SIGINT/SIGTERM; a shell's loops poll it."""
-
-    def __init__(self) -> None:
-        self.event = threading.Event()
-
-    def install(self) -> StopFlag:
-        def handler(signum: int, frame: Any) -> None:
-            self.event.set()
-
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                signal.signal(sig, handler)
-            except ValueError:  # not the main thread (tests)
-                pass
-        return self
-
-    def is_set(self) -> bool:
-        return self.event.is_set()
 
 
 def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopFlag | None = None,

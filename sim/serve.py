@@ -39,11 +39,12 @@ from protocol.checkpoint import (
     serve_replay,
     to_plain,
 )
+from protocol.cli import StopFlag
 from protocol.errors import MttError
 from protocol.lockstep import Inbox, Outgoing
 from protocol.messages import Ack, Envelope, Tick
 from protocol.scenario import Scenario
-from protocol.shell import StopFlag, game_info_payload
+from protocol.shell import game_info_payload
 from protocol.strategies import DEFAULT_STRATEGY
 from sim.game import GameResult, summary_lines, write_run
 from sim.metrics import build_metrics

@@ -54,8 +54,9 @@ def main(argv: list[str] | None = None) -> int:
     from protocol import keys
     from protocol import scenario as scen
     from protocol.bus import ZenohBus
+    from protocol.cli import StopFlag
     from protocol.messages import Envelope, WorldEvent
-    from protocol.shell import StopFlag, fetch_game
+    from protocol.shell import fetch_game
     from viz.live import LiveServer
 
     stop = StopFlag().install()
@@ -81,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         if game_over.is_set():
             time.sleep(0.3)  # stragglers of the last round
             print(f"viz: game over; showing the last frame for {args.linger:g} s", flush=True)
-        server.stop(linger_s=0.0 if stop.is_set() else args.linger, stop_event=stop.event)
+        server.stop(linger_s=0.0 if stop.is_set() else args.linger, stop_event=stop)
         if args.stats is not None:
             args.stats.parent.mkdir(parents=True, exist_ok=True)
             args.stats.write_text(json.dumps({"node": "viz", **bus.stats.as_dict(), "node_stats": server.stats},

@@ -28,6 +28,7 @@ from typing import Any
 
 from protocol import keys
 from protocol.bus import MemoryHub
+from protocol.cli import StopFlag
 from protocol.errors import MttError
 from protocol.messages import Envelope
 from protocol.scenario import Scenario
@@ -191,7 +192,7 @@ class LiveServer:
                 self._emit(outs)
 
     # ------------------------------------------------------------------ end
-    def stop(self, linger_s: float = 0.0, stop_event: threading.Event | None = None) -> None:
+    def stop(self, linger_s: float = 0.0, stop_event: threading.Event | StopFlag | None = None) -> None:
         """Drain what was put, draw the last frame, keep it up ``linger_s`` seconds, close (idempotent)."""
         if self._stopped:
             return

@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
-import threading
 from dataclasses import replace
-from typing import Any
 
 from protocol.ardupilot import load_signing_key, sitl_port
-from protocol.cli import add_common_args, run_main, setup_logging
+from protocol.cli import StopFlag, add_common_args, run_main, setup_logging
 from protocol.frames import GeoFrame
 from protocol.scenario import load
 from sim.autopilot import SimAutopilot
@@ -122,13 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.verbose, args.quiet)
     cfg, listen, outs, key = config_from_args(args)  # an MttError: one line, exit 2 (run_main)
     server = AutopilotServer(SimAutopilot(cfg), listen, outs, cfg.speedup, key)
-    stop = threading.Event()
-
-    def on_signal(_sig: int, _frame: Any) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = StopFlag().install()   # signal-safe: no lock in the handler (protocol.cli.StopFlag)
     host, port = server.address or listen
     outs_txt = "".join(f", out udp:{h}:{p}" for h, p in outs)
     print(f"sim.autopilot id {args.id}: sysid {cfg.sysid} listening on tcp:{host}:{port}{outs_txt} "

@@ -5,7 +5,6 @@ from __future__ import annotations
 import logging
 import select
 import socket
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -14,6 +13,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from protocol.ardupilot import parse_udp_peer, signing_timestamp
+from protocol.cli import StopFlag
 from sim.autopilot.config import AutopilotError
 from sim.autopilot.vehicle import Out, Vehicle
 
@@ -204,8 +204,8 @@ class AutopilotServer:
             if c is not None:
                 self._flush(c)
 
-    def serve_forever(self, stop: threading.Event | None = None) -> None:
-        stop = stop or threading.Event()
+    def serve_forever(self, stop: StopFlag | None = None) -> None:
+        stop = stop or StopFlag()
         while not stop.is_set():
             self.poll()
 

@@ -106,6 +106,8 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
     inbox = Inbox()
     ticks: queue.Queue[Tick] = queue.Queue()
     game_over = threading.Event()
+    over_at = [math.inf, math.inf]   # game over: its time (the final Tick's) and when we heard of it
+    handled_t = [-math.inf]          # the time of the last tick handled
     last_t = [0.0]
     presence_seq = [0]
     sim_gone: list[float | None] = [None]
@@ -129,7 +131,17 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
 
     def on_event(rel: str, env: Envelope) -> None:
         if isinstance(env.msg, WorldEvent) and env.msg.kind == "game_over":
+            over_at[:] = [env.msg.t_s, time.monotonic()]
             game_over.set()
+
+    def finished() -> bool:
+        """Game over, and the round that ended it handled (acked): sim waits for that ack.
+
+        The game-over event and the final Tick travel on different keys, so the event can be
+        here first; leaving on the event alone left sim holding its clock for a required node."""
+        t_over, seen = over_at
+        return game_over.is_set() and (handled_t[0] >= t_over - 1e-6
+                                       or time.monotonic() - seen > expect_timeout_s + 5.0)
 
     def on_alive(r: str, nid: str, alive: bool) -> None:
         if r == "sim":
@@ -171,7 +183,7 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
             try:
                 tick = ticks.get(timeout=0.2)
             except queue.Empty:
-                if game_over.is_set():
+                if finished():
                     break
                 gone = sim_gone[0]
                 if gone is not None and durable is not None and not durable.connected():
@@ -232,7 +244,8 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
         if durable is not None and not realtime:
             durable.saved(tick)
         handled += 1
-        if game_over.is_set() and ticks.empty() and not replay:
+        handled_t[0] = tick.t_s
+        if finished() and ticks.empty() and not replay:
             # stay a moment: what this last round put must leave the session before it closes
             # (and before the liveliness token goes, or sim stops waiting for it)
             time.sleep(linger_s)

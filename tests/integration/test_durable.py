@@ -111,7 +111,9 @@ def test_kill9_at_a_tick_resumes_and_equals_the_uninterrupted_game(tmp_path: Pat
     assert f"launch: {node} crashed (killed by SIGKILL); restarting in" in text
     assert "supervisor: 1 crashes" in text
     stats = json.loads((g.out / "stats" / f"{node}.json").read_text())
-    assert stats["restored_tick"] >= tick and stats["replayed_ticks"] >= 1   # it resumed, not started over
+    # it resumed from its checkpoint, not from the start (whether sim had sent the next tick before the
+    # kill, i.e. whether there was anything to replay, depends on timing)
+    assert stats["restored_tick"] >= tick
 
 
 def test_kill9_fusion_during_x0_star(tmp_path: Path, reference: dict[str, Any]) -> None:
@@ -298,7 +300,10 @@ def test_bridge_killed_in_a_mavlink_game_takes_the_uav_back_without_a_takeoff(tm
 
     from .test_mavlink_game import free_base_port  # noqa: PLC0415 - shared helper of the MAVLink tests
 
-    g = Launch(tmp_path, "--uav-link", "mavlink", "--speed", "3", "--mavlink-base-port", str(free_base_port(1)))
+    # the paper strategy: a longer game than the default's (53 s of game time on small.toml seed 1,
+    # 18 s at speed 3), so the restarted bridge has a game to come back to even on a loaded machine
+    g = Launch(tmp_path, "--uav-link", "mavlink", "--speed", "3", "--mavlink-base-port", str(free_base_port(1)),
+               "--strategy", "paper")
     plan = g.out / "checkpoints" / "bridge2.msgpack"
     wait_for(lambda: plan.exists() or g.p.poll() is not None, 120, "the bridge's first plan")
     time.sleep(4.0)   # 12 game seconds: armed, up, flying the plan
@@ -311,10 +316,17 @@ def test_bridge_killed_in_a_mavlink_game_takes_the_uav_back_without_a_takeoff(tm
     m = g.metrics()
     assert m["run"]["supervisor"]["nodes"]["bridge-2"]["restarts"] == 1
     rec = [(rel, env) for rel, env, _ in read_record(g.out / "record.mcap")]
-    status = [env for rel, env in rec if rel == "sensor/2/status"]
-    poses = [env.msg for rel, env in rec if rel == "sensor/2/pose"]
-    # the second life's numbers go on from the first's, or every receiver would drop its messages as repeats
-    assert max(p.t_s for p in poses) >= m["game"]["t_end_s"] - 2.0
+    # in publication order: the record is in game-time order, and a restarted bridge stamps its
+    # first statuses before it has heard the clock; its numbers start above the first life's
+    status = sorted((env for rel, env in rec if rel == "sensor/2/status"), key=lambda e: e.seq)
+    poses = [env.msg for env in sorted((env for rel, env in rec if rel == "sensor/2/pose"), key=lambda e: e.seq)]
+    # the second life's numbers go on from the first's, or every receiver would drop its messages as
+    # repeats: both lives number from the wall clock in microseconds, so the second starts seconds
+    # (millions) above the first's last, and its poses must be in the record, later than the first's
+    seqs = sorted(env.seq for rel, env in rec if rel == "sensor/2/pose")
+    jump = next(i for i in range(1, len(seqs)) if seqs[i] - seqs[i - 1] > 100_000)
+    first, second = poses[:jump], poses[jump:]
+    assert len(second) >= 5 and max(p.t_s for p in second) > max(p.t_s for p in first)
     details = [e.msg.detail for e in status]
     first_fly = next(i for i, d in enumerate(details) if d.startswith("flying"))
     assert not any(w in d for d in details[first_fly:] for w in ("taking off", "arming", "setting GUIDED")), details

@@ -459,6 +459,28 @@ def _add_angle(buf: np.ndarray, n: int, a: float, lo: float, hi: float) -> int:
     return n
 
 
+@njit(cache=True, inline="always")
+def _kth_smallest_near(svals: np.ndarray, sen: np.ndarray, idx: np.ndarray, nr: int, n_in: int, k: int,
+                       px: float, py: float, c: float, s: float) -> float:
+    """The k-th smallest ``s_i`` at heading (c, s): ``n_in`` sensors already contain the point
+    (``s = 0``, ``n_in < k``), the ``nr`` in ``idx`` are scored by :func:`_near` (insertion into
+    the k smallest, ``svals`` scratch of length k)."""
+    for j in range(k):
+        svals[j] = INF
+    for j in range(n_in):
+        svals[j] = 0.0
+    for q in range(nr):
+        i = idx[q]
+        v = _near(sen[i, 0] - px, sen[i, 1] - py, sen[i, 2], c, s)
+        if v < svals[k - 1]:
+            j = k - 1
+            while j > 0 and svals[j - 1] > v:
+                svals[j] = svals[j - 1]
+                j -= 1
+            svals[j] = v
+    return float(svals[k - 1])
+
+
 @njit(cache=True)
 def leg_probability_edges(pts: np.ndarray, sen: np.ndarray, lo: float, hi: float, vmin: float, vmax: float,
                           T: float, k: int, max_width: float) -> np.ndarray:
@@ -503,20 +525,7 @@ def leg_probability_edges(pts: np.ndarray, sen: np.ndarray, lo: float, hi: float
         if width == 0.0:
             c = math.cos(lo)
             s = math.sin(lo)
-            for j in range(k):
-                svals[j] = INF
-            for j in range(n_in):
-                svals[j] = 0.0
-            for q in range(nr):
-                i = idx[q]
-                v = _near(sen[i, 0] - px, sen[i, 1] - py, sen[i, 2], c, s)
-                if v < svals[k - 1]:
-                    j = k - 1
-                    while j > 0 and svals[j - 1] > v:
-                        svals[j] = svals[j - 1]
-                        j -= 1
-                    svals[j] = v
-            out[p] = _f_speed(svals[k - 1] / T, vmin, vmax)
+            out[p] = _f_speed(_kth_smallest_near(svals, sen, idx, nr, n_in, k, px, py, c, s) / T, vmin, vmax)
             continue
         nb = 0
         buf[nb] = lo
@@ -569,20 +578,7 @@ def leg_probability_edges(pts: np.ndarray, sen: np.ndarray, lo: float, hi: float
                     th = base + _GL_X[g] * hstep
                     c = math.cos(th)
                     s = math.sin(th)
-                    for j in range(k):
-                        svals[j] = INF
-                    for j in range(min(n_in, k)):
-                        svals[j] = 0.0
-                    for q in range(nr):
-                        i = idx[q]
-                        v = _near(sen[i, 0] - px, sen[i, 1] - py, sen[i, 2], c, s)
-                        if v < svals[k - 1]:
-                            j = k - 1
-                            while j > 0 and svals[j - 1] > v:
-                                svals[j] = svals[j - 1]
-                                j -= 1
-                            svals[j] = v
-                    sk = svals[k - 1]
+                    sk = _kth_smallest_near(svals, sen, idx, nr, n_in, k, px, py, c, s)
                     if sk < INF:
                         total += _GL_W[g] * hstep * _f_speed(sk / T, vmin, vmax)
         out[p] = total / width

@@ -21,6 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from protocol import scenario as scen  # noqa: E402
 from sim.batch import play_one, read_games, scenario_digest  # noqa: E402
 
 BASELINES = ("static", "lawnmower", "random")
@@ -68,16 +69,8 @@ def main() -> int:
     args = ap.parse_args()
     text = args.scenario.read_text(encoding="utf-8")
     digest = scenario_digest(text)
-    name = None
-    keep = []
-    for g in read_games(args.games):
-        if g["strategy"] not in BASELINES:
-            continue
-        keep.append(g)
-    from protocol import scenario as scen  # noqa: PLC0415 (after the path insert)
-
     name = scen.loads(text, str(args.scenario)).name
-    keep = [g for g in keep if g["scenario"] == name]
+    keep = [g for g in read_games(args.games) if g["strategy"] in BASELINES and g["scenario"] == name]
     for st in BASELINES:
         seeds = sorted(int(g["seed"]) for g in keep if g["strategy"] == st)[: args.check]
         for seed in seeds:

@@ -270,8 +270,11 @@ class SearchMemory:
         return np.asarray(w / tot, dtype=float)
 
     def checkpoint_state(self) -> dict[str, object]:
-        """Everything :meth:`advance` depends on, as plain values (what ``protocol.checkpoint`` saves)."""
-        return {"t_s": self.t_s, "u": self.u.tolist()}
+        """Everything :meth:`advance` depends on (what ``protocol.checkpoint`` saves, every tick).
+
+        ``u`` goes as a copy of the array (``protocol.checkpoint`` stores an array as its bytes):
+        as nested lists its 3,600 floats cost a sensor process 1 ms a tick."""
+        return {"t_s": self.t_s, "u": self.u.copy()}
 
     def restore_checkpoint_state(self, state: dict[str, object]) -> None:
         """Restore what :meth:`checkpoint_state` returned."""

@@ -10,8 +10,10 @@ import argparse
 from typing import NoReturn
 
 from agents.node import AgentNode
-from protocol import cli
-from protocol.shell import GameInfo, node_main
+from protocol import cli, keys
+from protocol.lockstep import Node
+from protocol.messages import Assignment, Envelope
+from protocol.shell import GameInfo, node_main, start_poses
 from protocol.strategies import STRATEGIES
 
 
@@ -33,9 +35,19 @@ def _make_node(args: argparse.Namespace, info: GameInfo) -> AgentNode:
     return AgentNode(info.scenario, args.id, seed=seed, strategy=args.strategy or info.strategy)
 
 
+def _rehearsal(node: Node, info: GameInfo) -> list[tuple[str, Envelope]]:
+    """A first detection round: every sensor at its start, this one told to detect (loads the coverage kernels)."""
+    assert isinstance(node, AgentNode)
+    spec = info.scenario.sensor(node.id)
+    told = Assignment(sensor_id=node.id, t_s=0.0, mode="detect", track_id=-1, goal_x_m=float(spec.x_m),
+                      goal_y_m=float(spec.y_m))
+    return [*start_poses(info.scenario), (keys.sensor(node.id, "assignment"), Envelope(told, "fusion", 1))]
+
+
 def main(argv: list[str] | None = None) -> int:
     return node_main(prog="python -m agents.sensor", description=__doc__, role="sensor", add_args=_add_args,
-                     make_node=_make_node, node_id=_sensor_id, ask_sim_with_scenario=True, argv=argv)
+                     make_node=_make_node, node_id=_sensor_id, ask_sim_with_scenario=True, argv=argv,
+                     rehearsal=_rehearsal)
 
 
 def run() -> NoReturn:

@@ -12,15 +12,23 @@ from typing import NoReturn
 
 from fusion.node import FusionNode
 from protocol import cli
-from protocol.shell import GameInfo, node_main
+from protocol.lockstep import Node
+from protocol.messages import Envelope
+from protocol.shell import GameInfo, node_main, start_poses
 
 
 def _make_node(args: argparse.Namespace, info: GameInfo) -> FusionNode:
     return FusionNode(info.scenario)
 
 
+def _rehearsal(node: Node, info: GameInfo) -> list[tuple[str, Envelope]]:
+    """The first round: every sensor at its start (fusion computes X0*, eq. 22: loads the coverage kernels)."""
+    return start_poses(info.scenario)
+
+
 def main(argv: list[str] | None = None) -> int:
-    return node_main(prog="python -m fusion", description=__doc__, role="fusion", make_node=_make_node, argv=argv)
+    return node_main(prog="python -m fusion", description=__doc__, role="fusion", make_node=_make_node, argv=argv,
+                     rehearsal=_rehearsal)
 
 
 def run() -> NoReturn:

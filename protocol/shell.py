@@ -18,6 +18,7 @@ run it. A node's shell only adds its own flags and says how to build its node.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import logging
@@ -34,10 +35,10 @@ import msgpack
 
 from protocol import cli, keys
 from protocol.bus import Bus, ZenohBus
-from protocol.checkpoint import Dedup, Durability
+from protocol.checkpoint import CheckpointStore, Dedup, Durability
 from protocol.cli import StopFlag
 from protocol.lockstep import Inbox, Node, ack_for
-from protocol.messages import Envelope, Presence, Tick, WorldEvent
+from protocol.messages import Envelope, Pose, Presence, Tick, WorldEvent
 from protocol.scenario import Scenario, ScenarioError, from_dict, load
 from protocol.strategies import DEFAULT_STRATEGY, STRATEGIES
 
@@ -91,6 +92,139 @@ def fetch_game(bus: Bus, timeout_s: float = 30.0) -> GameInfo:
         time.sleep(0.2)
 
 
+class LoopTimes:
+    """Where a node's loop spends its time between its first tick and its last (the run's stats).
+
+    Per phase, the loop thread's CPU (``time.thread_time``) and wall time: ``idle`` (waiting
+    for the next tick), ``wait`` (from a tick's arrival until its announced inputs are in),
+    ``node`` (``on_tick``), ``publish`` (outputs and Ack), ``checkpoint``. ``slowest_node_cpu_s``
+    is the CPU of the slowest ``on_tick``; ``process_cpu_s`` the whole process's CPU over the
+    same span (zenoh's threads and the subscription callbacks' included).
+    """
+
+    PHASES = ("idle", "wait", "node", "publish", "checkpoint")
+
+    def __init__(self) -> None:
+        self.cpu = dict.fromkeys(self.PHASES, 0.0)
+        self.wall = dict.fromkeys(self.PHASES, 0.0)
+        self.slowest = 0.0
+        self._t = (0.0, 0.0)
+        self._proc0: float | None = None
+        self._proc1 = 0.0
+
+    def _now(self) -> tuple[float, float]:
+        return time.thread_time(), time.perf_counter()
+
+    def tick_in(self) -> None:
+        now = self._now()
+        if self._proc0 is None:
+            self._proc0 = self._proc1 = time.process_time()
+        else:
+            self._add("idle", now)
+        self._t = now
+
+    def mark(self, phase: str) -> None:
+        now = self._now()
+        self._add(phase, now)
+        if phase == "node":
+            self.slowest = max(self.slowest, now[0] - self._t[0])
+        self._t = now
+        if phase == "checkpoint":
+            self._proc1 = time.process_time()
+
+    def _add(self, phase: str, now: tuple[float, float]) -> None:
+        self.cpu[phase] += now[0] - self._t[0]
+        self.wall[phase] += now[1] - self._t[1]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"thread_cpu_s": {k: round(v, 4) for k, v in self.cpu.items()},
+                "wall_s": {k: round(v, 4) for k, v in self.wall.items()},
+                "slowest_node_cpu_s": round(self.slowest, 4),
+                "process_cpu_s": round(self._proc1 - (self._proc0 or 0.0), 4)}
+
+
+class BackgroundStore(CheckpointStore):
+    """A node's checkpoint file written by a thread of its own (the loop only encodes the state).
+
+    The loop hands each tick's checkpoint over and goes on to the next tick; the thread
+    writes the newest one it has (an older one not yet written is superseded: only the
+    last counts). Writing a file costs 0.2 ms, and 5-25 ms in one tick of ten on a busy
+    disk, with ten processes writing one each per tick. A crash loses at most the
+    checkpoint being written: the restarted node resumes from the one before and replays
+    one tick more (protocol.checkpoint), as it does after a crash between its Ack and its
+    checkpoint. :meth:`close` writes what is pending; a write that failed raises in the
+    loop, at the next :meth:`save` or at :meth:`close`.
+    """
+
+    def __init__(self, folder: Path, node_name: str) -> None:
+        super().__init__(folder, node_name)
+        self._pending: dict[str, Any] | None = None
+        self._closing = False
+        self._error: BaseException | None = None
+        self._cond = threading.Condition()
+        self._thread = threading.Thread(target=self._write_loop, name=f"checkpoint {node_name}", daemon=True)
+        self._thread.start()
+
+    def save(self, *, run: str, tick: int, bus_seq: int, state: bytes, sent: bytes = b"", t_s: float = 0.0) -> None:
+        with self._cond:
+            self._raise()
+            self._pending = {"run": run, "tick": tick, "bus_seq": bus_seq, "state": state, "sent": sent, "t_s": t_s}
+            self._cond.notify()
+
+    def _write_loop(self) -> None:
+        while True:
+            with self._cond:
+                while self._pending is None and not self._closing:
+                    self._cond.wait()
+                job, self._pending = self._pending, None
+                if job is None:
+                    return
+            try:
+                CheckpointStore.save(self, **job)
+            except BaseException as exc:  # handed to the loop's thread, which raises it
+                with self._cond:
+                    self._error = exc
+                return
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise err
+
+    def close(self) -> None:
+        """Write what is pending and stop the thread."""
+        with self._cond:
+            self._closing = True
+            self._cond.notify()
+        self._thread.join()
+        with self._cond:
+            self._raise()
+
+
+def start_poses(scenario: Scenario) -> list[tuple[str, Envelope]]:
+    """Every sensor's pose at its scenario start position, at t = 0, as sim would publish it."""
+    return [(keys.sensor(s.id, "pose"),
+             Envelope(Pose(sensor_id=s.id, t_s=0.0, x_m=float(s.x_m), y_m=float(s.y_m),
+                           heading_rad=float(s.heading_rad), alt_m=float(s.altitude_m), speed_mps=0.0, source="sim"),
+                      "sim", j + 1))
+            for j, s in enumerate(scenario.sensors)]
+
+
+def rehearse(node: Node, inputs: list[tuple[str, Envelope]], dt_s: float) -> float:
+    """Play one round at t = 0 on a deep copy of ``node`` (thrown away); returns its CPU seconds.
+
+    A node process does this before it joins the game, so that what a first call costs
+    (loading numba's compiled kernels, filling the pure caches of derived inputs) is paid
+    during start-up, not inside the lockstep loop where every other process waits for it.
+    The node itself is untouched: its state, random stream and outputs stay exactly those
+    of a node that did not rehearse (the copy's outputs are dropped).
+    """
+    c0 = time.process_time()
+    probe = copy.deepcopy(node)
+    probe.on_tick(Tick(seq=0, t_s=0.0, dt_s=dt_s, expect=()), sorted(inputs, key=lambda it: (it[1].sort_key(), it[0])))
+    return time.process_time() - c0
+
+
 def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopFlag | None = None,
              idle_timeout_s: float = 30.0, realtime: bool = False, stats_path: Path | None = None,
              expect_timeout_s: float = 5.0, linger_s: float = 0.5, checkpoint_dir: Path | None = None,
@@ -103,6 +237,23 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
     liveliness token has been gone ``sim_gone_s`` before game over.
     """
     stop = stop or StopFlag()
+    durable = Durability(bus, node, node.subscriptions(), checkpoint_dir) if isinstance(bus, ZenohBus) else None
+    writer = BackgroundStore(checkpoint_dir, node.name) if durable is not None and checkpoint_dir is not None else None
+    if durable is not None and writer is not None:
+        durable.store = writer
+    try:
+        return _loop(bus, node, role, node_id, durable, stop=stop, idle_timeout_s=idle_timeout_s, realtime=realtime,
+                     stats_path=stats_path, expect_timeout_s=expect_timeout_s, linger_s=linger_s,
+                     sim_gone_s=sim_gone_s)
+    finally:
+        if writer is not None:
+            writer.close()
+
+
+def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durability | None, *, stop: StopFlag,
+          idle_timeout_s: float, realtime: bool, stats_path: Path | None, expect_timeout_s: float, linger_s: float,
+          sim_gone_s: float) -> int:
+    """The body of :func:`run_node` (``durable``: its durability, None on a bus without checkpoints)."""
     inbox = Inbox()
     ticks: queue.Queue[Tick] = queue.Queue()
     game_over = threading.Event()
@@ -113,7 +264,6 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
     sim_gone: list[float | None] = [None]
     resync_at: list[float | None] = [None]      # when to send the last tick again and fetch what was missed
     link_warned: list[Any] = [False, None]     # [link seen down while sim's token is gone, when logged]
-    durable = Durability(bus, node, node.subscriptions(), checkpoint_dir) if isinstance(bus, ZenohBus) else None
 
     subs = list(node.subscriptions())
     puts = {}
@@ -169,6 +319,7 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
             fresh_put(rel, env)
     silent_until = replay[-1].seq - 1 if replay else -1   # replayed ticks the first life had acked
     last_tick_wall = time.monotonic()
+    loop = LoopTimes()
     handled = 0
     done_seq = durable.restored_tick if durable is not None else -1   # handled by the checkpoint already
     code = 0
@@ -208,6 +359,7 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
             continue   # replayed already (the live copy of a tick sim had sent before we asked)
         silent = tick.seq <= silent_until   # a replayed tick the first life acked: compute, do not send
         last_tick_wall = time.monotonic()
+        loop.tick_in()
         last_t[0] = tick.t_s
         if not realtime:
             # the Tick announces what is ready for it; wait for stragglers of other routes
@@ -224,7 +376,9 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
             if short:
                 log.warning("%s: tick %d: %d announced message(s) never arrived; going on", node.name, tick.seq, short)
         ready = inbox.take_all() if realtime else inbox.take_ready(tick)
+        loop.mark("wait")
         outputs = node.on_tick(tick, ready)
+        loop.mark("node")
         if silent and durable is not None:
             durable.skip_outputs(outputs)
         else:
@@ -240,9 +394,11 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
             bus.publish(keys.ack(node.name), ack)
             if durable is not None:
                 durable.sent(keys.ack(node.name), ack)
+        loop.mark("publish")
         done_seq = tick.seq
         if durable is not None and not realtime:
             durable.saved(tick)
+        loop.mark("checkpoint")
         handled += 1
         handled_t[0] = tick.t_s
         if finished() and ticks.empty() and not replay:
@@ -257,7 +413,8 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
         extra = ({"replayed_ticks": durable.replayed, "restored_tick": durable.restored_tick,
                   "resyncs": durable.resyncs} if durable else {})
         stats_path.write_text(json.dumps({"node": node.name, "ticks": handled, **bus.stats.as_dict(), **extra,
-                                          "node_stats": getattr(node, "stats", {})}, sort_keys=True, default=str))
+                                          "node_stats": getattr(node, "stats", {}), "loop": loop.as_dict()},
+                                         sort_keys=True, default=str))
     log.info("%s: %d ticks handled, %s", node.name, handled, bus.stats.as_dict())
     return code
 
@@ -266,7 +423,8 @@ def node_main(*, prog: str, description: str | None, role: str,
               make_node: Callable[[argparse.Namespace, GameInfo], Node],
               add_args: Callable[[argparse.ArgumentParser], None] | None = None,
               node_id: Callable[[argparse.Namespace], int] | None = None,
-              ask_sim_with_scenario: bool = False, argv: list[str] | None = None) -> int:
+              ask_sim_with_scenario: bool = False, argv: list[str] | None = None,
+              rehearsal: Callable[[Node, GameInfo], list[tuple[str, Envelope]]] | None = None) -> int:
     """The ``main()`` of a node process over Zenoh; returns its exit status.
 
     Parses the shared node flags (:func:`protocol.cli.add_node_args`) and the node's own
@@ -275,7 +433,9 @@ def node_main(*, prog: str, description: str | None, role: str,
     game from sim's queryable, or from
     ``--scenario FILE`` (then, if ``ask_sim_with_scenario``, still asks sim briefly for the
     run's seed, strategy and pacing), builds the node with ``make_node(args, info)`` and
-    runs it with :func:`run_node` until game over. Bad flags and a game that cannot be
+    runs it with :func:`run_node` until game over. With ``rehearsal`` (the inputs of a
+    plausible first round for the node built), the node first :func:`rehearse`\ s that round
+    on a copy (``--no-rehearse`` skips it). Bad flags and a game that cannot be
     learned raise the project's errors (:func:`protocol.cli.run_main` prints them).
     """
     p = argparse.ArgumentParser(prog=prog, description=description,
@@ -286,6 +446,10 @@ def node_main(*, prog: str, description: str | None, role: str,
     p.add_argument("--checkpoint-dir", type=Path, metavar="DIR",
                    help="checkpoint this node here after every tick and resume from it when restarted "
                         "(deploy.launch: RUN/checkpoints; without it a restarted node replays the game from sim)")
+    if rehearsal is not None:
+        p.add_argument("--no-rehearse", action="store_true",
+                       help="join without rehearsing a first round on a copy of the node (its compiled kernels then "
+                            "load inside the game's first rounds, while every other process waits)")
     args = p.parse_args(argv)
     cli.setup_logging(args.verbose, args.quiet)
     opts = cli.zenoh_options(args)
@@ -305,6 +469,9 @@ def node_main(*, prog: str, description: str | None, role: str,
         else:
             info = fetch_game(bus, timeout_s=args.join_timeout)
         node = make_node(args, info)
+        if rehearsal is not None and not args.no_rehearse:
+            cpu = rehearse(node, rehearsal(node, info), info.scenario.game.dt_s)
+            log.info("%s: rehearsed a first round on a copy in %.2f CPU s", node.name, cpu)
         return run_node(bus, node, role, nid, stop=stop, realtime=info.realtime, stats_path=args.stats,
                         checkpoint_dir=args.checkpoint_dir)
     finally:

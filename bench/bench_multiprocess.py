@@ -17,7 +17,11 @@ publishes the tick), so start-up (imports, joining) and the run folder are left 
 process's CPU is split into its main thread (the node's loop), its other Python threads
 (zenoh-python runs each subscription's callbacks in a Python thread of its own) and
 zenoh's own threads (the Rust runtime: network, timers; in the launcher, the router).
-The in-process figure is ``time.process_time`` around the game (construction included).
+In process, a fresh process of the tree plays the game twice: its first game (numba's
+compiled kernels load in the first rounds, as in any new process) and a second, warm one;
+their CPU is ``time.process_time`` from the end of the first round to the end of the last.
+Under load the wall-clock ratio also measures the scheduler (ten runnable processes get a
+larger share of a busy machine than one): compare the CPU seconds too.
 """
 
 from __future__ import annotations
@@ -207,20 +211,22 @@ import json, sys, time
 from protocol import scenario as scen
 from sim.game import comparable, play_in_process
 sc = scen.load(sys.argv[1])
-c0 = time.process_time()
-ip = play_in_process(sc, 1)
-cpu = time.process_time() - c0
-print(json.dumps({"wall_s": ip.wall_s, "cpu_s": cpu, "t_end_s": ip.metrics["game"]["t_end_s"],
-                  "comparable": comparable(ip.metrics)}, default=str))
+out = []
+for _ in range(2):   # a fresh process's first game (numba's kernels load in its first rounds), then a warm one
+    cpu = []
+    ip = play_in_process(sc, 1, on_tick=lambda tick: cpu.append(time.process_time()))
+    out.append({"wall_s": ip.wall_s, "cpu_s": cpu[-1] - cpu[0], "t_end_s": ip.metrics["game"]["t_end_s"],
+                "comparable": comparable(ip.metrics)})
+print(json.dumps(out, default=str))
 """
 
 
-def run_in_process(tree: Path, scenario: Path) -> dict[str, Any]:
+def run_in_process(tree: Path, scenario: Path) -> list[dict[str, Any]]:
     r = subprocess.run([sys.executable, "-c", _IN_PROCESS, str(scenario)], cwd=tree, env=_env(tree),
                        capture_output=True, text=True)
     if r.returncode != 0:
         raise SystemExit(f"in-process game failed ({tree}):\n{r.stderr[-2000:]}")
-    d: dict[str, Any] = json.loads(r.stdout.strip().splitlines()[-1])
+    d: list[dict[str, Any]] = json.loads(r.stdout.strip().splitlines()[-1])
     return d
 
 
@@ -244,6 +250,10 @@ def _roles(cpu: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
     return out
 
 
+def _cpu_line(cpu: dict[str, dict[str, float]]) -> str:
+    return "; ".join(f"{r} {v['main']:.2f}/{v['python']:.2f}/{v['zenoh']:.2f}={v['total']:.2f}" for r, v in cpu.items())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", choices=("paper", "large"))
@@ -259,6 +269,8 @@ def main() -> None:
         if not (tree / "deploy" / "launch.py").is_file():
             raise SystemExit(f"--baseline {tree}: not a checkout of this project (no deploy/launch.py)")
     results: dict[str, list[dict[str, Any]]] = {name: [] for name, _ in trees}
+    keys = ("mp_rate", "cold_rate", "warm_rate", "ratio_cold", "ratio_warm", "loop_s", "mp_cpu_s", "cold_cpu_s",
+            "warm_cpu_s", "wall_s", "rss")
     with tempfile.TemporaryDirectory() as tmp:
         if args.what == "paper":
             path = ROOT / "deploy" / "scenarios" / "paper.toml"
@@ -271,39 +283,45 @@ def main() -> None:
         for rnd in range(args.rounds):
             for name, tree in (trees if rnd % 2 == 0 else trees[::-1]):
                 live = run_launch(tree, path, Path(tmp) / f"run-{name}-{rnd}", every_s=args.every)
-                ip = run_in_process(tree, path)
+                cold, warm = run_in_process(tree, path)
                 mp_rate = live.t_end_s / live.loop_s
-                ip_rate = ip["t_end_s"] / ip["wall_s"]
-                same = _comparable(tree, live.metrics) == ip["comparable"]
+                cold_rate, warm_rate = cold["t_end_s"] / cold["wall_s"], warm["t_end_s"] / warm["wall_s"]
+                same = _comparable(tree, live.metrics) == cold["comparable"] == warm["comparable"]
                 cpu = _roles(live.cpu)
-                results[name].append({"mp_rate": mp_rate, "ip_rate": ip_rate, "ratio": mp_rate / ip_rate,
-                                      "same": same, "cpu": cpu, "ip_cpu_s": ip["cpu_s"], "loop_s": live.loop_s,
-                                      "wall_s": live.wall_s, "rss": live.peak_rss_mb})
+                r = {"mp_rate": mp_rate, "cold_rate": cold_rate, "warm_rate": warm_rate,
+                     "ratio_cold": mp_rate / cold_rate, "ratio_warm": mp_rate / warm_rate, "loop_s": live.loop_s,
+                     "mp_cpu_s": cpu["all"]["total"], "cold_cpu_s": cold["cpu_s"], "warm_cpu_s": warm["cpu_s"],
+                     "wall_s": live.wall_s, "rss": live.peak_rss_mb, "same": same, "cpu": cpu}
+                results[name].append(r)
                 print(f"[{name} round {rnd + 1}] {sc.name}: multi-process ({len(sc.sensors) + 2} processes) "
-                      f"{live.t_end_s:.1f} s simulated, game loop {live.loop_s:.2f} s = {mp_rate:.1f}x (whole launch "
-                      f"{live.wall_s:.1f} s, peak total RSS {live.peak_rss_mb:.0f} MB); in-process {ip['wall_s']:.2f} "
-                      f"s = {ip_rate:.1f}x ({ip['cpu_s']:.2f} CPU s); ratio {mp_rate / ip_rate:.2f}; "
-                      f"same metrics: {same}", flush=True)
-                print("    CPU s in the game loop (main / other Python threads / zenoh threads = total): "
-                      + "; ".join(f"{r} {v['main']:.2f}/{v['python']:.2f}/{v['zenoh']:.2f}={v['total']:.2f}"
-                                  for r, v in cpu.items()), flush=True)
+                      f"{live.t_end_s:.1f} s simulated, game loop {live.loop_s:.2f} s = {mp_rate:.1f}x, "
+                      f"{r['mp_cpu_s']:.2f} CPU s (whole launch {live.wall_s:.1f} s, peak total RSS "
+                      f"{live.peak_rss_mb:.0f} MB); in process, first game of a process {cold['wall_s']:.2f} s = "
+                      f"{cold_rate:.1f}x ({cold['cpu_s']:.2f} CPU s), second {warm['wall_s']:.2f} s = {warm_rate:.1f}x "
+                      f"({warm['cpu_s']:.2f} CPU s); ratio {r['ratio_cold']:.2f} (first) / {r['ratio_warm']:.2f} "
+                      f"(second); same metrics: {same}", flush=True)
+                print(f"    CPU s in the game loop (main / other Python threads / zenoh threads = total): "
+                      f"{_cpu_line(cpu)}", flush=True)
     print(f"\nmedians over {args.rounds} round(s):")
     for name, rs in results.items():
-        med = {k: statistics.median(r[k] for r in rs) for k in ("mp_rate", "ip_rate", "ratio", "ip_cpu_s", "loop_s")}
+        med = {k: statistics.median(r[k] for r in rs) for k in keys}
         roles = rs[0]["cpu"].keys()
         cpu = {r: {k: statistics.median(x["cpu"][r][k] for x in rs if r in x["cpu"]) for k in
                    ("main", "python", "zenoh", "total")} for r in roles}
-        print(f"  {name}: multi-process {med['mp_rate']:.1f}x (loop {med['loop_s']:.2f} s), in-process "
-              f"{med['ip_rate']:.1f}x ({med['ip_cpu_s']:.2f} CPU s), ratio {med['ratio']:.2f} "
-              f"(rounds: {', '.join(format(r['ratio'], '.2f') for r in rs)}); "
+        print(f"  {name}: multi-process {med['mp_rate']:.1f}x (loop {med['loop_s']:.2f} s, "
+              f"{med['mp_cpu_s']:.2f} CPU s; "
+              f"whole launch {med['wall_s']:.1f} s), in process {med['cold_rate']:.1f}x first game "
+              f"({med['cold_cpu_s']:.2f} CPU s) / {med['warm_rate']:.1f}x second ({med['warm_cpu_s']:.2f} CPU s); "
+              f"ratio {med['ratio_cold']:.2f} / {med['ratio_warm']:.2f} (rounds: "
+              f"{', '.join(format(r['ratio_cold'], '.2f') + '/' + format(r['ratio_warm'], '.2f') for r in rs)}); "
+              f"CPU multi-process / in-process (second game) {med['mp_cpu_s'] / med['warm_cpu_s']:.2f}; "
               f"same metrics: {all(r['same'] for r in rs)}")
-        print("    CPU s in the game loop (main / python / zenoh = total): "
-              + "; ".join(f"{r} {v['main']:.2f}/{v['python']:.2f}/{v['zenoh']:.2f}={v['total']:.2f}"
-                          for r, v in cpu.items()))
+        print(f"    CPU s in the game loop (main / python / zenoh = total): {_cpu_line(cpu)}")
     if len(trees) == 2:
-        ratios = [c["ratio"] / b["ratio"] for c, b in zip(results["current"], results["baseline"], strict=True)]
-        print(f"  current / baseline ratio, per round: {', '.join(f'{x:.2f}' for x in ratios)}; "
-              f"median {statistics.median(ratios):.2f}")
+        for which in ("ratio_cold", "ratio_warm"):
+            ratios = [c[which] / b[which] for c, b in zip(results["current"], results["baseline"], strict=True)]
+            print(f"  current / baseline {which}, per round: {', '.join(f'{x:.2f}' for x in ratios)}; "
+                  f"median {statistics.median(ratios):.2f}")
 
 
 if __name__ == "__main__":

@@ -37,7 +37,7 @@ from protocol import cli, keys
 from protocol.bus import Bus, ZenohBus
 from protocol.checkpoint import CheckpointStore, Dedup, Durability
 from protocol.cli import StopFlag
-from protocol.lockstep import Inbox, Node, ack_for
+from protocol.lockstep import Inbox, Node, Outgoing, ack_for
 from protocol.messages import Envelope, Pose, Presence, Tick, WorldEvent
 from protocol.scenario import Scenario, ScenarioError, from_dict, load
 from protocol.strategies import DEFAULT_STRATEGY, STRATEGIES
@@ -210,8 +210,8 @@ def start_poses(scenario: Scenario) -> list[tuple[str, Envelope]]:
             for j, s in enumerate(scenario.sensors)]
 
 
-def rehearse(node: Node, inputs: list[tuple[str, Envelope]], dt_s: float) -> float:
-    """Play one round at t = 0 on a deep copy of ``node`` (thrown away); returns its CPU seconds.
+def rehearse(node: Node, inputs: list[tuple[str, Envelope]], dt_s: float) -> tuple[float, list[Outgoing]]:
+    """Play one round at t = 0 on a deep copy of ``node`` (thrown away); returns its CPU seconds and outputs.
 
     A node process does this before it joins the game, so that what a first call costs
     (loading numba's compiled kernels, filling the pure caches of derived inputs) is paid
@@ -221,8 +221,9 @@ def rehearse(node: Node, inputs: list[tuple[str, Envelope]], dt_s: float) -> flo
     """
     c0 = time.process_time()
     probe = copy.deepcopy(node)
-    probe.on_tick(Tick(seq=0, t_s=0.0, dt_s=dt_s, expect=()), sorted(inputs, key=lambda it: (it[1].sort_key(), it[0])))
-    return time.process_time() - c0
+    ordered = sorted(inputs, key=lambda it: (it[1].sort_key(), it[0]))   # the lockstep order (DESIGN.md rule 2)
+    out = probe.on_tick(Tick(seq=0, t_s=0.0, dt_s=dt_s, expect=()), ordered)
+    return time.process_time() - c0, out
 
 
 def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopFlag | None = None,
@@ -434,8 +435,8 @@ def node_main(*, prog: str, description: str | None, role: str,
     ``--scenario FILE`` (then, if ``ask_sim_with_scenario``, still asks sim briefly for the
     run's seed, strategy and pacing), builds the node with ``make_node(args, info)`` and
     runs it with :func:`run_node` until game over. With ``rehearsal`` (the inputs of a
-    plausible first round for the node built), the node first :func:`rehearse`\ s that round
-    on a copy (``--no-rehearse`` skips it). Bad flags and a game that cannot be
+    plausible first round for the node built), the node first plays that round on a copy
+    (:func:`rehearse`; ``--no-rehearse`` skips it). Bad flags and a game that cannot be
     learned raise the project's errors (:func:`protocol.cli.run_main` prints them).
     """
     p = argparse.ArgumentParser(prog=prog, description=description,
@@ -470,8 +471,9 @@ def node_main(*, prog: str, description: str | None, role: str,
             info = fetch_game(bus, timeout_s=args.join_timeout)
         node = make_node(args, info)
         if rehearsal is not None and not args.no_rehearse:
-            cpu = rehearse(node, rehearsal(node, info), info.scenario.game.dt_s)
-            log.info("%s: rehearsed a first round on a copy in %.2f CPU s", node.name, cpu)
+            cpu, out = rehearse(node, rehearsal(node, info), info.scenario.game.dt_s)
+            log.info("%s: rehearsed a first round on a copy in %.2f CPU s (%d outputs, dropped)", node.name, cpu,
+                     len(out))
         return run_node(bus, node, role, nid, stop=stop, realtime=info.realtime, stats_path=args.stats,
                         checkpoint_dir=args.checkpoint_dir)
     finally:

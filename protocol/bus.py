@@ -287,6 +287,11 @@ class ZenohBus(Bus):
         self._handles: list[Any] = []
         self._tokens: list[Any] = []
         self._lock = threading.Lock()
+        # payload -> its decoding, for the few most recent payloads: a sample that matches several
+        # of this session's subscriptions (sim's "**" record and its own keys) is decoded once
+        self._decoded: dict[bytes, Envelope | WireError] = {}
+        self._decoded_lock = threading.Lock()
+        self._shared = 0   # decodings saved (the stats' "decoded_once")
 
     def _abs(self, rel: str) -> str:
         return keys.absolute(self.game, rel)
@@ -324,11 +329,34 @@ class ZenohBus(Bus):
                 self.stats.drop(rel, f"unreadable payload: {exc}")
                 return
             try:
-                self._deliver(rel, payload, handler)
+                self._deliver_decoded(rel, self._decode_shared(payload), handler)
             except Exception:  # a handler bug must not kill zenoh's callback thread silently
                 log.exception("handler for %s failed", rel)
 
         self._handles.append(self.session.declare_subscriber(self._abs(rel_expr), on_sample))
+
+    DECODED_KEEP = 64   # payloads whose decoding is kept (a sample's callbacks run close together)
+
+    def _decode_shared(self, payload: bytes) -> Envelope | WireError:
+        """``decode(payload)``, or the same object when another subscription just decoded the same bytes.
+
+        Equal bytes are the same envelope (the sender and its sequence number are in them), and
+        envelopes and messages are frozen, so every handler may hold the shared one.
+        """
+        with self._decoded_lock:
+            env = self._decoded.get(payload)
+            if env is not None:
+                self._shared += 1
+                return env
+        try:
+            env = decode(payload)
+        except WireError as exc:
+            env = exc
+        with self._decoded_lock:
+            self._decoded[payload] = env
+            if len(self._decoded) > self.DECODED_KEEP:
+                del self._decoded[next(iter(self._decoded))]   # the oldest (dicts keep insertion order)
+        return env
 
     def declare_alive(self, role: str, node_id: str | int) -> None:
         self._tokens.append(self.session.liveliness().declare_token(self._abs(keys.alive(role, node_id))))

@@ -8,6 +8,7 @@ import time
 
 import pytest
 
+import protocol.bus as bus_mod
 from protocol import cli, keys
 from protocol.bus import MemoryHub, ZenohBus, ZenohOptions, key_matches, open_router
 from protocol.lockstep import Inbox
@@ -91,3 +92,41 @@ def test_bad_endpoint_is_a_clear_error() -> None:
             cli.zenoh_options(p.parse_args(bad))
     assert decode  # (imported for WireError's module)
     assert WireError
+
+
+def test_zenoh_bus_decodes_a_sample_once_for_overlapping_subscriptions(monkeypatch: pytest.MonkeyPatch) -> None:
+    """sim subscribes to "**" (its record) and to its own keys: one decoding serves both."""
+    calls = [0]
+    real = bus_mod.decode
+
+    def counting(payload: bytes) -> Envelope:
+        calls[0] += 1
+        return real(payload)
+
+    monkeypatch.setattr(bus_mod, "decode", counting)
+    ep = f"tcp/127.0.0.1:{_free_port()}"
+    router = open_router(listen=(ep,))
+    try:
+        a = ZenohBus("t2", "sensor/4", ZenohOptions(connect=(ep,)))
+        b = ZenohBus("t2", "sim", ZenohOptions(connect=(ep,)))
+        every, cmds = [], []
+        b.subscribe("**", lambda k, e: every.append(e))
+        b.subscribe("sensor/*/cmd", lambda k, e: cmds.append(e))
+        time.sleep(0.5)
+        n = 50
+        for j in range(n):
+            a.publish("sensor/4/cmd", Cmd(4, j * 0.5, 1.0, 0.0))
+        a.put_bytes("sensor/4/cmd", b"\xc1")
+        deadline = time.time() + 5
+        while (len(every) < n or len(cmds) < n) and time.time() < deadline:
+            time.sleep(0.02)
+        # both handlers got every message, in order, equal; the bad payload dropped for both
+        assert [e.seq for e in every] == [e.seq for e in cmds] == list(range(1, n + 1))
+        assert every == cmds
+        assert b.stats.dropped["sensor/4/cmd"] == 2
+        # one decoding per payload (two handlers), a few more only if a thread switch fell inside one
+        assert n + 1 <= calls[0] <= 1.5 * (n + 1), calls[0]
+        a.close()
+        b.close()
+    finally:
+        router.close()

@@ -19,7 +19,9 @@ process's CPU is split into its main thread (the node's loop), its other Python 
 zenoh's own threads (the Rust runtime: network, timers; in the launcher, the router).
 In process, a fresh process of the tree plays the game twice: its first game (numba's
 compiled kernels load in the first rounds, as in any new process) and a second, warm one;
-their CPU is ``time.process_time`` from the end of the first round to the end of the last.
+their CPU is ``time.process_time`` from sim's first round to the end of the last round.
+Each launch's CPU over the whole life of its processes (start-up and run folder included)
+is reported too.
 Under load the wall-clock ratio also measures the scheduler (ten runnable processes get a
 larger share of a busy machine than one): compare the CPU seconds too.
 """
@@ -149,6 +151,10 @@ class CpuSampler:
             self.peak_rss_mb = max(self.peak_rss_mb, rss)
             time.sleep(max(0.0, self.every_s - (time.monotonic() - now)))
 
+    def life_cpu(self) -> float:
+        """CPU s of every process of the launch over its life (as last sampled)."""
+        return sum(sum(cpu for _, cpu in ser[-1][1].values()) for ser in self.series.values() if ser)
+
     def game_cpu(self) -> dict[str, dict[str, float]]:
         """role -> {main, python, zenoh, total}: CPU s inside the game window (nearest samples)."""
         if len(self.window) != 2:
@@ -176,6 +182,7 @@ class Launched:
     metrics: dict[str, Any]
     cpu: dict[str, dict[str, float]]
     peak_rss_mb: float
+    life_cpu_s: float
 
 
 def _env(tree: Path) -> dict[str, str]:
@@ -203,7 +210,8 @@ def run_launch(tree: Path, scenario: Path, out: Path, seed: int = 1, every_s: fl
         raise SystemExit(f"launch failed ({tree}):\n{text}")
     live = json.loads((out / "metrics.json").read_text())
     return Launched(wall_s=wall, loop_s=float(live["run"]["wall_s"]), t_end_s=float(live["game"]["t_end_s"]),
-                    metrics=live, cpu=sampler.game_cpu(), peak_rss_mb=sampler.peak_rss_mb)
+                    metrics=live, cpu=sampler.game_cpu(), peak_rss_mb=sampler.peak_rss_mb,
+                    life_cpu_s=sampler.life_cpu())
 
 
 _IN_PROCESS = """
@@ -211,9 +219,16 @@ import json, sys, time
 from protocol import scenario as scen
 from sim.game import comparable, play_in_process
 sc = scen.load(sys.argv[1])
+from sim.node import SimNode
+cpu = []
+start = SimNode.start
+def timed_start(self):   # the game loop begins with sim's first round (play_in_process's wall clock too)
+    cpu.append(time.process_time())
+    return start(self)
+SimNode.start = timed_start
 out = []
 for _ in range(2):   # a fresh process's first game (numba's kernels load in its first rounds), then a warm one
-    cpu = []
+    cpu.clear()
     ip = play_in_process(sc, 1, on_tick=lambda tick: cpu.append(time.process_time()))
     out.append({"wall_s": ip.wall_s, "cpu_s": cpu[-1] - cpu[0], "t_end_s": ip.metrics["game"]["t_end_s"],
                 "comparable": comparable(ip.metrics)})
@@ -270,7 +285,7 @@ def main() -> None:
             raise SystemExit(f"--baseline {tree}: not a checkout of this project (no deploy/launch.py)")
     results: dict[str, list[dict[str, Any]]] = {name: [] for name, _ in trees}
     keys = ("mp_rate", "cold_rate", "warm_rate", "ratio_cold", "ratio_warm", "loop_s", "mp_cpu_s", "cold_cpu_s",
-            "warm_cpu_s", "wall_s", "rss")
+            "warm_cpu_s", "wall_s", "life_cpu_s", "rss")
     with tempfile.TemporaryDirectory() as tmp:
         if args.what == "paper":
             path = ROOT / "deploy" / "scenarios" / "paper.toml"
@@ -291,11 +306,13 @@ def main() -> None:
                 r = {"mp_rate": mp_rate, "cold_rate": cold_rate, "warm_rate": warm_rate,
                      "ratio_cold": mp_rate / cold_rate, "ratio_warm": mp_rate / warm_rate, "loop_s": live.loop_s,
                      "mp_cpu_s": cpu["all"]["total"], "cold_cpu_s": cold["cpu_s"], "warm_cpu_s": warm["cpu_s"],
-                     "wall_s": live.wall_s, "rss": live.peak_rss_mb, "same": same, "cpu": cpu}
+                     "wall_s": live.wall_s, "life_cpu_s": live.life_cpu_s, "rss": live.peak_rss_mb, "same": same,
+                     "cpu": cpu}
                 results[name].append(r)
                 print(f"[{name} round {rnd + 1}] {sc.name}: multi-process ({len(sc.sensors) + 2} processes) "
                       f"{live.t_end_s:.1f} s simulated, game loop {live.loop_s:.2f} s = {mp_rate:.1f}x, "
-                      f"{r['mp_cpu_s']:.2f} CPU s (whole launch {live.wall_s:.1f} s, peak total RSS "
+                      f"{r['mp_cpu_s']:.2f} CPU s (whole launch {live.wall_s:.1f} s, {live.life_cpu_s:.1f} CPU s; "
+                      f"peak total RSS "
                       f"{live.peak_rss_mb:.0f} MB); in process, first game of a process {cold['wall_s']:.2f} s = "
                       f"{cold_rate:.1f}x ({cold['cpu_s']:.2f} CPU s), second {warm['wall_s']:.2f} s = {warm_rate:.1f}x "
                       f"({warm['cpu_s']:.2f} CPU s); ratio {r['ratio_cold']:.2f} (first) / {r['ratio_warm']:.2f} "
@@ -310,7 +327,8 @@ def main() -> None:
                    ("main", "python", "zenoh", "total")} for r in roles}
         print(f"  {name}: multi-process {med['mp_rate']:.1f}x (loop {med['loop_s']:.2f} s, "
               f"{med['mp_cpu_s']:.2f} CPU s; "
-              f"whole launch {med['wall_s']:.1f} s), in process {med['cold_rate']:.1f}x first game "
+              f"whole launch {med['wall_s']:.1f} s, {med['life_cpu_s']:.1f} CPU s), "
+              f"in process {med['cold_rate']:.1f}x first game "
               f"({med['cold_cpu_s']:.2f} CPU s) / {med['warm_rate']:.1f}x second ({med['warm_cpu_s']:.2f} CPU s); "
               f"ratio {med['ratio_cold']:.2f} / {med['ratio_warm']:.2f} (rounds: "
               f"{', '.join(format(r['ratio_cold'], '.2f') + '/' + format(r['ratio_warm'], '.2f') for r in rs)}); "

@@ -176,6 +176,7 @@ def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namesp
     # takes it back without a takeoff (BridgeNode) and flies this plan until the agent sends another
     store = CheckpointStore(args.checkpoint_dir, f"bridge{sensor_id}") if args.checkpoint_dir else None
     last = store.load() if store is not None else None
+    restarted = last is not None
     if last is not None:
         try:
             saved = decode(last["state"]).msg
@@ -216,7 +217,7 @@ def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namesp
 
     link = mio.Link(spec, source_system=args.source_system or args.target_system or 1, signing_key=key)
     now = time.monotonic()
-    node = bn.BridgeNode(cfg, now)
+    node = bn.BridgeNode(cfg, now, restarted=restarted)
     fixed_sysid = args.source_system is not None
 
     def execute(actions: list[Any]) -> None:

@@ -254,6 +254,7 @@ class Counters:
     heartbeats_in: int = 0
     positions_in: int = 0
     poses_out: int = 0
+    poses_held: int = 0         # a restarted bridge's poses before it heard the clock (not published)
     targets_out: int = 0
     commands_out: int = 0
     retransmits: int = 0
@@ -283,11 +284,16 @@ class BridgeNode:
     config : BridgeConfig
     now_s : float
         Monotonic time at start (game time before the first tick counts from here).
+    restarted : bool
+        This bridge replaces one that crashed mid-game (it found a checkpoint). Its clock has no
+        tick yet, so it publishes no pose and no status until it hears the game's clock: stamped
+        from its own start they would carry game time 0 in the middle of a game.
     """
 
-    def __init__(self, config: BridgeConfig, now_s: float) -> None:
+    def __init__(self, config: BridgeConfig, now_s: float, restarted: bool = False) -> None:
         self.cfg = config
         self.clock = GameClock(now_s, config.speed, config.max_extrapolation_s)
+        self.restarted = restarted
         self.counters = Counters()
         self.key_pose = keys.sensor(config.sensor_id, "pose")
         self.key_status = keys.sensor(config.sensor_id, "status")
@@ -428,7 +434,10 @@ class BridgeNode:
 
     def on_tick(self, tick: Tick, now_s: float) -> list[Action]:
         """A ``clock`` Tick: the game time for stamping."""
+        first = not self.clock.has_ticks
         self.clock.on_tick(tick.t_s, now_s)
+        if first and self.restarted:
+            return self._status(now_s, force=True)   # the status held since the restart
         return []
 
     # ----------------------------------------------------------------- telemetry
@@ -519,8 +528,12 @@ class BridgeNode:
         pose = Pose(sensor_id=self.cfg.sensor_id, t_s=self.clock.now(now_s), x_m=self.pos_xy[0],
                     y_m=self.pos_xy[1], heading_rad=heading, alt_m=float(np.clip(self.alt_m, -1000.0, 10000.0)),
                     speed_mps=min(self.speed_mps, 1000.0), source="mavlink")
-        self.counters.poses_out += 1
-        out: list[Action] = [Publish(self.key_pose, pose)]
+        out: list[Action] = []
+        if self._stamps_known():
+            self.counters.poses_out += 1
+            out.append(Publish(self.key_pose, pose))
+        else:
+            self.counters.poses_held += 1
         out += self._fly(now_s) if self.airborne else self._advance(now_s)
         return out
 
@@ -845,7 +858,13 @@ class BridgeNode:
                 why = f"; refused x{r.failures}: {r.last_reason}{self._texts_for(r)}"
         return f"{self.phase} ({state}){why}"[:250]
 
+    def _stamps_known(self) -> bool:
+        """Game time is known: a fresh bridge counts from its start, a restarted one waits for a tick."""
+        return not self.restarted or self.clock.has_ticks
+
     def _status(self, now_s: float, force: bool = False) -> list[Action]:
+        if not self._stamps_known():
+            return []   # not remembered as sent: the first status after the first tick goes out
         state = "up" if self.link_up else "down"
         key = (state, self.phase if self.link_up else "down", self.yielded)
         if not force and key == self.last_status_key and now_s < self.next_status_s:

@@ -455,6 +455,34 @@ def test_pose_time_follows_the_game_clock() -> None:
     assert p.t_s == pytest.approx(56.0)
 
 
+def test_restarted_bridge_publishes_nothing_stamped_before_it_hears_the_clock() -> None:
+    """A bridge restarted mid-game must not stamp poses or statuses with game time 0."""
+    h = Harness()
+    h.node = bn.BridgeNode(cfg(), h.t, restarted=True)
+    h.out = h.node.on_connected(h.t)
+    h.tel(hb(custom_mode=ardupilot.GUIDED, base_mode=217, status=4))
+    h.ack_streams()
+    h.tel(home())
+    for k in range(5):
+        h.tel(gp(40.0 + k, 50.0, 20.0))
+        h.step(0.2)
+    assert poses(h.out) == [] and statuses(h.out) == []
+    assert h.node.counters.poses_held == 5 and h.node.counters.poses_out == 0
+    first = h.node.on_tick(Tick(seq=900, t_s=450.0, dt_s=0.5), h.at(0.01))
+    (st0,) = statuses(first)        # the status held since the restart goes out with the first tick
+    assert st0.t_s >= 450.0 and st0.state == "up"
+    (p,) = poses(h.tel(gp(46.0, 50.0, 20.0)))
+    assert p.t_s >= 450.0 and h.node.counters.poses_out == 1
+
+
+def test_fresh_bridge_publishes_before_the_game_starts() -> None:
+    h = Harness()
+    h.tel(hb())
+    assert len(statuses(h.out)) >= 1
+    (p,) = poses(h.tel(gp(1.0, 1.0)))
+    assert p.t_s >= 0.0 and h.node.counters.poses_held == 0
+
+
 # --------------------------------------------------------------------------- game clock
 def test_game_clock_before_ticks_counts_from_start() -> None:
     c = bn.GameClock(10.0)

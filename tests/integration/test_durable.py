@@ -316,8 +316,8 @@ def test_bridge_killed_in_a_mavlink_game_takes_the_uav_back_without_a_takeoff(tm
     m = g.metrics()
     assert m["run"]["supervisor"]["nodes"]["bridge-2"]["restarts"] == 1
     rec = [(rel, env) for rel, env, _ in read_record(g.out / "record.mcap")]
-    # in publication order: the record is in game-time order, and a restarted bridge stamps its
-    # first statuses before it has heard the clock; its numbers start above the first life's
+    # in publication order (the record is in game-time order); a restarted bridge publishes nothing
+    # before it has heard the clock, so every stamp of its second life is later than the first life's
     status = sorted((env for rel, env in rec if rel == "sensor/2/status"), key=lambda e: e.seq)
     poses = [env.msg for env in sorted((env for rel, env in rec if rel == "sensor/2/pose"), key=lambda e: e.seq)]
     # the second life's numbers go on from the first's, or every receiver would drop its messages as
@@ -326,7 +326,7 @@ def test_bridge_killed_in_a_mavlink_game_takes_the_uav_back_without_a_takeoff(tm
     seqs = sorted(env.seq for rel, env in rec if rel == "sensor/2/pose")
     jump = next(i for i in range(1, len(seqs)) if seqs[i] - seqs[i - 1] > 100_000)
     first, second = poses[:jump], poses[jump:]
-    assert len(second) >= 5 and max(p.t_s for p in second) > max(p.t_s for p in first)
+    assert len(second) >= 5 and min(p.t_s for p in second) > max(p.t_s for p in first)
     details = [e.msg.detail for e in status]
     first_fly = next(i for i, d in enumerate(details) if d.startswith("flying"))
     assert not any(w in d for d in details[first_fly:] for w in ("taking off", "arming", "setting GUIDED")), details

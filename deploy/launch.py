@@ -1,6 +1,7 @@
 """``python -m deploy.launch SCENARIO --seed 1 --out runs/paper-1``: a whole game on one host.
 
-Starts an embedded Zenoh router (a Python session in router mode; no zenohd), then sim,
+Starts a Zenoh router (``python -m deploy.router``, a Python session in router mode; no zenohd,
+supervised and restarted like the nodes), then sim,
 fusion and one ``python -m agents.sensor --id i`` per sensor as separate OS processes
 (and with ``--uav-link mavlink`` one ``python -m sim.autopilot`` and one
 ``python -m bridge`` per UAV -- autopilot i on tcp:127.0.0.1:5760 + 10 i with MAVLink
@@ -21,16 +22,16 @@ import re
 import shutil
 import signal
 import socket
+import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import NoReturn
 
-from deploy.credentials import ROUTER_FILE, anchored_paths, generate
+from deploy.credentials import ROUTER_FILE, generate
 from deploy.supervisor import PolicyError, RestartPolicy, Supervisor, describe_exit, summary_line
 from protocol import ardupilot, cli, keys
 from protocol import scenario as scen
-from protocol.bus import open_router
 from sim.game import summary_lines
 from viz.address import DEFAULT_ADDRESS as FOXGLOVE_DEFAULT
 from viz.address import parse_address, port_free, ws_url
@@ -49,7 +50,7 @@ def _parser() -> argparse.ArgumentParser:
     cli.add_strategy_arg(p)
     p.add_argument("--game", default=keys.DEFAULT_GAME, help="game name (default: %(default)s)")
     p.add_argument("--router", default=keys.DEFAULT_ROUTER, metavar="ENDPOINT",
-                   help="where the embedded router listens (default: %(default)s)")
+                   help="where the launcher's router listens (default: %(default)s)")
     p.add_argument("--no-router", action="store_true", help="do not start a router: connect to --router")
     p.add_argument("--credentials", metavar="DIR",
                    help="use this set of identities (python -m deploy.credentials) instead of making one for the run")
@@ -127,6 +128,23 @@ def _port_free(endpoint: str) -> bool:
             return False
 
 
+def _wait_listening(proc: subprocess.Popen[bytes], endpoint: str, log: Path, timeout_s: float = 30.0) -> None:
+    """Return once the router accepts connections on ``endpoint``; one clear line if it cannot start."""
+    host, _, port = endpoint.partition("/")[2].rpartition(":")
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            lines = log.read_text(errors="replace").strip().splitlines() if log.is_file() else []
+            raise cli.UsageError(f"--router {endpoint}: the router did not start "
+                                 f"({lines[-1][:200] if lines else describe_exit(proc.returncode)})")
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.settimeout(0.5)
+            if s.connect_ex((host, int(port))) == 0:
+                return
+        time.sleep(0.05)
+    raise cli.UsageError(f"--router {endpoint}: the router is not listening after {timeout_s:.0f} s (see {log})")
+
+
 def main() -> int:
     args = _parser().parse_args()
     cli.setup_logging(args.verbose, args.quiet)
@@ -157,11 +175,7 @@ def main() -> int:
     if not args.no_router and not _port_free(args.router):
         raise cli.UsageError(f"--router {args.router}: the port is in use (another game? pass --router or --no-router)")
 
-    router = None
     creds_dir, router_cfg = _security(args, out)
-    if not args.no_router:
-        router = open_router(listen=(args.router,), config_file=router_cfg,
-                             cfg=anchored_paths(router_cfg) if router_cfg else ())
     zargs = ["--game", args.game, "--connect", args.router]
     zargs += ["--insecure"] if creds_dir is None else ["--credentials", str(creds_dir)]
     try:
@@ -185,6 +199,10 @@ def main() -> int:
     signal.signal(signal.SIGTERM, on_signal)
     t0 = time.perf_counter()
     try:
+        if not args.no_router:   # a child like the others: restarted if it crashes, and every session reconnects
+            router_argv = ["-m", "deploy.router", "--listen", args.router, "--game", args.game]
+            router_argv += ["--insecure"] if router_cfg is None else ["--config", router_cfg]
+            _wait_listening(kids.start("router", router_argv), args.router, out / "logs" / "router.log")
         sim_argv = ["-m", "sim", "serve", args.scenario, "--seed", str(args.seed), "--out", str(out),
                     "--strategy", args.strategy, "--uav-link", args.uav_link, *zargs]
         if realtime:
@@ -255,9 +273,7 @@ def main() -> int:
                 time.sleep(0.1)
         return 0
     finally:
-        kids.stop()
-        if router is not None:
-            router.close()
+        kids.stop(last=("router",))   # the nodes leave through the router
 
 
 def _security(args: argparse.Namespace, out: Path) -> tuple[Path | None, str | None]:

@@ -197,17 +197,25 @@ class Supervisor:
                            "backoff_max_s": pol.backoff_max_s, "max_restarts": pol.max_restarts,
                            "window_s": pol.window_s}}
 
-    def stop(self, grace_s: float = 5.0) -> None:
+    def stop(self, grace_s: float = 5.0, last: tuple[str, ...] = ()) -> None:
+        """SIGTERM every child, then SIGKILL what is left after ``grace_s``; the ``last`` ones after the rest."""
         self.active = False
         for c in self.children.values():
             c.due = None
+        first = [c for c in self.children.values() if c.name not in last]
+        self._stop(first, grace_s)
+        self._stop([c for c in self.children.values() if c.name in last], grace_s)
+
+    @staticmethod
+    def _stop(children: list[Child], grace_s: float) -> None:
+        for c in children:
             if c.proc.poll() is None:
                 try:
                     os.killpg(c.proc.pid, signal.SIGTERM)
                 except ProcessLookupError:
                     pass
         deadline = time.monotonic() + grace_s
-        for c in self.children.values():
+        for c in children:
             try:
                 c.proc.wait(max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:

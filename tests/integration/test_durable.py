@@ -59,7 +59,8 @@ class Launch:
 
     def pid(self, name: str) -> int | None:
         """The pid of the launcher's child ``name`` (``fusion``, ``sensor-2``...)."""
-        want = ["-m", "fusion"] if name == "fusion" else ["-m", "agents.sensor", "--id", name.split("-")[1]]
+        want = (["-m", "fusion"] if name == "fusion" else ["-m", "deploy.router"] if name == "router"
+                else ["-m", "agents.sensor", "--id", name.split("-")[1]])
         ps = subprocess.run(["ps", "-e", "-o", "pid=,ppid=,args="], capture_output=True, text=True).stdout
         for line in ps.splitlines():
             pid, ppid, args = line.split(None, 2)
@@ -216,6 +217,22 @@ def test_router_restart_the_game_goes_on_and_equals_the_uninterrupted_game(tmp_p
             if r.poll() is None:
                 r.terminate()
                 r.wait(30)
+
+
+def test_the_launchers_own_router_killed_is_restarted_and_the_game_equals_the_uninterrupted_game(
+        tmp_path: Path, reference: dict[str, Any]) -> None:
+    """kill -9 of the launcher's router (a supervised child): the supervisor starts it again on the same
+    endpoint with the same ACL, every session reconnects, and the game ends as if nothing happened."""
+    g = Launch(tmp_path)
+    wait_for(lambda: g.tick("fusion") >= 20 or g.p.poll() is not None, 300, "tick 20")
+    assert g.p.poll() is None, g.text()
+    g.kill("router")
+    assert g.wait() == 0, g.text()
+    m = g.metrics()
+    assert comparable(m) == reference
+    sup = m["run"]["supervisor"]
+    assert sup["nodes"]["router"]["restarts"] == 1 and sup["crashes"] == 1, sup   # no node died meanwhile
+    assert "launch: router crashed (killed by SIGKILL); restarting in" in g.text()
 
 
 def _listening(port: int) -> bool:

@@ -20,7 +20,7 @@ processes every ``--every`` seconds until game over:
   zenoh's) cost one copy per host, not one per process, and the PSS of all processes adds up
   to what the game costs the host.
 
-Roles: ``launch`` (the launcher, with the embedded Zenoh router), ``sim``, ``fusion``,
+Roles: ``launch`` (the launcher), ``deploy.router`` (its Zenoh router), ``sim``, ``fusion``,
 ``sensor`` (one row per sensor process, and their median). ``--imports`` also prints,
 for each entry point, RSS after importing it alone and whether matplotlib, mcap, scipy,
 numba, foxglove are in ``sys.modules``.

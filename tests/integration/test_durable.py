@@ -59,7 +59,8 @@ class Launch:
 
     def pid(self, name: str) -> int | None:
         """The pid of the launcher's child ``name`` (``fusion``, ``sensor-2``...)."""
-        want = ["-m", "fusion"] if name == "fusion" else ["-m", "agents.sensor", "--id", name.split("-")[1]]
+        want = (["-m", "fusion"] if name == "fusion" else ["-m", "deploy.router"] if name == "router"
+                else ["-m", "agents.sensor", "--id", name.split("-")[1]])
         ps = subprocess.run(["ps", "-e", "-o", "pid=,ppid=,args="], capture_output=True, text=True).stdout
         for line in ps.splitlines():
             pid, ppid, args = line.split(None, 2)
@@ -218,6 +219,22 @@ def test_router_restart_the_game_goes_on_and_equals_the_uninterrupted_game(tmp_p
                 r.wait(30)
 
 
+def test_the_launchers_own_router_killed_is_restarted_and_the_game_equals_the_uninterrupted_game(
+        tmp_path: Path, reference: dict[str, Any]) -> None:
+    """kill -9 of the launcher's router (a supervised child): the supervisor starts it again on the same
+    endpoint with the same ACL, every session reconnects, and the game ends as if nothing happened."""
+    g = Launch(tmp_path)
+    wait_for(lambda: g.tick("fusion") >= 20 or g.p.poll() is not None, 300, "tick 20")
+    assert g.p.poll() is None, g.text()
+    g.kill("router")
+    assert g.wait() == 0, g.text()
+    m = g.metrics()
+    assert comparable(m) == reference
+    sup = m["run"]["supervisor"]
+    assert sup["nodes"]["router"]["restarts"] == 1 and sup["crashes"] == 1, sup   # no node died meanwhile
+    assert "launch: router crashed (killed by SIGKILL); restarting in" in g.text()
+
+
 def _listening(port: int) -> bool:
     with socket.socket() as s:
         return s.connect_ex(("127.0.0.1", port)) == 0
@@ -316,8 +333,8 @@ def test_bridge_killed_in_a_mavlink_game_takes_the_uav_back_without_a_takeoff(tm
     m = g.metrics()
     assert m["run"]["supervisor"]["nodes"]["bridge-2"]["restarts"] == 1
     rec = [(rel, env) for rel, env, _ in read_record(g.out / "record.mcap")]
-    # in publication order: the record is in game-time order, and a restarted bridge stamps its
-    # first statuses before it has heard the clock; its numbers start above the first life's
+    # in publication order (the record is in game-time order); a restarted bridge publishes nothing
+    # before it has heard the clock, so every stamp of its second life is later than the first life's
     status = sorted((env for rel, env in rec if rel == "sensor/2/status"), key=lambda e: e.seq)
     poses = [env.msg for env in sorted((env for rel, env in rec if rel == "sensor/2/pose"), key=lambda e: e.seq)]
     # the second life's numbers go on from the first's, or every receiver would drop its messages as
@@ -326,7 +343,7 @@ def test_bridge_killed_in_a_mavlink_game_takes_the_uav_back_without_a_takeoff(tm
     seqs = sorted(env.seq for rel, env in rec if rel == "sensor/2/pose")
     jump = next(i for i in range(1, len(seqs)) if seqs[i] - seqs[i - 1] > 100_000)
     first, second = poses[:jump], poses[jump:]
-    assert len(second) >= 5 and max(p.t_s for p in second) > max(p.t_s for p in first)
+    assert len(second) >= 5 and min(p.t_s for p in second) > max(p.t_s for p in first)
     details = [e.msg.detail for e in status]
     first_fly = next(i for i, d in enumerate(details) if d.startswith("flying"))
     assert not any(w in d for d in details[first_fly:] for w in ("taking off", "arming", "setting GUIDED")), details

@@ -16,7 +16,8 @@ the span in which sim's checkpoint file is rewritten (once per tick, just before
 publishes the tick), so start-up (imports, joining) and the run folder are left out. Each
 process's CPU is split into its main thread (the node's loop), its other Python threads
 (zenoh-python runs each subscription's callbacks in a Python thread of its own) and
-zenoh's own threads (the Rust runtime: network, timers; in the launcher, the router).
+zenoh's own threads (the Rust runtime: network, timers; the router, in its own process
+``deploy.router`` or, in older trees, inside the launcher).
 In process, a fresh process of the tree plays the game twice: its first game (numba's
 compiled kernels load in the first rounds, as in any new process) and a second, warm one;
 their CPU is ``time.process_time`` from sim's first round to the end of the last round.
@@ -76,13 +77,13 @@ def toml_dump(doc: dict[str, Any]) -> str:
 
 # --------------------------------------------------------------------------- CPU per thread
 def role_of(cmdline: list[str]) -> str:
-    """``sim``, ``fusion``, ``sensor-<i>``, ``launch`` (with the embedded router) or the module."""
+    """``sim``, ``fusion``, ``sensor-<i>``, ``router``, ``launch`` or the module."""
     if "-m" not in cmdline or cmdline.index("-m") + 1 >= len(cmdline):
         return "other"
     mod = cmdline[cmdline.index("-m") + 1]
     if mod == "agents.sensor" and "--id" in cmdline:
         return f"sensor-{cmdline[cmdline.index('--id') + 1]}"
-    return {"deploy.launch": "launch", "sim": "sim", "fusion": "fusion"}.get(mod, mod)
+    return {"deploy.launch": "launch", "deploy.router": "router", "sim": "sim", "fusion": "fusion"}.get(mod, mod)
 
 
 def _thread_cpu(pid: int) -> dict[int, tuple[str, float]]:
@@ -256,7 +257,7 @@ def _comparable(tree: Path, metrics: dict[str, Any]) -> Any:
 
 def _roles(cpu: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
     """sim, fusion, launch, and the sensors' median and sum."""
-    out = {r: cpu[r] for r in ("sim", "fusion", "launch") if r in cpu}
+    out = {r: cpu[r] for r in ("sim", "fusion", "router", "launch") if r in cpu}
     sensors = [v for r, v in cpu.items() if r.startswith("sensor-")]
     if sensors:
         out["sensor (median)"] = {k: statistics.median(s[k] for s in sensors) for k in sensors[0]}

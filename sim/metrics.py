@@ -47,6 +47,7 @@ __all__ = [
     "GOSPA_P",
     "GOSPA_C_CAPTURE_RADII",
     "Gospa",
+    "MetricsBuilder",
     "build_metrics",
     "fov_counts",
     "gospa",
@@ -193,29 +194,71 @@ def _new_target() -> dict[str, Any]:
 
 def build_metrics(scenario: Scenario, record: Iterable[tuple[str, Envelope]], *, seed: int, strategy: str,
                   uav_link: str = "sim") -> dict[str, Any]:
-    recs = sorted_record(record)
-    dt = scenario.game.dt_s
-    k = scenario.game.k
-    c = gospa_c_m(scenario)
-    radius = {s.id: s.fov_radius_m for s in scenario.sensors}
-    targets: dict[int, dict[str, Any]] = {}
-    sensors: dict[int, dict[str, Any]] = {
-        s.id: {"platform": s.platform, "distance_m": 0.0, "time_in_mode_s": Counter(), "detections": 0}
-        for s in scenario.sensors}
-    last_pose: dict[int, tuple[float, float]] = {}
-    truth_at: dict[float, Truth] = {}
-    tracks_at: dict[float, Tracks] = {}
-    pose_series: list[tuple[float, int, float, float]] = []
-    messages: Counter[str] = Counter()
-    t_end = 0.0
-    reason = "running"
+    """``metrics.json`` of a game from its messages in any order (sorted here; see :class:`MetricsBuilder`)."""
+    mb = MetricsBuilder(scenario)
+    for rel, env in sorted_record(record):
+        mb.feed(rel, env)
+    return mb.result(seed=seed, strategy=strategy, uav_link=uav_link)
 
-    for rel, env in recs:
+
+class MetricsBuilder:
+    """The metrics of one game, folded one message at a time, in handling order.
+
+    Feed every message of the game in the order of :func:`sorted_record` (``(t_s, src,
+    seq)``, then the key: a stream merged from sim's record file does it, so the game's
+    envelopes need never be in memory at once), then call :meth:`result` once. What is kept
+    between messages is compact and grows with the game only by a few numbers per sample:
+    per target and per track counters, the tracking series (one row every
+    ``SERIES_EVERY_S``) and the sensors' positions every ``P_S_EVERY_S`` (P_S, eq. 19, is
+    evaluated on them at the end). A tick's sample (its Truth and its Tracks) is evaluated
+    as soon as the stream moves past its time. :func:`build_metrics` is this on a list.
+    """
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.dt = scenario.game.dt_s
+        self.k = scenario.game.k
+        self.c = gospa_c_m(scenario)
+        self.radius = {s.id: s.fov_radius_m for s in scenario.sensors}
+        self.targets: dict[int, dict[str, Any]] = {}
+        self.sensors: dict[int, dict[str, Any]] = {
+            s.id: {"platform": s.platform, "distance_m": 0.0, "time_in_mode_s": Counter(), "detections": 0}
+            for s in scenario.sensors}
+        self.last_pose: dict[int, tuple[float, float]] = {}
+        self.messages: Counter[str] = Counter()
+        self.t_end = 0.0
+        self.reason = "running"
+        self.fed = 0
+        self._last_key: tuple[tuple[float, str, int], str] | None = None
+        # the sample being gathered: the Truth and the Tracks stamped at self._t (the last of each wins)
+        self._t: float | None = None
+        self._truth: Truth | None = None
+        self._tracks: Tracks | None = None
+        self._tracking = _Tracking(self.targets, self.radius, self.k, self.c, self.dt)
+        # P_S (eq. 19): the latest pose of each sensor at every P_S_EVERY_S (evaluated in result)
+        self._ps_t = 0.0
+        self._ps_any = False
+        self._ps_latest: dict[int, tuple[float, float]] = {}
+        self._ps_samples: list[tuple[float, np.ndarray]] = []
+
+    def feed(self, rel: str, env: Envelope) -> None:
+        """One message, in handling order (raises ValueError when it comes before the previous one)."""
+        key = (env.sort_key(), rel)
+        if self._last_key is not None and key < self._last_key:
+            raise ValueError(f"MetricsBuilder: {rel} {key[0]} comes before {self._last_key[1]} {self._last_key[0]}: "
+                             "feed the messages in handling order (sim.metrics.sorted_record)")
+        self._last_key = key
+        self.fed += 1
         msg = env.msg
-        messages[_kind_of(rel)] += 1
-        t_end = max(t_end, env.t_s)
+        t = env.t_s
+        if self._t is not None and t != self._t:
+            self._close_sample()
+        self._t = t
+        self.messages[_kind_of(rel)] += 1
+        self.t_end = max(self.t_end, t)
+        targets, sensors = self.targets, self.sensors
         if isinstance(msg, Truth):
-            truth_at[msg.t_s] = msg
+            self._truth = msg
             for tt in msg.targets:
                 rec = targets.setdefault(tt.target_id, _new_target())
                 if rec["arrival_t_s"] is None:
@@ -223,15 +266,15 @@ def build_metrics(scenario: Scenario, record: Iterable[tuple[str, Envelope]], *,
                 if tt.detected_by and rec["first_scan_t_s"] is None:
                     rec["first_scan_t_s"] = msg.t_s
         elif isinstance(msg, Tracks):
-            tracks_at[msg.t_s] = msg
+            self._tracks = msg
         elif isinstance(msg, Pose) and msg.sensor_id in sensors:
-            prev = last_pose.get(msg.sensor_id)
+            prev = self.last_pose.get(msg.sensor_id)
             if prev is not None:
                 sensors[msg.sensor_id]["distance_m"] += math.hypot(msg.x_m - prev[0], msg.y_m - prev[1])
-            last_pose[msg.sensor_id] = (msg.x_m, msg.y_m)
-            pose_series.append((msg.t_s, msg.sensor_id, msg.x_m, msg.y_m))
+            self.last_pose[msg.sensor_id] = (msg.x_m, msg.y_m)
+            self._ps_pose(msg.t_s, msg.sensor_id, msg.x_m, msg.y_m)
         elif isinstance(msg, Assignment) and msg.sensor_id in sensors and msg.mode != "deploy":
-            sensors[msg.sensor_id]["time_in_mode_s"][msg.mode] += dt
+            sensors[msg.sensor_id]["time_in_mode_s"][msg.mode] += self.dt
         elif isinstance(msg, Detection) and msg.sensor_id in sensors:
             sensors[msg.sensor_id]["detections"] += len(msg.points)
         elif isinstance(msg, WorldEvent):
@@ -241,65 +284,102 @@ def build_metrics(scenario: Scenario, record: Iterable[tuple[str, Envelope]], *,
             elif msg.kind == "escape":
                 targets.setdefault(msg.target_id, _new_target())["escape_t_s"] = msg.t_s
             elif msg.kind == "game_over":
-                reason = "game_over"
+                self.reason = "game_over"
 
-    tracking = _tracking(truth_at, tracks_at, targets, radius, k, c, dt)
-    _censored_times(targets, t_end)
+    def _close_sample(self) -> None:
+        """The stream moved past ``self._t``: that tick is a sample if it had both a Truth and Tracks."""
+        truth, tracks = self._truth, self._tracks
+        if truth is not None and tracks is not None and truth.t_s == tracks.t_s:
+            self._tracking.sample(truth.t_s, truth, tracks)
+        self._truth = self._tracks = None
 
-    captured = sum(1 for r in targets.values() if r.get("capture_t_s") is not None)
-    escaped = sum(1 for r in targets.values() if r.get("escape_t_s") is not None)
-    cap_times = [r["capture_t_s"] for r in targets.values() if r.get("capture_t_s") is not None]
-    for s in sensors.values():
-        s["distance_m"] = round(s["distance_m"], 6)
-        s["time_in_mode_s"] = {m: round(v, 6) for m, v in sorted(s["time_in_mode_s"].items())}
-    cov1 = [r["coverage_1"] for r in targets.values() if r.get("coverage_1") is not None]
-    covk = [r["coverage_k"] for r in targets.values() if r.get("coverage_k") is not None]
-    return {
-        "game": {
-            "scenario": scenario.name, "seed": int(seed), "strategy": strategy, "uav_link": uav_link,
-            "k": k, "t_end_s": round(t_end, 6), "end": reason,
-            "targets": len(targets), "captured": captured, "escaped": escaped,
-            "all_captured": captured == len(targets) and len(targets) > 0,
-            "capture_ratio": round(captured / len(targets), 9) if targets else None,
-            "mean_capture_time_s": round(float(np.mean(cap_times)), 6) if cap_times else None,
-            "total_distance_m": round(sum(s["distance_m"] for s in sensors.values()), 6),
-            "gospa_m": tracking["gospa_mean_m"], "ospa_m": tracking["ospa_mean_m"],
-            "coverage_1": round(float(np.mean(cov1)), 9) if cov1 else None,
-            "coverage_k": round(float(np.mean(covk)), 9) if covk else None,
-            "false_tracks": tracking["false_tracks"]["count"],
-            "false_track_pursuit_s": tracking["false_tracks"]["pursuit_s"],
-            "id_switches": sum(r["id_switches"] for r in targets.values()),
-            "track_breaks": sum(r["track_breaks"] for r in targets.values()),
-        },
-        "tracking": tracking,
-        "targets": {str(t): targets[t] for t in sorted(targets)},
-        "sensors": {str(s): sensors[s] for s in sorted(sensors)},
-        "p_s": _p_s_series(scenario, pose_series, t_end),
-        "messages": dict(sorted(messages.items())),
-    }
+    def _ps_pose(self, t_s: float, sid: int, x: float, y: float) -> None:
+        """A pose of the P_S series: the samples before it are complete (handling order)."""
+        self._ps_any = True
+        while t_s > self._ps_t + 1e-9:
+            self._ps_sample()
+        self._ps_latest[sid] = (x, y)
+
+    def _ps_sample(self) -> None:
+        if self._ps_latest:
+            X = np.array([[x, y, self.radius[sid]] for sid, (x, y) in sorted(self._ps_latest.items())])
+            self._ps_samples.append((self._ps_t, X))
+        self._ps_t += P_S_EVERY_S
+
+    def result(self, *, seed: int, strategy: str, uav_link: str = "sim") -> dict[str, Any]:
+        """The content of ``metrics.json`` (call once, after the last message)."""
+        if self._t is not None:
+            self._close_sample()
+            self._t = None
+        scenario, targets, sensors, t_end = self.scenario, self.targets, self.sensors, self.t_end
+        k = self.k
+        tracking = self._tracking.finish()
+        _censored_times(targets, t_end)
+        p_s: list[list[float]] = []
+        if self._ps_any:
+            while self._ps_t <= t_end + 1e-9:
+                self._ps_sample()
+            p_s = _p_s_series(scenario, self._ps_samples)
+
+        captured = sum(1 for r in targets.values() if r.get("capture_t_s") is not None)
+        escaped = sum(1 for r in targets.values() if r.get("escape_t_s") is not None)
+        cap_times = [r["capture_t_s"] for r in targets.values() if r.get("capture_t_s") is not None]
+        for s in sensors.values():
+            s["distance_m"] = round(s["distance_m"], 6)
+            s["time_in_mode_s"] = {m: round(v, 6) for m, v in sorted(s["time_in_mode_s"].items())}
+        cov1 = [r["coverage_1"] for r in targets.values() if r.get("coverage_1") is not None]
+        covk = [r["coverage_k"] for r in targets.values() if r.get("coverage_k") is not None]
+        return {
+            "game": {
+                "scenario": scenario.name, "seed": int(seed), "strategy": strategy, "uav_link": uav_link,
+                "k": k, "t_end_s": round(t_end, 6), "end": self.reason,
+                "targets": len(targets), "captured": captured, "escaped": escaped,
+                "all_captured": captured == len(targets) and len(targets) > 0,
+                "capture_ratio": round(captured / len(targets), 9) if targets else None,
+                "mean_capture_time_s": round(float(np.mean(cap_times)), 6) if cap_times else None,
+                "total_distance_m": round(sum(s["distance_m"] for s in sensors.values()), 6),
+                "gospa_m": tracking["gospa_mean_m"], "ospa_m": tracking["ospa_mean_m"],
+                "coverage_1": round(float(np.mean(cov1)), 9) if cov1 else None,
+                "coverage_k": round(float(np.mean(covk)), 9) if covk else None,
+                "false_tracks": tracking["false_tracks"]["count"],
+                "false_track_pursuit_s": tracking["false_tracks"]["pursuit_s"],
+                "id_switches": sum(r["id_switches"] for r in targets.values()),
+                "track_breaks": sum(r["track_breaks"] for r in targets.values()),
+            },
+            "tracking": tracking,
+            "targets": {str(t): targets[t] for t in sorted(targets)},
+            "sensors": {str(s): sensors[s] for s in sorted(sensors)},
+            "p_s": p_s,
+            "messages": dict(sorted(self.messages.items())),
+        }
 
 
-def _tracking(truth_at: dict[float, Truth], tracks_at: dict[float, Tracks], targets: dict[int, dict[str, Any]],
-              radius: dict[int, float], k: int, c: float, dt: float) -> dict[str, Any]:
-    """GOSPA / OSPA per sample, the association, coverage; fills per-target fields in ``targets``."""
-    samples = sorted(set(truth_at) & set(tracks_at))
-    series = []
-    sums: dict[str, float] = {"gospa": 0.0, "loc": 0.0, "missed": 0.0, "false": 0.0, "ospa": 0.0}
-    last_assoc: dict[int, int | None] = {}      # target -> track associated at its previous live sample
-    last_id: dict[int, int] = {}                # target -> last track id ever associated
-    switches: Counter[int] = Counter()
-    breaks: Counter[int] = Counter()
-    live_n: Counter[int] = Counter()
-    in1: Counter[int] = Counter()
-    ink: Counter[int] = Counter()
-    track_first: dict[int, float] = {}
-    track_last: dict[int, float] = {}
-    track_matched: set[int] = set()
-    track_pursuit: dict[int, float] = {}
-    unmatched_pursuit = 0.0
-    next_series = 0.0
-    for t in samples:
-        truth, tracks = truth_at[t], tracks_at[t]
+class _Tracking:
+    """GOSPA / OSPA per sample, the track-to-truth association, coverage (fills fields of ``targets``)."""
+
+    def __init__(self, targets: dict[int, dict[str, Any]], radius: dict[int, float], k: int, c: float,
+                 dt: float) -> None:
+        self.targets, self.radius, self.k, self.c, self.dt = targets, radius, k, c, dt
+        self.n = 0
+        self.series: list[list[float]] = []
+        self.sums: dict[str, float] = {"gospa": 0.0, "loc": 0.0, "missed": 0.0, "false": 0.0, "ospa": 0.0}
+        self.last_assoc: dict[int, int | None] = {}   # target -> track associated at its previous live sample
+        self.last_id: dict[int, int] = {}             # target -> last track id ever associated
+        self.switches: Counter[int] = Counter()
+        self.breaks: Counter[int] = Counter()
+        self.live_n: Counter[int] = Counter()
+        self.in1: Counter[int] = Counter()
+        self.ink: Counter[int] = Counter()
+        self.track_first: dict[int, float] = {}
+        self.track_last: dict[int, float] = {}
+        self.track_matched: set[int] = set()
+        self.track_pursuit: dict[int, float] = {}
+        self.unmatched_pursuit = 0.0
+        self.next_series = 0.0
+
+    def sample(self, t: float, truth: Truth, tracks: Tracks) -> None:
+        c, k, dt, targets, sums = self.c, self.k, self.dt, self.targets, self.sums
+        self.n += 1
         live = [tt for tt in truth.targets if tt.state == "active"]
         # fusion also publishes its tentative tracks (for the planner, weighted by existence):
         # the metrics compare the confirmed ones with the truth
@@ -311,70 +391,74 @@ def _tracking(truth_at: dict[float, Truth], tracks_at: dict[float, Tracks], targ
         for key, v in (("gospa", g.distance), ("loc", g.localisation), ("missed", g.missed), ("false", g.false),
                        ("ospa", o)):
             sums[key] += v
-        if t + 1e-9 >= next_series:
-            series.append([round(t, 6), round(g.distance, 6), round(g.localisation, 6), round(g.missed, 6),
-                           round(g.false, 6), round(o, 6), len(est), len(live)])
-            next_series += SERIES_EVERY_S
+        if t + 1e-9 >= self.next_series:
+            self.series.append([round(t, 6), round(g.distance, 6), round(g.localisation, 6), round(g.missed, 6),
+                                round(g.false, 6), round(o, 6), len(est), len(live)])
+            self.next_series += SERIES_EVERY_S
         assoc = {live[j].target_id: est[i] for i, j in g.pairs}
         matched_now = {tr.track_id for tr in assoc.values()}
         for tr in est:
-            track_first.setdefault(tr.track_id, t)
-            track_last[tr.track_id] = t
+            self.track_first.setdefault(tr.track_id, t)
+            self.track_last[tr.track_id] = t
             if tr.pursuer_id >= 0:
-                track_pursuit[tr.track_id] = track_pursuit.get(tr.track_id, 0.0) + dt
+                self.track_pursuit[tr.track_id] = self.track_pursuit.get(tr.track_id, 0.0) + dt
                 if tr.track_id not in matched_now:
-                    unmatched_pursuit += dt
-        track_matched |= matched_now
+                    self.unmatched_pursuit += dt
+        self.track_matched |= matched_now
         # coverage: FOV disks of every sensor at t (truth positions)
         sxy = np.array([(s.x_m, s.y_m) for s in truth.sensors]).reshape(-1, 2)
-        sr = np.array([radius.get(s.sensor_id, 0.0) for s in truth.sensors])
+        sr = np.array([self.radius.get(s.sensor_id, 0.0) for s in truth.sensors])
         counts = fov_counts(Y, sxy, sr)
         for tt, n_in in zip(live, counts, strict=True):
             tid = tt.target_id
             rec = targets[tid]
-            live_n[tid] += 1
-            in1[tid] += int(n_in >= 1)
-            ink[tid] += int(n_in >= k)
+            self.live_n[tid] += 1
+            self.in1[tid] += int(n_in >= 1)
+            self.ink[tid] += int(n_in >= k)
             hit = assoc.get(tid)
             if hit is not None:
                 if rec["first_detection_t_s"] is None:
                     rec["first_detection_t_s"] = t
                 if hit.status == "full" and rec["fully_observed_t_s"] is None:
                     rec["fully_observed_t_s"] = t
-                if tid in last_id and last_id[tid] != hit.track_id:
-                    switches[tid] += 1
-                last_id[tid] = hit.track_id
-            elif last_assoc.get(tid) is not None:
-                breaks[tid] += 1
-            last_assoc[tid] = None if hit is None else hit.track_id
-    n = len(samples)
-    false_ids = sorted(set(track_first) - track_matched)
-    lifetimes = [track_last[i] - track_first[i] + dt for i in false_ids]
-    for tid, rec in targets.items():
-        rec["live_samples"] = live_n[tid]
-        rec["coverage_1"] = round(in1[tid] / live_n[tid], 9) if live_n[tid] else None
-        rec["coverage_k"] = round(ink[tid] / live_n[tid], 9) if live_n[tid] else None
-        rec["id_switches"] = switches[tid]
-        rec["track_breaks"] = breaks[tid]
-    return {
-        "c_m": c, "p": GOSPA_P, "alpha": GOSPA_ALPHA, "samples": n,
-        "gospa_mean_m": round(sums["gospa"] / n, 6) if n else None,
-        "gospa_localisation_mean_m2": round(sums["loc"] / n, 6) if n else None,
-        "gospa_missed_mean_m2": round(sums["missed"] / n, 6) if n else None,
-        "gospa_false_mean_m2": round(sums["false"] / n, 6) if n else None,
-        "ospa_mean_m": round(sums["ospa"] / n, 6) if n else None,
-        "series_columns": ["t_s", "gospa_m", "localisation_m2", "missed_m2", "false_m2", "ospa_m", "tracks",
-                           "live_targets"],
-        "series": series,
-        "tracks": len(track_first),
-        "false_tracks": {
-            "count": len(false_ids),
-            "lifetime_total_s": round(sum(lifetimes), 6),
-            "lifetime_max_s": round(max(lifetimes), 6) if lifetimes else 0.0,
-            "pursuit_s": round(float(sum(track_pursuit.get(i, 0.0) for i in false_ids)), 6),
-            "unmatched_pursuit_s": round(unmatched_pursuit, 6),
-        },
-    }
+                if tid in self.last_id and self.last_id[tid] != hit.track_id:
+                    self.switches[tid] += 1
+                self.last_id[tid] = hit.track_id
+            elif self.last_assoc.get(tid) is not None:
+                self.breaks[tid] += 1
+            self.last_assoc[tid] = None if hit is None else hit.track_id
+
+    def finish(self) -> dict[str, Any]:
+        n, c, dt, sums = self.n, self.c, self.dt, self.sums
+        track_first, track_last = self.track_first, self.track_last
+        false_ids = sorted(set(track_first) - self.track_matched)
+        lifetimes = [track_last[i] - track_first[i] + dt for i in false_ids]
+        for tid, rec in self.targets.items():
+            live_n = self.live_n[tid]
+            rec["live_samples"] = live_n
+            rec["coverage_1"] = round(self.in1[tid] / live_n, 9) if live_n else None
+            rec["coverage_k"] = round(self.ink[tid] / live_n, 9) if live_n else None
+            rec["id_switches"] = self.switches[tid]
+            rec["track_breaks"] = self.breaks[tid]
+        return {
+            "c_m": c, "p": GOSPA_P, "alpha": GOSPA_ALPHA, "samples": n,
+            "gospa_mean_m": round(sums["gospa"] / n, 6) if n else None,
+            "gospa_localisation_mean_m2": round(sums["loc"] / n, 6) if n else None,
+            "gospa_missed_mean_m2": round(sums["missed"] / n, 6) if n else None,
+            "gospa_false_mean_m2": round(sums["false"] / n, 6) if n else None,
+            "ospa_mean_m": round(sums["ospa"] / n, 6) if n else None,
+            "series_columns": ["t_s", "gospa_m", "localisation_m2", "missed_m2", "false_m2", "ospa_m", "tracks",
+                               "live_targets"],
+            "series": self.series,
+            "tracks": len(track_first),
+            "false_tracks": {
+                "count": len(false_ids),
+                "lifetime_total_s": round(sum(lifetimes), 6),
+                "lifetime_max_s": round(max(lifetimes), 6) if lifetimes else 0.0,
+                "pursuit_s": round(float(sum(self.track_pursuit.get(i, 0.0) for i in false_ids)), 6),
+                "unmatched_pursuit_s": round(self.unmatched_pursuit, 6),
+            },
+        }
 
 
 def _censored_times(targets: dict[int, dict[str, Any]], t_end: float) -> None:
@@ -394,10 +478,9 @@ def _censored_times(targets: dict[int, dict[str, Any]], t_end: float) -> None:
         rec["full_event"] = full is not None
 
 
-def _p_s_series(scenario: Scenario, pose_series: list[tuple[float, int, float, float]],
-                t_end: float) -> list[list[float]]:
-    """P_S (eq. 19) of the configuration X(t) sampled every ``P_S_EVERY_S``."""
-    if not pose_series:
+def _p_s_series(scenario: Scenario, samples: Sequence[tuple[float, np.ndarray]]) -> list[list[float]]:
+    """P_S (eq. 19) of the configurations X(t) sampled every ``P_S_EVERY_S`` (rows ``[x, y, r]``)."""
+    if not samples:
         return []
     # lazy: P_S needs the compiled coverage kernels (numba, ~160 MB per process); the launcher
     # imports this module for summary_lines alone and must not load them
@@ -406,22 +489,10 @@ def _p_s_series(scenario: Scenario, pose_series: list[tuple[float, int, float, f
 
     pts, wts = free_points_for(scenario)
     prior = track_prior(scenario)
-    radius = {s.id: s.fov_radius_m for s in scenario.sensors}
     out = []
-    latest: dict[int, tuple[float, float]] = {}
-    i = 0
-    n = len(pose_series)
-    t = 0.0
-    while t <= t_end + 1e-9:
-        while i < n and pose_series[i][0] <= t + 1e-9:
-            _, sid, x, y = pose_series[i]
-            latest[sid] = (x, y)
-            i += 1
-        if latest:
-            X = np.array([[x, y, radius[sid]] for sid, (x, y) in sorted(latest.items())])
-            p = coverage.detection_probability(X, pts, wts, prior, k=scenario.planner.ps_k)
-            out.append([round(t, 6), round(float(p), 9)])
-        t += P_S_EVERY_S
+    for t, X in samples:
+        p = coverage.detection_probability(X, pts, wts, prior, k=scenario.planner.ps_k)
+        out.append([round(t, 6), round(float(p), 9)])
     return out
 
 

@@ -6,9 +6,11 @@ resumes *exactly* from
 1. its last **checkpoint**: the node object's state after some tick ``k`` (msgpack, written
    atomically -- tmp file + ``os.replace`` -- to ``<dir>/<node>.msgpack``, every tick), with
    the bus's sequence number and the game's run id; and
-2. the **inputs since**: sim records every message of the game and answers a query on
+2. the **inputs since**: sim streams every message of the game to its record file
+   (:class:`Journal`, one entry per message as it arrives) and answers a query on
    ``replay/<node>`` (:class:`ReplayServer`) with the Ticks after ``k`` and every message on
-   the node's keys that was not yet ready at tick ``k`` (the lockstep ready rule).
+   the node's keys that was not yet ready at tick ``k`` (the lockstep ready rule): from a
+   bounded window of the last ticks in memory, or from the file for an older ``k``.
 
 The restarted node handles the replayed ticks it had already acked silently (outputs
 computed, not sent: the sequence numbers advance as if they were, so they come out equal to
@@ -28,7 +30,14 @@ what it derived from the scenario); deeper down, on an instance made with ``cls.
 Anything else raises :class:`CheckpointError` naming the attribute path, so new state cannot
 be left out silently.
 
-Durable against process crashes (kill -9), not against a host crash (no fsync).
+Durability: against process crashes (kill -9) always (a checkpoint is replaced atomically, a
+journal entry is one ``write``). Against a crash of the machine, what ``deploy.launch
+--resume`` relies on -- sim's checkpoint and the journal up to it -- is fsynced when the store
+and the journal are asked to (``fsync=True``: tmp file written and fsynced, renamed, the
+folder fsynced; the journal fsynced before sim's checkpoint of each round). A node's own
+checkpoint needs no fsync to be correct: one lost or torn with the machine is refused by
+:meth:`CheckpointStore.load` and the node replays the game from its first tick (slower, same
+result).
 """
 
 from __future__ import annotations
@@ -36,10 +45,12 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import logging
+import math
 import os
 import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -268,21 +279,43 @@ def checkpoint_path(folder: Path, node_name: str) -> Path:
     return Path(folder) / f"{node_name.replace('/', '-')}.msgpack"
 
 
-class CheckpointStore:
-    """One node's checkpoint file, replaced atomically at every save."""
+def fsync_dir(folder: Path) -> None:
+    """Make a rename in ``folder`` durable (POSIX: the directory entry is data of the folder)."""
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
-    def __init__(self, folder: Path, node_name: str) -> None:
+
+class CheckpointStore:
+    """One node's checkpoint file, replaced atomically at every save.
+
+    ``fsync``: also make each save survive a crash of the machine (tmp file fsynced before
+    the rename, the folder after it); about 5 ms a save on this project's test machine
+    (BENCHMARKS.md, issue 11), so only where a resume relies on it (sim's own checkpoint).
+    """
+
+    def __init__(self, folder: Path, node_name: str, fsync: bool = False) -> None:
         self.path = checkpoint_path(folder, node_name)
         self.node_name = node_name
+        self.fsync = fsync
         self.saves = 0
 
     def save(self, *, run: str, tick: int, bus_seq: int, state: bytes, sent: bytes = b"", t_s: float = 0.0) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_bytes(msgpack.packb({"format": FORMAT, "node": self.node_name, "run": run, "tick": int(tick),
-                                       "t_s": float(t_s), "bus_seq": int(bus_seq), "state": state, "sent": sent},
-                                      use_bin_type=True))
+        blob = msgpack.packb({"format": FORMAT, "node": self.node_name, "run": run, "tick": int(tick),
+                              "t_s": float(t_s), "bus_seq": int(bus_seq), "state": state, "sent": sent},
+                             use_bin_type=True)
+        with open(tmp, "wb") as f:
+            f.write(blob)
+            if self.fsync:
+                f.flush()
+                os.fsync(f.fileno())
         os.replace(tmp, self.path)
+        if self.fsync:
+            fsync_dir(self.path.parent)
         self.saves += 1
 
     def load(self) -> dict[str, Any] | None:
@@ -307,41 +340,110 @@ class CheckpointStore:
 
 
 class Journal:
-    """An append-only file of ``(rel, envelope)`` (sim's record of the game, for ``--resume``).
+    """An append-only file of ``(rel, envelope)``: sim's record of the game, streamed as it arrives.
 
-    Each entry is one msgpack array ``[rel, payload]`` written with one unbuffered write: a
-    process crash loses at most the entry being written, which :meth:`read` skips.
+    Each entry is one msgpack array ``[rel, payload]`` (``payload``: the wire encoding of the
+    envelope) written with one unbuffered write: a process crash loses at most the entry
+    being written. Reopened to append (``--resume``), a torn last entry is cut off first, so
+    that what follows stays readable. Reading streams the file in chunks (:meth:`entries`):
+    nothing of the game is held in memory by the journal itself. ``size`` is the offset
+    where the next entry goes; :meth:`append` returns the one where its entry starts.
     """
+
+    CHUNK_BYTES = 1 << 20
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         self._f: Any = None
+        self.size = 0
+        self.bad = 0
 
     def open(self, truncate: bool) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "wb" if truncate else "ab", buffering=0)
+        if truncate or not self.path.exists():
+            self._f = open(self.path, "wb", buffering=0)
+            self.size = 0
+            return
+        end = 0
+        for entry_end, _rel, _payload in self._raw():
+            end = entry_end
+        size = self.path.stat().st_size
+        if size > end:
+            log.warning("%s: a torn last entry (%d bytes) cut off before appending", self.path, size - end)
+            os.truncate(self.path, end)
+        self._f = open(self.path, "ab", buffering=0)
+        self.size = end
 
-    def append(self, rel: str, env: Envelope) -> None:
+    def append(self, rel: str, env: Envelope) -> int:
+        """Write one entry; returns the offset where it starts (-1 when the journal is not open)."""
+        if self._f is None:
+            return -1
+        data: bytes = msgpack.packb([rel, encode(env.msg, env.src, env.seq)], use_bin_type=True)
+        start = self.size
+        view = memoryview(data)
+        while view:   # an unbuffered write may be short (a signal): the rest goes on
+            n = self._f.write(view)
+            view = view[n:]
+        self.size = start + len(data)
+        return start
+
+    def sync(self) -> None:
+        """fsync what was appended (before a checkpoint that relies on it)."""
         if self._f is not None:
-            self._f.write(msgpack.packb([rel, encode(env.msg, env.src, env.seq)], use_bin_type=True))
+            os.fsync(self._f.fileno())
+
+    def _raw(self, stop: int | None = None) -> Iterator[tuple[int, str, bytes]]:
+        """``(end offset, rel, payload)`` of every complete entry that starts before ``stop``."""
+        try:
+            f = open(self.path, "rb")
+        except FileNotFoundError:
+            return
+        with f:
+            limit = os.fstat(f.fileno()).st_size if stop is None else stop
+            up = msgpack.Unpacker(raw=False)
+            got = 0
+            while got < limit:
+                data = f.read(min(self.CHUNK_BYTES, limit - got))
+                if not data:
+                    break
+                got += len(data)
+                up.feed(data)
+                while True:
+                    try:
+                        item = up.unpack()
+                    except msgpack.OutOfData:
+                        break
+                    except (ValueError, msgpack.UnpackException):
+                        log.warning("%s: damaged at offset %d: the rest is skipped", self.path, up.tell())
+                        return
+                    if (isinstance(item, list) and len(item) == 2 and isinstance(item[0], str)
+                            and isinstance(item[1], bytes)):
+                        yield up.tell(), item[0], item[1]
+                    else:
+                        self.bad += 1
+                        log.warning("%s: a bad entry skipped", self.path)
+
+    def payloads(self, stop: int | None = None) -> Iterator[tuple[int, str, bytes]]:
+        """``(start offset, rel, payload)`` of every entry starting before ``stop`` (default: the end), in order."""
+        start = 0
+        for end, rel, payload in self._raw(stop):
+            yield start, rel, payload
+            start = end
+
+    def entries(self, stop: int | None = None) -> Iterator[tuple[int, str, Envelope]]:
+        """``(start offset, rel, envelope)`` of every entry before ``stop``, in the order written (streamed)."""
+        for start, rel, payload in self.payloads(stop):
+            try:
+                env = decode(payload)
+            except WireError:
+                self.bad += 1
+                log.warning("%s: a bad entry skipped", self.path)
+                continue
+            yield start, rel, env
 
     def read(self) -> list[tuple[str, Envelope]]:
-        out: list[tuple[str, Envelope]] = []
-        try:
-            data = self.path.read_bytes()
-        except FileNotFoundError:
-            return out
-        up = msgpack.Unpacker(raw=False)
-        up.feed(data)
-        try:
-            for item in up:
-                try:
-                    out.append((str(item[0]), decode(item[1])))
-                except (WireError, IndexError, TypeError):
-                    log.warning("%s: a bad entry skipped", self.path)
-        except (msgpack.OutOfData, ValueError):
-            log.warning("%s: a truncated last entry skipped", self.path)
-        return out
+        """Every entry in a list (small journals and tests; the game streams :meth:`entries`)."""
+        return [(rel, env) for _, rel, env in self.entries()]
 
     def close(self) -> None:
         if self._f is not None:
@@ -395,14 +497,45 @@ class ReplayServer:
     then the whole game), ``last_seq`` (the highest sequence number sim received from that
     node), and ``msgs``: ``[rel, payload]`` of every Tick after K and every message the node
     may subscribe to (its rights) not yet ready at tick K, in the order sim received them.
+
+    sim hands every message it records to :meth:`add` (with the offset of its entry in the
+    :class:`Journal`); the server keeps only a window of the last ``window_ticks`` ticks of
+    them in memory (messages stamped earlier are dropped from its front) and the highest
+    sequence number per source. A message not ready at tick K is stamped at or after t_K, so
+    when every message dropped so far is stamped before t_K (the usual case: a restarted
+    node's checkpoint is a tick or two old) the window holds the whole answer; otherwise
+    (an older checkpoint, or none) the journal is read up to where the window starts, then
+    the window: the same answer either way, with memory bounded by the window.
     """
 
-    def __init__(self, run: str, record: list[tuple[str, Envelope]], lock: threading.Lock, dt_s: float) -> None:
+    def __init__(self, run: str, dt_s: float, journal: Journal | None = None, lock: threading.Lock | None = None,
+                 window_ticks: int = 64) -> None:
         self.run = run
-        self.record = record
-        self.lock = lock
         self.dt_s = dt_s
+        self.journal = journal
+        self.lock = lock if lock is not None else threading.Lock()
+        self.window_s = window_ticks * dt_s
+        self.window: deque[tuple[int, str, Envelope]] = deque()   # (journal offset, rel, envelope)
+        self.last_seq: dict[str, int] = {}
+        self.dropped_before_s = -math.inf   # every message dropped from the window is stamped before this
+        self.t_hi = -math.inf
         self.served = 0
+        self.from_file = 0
+
+    def add(self, rel: str, env: Envelope, offset: int) -> None:
+        """One recorded message (call under ``lock``, in the order recorded)."""
+        if env.seq > self.last_seq.get(env.src, 0):
+            self.last_seq[env.src] = env.seq
+        self.window.append((offset, rel, env))
+        t = env.t_s
+        if t > self.t_hi:
+            self.t_hi = t
+        lo = self.t_hi - self.window_s
+        w = self.window
+        while w and w[0][2].t_s < lo:
+            dropped = w.popleft()[2].t_s
+            if dropped >= self.dropped_before_s:
+                self.dropped_before_s = math.nextafter(dropped, math.inf)
 
     def answer(self, node: str, params: dict[str, str]) -> bytes:
         try:
@@ -417,23 +550,29 @@ class ReplayServer:
             k = -1
         tick_k = Tick(seq=k, t_s=round(k * self.dt_s, 9), dt_s=self.dt_s, expect=()) if k >= 0 else None
         with self.lock:
-            rec = list(self.record)
+            window = list(self.window)
+            last_seq = self.last_seq.get(node, 0)
+            in_window = tick_k is not None and tick_k.t_s >= self.dropped_before_s
+            stop = window[0][0] if window else (self.journal.size if self.journal is not None else 0)
+        older: Iterable[tuple[int, str, Envelope]] = ()
+        if not in_window and self.journal is not None and stop > 0:
+            older = self.journal.entries(stop)
+            self.from_file += 1
         msgs: list[list[Any]] = []
-        last_seq = 0
-        for rel, env in rec:
-            if env.src == node:
-                last_seq = max(last_seq, env.seq)
-            if rel == keys.CLOCK:
-                if isinstance(env.msg, Tick) and env.msg.seq > k:
-                    msgs.append([rel, encode(env.msg, env.src, env.seq)])
-                continue
-            if not any(keys.key_matches(e, rel) for e in subs):
-                continue
-            if tick_k is not None and is_ready(env, tick_k):
-                continue
-            msgs.append([rel, encode(env.msg, env.src, env.seq)])
+        for source in (older, window):
+            for _, rel, env in source:
+                if rel == keys.CLOCK:
+                    if isinstance(env.msg, Tick) and env.msg.seq > k:
+                        msgs.append([rel, encode(env.msg, env.src, env.seq)])
+                    continue
+                if not any(keys.key_matches(e, rel) for e in subs):
+                    continue
+                if tick_k is not None and is_ready(env, tick_k):
+                    continue
+                msgs.append([rel, encode(env.msg, env.src, env.seq)])
         self.served += 1
-        log.info("replay for %s from tick %d: %d messages", node, k, len(msgs))
+        log.info("replay for %s from tick %d: %d messages (%s)", node, k, len(msgs),
+                 "from memory" if in_window else "from the record file")
         payload: bytes = msgpack.packb({"run": self.run, "from": k, "last_seq": last_seq, "msgs": msgs},
                                        use_bin_type=True)
         return payload

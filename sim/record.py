@@ -37,14 +37,17 @@ and each message through :func:`protocol.messages.from_dict`) and raises
 from __future__ import annotations
 
 import dataclasses
+import heapq
 import json
 import os
 import struct
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
+import msgpack
 import zstandard
 from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, Header, Metadata, Schema
@@ -53,6 +56,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from protocol import keys
+from protocol.checkpoint import Journal
 from protocol.messages import (
     MAX_COORD,
     MAX_KEYS,
@@ -63,6 +67,7 @@ from protocol.messages import (
     Envelope,
     Message,
     WireError,
+    decode,
     from_dict,
     to_dict,
 )
@@ -74,7 +79,8 @@ if TYPE_CHECKING:
 
 __all__ = [
     "RecordError", "RecordWriter", "read_record", "read_metadata", "record_summary", "json_schema", "payload_json",
-    "add_foxglove_channels", "MESSAGE_ENCODING", "SCHEMA_ENCODING", "DERIVED_KEY", "DERIVED_VIZ",
+    "add_foxglove_channels", "open_game_record", "sorted_journal",
+    "MESSAGE_ENCODING", "SCHEMA_ENCODING", "DERIVED_KEY", "DERIVED_VIZ",
 ]
 
 MESSAGE_ENCODING = "json"
@@ -560,3 +566,63 @@ def add_foxglove_channels(path: str | Path) -> dict[str, Any]:
         if tmp.exists():
             tmp.unlink()
     return record_summary(path)
+
+
+# --------------------------------------------------------------------------- the record of a live game, streamed
+def open_game_record(path: str | Path, scenario: Scenario, *, seed: int, strategy: str, transport: str,
+                     game: str = keys.DEFAULT_GAME) -> RecordWriter:
+    """A :class:`RecordWriter` with the Foxglove view and the run's ``game`` and ``scenario`` metadata
+    (what ``sim.game.write_run`` writes first); write the messages in handling order, then close."""
+    w = RecordWriter(path, game=game, scenario=scenario)
+    w.write_metadata("game", {"scenario": scenario.name, "seed": str(seed), "strategy": strategy,
+                              "transport": transport, "scenario_source": scenario.source})
+    w.write_metadata("scenario", {"toml_json": json.dumps(scenario.raw, sort_keys=True)})
+    return w
+
+
+def sorted_journal(journal: Journal, stop: int | None = None, *, chunk_bytes: int = 16 << 20,
+                   tmp_dir: str | Path | None = None) -> Iterator[tuple[str, Envelope]]:
+    """sim's record file (:class:`protocol.checkpoint.Journal`, in arrival order) in handling order, streamed.
+
+    Handling order is :func:`sim.metrics.sorted_record`'s: ``(t_s, src, seq)``, then the key,
+    stable among equal keys. An external merge sort keeps memory bounded whatever the length
+    of the game: the file is read in order, every ``chunk_bytes`` of payloads are sorted and
+    spilled to a run file in a temporary folder (``tmp_dir``; removed at the end), and the
+    runs (the last one stays in memory) are merged lazily; each message is decoded when it is
+    sorted and again when it is yielded, never held as an envelope longer than that.
+    Entries that do not decode are skipped (:meth:`Journal.entries` logs them).
+    """
+    with tempfile.TemporaryDirectory(dir=tmp_dir, prefix="mtt-record-sort-") as td:
+        runs: list[Path] = []
+        buf: list[tuple[tuple[float, str, int, str], bytes]] = []
+        size = 0
+        for _, rel, payload in journal.payloads(stop):
+            try:
+                env = decode(payload)
+            except WireError:
+                continue
+            buf.append(((env.t_s, env.src, env.seq, rel), payload))
+            size += len(payload) + 64
+            if size >= chunk_bytes:
+                buf.sort(key=_first)
+                run = Path(td) / f"run-{len(runs):05d}.msgpack"
+                with open(run, "wb") as f:
+                    for (t, src, seq, r), p in buf:
+                        f.write(msgpack.packb([t, src, seq, r, p], use_bin_type=True))
+                runs.append(run)
+                buf, size = [], 0
+        buf.sort(key=_first)
+        sources: list[Iterator[tuple[tuple[float, str, int, str], bytes]]] = [_read_run(r) for r in runs]
+        sources.append(iter(buf))
+        for (_, _, _, rel), payload in heapq.merge(*sources, key=_first):
+            yield rel, decode(payload)
+
+
+def _first(item: tuple[tuple[float, str, int, str], bytes]) -> tuple[float, str, int, str]:
+    return item[0]
+
+
+def _read_run(path: Path) -> Iterator[tuple[tuple[float, str, int, str], bytes]]:
+    with open(path, "rb") as f:
+        for t, src, seq, rel, payload in msgpack.Unpacker(f, raw=False, use_list=True):
+            yield (float(t), str(src), int(seq), str(rel)), bytes(payload)

@@ -10,19 +10,28 @@
   waited for from the next tick on;
 * lockstep (default): Tick n+1 only after every live node acked n; real time
   (``--realtime --speed S``): ticks paced by the wall clock, no barrier;
-* records every message of the game (its own included) and at game over writes the run
-  folder: ``record.mcap``, ``metrics.json``, frames, animation.
+* records every message of the game (its own included) by streaming it to a file as it
+  arrives (the journal, ``<checkpoint-dir>/sim-record.log``, or a temporary file when the
+  game is not durable): nothing of the record is held in memory but the replay window
+  (:class:`~protocol.checkpoint.ReplayServer`, the last ticks). At game over the file is
+  read back in handling order (:func:`sim.record.sorted_journal`, an external merge sort)
+  in one pass that folds the metrics (:class:`sim.metrics.MetricsBuilder`) and writes
+  ``record.mcap`` with its Foxglove channels, then ``metrics.json``, frames, animation.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
+import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import msgpack
 
@@ -46,8 +55,7 @@ from protocol.messages import Ack, Envelope, Tick
 from protocol.scenario import Scenario
 from protocol.shell import game_info_payload
 from protocol.strategies import DEFAULT_STRATEGY
-from sim.game import GameResult, summary_lines, write_run
-from sim.metrics import build_metrics
+from sim.metrics import MetricsBuilder, summary_lines
 from sim.node import SimNode
 
 log = logging.getLogger(__name__)
@@ -71,6 +79,8 @@ class ServeConfig:
     hold_s: float = 600.0             # the longest the clock is held for a required node that is away
     checkpoint_dir: Path | None = None  # lockstep: sim's state each round and its record (deploy.launch --resume)
     resume: bool = False              # continue the game of checkpoint_dir
+    fsync: bool = True                # durable game: sim's checkpoint and journal survive a crash of the machine
+    replay_window_ticks: int = 64     # ticks of messages the replay queryable keeps in memory (older: the file)
 
 
 class HeldTooLong(MttError):
@@ -184,7 +194,6 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
     stop = StopFlag().install()
     node = SimNode(sc, cfg.seed, uav_link=cfg.uav_link)
     bus = ZenohBus(cfg.game, node.name, opts)
-    record: list[tuple[str, Envelope]] = []
     rec_lock = threading.Lock()
     inbox = Inbox()
     required = set() if cfg.realtime else {"fusion"} | {f"sensor/{s.id}" for s in sc.sensors if not s.may_be_lost}
@@ -193,29 +202,36 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
     durable = cfg.checkpoint_dir is not None and not cfg.realtime
     if cfg.resume and not durable:
         raise ResumeError(cfg.checkpoint_dir, "resuming needs a lockstep game and its checkpoint folder")
-    store = CheckpointStore(cfg.checkpoint_dir, "sim") if durable and cfg.checkpoint_dir else None
-    journal = Journal(cfg.checkpoint_dir / "sim-record.log") if durable and cfg.checkpoint_dir else None
-    resumed = _resume(cfg, node, store, journal) if cfg.resume else None
+    store = CheckpointStore(cfg.checkpoint_dir, "sim", fsync=cfg.fsync) if durable and cfg.checkpoint_dir else None
+    # the record streams to a file: the journal of a durable game, else a temporary one
+    scratch = None if durable else tempfile.TemporaryDirectory(prefix="mtt-sim-record-")
+    journal = Journal(cfg.checkpoint_dir / "sim-record.log" if durable and cfg.checkpoint_dir
+                      else Path(scratch.name if scratch else ".") / "sim-record.log")
+    resumed = _resume(cfg, node, store) if cfg.resume else None
     inbox_dedups = [(expr, Dedup()) for expr in node.subscriptions()]
+    journal.open(truncate=not cfg.resume)
+    # the inputs a restarted node missed (protocol.checkpoint); the run id tells a checkpoint of this game
+    run_id = resumed.run if resumed is not None else f"{cfg.seed}-{os.getpid()}-{time.time_ns()}"
+    replay = ReplayServer(run_id, sc.game.dt_s, journal, rec_lock, window_ticks=cfg.replay_window_ticks)
+    recorded = 0
     if resumed is not None:   # the record so far, and sim's inputs not yet consumed, as the first life had them
         t_prev = round((resumed.tick - 1) * sc.game.dt_s, 9)
-        for rel, env in resumed.record:
+        for off, rel, env in journal.entries(journal.size):
             if record_dedup.admit(env):
-                record.append((rel, env))
+                replay.add(rel, env, off)
+                recorded += 1
             for expr, dd in inbox_dedups:
                 if keys.key_matches(expr, rel) and dd.admit(env) and env.t_s > t_prev:
                     inbox.put(rel, env)
             if isinstance(env.msg, Ack) and env.msg.seq == resumed.tick:
                 barrier.on_ack(rel, env)
-    if journal is not None:
-        journal.open(truncate=not cfg.resume)
     try:
         def on_any(rel: str, env: Envelope) -> None:
+            nonlocal recorded
             with rec_lock:   # what a restarted node sends again (same src and seq) is recorded once
                 if record_dedup.admit(env):
-                    record.append((rel, env))
-                    if journal is not None:
-                        journal.append(rel, env)
+                    replay.add(rel, env, journal.append(rel, env))
+                    recorded += 1
 
         bus.subscribe("**", on_any)
         for expr, dd in inbox_dedups:
@@ -225,9 +241,7 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
         bus.watch_alive(barrier.on_alive)
         payload = game_info_payload(sc, cfg.seed, cfg.strategy, cfg.uav_link, cfg.realtime)
         bus.serve(keys.SCENARIO, lambda: payload)
-        # the inputs a restarted node missed (protocol.checkpoint); the run id tells a checkpoint of this game
-        run_id = resumed.run if resumed is not None else f"{cfg.seed}-{os.getpid()}-{time.time_ns()}"
-        serve_replay(bus, ReplayServer(run_id, record, rec_lock, sc.game.dt_s))
+        serve_replay(bus, replay)
         bus.declare_alive("sim", 0)
 
         # publishers up front: their routes exist before the first tick
@@ -249,13 +263,16 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
         if resumed is not None:
             outgoing, ticks = resumed.outgoing, resumed.ticks - 1
             bus._seq = resumed.bus_seq   # the same sequence numbers as the first life: receivers drop repeats
-            print(f"sim: resuming {cfg.checkpoint_dir} at tick {resumed.tick} ({len(record)} messages recorded)",
+            print(f"sim: resuming {cfg.checkpoint_dir} at tick {resumed.tick} ({recorded} messages recorded)",
                   flush=True)
         else:
             outgoing = node.start()
             ticks = 0
         while True:
             if store is not None:
+                if cfg.fsync:   # the journal up to this checkpoint survives what the checkpoint survives
+                    with rec_lock:
+                        journal.sync()
                 _save(store, run_id, node, outgoing, ticks + 1, bus._seq)
             expected = barrier.snapshot()
             for rel, msg in outgoing:
@@ -287,23 +304,81 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
             outgoing = node.advance(inbox.take_until(tick.t_s), peer_pub)
         wall = time.perf_counter() - wall0
         time.sleep(0.2)  # stragglers of the last round (real time: no barrier)
-        with rec_lock:
-            rec = list(record)
-        strategy = cfg.strategy
-        metrics = build_metrics(sc, rec, seed=cfg.seed, strategy=strategy, uav_link=cfg.uav_link)
-        res = GameResult(metrics=metrics, record=rec, wall_s=wall,
-                         stats={"messages": len(rec), "dropped_at_sim": bus.stats.as_dict()["dropped"],
-                                "nodes_left": [n for _, n in barrier.left], "ticks": ticks})
-        if cfg.out:
-            write_run(cfg.out, sc, res, seed=cfg.seed, strategy=strategy,
-                      transport="zenoh-realtime" if cfg.realtime else "zenoh", gif=cfg.gif)
+        with rec_lock:   # the record of the game: the file up to here (what comes later is not part of it)
+            end, n_messages = journal.size, recorded
+        stats = {"messages": n_messages, "dropped_at_sim": bus.stats.as_dict()["dropped"],
+                 "nodes_left": [n for _, n in barrier.left], "ticks": ticks}
+        metrics = write_run_streamed(cfg, journal, end, wall, stats)
         for line in summary_lines(metrics):
             print(line, flush=True)
         return 0
     finally:
         bus.close()
-        if journal is not None:
-            journal.close()
+        journal.close()
+        if scratch is not None:
+            scratch.cleanup()
+
+
+_FRAME_KEYS = ("world/truth", "world/event", "fusion/tracks")
+_FRAME_SENSOR_KINDS = ("pose", "assignment", "plan", "detection")
+
+
+def _for_frames(rel: str) -> bool:
+    """The keys the frames are drawn from (:mod:`sim.render`); every other key is ignored there."""
+    if rel in _FRAME_KEYS:
+        return True
+    parts = rel.split("/")
+    return len(parts) == 3 and parts[0] == "sensor" and parts[2] in _FRAME_SENSOR_KINDS
+
+
+def write_run_streamed(cfg: ServeConfig, journal: Journal, end: int, wall_s: float,
+                       stats: dict[str, Any]) -> dict[str, Any]:
+    """The metrics of the game recorded in ``journal`` (up to offset ``end``) and, with ``cfg.out``, its run folder.
+
+    One pass over the record in handling order: the metrics fold message by message and
+    ``record.mcap`` (with its Foxglove channels) is written as the messages go by; the
+    contents equal what :func:`sim.game.write_run` writes from a list. Frames and the
+    animation are drawn from the messages they use (:mod:`sim.render`'s keys).
+    """
+    # mcap and zstandard load at game over only (as sim.game.write_run does): sim stays lean while it plays
+    from sim.record import open_game_record, sorted_journal  # noqa: PLC0415 - see above
+
+    sc = cfg.scenario
+    transport = "zenoh-realtime" if cfg.realtime else "zenoh"
+    mb = MetricsBuilder(sc)
+    frames: list[tuple[str, Envelope]] = []
+    last: tuple[str, Envelope] | None = None
+    items: Iterator[tuple[str, Envelope]] = sorted_journal(journal, end, tmp_dir=journal.path.parent)
+    if cfg.out:
+        cfg.out.mkdir(parents=True, exist_ok=True)
+        with open_game_record(cfg.out / "record.mcap", sc, seed=cfg.seed, strategy=cfg.strategy,
+                              transport=transport) as w:
+            for rel, env in items:
+                mb.feed(rel, env)
+                w.write(rel, env, int(round(env.t_s * 1e9)))
+                if _for_frames(rel):
+                    frames.append((rel, env))
+                last = (rel, env)
+    else:
+        for rel, env in items:
+            mb.feed(rel, env)
+    metrics = mb.result(seed=cfg.seed, strategy=cfg.strategy, uav_link=cfg.uav_link)
+    if not cfg.out:
+        return metrics
+    out_metrics = dict(metrics)
+    out_metrics["run"] = {"transport": transport, "wall_s": round(wall_s, 3),
+                          "sim_s_per_wall_s": (round(metrics["game"]["t_end_s"] / wall_s, 2) if wall_s > 0 else None),
+                          **stats}
+    (cfg.out / "metrics.json").write_text(json.dumps(out_metrics, indent=2, sort_keys=True) + "\n")
+    if last is not None and (not frames or frames[-1][1] is not last[1]):
+        frames.append(last)   # the renderer's last snapshot is at the record's last stamp, whatever its key
+    from sim import render  # noqa: PLC0415 (matplotlib loads only when a run folder gets frames)
+
+    if frames:
+        render.render_frames(sc, frames, cfg.out)
+        if cfg.gif:
+            render.render_animation(sc, frames, cfg.out / "game.gif", every_s=2.0)
+    return metrics
 
 
 class ResumeError(MttError):
@@ -322,7 +397,6 @@ class _Resumed:
     bus_seq: int
     ticks: int
     outgoing: list[Outgoing]
-    record: list[tuple[str, Envelope]]
 
 
 def _save(store: CheckpointStore, run: str, node: SimNode, outgoing: list[Outgoing], ticks: int, bus_seq: int) -> None:
@@ -334,14 +408,13 @@ def _save(store: CheckpointStore, run: str, node: SimNode, outgoing: list[Outgoi
     store.save(run=run, tick=tick.seq, bus_seq=bus_seq, state=state)
 
 
-def _resume(cfg: ServeConfig, node: SimNode, store: CheckpointStore | None, journal: Journal | None) -> _Resumed:
+def _resume(cfg: ServeConfig, node: SimNode, store: CheckpointStore | None) -> _Resumed:
     ck = store.load() if store is not None else None
-    if ck is None or journal is None:
+    if ck is None:
         raise ResumeError(cfg.checkpoint_dir, "no checkpoint of sim there")
     d = msgpack.unpackb(ck["state"], raw=False)
     load_node_state(node, d["node"])
-    record = journal.read()
     if not math.isfinite(node.world.t_s):
         raise ResumeError(cfg.checkpoint_dir, "sim's checkpoint is damaged")
     return _Resumed(run=str(ck["run"]), tick=int(ck["tick"]), bus_seq=int(ck["bus_seq"]), ticks=int(d["ticks"]),
-                    outgoing=list(from_plain(d["outgoing"], "outgoing")), record=record)
+                    outgoing=list(from_plain(d["outgoing"], "outgoing")))

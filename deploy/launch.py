@@ -70,6 +70,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="with --uav-link mavlink: every simulated autopilot also sends to this UDP peer, like "
                         "SITL/MAVProxy --out (repeatable), e.g. udp:127.0.0.1:14550 for QGroundControl")
     p.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
+    p.add_argument("--no-fsync", action="store_true",
+                   help="lockstep: sim does not fsync its checkpoint and record each round (1-10 ms a tick faster; "
+                        "--resume then survives a crash of a process, not of the machine)")
     p.add_argument("--foxglove", nargs="?", const=FOXGLOVE_DEFAULT, default=None, metavar="[HOST:]PORT",
                    help=f"also start a live Foxglove view (python -m viz; display only) on this address "
                         f"(default {FOXGLOVE_DEFAULT})")
@@ -191,6 +194,8 @@ def main() -> int:
             sim_argv += ["--realtime", "--speed", str(args.speed)]
         else:
             sim_argv += durable + (["--resume"] if args.resume is not None else [])
+            if args.no_fsync:
+                sim_argv.append("--no-fsync")
         if args.no_gif:
             sim_argv.append("--no-gif")
         stats = out / "stats"

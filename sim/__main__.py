@@ -83,6 +83,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="lockstep: keep sim's state of every round and its record of the game here")
     serve.add_argument("--resume", action="store_true",
                        help="continue the game checkpointed in --checkpoint-dir (deploy.launch --resume)")
+    serve.add_argument("--no-fsync", action="store_true",
+                       help="with --checkpoint-dir: do not fsync sim's checkpoint and record each round (faster by "
+                            "1-10 ms a tick; a --resume then survives a crash of the process, not of the machine)")
     cli.add_common_args(serve)
     cli.add_zenoh_args(serve)
     return p
@@ -281,7 +284,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         raise cli.UsageError(f"--speed {args.speed}: expected a positive factor")
     cfg = ServeConfig(scenario=sc, game=args.game, seed=args.seed, strategy=args.strategy, uav_link=args.uav_link,
                       realtime=args.realtime, speed=args.speed, wait_nodes_s=args.wait_nodes, settle_s=args.settle,
-                      out=args.out, gif=not args.no_gif, checkpoint_dir=args.checkpoint_dir, resume=args.resume)
+                      out=args.out, gif=not args.no_gif, checkpoint_dir=args.checkpoint_dir, resume=args.resume,
+                      fsync=not args.no_fsync)
     if args.resume and not args.checkpoint_dir:
         raise cli.UsageError("--resume: give the game's --checkpoint-dir")
     return serve(cfg, opts)

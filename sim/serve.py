@@ -210,6 +210,10 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
     resumed = _resume(cfg, node, store) if cfg.resume else None
     inbox_dedups = [(expr, Dedup()) for expr in node.subscriptions()]
     journal.open(truncate=not cfg.resume)
+    if resumed is not None and journal.size < resumed.journal_bytes:
+        raise ResumeError(cfg.checkpoint_dir, f"{journal.path} holds {journal.size} bytes, sim's checkpoint relies on "
+                                              f"{resumed.journal_bytes} (lost in a crash of the machine? sim ran with "
+                                              "--no-fsync)")
     # the inputs a restarted node missed (protocol.checkpoint); the run id tells a checkpoint of this game
     run_id = resumed.run if resumed is not None else f"{cfg.seed}-{os.getpid()}-{time.time_ns()}"
     replay = ReplayServer(run_id, sc.game.dt_s, journal, rec_lock, window_ticks=cfg.replay_window_ticks)
@@ -270,10 +274,11 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
             ticks = 0
         while True:
             if store is not None:
-                if cfg.fsync:   # the journal up to this checkpoint survives what the checkpoint survives
-                    with rec_lock:
+                with rec_lock:   # the journal up to this checkpoint survives what the checkpoint survives
+                    if cfg.fsync:
                         journal.sync()
-                _save(store, run_id, node, outgoing, ticks + 1, bus._seq)
+                    journal_bytes = journal.size
+                _save(store, run_id, node, outgoing, ticks + 1, bus._seq, journal_bytes)
             expected = barrier.snapshot()
             for rel, msg in outgoing:
                 bus.publish(rel, msg)
@@ -397,14 +402,17 @@ class _Resumed:
     bus_seq: int
     ticks: int
     outgoing: list[Outgoing]
+    journal_bytes: int
 
 
-def _save(store: CheckpointStore, run: str, node: SimNode, outgoing: list[Outgoing], ticks: int, bus_seq: int) -> None:
-    """sim's checkpoint of a round: its state and what it is about to send (before it sends it)."""
+def _save(store: CheckpointStore, run: str, node: SimNode, outgoing: list[Outgoing], ticks: int, bus_seq: int,
+          journal_bytes: int) -> None:
+    """sim's checkpoint of a round: its state, what it is about to send (before it sends it), and how much
+    of the journal it relies on."""
     tick = outgoing[-1][1]
     assert isinstance(tick, Tick)
     state: bytes = msgpack.packb({"node": node_state(node), "outgoing": to_plain(outgoing, "outgoing"),
-                                  "ticks": ticks}, use_bin_type=True)
+                                  "ticks": ticks, "journal_bytes": journal_bytes}, use_bin_type=True)
     store.save(run=run, tick=tick.seq, bus_seq=bus_seq, state=state)
 
 
@@ -417,4 +425,4 @@ def _resume(cfg: ServeConfig, node: SimNode, store: CheckpointStore | None) -> _
     if not math.isfinite(node.world.t_s):
         raise ResumeError(cfg.checkpoint_dir, "sim's checkpoint is damaged")
     return _Resumed(run=str(ck["run"]), tick=int(ck["tick"]), bus_seq=int(ck["bus_seq"]), ticks=int(d["ticks"]),
-                    outgoing=list(from_plain(d["outgoing"], "outgoing")))
+                    outgoing=list(from_plain(d["outgoing"], "outgoing")), journal_bytes=int(d.get("journal_bytes", 0)))

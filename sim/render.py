@@ -37,9 +37,11 @@ nothing but the record (no timestamps, no software tag).
 
 from __future__ import annotations
 
+import bisect
 import functools
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
 
@@ -69,6 +71,7 @@ from sim.snapshots import (
     _sector_fallback,
     build_snapshots,
     c_target_region,
+    iter_snapshots,
     key_moments,
     snapshot_at,
 )
@@ -77,7 +80,7 @@ __all__ = [
     "COLOURS", "FIGURES", "RenderError",
     "SensorView", "TargetView", "TrackView", "Snapshot",
     "build_snapshots", "snapshot_at", "key_moments", "c_target_region",
-    "FrameRenderer", "render_frames", "render_animation",
+    "FrameRenderer", "render_frames", "render_animation", "render_stream", "iter_snapshots",
 ]
 
 
@@ -333,15 +336,45 @@ def render_frames(scenario: Scenario, record: Iterable[Sequence[Any]], out_dir: 
 
     Returns the paths in figure order. Same record -> same bytes.
     """
+    snaps = build_snapshots(scenario, record, detection_window_s)
+    return _write_frames(scenario, _moments(snaps), lambda t: snapshot_at(snaps, t), out_dir, dpi)
+
+
+def _write_frames(scenario: Scenario, moments: dict[str, tuple[float, bool]], at: Callable[[float], Snapshot],
+                  out_dir: str | Path, dpi: int) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    snaps = build_snapshots(scenario, record, detection_window_s)
-    moments = _moments(snaps)
     fr = FrameRenderer(scenario, dpi=dpi)
     paths = []
     for stem, (t, found) in moments.items():
-        paths.append(fr.save_png(snapshot_at(snaps, t), out / f"{stem}.png", _title(scenario, stem, t, found)))
+        paths.append(fr.save_png(at(t), out / f"{stem}.png", _title(scenario, stem, t, found)))
     return paths
+
+
+def _animation_times(t_a: float, t_b: float, every_s: float, fps: float, max_frames: int) -> list[float]:
+    if not every_s > 0 or not fps > 0 or max_frames < 1:
+        raise RenderError(f"every_s, fps > 0 and max_frames >= 1 expected, got {every_s}, {fps}, {max_frames}")
+    step = max(every_s, (t_b - t_a) / max(max_frames - 1, 1))
+    n = min(max_frames, int(math.floor((t_b - t_a) / step + 1e-9)) + 1)
+    times = [t_a + j * step for j in range(n)]
+    if times[-1] < t_b - 1e-9 and len(times) < max_frames:
+        times.append(t_b)
+    elif times[-1] < t_b - 1e-9:
+        times[-1] = t_b
+    return times
+
+
+def _write_animation(scenario: Scenario, times: Sequence[float], at: Callable[[float], Snapshot], path: str | Path,
+                     fps: float, dpi: int) -> Path:
+    fr = FrameRenderer(scenario, dpi=dpi)
+    frames = [fr.to_palette(fr.draw(at(t), f"{scenario.name}: game replay")) for t in times]
+    frame_ms = max(int(round(1000.0 / fps)), 20)
+    durations = [frame_ms] * (len(frames) - 1) + [max(2000, frame_ms)]
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frames[0].save(path, format="GIF", save_all=True, append_images=frames[1:], duration=durations,
+                   loop=0, optimize=False, disposal=1)
+    return path
 
 
 def render_animation(scenario: Scenario, record: Iterable[Sequence[Any]], path: str | Path,
@@ -356,20 +389,60 @@ def render_animation(scenario: Scenario, record: Iterable[Sequence[Any]], path: 
     if not every_s > 0 or not fps > 0 or max_frames < 1:
         raise RenderError(f"every_s, fps > 0 and max_frames >= 1 expected, got {every_s}, {fps}, {max_frames}")
     snaps = build_snapshots(scenario, record, detection_window_s)
-    t_a, t_b = snaps[0].t_s, key_moments(snaps)["fig6_tf"]
-    step = max(every_s, (t_b - t_a) / max(max_frames - 1, 1))
-    n = min(max_frames, int(math.floor((t_b - t_a) / step + 1e-9)) + 1)
-    times = [t_a + j * step for j in range(n)]
-    if times[-1] < t_b - 1e-9 and len(times) < max_frames:
-        times.append(t_b)
-    elif times[-1] < t_b - 1e-9:
-        times[-1] = t_b
-    fr = FrameRenderer(scenario, dpi=dpi)
-    frames = [fr.to_palette(fr.draw(snapshot_at(snaps, t), f"{scenario.name}: game replay")) for t in times]
-    frame_ms = max(int(round(1000.0 / fps)), 20)
-    durations = [frame_ms] * (len(frames) - 1) + [max(2000, frame_ms)]
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    frames[0].save(path, format="GIF", save_all=True, append_images=frames[1:], duration=durations,
-                   loop=0, optimize=False, disposal=1)
-    return path
+    times = _animation_times(snaps[0].t_s, key_moments(snaps)["fig6_tf"], every_s, fps, max_frames)
+    return _write_animation(scenario, times, lambda t: snapshot_at(snaps, t), path, fps, dpi)
+
+
+@dataclass(frozen=True)
+class _Mark:
+    """What the key moments need of one snapshot (:func:`_moments` reads these attributes)."""
+
+    t_s: float
+    game_over: bool
+    started: bool
+    n_detections_total: int
+    n_captured: int
+    n_pursuing: int
+    deploy_t_s: float | None
+
+
+def render_stream(scenario: Scenario, stream: Callable[[], Iterable[Sequence[Any]]], out_dir: str | Path, *,
+                  frames: bool = True, gif_path: str | Path | None = None, every_s: float = 2.0, fps: float = 10,
+                  max_frames: int = 400, detection_window_s: float = 5.0) -> dict[str, Path]:
+    """:func:`render_frames` and :func:`render_animation` of a record too long to hold: the same bytes.
+
+    ``stream()`` gives the record in order of ``t_s`` each time it is called (sim's record
+    file read back); it is read twice, through :func:`iter_snapshots`: once to find the key
+    moments and the animation's times (a few numbers per tick), once to keep only the
+    snapshots those times show. Returns the paths by stem (``animation`` for the GIF).
+    """
+    marks = [_Mark(s.t_s, s.game_over, s.started, s.n_detections_total, s.n_captured, s.n_pursuing, s.deploy_t_s)
+             for s in iter_snapshots(scenario, stream(), detection_window_s)]
+    as_snaps = cast(Sequence[Snapshot], marks)   # _moments reads only the _Mark attributes
+    moments = _moments(as_snaps)
+    wanted: list[float] = [t for t, _ in moments.values()] if frames else []
+    times: list[float] = []
+    if gif_path is not None:
+        times = _animation_times(marks[0].t_s, moments["fig6_tf"][0], every_s, fps, max_frames)
+        wanted += times
+    mark_t = [m.t_s for m in marks]
+
+    def index(t: float) -> int:   # snapshot_at's choice
+        return max(bisect.bisect_right(mark_t, t + 1e-9) - 1, 0)
+
+    keep = {index(t) for t in wanted}
+    chosen: dict[int, Snapshot] = {}
+    for i, snap in enumerate(iter_snapshots(scenario, stream(), detection_window_s)):
+        if i in keep:
+            chosen[i] = snap
+
+    def at(t: float) -> Snapshot:
+        return chosen[index(t)]
+
+    paths: dict[str, Path] = {}
+    if frames:
+        for p in _write_frames(scenario, moments, at, out_dir, 100):
+            paths[p.stem] = p
+    if gif_path is not None:
+        paths["animation"] = _write_animation(scenario, times, at, gif_path, fps, 72)
+    return paths

@@ -324,18 +324,6 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
             scratch.cleanup()
 
 
-_FRAME_KEYS = ("world/truth", "world/event", "fusion/tracks")
-_FRAME_SENSOR_KINDS = ("pose", "assignment", "plan", "detection")
-
-
-def _for_frames(rel: str) -> bool:
-    """The keys the frames are drawn from (:mod:`sim.render`); every other key is ignored there."""
-    if rel in _FRAME_KEYS:
-        return True
-    parts = rel.split("/")
-    return len(parts) == 3 and parts[0] == "sensor" and parts[2] in _FRAME_SENSOR_KINDS
-
-
 def write_run_streamed(cfg: ServeConfig, journal: Journal, end: int, wall_s: float,
                        stats: dict[str, Any]) -> dict[str, Any]:
     """The metrics of the game recorded in ``journal`` (up to offset ``end``) and, with ``cfg.out``, its run folder.
@@ -343,7 +331,8 @@ def write_run_streamed(cfg: ServeConfig, journal: Journal, end: int, wall_s: flo
     One pass over the record in handling order: the metrics fold message by message and
     ``record.mcap`` (with its Foxglove channels) is written as the messages go by; the
     contents equal what :func:`sim.game.write_run` writes from a list. Frames and the
-    animation are drawn from the messages they use (:mod:`sim.render`'s keys).
+    animation are drawn from two more reads of the file (:func:`sim.render.render_stream`),
+    the same bytes as from a list.
     """
     # mcap and zstandard load at game over only (as sim.game.write_run does): sim stays lean while it plays
     from sim.record import open_game_record, sorted_journal  # noqa: PLC0415 - see above
@@ -351,9 +340,11 @@ def write_run_streamed(cfg: ServeConfig, journal: Journal, end: int, wall_s: flo
     sc = cfg.scenario
     transport = "zenoh-realtime" if cfg.realtime else "zenoh"
     mb = MetricsBuilder(sc)
-    frames: list[tuple[str, Envelope]] = []
-    last: tuple[str, Envelope] | None = None
-    items: Iterator[tuple[str, Envelope]] = sorted_journal(journal, end, tmp_dir=journal.path.parent)
+
+    def stream() -> Iterator[tuple[str, Envelope]]:
+        return sorted_journal(journal, end, tmp_dir=journal.path.parent)
+
+    items = stream()
     if cfg.out:
         cfg.out.mkdir(parents=True, exist_ok=True)
         with open_game_record(cfg.out / "record.mcap", sc, seed=cfg.seed, strategy=cfg.strategy,
@@ -361,9 +352,6 @@ def write_run_streamed(cfg: ServeConfig, journal: Journal, end: int, wall_s: flo
             for rel, env in items:
                 mb.feed(rel, env)
                 w.write(rel, env, int(round(env.t_s * 1e9)))
-                if _for_frames(rel):
-                    frames.append((rel, env))
-                last = (rel, env)
     else:
         for rel, env in items:
             mb.feed(rel, env)
@@ -375,14 +363,10 @@ def write_run_streamed(cfg: ServeConfig, journal: Journal, end: int, wall_s: flo
                           "sim_s_per_wall_s": (round(metrics["game"]["t_end_s"] / wall_s, 2) if wall_s > 0 else None),
                           **stats}
     (cfg.out / "metrics.json").write_text(json.dumps(out_metrics, indent=2, sort_keys=True) + "\n")
-    if last is not None and (not frames or frames[-1][1] is not last[1]):
-        frames.append(last)   # the renderer's last snapshot is at the record's last stamp, whatever its key
     from sim import render  # noqa: PLC0415 (matplotlib loads only when a run folder gets frames)
 
-    if frames:
-        render.render_frames(sc, frames, cfg.out)
-        if cfg.gif:
-            render.render_animation(sc, frames, cfg.out / "game.gif", every_s=2.0)
+    if mb.fed:
+        render.render_stream(sc, stream, cfg.out, gif_path=cfg.out / "game.gif" if cfg.gif else None, every_s=2.0)
     return metrics
 
 

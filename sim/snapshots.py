@@ -12,7 +12,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections import deque
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,7 +36,7 @@ from sim.errors import RenderError
 __all__ = [
     "COLOURS", "FIGURES", "RenderError",
     "SensorView", "TargetView", "TrackView", "Snapshot",
-    "build_snapshots", "snapshot_at", "key_moments", "c_target_region",
+    "build_snapshots", "iter_snapshots", "snapshot_at", "key_moments", "c_target_region",
 ]
 
 
@@ -181,97 +181,149 @@ def build_snapshots(scenario: Scenario, record: Iterable[Sequence[Any]],
     last_t = items[-1][1].t_s
     if last_t > times[-1]:
         times.append(last_t)
-
-    by_id = {s.id: s for s in scenario.sensors}
-    pose = {s.id: (s.x_m, s.y_m, s.heading_rad) for s in scenario.sensors}
-    mode_assign: dict[int, str] = {}
-    mode_plan: dict[int, str] = {}
-    plans: dict[int, np.ndarray] = {}
-    targets: dict[int, TargetView] = {}
-    captured: set[int] = set()
-    escaped: set[int] = set()
-    det: deque[tuple[float, float, float]] = deque()
-    n_det = 0
-    live: dict[int, Any] = {}          # track_id -> TrackState
-    hist: dict[int, _History] = {}
-    dead: dict[int, np.ndarray] = {}
-    started = game_over = False
-    deploy_t: float | None = None
-
+    fold = _Fold(scenario, detection_window_s)
     snaps: list[Snapshot] = []
     k = 0
     for t in times:
         while k < len(items) and items[k][1].t_s <= t + 1e-9:
-            rel, env = items[k]
-            msg = env.msg
+            fold.apply(*items[k])
             k += 1
-            sid = keys.sensor_id_of(rel)
-            if rel == keys.TRUTH and isinstance(msg, Truth):
-                for tt in msg.targets:
-                    targets[tt.target_id] = TargetView(tt.target_id, tt.x_m, tt.y_m, tt.heading_rad, tt.state)
-                    if tt.state == "captured":
-                        captured.add(tt.target_id)
-                    elif tt.state == "escaped":
-                        escaped.add(tt.target_id)
-                for ts in msg.sensors:
-                    if ts.sensor_id in pose:
-                        pose[ts.sensor_id] = (ts.x_m, ts.y_m, ts.heading_rad)
-            elif rel == keys.TRACKS and isinstance(msg, Tracks):
-                now = {tr.track_id: tr for tr in msg.tracks}
-                for tid in live.keys() - now.keys():
-                    dead[tid] = hist[tid].view()
-                for tid, tr in now.items():
-                    hist.setdefault(tid, _History()).append(tr.x_m, tr.y_m)
-                    dead.pop(tid, None)
-                live = now
-            elif rel == keys.EVENT and isinstance(msg, WorldEvent):
-                if msg.kind == "capture" and msg.target_id >= 0:
-                    captured.add(msg.target_id)
-                elif msg.kind == "escape" and msg.target_id >= 0:
-                    escaped.add(msg.target_id)
-                elif msg.kind == "start":
-                    started = True
-                elif msg.kind == "game_over":
-                    game_over = True
-            elif sid is None or sid not in by_id:
-                continue
-            elif isinstance(msg, Pose) and rel.endswith("/pose"):
-                pose[sid] = (msg.x_m, msg.y_m, msg.heading_rad)
-            elif isinstance(msg, Assignment) and rel.endswith("/assignment"):
-                mode_assign[sid] = msg.mode
-                if msg.mode == "deploy":
-                    deploy_t = msg.t_s if deploy_t is None else max(deploy_t, msg.t_s)
-            elif isinstance(msg, Plan) and rel.endswith("/plan"):
-                mode_plan[sid] = msg.mode
-                plans[sid] = np.asarray(msg.waypoints, dtype=float).reshape(-1, 2)
-            elif isinstance(msg, Detection) and rel.endswith("/detection"):
-                for px, py in msg.points:
-                    det.append((msg.t_s, px, py))
-                n_det += len(msg.points)
-        while det and det[0][0] < t - detection_window_s:
-            det.popleft()
+        snaps.append(fold.snapshot(t))
+    return snaps
 
+
+def iter_snapshots(scenario: Scenario, record: Iterable[Sequence[Any]],
+                   detection_window_s: float = 5.0) -> Iterator[Snapshot]:
+    """:func:`build_snapshots` one snapshot at a time, for a record already in order of ``t_s`` (a stream).
+
+    The same snapshots for a record that holds ``world/truth`` (every game of sim's), with
+    memory for one snapshot's state instead of the whole record: a snapshot is yielded as
+    soon as the stream moves past its truth time. Raises :class:`RenderError` on a record out
+    of order of ``t_s``, an empty one, or one without truth (use :func:`build_snapshots`).
+    """
+    fold = _Fold(scenario, detection_window_s)
+    pending: float | None = None      # a truth time whose snapshot is not out yet
+    last_t: float | None = None
+    emitted: float | None = None
+    for item in record:
+        rel, env = item[0], item[1]
+        if not isinstance(env, Envelope):
+            raise RenderError(f"record item for {rel!r}: expected an Envelope, got {type(env).__name__}")
+        t = env.t_s
+        if last_t is not None and t < last_t:
+            raise RenderError(f"iter_snapshots: {rel} at {t} s after {last_t} s: the record is not in order of t_s")
+        if pending is not None and t > pending + 1e-9:
+            yield fold.snapshot(pending)
+            emitted, pending = pending, None
+        fold.apply(rel, env)
+        last_t = t
+        if rel == keys.TRUTH and isinstance(env.msg, Truth) and pending is None:
+            pending = t
+    if last_t is None:
+        raise RenderError("the record is empty: nothing to render")
+    if pending is not None:
+        yield fold.snapshot(pending)
+        emitted = pending
+    if emitted is None:
+        raise RenderError("iter_snapshots: the record holds no world/truth (use build_snapshots)")
+    if last_t > emitted:
+        yield fold.snapshot(last_t)
+
+
+class _Fold:
+    """The renderer's state of the game, one message at a time (see :mod:`sim.render` for the keys)."""
+
+    def __init__(self, scenario: Scenario, detection_window_s: float) -> None:
+        self.scenario = scenario
+        self.window_s = detection_window_s
+        self.by_id = {s.id: s for s in scenario.sensors}
+        self.pose = {s.id: (s.x_m, s.y_m, s.heading_rad) for s in scenario.sensors}
+        self.mode_assign: dict[int, str] = {}
+        self.mode_plan: dict[int, str] = {}
+        self.plans: dict[int, np.ndarray] = {}
+        self.targets: dict[int, TargetView] = {}
+        self.captured: set[int] = set()
+        self.escaped: set[int] = set()
+        self.det: deque[tuple[float, float, float]] = deque()
+        self.n_det = 0
+        self.live: dict[int, Any] = {}          # track_id -> TrackState
+        self.hist: dict[int, _History] = {}
+        self.dead: dict[int, np.ndarray] = {}
+        self.started = self.game_over = False
+        self.deploy_t: float | None = None
+
+    def apply(self, rel: str, env: Envelope) -> None:
+        msg = env.msg
+        sid = keys.sensor_id_of(rel)
+        if rel == keys.TRUTH and isinstance(msg, Truth):
+            for tt in msg.targets:
+                self.targets[tt.target_id] = TargetView(tt.target_id, tt.x_m, tt.y_m, tt.heading_rad, tt.state)
+                if tt.state == "captured":
+                    self.captured.add(tt.target_id)
+                elif tt.state == "escaped":
+                    self.escaped.add(tt.target_id)
+            for ts in msg.sensors:
+                if ts.sensor_id in self.pose:
+                    self.pose[ts.sensor_id] = (ts.x_m, ts.y_m, ts.heading_rad)
+        elif rel == keys.TRACKS and isinstance(msg, Tracks):
+            now = {tr.track_id: tr for tr in msg.tracks}
+            for tid in self.live.keys() - now.keys():
+                self.dead[tid] = self.hist[tid].view()
+            for tid, tr in now.items():
+                self.hist.setdefault(tid, _History()).append(tr.x_m, tr.y_m)
+                self.dead.pop(tid, None)
+            self.live = now
+        elif rel == keys.EVENT and isinstance(msg, WorldEvent):
+            if msg.kind == "capture" and msg.target_id >= 0:
+                self.captured.add(msg.target_id)
+            elif msg.kind == "escape" and msg.target_id >= 0:
+                self.escaped.add(msg.target_id)
+            elif msg.kind == "start":
+                self.started = True
+            elif msg.kind == "game_over":
+                self.game_over = True
+        elif sid is None or sid not in self.by_id:
+            return
+        elif isinstance(msg, Pose) and rel.endswith("/pose"):
+            self.pose[sid] = (msg.x_m, msg.y_m, msg.heading_rad)
+        elif isinstance(msg, Assignment) and rel.endswith("/assignment"):
+            self.mode_assign[sid] = msg.mode
+            if msg.mode == "deploy":
+                self.deploy_t = msg.t_s if self.deploy_t is None else max(self.deploy_t, msg.t_s)
+        elif isinstance(msg, Plan) and rel.endswith("/plan"):
+            self.mode_plan[sid] = msg.mode
+            self.plans[sid] = np.asarray(msg.waypoints, dtype=float).reshape(-1, 2)
+        elif isinstance(msg, Detection) and rel.endswith("/detection"):
+            for px, py in msg.points:
+                self.det.append((msg.t_s, px, py))
+            self.n_det += len(msg.points)
+
+    def snapshot(self, t: float) -> Snapshot:
+        det = self.det
+        while det and det[0][0] < t - self.window_s:
+            det.popleft()
+        pose, targets, captured, escaped = self.pose, self.targets, self.captured, self.escaped
         sensors = tuple(
-            SensorView(s.id, s.platform, *pose[s.id], mode_assign.get(s.id, mode_plan.get(s.id, "idle")),
+            SensorView(s.id, s.platform, *pose[s.id], self.mode_assign.get(s.id, self.mode_plan.get(s.id, "idle")),
                        s.fov_radius_m)
-            for s in scenario.sensors)
+            for s in self.scenario.sensors)
         tviews = []
         for tid in sorted(targets):
             tv = targets[tid]
             state = "captured" if tid in captured else ("escaped" if tid in escaped else tv.state)
             tviews.append(tv if state == tv.state else TargetView(tv.target_id, tv.x_m, tv.y_m, tv.heading_rad, state))
         tracks = tuple(
-            TrackView(tr.track_id, tr.x_m, tr.y_m, tr.vx_mps, tr.vy_mps, tr.status, tr.pursuer_id, hist[tid].view())
-            for tid, tr in sorted(live.items()))
+            TrackView(tr.track_id, tr.x_m, tr.y_m, tr.vx_mps, tr.vy_mps, tr.status, tr.pursuer_id,
+                      self.hist[tid].view())
+            for tid, tr in sorted(self.live.items()))
         det_xy = np.array([(x, y) for _, x, y in det], dtype=float).reshape(-1, 2)
-        snaps.append(Snapshot(
+        return Snapshot(
             t_s=float(t), sensors=sensors, targets=tuple(tviews), tracks=tracks,
-            dead_tracks=tuple(dead[tid] for tid in sorted(dead)), detections_xy=det_xy,
-            plans=tuple((sid, plans[sid]) for sid in sorted(plans)),
-            n_detections_total=n_det, n_captured=len(captured), n_escaped=len(escaped),
-            started=started, game_over=game_over, deploy_t_s=deploy_t,
-        ))
-    return snaps
+            dead_tracks=tuple(self.dead[tid] for tid in sorted(self.dead)), detections_xy=det_xy,
+            plans=tuple((sid, self.plans[sid]) for sid in sorted(self.plans)),
+            n_detections_total=self.n_det, n_captured=len(captured), n_escaped=len(escaped),
+            started=self.started, game_over=self.game_over, deploy_t_s=self.deploy_t,
+        )
 
 
 def snapshot_at(snapshots: Sequence[Snapshot], t_s: float) -> Snapshot:

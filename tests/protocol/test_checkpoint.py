@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import msgpack
@@ -119,3 +120,15 @@ def test_game_restored_from_its_checkpoint_at_every_tick_equals_the_game(monkeyp
     got = game.play_in_process(sc, 1, on_tick=restore_all).metrics
     assert len(made) == 1 + len(sc.sensors)
     assert game.comparable(got) == game.comparable(ref)
+
+
+@pytest.mark.parametrize("fsync", [False, True])
+def test_store_fsyncs_file_and_folder_only_when_asked(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                      fsync: bool) -> None:
+    synced: list[int] = []
+    real = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(fd), real(fd))[1])
+    st = CheckpointStore(tmp_path, "sim", fsync=fsync)
+    st.save(run="r", tick=4, bus_seq=9, state=b"abc")
+    assert len(synced) == (2 if fsync else 0)   # the tmp file before the rename, the folder after it
+    assert st.load()["tick"] == 4 and not list(tmp_path.glob("*.tmp"))

@@ -39,6 +39,7 @@ from sim.game import GameResult, comparable, play_in_process, write_run
 from sim.metrics import MetricsBuilder, build_metrics, sorted_record
 from sim.record import read_record, sorted_journal
 from sim.serve import ServeConfig, write_run_streamed
+from sim.snapshots import build_snapshots, iter_snapshots
 
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = ROOT / "deploy" / "scenarios" / "small.toml"
@@ -223,12 +224,12 @@ def test_metrics_builder_equals_build_metrics_and_refuses_disorder(small) -> Non
 def test_run_folder_from_the_stream_equals_the_one_from_the_list(tmp_path: Path, small) -> None:
     sc, res = small
     ref = tmp_path / "ref"
-    write_run(ref, sc, res, seed=2, strategy=DEFAULT_STRATEGY, transport="zenoh", gif=False)
+    write_run(ref, sc, res, seed=2, strategy=DEFAULT_STRATEGY, transport="zenoh")
     arrival = list(res.record)
     arrival = arrival[len(arrival) // 3:] + arrival[:len(arrival) // 3]   # arrival order is not handling order
     j = _journal(tmp_path, arrival)
     out = tmp_path / "streamed"
-    cfg = ServeConfig(scenario=sc, seed=2, strategy=DEFAULT_STRATEGY, out=out, gif=False)
+    cfg = ServeConfig(scenario=sc, seed=2, strategy=DEFAULT_STRATEGY, out=out)
     stats = {"messages": len(arrival)}
     metrics = write_run_streamed(cfg, j, j.size, 1.0, stats)
     assert metrics == build_metrics(sc, res.record, seed=2, strategy=DEFAULT_STRATEGY)
@@ -237,5 +238,22 @@ def test_run_folder_from_the_stream_equals_the_one_from_the_list(tmp_path: Path,
     assert comparable(m_got) == comparable(m_ref) and m_got["run"]["messages"] == len(arrival)
     assert (out / "record.mcap").read_bytes() == (ref / "record.mcap").read_bytes()
     assert [(r, e) for r, e, _ in read_record(out / "record.mcap")] == sorted_record(res.record)
-    for fig in sorted(p.name for p in ref.glob("fig*.png")):
+    figs = sorted(p.name for p in ref.glob("fig*.png"))
+    assert len(figs) == 5
+    for fig in figs + ["game.gif"]:   # drawn from two more reads of the file, not from a list: the same bytes
         assert (out / fig).read_bytes() == (ref / fig).read_bytes(), fig
+
+
+def test_iter_snapshots_equals_build_snapshots_and_refuses_disorder(small) -> None:
+    sc, res = small
+    items = sorted_record(res.record)
+    want = build_snapshots(sc, res.record)
+    got = list(iter_snapshots(sc, items))
+    assert [s.t_s for s in got] == [s.t_s for s in want] and len(got) > 20
+    for a, b in zip(got, want, strict=True):
+        assert (a.sensors, a.targets, a.n_detections_total, a.n_captured, a.started, a.game_over, a.deploy_t_s) == \
+            (b.sensors, b.targets, b.n_detections_total, b.n_captured, b.started, b.game_over, b.deploy_t_s)
+        assert [t.track_id for t in a.tracks] == [t.track_id for t in b.tracks]
+        assert a.detections_xy.tolist() == b.detections_xy.tolist()
+    with pytest.raises(Exception, match="not in order"):
+        list(iter_snapshots(sc, items[200:] + items[:200]))

@@ -8,8 +8,9 @@ sets ``game.t_max_s`` to ``--t-max`` and ``targets.count`` so that arrivals go o
 launches it with ``deploy.launch`` (secure, supervised, checkpointing every tick) and samples
 the resident set size of every child process every ``--every`` wall seconds (psutil), with
 the simulated time reached (fusion's checkpoint). Prints, per process, RSS shortly after
-start-up (at 5 % of the game), at the end and the peak, and the growth after start-up per
-simulated hour; writes every sample to ``--csv`` if given.
+start-up (at 5 % of the game), at the last tick and the peak, the peak once the last tick
+was played (game over: sim writes the run folder then), and the growth from 5 % to the last
+tick per simulated hour; writes every sample to ``--csv`` if given.
 """
 
 from __future__ import annotations
@@ -117,15 +118,18 @@ def main() -> int:
     t_end = max(s for _, s, _, _ in samples)
     print(f"soak: fast.toml with {count} targets arriving over {args.t_max:g} s (seed {args.seed}): "
           f"{t_end:.0f} simulated s in {wall:.0f} wall s ({t_end / wall:.1f}x real time), {len(samples)} samples")
-    print(f"{'process':<10} {'RSS @5%':>9} {'RSS end':>9} {'peak':>9} {'growth/sim h':>13}  (MiB)")
+    print(f"{'process':<10} {'RSS @5%':>9} {'RSS end':>9} {'peak':>9} {'over pk':>9} {'growth/sim h':>13}  (MiB)")
     mib = 1 / (1 << 20)
     for name in sorted({n for _, _, n, _ in samples}):
         pts = [(s, r) for _, s, n, r in samples if n == name]
         after = [(s, r) for s, r in pts if s >= 0.05 * t_end] or pts
-        s0, r0 = after[0]
-        s1, r1 = after[-1]
+        playing = [(s, r) for s, r in after if s < t_end] or after   # growth: while the game is played
+        s0, r0 = playing[0]
+        s1, r1 = playing[-1]
         slope = (r1 - r0) / max(s1 - s0, 1e-9) * 3600
-        print(f"{name:<10} {r0 * mib:9.1f} {r1 * mib:9.1f} {max(r for _, r in pts) * mib:9.1f} {slope * mib:13.1f}")
+        over = max((r for s, r in pts if s >= t_end), default=0)   # after the last tick: the run folder
+        print(f"{name:<10} {r0 * mib:9.1f} {r1 * mib:9.1f} {max(r for _, r in pts) * mib:9.1f} {over * mib:9.1f} "
+              f"{slope * mib:13.1f}")
     for line in text.splitlines():
         if line.startswith("  supervisor:") or "captured" in line.split(":")[0]:
             print(line)

@@ -272,13 +272,16 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
         else:
             outgoing = node.start()
             ticks = 0
+        checkpoint_s = 0.0   # sim's own checkpoints (with the fsyncs): in metrics.json's run section
         while True:
             if store is not None:
+                c0 = time.perf_counter()
                 with rec_lock:   # the journal up to this checkpoint survives what the checkpoint survives
                     if cfg.fsync:
                         journal.sync()
                     journal_bytes = journal.size
                 _save(store, run_id, node, outgoing, ticks + 1, bus._seq, journal_bytes)
+                checkpoint_s += time.perf_counter() - c0
             expected = barrier.snapshot()
             for rel, msg in outgoing:
                 bus.publish(rel, msg)
@@ -313,6 +316,9 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
             end, n_messages = journal.size, recorded
         stats = {"messages": n_messages, "dropped_at_sim": bus.stats.as_dict()["dropped"],
                  "nodes_left": [n for _, n in barrier.left], "ticks": ticks}
+        if store is not None:
+            stats["sim_checkpoint_s"] = round(checkpoint_s, 3)
+            stats["fsync"] = cfg.fsync
         metrics = write_run_streamed(cfg, journal, end, wall, stats)
         for line in summary_lines(metrics):
             print(line, flush=True)

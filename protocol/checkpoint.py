@@ -292,7 +292,7 @@ class CheckpointStore:
     """One node's checkpoint file, replaced atomically at every save.
 
     ``fsync``: also make each save survive a crash of the machine (tmp file fsynced before
-    the rename, the folder after it); about 5 ms a save on this project's test machine
+    the rename, the folder after it); 1-16 ms a save on this project's shared test machine
     (BENCHMARKS.md, issue 11), so only where a resume relies on it (sim's own checkpoint).
     """
 

@@ -488,17 +488,59 @@ def detection_gain(sensors: ArrayLike, i: int, candidates: ArrayLike, free_point
     else:  # the candidates on the lattice; where sensor i stands now (anywhere) on its own
         ux = np.unique(pts[:, 0])
         dense = len(ux) < 2 or float(np.diff(ux).min()) <= 1.5 * lat[0]
-        # f_p on the cell lattice itself: walk the tabulated vectors; f_p coarser than the
-        # cells: walk the points near each candidate (most vectors would miss a point)
-        on_grid = (_k.gain_lattice(centres[:-1], pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, *lat,
-                                   *mix.args()) if dense else
-                   _k.gain_local(centres[:-1], pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, True, *lat,
-                                 *mix.args()))
+        on_grid = _walk_gain(centres[:-1], pts, w, A, B, r_i, R, k, lat, prior, n_theta, dense)
+        if on_grid is None:
+            # the reference walks, per candidate (f_p on the cell lattice itself: the tabulated
+            # vectors; f_p coarser than the cells: the points near each candidate)
+            on_grid = (_k.gain_lattice(centres[:-1], pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, *lat,
+                                       *mix.args()) if dense else
+                       _k.gain_local(centres[:-1], pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, True, *lat,
+                                     *mix.args()))
         local = np.append(
             on_grid,
             _k.gain_local(centres[-1:], pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, False, 1.0, 0.0, 0.0,
                           *mix.args()))
     return np.asarray(local[:-1] - local[-1], dtype=float)
+
+
+_WALK_MAP_SLACK = 1 << 16  # nodes of the candidates' lattice map beyond 4 per candidate before falling back
+
+
+@functools.lru_cache(maxsize=8)
+def _walk_table(r: float, n: int, g: float, offx: float, offy: float, prior: TrackPrior,
+                n_theta: int) -> tuple[FloatArray, ...]:
+    """The candidate's tabulated cone of :func:`agents.coverage_kernels.walk_table` (a pure function of
+    its arguments, memoised: a planner asks for the same one every round; the arrays are shared, read-only)."""
+    th = _thetas(prior.heading_rad, n_theta)
+    lo, step = _grid_step(th)
+    tables = _k.walk_table(r, n, g, offx, offy, np.cos(th), np.sin(th), lo, step, *_Mix.of(prior).args())
+    for a in tables:
+        a.flags.writeable = False
+    return tuple(tables)
+
+
+def _walk_gain(cand: FloatArray, pts: FloatArray, w: FloatArray, A: FloatArray, B: FloatArray, r_i: float, R: float,
+               k: int, lat: tuple[float, float, float], prior: TrackPrior, n_theta: int,
+               dense: bool) -> FloatArray | None:
+    """L(c) of the lattice candidates by :func:`agents.coverage_kernels.gain_scatter` (the per-candidate
+    walks' results, bit for bit), or None when the candidates' lattice map would be too large."""
+    g, offx, offy = lat
+    n = int(math.ceil(R / g)) + 2
+    px0, py0 = float(pts[:, 0].min()), float(pts[:, 1].min())
+    ci = np.floor((cand[:, 0] - px0 - offx) / g + 0.5).astype(np.int64)
+    cj = np.floor((cand[:, 1] - py0 - offy) / g + 0.5).astype(np.int64)
+    ci0, cj0 = int(ci.min()), int(cj.min())
+    cni, cnj = int(ci.max()) - ci0 + 1, int(cj.max()) - cj0 + 1
+    if cni * cnj > 4 * len(cand) + _WALK_MAP_SLACK:
+        return None
+    slot = (ci - ci0) * cnj + (cj - cj0)
+    nodes, first = np.unique(slot, return_index=True)
+    cmap = np.full(cni * cnj, -1, dtype=np.int64)
+    cmap[nodes] = first
+    M, J0, J1, cum, peak, rowmax = _walk_table(r_i, n, g, offx, offy, prior, n_theta)
+    out = _k.gain_scatter(cand, pts, w, A, B, k == 1, R, g, offx, offy, n, M, J0, J1, cum, peak, rowmax, dense,
+                          cmap, ci0, cj0, cnj)
+    return np.asarray(out[cmap[slot]], dtype=float)  # a candidate that shares a node: the first one's value
 
 
 def cell_gains(sensors: ArrayLike, i: int, centroids: ArrayLike, candidates: ArrayLike, free_points: ArrayLike,

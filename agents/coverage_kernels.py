@@ -26,6 +26,9 @@ __all__ = [
     "kth_near",
     "leg_probability_edges",
     "gain_local",
+    "gain_lattice",
+    "gain_scatter",
+    "walk_table",
     "mix_eval",
 ]
 
@@ -434,6 +437,196 @@ def gain_lattice(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndar
             tot = _tabulated_term(e, p, k1, M, J0, J1, cum, A, B, Bj0, Bj1)
             acc += w[p] * (tot / H)
         out[c] = acc
+    return out
+
+
+@njit(cache=True, fastmath=_REASSOC)
+def walk_table(r: float, n: int, g: float, offx: float, offy: float, cos_t: np.ndarray, sin_t: np.ndarray,
+               lo: float, step: float, xp: np.ndarray, fp: np.ndarray, stepmix: bool, dts: np.ndarray,
+               pmf: np.ndarray, vmax: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                                      np.ndarray]:
+    """The candidate's tabulated cone for :func:`gain_scatter`: (M, J0, J1, cum, peak, rowmax).
+
+    M, J0, J1 of :func:`_pair_table`; ``cum[e, h]`` the prefix sums of ``M[e]`` (as
+    :func:`gain_lattice` builds them); ``rowmax[e]`` the largest ``M[e, h]``; ``peak[e]`` the
+    first heading of that maximum when the row, as stored, is non-decreasing up to it and
+    non-increasing after it on ``[J0, J1)`` (one cone that does not wrap: ``s_c`` grows with the
+    angle from the bearing), else -1. A pure function of its arguments (the caller memoises it).
+    """
+    M, J0, J1 = _pair_table(r, n, g, offx, offy, cos_t, sin_t, lo, step, xp, fp, stepmix, dts, pmf, vmax)
+    E, H = M.shape
+    cum = np.zeros((E, H + 1))
+    peak = np.full(E, -1, dtype=np.int64)
+    rowmax = np.zeros(E)
+    for e in range(E):
+        for h in range(H):
+            cum[e, h + 1] = cum[e, h] + M[e, h]
+        if J1[e] <= J0[e]:
+            continue
+        top = J0[e]
+        for h in range(J0[e], J1[e]):
+            if M[e, h] > M[e, top]:
+                top = h
+        rowmax[e] = M[e, top]
+        ok = True
+        for h in range(J0[e] + 1, top + 1):
+            if M[e, h] < M[e, h - 1]:
+                ok = False
+        for h in range(top + 1, J1[e]):
+            if M[e, h] > M[e, h - 1]:
+                ok = False
+        if ok:
+            peak[e] = top
+    return M, J0, J1, cum, peak, rowmax
+
+
+@njit(cache=True, inline="always")
+def _row_max(e: int, b0: int, b1: int, M: np.ndarray, peak: np.ndarray, rowmax: np.ndarray) -> float:
+    """An upper bound of ``M[e, b0:b1]`` (its maximum when the row is unimodal, see :func:`walk_table`)."""
+    t = peak[e]
+    if t < 0:
+        return float(rowmax[e])
+    if t < b0:
+        return float(M[e, b0])
+    if t >= b1:
+        return float(M[e, b1 - 1])
+    return float(M[e, t])
+
+
+@njit(cache=True, fastmath=_REASSOC)
+def gain_scatter(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndarray, B: np.ndarray, k1: bool,
+                 R: float, g: float, offx: float, offy: float, n: int, M: np.ndarray, J0: np.ndarray,
+                 J1: np.ndarray, cum: np.ndarray, peak: np.ndarray, rowmax: np.ndarray, dense: bool,
+                 cmap: np.ndarray, ci0: int, cj0: int, cnj: int) -> np.ndarray:
+    """L(c) of eq. (20) on the lattice, walked from the points: each point visits the tabulated
+    vectors around it and adds its term to the candidate at the other end.
+
+    The same sums as the per-candidate walks, in the same order for every candidate, so the
+    same floating-point results: ``dense`` (f_p on the cell lattice) gives :func:`gain_lattice`
+    (vectors of the lattice within R, one point per lattice node, the last; each candidate sums
+    in increasing vector index, so the points go by decreasing lattice index); not ``dense``
+    gives :func:`gain_local` with ``lattice`` (every point within R by its own distance test,
+    in :func:`_bucket` order). What it saves: no bucket scan or distance test per candidate,
+    the point's row of B stays in cache while the table streams by, and a pair whose
+    candidate cone cannot beat the others (``max M[e] <= min B[p]`` over the headings that
+    count, a range-minimum table of B per point) skips its heading loop: every term of that
+    loop is exactly 0. Points of zero weight add exactly 0 and are skipped.
+
+    ``cmap`` maps the candidates' lattice nodes (``ci - ci0``, ``cj - cj0``, ``cnj`` columns;
+    ``ci = round((x - min_p x - offx) / g)``) to candidate indices, -1 for none: a candidate
+    that is not in it (another one shares its node) is left at 0, for the caller to copy.
+    """
+    C = centres.shape[0]
+    P = pts.shape[0]
+    H = B.shape[1]
+    out = np.zeros(C)
+    if P == 0:
+        return out
+    side = 2 * n + 1
+    cni = cmap.shape[0] // cnj
+    px0 = pts[:, 0].min()
+    py0 = pts[:, 1].min()
+    pi_ = np.empty(P, dtype=np.int64)
+    pj_ = np.empty(P, dtype=np.int64)
+    for p in range(P):
+        pi_[p] = int(math.floor((pts[p, 0] - px0) / g + 0.5))
+        pj_[p] = int(math.floor((pts[p, 1] - py0) / g + 0.5))
+    R2 = (R + 1e-9) * (R + 1e-9)
+    # the vectors: with a row, within R (dense: the lattice test of gain_lattice; else a slack,
+    # the pair's own distance test decides)
+    lim2 = R2 if dense else (R + 1e-6) * (R + 1e-6)
+    ne = 0
+    ent = np.empty(side * side, dtype=np.int64)
+    vx = np.empty(side * side, dtype=np.int64)
+    vy = np.empty(side * side, dtype=np.int64)
+    for e in range(side * side):
+        ex = e // side - n
+        ey = e % side - n
+        rx = ex * g + offx
+        ry = ey * g + offy
+        if J1[e] > J0[e] and rx * rx + ry * ry <= lim2:
+            ent[ne] = e
+            vx[ne] = ex
+            vy[ne] = ey
+            ne += 1
+    # the points, in the order each candidate sums them
+    if dense:
+        nyp = pj_.max() + 1
+        key = np.empty(P, dtype=np.int64)
+        for p in range(P):
+            key[p] = pi_[p] * nyp + pj_[p]
+        nkey = pi_.max() * nyp + nyp
+        last = np.full(nkey, -1, dtype=np.int64)
+        for p in range(P):
+            last[key[p]] = p  # gain_lattice's map keeps the last point of a node
+        order = np.empty(P, dtype=np.int64)
+        m = 0
+        for kk in range(nkey - 1, -1, -1):
+            if last[kk] >= 0:
+                order[m] = last[kk]
+                m += 1
+        order = order[:m]
+    else:
+        order = _bucket(pts, 0.5 * R)[0]
+    Bj0, Bj1 = _positive_span(B)
+    # range-minimum table of one B row: lev[l, h] = min B[p, h : h + 2^l]
+    L = 1
+    while (1 << L) <= H:
+        L += 1
+    lev = np.empty((L, H))
+    lg = np.zeros(H + 1, dtype=np.int64)
+    for x in range(2, H + 1):
+        lg[x] = lg[x // 2] + 1
+    for q in range(order.shape[0]):
+        p = order[q]
+        wp = w[p]
+        if wp == 0.0:
+            continue
+        for h in range(H):
+            lev[0, h] = B[p, h]
+        for lv in range(1, L):
+            half = 1 << (lv - 1)
+            for h in range(H - (1 << lv) + 1):
+                a0 = lev[lv - 1, h]
+                a1 = lev[lv - 1, h + half]
+                lev[lv, h] = a0 if a0 < a1 else a1
+        pi = pi_[p]
+        pj = pj_[p]
+        bj0 = Bj0[p]
+        bj1 = Bj1[p]
+        for v in range(ne):
+            a = pi + vx[v] - ci0
+            b = pj + vy[v] - cj0
+            if a < 0 or a >= cni or b < 0 or b >= cnj:
+                continue
+            c = cmap[a * cnj + b]
+            if c < 0:
+                continue
+            if not dense:
+                rx = centres[c, 0] - pts[p, 0]
+                ry = centres[c, 1] - pts[p, 1]
+                if rx * rx + ry * ry > R2:
+                    continue
+            e = ent[v]
+            h0 = J0[e]
+            h1 = J1[e]
+            if k1:
+                b0 = max(h0, bj0)
+                b1 = min(h1, bj1)
+            else:
+                b0 = h0
+                b1 = h1
+            skip = False
+            if b1 > b0:
+                lv = lg[b1 - b0]
+                m0 = lev[lv, b0]
+                m1 = lev[lv, b1 - (1 << lv)]
+                skip = _row_max(e, b0, b1, M, peak, rowmax) <= (m0 if m0 < m1 else m1)
+            if skip:  # every term of the heading loop is 0: what is left is the prefix sums' part
+                tot = (cum[e, b0] - cum[e, h0]) + (cum[e, h1] - cum[e, b1]) if k1 else 0.0
+            else:
+                tot = _tabulated_term(e, p, k1, M, J0, J1, cum, A, B, Bj0, Bj1)
+            out[c] += wp * (tot / H)
     return out
 
 

@@ -488,10 +488,10 @@ def detection_gain(sensors: ArrayLike, i: int, candidates: ArrayLike, free_point
     else:  # the candidates on the lattice; where sensor i stands now (anywhere) on its own
         ux = np.unique(pts[:, 0])
         dense = len(ux) < 2 or float(np.diff(ux).min()) <= 1.5 * lat[0]
-        on_grid = _walk_gain(centres[:-1], pts, w, A, B, r_i, R, k, lat, prior, n_theta, dense)
+        on_grid = _walk_gain(centres[:-1], pts, w, B, r_i, R, lat, prior, n_theta, dense) if k == 1 else None
         if on_grid is None:
-            # the reference walks, per candidate (f_p on the cell lattice itself: the tabulated
-            # vectors; f_p coarser than the cells: the points near each candidate)
+            # k >= 2, or a lattice map too large: the walks per candidate (f_p on the cell lattice
+            # itself: the tabulated vectors; f_p coarser than the cells: the points near each one)
             on_grid = (_k.gain_lattice(centres[:-1], pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, *lat,
                                        *mix.args()) if dense else
                        _k.gain_local(centres[:-1], pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, True, *lat,
@@ -519,11 +519,10 @@ def _walk_table(r: float, n: int, g: float, offx: float, offy: float, prior: Tra
     return tuple(tables)
 
 
-def _walk_gain(cand: FloatArray, pts: FloatArray, w: FloatArray, A: FloatArray, B: FloatArray, r_i: float, R: float,
-               k: int, lat: tuple[float, float, float], prior: TrackPrior, n_theta: int,
-               dense: bool) -> FloatArray | None:
-    """L(c) of the lattice candidates by :func:`agents.coverage_kernels.gain_scatter` (the per-candidate
-    walks' results, bit for bit), or None when the candidates' lattice map would be too large."""
+def _walk_gain(cand: FloatArray, pts: FloatArray, w: FloatArray, B: FloatArray, r_i: float, R: float,
+               lat: tuple[float, float, float], prior: TrackPrior, n_theta: int, dense: bool) -> FloatArray | None:
+    """L(c) (k = 1) of the lattice candidates by :func:`agents.coverage_kernels.gain_scatter` (the
+    per-candidate walks' results, bit for bit), or None when the candidates' lattice map would be too large."""
     g, offx, offy = lat
     n = int(math.ceil(R / g)) + 2
     px0, py0 = float(pts[:, 0].min()), float(pts[:, 1].min())
@@ -538,8 +537,8 @@ def _walk_gain(cand: FloatArray, pts: FloatArray, w: FloatArray, A: FloatArray, 
     cmap = np.full(cni * cnj, -1, dtype=np.int64)
     cmap[nodes] = first
     M, J0, J1, cum, peak, rowmax = _walk_table(r_i, n, g, offx, offy, prior, n_theta)
-    out = _k.gain_scatter(cand, pts, w, A, B, k == 1, R, g, offx, offy, n, M, J0, J1, cum, peak, rowmax, dense,
-                          cmap, ci0, cj0, cnj)
+    out = _k.gain_scatter(cand, pts, w, B, R, g, offx, offy, n, M, J0, J1, cum, peak, rowmax, dense, cmap, ci0,
+                          cj0, cnj)
     return np.asarray(out[cmap[slot]], dtype=float)  # a candidate that shares a node: the first one's value
 
 

@@ -493,24 +493,117 @@ def _row_max(e: int, b0: int, b1: int, M: np.ndarray, peak: np.ndarray, rowmax: 
     return float(M[e, t])
 
 
+@njit(cache=True, fastmath=False)
+def _k1_term(cum: np.ndarray, M: np.ndarray, B: np.ndarray, e: int, p: int, h0: int, h1: int, b0: int, b1: int,
+             skip: bool) -> float:
+    """:func:`_tabulated_term` for k = 1 (row e of cum and M, row p of B, ``[b0, b1)`` the headings
+    where B > 0 within the row's span ``[h0, h1)``), computed in a fixed
+    order: the order LLVM gave that function's inlined loop (fastmath reassociation, 4 lanes
+    interleaved 4 times) on this project's machines, so that :func:`gain_scatter` gives the
+    per-candidate walks' results bit for bit. The order written here is the order computed:
+    ``fastmath=False`` set explicitly (numba compiles a callee that leaves fastmath unset with its
+    caller's flags, and the caller reassociates). ``skip``: every term of the heading loop is 0.
+
+    The prefix sums' part is ``(cum[e, b0] + cum[e, h1]) - (cum[e, h0] + cum[e, b1])`` (that is how the
+    reassociation groups it). Then from ``h = b0``: blocks of 16 terms into 16 partial sums
+    (term ``16 b + 4 u + l`` into sum ``4 u + l``, the prefix part the starting value of sum 0),
+    reduced as ``r_l = (s_l + s_(4+l)) + (s_(8+l) + s_(12+l))`` and ``(r_0 + r_2) + (r_1 + r_3)``;
+    then blocks of 4 into 4 sums (the total so far the starting value of sum 0), reduced as
+    ``(e_0 + e_2) + (e_1 + e_3)``; then one term at a time.
+    """
+    if b1 <= b0:
+        return float(cum[e, h1] - cum[e, h0])
+    x = (cum[e, b0] + cum[e, h1]) - (cum[e, h0] + cum[e, b1])
+    if skip:
+        return float(x)
+    h = b0
+    n = b1 - b0
+    tot = x
+    if n >= 16:
+        s0 = x
+        s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = s11 = s12 = s13 = s14 = s15 = 0.0
+        for _ in range(n // 16):
+            t = M[e, h + 0] - B[p, h + 0]
+            s0 += t if t > 0.0 else 0.0
+            t = M[e, h + 1] - B[p, h + 1]
+            s1 += t if t > 0.0 else 0.0
+            t = M[e, h + 2] - B[p, h + 2]
+            s2 += t if t > 0.0 else 0.0
+            t = M[e, h + 3] - B[p, h + 3]
+            s3 += t if t > 0.0 else 0.0
+            t = M[e, h + 4] - B[p, h + 4]
+            s4 += t if t > 0.0 else 0.0
+            t = M[e, h + 5] - B[p, h + 5]
+            s5 += t if t > 0.0 else 0.0
+            t = M[e, h + 6] - B[p, h + 6]
+            s6 += t if t > 0.0 else 0.0
+            t = M[e, h + 7] - B[p, h + 7]
+            s7 += t if t > 0.0 else 0.0
+            t = M[e, h + 8] - B[p, h + 8]
+            s8 += t if t > 0.0 else 0.0
+            t = M[e, h + 9] - B[p, h + 9]
+            s9 += t if t > 0.0 else 0.0
+            t = M[e, h + 10] - B[p, h + 10]
+            s10 += t if t > 0.0 else 0.0
+            t = M[e, h + 11] - B[p, h + 11]
+            s11 += t if t > 0.0 else 0.0
+            t = M[e, h + 12] - B[p, h + 12]
+            s12 += t if t > 0.0 else 0.0
+            t = M[e, h + 13] - B[p, h + 13]
+            s13 += t if t > 0.0 else 0.0
+            t = M[e, h + 14] - B[p, h + 14]
+            s14 += t if t > 0.0 else 0.0
+            t = M[e, h + 15] - B[p, h + 15]
+            s15 += t if t > 0.0 else 0.0
+            h += 16
+        r0 = (s0 + s4) + (s8 + s12)
+        r1 = (s1 + s5) + (s9 + s13)
+        r2 = (s2 + s6) + (s10 + s14)
+        r3 = (s3 + s7) + (s11 + s15)
+        tot = (r0 + r2) + (r1 + r3)
+    left = b1 - h
+    if left >= 4:
+        e0 = tot
+        e1 = e2 = e3 = 0.0
+        for _ in range(left // 4):
+            t = M[e, h] - B[p, h]
+            e0 += t if t > 0.0 else 0.0
+            t = M[e, h + 1] - B[p, h + 1]
+            e1 += t if t > 0.0 else 0.0
+            t = M[e, h + 2] - B[p, h + 2]
+            e2 += t if t > 0.0 else 0.0
+            t = M[e, h + 3] - B[p, h + 3]
+            e3 += t if t > 0.0 else 0.0
+            h += 4
+        tot = (e0 + e2) + (e1 + e3)
+    while h < b1:
+        t = M[e, h] - B[p, h]
+        tot += t if t > 0.0 else 0.0
+        h += 1
+    return float(tot)
+
+
 @njit(cache=True, fastmath=_REASSOC)
-def gain_scatter(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndarray, B: np.ndarray, k1: bool,
-                 R: float, g: float, offx: float, offy: float, n: int, M: np.ndarray, J0: np.ndarray,
-                 J1: np.ndarray, cum: np.ndarray, peak: np.ndarray, rowmax: np.ndarray, dense: bool,
-                 cmap: np.ndarray, ci0: int, cj0: int, cnj: int) -> np.ndarray:
-    """L(c) of eq. (20) on the lattice, walked from the points: each point visits the tabulated
-    vectors around it and adds its term to the candidate at the other end.
+def gain_scatter(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, B: np.ndarray, R: float, g: float,
+                 offx: float, offy: float, n: int, M: np.ndarray, J0: np.ndarray, J1: np.ndarray, cum: np.ndarray,
+                 peak: np.ndarray, rowmax: np.ndarray, dense: bool, cmap: np.ndarray, ci0: int, cj0: int,
+                 cnj: int) -> np.ndarray:
+    """L(c) of eq. (20) for k = 1 on the lattice, walked from the points: each point visits the
+    tabulated vectors around it and adds its term to the candidate at the other end.
 
     The same sums as the per-candidate walks, in the same order for every candidate, so the
     same floating-point results: ``dense`` (f_p on the cell lattice) gives :func:`gain_lattice`
     (vectors of the lattice within R, one point per lattice node, the last; each candidate sums
     in increasing vector index, so the points go by decreasing lattice index); not ``dense``
     gives :func:`gain_local` with ``lattice`` (every point within R by its own distance test,
-    in :func:`_bucket` order). What it saves: no bucket scan or distance test per candidate,
-    the point's row of B stays in cache while the table streams by, and a pair whose
-    candidate cone cannot beat the others (``max M[e] <= min B[p]`` over the headings that
-    count, a range-minimum table of B per point) skips its heading loop: every term of that
-    loop is exactly 0. Points of zero weight add exactly 0 and are skipped.
+    in :func:`_bucket` order); each pair's heading sum is :func:`_k1_term`, in the order those
+    kernels' vectorised loop sums. What it saves: no bucket scan or distance test per candidate,
+    no gathers in the heading loop, the point's row of B stays in cache while the table streams
+    by, and a pair whose candidate cone cannot beat the others (``max M[e] <= min B[p]`` over
+    the headings where B > 0: a range-minimum table of B per point, the unimodal rows of the
+    table) skips its heading loop, every term of which is 0. Zero-weight points add exactly 0
+    and are skipped. The fastmath flags of the reference kernels (the same code around the
+    heading sums compiles to the same arithmetic).
 
     ``cmap`` maps the candidates' lattice nodes (``ci - ci0``, ``cj - cj0``, ``cnj`` columns;
     ``ci = round((x - min_p x - offx) / g)``) to candidate indices, -1 for none: a candidate
@@ -610,23 +703,15 @@ def gain_scatter(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndar
             e = ent[v]
             h0 = J0[e]
             h1 = J1[e]
-            if k1:
-                b0 = max(h0, bj0)
-                b1 = min(h1, bj1)
-            else:
-                b0 = h0
-                b1 = h1
+            b0 = max(h0, bj0)  # B = 0 outside [bj0, bj1): there the term is M itself (prefix sums)
+            b1 = min(h1, bj1)
             skip = False
             if b1 > b0:
                 lv = lg[b1 - b0]
                 m0 = lev[lv, b0]
                 m1 = lev[lv, b1 - (1 << lv)]
                 skip = _row_max(e, b0, b1, M, peak, rowmax) <= (m0 if m0 < m1 else m1)
-            if skip:  # every term of the heading loop is 0: what is left is the prefix sums' part
-                tot = (cum[e, b0] - cum[e, h0]) + (cum[e, h1] - cum[e, b1]) if k1 else 0.0
-            else:
-                tot = _tabulated_term(e, p, k1, M, J0, J1, cum, A, B, Bj0, Bj1)
-            out[c] += wp * (tot / H)
+            out[c] += wp * (_k1_term(cum, M, B, e, p, h0, h1, b0, b1, skip) / H)
     return out
 
 

@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 from scipy.integrate import quad
 
 from agents import coverage
+from agents import coverage_kernels as kern
 from agents.coverage import (
     TrackPrior,
     detection_gain,
@@ -466,3 +467,108 @@ def test_edge_rule_converges_to_the_fine_midpoint_rule(seed):
     coarse = leg_detection_probability(pts, sensors, heading, speed, duration, k=k, n_theta=coverage.N_THETA)
     assert np.abs(got - fine).max() <= 5e-4
     assert np.abs(got - fine).max() <= np.abs(coarse - fine).max() + 1e-6   # never worse than the midpoint rule
+
+
+# --------------------------------------------------------------------------- the point walk of Delta P_S
+def _walk_inputs(sensors, i, cand, pts_all, w_all, prior, n_theta):
+    """What detection_gain hands the lattice kernels (k = 1): points within reach, B, the lattice."""
+    sen = np.asarray(sensors, float)
+    others = np.ascontiguousarray(np.delete(sen, i, axis=0))
+    th = coverage._thetas(prior.heading_rad, n_theta)
+    reach = prior.speed_mps[1] * max(prior.durations_s)
+    R = float(sen[i, 2]) + reach
+    sub = np.flatnonzero(kern.within(pts_all, np.ascontiguousarray(cand), R))
+    pts, w = np.ascontiguousarray(pts_all[sub]), np.ascontiguousarray(w_all[sub] / w_all.sum())
+    mix = coverage._Mix.of(prior)
+    B = mix.table(coverage._order_stats(pts, others, th, reach, 1)[:, -1, :])
+    lat = coverage._lattice(cand, pts, R, len(th))
+    return float(sen[i, 2]), R, th, pts, w, B, lat, mix
+
+
+@pytest.mark.parametrize("heading", [(-math.pi / 2, math.pi / 2), (-math.pi, math.pi)])
+@pytest.mark.parametrize("cell,n_theta", [(5.0, 32), (2.5, 32), (1.0, 128), (5.0, 128)])
+@pytest.mark.parametrize("seed", [41, 42])
+def test_point_walk_equals_the_candidate_walks_bit_for_bit(seed, cell, n_theta, heading):
+    """gain_scatter (each point adds its term to the candidates around it, early exits, zero
+    weights skipped) against the per-candidate walks it replaces: gain_lattice (f_p on the cell
+    lattice) and gain_local on the lattice (f_p coarser): the same floating-point numbers."""
+    rng = np.random.default_rng(seed)
+    L = 60.0
+    sensors = np.column_stack([rng.uniform(0, L, (7, 2)), rng.choice([6.0, 10.0, 20.0], 7)])
+    sensors[3, :2] = sensors[2, :2] + [1.0, 0.5]                         # overlapping disks: saturated B
+    pts_all, w_all = free_space_points(L, 5.0)
+    w_all = w_all * rng.uniform(0.5, 1.5, len(w_all))
+    w_all[rng.choice(len(w_all), 20, replace=False)] = 0.0               # zero-weight points (search memory)
+    prior = TrackPrior(heading_rad=heading, speed_mps=(0.3, 0.7), durations_s=(8.0, 16.0, 25.0),
+                       duration_pmf=(0.5, 0.3, 0.2))
+    g = np.arange(cell / 2, L, cell)
+    cells = np.column_stack([a.ravel() for a in np.meshgrid(g, g)])
+    cand = np.ascontiguousarray(cells[rng.permutation(len(cells))[: max(80, len(cells) // 2)]])
+    r_i, R, th, pts, w, B, lat, mix = _walk_inputs(sensors, 1, cand, pts_all, w_all, prior, n_theta)
+    assert lat is not None
+    dense = cell == 5.0
+    lo, step = coverage._grid_step(th)
+    A = np.full_like(B, np.inf)
+    if dense:
+        ref = kern.gain_lattice(cand, pts, w, A, B, r_i, R, np.cos(th), np.sin(th), lo, step, True, *lat, *mix.args())
+    else:
+        ref = kern.gain_local(cand, pts, w, A, B, r_i, R, np.cos(th), np.sin(th), lo, step, True, True, *lat,
+                              *mix.args())
+    got = coverage._walk_gain(cand, pts, w, B, r_i, R, lat, prior, n_theta, dense)
+    assert got is not None
+    assert np.ptp(ref) > 1e-4                                            # the candidates differ
+    np.testing.assert_array_equal(got, ref)
+    # a candidate given twice gets the same value twice
+    twice = np.ascontiguousarray(np.vstack([cand, cand[:5]]))
+    np.testing.assert_array_equal(coverage._walk_gain(twice, pts, w, B, r_i, R, lat, prior, n_theta, dense),
+                                  np.append(ref, ref[:5]))
+
+
+def test_k1_term_is_the_sum_it_stands_for():
+    """The fixed-order heading sum against a plain one (the order changes the last bits only) and
+    its early exit: with every term 0 it is the prefix sums' part alone."""
+    rng = np.random.default_rng(7)
+    H = 128
+    for _ in range(300):
+        M = rng.uniform(0, 0.3, (1, H))
+        B = rng.uniform(0, 0.3, (1, H)) * (rng.uniform(size=(1, H)) < 0.7)
+        cum = np.concatenate([[[0.0]], np.cumsum(M, axis=1)], axis=1)
+        h0 = int(rng.integers(0, H - 1))
+        h1 = int(rng.integers(h0 + 1, H + 1))
+        b0 = int(rng.integers(h0, h1 + 1))
+        b1 = int(rng.integers(b0, h1 + 1))
+        got = kern._k1_term(cum, M, B, 0, 0, h0, h1, b0, b1, False)
+        inside = np.zeros(H, bool)
+        inside[b0:b1] = True
+        plain = sum(max(M[0, h] - B[0, h], 0.0) if inside[h] else M[0, h] for h in range(h0, h1))
+        assert got == pytest.approx(plain, rel=1e-13, abs=1e-15)
+        if b1 > b0:
+            Bz = B.copy()
+            Bz[0, b0:b1] = 1.0                                            # every term of the loop is 0
+            assert kern._k1_term(cum, M, Bz, 0, 0, h0, h1, b0, b1, False) == kern._k1_term(
+                cum, M, B, 0, 0, h0, h1, b0, b1, True)
+
+
+def test_walk_table_rows_and_their_maxima():
+    """The memoised table: M as _pair_table gives it, prefix sums, and each row's maximum (the
+    peak index only where the stored row is unimodal, so the windowed bound is exact there)."""
+    prior = TrackPrior(heading_rad=(-math.pi, math.pi), speed_mps=(0.3, 0.7), durations_s=(8.0, 25.0),
+                       duration_pmf=(0.5, 0.5))
+    M, J0, J1, cum, peak, rowmax = coverage._walk_table(10.0, 9, 5.0, 2.5, 2.5, prior, 64)
+    th = coverage._thetas(prior.heading_rad, 64)
+    lo, step = coverage._grid_step(th)
+    M2, J02, J12 = kern._pair_table(10.0, 9, 5.0, 2.5, 2.5, np.cos(th), np.sin(th), lo, step,
+                                    *coverage._Mix.of(prior).args())
+    np.testing.assert_allclose(M, M2, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(J0, J02)
+    np.testing.assert_allclose(cum[:, 1:], np.cumsum(M, axis=1), rtol=1e-12, atol=1e-15)
+    rows = np.flatnonzero(J1 > J0)
+    assert len(rows) > 50 and (peak[rows] >= 0).mean() > 0.8
+    for e in rows:
+        assert rowmax[e] == M[e].max()
+        if peak[e] >= 0:
+            for b0, b1 in ((J0[e], J1[e]), (J0[e], peak[e] + 1), (peak[e], J1[e]), (J0[e] + 1, J1[e])):
+                if b1 > b0:
+                    assert kern._row_max(e, b0, b1, M, peak, rowmax) == M[e, b0:b1].max()
+    assert coverage._walk_table(10.0, 9, 5.0, 2.5, 2.5, prior, 64)[0] is M   # memoised
+    assert not M.flags.writeable

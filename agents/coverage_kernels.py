@@ -583,7 +583,7 @@ def _k1_term(cum: np.ndarray, M: np.ndarray, B: np.ndarray, e: int, p: int, h0: 
     return float(tot)
 
 
-@njit(cache=True, fastmath=_REASSOC)
+@njit(cache=True, fastmath={"contract"})
 def gain_scatter(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, B: np.ndarray, R: float, g: float,
                  offx: float, offy: float, n: int, M: np.ndarray, J0: np.ndarray, J1: np.ndarray, cum: np.ndarray,
                  peak: np.ndarray, rowmax: np.ndarray, dense: bool, cmap: np.ndarray, ci0: int, cj0: int,
@@ -710,8 +710,89 @@ def gain_scatter(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, B: np.ndar
                 lv = lg[b1 - b0]
                 m0 = lev[lv, b0]
                 m1 = lev[lv, b1 - (1 << lv)]
-                skip = _row_max(e, b0, b1, M, peak, rowmax) <= (m0 if m0 < m1 else m1)
-            out[c] += wp * (_k1_term(cum, M, B, e, p, h0, h1, b0, b1, skip) / H)
+                # an upper bound of M[e, b0:b1] (_row_max, written out)
+                top = peak[e]
+                if top < 0:
+                    mx = rowmax[e]
+                elif top < b0:
+                    mx = M[e, b0]
+                elif top >= b1:
+                    mx = M[e, b1 - 1]
+                else:
+                    mx = M[e, top]
+                skip = mx <= (m0 if m0 < m1 else m1)
+            # _k1_term, written out (a call costs the reference counts of its arrays)
+            if b1 <= b0:
+                tot = cum[e, h1] - cum[e, h0]
+            elif skip:
+                tot = (cum[e, b0] + cum[e, h1]) - (cum[e, h0] + cum[e, b1])
+            else:
+                x = (cum[e, b0] + cum[e, h1]) - (cum[e, h0] + cum[e, b1])
+                h = b0 if b0 > 0 else 0  # (b0 >= 0: tells the compiler the indices below are not negative)
+                n = b1 - b0
+                tot = x
+                if n >= 16:
+                    s0 = x
+                    s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = s11 = s12 = s13 = s14 = s15 = 0.0
+                    for _ in range(n // 16):
+                        t = M[e, h + 0] - B[p, h + 0]
+                        s0 += t if t > 0.0 else 0.0
+                        t = M[e, h + 1] - B[p, h + 1]
+                        s1 += t if t > 0.0 else 0.0
+                        t = M[e, h + 2] - B[p, h + 2]
+                        s2 += t if t > 0.0 else 0.0
+                        t = M[e, h + 3] - B[p, h + 3]
+                        s3 += t if t > 0.0 else 0.0
+                        t = M[e, h + 4] - B[p, h + 4]
+                        s4 += t if t > 0.0 else 0.0
+                        t = M[e, h + 5] - B[p, h + 5]
+                        s5 += t if t > 0.0 else 0.0
+                        t = M[e, h + 6] - B[p, h + 6]
+                        s6 += t if t > 0.0 else 0.0
+                        t = M[e, h + 7] - B[p, h + 7]
+                        s7 += t if t > 0.0 else 0.0
+                        t = M[e, h + 8] - B[p, h + 8]
+                        s8 += t if t > 0.0 else 0.0
+                        t = M[e, h + 9] - B[p, h + 9]
+                        s9 += t if t > 0.0 else 0.0
+                        t = M[e, h + 10] - B[p, h + 10]
+                        s10 += t if t > 0.0 else 0.0
+                        t = M[e, h + 11] - B[p, h + 11]
+                        s11 += t if t > 0.0 else 0.0
+                        t = M[e, h + 12] - B[p, h + 12]
+                        s12 += t if t > 0.0 else 0.0
+                        t = M[e, h + 13] - B[p, h + 13]
+                        s13 += t if t > 0.0 else 0.0
+                        t = M[e, h + 14] - B[p, h + 14]
+                        s14 += t if t > 0.0 else 0.0
+                        t = M[e, h + 15] - B[p, h + 15]
+                        s15 += t if t > 0.0 else 0.0
+                        h += 16
+                    r0 = (s0 + s4) + (s8 + s12)
+                    r1 = (s1 + s5) + (s9 + s13)
+                    r2 = (s2 + s6) + (s10 + s14)
+                    r3 = (s3 + s7) + (s11 + s15)
+                    tot = (r0 + r2) + (r1 + r3)
+                left = b1 - h
+                if left >= 4:
+                    e0 = tot
+                    e1 = e2 = e3 = 0.0
+                    for _ in range(left // 4):
+                        t = M[e, h] - B[p, h]
+                        e0 += t if t > 0.0 else 0.0
+                        t = M[e, h + 1] - B[p, h + 1]
+                        e1 += t if t > 0.0 else 0.0
+                        t = M[e, h + 2] - B[p, h + 2]
+                        e2 += t if t > 0.0 else 0.0
+                        t = M[e, h + 3] - B[p, h + 3]
+                        e3 += t if t > 0.0 else 0.0
+                        h += 4
+                    tot = (e0 + e2) + (e1 + e3)
+                while h < b1:
+                    t = M[e, h] - B[p, h]
+                    tot += t if t > 0.0 else 0.0
+                    h += 1
+            out[c] += (wp * tot) / H  # the reference kernels' w * (tot / H), as their fastmath computes it
     return out
 
 

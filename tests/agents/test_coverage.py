@@ -486,7 +486,7 @@ def _walk_inputs(sensors, i, cand, pts_all, w_all, prior, n_theta):
 
 
 @pytest.mark.parametrize("heading", [(-math.pi / 2, math.pi / 2), (-math.pi, math.pi)])
-@pytest.mark.parametrize("cell,n_theta", [(5.0, 32), (2.5, 32), (1.0, 128), (5.0, 128)])
+@pytest.mark.parametrize("cell,n_theta", [(5.0, 32), (2.5, 32), (1.0, 128), (5.0, 128), (5.0, 48), (2.5, 48)])
 @pytest.mark.parametrize("seed", [41, 42])
 def test_point_walk_equals_the_candidate_walks_bit_for_bit(seed, cell, n_theta, heading):
     """gain_scatter (each point adds its term to the candidates around it, early exits, zero

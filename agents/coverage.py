@@ -461,6 +461,11 @@ def detection_gain(sensors: ArrayLike, i: int, candidates: ArrayLike, free_point
     ``Delta P_S(c) = L(c) - L(p_i)``: only points within R of a candidate or of sensor i's
     own position are ever looked at, whatever the size of the AOI. ``chunk`` is kept for
     the signature (the compiled kernel needs no chunks).
+
+    Candidates on a lattice shared with f_p (the planner's cells), k = 1: the candidate's cone
+    is tabulated once per relative vector (memoised across calls) and the points walk to the
+    candidates around them (:func:`agents.coverage_kernels.gain_scatter`), with the same sums
+    in the same order as the per-candidate walks, so the same numbers to the last bit.
     """
     del chunk
     sen = _sensors(sensors)

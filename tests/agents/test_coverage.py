@@ -572,3 +572,17 @@ def test_walk_table_rows_and_their_maxima():
                     assert kern._row_max(e, b0, b1, M, peak, rowmax) == M[e, b0:b1].max()
     assert coverage._walk_table(10.0, 9, 5.0, 2.5, 2.5, prior, 64)[0] is M   # memoised
     assert not M.flags.writeable
+
+
+@pytest.mark.parametrize("cell", [5.0, 2.5])
+def test_cell_gains_fall_back_to_the_candidate_walks_with_the_same_numbers(cell, monkeypatch):
+    """A candidates' lattice map too large for the point walk: the per-candidate walks, same values."""
+    sensors, pts, w, prior = _network(25)
+    g = np.arange(cell / 2, 60.0, cell)
+    cells = np.column_stack([a.ravel() for a in np.meshgrid(g, g)])
+    walked = coverage.cell_gains(sensors, 1, cells, np.ones(len(cells), bool), pts, w, prior, n_theta=32)
+    monkeypatch.setattr(coverage, "_WALK_MAP_SLACK", -(1 << 40))
+    assert coverage._walk_gain(cells, pts, w, np.zeros((len(pts), 32)), 10.0, 27.5, (cell, 0.0, 0.0), prior, 32,
+                               cell == 5.0) is None
+    fallback = coverage.cell_gains(sensors, 1, cells, np.ones(len(cells), bool), pts, w, prior, n_theta=32)
+    np.testing.assert_array_equal(walked, fallback)

@@ -500,9 +500,11 @@ def _k1_term(cum: np.ndarray, M: np.ndarray, B: np.ndarray, e: int, p: int, h0: 
     where B > 0 within the row's span ``[h0, h1)``), computed in a fixed
     order: the order LLVM gave that function's inlined loop (fastmath reassociation, 4 lanes
     interleaved 4 times) on this project's machines, so that :func:`gain_scatter` gives the
-    per-candidate walks' results bit for bit. The order written here is the order computed:
-    ``fastmath=False`` set explicitly (numba compiles a callee that leaves fastmath unset with its
-    caller's flags, and the caller reassociates). ``skip``: every term of the heading loop is 0.
+    per-candidate walks' results bit for bit. The order written here is the order computed
+    (``fastmath=False`` set explicitly: numba compiles a callee that leaves fastmath unset with its
+    caller's flags). ``skip``: every term of the heading loop is 0. :func:`gain_scatter` has this
+    body written out (a call costs the arrays' reference counts in its hot loop); this function is
+    the order's one statement, tested against a plain sum, and the kernel against the old walks.
 
     The prefix sums' part is ``(cum[e, b0] + cum[e, h1]) - (cum[e, h0] + cum[e, b1])`` (that is how the
     reassociation groups it). Then from ``h = b0``: blocks of 16 terms into 16 partial sums
@@ -596,8 +598,8 @@ def gain_scatter(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, B: np.ndar
     (vectors of the lattice within R, one point per lattice node, the last; each candidate sums
     in increasing vector index, so the points go by decreasing lattice index); not ``dense``
     gives :func:`gain_local` with ``lattice`` (every point within R by its own distance test,
-    in :func:`_bucket` order); each pair's heading sum is :func:`_k1_term`, in the order those
-    kernels' vectorised loop sums. What it saves: no bucket scan or distance test per candidate,
+    in :func:`_bucket` order); each pair's heading sum is :func:`_k1_term` (written out), in the
+    order those kernels' vectorised loop sums. What it saves: no bucket scan or distance test per candidate,
     no gathers in the heading loop, the point's row of B stays in cache while the table streams
     by, and a pair whose candidate cone cannot beat the others (``max M[e] <= min B[p]`` over
     the headings where B > 0: a range-minimum table of B per point, the unimodal rows of the

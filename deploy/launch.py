@@ -264,7 +264,7 @@ def main() -> int:
         if sim.returncode != 0:
             tail = (out / "logs" / "sim.log").read_text(errors="replace").strip().splitlines()[-1:]
             print(f"launch: sim {describe_exit(sim.returncode)}: the game cannot go on without it "
-                  f"(last line of {out / 'logs' / 'sim.log'}: {tail[0][:200] if tail else '(empty)'})",
+                  f"(last line of {out / 'logs' / 'sim.log'}: {tail[0][:400] if tail else '(empty)'})",
                   file=sys.stderr, flush=True)
             return 1
         time.sleep(0.5)  # let nodes ack the last tick, write their stats and leave
@@ -336,7 +336,8 @@ def _write_launch(out: Path, args: argparse.Namespace, realtime: bool, creds_dir
     (out / LAUNCH_FILE).write_text(json.dumps({
         "scenario": str(Path(args.scenario).resolve()), "seed": args.seed, "strategy": args.strategy,
         "game": args.game, "uav_link": args.uav_link, "realtime": realtime, "insecure": creds_dir is None,
-        "credentials": str(Path(creds_dir).resolve()) if creds_dir else None, "no_gif": bool(args.no_gif)},
+        "credentials": str(Path(creds_dir).resolve()) if creds_dir else None, "no_gif": bool(args.no_gif),
+        "no_fsync": bool(args.no_fsync)},
         indent=2) + "\n")
 
 
@@ -360,6 +361,7 @@ def _resume_settings(args: argparse.Namespace) -> None:
     args.strategy = d.get("strategy", args.strategy)
     args.game = d.get("game", args.game)
     args.no_gif = args.no_gif or bool(d.get("no_gif"))
+    args.no_fsync = args.no_fsync or bool(d.get("no_fsync"))
     if d.get("insecure"):
         args.insecure = True
     elif not args.credentials and not args.insecure:

@@ -211,9 +211,9 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
     inbox_dedups = [(expr, Dedup()) for expr in node.subscriptions()]
     journal.open(truncate=not cfg.resume)
     if resumed is not None and journal.size < resumed.journal_bytes:
-        raise ResumeError(cfg.checkpoint_dir, f"{journal.path} holds {journal.size} bytes, sim's checkpoint relies on "
-                                              f"{resumed.journal_bytes} (lost in a crash of the machine? sim ran with "
-                                              "--no-fsync)")
+        raise ResumeError(cfg.checkpoint_dir, f"{journal.path.name} holds {journal.size} bytes, sim's checkpoint "
+                                              f"relies on {resumed.journal_bytes} (lost in a crash of the machine? "
+                                              "sim ran with --no-fsync)")
     # the inputs a restarted node missed (protocol.checkpoint); the run id tells a checkpoint of this game
     run_id = resumed.run if resumed is not None else f"{cfg.seed}-{os.getpid()}-{time.time_ns()}"
     replay = ReplayServer(run_id, sc.game.dt_s, journal, rec_lock, window_ticks=cfg.replay_window_ticks)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import shutil
 import signal
 import socket
 import subprocess
@@ -292,6 +293,16 @@ def test_resume_a_run_folder_after_the_launcher_was_killed(tmp_path: Path, refer
     wait_for(lambda: not _children_alive(g.out), 30, "the first life's processes to stop")
     assert not (g.out / "metrics.json").exists()
     at = g.tick("sim")
+    # a journal shorter than sim's checkpoint relies on (as after a crash of the machine without fsync):
+    # the resume is refused with one line, before any node starts
+    cut = tmp_path / "cut"
+    shutil.copytree(g.out, cut)
+    journal = cut / "checkpoints" / "sim-record.log"
+    os.truncate(journal, journal.stat().st_size // 2)
+    bad = subprocess.run([sys.executable, "-m", "deploy.launch", "--resume", str(cut), "--router",
+                          f"tcp/127.0.0.1:{free_port()}"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and not (cut / "metrics.json").exists(), bad.stdout + bad.stderr
+    assert "sim's checkpoint relies on" in bad.stderr and "Traceback" not in bad.stderr + bad.stdout, bad.stderr
     log = tmp_path / "resume.log"
     with open(log, "wb") as f:
         r = subprocess.run([sys.executable, "-m", "deploy.launch", "--resume", str(g.out), "--router",

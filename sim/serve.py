@@ -203,8 +203,11 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
     if cfg.resume and not durable:
         raise ResumeError(cfg.checkpoint_dir, "resuming needs a lockstep game and its checkpoint folder")
     store = CheckpointStore(cfg.checkpoint_dir, "sim", fsync=cfg.fsync) if durable and cfg.checkpoint_dir else None
-    # the record streams to a file: the journal of a durable game, else a temporary one
-    scratch = None if durable else tempfile.TemporaryDirectory(prefix="mtt-sim-record-")
+    # the record streams to a file: the journal of a durable game, else a temporary one (in the run folder,
+    # where a killed sim's leftover is found and goes with the run; else the system's temporary folder)
+    if not durable and cfg.out is not None:
+        cfg.out.mkdir(parents=True, exist_ok=True)
+    scratch = None if durable else tempfile.TemporaryDirectory(prefix=".sim-record-", dir=cfg.out)
     journal = Journal(cfg.checkpoint_dir / "sim-record.log" if durable and cfg.checkpoint_dir
                       else Path(scratch.name if scratch else ".") / "sim-record.log")
     resumed = _resume(cfg, node, store) if cfg.resume else None

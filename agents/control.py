@@ -30,6 +30,8 @@ __all__ = [
     "advance_waypoint",
     "track_waypoints",
     "as_obstacle_array",
+    "ObstacleSet",
+    "obstacle_set",
     "potential_field_command",
     "follow_channel",
 ]
@@ -197,7 +199,32 @@ def as_obstacle_array(obstacles: Any) -> np.ndarray:
     return arr
 
 
-def _field(xy: np.ndarray, goal_xy: np.ndarray, obstacles: np.ndarray, others: np.ndarray,
+@dataclass(frozen=True, eq=False)
+class ObstacleSet:
+    """Obstacles prepared for the potential field once: polygons, boundaries, bounding boxes.
+
+    Build it with :func:`obstacle_set` and reuse it in the control loop (a sensor's
+    obstacles do not change during a game).
+    """
+
+    polygons: np.ndarray    # (N,) shapely polygons
+    boundaries: np.ndarray  # (N,) their boundaries
+    bounds: np.ndarray      # (N, 4) [x_min, y_min, x_max, y_max]
+
+
+def obstacle_set(obstacles: Any) -> ObstacleSet:
+    """Anything :func:`as_obstacle_array` takes (or an :class:`ObstacleSet`) as an :class:`ObstacleSet`."""
+    if isinstance(obstacles, ObstacleSet):
+        return obstacles
+    polys = as_obstacle_array(obstacles)
+    return ObstacleSet(polys, shapely.boundary(polys), np.asarray(shapely.bounds(polys), dtype=float).reshape(-1, 4))
+
+
+#: slack of the bounding-box pre-filter (m): far above the rounding of a distance
+_BOX_SLACK_M = 1e-6
+
+
+def _field(xy: np.ndarray, goal_xy: np.ndarray, obstacles: ObstacleSet, others: np.ndarray,
            params: ControlParams) -> tuple[np.ndarray, float]:
     """Attractive + repulsive field at ``xy`` in velocity units (m/s)."""
     to_goal = goal_xy - xy
@@ -205,11 +232,18 @@ def _field(xy: np.ndarray, goal_xy: np.ndarray, obstacles: np.ndarray, others: n
     force = params.v_max_mps * to_goal / dist if dist > 1e-9 else np.zeros(2)
 
     rho0 = params.obstacle_influence_m
-    if obstacles.size and rho0 > 0 and params.k_rep > 0:
+    if obstacles.polygons.size and rho0 > 0 and params.k_rep > 0:
+        # only obstacles whose bounding box is within the influence zone can repel (the
+        # boundary is no nearer than the box from outside it); the others are skipped,
+        # which leaves the field unchanged (the same obstacles, in the same order, add up)
+        b = obstacles.bounds
+        gap = np.hypot(np.maximum(np.maximum(b[:, 0] - xy[0], xy[0] - b[:, 2]), 0.0),
+                       np.maximum(np.maximum(b[:, 1] - xy[1], xy[1] - b[:, 3]), 0.0))
+        cand = np.flatnonzero(gap <= rho0 + params.body_radius_m + _BOX_SLACK_M)
+        polys, bnd = obstacles.polygons[cand], obstacles.boundaries[cand]
         pt = shapely.points(xy)
-        bnd = shapely.boundary(obstacles)
         d_bnd = shapely.distance(pt, bnd)
-        inside = shapely.contains_xy(obstacles, xy[0], xy[1])
+        inside = shapely.contains_xy(polys, xy[0], xy[1])
         clear = np.where(inside, 0.0, d_bnd - params.body_radius_m)
         near = clear < rho0
         if np.any(near):
@@ -260,7 +294,8 @@ def potential_field_command(
     ----------
     pose : (x_m, y_m, theta_rad)
     goal_xy : (2,) the current waypoint
-    obstacles : polygons, vertex arrays, or the output of :func:`as_obstacle_array`
+    obstacles : polygons, vertex arrays, the output of :func:`as_obstacle_array`, or (fastest,
+        built once) of :func:`obstacle_set`
     others_xy : (K, 2) positions of the other sensors (K may be 0)
 
     Returns
@@ -271,7 +306,7 @@ def potential_field_command(
     x, y, theta = (float(c) for c in pose)
     xy = np.array([x, y])
     goal = np.asarray(goal_xy, dtype=float).reshape(2)
-    obs = as_obstacle_array(obstacles)
+    obs = obstacle_set(obstacles)
     others = np.asarray(others_xy, dtype=float).reshape(-1, 2) if others_xy is not None else np.empty((0, 2))
     force, dist = _field(xy, goal, obs, others, params)
     mag = float(np.hypot(*force))

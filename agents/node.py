@@ -31,7 +31,7 @@ import numpy as np
 import shapely
 
 from agents import coverage, planner
-from agents.control import ControlParams, follow_channel
+from agents.control import ControlParams, follow_channel, obstacle_set
 from agents.decomposition import c_target, observation_labels
 from agents.inputs import decomposition_for, free_points_for, track_prior
 from agents.intercept import NoIntercept, intercept_on_graph, intercept_time
@@ -101,7 +101,8 @@ class AgentNode:
             separation_m=scenario.planner.separation_m, body_radius_m=self.spec.radius_m,
             accept_radius_m=max(1.0, 0.25 * scenario.aoi.cell_m),
         )
-        self.obstacles = scenario.obstacle_arrays() if self.spec.is_ugv else []
+        # shapely polygons, boundaries and boxes built once, not on every control step
+        self.obstacles = obstacle_set(scenario.obstacle_arrays() if self.spec.is_ugv else [])
         self.pose: Pose | None = None
         self.peers: dict[int, _Peer] = {}
         self.tracks: tuple[TrackState, ...] = ()

@@ -148,12 +148,29 @@ class MemoryHub:
         self.queryables: dict[str, Callable[[], bytes]] = {}
         self.log: list[tuple[str, bytes]] | None = None  # set to a list to record
         self._routes: dict[str, list[tuple[Handler, MemoryBus]]] = {}
+        # the subscriptions by expression (indices into ``subs``): an expression without a
+        # wildcard matches only itself, so a key's routes are one lookup plus the few
+        # wildcard expressions (a 128-sensor game has ~900 subscriptions, ~10 with wildcards)
+        self._exact: dict[str, list[int]] = {}
+        self._wild: dict[str, list[int]] = {}
+
+    def add(self, rel_expr: str, handler: Handler, bus: MemoryBus) -> None:
+        """Subscribe ``handler`` of endpoint ``bus`` to ``rel_expr``."""
+        index = self._wild if "*" in rel_expr else self._exact
+        index.setdefault(rel_expr, []).append(len(self.subs))
+        self.subs.append((rel_expr, handler, bus))
+        self._routes.clear()
 
     def routes(self, rel_key: str) -> list[tuple[Handler, MemoryBus]]:
-        """Subscribers matching a key, cached (subscriptions only grow)."""
+        """Subscribers matching a key, in subscription order, cached (subscriptions only grow)."""
         r = self._routes.get(rel_key)
         if r is None:
-            r = [(h, b) for expr, h, b in self.subs if key_matches(expr, rel_key)]
+            hits = list(self._exact.get(rel_key, ()))
+            for expr, idx in self._wild.items():
+                if key_matches(expr, rel_key):
+                    hits += idx
+            hits.sort()
+            r = [self.subs[i][1:] for i in hits]
             self._routes[rel_key] = r
         return r
 
@@ -178,12 +195,24 @@ class MemoryBus(Bus):
             env: Envelope | WireError = decode(payload)
         except WireError as exc:
             env = exc
+        # and checked once: the source check is a function of the key and the envelope alone
+        why = str(env) if isinstance(env, WireError) else source_problem(rel_key, env)
         for handler, bus in routes:
-            bus._deliver_decoded(rel_key, env, handler)
+            bus._deliver_checked(rel_key, env, why, handler)
+
+    def _deliver_checked(self, rel_key: str, env: Envelope | WireError, why: str | None, handler: Handler) -> None:
+        """:meth:`Bus._deliver_decoded` with its verdict given (``why``: None, or why ``env`` is dropped)."""
+        if why is not None:
+            if not isinstance(env, WireError):
+                self.stats.mismatched[rel_key] += 1
+            self.stats.drop(rel_key, why)
+            return
+        assert not isinstance(env, WireError)
+        self.stats.received[rel_key] += 1
+        handler(rel_key, env)
 
     def subscribe(self, rel_expr: str, handler: Handler) -> None:
-        self.hub.subs.append((rel_expr, handler, self))
-        self.hub._routes.clear()
+        self.hub.add(rel_expr, handler, self)
 
     def declare_alive(self, role: str, node_id: str | int) -> None:
         self.hub.alive[(role, str(node_id))] = self

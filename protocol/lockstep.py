@@ -19,6 +19,7 @@ many. Sim handles everything stamped ``t <= t_n`` once every live node has acked
 
 from __future__ import annotations
 
+import functools
 import threading
 from collections.abc import Sequence
 from typing import Protocol
@@ -51,6 +52,25 @@ def is_ready(env: Envelope, tick: Tick) -> bool:
     return env.t_s < tick.t_s
 
 
+@functools.lru_cache(maxsize=256)
+def _split_subscriptions(subs: tuple[str, ...]) -> tuple[frozenset[str], tuple[str, ...]]:
+    """``subs`` as (the expressions without a wildcard, which match only themselves; the others)."""
+    return frozenset(e for e in subs if "*" not in e), tuple(e for e in subs if "*" in e)
+
+
+@functools.lru_cache(maxsize=65536)
+def _wild_matches(expr: str, key: str) -> bool:
+    # memoised: a game has a few wildcard expressions and a few hundred keys, but every
+    # node of a 128-sensor game asks about every key once (key_matches costs ~8 us)
+    return key_matches(expr, key)
+
+
+def _subscribed(subs: tuple[str, ...], key: str) -> bool:
+    """Does any of ``subs`` match ``key``."""
+    exact, wild = _split_subscriptions(subs)
+    return key in exact or any(_wild_matches(e, key) for e in wild)
+
+
 class Inbox:
     """Thread-safe buffer of one node's inputs (zenoh callbacks put, the node takes)."""
 
@@ -74,12 +94,14 @@ class Inbox:
     def missing(self, tick: Tick, subscriptions: Sequence[str]) -> int:
         """How many of the messages ``tick.expect`` announces on our keys have not arrived."""
         subs = tuple(subscriptions)
-        cache = self._match_cache.setdefault(subs, {})
+        cache = self._match_cache.get(subs)
+        if cache is None:
+            cache = self._match_cache[subs] = {}
         want = {}
         for k, n in tick.expect:
             hit = cache.get(k)
             if hit is None:
-                hit = cache[k] = any(key_matches(e, k) for e in subs)
+                hit = cache[k] = _subscribed(subs, k)
             if hit:
                 want[k] = n
         if not want:

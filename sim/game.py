@@ -54,7 +54,7 @@ class _Recorder(MemoryBus):
     def _keep(self, rel_key: str, env: Envelope) -> None:
         self.record.append((rel_key, env))
 
-    def _deliver_decoded(self, rel_key: str, env: Envelope | WireError, handler: Handler) -> None:
+    def _deliver_checked(self, rel_key: str, env: Envelope | WireError, why: str | None, handler: Handler) -> None:
         if isinstance(env, WireError):  # no source check and no drop: the record keeps what was published
             raise env
         handler(rel_key, env)

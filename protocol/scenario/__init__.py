@@ -32,6 +32,7 @@ one line in :class:`Scenario`::
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 import types
@@ -818,10 +819,15 @@ class Scenario:
         return dataclasses.replace(self, name=name, obstacles=tuple(obstacles),
                                    sensors=tuple(sorted(self.sensors, key=lambda s: s.id)))
 
+    @functools.cached_property
+    def _sensor_by_id(self) -> dict[int, Sensor]:
+        # built on first use (the frozen dataclass's fields are not touched: equality and replace() ignore it)
+        return {s.id: s for s in self.sensors}
+
     def sensor(self, i: int) -> Sensor:
-        for s in self.sensors:
-            if s.id == i:
-                return s
+        s = self._sensor_by_id.get(i)
+        if s is not None:
+            return s
         raise Where(self.source, "sensors").error(f"no sensor with id {i} (ids: {[s.id for s in self.sensors]})", i)
 
     @property

@@ -62,6 +62,8 @@ LEAD_S = 1.0               # aim this far ahead of the target on the final appro
 MIN_REPLAN_S = 1.0         # at most one extra replan per second when tracks change
 PLAN_N_THETA = 32          # headings of the P_S quadrature while planning (ranking, not reporting)
 
+_FAR_SLACK_M = 1e-3        # slack of the distance bounds that skip far C-targets (m), far above rounding
+
 PLANNING = ("paper", "paper-memory")  # the strategies that plan by eq. (23)
 PlanKey = tuple[object, ...]  # what a plan was made for: ("detect", goal), ("pursue", track_id), ...
 
@@ -319,12 +321,19 @@ class AgentNode:
         reach_m = self.spec.v_max_mps * pl.relevance_horizon_s
         polys = []
         weights = []
+        here = self._here()
         for tr in self.tracks:
             if tr.status != "partial":
                 continue
             dt = max(0.0, t - self.tracks_t_s)
             px, py = tr.x_m + tr.vx_mps * dt, tr.y_m + tr.vy_mps * dt
             sigma = math.sqrt(max(tr.cov[0] + tr.cov[5], 0.0) / 2.0)
+            # the C-target lies within (target reach + 2 sigma + FOV radius) of (px, py): one
+            # out of reach by more than that is not built (the test below would drop it)
+            extent_m = (self.scenario.targets.v_max_mps * pl.c_target_horizon_s + 2.0 * sigma
+                        + self.spec.fov_radius_m)
+            if math.hypot(px - here.x_m, py - here.y_m) - extent_m > reach_m + _FAR_SLACK_M:
+                continue
             poly = c_target((px, py), (tr.vx_mps, tr.vy_mps), pl.c_target_horizon_s, self.spec.fov_radius_m,
                             pl.c_target_half_width_rad, self.scenario.targets.v_max_mps, position_sigma_m=2.0 * sigma)
             if poly.distance(_point(self._xy())) <= reach_m:

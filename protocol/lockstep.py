@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import functools
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Protocol
 
 from protocol.keys import key_matches
@@ -71,25 +71,44 @@ def _subscribed(subs: tuple[str, ...], key: str) -> bool:
     return key in exact or any(_wild_matches(e, key) for e in wild)
 
 
+#: an input as an :class:`Inbox` keeps it: (order key (t_s, src, seq, rel_key), rel_key, envelope, from sim)
+_Item = tuple[tuple[float, str, int, str], str, Envelope, bool]
+
+
 class Inbox:
-    """Thread-safe buffer of one node's inputs (zenoh callbacks put, the node takes)."""
+    """Thread-safe buffer of one node's inputs (zenoh callbacks put, the node takes).
+
+    Each input is kept with what the ready rule and the handling order read of it (its
+    time, whether sim sent it, its sort key), computed once when it arrives: an agent of a
+    128-sensor game holds ~130 inputs per tick and is asked about them several times.
+    """
 
     def __init__(self) -> None:
-        self._items: list[tuple[str, Envelope]] = []
+        self._items: list[_Item] = []
         self._lock = threading.Lock()
         self._match_cache: dict[tuple[str, ...], dict[str, bool]] = {}
 
     def put(self, rel_key: str, env: Envelope) -> None:
+        t, src, seq = env.sort_key()
+        item = ((t, src, seq, rel_key), rel_key, env, src == SIM)
         with self._lock:
-            self._items.append((rel_key, env))
+            self._items.append(item)
+
+    def _take(self, ready: Callable[[float, bool], bool]) -> list[tuple[str, Envelope]]:
+        """Remove the items ``ready(t_s, from_sim)`` selects; return them in handling order."""
+        with self._lock:
+            taken: list[_Item] = []
+            kept: list[_Item] = []
+            for it in self._items:
+                (taken if ready(it[0][0], it[3]) else kept).append(it)
+            self._items = kept
+        taken.sort(key=_order)  # stable: the order of arrival breaks ties, as before
+        return [(it[1], it[2]) for it in taken]
 
     def take_ready(self, tick: Tick) -> list[tuple[str, Envelope]]:
         """Remove and return the inputs ready for ``tick``, in handling order."""
-        with self._lock:
-            ready = [it for it in self._items if is_ready(it[1], tick)]
-            self._items = [it for it in self._items if not is_ready(it[1], tick)]
-        ready.sort(key=lambda it: (it[1].sort_key(), it[0]))
-        return ready
+        t_n = tick.t_s
+        return self._take(lambda t, from_sim: t < t_n or (from_sim and t <= t_n))
 
     def missing(self, tick: Tick, subscriptions: Sequence[str]) -> int:
         """How many of the messages ``tick.expect`` announces on our keys have not arrived."""
@@ -106,31 +125,32 @@ class Inbox:
                 want[k] = n
         if not want:
             return 0
+        t_n = tick.t_s
         with self._lock:
             have: dict[str, int] = {}
-            for rel, env in self._items:
-                if rel in want and is_ready(env, tick):
+            for key, rel, _env, from_sim in self._items:
+                if rel in want and (key[0] < t_n or (from_sim and key[0] <= t_n)):  # is_ready
                     have[rel] = have.get(rel, 0) + 1
         return sum(max(0, n - have.get(k, 0)) for k, n in want.items())
 
     def take_until(self, t_s: float) -> list[tuple[str, Envelope]]:
         """Remove and return every input stamped ``<= t_s`` (sim's rule), in order."""
-        with self._lock:
-            ready = [it for it in self._items if it[1].t_s <= t_s]
-            self._items = [it for it in self._items if it[1].t_s > t_s]
-        ready.sort(key=lambda it: (it[1].sort_key(), it[0]))
-        return ready
+        return self._take(lambda t, _from_sim: t <= t_s)
 
     def take_all(self) -> list[tuple[str, Envelope]]:
         """Everything buffered (real-time mode: no barrier), in order."""
         with self._lock:
             items, self._items = self._items, []
-        items.sort(key=lambda it: (it[1].sort_key(), it[0]))
-        return items
+        items.sort(key=_order)
+        return [(it[1], it[2]) for it in items]
 
     def __len__(self) -> int:
         with self._lock:
             return len(self._items)
+
+
+def _order(item: _Item) -> tuple[float, str, int, str]:
+    return item[0]
 
 
 def expect_counts(*published: dict[str, int]) -> tuple[tuple[str, int], ...]:

@@ -14,8 +14,10 @@ from shapely.geometry import Polygon
 
 from agents.control import (
     ControlParams,
+    ObstacleSet,
     as_obstacle_array,
     follow_channel,
+    obstacle_set,
     potential_field_command,
     track_waypoints,
     unicycle_step,
@@ -183,3 +185,32 @@ def test_head_on_keeps_separation_and_both_arrive():
             break
     assert all(done)
     assert min_sep >= 0.5 * params.separation_m
+
+
+def test_obstacle_set_prefilter_leaves_the_field_unchanged():
+    # 60 random boxes and triangles; commands at random poses (many near an obstacle) with the
+    # bounding-box pre-filter equal, bit for bit, those with every obstacle tested (boxes that
+    # admit every obstacle)
+    rng = np.random.default_rng(3)
+    shapes = []
+    for _ in range(60):
+        c = rng.uniform(5, 95, 2)
+        if rng.random() < 0.5:
+            w, h = rng.uniform(0.5, 4, 2)
+            shapes.append(np.array([c + (-w, -h), c + (w, -h), c + (w, h), c + (-w, h)]))
+        else:
+            ang = np.sort(rng.uniform(0, 2 * np.pi, 3))
+            shapes.append(c + rng.uniform(1, 4) * np.column_stack([np.cos(ang), np.sin(ang)]))
+    fast = obstacle_set(shapes)
+    every = ObstacleSet(fast.polygons, fast.boundaries, np.tile([-np.inf, -np.inf, np.inf, np.inf], (60, 1)))
+    params = ControlParams(v_max_mps=1.5, omega_max_radps=1.0, obstacle_influence_m=2.5, body_radius_m=0.75)
+    repelled = 0
+    for _ in range(400):
+        k = rng.integers(60)
+        pose = (*(shapes[k].mean(axis=0) + rng.normal(0, 4, 2)), rng.uniform(-np.pi, np.pi))
+        goal = rng.uniform(0, 100, 2)
+        got = potential_field_command(pose, goal, fast, None, params)
+        assert got == potential_field_command(pose, goal, every, None, params)
+        repelled += got != potential_field_command(pose, goal, [], None, params)
+    assert repelled > 100  # the obstacles did act on most of these poses
+    assert obstacle_set(fast) is fast and obstacle_set([]).polygons.size == 0

@@ -158,3 +158,51 @@ def test_plan_radius_option_restricts_the_goal() -> None:
     assert math.dist(wide.decomp.centroids[_goal(wide)], CORNER) > 10.0  # (12.5, 12.5): 14.1 m
     node = _node(_scenario(w_d=0.0002, plan_radius_m=10.0), CORNER)
     assert 0.0 < math.dist(node.decomp.centroids[_goal(node)], CORNER) <= 10.0
+
+
+def _p_r_every_c_target(node: AgentNode, t: float) -> np.ndarray:
+    """P_R as eq. (21) times existence with every partial track's C-target built (no distance pre-filter)."""
+    import shapely  # noqa: PLC0415 - only this reference needs it
+
+    from agents.decomposition import c_target, observation_labels  # noqa: PLC0415 - as above
+
+    pl = node.scenario.planner
+    me = shapely.Point(node.pose.x_m, node.pose.y_m)
+    p_r = np.zeros(node.decomp.n_cells)
+    for tr in node.tracks:
+        if tr.status != "partial":
+            continue
+        dt = max(0.0, t - node.tracks_t_s)
+        sigma = math.sqrt(max(tr.cov[0] + tr.cov[5], 0.0) / 2.0)
+        poly = c_target((tr.x_m + tr.vx_mps * dt, tr.y_m + tr.vy_mps * dt), (tr.vx_mps, tr.vy_mps),
+                        pl.c_target_horizon_s, node.spec.fov_radius_m, pl.c_target_half_width_rad,
+                        node.scenario.targets.v_max_mps, position_sigma_m=2.0 * sigma)
+        if poly.distance(me) <= node.spec.v_max_mps * pl.relevance_horizon_s:
+            p_r += tr.existence * observation_labels(node.decomp, [poly])[0]
+    return p_r
+
+
+def test_p_r_skips_only_c_targets_out_of_reach() -> None:
+    # reach 1.5 m/s * 20 s = 30 m; C-target extent 0.4 * 12 + 2 sigma + 10 m: tracks placed
+    # around 30 m + extent from the sensor, moving and at rest, are kept or skipped exactly as
+    # building every C-target and testing its distance does
+    scen = _scenario(relevance_horizon_s=20.0)
+    rng = np.random.default_rng(7)
+    node = _node(scen, (12.5, 52.5))
+    for trial in range(40):
+        tracks = []
+        for j in range(6):
+            sigma = rng.uniform(0.0, 2.0)
+            extent = 0.4 * 12.0 + 2.0 * sigma + 10.0
+            r = 30.0 + extent + rng.uniform(-8.0, 2.0)
+            a = rng.uniform(-math.pi / 2, math.pi / 2)
+            speed = rng.choice([0.0, rng.uniform(0.05, 0.4)])
+            h = rng.uniform(-math.pi, math.pi)
+            cov = [0.0] * 16
+            cov[0] = cov[5] = sigma ** 2
+            tracks.append(dataclasses.replace(
+                _track((12.5 + r * math.cos(a), 52.5 + r * math.sin(a)), rng.uniform(0.2, 1.0)), track_id=j,
+                vx_mps=speed * math.cos(h), vy_mps=speed * math.sin(h), cov=tuple(cov)))
+        node.tracks, node.tracks_t_s = tuple(tracks), T - rng.uniform(0.0, 2.0)
+        expected = _p_r_every_c_target(node, T)
+        np.testing.assert_array_equal(node._p_r(T), expected, err_msg=f"trial {trial}")

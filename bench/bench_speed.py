@@ -29,6 +29,9 @@ Figures (``--only`` picks some):
   on a loaded machine wall time measures the load, CPU time the code: the game is one thread),
   and per wall s of the game loop of a second game in the same process (warm);
   the ratio column of these compares the per-CPU-second figures;
+- ``game_128``: the in-process game of the generated 128 sensors / 64 targets / 400 m AOI
+  scenario of ``bench_scaling.py`` (``scenario_doc(128, 64, 400, 10)``, 10 simulated s), seed 1:
+  the same figures, with no warm second game (it takes minutes);
 - ``compile`` (current tree only): first call of the compiled kernels in a fresh process,
   with an empty numba cache (compile) and with the cache (load).
 """
@@ -36,6 +39,7 @@ Figures (``--only`` picks some):
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import statistics
@@ -49,8 +53,9 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ("ldp", "mc", "gain_ugv", "gain_uav", "round_paper", "round_400_all", "x0_k1", "x0_k2", "wire", "game",
-           "game_fast", "game_sparse")
-GAMES = {"game": "paper", "game_fast": "fast", "game_sparse": "sparse"}
+           "game_fast", "game_sparse", "game_128")
+GAMES = {"game": "paper", "game_fast": "fast", "game_sparse": "sparse", "game_128": ""}
+SCALE_128 = (128, 64, 400.0, 10.0)  # sensors, targets, AOI side (m), simulated s
 
 
 #: the clock of the timed figures: wall (``perf_counter``) or this process's CPU time
@@ -183,14 +188,21 @@ def run_figures(tree: Path, only: list[str], repeats: int) -> dict[str, Any]:
         from protocol import scenario as scen  # noqa: PLC0415 - the tree under test is on sys.path only now
         from sim.game import play_in_process  # noqa: PLC0415 - the tree under test is on sys.path only now
 
-        sc = scen.load(tree / f"deploy/scenarios/{name}.toml")
+        if name:
+            sc = scen.load(tree / f"deploy/scenarios/{name}.toml")
+        else:
+            sc = scen.from_dict(scenario_doc(*SCALE_128), "generated 128:64:400")
         c0 = time.process_time()
         res_g = play_in_process(sc, 1)
         cpu = time.process_time() - c0
-        warm = play_in_process(sc, 1)
+        warm = play_in_process(sc, 1) if name else None
         t_end = res_g.metrics["game"]["t_end_s"]
+        metrics = {k: v for k, v in res_g.metrics.items() if k != "run"}
+        digest = hashlib.sha256(json.dumps(metrics, sort_keys=True, default=str).encode()
+                                + repr(res_g.record).encode()).hexdigest()[:16]
         out[fig] = {"x_real_time": t_end / res_g.wall_s, "wall_s": res_g.wall_s, "cpu_s": cpu,
-                    "x_cpu": t_end / cpu, "x_warm": t_end / warm.wall_s, "captured": res_g.metrics["game"]["captured"]}
+                    "x_cpu": t_end / cpu, "x_warm": None if warm is None else t_end / warm.wall_s,
+                    "captured": res_g.metrics["game"]["captured"], "digest": digest}
     return out
 
 
@@ -232,8 +244,9 @@ def _compile_times() -> dict[str, float]:
 
 def _fmt(name: str, v: dict[str, Any]) -> str:
     if name in GAMES:
-        return (f"{v['x_real_time']:.1f}x real time; {v['x_cpu']:.1f}x per CPU s; warm {v['x_warm']:.1f}x "
-                f"({v['captured']} captured)")
+        warm = "" if v["x_warm"] is None else f"; warm {v['x_warm']:.1f}x"
+        return (f"{v['x_real_time']:.2f}x real time; {v['x_cpu']:.2f}x per CPU s{warm} "
+                f"({v['captured']} captured; game {v['digest']})")
     if name == "wire":
         return f"{v['s'] * 1e6:.1f} us"
     s = v["s"]
@@ -290,7 +303,8 @@ def main() -> None:
             vals = [r[f] for r in runs[name] if f in r]
             med = dict(vals[0])
             for key in (("x_real_time", "x_cpu", "x_warm") if f in GAMES else ("s",)):
-                med[key] = statistics.median(v[key] for v in vals)
+                if med[key] is not None:
+                    med[key] = statistics.median(v[key] for v in vals)
             cells.append(_fmt(f, med))
         row = f"| {f} | " + " | ".join(cells)
         if len(trees) > 1:

@@ -312,7 +312,7 @@ def main() -> None:
             ratios = [b[f][key] / c[f][key] for b, c in zip(runs["baseline"], runs["current"], strict=True)]
             if f in GAMES:
                 ratios = [1.0 / x for x in ratios]
-            row += f" | {statistics.median(ratios):.1f}x"
+            row += f" | {statistics.median(ratios):.2f}x"
         lines.append(row + " |")
     if "mc" in only:
         mc = runs["current"][-1]["mc"]

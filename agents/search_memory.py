@@ -136,6 +136,11 @@ class SearchMemory:
         self.row = np.minimum((self.points[:, 1] / self.step).astype(np.int64), n - 1)
         free = np.zeros((n, n), dtype=bool)
         free[self.row, self.col] = True
+        # each point's coordinates at its lattice place, NaN where there is no point (NaN is inside no disk)
+        self._gx = np.full((n, n), np.nan)
+        self._gy = np.full((n, n), np.nan)
+        self._gx[self.row, self.col] = self.points[:, 0]
+        self._gy[self.row, self.col] = self.points[:, 1]
         tg = scenario.targets
         absorb = dict.fromkeys(_EDGES, True)
         if tg.exit == "far":  # walls just outside the two lateral edges (sim.node.side_walls)
@@ -212,16 +217,55 @@ class SearchMemory:
         if born > 0:
             self.u += born * self._birth
         if scans and len(disks):
-            seen = self.in_view(disks)
-            self.u[:, :, self.row[seen], self.col[seen]] *= (1.0 - self.p_d) ** scans
+            # each seen point's u multiplied once by the same factor, as indexing by its (row, col) did
+            self.u[:, :, self._seen_grid(disks)] *= (1.0 - self.p_d) ** scans
         self.t_s = t_s
 
     def in_view(self, disks: ArrayLike) -> NDArray[np.bool_]:
-        """Which lattice points (``self.points`` order) lie inside at least one disk ``[x, y, r]``."""
+        """Which lattice points (``self.points`` order) lie inside at least one disk ``[x, y, r]``.
+
+        A point ``p`` is inside disk ``d`` when ``(p_x - d_x)^2 + (p_y - d_y)^2 <= d_r^2``, computed in
+        float64 exactly so for every pair that can pass (:meth:`_seen_grid`).
+        """
+        return np.asarray(self._seen_grid(disks)[self.row, self.col])
+
+    def _seen_grid(self, disks: ArrayLike) -> NDArray[np.bool_]:
+        """:meth:`in_view` on the ``(row, col)`` lattice: each disk tests only the points of a window around it.
+
+        The lattice is regular (column ``c`` at ``x = (c + 1/2) h``), so the points that can lie in a disk are
+        those of the index window of its bounding box; the window is widened by one point on each side, so
+        that rounding cannot leave out a point the float64 test would accept, and every point in it takes the
+        same test as the dense ``points x disks`` comparison, with the same operands. All disks share one
+        window size (the largest, at most the lattice); a window that runs past the lattice edge is shifted
+        inside it (repeated points do not change an "any").
+        """
         d = np.asarray(disks, dtype=float).reshape(-1, 3)
-        dx = self.points[:, 0, None] - d[None, :, 0]
-        dy = self.points[:, 1, None] - d[None, :, 1]
-        return np.asarray(np.any(dx * dx + dy * dy <= d[None, :, 2] ** 2, axis=1))
+        n, h = self.n, self.step
+        seen = np.zeros((n, n), dtype=bool)
+        if not len(d):
+            return seen
+        x, y, r2 = d[:, 0], d[:, 1], d[:, 2] ** 2
+        reach = np.abs(d[:, 2])  # the test squares r: a negative radius reaches as far as its absolute value
+
+        def window(centre: FloatArray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+            with np.errstate(invalid="ignore"):
+                lo = np.floor((centre - reach) / h - 0.5) - 1.0
+                hi = np.ceil((centre + reach) / h - 0.5) + 1.0
+            # NaN (a NaN disk contains no point, whatever window it tests) and +-inf, into the index range
+            lo = np.clip(np.nan_to_num(lo, nan=0.0), 0.0, n - 1.0)
+            hi = np.clip(np.nan_to_num(hi, nan=0.0), 0.0, n - 1.0)
+            return lo.astype(np.int64), np.maximum(hi - lo, 0.0).astype(np.int64) + 1
+
+        c0, kc = window(x)
+        r0, kr = window(y)
+        cols = np.minimum(c0[:, None] + np.arange(int(kc.max()))[None, :], n - 1)   # (disk, kc)
+        rows = np.minimum(r0[:, None] + np.arange(int(kr.max()))[None, :], n - 1)   # (disk, kr)
+        rr, cc = rows[:, :, None], cols[:, None, :]                                   # (disk, kr, kc)
+        dx = self._gx[rr, cc] - x[:, None, None]
+        dy = self._gy[rr, cc] - y[:, None, None]
+        hit = dx * dx + dy * dy <= r2[:, None, None]
+        seen[np.broadcast_to(rr, hit.shape)[hit], np.broadcast_to(cc, hit.shape)[hit]] = True
+        return seen
 
     def _maneuver(self, x: FloatArray) -> FloatArray:
         """New headings for mass ``x[entry, bin, row, col]`` that maneuvers (eq. 2's heading law)."""

@@ -186,3 +186,69 @@ def test_a_paper_memory_agent_heads_for_the_mass_it_has_not_seen() -> None:
     node._plan_detection(11.0)
     start = node.decomp.cell_of(np.array([12.5, 52.5]))
     assert int(node.plan_key[1]) == start  # type: ignore[call-overload]
+
+
+def _dense_in_view(points: np.ndarray, disks: np.ndarray) -> np.ndarray:
+    """The computation ``in_view`` replaced: every point against every disk, one dense array."""
+    d = np.asarray(disks, dtype=float).reshape(-1, 3)
+    dx = points[:, 0, None] - d[None, :, 0]
+    dy = points[:, 1, None] - d[None, :, 1]
+    return np.asarray(np.any(dx * dx + dy * dy <= d[None, :, 2] ** 2, axis=1))
+
+
+def _random_disks(rng: np.random.Generator, mem: SearchMemory, count: int) -> np.ndarray:
+    """Disks anywhere near the AOI: on and off the lattice, over its edges and outside, small to huge radii."""
+    L = mem.n * mem.step
+    kind = rng.integers(0, 6, count)
+    xy = rng.uniform(-0.3 * L, 1.3 * L, (count, 2))
+    xy[kind == 0] = mem.points[rng.integers(0, len(mem.points), int((kind == 0).sum()))]  # on a point
+    xy[kind == 1, 0] = rng.choice([0.0, L], int((kind == 1).sum()))                       # on an edge
+    r = rng.uniform(0.0, 0.3 * L, count)
+    r[kind == 2] = 0.0                                                                    # zero radius
+    r[kind == 3] = mem.step * rng.integers(0, 4, int((kind == 3).sum()))                 # radius a lattice step
+    r[kind == 4] = rng.uniform(0.0, 2.0 * L, int((kind == 4).sum()))                     # beyond the AOI
+    # a disk reaching exactly a point's distance (the <= boundary), from an off-lattice centre
+    pick = np.flatnonzero(kind == 5)
+    if len(pick):
+        p = mem.points[rng.integers(0, len(mem.points), len(pick))]
+        r[pick] = np.hypot(p[:, 0] - xy[pick, 0], p[:, 1] - xy[pick, 1])
+    return np.column_stack([xy, r])
+
+
+@pytest.mark.parametrize("path", [PAPER, SPARSE, SMALL])
+def test_in_view_by_disk_windows_equals_the_dense_test_on_random_layouts(path: str) -> None:
+    mem = SearchMemory(scenario.load(path))           # with the scenario's obstacles: points missing from the lattice
+    rng = np.random.default_rng(7)
+    for trial in range(60):
+        disks = _random_disks(rng, mem, int(rng.integers(1, 40)))
+        if trial % 3 == 0:                            # overlapping copies, shifted by less than a step
+            disks = np.vstack([disks, disks + [0.3 * mem.step, -0.2 * mem.step, 0.0]])
+        np.testing.assert_array_equal(mem.in_view(disks), _dense_in_view(mem.points, disks))
+    odd = np.array([[np.nan, 5.0, 3.0], [5.0, 5.0, np.nan], [5.0, 5.0, -7.0], [5.0, np.inf, 3.0],
+                    [50.0, 50.0, np.inf], [np.inf, 5.0, np.inf], [-1e6, 5.0, 1e6 + 20.0]])
+    for row in odd:                                   # one at a time, and all together
+        np.testing.assert_array_equal(mem.in_view(row[None]), _dense_in_view(mem.points, row[None]))
+    np.testing.assert_array_equal(mem.in_view(odd), _dense_in_view(mem.points, odd))
+    assert not mem.in_view(np.empty((0, 3))).any()
+    assert mem.in_view(np.array([[50.0, 50.0, 0.0]])).sum() == 0     # no point at (50, 50) on a 5 m lattice
+    p = mem.points[3]
+    assert mem.in_view(np.array([[p[0], p[1], 0.0]])).sum() == 1     # a zero-radius disk on a point sees it
+
+
+def test_advance_multiplies_the_same_points_as_the_dense_update_bit_for_bit() -> None:
+    sc = scenario.load(PAPER)
+    mem, ref = SearchMemory(sc), SearchMemory(sc)
+    rng = np.random.default_rng(3)
+    t = 0.0
+    for i in range(25):
+        t += sc.game.dt_s * (i % 3)                   # one scan, none (same time), two at once
+        disks = _random_disks(rng, mem, 10)
+        mem.advance(t, disks)
+        # the update as it was: move and births by the same code, then the dense mask indexed by (row, col)
+        ref_disks = np.empty((0, 3))
+        scans = 1 if ref.t_s is None else (max(1, round((t - ref.t_s) / ref.scan_s)) if t > ref.t_s else 0)
+        ref.advance(t, ref_disks)
+        if scans:
+            seen = _dense_in_view(ref.points, disks)
+            ref.u[:, :, ref.row[seen], ref.col[seen]] *= (1.0 - ref.p_d) ** scans
+        assert np.array_equal(mem.u, ref.u)

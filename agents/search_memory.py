@@ -58,6 +58,7 @@ EDGE_MARGIN_FRAC = 0.05  # births away from the corners, as sim.targets.spawn_ta
 _FREE, _REFLECT, _ABSORB = 1, 0, 2
 _EDGE_NORMAL_RAD = {"west": 0.0, "south": 0.5 * math.pi, "east": math.pi, "north": -0.5 * math.pi}  # inward
 _EDGES = ("west", "east", "south", "north")
+_DENSE_PAIRS = 20_000     # up to this many (point, disk) pairs the scan mask is one dense array (_seen_grid)
 
 
 def expected_arrivals(t_s: float, count: int, rate_per_s: float) -> float:
@@ -229,15 +230,18 @@ class SearchMemory:
         """
         return np.asarray(self._seen_grid(disks)[self.row, self.col])
 
-    def _seen_grid(self, disks: ArrayLike) -> NDArray[np.bool_]:
-        """:meth:`in_view` on the ``(row, col)`` lattice: each disk tests only the points of a window around it.
+    def _seen_grid(self, disks: ArrayLike, method: str = "auto") -> NDArray[np.bool_]:
+        """:meth:`in_view` on the ``(row, col)`` lattice, by one of two computations with the same result.
 
-        The lattice is regular (column ``c`` at ``x = (c + 1/2) h``), so the points that can lie in a disk are
-        those of the index window of its bounding box; the window is widened by one point on each side, so
-        that rounding cannot leave out a point the float64 test would accept, and every point in it takes the
-        same test as the dense ``points x disks`` comparison, with the same operands. All disks share one
-        window size (the largest, at most the lattice); a window that runs past the lattice edge is shifted
-        inside it (repeated points do not change an "any").
+        ``"dense"``: every point against every disk, one ``points x disks`` array. ``"window"``: the lattice
+        is regular (column ``c`` at ``x = (c + 1/2) h``), so the points that can lie in a disk are those of
+        the index window of its bounding box; the window is widened by one point on each side, so that
+        rounding cannot leave out a point the float64 test would accept, and every point in it takes the
+        same test as in the dense array, with the same operands. All disks share one window size (the
+        largest, at most the lattice); a window that runs past the lattice edge is shifted inside it
+        (a point tested twice does not change an "any"). ``"auto"`` takes the window unless the problem
+        is small (the dense array is one pass, the windows' set-up costs about as much as 3,000 pairs)
+        or the window is not much smaller than the lattice, and a disk with a non-finite value goes dense.
         """
         d = np.asarray(disks, dtype=float).reshape(-1, 3)
         n, h = self.n, self.step
@@ -245,26 +249,33 @@ class SearchMemory:
         if not len(d):
             return seen
         x, y, r2 = d[:, 0], d[:, 1], d[:, 2] ** 2
+        if method == "auto":
+            finite = bool(np.isfinite(d).all())
+            k = int(2.0 * float(np.abs(d[:, 2]).max()) / h) + 4 if finite else n
+            small = len(self.points) * len(d) <= _DENSE_PAIRS or len(self.points) <= 8 * k * k
+            method = "dense" if not finite or small else "window"
+        if method == "dense":
+            dx = self.points[:, 0, None] - x[None, :]
+            dy = self.points[:, 1, None] - y[None, :]
+            hit = np.any(dx * dx + dy * dy <= r2[None, :], axis=1)
+            seen[self.row[hit], self.col[hit]] = True
+            return seen
         reach = np.abs(d[:, 2])  # the test squares r: a negative radius reaches as far as its absolute value
-
-        def window(centre: FloatArray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-            with np.errstate(invalid="ignore"):
-                lo = np.floor((centre - reach) / h - 0.5) - 1.0
-                hi = np.ceil((centre + reach) / h - 0.5) + 1.0
-            # NaN (a NaN disk contains no point, whatever window it tests) and +-inf, into the index range
-            lo = np.clip(np.nan_to_num(lo, nan=0.0), 0.0, n - 1.0)
-            hi = np.clip(np.nan_to_num(hi, nan=0.0), 0.0, n - 1.0)
-            return lo.astype(np.int64), np.maximum(hi - lo, 0.0).astype(np.int64) + 1
-
-        c0, kc = window(x)
-        r0, kr = window(y)
-        cols = np.minimum(c0[:, None] + np.arange(int(kc.max()))[None, :], n - 1)   # (disk, kc)
-        rows = np.minimum(r0[:, None] + np.arange(int(kr.max()))[None, :], n - 1)   # (disk, kr)
-        rr, cc = rows[:, :, None], cols[:, None, :]                                   # (disk, kr, kc)
-        dx = self._gx[rr, cc] - x[:, None, None]
-        dy = self._gy[rr, cc] - y[:, None, None]
+        with np.errstate(invalid="ignore"):  # inf - inf
+            box = np.floor((np.stack([x, y]) - reach) / h - 0.5) - 1.0        # first column / row, (2, disk)
+            top = np.ceil((np.stack([x, y]) + reach) / h - 0.5) + 1.0         # last
+        # a NaN disk contains no point, whatever window it tests; +-inf into the index range
+        box = np.minimum(np.maximum(np.nan_to_num(box, nan=0.0), 0.0), n - 1.0)
+        top = np.minimum(np.maximum(np.nan_to_num(top, nan=0.0), 0.0), n - 1.0)
+        size = np.maximum(top - box, 0.0).max(axis=1).astype(np.int64) + 1      # (kc, kr)
+        first = box.astype(np.int64)
+        cols = np.minimum(first[0][:, None] + np.arange(size[0])[None, :], n - 1)   # (disk, kc)
+        rows = np.minimum(first[1][:, None] + np.arange(size[1])[None, :], n - 1)   # (disk, kr)
+        flat = (rows * n)[:, :, None] + cols[:, None, :]                             # (disk, kr, kc)
+        dx = self._gx.ravel()[flat] - x[:, None, None]
+        dy = self._gy.ravel()[flat] - y[:, None, None]
         hit = dx * dx + dy * dy <= r2[:, None, None]
-        seen[np.broadcast_to(rr, hit.shape)[hit], np.broadcast_to(cc, hit.shape)[hit]] = True
+        seen.ravel()[flat[hit]] = True
         return seen
 
     def _maneuver(self, x: FloatArray) -> FloatArray:

@@ -240,7 +240,7 @@ class SearchMemory:
         same test as in the dense array, with the same operands. All disks share one window size (the
         largest, at most the lattice); a window that runs past the lattice edge is shifted inside it
         (a point tested twice does not change an "any"). ``"auto"`` takes the window unless the problem
-        is small (the dense array is one pass, the windows' set-up costs about as much as 3,000 pairs)
+        is small (the dense array is one pass, the windows' set-up costs about as much as 5,000 pairs)
         or the window is not much smaller than the lattice, and a disk with a non-finite value goes dense.
         """
         d = np.asarray(disks, dtype=float).reshape(-1, 3)

@@ -303,6 +303,10 @@ def test_resume_a_run_folder_after_the_launcher_was_killed(tmp_path: Path, refer
                           f"tcp/127.0.0.1:{free_port()}"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and not (cut / "metrics.json").exists(), bad.stdout + bad.stderr
     assert "sim's checkpoint relies on" in bad.stderr and "Traceback" not in bad.stderr + bad.stdout, bad.stderr
+    # the tick sim's checkpoint holds now (it cannot be earlier than what was read when the first life was
+    # gone; once, in CI, the resumed sim said a different tick than that first read: read it again here)
+    now_at = g.tick("sim")
+    assert now_at >= at, (at, now_at)
     log = tmp_path / "resume.log"
     with open(log, "wb") as f:
         r = subprocess.run([sys.executable, "-m", "deploy.launch", "--resume", str(g.out), "--router",
@@ -311,7 +315,8 @@ def test_resume_a_run_folder_after_the_launcher_was_killed(tmp_path: Path, refer
     text = log.read_text(errors="replace")
     assert r.returncode == 0, text
     assert comparable(g.metrics()) == reference
-    assert f"sim: resuming {g.out / 'checkpoints'} at tick {at}" in (g.out / "logs" / "sim.log").read_text()
+    sim_log = (g.out / "logs" / "sim.log").read_text()
+    assert f"sim: resuming {g.out / 'checkpoints'} at tick {now_at}" in sim_log, (at, now_at, sim_log[-3000:])
 
 
 def _children_alive(out: Path) -> bool:

@@ -58,6 +58,7 @@ EDGE_MARGIN_FRAC = 0.05  # births away from the corners, as sim.targets.spawn_ta
 _FREE, _REFLECT, _ABSORB = 1, 0, 2
 _EDGE_NORMAL_RAD = {"west": 0.0, "south": 0.5 * math.pi, "east": math.pi, "north": -0.5 * math.pi}  # inward
 _EDGES = ("west", "east", "south", "north")
+_DENSE_PAIRS = 20_000     # up to this many (point, disk) pairs the scan mask is one dense array (_seen_grid)
 
 
 def expected_arrivals(t_s: float, count: int, rate_per_s: float) -> float:
@@ -136,6 +137,11 @@ class SearchMemory:
         self.row = np.minimum((self.points[:, 1] / self.step).astype(np.int64), n - 1)
         free = np.zeros((n, n), dtype=bool)
         free[self.row, self.col] = True
+        # each point's coordinates at its lattice place, NaN where there is no point (NaN is inside no disk)
+        self._gx = np.full((n, n), np.nan)
+        self._gy = np.full((n, n), np.nan)
+        self._gx[self.row, self.col] = self.points[:, 0]
+        self._gy[self.row, self.col] = self.points[:, 1]
         tg = scenario.targets
         absorb = dict.fromkeys(_EDGES, True)
         if tg.exit == "far":  # walls just outside the two lateral edges (sim.node.side_walls)
@@ -212,16 +218,65 @@ class SearchMemory:
         if born > 0:
             self.u += born * self._birth
         if scans and len(disks):
-            seen = self.in_view(disks)
-            self.u[:, :, self.row[seen], self.col[seen]] *= (1.0 - self.p_d) ** scans
+            # each seen point's u multiplied once by the same factor, as indexing by its (row, col) did
+            self.u[:, :, self._seen_grid(disks)] *= (1.0 - self.p_d) ** scans
         self.t_s = t_s
 
     def in_view(self, disks: ArrayLike) -> NDArray[np.bool_]:
-        """Which lattice points (``self.points`` order) lie inside at least one disk ``[x, y, r]``."""
+        """Which lattice points (``self.points`` order) lie inside at least one disk ``[x, y, r]``.
+
+        A point ``p`` is inside disk ``d`` when ``(p_x - d_x)^2 + (p_y - d_y)^2 <= d_r^2``, computed in
+        float64 exactly so for every pair that can pass (:meth:`_seen_grid`).
+        """
+        return np.asarray(self._seen_grid(disks)[self.row, self.col])
+
+    def _seen_grid(self, disks: ArrayLike, method: str = "auto") -> NDArray[np.bool_]:
+        """:meth:`in_view` on the ``(row, col)`` lattice, by one of two computations with the same result.
+
+        ``"dense"``: every point against every disk, one ``points x disks`` array. ``"window"``: the lattice
+        is regular (column ``c`` at ``x = (c + 1/2) h``), so the points that can lie in a disk are those of
+        the index window of its bounding box; the window is widened by one point on each side, so that
+        rounding cannot leave out a point the float64 test would accept, and every point in it takes the
+        same test as in the dense array, with the same operands. All disks share one window size (the
+        largest, at most the lattice); a window that runs past the lattice edge is shifted inside it
+        (a point tested twice does not change an "any"). ``"auto"`` takes the window unless the problem
+        is small (the dense array is one pass, the windows' set-up costs about as much as 5,000 pairs)
+        or the window is not much smaller than the lattice, and a disk with a non-finite value goes dense.
+        """
         d = np.asarray(disks, dtype=float).reshape(-1, 3)
-        dx = self.points[:, 0, None] - d[None, :, 0]
-        dy = self.points[:, 1, None] - d[None, :, 1]
-        return np.asarray(np.any(dx * dx + dy * dy <= d[None, :, 2] ** 2, axis=1))
+        n, h = self.n, self.step
+        seen = np.zeros((n, n), dtype=bool)
+        if not len(d):
+            return seen
+        x, y, r2 = d[:, 0], d[:, 1], d[:, 2] ** 2
+        if method == "auto":
+            finite = bool(np.isfinite(d).all())
+            k = int(2.0 * float(np.abs(d[:, 2]).max()) / h) + 4 if finite else n
+            small = len(self.points) * len(d) <= _DENSE_PAIRS or len(self.points) <= 8 * k * k
+            method = "dense" if not finite or small else "window"
+        if method == "dense":
+            dx = self.points[:, 0, None] - x[None, :]
+            dy = self.points[:, 1, None] - y[None, :]
+            hit = np.any(dx * dx + dy * dy <= r2[None, :], axis=1)
+            seen[self.row[hit], self.col[hit]] = True
+            return seen
+        reach = np.abs(d[:, 2])  # the test squares r: a negative radius reaches as far as its absolute value
+        with np.errstate(invalid="ignore"):  # inf - inf
+            box = np.floor((np.stack([x, y]) - reach) / h - 0.5) - 1.0        # first column / row, (2, disk)
+            top = np.ceil((np.stack([x, y]) + reach) / h - 0.5) + 1.0         # last
+        # a NaN disk contains no point, whatever window it tests; +-inf into the index range
+        box = np.minimum(np.maximum(np.nan_to_num(box, nan=0.0), 0.0), n - 1.0)
+        top = np.minimum(np.maximum(np.nan_to_num(top, nan=0.0), 0.0), n - 1.0)
+        size = np.maximum(top - box, 0.0).max(axis=1).astype(np.int64) + 1      # (kc, kr)
+        first = box.astype(np.int64)
+        cols = np.minimum(first[0][:, None] + np.arange(size[0])[None, :], n - 1)   # (disk, kc)
+        rows = np.minimum(first[1][:, None] + np.arange(size[1])[None, :], n - 1)   # (disk, kr)
+        flat = (rows * n)[:, :, None] + cols[:, None, :]                             # (disk, kr, kc)
+        dx = self._gx.ravel()[flat] - x[:, None, None]
+        dy = self._gy.ravel()[flat] - y[:, None, None]
+        hit = dx * dx + dy * dy <= r2[:, None, None]
+        seen.ravel()[flat[hit]] = True
+        return seen
 
     def _maneuver(self, x: FloatArray) -> FloatArray:
         """New headings for mass ``x[entry, bin, row, col]`` that maneuvers (eq. 2's heading law)."""

@@ -22,7 +22,7 @@ from protocol.lockstep import Inbox, Node, ack_for
 from protocol.messages import Envelope, Tick, WireError
 from protocol.scenario import Scenario
 from protocol.strategies import DEFAULT_STRATEGY
-from sim.metrics import build_metrics, sorted_record, summary_lines
+from sim.metrics import build_metrics, run_section, sorted_record, summary_lines
 from sim.node import SimNode
 
 # summary_lines lives in sim.metrics; importable from here for the shells that use it
@@ -128,23 +128,17 @@ def write_run(out: Path, scenario: Scenario, result: GameResult, *, seed: int, s
               frames: bool = True, gif: bool = True, gif_every_s: float = 2.0,
               extra_run: dict[str, Any] | None = None) -> dict[str, Path]:
     """Write the run folder: record.mcap, metrics.json, frames, animation."""
-    from sim.record import RecordWriter  # noqa: PLC0415 - mcap only when a run folder is written (not for the launcher)
+    from sim.record import open_game_record  # noqa: PLC0415 - mcap only when a run folder is written (not for the launcher)
 
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
     rec_path = out / "record.mcap"
-    with RecordWriter(rec_path, scenario=scenario) as w:
-        w.write_metadata("game", {"scenario": scenario.name, "seed": str(seed), "strategy": strategy,
-                                  "transport": transport, "scenario_source": scenario.source})
-        w.write_metadata("scenario", {"toml_json": json.dumps(scenario.raw, sort_keys=True)})
+    with open_game_record(rec_path, scenario, seed=seed, strategy=strategy, transport=transport) as w:
         for rel, env in sorted_record(result.record):
             w.write(rel, env, int(round(env.t_s * 1e9)))
     paths["record"] = rec_path
     metrics = dict(result.metrics)
-    metrics["run"] = {"transport": transport, "wall_s": round(result.wall_s, 3),
-                      "sim_s_per_wall_s": (round(metrics["game"]["t_end_s"] / result.wall_s, 2)
-                                           if result.wall_s > 0 else None),
-                      **result.stats, **(extra_run or {})}
+    metrics["run"] = run_section(metrics, transport, result.wall_s, {**result.stats, **(extra_run or {})})
     mpath = out / "metrics.json"
     mpath.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     paths["metrics"] = mpath

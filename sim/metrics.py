@@ -496,6 +496,12 @@ def _p_s_series(scenario: Scenario, samples: Sequence[tuple[float, np.ndarray]])
     return out
 
 
+def run_section(metrics: dict[str, Any], transport: str, wall_s: float, extra: dict[str, Any]) -> dict[str, Any]:
+    """metrics.json's ``run`` part: how the game was played (not its outcome; :func:`sim.game.comparable` drops it)."""
+    return {"transport": transport, "wall_s": round(wall_s, 3),
+            "sim_s_per_wall_s": round(metrics["game"]["t_end_s"] / wall_s, 2) if wall_s > 0 else None, **extra}
+
+
 # --------------------------------------------------------------------------- summary
 def summary_lines(metrics: dict[str, Any]) -> Sequence[str]:
     """The human summary of one game (``sim play``, ``sim replay``, ``deploy.launch``)."""

@@ -55,7 +55,7 @@ from protocol.messages import Ack, Envelope, Tick
 from protocol.scenario import Scenario
 from protocol.shell import game_info_payload
 from protocol.strategies import DEFAULT_STRATEGY
-from sim.metrics import MetricsBuilder, summary_lines
+from sim.metrics import MetricsBuilder, run_section, summary_lines
 from sim.node import SimNode
 
 log = logging.getLogger(__name__)
@@ -368,9 +368,7 @@ def write_run_streamed(cfg: ServeConfig, journal: Journal, end: int, wall_s: flo
     if not cfg.out:
         return metrics
     out_metrics = dict(metrics)
-    out_metrics["run"] = {"transport": transport, "wall_s": round(wall_s, 3),
-                          "sim_s_per_wall_s": (round(metrics["game"]["t_end_s"] / wall_s, 2) if wall_s > 0 else None),
-                          **stats}
+    out_metrics["run"] = run_section(metrics, transport, wall_s, stats)
     (cfg.out / "metrics.json").write_text(json.dumps(out_metrics, indent=2, sort_keys=True) + "\n")
     from sim import render  # noqa: PLC0415 (matplotlib loads only when a run folder gets frames)
 

@@ -89,23 +89,24 @@ class Bus(ABC):
         self.stats.sent[rel_key] += 1
         self.put_bytes(rel_key, payload)
 
-    def _deliver(self, rel_key: str, payload: bytes, handler: Handler) -> None:
-        try:
-            env = decode(payload)
-        except WireError as exc:
-            self.stats.drop(rel_key, str(exc))
-            return
-        self._deliver_decoded(rel_key, env, handler)
+    @staticmethod
+    def _verdict(rel_key: str, env: Envelope | WireError) -> str | None:
+        """Why a decoded message is dropped (None: delivered); a function of the key and the envelope alone."""
+        if isinstance(env, WireError):
+            return str(env)
+        return source_problem(rel_key, env)  # defence in depth behind the router's ACL (DESIGN.md rule 9)
 
     def _deliver_decoded(self, rel_key: str, env: Envelope | WireError, handler: Handler) -> None:
-        if isinstance(env, WireError):
-            self.stats.drop(rel_key, str(env))
-            return
-        why = source_problem(rel_key, env)  # defence in depth behind the router's ACL (DESIGN.md rule 9)
+        self._deliver_checked(rel_key, env, self._verdict(rel_key, env), handler)
+
+    def _deliver_checked(self, rel_key: str, env: Envelope | WireError, why: str | None, handler: Handler) -> None:
+        """Deliver ``env`` to ``handler``, or drop and count it (``why``: its :meth:`_verdict`)."""
         if why is not None:
-            self.stats.mismatched[rel_key] += 1
+            if not isinstance(env, WireError):
+                self.stats.mismatched[rel_key] += 1
             self.stats.drop(rel_key, why)
             return
+        assert not isinstance(env, WireError)
         self.stats.received[rel_key] += 1
         handler(rel_key, env)
 
@@ -195,21 +196,10 @@ class MemoryBus(Bus):
             env: Envelope | WireError = decode(payload)
         except WireError as exc:
             env = exc
-        # and checked once: the source check is a function of the key and the envelope alone
-        why = str(env) if isinstance(env, WireError) else source_problem(rel_key, env)
+        # and checked once for every subscriber
+        why = self._verdict(rel_key, env)
         for handler, bus in routes:
             bus._deliver_checked(rel_key, env, why, handler)
-
-    def _deliver_checked(self, rel_key: str, env: Envelope | WireError, why: str | None, handler: Handler) -> None:
-        """:meth:`Bus._deliver_decoded` with its verdict given (``why``: None, or why ``env`` is dropped)."""
-        if why is not None:
-            if not isinstance(env, WireError):
-                self.stats.mismatched[rel_key] += 1
-            self.stats.drop(rel_key, why)
-            return
-        assert not isinstance(env, WireError)
-        self.stats.received[rel_key] += 1
-        handler(rel_key, env)
 
     def subscribe(self, rel_expr: str, handler: Handler) -> None:
         self.hub.add(rel_expr, handler, self)

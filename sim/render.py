@@ -37,7 +37,6 @@ nothing but the record (no timestamps, no software tag).
 
 from __future__ import annotations
 
-import bisect
 import functools
 import math
 from collections.abc import Callable, Iterable, Sequence
@@ -74,6 +73,7 @@ from sim.snapshots import (
     iter_snapshots,
     key_moments,
     snapshot_at,
+    snapshot_index,
 )
 
 __all__ = [
@@ -386,8 +386,6 @@ def render_animation(scenario: Scenario, record: Iterable[Sequence[Any]], path: 
     by one reused :class:`FrameRenderer` and mapped to a fixed palette; the last frame is
     held for 2 s. Same record -> same bytes.
     """
-    if not every_s > 0 or not fps > 0 or max_frames < 1:
-        raise RenderError(f"every_s, fps > 0 and max_frames >= 1 expected, got {every_s}, {fps}, {max_frames}")
     snaps = build_snapshots(scenario, record, detection_window_s)
     times = _animation_times(snaps[0].t_s, key_moments(snaps)["fig6_tf"], every_s, fps, max_frames)
     return _write_animation(scenario, times, lambda t: snapshot_at(snaps, t), path, fps, dpi)
@@ -427,17 +425,14 @@ def render_stream(scenario: Scenario, stream: Callable[[], Iterable[Sequence[Any
         wanted += times
     mark_t = [m.t_s for m in marks]
 
-    def index(t: float) -> int:   # snapshot_at's choice
-        return max(bisect.bisect_right(mark_t, t + 1e-9) - 1, 0)
-
-    keep = {index(t) for t in wanted}
+    keep = {snapshot_index(mark_t, t) for t in wanted}
     chosen: dict[int, Snapshot] = {}
     for i, snap in enumerate(iter_snapshots(scenario, stream(), detection_window_s)):
         if i in keep:
             chosen[i] = snap
 
     def at(t: float) -> Snapshot:
-        return chosen[index(t)]
+        return chosen[snapshot_index(mark_t, t)]
 
     paths: dict[str, Path] = {}
     if frames:

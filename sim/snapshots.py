@@ -326,12 +326,16 @@ class _Fold:
         )
 
 
+def snapshot_index(times: Sequence[float], t_s: float) -> int:
+    """Index of the last of the increasing ``times`` at or before ``t_s`` (0 if ``t_s`` precedes them all)."""
+    return max(bisect.bisect_right(times, t_s + 1e-9) - 1, 0)
+
+
 def snapshot_at(snapshots: Sequence[Snapshot], t_s: float) -> Snapshot:
     """The last snapshot at or before ``t_s`` (the first one if ``t_s`` precedes them all)."""
     if not snapshots:
         raise RenderError("no snapshots")
-    j = bisect.bisect_right([s.t_s for s in snapshots], t_s + 1e-9) - 1
-    return snapshots[max(j, 0)]
+    return snapshots[snapshot_index([s.t_s for s in snapshots], t_s)]
 
 
 # --------------------------------------------------------------------------- key moments

@@ -1,11 +1,21 @@
-"""Suite-wide test configuration: which tests are ``slow``.
+"""Suite-wide test configuration: which tests are ``slow``, which are ``serial``.
 
 ``make test-fast`` (``-m "not slow"``) must stay under a minute on 2 cores, so every test
 that plays a whole game, starts processes or takes more than about 2 s is marked slow;
 ``make test`` (and CI) still runs everything. ``tests/integration/`` is slow as a whole
 (its own conftest marks it); the other slow tests are listed here, each with why, so
-that their files need no change. A name listed here that no longer matches a collected
-test fails the collection (a renamed test must not silently become fast).
+that their files need no change.
+
+``make test`` runs the suite in two parts: everything but the ``serial`` tests on two
+pytest-xdist workers (``-n 2``: a lockstep game's outcome and the unit tests' asserts do
+not depend on how fast the machine is, only its wall time does), then the ``serial`` tests
+alone, one at a time, as before: those that assert on wall-clock time (a lease, a
+timeout, a rate, a performance guard) or play in real time, whose outcome a second test
+beside them could change. The integration tests mark themselves; the others are listed in
+SERIAL here. A plain ``pytest`` runs everything one at a time, serial or not.
+
+A name listed here that no longer matches a collected test fails the collection (a renamed
+test must not silently become fast, or parallel).
 """
 
 from __future__ import annotations
@@ -46,22 +56,40 @@ SLOW: dict[str, str] = {
 }
 
 
+# node id -> why it must run alone (``make test`` runs these after the parallel part, one at a time)
+SERIAL: dict[str, str] = {
+    "tests/agents/test_planner.py::test_planning_round_is_fast": "performance guard on wall time",
+    "tests/agents/test_decomposition.py::test_build_and_label_are_fast": "performance guard on wall time",
+    "tests/fusion/test_tracker.py::test_benchmark_50_tracks_100_measurements": "performance guard on wall time",
+    "tests/sim/test_render.py::test_frame_time_budget": "performance guard on wall time",
+    "tests/protocol/test_stopflag.py::test_a_storm_of_sigterms_stops_the_process_cleanly": "signals within 0.7 s",
+    "tests/bridge/test_mavlink_io.py::test_link_refused_is_one_line_and_quiet": "asserts < 1 s of wall time",
+    "tests/sim/autopilot/test_server.py::test_server_udp_out_like_sitl": "answers within 1 s of wall time",
+    "tests/sim/autopilot/test_shell.py::test_pymavlink_mavutil_ground_station": "flies in real time, 10 s deadlines",
+    "tests/sim/autopilot/test_shell.py::test_mavsdk_flies_the_simulated_autopilot":
+        "flies in real time, 10-15 s deadlines",
+    "tests/viz/test_live.py::test_launched_game_live_in_foxglove": "a live view of a game, wall-clock lingers",
+    "tests/viz/test_live.py::test_sim_play_serves_the_in_process_game": "a live view of a game, wall-clock lingers",
+}
+
+
 def _matches(nodeid: str, key: str) -> bool:
     return nodeid == key or nodeid.startswith((key + "::", key + "["))
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     files = {item.nodeid.split("::")[0] for item in items}
-    used: set[str] = set()
-    for item in items:
-        for key in SLOW:
-            if _matches(item.nodeid, key):
-                item.add_marker(pytest.mark.slow)
-                used.add(key)
-    # only a test whose file was collected can be missing (pytest tests/agents collects no sim file)
-    stale = [k for k in SLOW if k not in used and k.split("::")[0] in files and "::" in k]
-    if stale:
-        raise pytest.UsageError(f"tests/conftest.py SLOW lists tests that do not exist: {', '.join(stale)}")
+    for name, table, mark in (("SLOW", SLOW, pytest.mark.slow), ("SERIAL", SERIAL, pytest.mark.serial)):
+        used: set[str] = set()
+        for item in items:
+            for key in table:
+                if _matches(item.nodeid, key):
+                    item.add_marker(mark)
+                    used.add(key)
+        # only a test whose file was collected can be missing (pytest tests/agents collects no sim file)
+        stale = [k for k in table if k not in used and k.split("::")[0] in files and "::" in k]
+        if stale:
+            raise pytest.UsageError(f"tests/conftest.py {name} lists tests that do not exist: {', '.join(stale)}")
 
 
 @pytest.fixture(autouse=True, scope="session")

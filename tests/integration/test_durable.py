@@ -142,6 +142,7 @@ def test_node_lost_for_good_stops_the_game_with_one_line(tmp_path: Path) -> None
     assert len(lines) == 1 and lines[0].startswith("launch: fusion is lost for good (killed by SIGKILL"), g.text()
 
 
+@pytest.mark.serial  # within 10 s of wall time
 def test_sim_killed_the_launcher_exits_non_zero_with_one_line(tmp_path: Path) -> None:
     g = Launch(tmp_path)
     wait_for(lambda: g.tick("fusion") >= 2 or g.p.poll() is not None, 300, "tick 2")
@@ -156,6 +157,7 @@ def test_sim_killed_the_launcher_exits_non_zero_with_one_line(tmp_path: Path) ->
     assert "launch: sim killed by SIGKILL: the game cannot go on without it" in g.text()
 
 
+@pytest.mark.serial  # within 5 s of wall time
 def test_nodes_leave_within_5_s_when_sim_dies(procs: Any, tmp_path: Path) -> None:
     """By hand (no launcher): fusion and the sensors notice sim's token gone and exit 4 with a clear line."""
     from protocol.bus import open_router  # noqa: PLC0415 - zenoh only for this test's own router
@@ -324,6 +326,7 @@ def _children_alive(out: Path) -> bool:
     return any(str(out) in line for line in ps.splitlines())
 
 
+@pytest.mark.serial  # a MAVLink game in real time
 def test_bridge_killed_in_a_mavlink_game_takes_the_uav_back_without_a_takeoff(tmp_path: Path) -> None:
     """--uav-link mavlink: kill -9 of the UAV's bridge in flight. The simulated ArduCopter keeps flying
     in GUIDED (as the real one does when its companion goes quiet: FS_GCS counts only the GCS's

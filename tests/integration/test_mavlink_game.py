@@ -66,6 +66,7 @@ def _uav_poses(run: Path) -> list:
     return [env.msg for rel, env, _ in read_record(run / "record.mcap") if rel == "sensor/2/pose"]
 
 
+@pytest.mark.serial  # a MAVLink game in real time
 def test_mavlink_game_to_the_end(tmp_path: Path) -> None:
     out = tmp_path / "mav"
     r = _launch(SMALL, out, 1)
@@ -80,6 +81,7 @@ def test_mavlink_game_to_the_end(tmp_path: Path) -> None:
     assert m["sensors"]["2"]["distance_m"] > 20.0                        # and flew
 
 
+@pytest.mark.serial  # a MAVLink game in real time
 def test_master_template_points_bridges_at_running_autopilots(tmp_path: Path) -> None:
     base = free_port()
     assert expand_template("tcp:127.0.0.1:{5760+10*i}", 1, 7) == "tcp:127.0.0.1:5770"
@@ -177,6 +179,7 @@ class GroundStation(threading.Thread):
                     self.acks[sysid].append(m.result)
 
 
+@pytest.mark.serial  # a MAVLink game in real time
 def test_ground_station_sees_every_uav_and_changes_nothing(tmp_path: Path) -> None:
     scenario = tmp_path / "two-uavs.toml"
     scenario.write_text(SMALL.read_text() + TWO_UAVS)

@@ -135,6 +135,7 @@ def live_game(procs, tmp_path: Path):
     game.close()
 
 
+@pytest.mark.serial  # the barrier lets go within 2 s of wall time
 def test_kill9_sensor_mid_game_barrier_goes_on_and_pursuit_is_reassigned(procs, live_game) -> None:
     out, watcher = live_game.out, live_game.watcher
     # wait until someone pursues (fusion publishes the assignment), then kill that pursuer
@@ -164,6 +165,7 @@ def test_kill9_sensor_mid_game_barrier_goes_on_and_pursuit_is_reassigned(procs, 
         assert metrics["game"]["all_captured"], metrics["targets"]
 
 
+@pytest.mark.serial  # the lease drops it within 2.5 s of wall time
 def test_hung_sensor_is_noticed_within_2_s(procs, live_game) -> None:
     """SIGSTOP (a hung process, its socket still open): the transport lease drops it."""
     wait_for(lambda: live_game.seq >= 10, 120, "tick 10")
@@ -257,6 +259,7 @@ def test_sensor_with_bad_flags_exits_2_one_line() -> None:
         assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
+@pytest.mark.serial  # a game in real time
 def test_realtime_mode_paces_ticks_and_ends(tmp_path: Path) -> None:
     out = tmp_path / "rt"
     t0 = time.monotonic()

@@ -99,15 +99,16 @@ truth = []
 bus.subscribe("world/truth", lambda k, e: truth.append(e))
 bus.session.declare_subscriber("mtt/default/world/**",
                                lambda s: truth.append(s) if "truth" in str(s.key_expr) else None)
-ticks = []
-bus.subscribe("clock", lambda k, e: ticks.append(e))                                # it may hear the clock
+ticks, heard = [], [time.monotonic()]
+bus.subscribe("clock", lambda k, e: (ticks.append(e), heard.__setitem__(0, time.monotonic())))  # it may hear it
 det = lambda i, t: Detection(i, t, 1, 10.0, 10.0, 30.0, 1.0, ((50.0, 50.0),))
 t0 = time.monotonic()
 while not ticks and time.monotonic() - t0 < 120:                                   # attack a running game
     time.sleep(0.05)
 first = len(ticks)
 sent, seq, t0 = 0, 1000, time.monotonic()
-while time.monotonic() - t0 < seconds:
+# for `seconds`, or until the game is over (the clock silent for 2 s): nothing after it could reach sim
+while time.monotonic() - t0 < seconds and time.monotonic() - heard[0] < 2.0:
     t = 0.5
     bus.publish("sensor/0/cmd", Cmd(0, t, 2.0, 1.0))                                  # router: denied
     bus.publish("sensor/0/assignment", Assignment(0, t, "pursue", 0, 90.0, 90.0))     # router: denied

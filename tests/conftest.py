@@ -65,9 +65,6 @@ SERIAL: dict[str, str] = {
     "tests/protocol/test_stopflag.py::test_a_storm_of_sigterms_stops_the_process_cleanly": "signals within 0.7 s",
     "tests/bridge/test_mavlink_io.py::test_link_refused_is_one_line_and_quiet": "asserts < 1 s of wall time",
     "tests/sim/autopilot/test_server.py::test_server_udp_out_like_sitl": "answers within 1 s of wall time",
-    "tests/sim/autopilot/test_shell.py::test_pymavlink_mavutil_ground_station": "flies in real time, 10 s deadlines",
-    "tests/sim/autopilot/test_shell.py::test_mavsdk_flies_the_simulated_autopilot":
-        "flies in real time, 10-15 s deadlines",
     "tests/viz/test_live.py::test_launched_game_live_in_foxglove": "a live view of a game, wall-clock lingers",
     "tests/viz/test_live.py::test_sim_play_serves_the_in_process_game": "a live view of a game, wall-clock lingers",
 }

@@ -106,7 +106,6 @@ def _bridge(procs, game: Game, port: int, *extra: str, scenario: bool = True):
     return p
 
 
-@pytest.mark.serial  # flies in real time; heartbeat timeouts and rates in wall time
 def test_bridge_flies_the_plan_through_mavlink_only(procs, game: Game) -> None:
     """Scenario from sim's queryable, takeoff to altitude_m, every waypoint, poses >= 5 Hz."""
     sc = load(PAPER)
@@ -130,7 +129,7 @@ def test_bridge_flies_the_plan_through_mavlink_only(procs, game: Game) -> None:
     assert st is not None and st.state == "up" and "flying wp 3/3" in st.detail
 
 
-@pytest.mark.serial  # flies in real time; heartbeat timeouts and rates in wall time
+@pytest.mark.serial  # the link is down 2.7-3.6 s after the last heartbeat, in wall time
 def test_link_loss_reconnect_and_resume(procs, game: Game) -> None:
     """Hung autopilot: down after 3 s without heartbeat; killed and restarted: reconnect, re-arm, resume."""
     port = free_port()
@@ -164,7 +163,6 @@ def test_link_loss_reconnect_and_resume(procs, game: Game) -> None:
     assert "Traceback" not in log
 
 
-@pytest.mark.serial  # flies in real time; heartbeat timeouts and rates in wall time
 def test_signing_accepted_when_both_have_the_key(procs, game: Game, tmp_path: Path) -> None:
     key = tmp_path / "uav.key"
     key.write_bytes(os.urandom(32))
@@ -176,7 +174,6 @@ def test_signing_accepted_when_both_have_the_key(procs, game: Game, tmp_path: Pa
     assert game.last_status().state == "up"
 
 
-@pytest.mark.serial  # flies in real time; heartbeat timeouts and rates in wall time
 def test_signing_rejects_an_unsigned_autopilot(procs, game: Game, tmp_path: Path) -> None:
     key = tmp_path / "uav.key"
     key.write_text(os.urandom(32).hex() + "\n")  # the hex form works too

@@ -25,17 +25,18 @@ demo: $(STAMP)
 # the whole suite, after the lint (ruff and mypy are part of the test: CI runs them). In two
 # parts: all but the `serial` tests on two workers (pytest-xdist), then the `serial` ones (wall-
 # clock asserts, real-time games: tests/conftest.py says which and why) alone, one at a time.
-# `pytest` by itself runs the same tests one at a time.
+# `pytest` by itself runs the same tests one at a time. (Exit 5 is pytest's "no test selected":
+# PYTEST_ARGS=tests/deploy has no serial test.)
 XDIST ?= -n 2
 test: lint
-	$(PY) -m pytest $(XDIST) -m "not serial" $(PYTEST_ARGS)
-	$(PY) -m pytest -m serial $(PYTEST_ARGS)
+	$(PY) -m pytest $(XDIST) -m "not serial" $(PYTEST_ARGS) || test $$? -eq 5
+	$(PY) -m pytest -m serial $(PYTEST_ARGS) || test $$? -eq 5
 
 # everything except the slow tests (whole games, real processes, > ~2 s; `make test` and CI
 # run them), in the same two parts: under a minute on 2 cores. The doctests of the packages run in both.
 test-fast: $(STAMP)
-	$(PY) -m pytest $(XDIST) -m "not slow and not serial" $(PYTEST_ARGS)
-	$(PY) -m pytest -m "serial and not slow" $(PYTEST_ARGS)
+	$(PY) -m pytest $(XDIST) -m "not slow and not serial" $(PYTEST_ARGS) || test $$? -eq 5
+	$(PY) -m pytest -m "serial and not slow" $(PYTEST_ARGS) || test $$? -eq 5
 
 # ruff (rules in pyproject.toml) and mypy (strict on protocol/, agents/, fusion/)
 lint: $(STAMP)

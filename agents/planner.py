@@ -54,14 +54,13 @@ Pursuit channels use eq. (5) arc lengths with the Euclidean heuristic.
 
 from __future__ import annotations
 
-import heapq
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from agents import planner_kernels as _gk
 from agents.decomposition import Decomposition, polyline_length_m
 from agents.errors import NoChannel, PlanningError
 
@@ -188,39 +187,23 @@ def astar_channel(
         raise NoChannel(f"cells {start} and {goal} are in different components of G", start=start, goal=goal)
     if start == goal:
         return [start]
-    indptr, nbr = decomp.adjacency_lists
-    cost = np.asarray(arc_cost, dtype=float).tolist()
-    h = np.asarray(heuristic, dtype=float).tolist()
-    n = decomp.n_cells
-    inf = math.inf
-    g = [inf] * n
-    parent = [-1] * n
-    closed = [False] * n
-    g[start] = 0.0
-    heap = [(h[start], start)]
-    pop, push = heapq.heappop, heapq.heappush
-    while heap:
-        _, u = pop(heap)
-        if closed[u]:
-            continue
-        if u == goal:
-            path = [u]
-            while u != start:
-                u = parent[u]
-                path.append(u)
-            return path[::-1]
-        closed[u] = True
-        gu = g[u]
-        for a in range(indptr[u], indptr[u + 1]):
-            v = nbr[a]
-            if closed[v]:
-                continue
-            nd = gu + cost[a]
-            if nd < g[v]:
-                g[v] = nd
-                parent[v] = u
-                push(heap, (nd + h[v], v))
-    raise NoChannel(f"no channel from cell {start} to cell {goal}", start=start, goal=goal)
+    indptr, nbr = _csr_arrays(decomp)
+    path = _gk.astar(indptr, nbr, np.ascontiguousarray(arc_cost, dtype=float),
+                     np.ascontiguousarray(heuristic, dtype=float), start, goal)
+    if not len(path):
+        raise NoChannel(f"no channel from cell {start} to cell {goal}", start=start, goal=goal)
+    return [int(c) for c in path]
+
+
+def _csr_arrays(decomp: Decomposition) -> tuple[np.ndarray, np.ndarray]:
+    """``(indptr, nbr)`` of the CSR adjacency as int64 arrays, for the compiled searches
+    (kept in the decomposition's cache: its graph never changes)."""
+    csr: tuple[np.ndarray, np.ndarray] | None = decomp._cache.get("csr_arrays")
+    if csr is None:
+        indptr, nbr = decomp.adjacency_lists
+        csr = (np.asarray(indptr, dtype=np.int64), np.asarray(nbr, dtype=np.int64))
+        decomp._cache["csr_arrays"] = csr
+    return csr
 
 
 # ---------------------------------------------------------------------- detection, eq. (23)
@@ -299,39 +282,14 @@ def detection_values(decomp: Decomposition, start_cell: int, ps_cell: ArrayLike,
     ps = _cell_array(decomp, ps_cell, "ps_cell")
     start = _start_cell(decomp, start_cell)
     cost, shift = detection_arc_costs(decomp, p_r, w_r, w_d)
-    indptr, nbr = decomp.adjacency_lists
-    c = cost.tolist()
-    n = decomp.n_cells
-    inf = math.inf
-    dist = [inf] * n
-    parent = [-1] * n
-    hops = [-1] * n
-    done = [False] * n
-    dist[start] = 0.0
-    hops[start] = 0
-    heap = [(0.0, start)]
-    pop, push = heapq.heappop, heapq.heappush
-    while heap:
-        du, u = pop(heap)
-        if done[u]:
-            continue
-        done[u] = True
-        for a in range(indptr[u], indptr[u + 1]):
-            v = nbr[a]
-            nd = du + c[a]
-            if nd < dist[v]:
-                dist[v] = nd
-                parent[v] = u
-                hops[v] = hops[u] + 1
-                push(heap, (nd, v))
-    g = np.asarray(dist)
-    h = np.asarray(hops, dtype=np.int64)
+    indptr, nbr = _csr_arrays(decomp)
+    g, parent, h = _gk.dijkstra(indptr, nbr, np.ascontiguousarray(cost, dtype=float), start)
     reach = np.isfinite(g)
     shifted = np.where(reach, w_s * (ps - ps[start]) - g, -np.inf)
     shifted[start] = 0.0  # "stay": the empty channel
     value = np.where(reach, shifted + shift * h, -np.inf)
     return DetectionValues(start=start, shifted=shifted, value=value, hops=h,
-                           parent=np.asarray(parent, dtype=np.int64), shift=shift)
+                           parent=parent, shift=shift)
 
 
 def detection_goal(decomp: Decomposition, start_cell: int, ps_cell: ArrayLike, p_r: ArrayLike, w_s: float,

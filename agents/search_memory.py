@@ -44,6 +44,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from agents import search_memory_kernels as _mk
 from agents.errors import SearchMemoryError
 from agents.inputs import free_points_for
 from protocol.scenario import Scenario
@@ -278,34 +279,16 @@ class SearchMemory:
         seen.ravel()[flat[hit]] = True
         return seen
 
-    def _maneuver(self, x: FloatArray) -> FloatArray:
-        """New headings for mass ``x[entry, bin, row, col]`` that maneuvers (eq. 2's heading law)."""
-        return np.asarray(np.einsum("bc,ebrs->ecrs", self._M, x), dtype=float)
-
     def _move(self, dt: float) -> None:
-        h, n = self.step, self.n
+        """The motion of ``u`` over ``dt`` (module docstring): first-order upwind sub-steps and the
+        maneuvers, compiled (:func:`agents.search_memory_kernels.move`, the same operations in the
+        same order as the numpy form it replaced, so the same ``u`` bit for bit)."""
+        h = self.step
         fx, fy = np.abs(self._vx) * dt / h, np.abs(self._vy) * dt / h   # upwind fractions per slice
         subs = max(1, math.ceil(float((fx + fy).max()) / MAX_FLOW))
         fx, fy = fx / subs, fy / subs
         q = 1.0 - math.exp(-self.maneuver_rate_per_s * dt / subs)     # share that maneuvers per sub-step
-        for _ in range(subs):
-            u = self.u
-            new = u.copy()
-            blocked = np.zeros_like(u)
-            for frac, sign, (dr, dc) in ((fx, self._vx > 0, (0, 1)), (fx, self._vx < 0, (0, -1)),
-                                         (fy, self._vy > 0, (1, 0)), (fy, self._vy < 0, (-1, 0))):
-                f = np.where(sign, frac, 0.0)[:, :, None, None]
-                if not f.any():
-                    continue
-                flow = f * u
-                dest = self._cls[1 + dr:n + 1 + dr, 1 + dc:n + 1 + dc]  # the class of each point's neighbour
-                new -= np.where(dest != _REFLECT, flow, 0.0)         # leaves: to a free point or out of the AOI
-                blocked += np.where(dest == _REFLECT, flow, 0.0)     # stays, and maneuvers (forced)
-                arrive = np.where(dest == _FREE, flow, 0.0)          # arrive[r, c] lands on (r + dr, c + dc)
-                new[:, :, max(dr, 0):n + min(dr, 0), max(dc, 0):n + min(dc, 0)] += \
-                    arrive[:, :, max(-dr, 0):n + min(-dr, 0), max(-dc, 0):n + min(-dc, 0)]
-            new += self._maneuver(blocked) - blocked
-            self.u = np.maximum((1.0 - q) * new + q * self._maneuver(new), 0.0)
+        self.u = _mk.move(np.ascontiguousarray(self.u), self._cls, fx, fy, self._vx, self._vy, self._M, q, subs)
 
     # ------------------------------------------------------------------ read-outs
     def intensity(self) -> FloatArray:

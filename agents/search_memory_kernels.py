@@ -15,6 +15,8 @@ sums in (tested against it, and the whole update against the numpy code, bit for
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -24,18 +26,35 @@ _FREE, _REFLECT = 1, 0  # the lattice classes of agents.search_memory
 
 
 @njit(cache=True)
+def _maneuver_rows(Mx: np.ndarray, x: np.ndarray, B: int) -> np.ndarray:
+    """:func:`maneuver` on ``x`` as rows ``(entry * B + bin, point)``. A zero weight adds ``0 x = +-0``
+    to a sum that is never ``-0`` (it starts at ``+0``), which changes nothing when ``x`` is finite:
+    then those terms are skipped."""
+    rows, nn = x.shape
+    finite = True
+    for a in range(rows):
+        for j in range(nn):
+            if not math.isfinite(x[a, j]):
+                finite = False
+    out = np.zeros((rows, nn))
+    for e in range(rows // B):
+        for b in range(B):
+            xr = x[e * B + b]
+            for c in range(B):
+                w = Mx[b, c]
+                if w == 0.0 and finite:
+                    continue
+                orow = out[e * B + c]
+                for j in range(nn):
+                    orow[j] = orow[j] + w * xr[j]
+    return out
+
+
+@njit(cache=True)
 def maneuver(Mx: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``out[e, c, r, s] = sum_b Mx[b, c] x[e, b, r, s]``, summed in increasing ``b`` from 0.0."""
     E, B, n, m = x.shape
-    out = np.zeros((E, B, n, m))
-    for e in range(E):
-        for b in range(B):
-            for c in range(B):
-                w = Mx[b, c]
-                for r in range(n):
-                    for s in range(m):
-                        out[e, c, r, s] = out[e, c, r, s] + w * x[e, b, r, s]
-    return out
+    return _maneuver_rows(Mx, np.ascontiguousarray(x).reshape(E * B, n * m), B).reshape(E, B, n, m)
 
 
 @njit(cache=True)
@@ -43,60 +62,75 @@ def move(u: np.ndarray, cls: np.ndarray, fx: np.ndarray, fy: np.ndarray, vx: np.
          Mx: np.ndarray, q: float, subs: int) -> np.ndarray:
     """``subs`` sub-steps of the upwind motion and the maneuvers of ``u[entry, bin, row, col]``.
 
-    ``cls`` the lattice classes with a one-point ring, ``fx``, ``fy`` the upwind fractions per
-    (entry, bin) slice and sub-step, ``vx``, ``vy`` the slices' velocities (their signs pick the
-    directions), ``Mx`` the maneuver matrix, ``q`` the share that maneuvers per sub-step.
+    ``cls`` the lattice classes with a one-point ring; ``fx``, ``fy`` the
+    upwind fractions per (entry, bin) slice and sub-step, ``vx``, ``vy`` the slices' velocities
+    (their signs pick the directions), ``Mx`` the maneuver matrix, ``q`` the share that
+    maneuvers per sub-step.
     """
-    E, B, n, _ = u.shape
-    f = np.empty((E, B))
+    E, B, n, m = u.shape
+    nn = n * m
+    rows = E * B
+    cur = np.ascontiguousarray(u).reshape(rows, nn)
+    # the class of each point's neighbour east, west, north, south (points row-major: j = r m + c)
+    dest = np.empty((4, nn), dtype=np.int8)
+    free = np.empty(nn, dtype=np.bool_)
+    for r in range(n):
+        for c in range(m):
+            j = r * m + c
+            dest[0, j] = cls[1 + r, 2 + c]
+            dest[1, j] = cls[1 + r, c]
+            dest[2, j] = cls[2 + r, 1 + c]
+            dest[3, j] = cls[r, 1 + c]
+            free[j] = cls[1 + r, 1 + c] == _FREE
+    f = np.empty(rows)
     for _sub in range(subs):
-        new = u.copy()
-        blocked = np.zeros_like(u)
+        new = cur.copy()
+        blocked = np.zeros((rows, nn))
         for d in range(4):
             dr, dc = (0, 1) if d == 0 else (0, -1) if d == 1 else (1, 0) if d == 2 else (-1, 0)
             moving = False
             for e in range(E):
                 for b in range(B):
+                    s = e * B + b
                     if d == 0:
-                        f[e, b] = fx[e, b] if vx[e, b] > 0 else 0.0
+                        f[s] = fx[e, b] if vx[e, b] > 0 else 0.0
                     elif d == 1:
-                        f[e, b] = fx[e, b] if vx[e, b] < 0 else 0.0
+                        f[s] = fx[e, b] if vx[e, b] < 0 else 0.0
                     elif d == 2:
-                        f[e, b] = fy[e, b] if vy[e, b] > 0 else 0.0
+                        f[s] = fy[e, b] if vy[e, b] > 0 else 0.0
                     else:
-                        f[e, b] = fy[e, b] if vy[e, b] < 0 else 0.0
-                    if f[e, b] != 0.0:
+                        f[s] = fy[e, b] if vy[e, b] < 0 else 0.0
+                    if f[s] != 0.0:
                         moving = True
             if not moving:
                 continue
-            for e in range(E):
-                for b in range(B):
-                    fe = f[e, b]
-                    for r in range(n):
-                        for c in range(n):
-                            flow = fe * u[e, b, r, c]
-                            dest = cls[1 + r + dr, 1 + c + dc]  # the class of the point's neighbour
-                            new[e, b, r, c] = new[e, b, r, c] - (flow if dest != _REFLECT else 0.0)
-                            blocked[e, b, r, c] = blocked[e, b, r, c] + (flow if dest == _REFLECT else 0.0)
-                    # what arrives at (r, c) from (r - dr, c - dc), a free point's upwind neighbour
-                    for r in range(max(dr, 0), n + min(dr, 0)):
-                        for c in range(max(dc, 0), n + min(dc, 0)):
-                            flow = fe * u[e, b, r - dr, c - dc]
-                            new[e, b, r, c] = new[e, b, r, c] + (flow if cls[1 + r, 1 + c] == _FREE else 0.0)
-        mb = maneuver(Mx, blocked)
-        for e in range(E):
-            for b in range(B):
-                for r in range(n):
-                    for c in range(n):
-                        new[e, b, r, c] = new[e, b, r, c] + (mb[e, b, r, c] - blocked[e, b, r, c])
-        mn = maneuver(Mx, new)
+            dd = dest[d]
+            for s in range(rows):
+                fe = f[s]
+                ur = cur[s]
+                nr = new[s]
+                br = blocked[s]
+                for j in range(nn):
+                    flow = fe * ur[j]
+                    reflect = dd[j] == _REFLECT
+                    nr[j] = nr[j] - (0.0 if reflect else flow)   # leaves: to a free point or out of the AOI
+                    br[j] = br[j] + (flow if reflect else 0.0)   # stays, and maneuvers (forced)
+                # what arrives at (r, c) from (r - dr, c - dc), when (r, c) is free
+                for r in range(max(dr, 0), n + min(dr, 0)):
+                    for c in range(max(dc, 0), m + min(dc, 0)):
+                        j = r * m + c
+                        flow = fe * ur[j - dr * m - dc]
+                        nr[j] = nr[j] + (flow if free[j] else 0.0)
+        mb = _maneuver_rows(Mx, blocked, B)
+        for s in range(rows):
+            for j in range(nn):
+                new[s, j] = new[s, j] + (mb[s, j] - blocked[s, j])
+        mn = _maneuver_rows(Mx, new, B)
         keep = 1.0 - q
-        out = np.empty_like(u)
-        for e in range(E):
-            for b in range(B):
-                for r in range(n):
-                    for c in range(n):
-                        a = keep * new[e, b, r, c] + q * mn[e, b, r, c]
-                        out[e, b, r, c] = a if (a > 0.0 or a != a) else 0.0  # np.maximum(a, 0.0)
-        u = out
-    return u
+        out = np.empty((rows, nn))
+        for s in range(rows):
+            for j in range(nn):
+                a = keep * new[s, j] + q * mn[s, j]
+                out[s, j] = a if (a > 0.0 or a != a) else 0.0  # np.maximum(a, 0.0)
+        cur = out
+    return cur.reshape(E, B, n, m)

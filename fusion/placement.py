@@ -166,20 +166,38 @@ def _grown(union: shapely.Geometry, clearance: float) -> shapely.Geometry:
     return union.buffer(float(clearance)) if clearance > 0 else union
 
 
-def _clear_candidates(cand: np.ndarray, union: shapely.Geometry | None, clearance: float,
+class _Clearances:
+    """The obstacles' union and its growths by each clearance asked for, built once per
+    :func:`optimal_deployment` (the greedy, best-response and compass stages ask for the same
+    few growths about a hundred times; a growth is a pure function of the union and the clearance)."""
+
+    def __init__(self, union: shapely.Geometry | None) -> None:
+        self.union = union
+        self._grown: dict[float, shapely.Geometry] = {}
+
+    def grown(self, clearance: float) -> shapely.Geometry:
+        g = self._grown.get(clearance)
+        if g is None:
+            assert self.union is not None, "no obstacles to grow"
+            g = self._grown[clearance] = _grown(self.union, clearance)
+            shapely.prepare(g)  # repeated point tests: the same answers, faster
+        return g
+
+
+def _clear_candidates(cand: np.ndarray, union: _Clearances, clearance: float,
                       all_if_none: bool = True) -> np.ndarray:
     """The candidates a sensor may stand on: all of them for a UAV, the clear ones for a UGV
     (all of them if none is clear and ``all_if_none``, else none)."""
-    if union is None or not np.isfinite(clearance):
+    if union.union is None or not np.isfinite(clearance):
         return cand
-    grown = _grown(union, clearance)
+    grown = union.grown(float(clearance))
     keep = ~shapely.contains_xy(grown, cand[:, 0], cand[:, 1])
     return cand[keep] if keep.any() or not all_if_none else cand
 
 
 def _greedy_layout(radii: np.ndarray, L: float, free_points: np.ndarray, weights: np.ndarray,
                    prior: coverage.TrackPrior, k: int,
-                   union: shapely.Geometry | None, clearance: np.ndarray) -> np.ndarray:
+                   union: _Clearances, clearance: np.ndarray) -> np.ndarray:
     """Place sensors one at a time (largest FOV first) at the best coarse-grid candidate.
 
     The score is ``sum_{k'=1..k} P_S^{k'}``: for ``k = 1`` plain coverage; for ``k >= 2``
@@ -203,7 +221,7 @@ def _greedy_layout(radii: np.ndarray, L: float, free_points: np.ndarray, weights
 
 def _best_response(xy: np.ndarray, radii: np.ndarray, L: float, free_points: np.ndarray, weights: np.ndarray,
                    prior: coverage.TrackPrior, k: int,
-                   union: shapely.Geometry | None, clearance: np.ndarray, sweeps: int) -> np.ndarray:
+                   union: _Clearances, clearance: np.ndarray, sweeps: int) -> np.ndarray:
     """Block coordinate ascent: move each sensor in turn to its best coarse-grid cell (eq. 20).
 
     Undoes the classic failure of greedy placement (the first sensor takes the centre,
@@ -230,7 +248,7 @@ def _best_response(xy: np.ndarray, radii: np.ndarray, L: float, free_points: np.
 
 def _pattern_polish(xy: np.ndarray, radii: np.ndarray, L: float, free_points: np.ndarray, weights: np.ndarray,
                     prior: coverage.TrackPrior, k: int,
-                    union: shapely.Geometry | None, clearance: np.ndarray, h0: float, h_min: float) -> np.ndarray:
+                    union: _Clearances, clearance: np.ndarray, h0: float, h_min: float) -> np.ndarray:
     """Compass search: try each sensor at its 8 neighbours ``h`` away, halving ``h`` from ``h0`` to ``h_min``.
 
     ``P_S`` jumps where a maneuver point crosses a FOV edge (a point inside a disk is
@@ -381,8 +399,9 @@ def optimal_deployment(
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (n, 2):
             raise FusionConfigError(f"x0 must have shape ({n}, 2), got {x0.shape}", name="x0", value=x0.shape)
-    greedy = _greedy_layout(radii, L, free_points, weights, prior, int(k), union, clearance)
-    starts: list[np.ndarray] = [_best_response(greedy, radii, L, free_points, weights, prior, int(k), union,
+    grown = _Clearances(union)
+    greedy = _greedy_layout(radii, L, free_points, weights, prior, int(k), grown, clearance)
+    starts: list[np.ndarray] = [_best_response(greedy, radii, L, free_points, weights, prior, int(k), grown,
                                                clearance, _SWEEPS)]
     if x0 is not None and len(starts) < n_starts:
         starts.append(np.clip(x0, 0.0, L))
@@ -432,5 +451,5 @@ def optimal_deployment(
         if p > best_p:
             best_xy, best_p = xy, p
     # derivative-free finish on the best layout, from half a coarse cell down to a quarter FD step
-    return _pattern_polish(best_xy, radii, L, free_points, weights, prior, int(k), union, clearance,
+    return _pattern_polish(best_xy, radii, L, free_points, weights, prior, int(k), grown, clearance,
                            h0=0.5 * L / _GREEDY_CELLS, h_min=0.25 * float(fd_step_m))

@@ -60,18 +60,57 @@ def _wraps(lo: float, step: float, H: int) -> tuple[int, int]:
 
 
 @njit(cache=True, inline="always")
+def _cone_base(rx: float, ry: float, r: float) -> tuple[float, float]:
+    """(alpha, bearing) of the heading cone (eq. 7) of the disk at (rx, ry) = centre - point, outside it."""
+    d = math.sqrt(rx * rx + ry * ry)
+    return math.asin(min(r / d, 1.0)), math.atan2(ry, rx)
+
+
+@njit(cache=True, inline="always")
+def _cone_span(alpha: float, bearing: float, lo: float, step: float, H: int, m: int) -> tuple[int, int]:
+    """:func:`_cone_range` from the cone's (alpha, bearing) of :func:`_cone_base` (computed once
+    for every wrap m; the same numbers)."""
+    if step == 0.0:
+        return (0, H) if m == 0 else (0, 0)
+    beta = bearing + 2.0 * math.pi * m
+    j0 = int(math.ceil((beta - alpha - lo) / step - 0.5 - 1e-6))
+    j1 = int(math.floor((beta + alpha - lo) / step - 0.5 + 1e-6)) + 1
+    return max(j0, 0), min(j1, H)
+
+
+@njit(cache=True, inline="always")
 def _cone_range(rx: float, ry: float, r: float, lo: float, step: float, H: int, m: int) -> tuple[int, int]:
     """Heading indices ``[j0, j1)`` of the midpoint grid ``lo + (j + 1/2) step`` that may lie in the
     heading cone (eq. 11) of the disk at (rx, ry), for the 2 pi m wrap of the cone; ``_near``
     decides exactly. The whole grid when ``step == 0`` (one heading) and for ``m == 0``."""
     if step == 0.0:
         return (0, H) if m == 0 else (0, 0)
-    d = math.sqrt(rx * rx + ry * ry)
-    alpha = math.asin(min(r / d, 1.0))
-    beta = math.atan2(ry, rx) + 2.0 * math.pi * m
-    j0 = int(math.ceil((beta - alpha - lo) / step - 0.5 - 1e-6))
-    j1 = int(math.floor((beta + alpha - lo) / step - 0.5 + 1e-6)) + 1
-    return max(j0, 0), min(j1, H)
+    alpha, bearing = _cone_base(rx, ry, r)
+    return _cone_span(alpha, bearing, lo, step, H, m)
+
+
+_GRID_MIN_SENSORS = 24  # from this many sensors kth_near looks them up by a grid
+
+
+@njit(cache=True)
+def _sensor_grid(sen: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, float, float, int, int]:
+    """Sensors bucketed on a square grid of side ``cell``: (order, start, x0, y0, nx, ny);
+    bucket ``b = by * nx + bx`` holds ``order[start[b]:start[b + 1]]``."""
+    N = sen.shape[0]
+    x0 = sen[:, 0].min()
+    y0 = sen[:, 1].min()
+    nx = int((sen[:, 0].max() - x0) / cell) + 1
+    ny = int((sen[:, 1].max() - y0) / cell) + 1
+    key = np.empty(N, dtype=np.int64)
+    for i in range(N):
+        key[i] = int((sen[i, 1] - y0) / cell) * nx + int((sen[i, 0] - x0) / cell)
+    order = np.argsort(key, kind="mergesort")
+    start = np.zeros(nx * ny + 1, dtype=np.int64)
+    for i in range(N):
+        start[key[i] + 1] += 1
+    for b in range(nx * ny):
+        start[b + 1] += start[b]
+    return order, start, x0, y0, nx, ny
 
 
 @njit(cache=True)
@@ -81,17 +120,57 @@ def kth_near(pts: np.ndarray, sen: np.ndarray, cos_t: np.ndarray, sin_t: np.ndar
 
     ``theta_h = lo + (h + 1/2) step`` (cos_t, sin_t of them). inf where fewer than j + 1
     sensors reach. Sensors with ``d - r > reach`` are skipped; outside a disk only the
-    headings of its cone are visited.
+    headings of its cone are visited. With many sensors (and finite values), each point
+    only looks at the sensors of the 3 x 3 cells around it on a grid of side
+    ``reach + max r`` (with a margin): every sensor that passes the reach test is among
+    them. The k smallest values do not depend on the order the sensors come in, so the
+    result is the same array.
     """
     P = pts.shape[0]
     N = sen.shape[0]
     H = cos_t.shape[0]
     out = np.full((P, k, H), INF)
     mlo, mhi = _wraps(lo, step, H)
+    grid = N >= _GRID_MIN_SENSORS and P > 0
+    if grid:
+        for i in range(N):
+            if not (math.isfinite(sen[i, 0]) and math.isfinite(sen[i, 1]) and math.isfinite(sen[i, 2])):
+                grid = False
+        rmax = np.abs(sen[:, 2]).max() if N else 0.0
+        cell = (reach + rmax) * (1.0 + 1e-9) + 1e-9
+        if not (math.isfinite(cell) and cell > 0.0):
+            grid = False
+    if grid:
+        order, start, gx0, gy0, gnx, gny = _sensor_grid(sen, cell)
+    else:
+        order, start, gx0, gy0, gnx, gny = np.arange(N), np.array([0, N]), 0.0, 0.0, 1, 1
+    near = np.empty(N, dtype=np.int64)
     for p in range(P):
         px = pts[p, 0]
         py = pts[p, 1]
-        for i in range(N):
+        nn = 0
+        if grid:
+            fx = (px - gx0) / cell
+            fy = (py - gy0) / cell
+            if not (math.isfinite(fx) and math.isfinite(fy)):
+                for i in range(N):  # a point at no place of the grid: every sensor, as without it
+                    near[nn] = i
+                    nn += 1
+            else:
+                bx = int(math.floor(fx))
+                by = int(math.floor(fy))
+                for yy in range(max(by - 1, 0), min(by + 2, gny)):
+                    for xx in range(max(bx - 1, 0), min(bx + 2, gnx)):
+                        b = yy * gnx + xx
+                        for q in range(start[b], start[b + 1]):
+                            near[nn] = order[q]
+                            nn += 1
+        else:
+            for i in range(N):
+                near[nn] = i
+                nn += 1
+        for q in range(nn):
+            i = near[q]
             rx = sen[i, 0] - px
             ry = sen[i, 1] - py
             r = sen[i, 2]
@@ -99,11 +178,32 @@ def kth_near(pts: np.ndarray, sen: np.ndarray, cos_t: np.ndarray, sin_t: np.ndar
             if d - r > reach:
                 continue
             inside = d <= r
+            alpha, bearing = (0.0, 0.0) if inside or step == 0.0 else _cone_base(rx, ry, r)
             for m in range(mlo, mhi):
                 if inside:
                     j0, j1 = (0, H) if m == mlo else (0, 0)
                 else:
-                    j0, j1 = _cone_range(rx, ry, r, lo, step, H, m)
+                    j0, j1 = _cone_span(alpha, bearing, lo, step, H, m)
+                if k == 1:
+                    # the k = 1 buffer is a minimum: out = v unless v >= out (_near written out,
+                    # without branches, so that the loop vectorises; the same values)
+                    orow = out[p, 0]
+                    rr = r * r
+                    for h in range(j0, j1):
+                        if inside:
+                            v = 0.0
+                        else:
+                            c = cos_t[h]
+                            s = sin_t[h]
+                            along = rx * c + ry * s
+                            perp = rx * s - ry * c
+                            disc = rr - perp * perp
+                            v = along - math.sqrt(disc if disc > 0.0 else 0.0)
+                            v = v if v > 0.0 else 0.0
+                            v = INF if (along <= 0.0 or disc < 0.0) else v
+                        o = orow[h]
+                        orow[h] = o if v >= o else v
+                    continue
                 for h in range(j0, j1):
                     v = 0.0 if inside else _near(rx, ry, r, cos_t[h], sin_t[h])
                     if v >= out[p, k - 1, h]:
@@ -347,14 +447,15 @@ def gain_local(centres: np.ndarray, pts: np.ndarray, w: np.ndarray, A: np.ndarra
                             row[:] = g0
                             h0, h1 = 0, H
                         else:
+                            alpha, bearing = (0.0, 0.0) if step == 0.0 else _cone_base(rx, ry, r)
                             for m in range(mlo, mhi):  # the span of every wrap of the cone
-                                a0, a1 = _cone_range(rx, ry, r, lo, step, H, m)
+                                a0, a1 = _cone_span(alpha, bearing, lo, step, H, m)
                                 if a1 > a0:
                                     h0, h1 = min(h0, a0), max(h1, a1)
                             for h in range(h0, h1):
                                 row[h] = 0.0
                             for m in range(mlo, mhi):
-                                a0, a1 = _cone_range(rx, ry, r, lo, step, H, m)
+                                a0, a1 = _cone_span(alpha, bearing, lo, step, H, m)
                                 for h in range(a0, a1):
                                     v = _near(rx, ry, r, cos_t[h], sin_t[h])
                                     row[h] = 0.0 if v == INF else mix_eval(v, xp, fp, stepmix, dts, pmf, vmax)

@@ -272,24 +272,54 @@ _LATTICE_TOL = 1e-9        # metres: a relative vector this close to the lattice
 _LATTICE_MAX_TABLE = 1 << 22  # entries of the per-vector table (32 MB)
 
 
-def _lattice(cand: FloatArray, pts: FloatArray, R: float, H: int) -> tuple[float, float, float] | None:
-    """(g, off_x, off_y) if every candidate - point vector is ``(i g + off_x, j g + off_y)``, else None.
+class _CandKey:
+    """A candidate set's content as a hashable key (the bytes of its coordinates): what is pure in
+    the candidates alone (their lattice, their map, which f_p points they reach) is memoised under it,
+    since a planner asks with the same cells every round."""
 
-    Cells and the f_p grid of the planner share such a lattice (g = the cell side when the
-    f_p spacing is a multiple of it); then Delta P_S tabulates the candidate's cone once
-    per relative vector instead of once per (candidate, point) pair.
-    """
-    if len(cand) < 64 or len(pts) == 0:
+    __slots__ = ("key",)
+
+    def __init__(self, cand: FloatArray) -> None:
+        self.key = (cand.shape, cand.tobytes())
+
+
+@functools.lru_cache(maxsize=64)
+def _cand_step(key: tuple[tuple[int, ...], bytes]) -> float | None:
+    """The lattice step g of :func:`_lattice` if the candidates' columns lie on a lattice of that step
+    (``len >= 64``), else None: the part of :func:`_lattice` that depends on the candidates alone."""
+    cand = np.frombuffer(key[1], dtype=float).reshape(key[0])
+    if len(cand) < 64:
         return None
     steps = np.concatenate([np.diff(np.unique(cand[:, 0])), np.diff(np.unique(cand[:, 1]))])
     steps = steps[steps > _LATTICE_TOL]
     if not len(steps):
         return None
     g = float(steps.min())
+    for col in (cand[:, 0], cand[:, 1]):
+        q = (col - col[0]) / g
+        if np.abs(q - np.round(q)).max() * g > _LATTICE_TOL:
+            return None
+    return g
+
+
+def _lattice(cand: FloatArray, pts: FloatArray, R: float, H: int,
+             ckey: _CandKey | None = None) -> tuple[float, float, float] | None:
+    """(g, off_x, off_y) if every candidate - point vector is ``(i g + off_x, j g + off_y)``, else None.
+
+    Cells and the f_p grid of the planner share such a lattice (g = the cell side when the
+    f_p spacing is a multiple of it); then Delta P_S tabulates the candidate's cone once
+    per relative vector instead of once per (candidate, point) pair. The candidates' part
+    (their step, their columns on it) is memoised by their content (``ckey``).
+    """
+    if len(cand) < 64 or len(pts) == 0:
+        return None
+    g = _cand_step((ckey or _CandKey(cand)).key)
+    if g is None:
+        return None
     n = int(math.ceil(R / g)) + 2
     if (2 * n + 1) ** 2 * H > _LATTICE_MAX_TABLE:
         return None
-    for col in (cand[:, 0], cand[:, 1], pts[:, 0], pts[:, 1]):
+    for col in (pts[:, 0], pts[:, 1]):
         q = (col - col[0]) / g
         if np.abs(q - np.round(q)).max() * g > _LATTICE_TOL:
             return None
@@ -477,23 +507,25 @@ def detection_gain(sensors: ArrayLike, i: int, candidates: ArrayLike, free_point
     th = _thetas(prior.heading_rad, n_theta)
     reach = prior.speed_mps[1] * max(prior.durations_s)
     R = r_i + reach
+    ckey = _CandKey(cand)
     centres = np.ascontiguousarray(np.vstack([cand, sen[i:i + 1, :2]]))  # the candidates, then where i is now
-    sub = np.flatnonzero(_k.within(pts_all, centres, float(R)))
+    sub = np.flatnonzero(_within(pts_all, centres, float(R), ckey))
     pts, w = np.ascontiguousarray(pts_all[sub]), np.ascontiguousarray(w_all[sub])
     mix = _Mix.of(prior)
     s_o = _order_stats(pts, others, th, reach, int(k))
-    B = mix.table(s_o[:, -1, :])                                        # G(s_(k)) of the others
-    A = mix.table(s_o[:, -2, :]) if k > 1 else np.full_like(B, np.inf)  # G(s_(k-1)): no bound for k = 1
+    B = mix.table(s_o[:, -1, :])                           # G(s_(k)) of the others
+    A = mix.table(s_o[:, -2, :]) if k > 1 else B           # G(s_(k-1)); for k = 1 the kernels never read it
     lo, step = _grid_step(th)
     cos_t, sin_t = np.cos(th), np.sin(th)
-    lat = _lattice(cand, pts, R, len(th))
+    lat = _lattice(cand, pts, R, len(th), ckey)
     if lat is None:
         local = _k.gain_local(centres, pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, False, 1.0, 0.0, 0.0,
                               *mix.args())
     else:  # the candidates on the lattice; where sensor i stands now (anywhere) on its own
         ux = np.unique(pts[:, 0])
         dense = len(ux) < 2 or float(np.diff(ux).min()) <= 1.5 * lat[0]
-        on_grid = _walk_gain(centres[:-1], pts, w, B, r_i, R, lat, prior, n_theta, dense) if k == 1 else None
+        on_grid = (_walk_gain(centres[:-1], pts, w, B, r_i, R, lat, prior, n_theta, dense, ckey) if k == 1
+                   else None)
         if on_grid is None:
             # k >= 2, or a lattice map too large: the walks per candidate (f_p on the cell lattice
             # itself: the tabulated vectors; f_p coarser than the cells: the points near each one)
@@ -501,11 +533,31 @@ def detection_gain(sensors: ArrayLike, i: int, candidates: ArrayLike, free_point
                                        *mix.args()) if dense else
                        _k.gain_local(centres[:-1], pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, True, *lat,
                                      *mix.args()))
+        near = _bucket_window(pts, centres[-1], R)
+        Bn = np.ascontiguousarray(B[near])
+        An = Bn if k == 1 else np.ascontiguousarray(A[near])
         local = np.append(
             on_grid,
-            _k.gain_local(centres[-1:], pts, w, A, B, r_i, R, cos_t, sin_t, lo, step, k == 1, False, 1.0, 0.0, 0.0,
-                          *mix.args()))
+            _k.gain_local(centres[-1:], np.ascontiguousarray(pts[near]), np.ascontiguousarray(w[near]), An, Bn, r_i,
+                          R, cos_t, sin_t, lo, step, k == 1, False, 1.0, 0.0, 0.0, *mix.args()))
     return np.asarray(local[:-1] - local[-1], dtype=float)
+
+
+def _bucket_window(pts: FloatArray, centre: FloatArray, R: float) -> NDArray[np.int64]:
+    """The points :func:`agents.coverage_kernels.gain_local` can visit for one centre, as a subset on
+    which it gives the same number: the points of the 5 x 5 buckets (side R / 2) around the centre,
+    and a point of the least x and one of the least y (so the buckets are the same), in their order
+    (so each bucket's points come in the same order, and the sum is the same sum)."""
+    cell = 0.5 * R
+    x0, y0 = pts[:, 0].min(), pts[:, 1].min()
+    kx = ((pts[:, 0] - x0) / cell).astype(np.int64)
+    ky = ((pts[:, 1] - y0) / cell).astype(np.int64)
+    bx = math.floor((float(centre[0]) - x0) / cell)
+    by = math.floor((float(centre[1]) - y0) / cell)
+    keep = (np.abs(kx - bx) <= 2) & (np.abs(ky - by) <= 2)
+    keep[int(np.argmin(pts[:, 0]))] = True
+    keep[int(np.argmin(pts[:, 1]))] = True
+    return np.flatnonzero(keep)
 
 
 _WALK_MAP_SLACK = 1 << 16  # nodes of the candidates' lattice map beyond 4 per candidate before falling back
@@ -525,26 +577,81 @@ def _walk_table(r: float, n: int, g: float, offx: float, offy: float, prior: Tra
 
 
 def _walk_gain(cand: FloatArray, pts: FloatArray, w: FloatArray, B: FloatArray, r_i: float, R: float,
-               lat: tuple[float, float, float], prior: TrackPrior, n_theta: int, dense: bool) -> FloatArray | None:
+               lat: tuple[float, float, float], prior: TrackPrior, n_theta: int, dense: bool,
+               ckey: _CandKey | None = None) -> FloatArray | None:
     """L(c) (k = 1) of the lattice candidates by :func:`agents.coverage_kernels.gain_scatter` (the
     per-candidate walks' results, bit for bit), or None when the candidates' lattice map would be too large."""
     g, offx, offy = lat
     n = int(math.ceil(R / g)) + 2
     px0, py0 = float(pts[:, 0].min()), float(pts[:, 1].min())
+    cm = _cand_map((ckey or _CandKey(cand)).key, px0, py0, offx, offy, g, 4 * len(cand) + _WALK_MAP_SLACK)
+    if cm is None:
+        return None
+    cmap, slot, ci0, cj0, cnj = cm
+    M, J0, J1, cum, peak, rowmax = _walk_table(r_i, n, g, offx, offy, prior, n_theta)
+    out = _k.gain_scatter(cand, pts, w, B, R, g, offx, offy, n, M, J0, J1, cum, peak, rowmax, dense, cmap, ci0,
+                          cj0, cnj)
+    return np.asarray(out[slot], dtype=float)  # a candidate that shares a node: the first one's value
+
+
+@functools.lru_cache(maxsize=64)
+def _cand_map(key: tuple[tuple[int, ...], bytes], px0: float, py0: float, offx: float, offy: float,
+              g: float, limit: int) -> tuple[NDArray[np.int64], NDArray[np.int64], int, int, int] | None:
+    """The candidates' lattice map of :func:`agents.coverage_kernels.gain_scatter` (``cmap``, and per
+    candidate the index of the candidate whose value it takes, ``ci0``, ``cj0``, ``cnj``), or None when it
+    would have more than ``limit`` nodes: a pure function of its arguments (memoised; read-only arrays)."""
+    cand = np.frombuffer(key[1], dtype=float).reshape(key[0])
     ci = np.floor((cand[:, 0] - px0 - offx) / g + 0.5).astype(np.int64)
     cj = np.floor((cand[:, 1] - py0 - offy) / g + 0.5).astype(np.int64)
     ci0, cj0 = int(ci.min()), int(cj.min())
     cni, cnj = int(ci.max()) - ci0 + 1, int(cj.max()) - cj0 + 1
-    if cni * cnj > 4 * len(cand) + _WALK_MAP_SLACK:
+    if cni * cnj > limit:
         return None
     slot = (ci - ci0) * cnj + (cj - cj0)
     nodes, first = np.unique(slot, return_index=True)
     cmap = np.full(cni * cnj, -1, dtype=np.int64)
     cmap[nodes] = first
-    M, J0, J1, cum, peak, rowmax = _walk_table(r_i, n, g, offx, offy, prior, n_theta)
-    out = _k.gain_scatter(cand, pts, w, B, R, g, offx, offy, n, M, J0, J1, cum, peak, rowmax, dense, cmap, ci0,
-                          cj0, cnj)
-    return np.asarray(out[cmap[slot]], dtype=float)  # a candidate that shares a node: the first one's value
+    take = cmap[slot]
+    cmap.flags.writeable = False
+    take.flags.writeable = False
+    return cmap, take, ci0, cj0, cnj
+
+
+def _within(pts: FloatArray, centres: FloatArray, R: float, ckey: _CandKey) -> NDArray[np.bool_]:
+    """:func:`agents.coverage_kernels.within` of the candidates (``centres[:-1]``, key ``ckey``) and
+    the sensor's own position (``centres[-1]``): the same mask.
+
+    ``within`` tests each point against the centres in the 3 x 3 cells (side R) around it on a
+    grid whose origin is the centres' least x and least y. When the own position is not below
+    either, that is the candidates' grid, so the mask is the candidates' (memoised) or the own
+    position's own test on that grid; otherwise the whole call.
+    """
+    own = centres[-1]
+    cand = centres[:-1]
+    if not len(cand):
+        return np.asarray(_k.within(pts, centres, R))
+    x0, y0 = float(cand[:, 0].min()), float(cand[:, 1].min())
+    if not (float(own[0]) >= x0 and float(own[1]) >= y0 and math.isfinite(R) and R > 0):
+        return np.asarray(_k.within(pts, centres, R))
+    mask = _cand_within(ckey.key, pts.shape, pts.tobytes(), R)
+    R2 = (R + 1e-9) * (R + 1e-9)
+    ox = int((float(own[0]) - x0) / R)
+    oy = int((float(own[1]) - y0) / R)
+    bx = np.floor((pts[:, 0] - x0) / R)
+    by = np.floor((pts[:, 1] - y0) / R)
+    dx = own[0] - pts[:, 0]
+    dy = own[1] - pts[:, 1]
+    found = (np.abs(bx - ox) <= 1) & (np.abs(by - oy) <= 1) & (dx * dx + dy * dy <= R2)
+    return np.asarray(mask | found)
+
+
+@functools.lru_cache(maxsize=64)
+def _cand_within(key: tuple[tuple[int, ...], bytes], shape: tuple[int, ...], pts: bytes, R: float) -> NDArray[np.bool_]:
+    """:func:`agents.coverage_kernels.within` of the candidates alone (memoised, read-only)."""
+    cand = np.frombuffer(key[1], dtype=float).reshape(key[0])
+    mask = np.asarray(_k.within(np.frombuffer(pts, dtype=float).reshape(shape), np.ascontiguousarray(cand), R))
+    mask.flags.writeable = False
+    return mask
 
 
 def cell_gains(sensors: ArrayLike, i: int, centroids: ArrayLike, candidates: ArrayLike, free_points: ArrayLike,

@@ -59,7 +59,6 @@ EDGE_MARGIN_FRAC = 0.05  # births away from the corners, as sim.targets.spawn_ta
 _FREE, _REFLECT, _ABSORB = 1, 0, 2
 _EDGE_NORMAL_RAD = {"west": 0.0, "south": 0.5 * math.pi, "east": math.pi, "north": -0.5 * math.pi}  # inward
 _EDGES = ("west", "east", "south", "north")
-_DENSE_PAIRS = 20_000     # up to this many (point, disk) pairs the scan mask is one dense array (_seen_grid)
 
 
 def expected_arrivals(t_s: float, count: int, rate_per_s: float) -> float:
@@ -232,7 +231,7 @@ class SearchMemory:
         return np.asarray(self._seen_grid(disks)[self.row, self.col])
 
     def _seen_grid(self, disks: ArrayLike, method: str = "auto") -> NDArray[np.bool_]:
-        """:meth:`in_view` on the ``(row, col)`` lattice, by one of two computations with the same result.
+        """:meth:`in_view` on the ``(row, col)`` lattice, by one of three computations with the same result.
 
         ``"dense"``: every point against every disk, one ``points x disks`` array. ``"window"``: the lattice
         is regular (column ``c`` at ``x = (c + 1/2) h``), so the points that can lie in a disk are those of
@@ -240,21 +239,18 @@ class SearchMemory:
         rounding cannot leave out a point the float64 test would accept, and every point in it takes the
         same test as in the dense array, with the same operands. All disks share one window size (the
         largest, at most the lattice); a window that runs past the lattice edge is shifted inside it
-        (a point tested twice does not change an "any"). ``"auto"`` takes the window unless the problem
-        is small (the dense array is one pass, the windows' set-up costs about as much as 5,000 pairs)
-        or the window is not much smaller than the lattice, and a disk with a non-finite value goes dense.
+        (a point tested twice does not change an "any"). ``"auto"`` (what the memory uses): the windows,
+        one per disk, compiled (:func:`agents.search_memory_kernels.seen_grid`); a disk with a non-finite
+        value tests every point. The numpy forms stay as the references the tests compare it with.
         """
         d = np.asarray(disks, dtype=float).reshape(-1, 3)
         n, h = self.n, self.step
         seen = np.zeros((n, n), dtype=bool)
         if not len(d):
             return seen
-        x, y, r2 = d[:, 0], d[:, 1], d[:, 2] ** 2
         if method == "auto":
-            finite = bool(np.isfinite(d).all())
-            k = int(2.0 * float(np.abs(d[:, 2]).max()) / h) + 4 if finite else n
-            small = len(self.points) * len(d) <= _DENSE_PAIRS or len(self.points) <= 8 * k * k
-            method = "dense" if not finite or small else "window"
+            return np.asarray(_mk.seen_grid(self._gx, self._gy, np.ascontiguousarray(d), float(h)))
+        x, y, r2 = d[:, 0], d[:, 1], d[:, 2] ** 2
         if method == "dense":
             dx = self.points[:, 0, None] - x[None, :]
             dy = self.points[:, 1, None] - y[None, :]

@@ -134,3 +134,38 @@ def move(u: np.ndarray, cls: np.ndarray, fx: np.ndarray, fy: np.ndarray, vx: np.
                 out[s, j] = a if (a > 0.0 or a != a) else 0.0  # np.maximum(a, 0.0)
         cur = out
     return cur.reshape(E, B, n, m)
+
+
+@njit(cache=True)
+def seen_grid(gx: np.ndarray, gy: np.ndarray, disks: np.ndarray, h: float) -> np.ndarray:
+    """Which lattice points lie in at least one disk ``[x, y, r]``: ``(px - x)^2 + (py - y)^2 <= r^2``
+    in float64 (``r^2`` as ``r * r``), for the points ``(gx, gy)`` of the regular lattice (column ``c``
+    at ``x = (c + 1/2) h``; NaN where there is no point, which no disk contains).
+
+    Each finite disk tests the index window of its bounding box, widened by one point on each side
+    (rounding cannot leave out a point the test would accept); a disk with a non-finite value tests
+    every point. The same test on the same operands as the dense ``points x disks`` array.
+    """
+    n, m = gx.shape
+    seen = np.zeros((n, m), dtype=np.bool_)
+    for q in range(disks.shape[0]):
+        x = disks[q, 0]
+        y = disks[q, 1]
+        r = disks[q, 2]
+        r2 = r * r
+        if math.isfinite(x) and math.isfinite(y) and math.isfinite(r):
+            reach = abs(r)  # the test squares r: a negative radius reaches as far as its absolute value
+            # clipped to the lattice as floats, then made indices (a far disk: an empty window)
+            c0 = int(min(max(math.floor((x - reach) / h - 0.5) - 1.0, 0.0), float(m)))
+            c1 = int(min(max(math.ceil((x + reach) / h - 0.5) + 1.0, -1.0), m - 1.0))
+            r0 = int(min(max(math.floor((y - reach) / h - 0.5) - 1.0, 0.0), float(n)))
+            r1 = int(min(max(math.ceil((y + reach) / h - 0.5) + 1.0, -1.0), n - 1.0))
+        else:
+            c0, c1, r0, r1 = 0, m - 1, 0, n - 1
+        for row in range(r0, r1 + 1):
+            for col in range(c0, c1 + 1):
+                dx = gx[row, col] - x
+                dy = gy[row, col] - y
+                if dx * dx + dy * dy <= r2:
+                    seen[row, col] = True
+    return seen

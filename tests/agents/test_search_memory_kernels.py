@@ -108,3 +108,15 @@ def test_advance_along_a_game_equals_the_numpy_update() -> None:
         ref.advance(t, disks)
         assert _same(mem.u, ref.u)
         t += sc.game.dt_s * (1 + i % 2)
+
+
+def test_compiled_scan_mask_equals_the_dense_test_on_a_large_lattice() -> None:
+    doc = tomllib.loads(Path("deploy/scenarios/paper.toml").read_text(encoding="utf-8"))
+    doc["aoi"]["size_m"] = 300.0                     # a 60 x 60 lattice, the paper's obstacles in one corner
+    mem = SearchMemory(from_dict(doc, "paper on 300 m"))
+    rng = np.random.default_rng(12)
+    for count in (1, 32, 128, 400):
+        disks = np.column_stack([rng.uniform(-30, 330, (count, 2)), rng.choice([0.0, 5.0, 10.0, 20.0, 400.0], count)])
+        on = rng.integers(0, len(mem.points), len(disks[::7]))
+        disks[::7, 2] = np.hypot(*(mem.points[on] - disks[::7, :2]).T)   # reaching exactly a point
+        np.testing.assert_array_equal(mem._seen_grid(disks), mem._seen_grid(disks, "dense"))

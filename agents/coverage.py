@@ -442,6 +442,61 @@ def detection_probability(sensors: ArrayLike, free_points: ArrayLike, weights: A
                                   *_Mix.of(prior).args()))
 
 
+class DetectionProbability:
+    """eq. (19) of many layouts on one f_p: ``ps(sensors) == detection_probability(sensors, free_points,
+    weights, prior, k, n_theta=n_theta)``, the same float.
+
+    It keeps each point's heading sum for the last ``memory`` layouts it scored. A layout that
+    differs from one of them in a few sensors (an optimiser's finite-difference probes move one
+    coordinate at a time) recomputes only the points that one of those sensors reaches, before or
+    after (the reach test of :func:`agents.coverage_kernels.kth_near`: a sensor that reaches a point
+    in neither layout does not enter its order statistics), and the weighted sum over every point
+    in the same order.
+    """
+
+    def __init__(self, free_points: ArrayLike, weights: ArrayLike, prior: TrackPrior, k: int = 1, *,
+                 n_theta: int = N_THETA, memory: int = 4) -> None:
+        self.pts = _points(free_points)
+        self.w = _norm_weights(weights, len(self.pts))
+        th = _thetas(prior.heading_rad, n_theta)
+        self.H = len(th)
+        self.k = int(k)
+        self.reach = float(prior.speed_mps[1] * max(prior.durations_s))
+        self._grid = _grid_step(th)
+        self._trig = (np.cos(th), np.sin(th))
+        self._mix = _Mix.of(prior).args()
+        self.memory = max(int(memory), 1)
+        self._recent: list[tuple[FloatArray, FloatArray]] = []   # (sensors, per-point heading sums), newest last
+
+    def _sums(self, pts: FloatArray, sen: FloatArray) -> FloatArray:
+        return np.asarray(_k.point_sums(pts, sen, *self._trig, self.reach, self.k, *self._grid, *self._mix),
+                          dtype=float)
+
+    def __call__(self, sensors: ArrayLike) -> float:
+        sen = _sensors(sensors)
+        if len(self.pts) == 0 or len(sen) == 0:
+            return 0.0
+        best, changed = -1, np.ones(len(sen), dtype=bool)
+        for j, (old, _) in enumerate(self._recent):
+            if old.shape == sen.shape:
+                diff = np.any(old != sen, axis=1)
+                if diff.sum() < changed.sum():
+                    best, changed = j, diff
+        if best < 0 or 2 * int(changed.sum()) > len(sen):
+            sums = self._sums(self.pts, sen)
+        else:
+            old, sums = self._recent.pop(best)
+            self._recent.append((old, sums))  # the layout scored from stays (an optimiser probes around it)
+            sums = sums.copy()
+            if changed.any():
+                moved = np.ascontiguousarray(np.vstack([old[changed], sen[changed]]))
+                hit = np.flatnonzero(_k.in_reach(self.pts, moved, self.reach))
+                if len(hit):
+                    sums[hit] = self._sums(np.ascontiguousarray(self.pts[hit]), sen)
+        self._recent = [*self._recent[max(len(self._recent) + 1 - self.memory, 0):], (sen.copy(), sums)]
+        return float(_k.weighted_mean(self.w, sums, self.H))
+
+
 @dataclass(frozen=True)
 class _Mix:
     """G(s) = sum_j f_t(dt_j) F(s / dt_j) in the form the compiled kernels take."""

@@ -1066,6 +1066,48 @@ def detection_sum(pts: np.ndarray, w: np.ndarray, sen: np.ndarray, cos_t: np.nda
 
 
 @njit(cache=True)
+def point_sums(pts: np.ndarray, sen: np.ndarray, cos_t: np.ndarray, sin_t: np.ndarray, reach: float, k: int,
+               lo: float, step: float, xp: np.ndarray, fp: np.ndarray, stepmix: bool, dts: np.ndarray,
+               pmf: np.ndarray, vmax: float) -> np.ndarray:
+    """Per point, the heading sum of :func:`detection_sum`: ``sum_h G(s_(k)(theta_h))`` (finite s), in its order."""
+    sk = kth_near(pts, sen, cos_t, sin_t, reach, k, lo, step)
+    H = cos_t.shape[0]
+    out = np.empty(pts.shape[0])
+    for p in range(pts.shape[0]):
+        acc = 0.0
+        for h in range(H):
+            v = sk[p, k - 1, h]
+            if v < INF:
+                acc += mix_eval(v, xp, fp, stepmix, dts, pmf, vmax)
+        out[p] = acc
+    return out
+
+
+@njit(cache=True)
+def weighted_mean(w: np.ndarray, sums: np.ndarray, H: int) -> float:
+    """``sum_p w_p (sums_p / H)`` in point order: :func:`detection_sum` from :func:`point_sums`."""
+    total = 0.0
+    for p in range(w.shape[0]):
+        total += w[p] * (sums[p] / H)
+    return total
+
+
+@njit(cache=True)
+def in_reach(pts: np.ndarray, sen: np.ndarray, reach: float) -> np.ndarray:
+    """Mask of the points that some sensor reaches as :func:`kth_near` decides it (it is not the case
+    that ``||c - p|| - r > reach``)."""
+    out = np.zeros(pts.shape[0], dtype=np.bool_)
+    for p in range(pts.shape[0]):
+        for i in range(sen.shape[0]):
+            rx = sen[i, 0] - pts[p, 0]
+            ry = sen[i, 1] - pts[p, 1]
+            if not (math.sqrt(rx * rx + ry * ry) - sen[i, 2] > reach):
+                out[p] = True
+                break
+    return out
+
+
+@njit(cache=True)
 def within(pts: np.ndarray, centres: np.ndarray, R: float) -> np.ndarray:
     """Mask of the points within R (+1e-9) of some centre."""
     P = pts.shape[0]

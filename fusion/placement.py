@@ -390,8 +390,10 @@ def optimal_deployment(
     rng = np.random.default_rng(0) if rng is None else rng
     union = _obstacle_union(obstacles)
 
+    ps = coverage.DetectionProbability(free_points, weights, prior, k=k)  # eq. (19), incremental between probes
+
     def p_s(xy: np.ndarray) -> float:
-        return float(coverage.detection_probability(np.column_stack([xy, radii]), free_points, weights, prior, k=k))
+        return ps(np.column_stack([xy, radii]))
 
     # starts, in this order (the first n_starts are run): the greedy layout (usually the
     # best), x0 if given, then uniform random layouts drawn from rng

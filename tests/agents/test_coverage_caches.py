@@ -167,3 +167,33 @@ def test_cell_gains_with_warm_caches_equal_cold_ones():
             np.testing.assert_array_equal(a, b)
         sen[:, :2] += rng.normal(0, 3.0, (30, 2))
     assert coverage._cand_within.cache_info().hits > 0 and coverage._cand_map.cache_info().hits > 0
+
+
+@pytest.mark.parametrize(("k", "n_theta"), [(1, 128), (2, 32), (1, 1)])
+def test_incremental_detection_probability_is_detection_probability(k, n_theta):
+    """A sequence like an optimiser's (a base layout, one-coordinate probes around it, steps that move
+    every sensor, repeats, a sensor count change): the same float as detection_probability each time."""
+    rng = np.random.default_rng([k, n_theta])
+    pts, w = coverage.free_space_points(100.0, 5.0, [np.array([[40.0, 40.0], [60.0, 40.0], [50.0, 60.0]])])
+    w = w * rng.uniform(0.5, 1.5, len(w))
+    heading = PRIOR.heading_rad if n_theta > 1 else (0.3, 0.3)
+    prior = coverage.TrackPrior(heading_rad=heading, speed_mps=PRIOR.speed_mps, durations_s=PRIOR.durations_s,
+                                duration_pmf=PRIOR.duration_pmf)
+    ps = coverage.DetectionProbability(pts, w, prior, k=k, n_theta=n_theta, memory=3)
+    base = np.column_stack([rng.uniform(0, 100, (8, 2)), rng.choice([5.0, 10.0], 8)])
+    for step in range(60):
+        kind = step % 6
+        if kind == 0:
+            base = base.copy()
+            base[:, :2] = np.clip(base[:, :2] + rng.normal(0, 8.0, (8, 2)), 0, 100)   # every sensor moves
+            sen = base
+        elif kind in (1, 2, 3):
+            sen = base.copy()
+            sen[rng.integers(8), rng.integers(2)] += 0.5                             # a probe
+        elif kind == 4:
+            sen = base.copy()                                                        # the base again
+        else:
+            sen = base[: 7 if step % 12 else 8].copy()                               # another count
+        want = coverage.detection_probability(sen, pts, w, prior, k=k, n_theta=n_theta)
+        assert ps(sen) == want
+    assert coverage.DetectionProbability(pts, w, prior)(np.empty((0, 3))) == 0.0

@@ -44,6 +44,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from agents import search_memory_kernels as _mk
 from agents.errors import SearchMemoryError
 from agents.inputs import free_points_for
 from protocol.scenario import Scenario
@@ -58,7 +59,6 @@ EDGE_MARGIN_FRAC = 0.05  # births away from the corners, as sim.targets.spawn_ta
 _FREE, _REFLECT, _ABSORB = 1, 0, 2
 _EDGE_NORMAL_RAD = {"west": 0.0, "south": 0.5 * math.pi, "east": math.pi, "north": -0.5 * math.pi}  # inward
 _EDGES = ("west", "east", "south", "north")
-_DENSE_PAIRS = 20_000     # up to this many (point, disk) pairs the scan mask is one dense array (_seen_grid)
 
 
 def expected_arrivals(t_s: float, count: int, rate_per_s: float) -> float:
@@ -231,7 +231,7 @@ class SearchMemory:
         return np.asarray(self._seen_grid(disks)[self.row, self.col])
 
     def _seen_grid(self, disks: ArrayLike, method: str = "auto") -> NDArray[np.bool_]:
-        """:meth:`in_view` on the ``(row, col)`` lattice, by one of two computations with the same result.
+        """:meth:`in_view` on the ``(row, col)`` lattice, by one of three computations with the same result.
 
         ``"dense"``: every point against every disk, one ``points x disks`` array. ``"window"``: the lattice
         is regular (column ``c`` at ``x = (c + 1/2) h``), so the points that can lie in a disk are those of
@@ -239,21 +239,18 @@ class SearchMemory:
         rounding cannot leave out a point the float64 test would accept, and every point in it takes the
         same test as in the dense array, with the same operands. All disks share one window size (the
         largest, at most the lattice); a window that runs past the lattice edge is shifted inside it
-        (a point tested twice does not change an "any"). ``"auto"`` takes the window unless the problem
-        is small (the dense array is one pass, the windows' set-up costs about as much as 5,000 pairs)
-        or the window is not much smaller than the lattice, and a disk with a non-finite value goes dense.
+        (a point tested twice does not change an "any"). ``"auto"`` (what the memory uses): the windows,
+        one per disk, compiled (:func:`agents.search_memory_kernels.seen_grid`); a disk with a non-finite
+        value tests every point. The numpy forms stay as the references the tests compare it with.
         """
         d = np.asarray(disks, dtype=float).reshape(-1, 3)
         n, h = self.n, self.step
         seen = np.zeros((n, n), dtype=bool)
         if not len(d):
             return seen
-        x, y, r2 = d[:, 0], d[:, 1], d[:, 2] ** 2
         if method == "auto":
-            finite = bool(np.isfinite(d).all())
-            k = int(2.0 * float(np.abs(d[:, 2]).max()) / h) + 4 if finite else n
-            small = len(self.points) * len(d) <= _DENSE_PAIRS or len(self.points) <= 8 * k * k
-            method = "dense" if not finite or small else "window"
+            return np.asarray(_mk.seen_grid(self._gx, self._gy, np.ascontiguousarray(d), float(h)))
+        x, y, r2 = d[:, 0], d[:, 1], d[:, 2] ** 2
         if method == "dense":
             dx = self.points[:, 0, None] - x[None, :]
             dy = self.points[:, 1, None] - y[None, :]
@@ -278,34 +275,16 @@ class SearchMemory:
         seen.ravel()[flat[hit]] = True
         return seen
 
-    def _maneuver(self, x: FloatArray) -> FloatArray:
-        """New headings for mass ``x[entry, bin, row, col]`` that maneuvers (eq. 2's heading law)."""
-        return np.asarray(np.einsum("bc,ebrs->ecrs", self._M, x), dtype=float)
-
     def _move(self, dt: float) -> None:
-        h, n = self.step, self.n
+        """The motion of ``u`` over ``dt`` (module docstring): first-order upwind sub-steps and the
+        maneuvers, compiled (:func:`agents.search_memory_kernels.move`, the same operations in the
+        same order as the numpy form it replaced, so the same ``u`` bit for bit)."""
+        h = self.step
         fx, fy = np.abs(self._vx) * dt / h, np.abs(self._vy) * dt / h   # upwind fractions per slice
         subs = max(1, math.ceil(float((fx + fy).max()) / MAX_FLOW))
         fx, fy = fx / subs, fy / subs
         q = 1.0 - math.exp(-self.maneuver_rate_per_s * dt / subs)     # share that maneuvers per sub-step
-        for _ in range(subs):
-            u = self.u
-            new = u.copy()
-            blocked = np.zeros_like(u)
-            for frac, sign, (dr, dc) in ((fx, self._vx > 0, (0, 1)), (fx, self._vx < 0, (0, -1)),
-                                         (fy, self._vy > 0, (1, 0)), (fy, self._vy < 0, (-1, 0))):
-                f = np.where(sign, frac, 0.0)[:, :, None, None]
-                if not f.any():
-                    continue
-                flow = f * u
-                dest = self._cls[1 + dr:n + 1 + dr, 1 + dc:n + 1 + dc]  # the class of each point's neighbour
-                new -= np.where(dest != _REFLECT, flow, 0.0)         # leaves: to a free point or out of the AOI
-                blocked += np.where(dest == _REFLECT, flow, 0.0)     # stays, and maneuvers (forced)
-                arrive = np.where(dest == _FREE, flow, 0.0)          # arrive[r, c] lands on (r + dr, c + dc)
-                new[:, :, max(dr, 0):n + min(dr, 0), max(dc, 0):n + min(dc, 0)] += \
-                    arrive[:, :, max(-dr, 0):n + min(-dr, 0), max(-dc, 0):n + min(-dc, 0)]
-            new += self._maneuver(blocked) - blocked
-            self.u = np.maximum((1.0 - q) * new + q * self._maneuver(new), 0.0)
+        self.u = _mk.move(np.ascontiguousarray(self.u), self._cls, fx, fy, self._vx, self._vy, self._M, q, subs)
 
     # ------------------------------------------------------------------ read-outs
     def intensity(self) -> FloatArray:

@@ -115,8 +115,16 @@ class Bus(ABC):
         """Put raw bytes (used by :meth:`publish`, and by fuzzers)."""
 
     @abstractmethod
-    def subscribe(self, rel_expr: str, handler: Handler) -> None:
-        """Call ``handler(rel_key, envelope)`` for every good message matching ``rel_expr``."""
+    def subscribe(self, rel_expr: str, handler: Handler, *, polled: bool = False) -> None:
+        """Call ``handler(rel_key, envelope)`` for every good message matching ``rel_expr``.
+
+        ``polled``: in the thread that calls :meth:`poll`, for what arrived since the last
+        call (a bus that delivers synchronously, as :class:`MemoryBus`, delivers at once).
+        """
+
+    def poll(self) -> int:
+        """Deliver what waits for the ``polled`` subscriptions; returns how many samples were taken."""
+        return 0
 
     @abstractmethod
     def declare_alive(self, role: str, node_id: str | int) -> None:
@@ -201,8 +209,8 @@ class MemoryBus(Bus):
         for handler, bus in routes:
             bus._deliver_checked(rel_key, env, why, handler)
 
-    def subscribe(self, rel_expr: str, handler: Handler) -> None:
-        self.hub.add(rel_expr, handler, self)
+    def subscribe(self, rel_expr: str, handler: Handler, *, polled: bool = False) -> None:
+        self.hub.add(rel_expr, handler, self)   # synchronous: polled or not, delivered in the publisher's call
 
     def declare_alive(self, role: str, node_id: str | int) -> None:
         self.hub.alive[(role, str(node_id))] = self
@@ -304,6 +312,7 @@ class ZenohBus(Bus):
             raise ConnectionError(f"cannot open a zenoh session to {where}{who}: {why}") from None
         self._publishers: dict[str, Any] = {}
         self._handles: list[Any] = []
+        self._polled: list[tuple[Any, Callable[[Any], None]]] = []   # (subscriber with a FIFO channel, its delivery)
         self._tokens: list[Any] = []
         self._lock = threading.Lock()
         # payload -> its decoding, for the few most recent payloads: a sample that matches several
@@ -336,7 +345,14 @@ class ZenohBus(Bus):
     def put_bytes(self, rel_key: str, payload: bytes) -> None:
         self._publisher(rel_key).put(payload)
 
-    def subscribe(self, rel_expr: str, handler: Handler) -> None:
+    #: samples a polled subscription holds between two polls; a full channel blocks zenoh's receiving
+    #: thread until the next poll (a round of a 128-sensor game brings a node a few hundred)
+    POLL_CAPACITY = 1 << 16
+
+    def subscribe(self, rel_expr: str, handler: Handler, *, polled: bool = False) -> None:
+        """A callback subscription (zenoh-python runs it on a Python thread of its own, woken per sample)
+        or, ``polled``, a FIFO channel that :meth:`poll` drains in the caller's thread: no thread
+        wakes per sample."""
         head = keys.root(self.game) + "/"
 
         def on_sample(sample: Any) -> None:
@@ -349,10 +365,27 @@ class ZenohBus(Bus):
                 return
             try:
                 self._deliver_decoded(rel, self._decode_shared(payload), handler)
-            except Exception:  # a handler bug must not kill zenoh's callback thread silently
+            except Exception:  # a handler bug must not kill zenoh's callback thread (or the poller) silently
                 log.exception("handler for %s failed", rel)
 
-        self._handles.append(self.session.declare_subscriber(self._abs(rel_expr), on_sample))
+        if polled:
+            sub = self.session.declare_subscriber(self._abs(rel_expr), zenoh.handlers.FifoChannel(self.POLL_CAPACITY))
+            self._polled.append((sub, on_sample))
+            self._handles.append(sub)
+        else:
+            self._handles.append(self.session.declare_subscriber(self._abs(rel_expr), on_sample))
+
+    def poll(self) -> int:
+        """Deliver every sample waiting in the polled subscriptions, subscription by subscription.
+
+        Each subscription's samples come in the order received; across subscriptions the order
+        does not matter (the lockstep sorts a node's inputs by ``(t, source, seq)``)."""
+        n = 0
+        for sub, on_sample in self._polled:
+            while (sample := sub.try_recv()) is not None:
+                on_sample(sample)
+                n += 1
+        return n
 
     DECODED_KEEP = 64   # payloads whose decoding is kept (a sample's callbacks run close together)
 
@@ -417,6 +450,7 @@ class ZenohBus(Bus):
             except Exception:
                 pass
         self._handles.clear()
+        self._polled.clear()
         self._tokens.clear()
         if self._own_session:
             try:

@@ -154,10 +154,19 @@ class BackgroundStore(CheckpointStore):
     one tick more (protocol.checkpoint), as it does after a crash between its Ack and its
     checkpoint. :meth:`close` writes what is pending; a write that failed raises in the
     loop, at the next :meth:`save` or at :meth:`close`.
+
+    ``gated``: a checkpoint of tick k is held until :meth:`release` is told of a tick after k
+    (and one still held at :meth:`close` is dropped). sim writes its own checkpoint of round k
+    while the nodes play it and has it on disk before it publishes tick k + 1
+    (``sim.serve``), so a node that has seen tick k + 1 may keep tick k: no node's checkpoint
+    is ever ahead of sim's, even after a crash of the machine (``deploy.launch --resume``).
+    The cost: a restarted node replays one tick more.
     """
 
-    def __init__(self, folder: Path, node_name: str) -> None:
+    def __init__(self, folder: Path, node_name: str, gated: bool = False) -> None:
         super().__init__(folder, node_name)
+        self.gated = gated
+        self._held: dict[str, Any] | None = None
         self._pending: dict[str, Any] | None = None
         self._closing = False
         self._error: BaseException | None = None
@@ -166,10 +175,21 @@ class BackgroundStore(CheckpointStore):
         self._thread.start()
 
     def save(self, *, run: str, tick: int, bus_seq: int, state: bytes, sent: bytes = b"", t_s: float = 0.0) -> None:
+        job = {"run": run, "tick": tick, "bus_seq": bus_seq, "state": state, "sent": sent, "t_s": t_s}
         with self._cond:
             self._raise()
-            self._pending = {"run": run, "tick": tick, "bus_seq": bus_seq, "state": state, "sent": sent, "t_s": t_s}
-            self._cond.notify()
+            if self.gated:
+                self._held = job
+            else:
+                self._pending = job
+                self._cond.notify()
+
+    def release(self, seq: int) -> None:
+        """Tick ``seq`` has arrived: a held checkpoint of an earlier tick may be written."""
+        with self._cond:
+            if self._held is not None and self._held["tick"] < seq:
+                self._pending, self._held = self._held, None
+                self._cond.notify()
 
     def _write_loop(self) -> None:
         while True:
@@ -239,13 +259,14 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
     """
     stop = stop or StopFlag()
     durable = Durability(bus, node, node.subscriptions(), checkpoint_dir) if isinstance(bus, ZenohBus) else None
-    writer = BackgroundStore(checkpoint_dir, node.name) if durable is not None and checkpoint_dir is not None else None
+    writer = (BackgroundStore(checkpoint_dir, node.name, gated=not realtime)
+              if durable is not None and checkpoint_dir is not None else None)
     if durable is not None and writer is not None:
         durable.store = writer
     try:
         return _loop(bus, node, role, node_id, durable, stop=stop, idle_timeout_s=idle_timeout_s, realtime=realtime,
                      stats_path=stats_path, expect_timeout_s=expect_timeout_s, linger_s=linger_s,
-                     sim_gone_s=sim_gone_s)
+                     sim_gone_s=sim_gone_s, on_tick_in=writer.release if writer is not None else None)
     finally:
         if writer is not None:
             writer.close()
@@ -253,8 +274,9 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
 
 def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durability | None, *, stop: StopFlag,
           idle_timeout_s: float, realtime: bool, stats_path: Path | None, expect_timeout_s: float, linger_s: float,
-          sim_gone_s: float) -> int:
-    """The body of :func:`run_node` (``durable``: its durability, None on a bus without checkpoints)."""
+          sim_gone_s: float, on_tick_in: Callable[[int], None] | None = None) -> int:
+    """The body of :func:`run_node` (``durable``: its durability, None on a bus without checkpoints;
+    ``on_tick_in(seq)``: told of every tick taken, live or replayed, before it is handled)."""
     inbox = Inbox()
     ticks: queue.Queue[Tick] = queue.Queue()
     game_over = threading.Event()
@@ -274,7 +296,9 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
 
     for expr in subs:
         puts[expr] = Dedup().wrap(fresh_put)   # one per subscription: a message is delivered once per match
-        bus.subscribe(expr, puts[expr])
+        # polled: the loop takes the node's inputs itself (bus.poll) when a tick is in, instead of a Python
+        # thread woken for every message; the clock, events and liveliness still call back (they wake the loop)
+        bus.subscribe(expr, puts[expr], polled=True)
 
     def on_clock(rel: str, env: Envelope) -> None:
         if isinstance(env.msg, Tick) and env.src == "sim":
@@ -315,6 +339,7 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
     bus.declare_alive(role, node_id)
     log.info("%s joined game %r", node.name, bus.game)
     replay = durable.recover(replayed_put, realtime) if durable is not None else []
+    bus.poll()   # what arrived meanwhile goes through fresh_put now, with the checkpoint (if any) loaded
     if durable is not None and durable.restored_tick >= 0:   # what came before the checkpoint was loaded
         for rel, env in inbox.take_all():
             fresh_put(rel, env)
@@ -335,6 +360,7 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
             try:
                 tick = ticks.get(timeout=0.2)
             except queue.Empty:
+                bus.poll()   # (the channels' capacity is large; a quiet clock still empties them)
                 if finished():
                     break
                 gone = sim_gone[0]
@@ -356,6 +382,8 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
                     code = 3
                     break
                 continue
+        if on_tick_in is not None:
+            on_tick_in(tick.seq)   # sim has published it: its checkpoint of the round before is on disk
         if tick.seq <= done_seq and not realtime:
             continue   # replayed already (the live copy of a tick sim had sent before we asked)
         silent = tick.seq <= silent_until   # a replayed tick the first life acked: compute, do not send
@@ -366,7 +394,10 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
             # the Tick announces what is ready for it; wait for stragglers of other routes
             deadline = time.monotonic() + expect_timeout_s
             ask_at = time.monotonic() + 1.0 if durable is not None else math.inf
-            while inbox.missing(tick, subs) and time.monotonic() < deadline and not stop.is_set():
+            while True:
+                bus.poll()
+                if not inbox.missing(tick, subs) or time.monotonic() >= deadline or stop.is_set():
+                    break
                 if durable is not None and time.monotonic() >= ask_at:   # lost on the way? sim recorded it
                     ask_at = math.inf
                     durable.fill(replayed_put, done_seq)
@@ -376,6 +407,8 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
             short = inbox.missing(tick, subs)
             if short:
                 log.warning("%s: tick %d: %d announced message(s) never arrived; going on", node.name, tick.seq, short)
+        if realtime:
+            bus.poll()
         ready = inbox.take_all() if realtime else inbox.take_ready(tick)
         loop.mark("wait")
         outputs = node.on_tick(tick, ready)

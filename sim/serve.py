@@ -28,7 +28,7 @@ import os
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -145,16 +145,19 @@ class Barrier:
             return self.live | self.required
 
     def wait(self, seq: int, expected: set[str], stop: StopFlag, timeout_s: float,
-             hold_s: float = 600.0) -> set[str]:
+             hold_s: float = 600.0, poll: Callable[[], object] | None = None) -> set[str]:
         """Block until every expected node that is still live (or required) acked ``seq``; returns the missing.
 
         While a required node is away (no token) the clock is held, logged when it starts
-        and ends; :class:`HeldTooLong` after ``hold_s`` of it.
+        and ends; :class:`HeldTooLong` after ``hold_s`` of it. ``poll`` is called while
+        waiting (outside the lock): at each ack and at least every 50 ms.
         """
         deadline = time.monotonic() + timeout_s
         held_since: float | None = None
-        with self.cond:
-            while True:
+        while True:
+            if poll is not None:
+                poll()
+            with self.cond:
                 acked = self.acks.get(seq, set())
                 missing = (expected & (self.live | self.required)) - acked
                 away = (missing & self.required) - self.live
@@ -221,6 +224,7 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
     run_id = resumed.run if resumed is not None else f"{cfg.seed}-{os.getpid()}-{time.time_ns()}"
     replay = ReplayServer(run_id, sc.game.dt_s, journal, rec_lock, window_ticks=cfg.replay_window_ticks)
     recorded = 0
+    writer: _CheckpointWriter | None = None
     if resumed is not None:   # the record so far, and sim's inputs not yet consumed, as the first life had them
         t_prev = round((resumed.tick - 1) * sc.game.dt_s, 9)
         for off, rel, env in journal.entries(journal.size):
@@ -240,9 +244,11 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
                     replay.add(rel, env, journal.append(rel, env))
                     recorded += 1
 
-        bus.subscribe("**", on_any)
+        # polled (drained by this thread while it waits for acks and inputs): no Python thread woken per
+        # message of the game; the acks still call back, they end the barrier's wait
+        bus.subscribe("**", on_any, polled=True)
         for expr, dd in inbox_dedups:
-            bus.subscribe(expr, dd.wrap(inbox.put))
+            bus.subscribe(expr, dd.wrap(inbox.put), polled=True)
         bus.subscribe("ack/*", barrier.on_ack)
         bus.subscribe("ack/*/*", barrier.on_ack)
         bus.watch_alive(barrier.on_alive)
@@ -275,19 +281,28 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
         else:
             outgoing = node.start()
             ticks = 0
-        checkpoint_s = 0.0   # sim's own checkpoints (with the fsyncs): in metrics.json's run section
+        writer = _CheckpointWriter(store, journal, cfg.fsync) if store is not None else None
+        phases = dict.fromkeys(("checkpoint", "publish", "barrier", "inputs", "advance"), 0.0)
+        pt = [time.perf_counter()]
+
+        def mark(phase: str) -> None:
+            now = time.perf_counter()
+            phases[phase] += now - pt[0]
+            pt[0] = now
+
         while True:
-            if store is not None:
-                c0 = time.perf_counter()
-                with rec_lock:   # the journal up to this checkpoint survives what the checkpoint survives
-                    if cfg.fsync:
-                        journal.sync()
+            if writer is not None:
+                # the state is encoded here; the writer syncs the journal and writes it while the nodes play the
+                # round. It waits for the previous round's checkpoint first: that one is durable before this tick
+                # goes out (what the nodes' checkpoints rely on: protocol.shell.BackgroundStore's gate)
+                with rec_lock:
                     journal_bytes = journal.size
-                _save(store, run_id, node, outgoing, ticks + 1, bus._seq, journal_bytes)
-                checkpoint_s += time.perf_counter() - c0
+                writer.submit(run_id, node, outgoing, ticks + 1, bus._seq, journal_bytes)
+            mark("checkpoint")
             expected = barrier.snapshot()
             for rel, msg in outgoing:
                 bus.publish(rel, msg)
+            mark("publish")
             tick = outgoing[-1][1]
             assert isinstance(tick, Tick), "SimNode ends every round with its Tick"
             ticks += 1
@@ -296,9 +311,10 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
                 while not stop.is_set() and time.perf_counter() < due:
                     time.sleep(min(0.01, max(0.0, due - time.perf_counter())))
             else:
-                lost = barrier.wait(tick.seq, expected, stop, timeout_s=60.0, hold_s=cfg.hold_s)
+                lost = barrier.wait(tick.seq, expected, stop, timeout_s=60.0, hold_s=cfg.hold_s, poll=bus.poll)
                 if lost and not stop.is_set():
                     log.warning("tick %d: no ack from %s within 60 s (still live); going on", tick.seq, sorted(lost))
+            mark("barrier")
             if stop.is_set():
                 print("sim: interrupted", flush=True)
                 return 130
@@ -310,17 +326,29 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
                 fake = Tick(seq=tick.seq, t_s=tick.t_s + 1e-6, dt_s=tick.dt_s,
                                   expect=tuple(sorted(peer_pub.items())))
                 deadline = time.monotonic() + 5.0
-                while inbox.missing(fake, node.subscriptions()) and time.monotonic() < deadline:
+                while True:
+                    bus.poll()
+                    if not inbox.missing(fake, node.subscriptions()) or time.monotonic() >= deadline:
+                        break
                     time.sleep(0.0005)
+            else:
+                bus.poll()
+            mark("inputs")
             outgoing = node.advance(inbox.take_until(tick.t_s), peer_pub)
+            mark("advance")
         wall = time.perf_counter() - wall0
+        if writer is not None:
+            writer.close()   # the last round's checkpoint on disk before the run is written
         time.sleep(0.2)  # stragglers of the last round (real time: no barrier)
+        bus.poll()
         with rec_lock:   # the record of the game: the file up to here (what comes later is not part of it)
             end, n_messages = journal.size, recorded
         stats = {"messages": n_messages, "dropped_at_sim": bus.stats.as_dict()["dropped"],
-                 "nodes_left": [n for _, n in barrier.left], "ticks": ticks}
-        if store is not None:
-            stats["sim_checkpoint_s"] = round(checkpoint_s, 3)
+                 "nodes_left": [n for _, n in barrier.left], "ticks": ticks,
+                 "loop_wall_s": {k: round(v, 4) for k, v in phases.items()}}
+        if writer is not None:
+            stats["sim_checkpoint_s"] = round(writer.busy_s, 3)           # the writer's time (off the loop)
+            stats["sim_checkpoint_wait_s"] = round(writer.waited_s, 3)    # the loop's waits for it
             stats["fsync"] = cfg.fsync
         metrics = write_run_streamed(cfg, journal, end, wall, stats)
         for line in summary_lines(metrics):
@@ -328,6 +356,11 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
         return 0
     finally:
         bus.close()
+        if writer is not None:
+            try:
+                writer.close()
+            except Exception:   # the loop's own error (if any) is the one that goes on
+                log.exception("sim's last checkpoint could not be written")
         journal.close()
         if scratch is not None:
             scratch.cleanup()
@@ -396,15 +429,93 @@ class _Resumed:
     journal_bytes: int
 
 
-def _save(store: CheckpointStore, run: str, node: SimNode, outgoing: list[Outgoing], ticks: int, bus_seq: int,
-          journal_bytes: int) -> None:
-    """sim's checkpoint of a round: its state, what it is about to send (before it sends it), and how much
-    of the journal it relies on."""
+def _round_checkpoint(node: SimNode, outgoing: list[Outgoing], ticks: int, journal_bytes: int) -> tuple[int, bytes]:
+    """sim's checkpoint of a round (its tick, the bytes): its state, what it is about to send (before it sends
+    it), and how much of the journal it relies on."""
     tick = outgoing[-1][1]
     assert isinstance(tick, Tick)
     state: bytes = msgpack.packb({"node": node_state(node), "outgoing": to_plain(outgoing, "outgoing"),
                                   "ticks": ticks, "journal_bytes": journal_bytes}, use_bin_type=True)
-    store.save(run=run, tick=tick.seq, bus_seq=bus_seq, state=state)
+    return tick.seq, state
+
+
+class _CheckpointWriter:
+    """sim's checkpoint of each round, written by a thread while the nodes play the round.
+
+    :meth:`submit` encodes the round's state in the caller's thread (it changes next round),
+    waits until the previous round's checkpoint is written, and hands this one to the thread,
+    which syncs the journal up to what the checkpoint relies on (with ``fsync``) and then
+    writes the checkpoint (fsynced, renamed, folder fsynced). So the order on disk is the one
+    the synchronous version had (journal, then the checkpoint that relies on it), and the
+    checkpoint of round k is on disk before tick k + 1 is published: a node that has seen
+    tick k + 1 may checkpoint tick k (:class:`protocol.shell.BackgroundStore` holds a node's
+    checkpoint until then), so no node's checkpoint is ever ahead of sim's, as before. What
+    moved is only that tick k goes out while checkpoint k is being written: a crash then
+    resumes from checkpoint k - 1, which nodes never passed. A failed write raises in the
+    loop at the next :meth:`submit` or at :meth:`close`.
+    """
+
+    def __init__(self, store: CheckpointStore, journal: Journal, fsync: bool) -> None:
+        self.store = store
+        self.journal = journal
+        self.fsync = fsync
+        self.busy_s = 0.0     # the thread's time writing (journal sync included)
+        self.waited_s = 0.0   # the loop's time waiting for the previous checkpoint
+        self._job: tuple[str, int, int, bytes] | None = None
+        self._closing = False
+        self._error: BaseException | None = None
+        self._cond = threading.Condition()
+        self._thread = threading.Thread(target=self._run, name="sim checkpoint", daemon=True)
+        self._thread.start()
+
+    def submit(self, run: str, node: SimNode, outgoing: list[Outgoing], ticks: int, bus_seq: int,
+               journal_bytes: int) -> None:
+        tick, state = _round_checkpoint(node, outgoing, ticks, journal_bytes)
+        w0 = time.perf_counter()
+        with self._cond:
+            while self._job is not None and self._error is None:
+                self._cond.wait()
+            self.waited_s += time.perf_counter() - w0
+            self._raise()
+            self._job = (run, tick, bus_seq, state)
+            self._cond.notify_all()
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while self._job is None and not self._closing:
+                    self._cond.wait()
+                if self._job is None:
+                    return
+                run, tick, bus_seq, state = self._job
+            try:
+                c0 = time.perf_counter()
+                if self.fsync:   # what this checkpoint relies on (the journal up to its journal_bytes, and more)
+                    self.journal.sync()
+                self.store.save(run=run, tick=tick, bus_seq=bus_seq, state=state)
+                self.busy_s += time.perf_counter() - c0
+            except BaseException as exc:  # handed to the loop's thread, which raises it
+                with self._cond:
+                    self._error = exc
+                    self._cond.notify_all()
+                return
+            with self._cond:
+                self._job = None
+                self._cond.notify_all()
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise err
+
+    def close(self) -> None:
+        """Write what is pending and stop the thread (again: nothing)."""
+        with self._cond:
+            self._closing = True
+            self._cond.notify_all()
+        self._thread.join()
+        with self._cond:
+            self._raise()
 
 
 def _resume(cfg: ServeConfig, node: SimNode, store: CheckpointStore | None) -> _Resumed:

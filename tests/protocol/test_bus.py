@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import socket
+import threading
 import time
 
 import pytest
@@ -130,3 +131,55 @@ def test_zenoh_bus_decodes_a_sample_once_for_overlapping_subscriptions(monkeypat
         b.close()
     finally:
         router.close()
+
+
+def test_zenoh_bus_polled_subscription_delivers_in_the_polling_thread_only(caplog: pytest.LogCaptureFixture) -> None:
+    """A polled subscription (a FIFO channel) holds samples until ``poll``; the caller's thread gets them, in order,
+    with the same drops as a callback (a bad payload and a source that does not match its key: counted, logged
+    once per key)."""
+    ep = f"tcp/127.0.0.1:{_free_port()}"
+    router = open_router(listen=(ep,))
+    try:
+        a = ZenohBus("t3", "sensor/4", ZenohOptions(connect=(ep,)))
+        b = ZenohBus("t3", "b", ZenohOptions(connect=(ep,)))
+        got: list[tuple[str, float, str]] = []
+        b.subscribe("sensor/*/cmd", lambda k, e: got.append((k, e.msg.t_s, threading.current_thread().name)),
+                    polled=True)
+        assert b.poll() == 0
+        time.sleep(0.5)
+        n = 30
+        for j in range(n):
+            a.publish("sensor/4/cmd", Cmd(4, j * 0.5, 1.0, 0.0))
+        a.put_bytes("sensor/4/cmd", b"\xc1")
+        a.put_bytes("sensor/4/cmd", b"\xff\xfe")
+        a.publish("sensor/5/cmd", Cmd(5, 0.0, 1.0, 0.0))    # sensor/4 speaking for sensor 5
+        time.sleep(1.0)
+        assert got == []   # nothing is delivered behind the loop's back
+        with caplog.at_level("WARNING", logger="protocol.bus"):
+            taken = 0
+            deadline = time.time() + 5
+            while taken < n + 3 and time.time() < deadline:
+                taken += b.poll()
+                time.sleep(0.02)
+        assert taken == n + 3
+        assert [t for _, t, _ in got] == [j * 0.5 for j in range(n)]
+        assert {th for _, _, th in got} == {threading.current_thread().name}
+        assert b.stats.received["sensor/4/cmd"] == n and b.stats.dropped["sensor/4/cmd"] == 2
+        assert b.stats.dropped["sensor/5/cmd"] == 1 and b.stats.mismatched["sensor/5/cmd"] == 1
+        drops = [r for r in caplog.records if "dropped a bad message" in r.getMessage()]
+        assert sorted(r.getMessage().split(":")[0] for r in drops) == ["dropped a bad message on sensor/4/cmd",
+                                                                         "dropped a bad message on sensor/5/cmd"]
+        a.close()
+        b.close()
+        assert b.poll() == 0   # closed: nothing left to poll
+    finally:
+        router.close()
+
+
+def test_memory_bus_polled_subscription_is_delivered_at_once() -> None:
+    hub = MemoryHub()
+    a, b = hub.endpoint("g", "sensor/1"), hub.endpoint("g", "b")
+    got: list[float] = []
+    b.subscribe("sensor/*/cmd", lambda k, e: got.append(e.msg.t_s), polled=True)
+    a.publish("sensor/1/cmd", Cmd(1, 0.5, 1.0, 0.0))
+    assert got == [0.5] and b.poll() == 0

@@ -154,19 +154,10 @@ class BackgroundStore(CheckpointStore):
     one tick more (protocol.checkpoint), as it does after a crash between its Ack and its
     checkpoint. :meth:`close` writes what is pending; a write that failed raises in the
     loop, at the next :meth:`save` or at :meth:`close`.
-
-    ``gated``: a checkpoint of tick k is held until :meth:`release` is told of a tick after k
-    (and one still held at :meth:`close` is dropped). sim writes its own checkpoint of round k
-    while the nodes play it and has it on disk before it publishes tick k + 1
-    (``sim.serve``), so a node that has seen tick k + 1 may keep tick k: no node's checkpoint
-    is ever ahead of sim's, even after a crash of the machine (``deploy.launch --resume``).
-    The cost: a restarted node replays one tick more.
     """
 
-    def __init__(self, folder: Path, node_name: str, gated: bool = False) -> None:
+    def __init__(self, folder: Path, node_name: str) -> None:
         super().__init__(folder, node_name)
-        self.gated = gated
-        self._held: dict[str, Any] | None = None
         self._pending: dict[str, Any] | None = None
         self._closing = False
         self._error: BaseException | None = None
@@ -175,21 +166,10 @@ class BackgroundStore(CheckpointStore):
         self._thread.start()
 
     def save(self, *, run: str, tick: int, bus_seq: int, state: bytes, sent: bytes = b"", t_s: float = 0.0) -> None:
-        job = {"run": run, "tick": tick, "bus_seq": bus_seq, "state": state, "sent": sent, "t_s": t_s}
         with self._cond:
             self._raise()
-            if self.gated:
-                self._held = job
-            else:
-                self._pending = job
-                self._cond.notify()
-
-    def release(self, seq: int) -> None:
-        """Tick ``seq`` has arrived: a held checkpoint of an earlier tick may be written."""
-        with self._cond:
-            if self._held is not None and self._held["tick"] < seq:
-                self._pending, self._held = self._held, None
-                self._cond.notify()
+            self._pending = {"run": run, "tick": tick, "bus_seq": bus_seq, "state": state, "sent": sent, "t_s": t_s}
+            self._cond.notify()
 
     def _write_loop(self) -> None:
         while True:
@@ -259,14 +239,13 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
     """
     stop = stop or StopFlag()
     durable = Durability(bus, node, node.subscriptions(), checkpoint_dir) if isinstance(bus, ZenohBus) else None
-    writer = (BackgroundStore(checkpoint_dir, node.name, gated=not realtime)
-              if durable is not None and checkpoint_dir is not None else None)
+    writer = BackgroundStore(checkpoint_dir, node.name) if durable is not None and checkpoint_dir is not None else None
     if durable is not None and writer is not None:
         durable.store = writer
     try:
         return _loop(bus, node, role, node_id, durable, stop=stop, idle_timeout_s=idle_timeout_s, realtime=realtime,
                      stats_path=stats_path, expect_timeout_s=expect_timeout_s, linger_s=linger_s,
-                     sim_gone_s=sim_gone_s, on_tick_in=writer.release if writer is not None else None)
+                     sim_gone_s=sim_gone_s)
     finally:
         if writer is not None:
             writer.close()
@@ -274,9 +253,8 @@ def run_node(bus: Bus, node: Node, role: str, node_id: str | int, *, stop: StopF
 
 def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durability | None, *, stop: StopFlag,
           idle_timeout_s: float, realtime: bool, stats_path: Path | None, expect_timeout_s: float, linger_s: float,
-          sim_gone_s: float, on_tick_in: Callable[[int], None] | None = None) -> int:
-    """The body of :func:`run_node` (``durable``: its durability, None on a bus without checkpoints;
-    ``on_tick_in(seq)``: told of every tick taken, live or replayed, before it is handled)."""
+          sim_gone_s: float) -> int:
+    """The body of :func:`run_node` (``durable``: its durability, None on a bus without checkpoints)."""
     inbox = Inbox()
     ticks: queue.Queue[Tick] = queue.Queue()
     game_over = threading.Event()
@@ -344,6 +322,7 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
         for rel, env in inbox.take_all():
             fresh_put(rel, env)
     silent_until = replay[-1].seq - 1 if replay else -1   # replayed ticks the first life had acked
+    last_tick_sent = len(durable.last_sent) if durable is not None else 0   # of durable.last_sent: the last tick's
     last_tick_wall = time.monotonic()
     loop = LoopTimes()
     handled = 0
@@ -382,8 +361,6 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
                     code = 3
                     break
                 continue
-        if on_tick_in is not None:
-            on_tick_in(tick.seq)   # sim has published it: its checkpoint of the round before is on disk
         if tick.seq <= done_seq and not realtime:
             continue   # replayed already (the live copy of a tick sim had sent before we asked)
         silent = tick.seq <= silent_until   # a replayed tick the first life acked: compute, do not send
@@ -418,16 +395,23 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
         else:
             published: dict[str, int] = {}
             if durable is not None:
-                durable.last_sent.clear()
+                # what was sent in the last *two* ticks goes with the checkpoint, and again after a restart
+                # (receivers drop what they had): sim checkpoints round k while the nodes play it (sim.serve),
+                # so after a crash of the machine sim may resume one round behind a node's checkpoint, with a
+                # journal short of what that node sent in the tick before its last
+                del durable.last_sent[:len(durable.last_sent) - last_tick_sent]
+                last_tick_sent = 0
             for rel, msg in outputs:
                 bus.publish(rel, msg)
                 if durable is not None:
                     durable.sent(rel, msg)
+                    last_tick_sent += 1
                 published[rel] = published.get(rel, 0) + 1
             ack = ack_for(node.name, tick, published)
             bus.publish(keys.ack(node.name), ack)
             if durable is not None:
                 durable.sent(keys.ack(node.name), ack)
+                last_tick_sent += 1
         loop.mark("publish")
         done_seq = tick.seq
         if durable is not None and not realtime:

@@ -225,8 +225,11 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
     replay = ReplayServer(run_id, sc.game.dt_s, journal, rec_lock, window_ticks=cfg.replay_window_ticks)
     recorded = 0
     writer: _CheckpointWriter | None = None
+    consumed_t = [-math.inf]   # sim's inputs stamped up to here are handled (take_until)
+    late = [0]                 # inputs that came after their round: dropped (inputs_too_late in the stats)
     if resumed is not None:   # the record so far, and sim's inputs not yet consumed, as the first life had them
         t_prev = round((resumed.tick - 1) * sc.game.dt_s, 9)
+        consumed_t[0] = t_prev
         for off, rel, env in journal.entries(journal.size):
             if record_dedup.admit(env):
                 replay.add(rel, env, off)
@@ -234,8 +237,18 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
             for expr, dd in inbox_dedups:
                 if keys.key_matches(expr, rel) and dd.admit(env) and env.t_s > t_prev:
                     inbox.put(rel, env)
-            if isinstance(env.msg, Ack) and env.msg.seq == resumed.tick:
+            if isinstance(env.msg, Ack) and env.msg.seq >= resumed.tick:   # (a node may be a tick ahead)
                 barrier.on_ack(rel, env)
+
+    def input_put(rel: str, env: Envelope) -> None:
+        # lockstep: a node restarted sends its last two ticks again, and what sim has handled already (and did
+        # not find in its record, whose tail a crash of the machine may cut) must not be handled again. (Real
+        # time has no barrier: an input later than its round is handled in the next, as it always was.)
+        if cfg.realtime or env.t_s > consumed_t[0]:
+            inbox.put(rel, env)
+        else:
+            late[0] += 1
+
     try:
         def on_any(rel: str, env: Envelope) -> None:
             nonlocal recorded
@@ -248,7 +261,7 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
         # message of the game; the acks still call back, they end the barrier's wait
         bus.subscribe("**", on_any, polled=True)
         for expr, dd in inbox_dedups:
-            bus.subscribe(expr, dd.wrap(inbox.put), polled=True)
+            bus.subscribe(expr, dd.wrap(input_put), polled=True)
         bus.subscribe("ack/*", barrier.on_ack)
         bus.subscribe("ack/*/*", barrier.on_ack)
         bus.watch_alive(barrier.on_alive)
@@ -295,6 +308,7 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
                 # the state is encoded here; the writer syncs the journal and writes it while the nodes play the
                 # round. It waits for the previous round's checkpoint first: that one is durable before this tick
                 # goes out (what the nodes' checkpoints rely on: protocol.shell.BackgroundStore's gate)
+                bus.poll()   # what came with the round's inputs is in the journal too
                 with rec_lock:
                     journal_bytes = journal.size
                 writer.submit(run_id, node, outgoing, ticks + 1, bus._seq, journal_bytes)
@@ -334,7 +348,9 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
             else:
                 bus.poll()
             mark("inputs")
-            outgoing = node.advance(inbox.take_until(tick.t_s), peer_pub)
+            inputs = inbox.take_until(tick.t_s)
+            consumed_t[0] = tick.t_s
+            outgoing = node.advance(inputs, peer_pub)
             mark("advance")
         wall = time.perf_counter() - wall0
         if writer is not None:
@@ -344,7 +360,7 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
         with rec_lock:   # the record of the game: the file up to here (what comes later is not part of it)
             end, n_messages = journal.size, recorded
         stats = {"messages": n_messages, "dropped_at_sim": bus.stats.as_dict()["dropped"],
-                 "nodes_left": [n for _, n in barrier.left], "ticks": ticks,
+                 "nodes_left": [n for _, n in barrier.left], "ticks": ticks, "inputs_too_late": late[0],
                  "loop_wall_s": {k: round(v, 4) for k, v in phases.items()}}
         if writer is not None:
             stats["sim_checkpoint_s"] = round(writer.busy_s, 3)           # the writer's time (off the loop)
@@ -446,13 +462,14 @@ class _CheckpointWriter:
     waits until the previous round's checkpoint is written, and hands this one to the thread,
     which syncs the journal up to what the checkpoint relies on (with ``fsync``) and then
     writes the checkpoint (fsynced, renamed, folder fsynced). So the order on disk is the one
-    the synchronous version had (journal, then the checkpoint that relies on it), and the
-    checkpoint of round k is on disk before tick k + 1 is published: a node that has seen
-    tick k + 1 may checkpoint tick k (:class:`protocol.shell.BackgroundStore` holds a node's
-    checkpoint until then), so no node's checkpoint is ever ahead of sim's, as before. What
-    moved is only that tick k goes out while checkpoint k is being written: a crash then
-    resumes from checkpoint k - 1, which nodes never passed. A failed write raises in the
-    loop at the next :meth:`submit` or at :meth:`close`.
+    the synchronous version had (journal, then the checkpoint that relies on it), and round
+    k's checkpoint is on disk before tick k + 1 is published. What moved: tick k goes out
+    while checkpoint k is being written, so a crash may resume sim from round k - 1 while a
+    node has already checkpointed tick k. That node skips the ticks it has handled; sim finds
+    its acks and outputs of ticks k - 1 and k in the journal, or, after a crash of the
+    machine that cut the journal short, in what the node sends again when it restarts: the
+    messages of its last two ticks (``protocol.shell``; receivers drop what they had). A
+    failed write raises in the loop at the next :meth:`submit` or at :meth:`close`.
     """
 
     def __init__(self, store: CheckpointStore, journal: Journal, fsync: bool) -> None:

@@ -65,28 +65,6 @@ def test_background_store_raises_a_failed_write_in_the_loop(tmp_path: Path) -> N
     store.close()   # closing again after the error is harmless
 
 
-def test_gated_background_store_holds_a_checkpoint_until_a_later_tick(tmp_path: Path) -> None:
-    """sim has checkpoint k on disk once it publishes tick k + 1: a node keeps tick k only from then on."""
-    store = BackgroundStore(tmp_path, "sensor/1", gated=True)
-    seen = CheckpointStore(tmp_path, "sensor/1")
-    store.save(run="r", tick=4, bus_seq=40, state=b"four")
-    time.sleep(0.2)
-    assert seen.load() is None          # held: tick 5 has not been seen
-    store.release(4)                    # the same tick again (a resumed sim re-sends it): still held
-    time.sleep(0.2)
-    assert seen.load() is None
-    store.release(5)
-    deadline = time.monotonic() + 5
-    while seen.load() is None and time.monotonic() < deadline:
-        time.sleep(0.01)
-    d = seen.load()
-    assert d is not None and (d["tick"], d["state"]) == (4, b"four")
-    store.save(run="r", tick=5, bus_seq=50, state=b"five")
-    store.close()                       # the game is over: a checkpoint still held is dropped, not written
-    d = seen.load()
-    assert d is not None and d["tick"] == 4
-
-
 # --------------------------------------------------------------------------- the accounting
 def test_loop_times_split_cpu_and_wall_by_phase() -> None:
     lt = LoopTimes()

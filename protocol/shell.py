@@ -322,7 +322,6 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
         for rel, env in inbox.take_all():
             fresh_put(rel, env)
     silent_until = replay[-1].seq - 1 if replay else -1   # replayed ticks the first life had acked
-    last_tick_sent = len(durable.last_sent) if durable is not None else 0   # of durable.last_sent: the last tick's
     last_tick_wall = time.monotonic()
     loop = LoopTimes()
     handled = 0
@@ -395,23 +394,16 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
         else:
             published: dict[str, int] = {}
             if durable is not None:
-                # what was sent in the last *two* ticks goes with the checkpoint, and again after a restart
-                # (receivers drop what they had): sim checkpoints round k while the nodes play it (sim.serve),
-                # so after a crash of the machine sim may resume one round behind a node's checkpoint, with a
-                # journal short of what that node sent in the tick before its last
-                del durable.last_sent[:len(durable.last_sent) - last_tick_sent]
-                last_tick_sent = 0
+                durable.last_sent.clear()
             for rel, msg in outputs:
                 bus.publish(rel, msg)
                 if durable is not None:
                     durable.sent(rel, msg)
-                    last_tick_sent += 1
                 published[rel] = published.get(rel, 0) + 1
             ack = ack_for(node.name, tick, published)
             bus.publish(keys.ack(node.name), ack)
             if durable is not None:
                 durable.sent(keys.ack(node.name), ack)
-                last_tick_sent += 1
         loop.mark("publish")
         done_seq = tick.seq
         if durable is not None and not realtime:

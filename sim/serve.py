@@ -224,12 +224,8 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
     run_id = resumed.run if resumed is not None else f"{cfg.seed}-{os.getpid()}-{time.time_ns()}"
     replay = ReplayServer(run_id, sc.game.dt_s, journal, rec_lock, window_ticks=cfg.replay_window_ticks)
     recorded = 0
-    writer: _CheckpointWriter | None = None
-    consumed_t = [-math.inf]   # sim's inputs stamped up to here are handled (take_until)
-    late = [0]                 # inputs that came after their round: dropped (inputs_too_late in the stats)
     if resumed is not None:   # the record so far, and sim's inputs not yet consumed, as the first life had them
         t_prev = round((resumed.tick - 1) * sc.game.dt_s, 9)
-        consumed_t[0] = t_prev
         for off, rel, env in journal.entries(journal.size):
             if record_dedup.admit(env):
                 replay.add(rel, env, off)
@@ -237,18 +233,8 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
             for expr, dd in inbox_dedups:
                 if keys.key_matches(expr, rel) and dd.admit(env) and env.t_s > t_prev:
                     inbox.put(rel, env)
-            if isinstance(env.msg, Ack) and env.msg.seq >= resumed.tick:   # (a node may be a tick ahead)
+            if isinstance(env.msg, Ack) and env.msg.seq == resumed.tick:
                 barrier.on_ack(rel, env)
-
-    def input_put(rel: str, env: Envelope) -> None:
-        # lockstep: a node restarted sends its last two ticks again, and what sim has handled already (and did
-        # not find in its record, whose tail a crash of the machine may cut) must not be handled again. (Real
-        # time has no barrier: an input later than its round is handled in the next, as it always was.)
-        if cfg.realtime or env.t_s > consumed_t[0]:
-            inbox.put(rel, env)
-        else:
-            late[0] += 1
-
     try:
         def on_any(rel: str, env: Envelope) -> None:
             nonlocal recorded
@@ -261,7 +247,7 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
         # message of the game; the acks still call back, they end the barrier's wait
         bus.subscribe("**", on_any, polled=True)
         for expr, dd in inbox_dedups:
-            bus.subscribe(expr, dd.wrap(input_put), polled=True)
+            bus.subscribe(expr, dd.wrap(inbox.put), polled=True)
         bus.subscribe("ack/*", barrier.on_ack)
         bus.subscribe("ack/*/*", barrier.on_ack)
         bus.watch_alive(barrier.on_alive)
@@ -294,7 +280,8 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
         else:
             outgoing = node.start()
             ticks = 0
-        writer = _CheckpointWriter(store, journal, cfg.fsync) if store is not None else None
+        checkpoint_s = 0.0   # sim's own checkpoints (with the fsyncs): in metrics.json's run section
+        # where sim's loop spends its wall time (metrics.json's run section, "loop_wall_s")
         phases = dict.fromkeys(("checkpoint", "publish", "barrier", "inputs", "advance"), 0.0)
         pt = [time.perf_counter()]
 
@@ -304,14 +291,15 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
             pt[0] = now
 
         while True:
-            if writer is not None:
-                # the state is encoded here; the writer syncs the journal and writes it while the nodes play the
-                # round. It waits for the previous round's checkpoint first: that one is durable before this tick
-                # goes out (what the nodes' checkpoints rely on: protocol.shell.BackgroundStore's gate)
-                bus.poll()   # what came with the round's inputs is in the journal too
-                with rec_lock:
+            if store is not None:
+                c0 = time.perf_counter()
+                bus.poll()   # the record of every input this round handled is in the journal before it is synced
+                with rec_lock:   # the journal up to this checkpoint survives what the checkpoint survives
+                    if cfg.fsync:
+                        journal.sync()
                     journal_bytes = journal.size
-                writer.submit(run_id, node, outgoing, ticks + 1, bus._seq, journal_bytes)
+                _save(store, run_id, node, outgoing, ticks + 1, bus._seq, journal_bytes)
+                checkpoint_s += time.perf_counter() - c0
             mark("checkpoint")
             expected = barrier.snapshot()
             for rel, msg in outgoing:
@@ -348,23 +336,18 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
             else:
                 bus.poll()
             mark("inputs")
-            inputs = inbox.take_until(tick.t_s)
-            consumed_t[0] = tick.t_s
-            outgoing = node.advance(inputs, peer_pub)
+            outgoing = node.advance(inbox.take_until(tick.t_s), peer_pub)
             mark("advance")
         wall = time.perf_counter() - wall0
-        if writer is not None:
-            writer.close()   # the last round's checkpoint on disk before the run is written
         time.sleep(0.2)  # stragglers of the last round (real time: no barrier)
         bus.poll()
         with rec_lock:   # the record of the game: the file up to here (what comes later is not part of it)
             end, n_messages = journal.size, recorded
         stats = {"messages": n_messages, "dropped_at_sim": bus.stats.as_dict()["dropped"],
-                 "nodes_left": [n for _, n in barrier.left], "ticks": ticks, "inputs_too_late": late[0],
+                 "nodes_left": [n for _, n in barrier.left], "ticks": ticks,
                  "loop_wall_s": {k: round(v, 4) for k, v in phases.items()}}
-        if writer is not None:
-            stats["sim_checkpoint_s"] = round(writer.busy_s, 3)           # the writer's time (off the loop)
-            stats["sim_checkpoint_wait_s"] = round(writer.waited_s, 3)    # the loop's waits for it
+        if store is not None:
+            stats["sim_checkpoint_s"] = round(checkpoint_s, 3)
             stats["fsync"] = cfg.fsync
         metrics = write_run_streamed(cfg, journal, end, wall, stats)
         for line in summary_lines(metrics):
@@ -372,11 +355,6 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
         return 0
     finally:
         bus.close()
-        if writer is not None:
-            try:
-                writer.close()
-            except Exception:   # the loop's own error (if any) is the one that goes on
-                log.exception("sim's last checkpoint could not be written")
         journal.close()
         if scratch is not None:
             scratch.cleanup()
@@ -445,94 +423,15 @@ class _Resumed:
     journal_bytes: int
 
 
-def _round_checkpoint(node: SimNode, outgoing: list[Outgoing], ticks: int, journal_bytes: int) -> tuple[int, bytes]:
-    """sim's checkpoint of a round (its tick, the bytes): its state, what it is about to send (before it sends
-    it), and how much of the journal it relies on."""
+def _save(store: CheckpointStore, run: str, node: SimNode, outgoing: list[Outgoing], ticks: int, bus_seq: int,
+          journal_bytes: int) -> None:
+    """sim's checkpoint of a round: its state, what it is about to send (before it sends it), and how much
+    of the journal it relies on."""
     tick = outgoing[-1][1]
     assert isinstance(tick, Tick)
     state: bytes = msgpack.packb({"node": node_state(node), "outgoing": to_plain(outgoing, "outgoing"),
                                   "ticks": ticks, "journal_bytes": journal_bytes}, use_bin_type=True)
-    return tick.seq, state
-
-
-class _CheckpointWriter:
-    """sim's checkpoint of each round, written by a thread while the nodes play the round.
-
-    :meth:`submit` encodes the round's state in the caller's thread (it changes next round),
-    waits until the previous round's checkpoint is written, and hands this one to the thread,
-    which syncs the journal up to what the checkpoint relies on (with ``fsync``) and then
-    writes the checkpoint (fsynced, renamed, folder fsynced). So the order on disk is the one
-    the synchronous version had (journal, then the checkpoint that relies on it), and round
-    k's checkpoint is on disk before tick k + 1 is published. What moved: tick k goes out
-    while checkpoint k is being written, so a crash may resume sim from round k - 1 while a
-    node has already checkpointed tick k. That node skips the ticks it has handled; sim finds
-    its acks and outputs of ticks k - 1 and k in the journal, or, after a crash of the
-    machine that cut the journal short, in what the node sends again when it restarts: the
-    messages of its last two ticks (``protocol.shell``; receivers drop what they had). A
-    failed write raises in the loop at the next :meth:`submit` or at :meth:`close`.
-    """
-
-    def __init__(self, store: CheckpointStore, journal: Journal, fsync: bool) -> None:
-        self.store = store
-        self.journal = journal
-        self.fsync = fsync
-        self.busy_s = 0.0     # the thread's time writing (journal sync included)
-        self.waited_s = 0.0   # the loop's time waiting for the previous checkpoint
-        self._job: tuple[str, int, int, bytes] | None = None
-        self._closing = False
-        self._error: BaseException | None = None
-        self._cond = threading.Condition()
-        self._thread = threading.Thread(target=self._run, name="sim checkpoint", daemon=True)
-        self._thread.start()
-
-    def submit(self, run: str, node: SimNode, outgoing: list[Outgoing], ticks: int, bus_seq: int,
-               journal_bytes: int) -> None:
-        tick, state = _round_checkpoint(node, outgoing, ticks, journal_bytes)
-        w0 = time.perf_counter()
-        with self._cond:
-            while self._job is not None and self._error is None:
-                self._cond.wait()
-            self.waited_s += time.perf_counter() - w0
-            self._raise()
-            self._job = (run, tick, bus_seq, state)
-            self._cond.notify_all()
-
-    def _run(self) -> None:
-        while True:
-            with self._cond:
-                while self._job is None and not self._closing:
-                    self._cond.wait()
-                if self._job is None:
-                    return
-                run, tick, bus_seq, state = self._job
-            try:
-                c0 = time.perf_counter()
-                if self.fsync:   # what this checkpoint relies on (the journal up to its journal_bytes, and more)
-                    self.journal.sync()
-                self.store.save(run=run, tick=tick, bus_seq=bus_seq, state=state)
-                self.busy_s += time.perf_counter() - c0
-            except BaseException as exc:  # handed to the loop's thread, which raises it
-                with self._cond:
-                    self._error = exc
-                    self._cond.notify_all()
-                return
-            with self._cond:
-                self._job = None
-                self._cond.notify_all()
-
-    def _raise(self) -> None:
-        if self._error is not None:
-            err, self._error = self._error, None
-            raise err
-
-    def close(self) -> None:
-        """Write what is pending and stop the thread (again: nothing)."""
-        with self._cond:
-            self._closing = True
-            self._cond.notify_all()
-        self._thread.join()
-        with self._cond:
-            self._raise()
+    store.save(run=run, tick=tick.seq, bus_seq=bus_seq, state=state)
 
 
 def _resume(cfg: ServeConfig, node: SimNode, store: CheckpointStore | None) -> _Resumed:

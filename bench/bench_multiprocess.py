@@ -22,7 +22,9 @@ In process, a fresh process of the tree plays the game twice: its first game (nu
 compiled kernels load in the first rounds, as in any new process) and a second, warm one;
 their CPU is ``time.process_time`` from sim's first round to the end of the last round.
 Each launch's CPU over the whole life of its processes (start-up and run folder included)
-is reported too.
+is reported too, and (trees that write it) sim's loop wall time by phase: its checkpoint
+(journal fsync included), publishing a round, waiting for the acks (the nodes' rounds), for
+the inputs the acks announced, and its own round (``metrics.json`` ``run.loop_wall_s``).
 Under load the wall-clock ratio also measures the scheduler (ten runnable processes get a
 larger share of a busy machine than one): compare the CPU seconds too.
 """
@@ -184,6 +186,7 @@ class Launched:
     cpu: dict[str, dict[str, float]]
     peak_rss_mb: float
     life_cpu_s: float
+    sim_phases: dict[str, float]   # sim's loop wall time by phase (metrics.json run.loop_wall_s; {} in older trees)
 
 
 def _env(tree: Path) -> dict[str, str]:
@@ -212,7 +215,7 @@ def run_launch(tree: Path, scenario: Path, out: Path, seed: int = 1, every_s: fl
     live = json.loads((out / "metrics.json").read_text())
     return Launched(wall_s=wall, loop_s=float(live["run"]["wall_s"]), t_end_s=float(live["game"]["t_end_s"]),
                     metrics=live, cpu=sampler.game_cpu(), peak_rss_mb=sampler.peak_rss_mb,
-                    life_cpu_s=sampler.life_cpu())
+                    life_cpu_s=sampler.life_cpu(), sim_phases=dict(live["run"].get("loop_wall_s", {})))
 
 
 _IN_PROCESS = """
@@ -257,7 +260,7 @@ def _comparable(tree: Path, metrics: dict[str, Any]) -> Any:
 
 def _roles(cpu: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
     """sim, fusion, launch, and the sensors' median and sum."""
-    out = {r: cpu[r] for r in ("sim", "fusion", "router", "launch") if r in cpu}
+    out: dict[str, dict[str, float]] = {r: cpu[r] for r in ("sim", "fusion", "router", "launch") if r in cpu}
     sensors = [v for r, v in cpu.items() if r.startswith("sensor-")]
     if sensors:
         out["sensor (median)"] = {k: statistics.median(s[k] for s in sensors) for k in sensors[0]}
@@ -268,6 +271,10 @@ def _roles(cpu: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
 
 def _cpu_line(cpu: dict[str, dict[str, float]]) -> str:
     return "; ".join(f"{r} {v['main']:.2f}/{v['python']:.2f}/{v['zenoh']:.2f}={v['total']:.2f}" for r, v in cpu.items())
+
+
+def _phase_line(phases: dict[str, float]) -> str:
+    return ", ".join(f"{k} {v:.2f}" for k, v in phases.items())
 
 
 def main() -> None:
@@ -308,7 +315,7 @@ def main() -> None:
                      "ratio_cold": mp_rate / cold_rate, "ratio_warm": mp_rate / warm_rate, "loop_s": live.loop_s,
                      "mp_cpu_s": cpu["all"]["total"], "cold_cpu_s": cold["cpu_s"], "warm_cpu_s": warm["cpu_s"],
                      "wall_s": live.wall_s, "life_cpu_s": live.life_cpu_s, "rss": live.peak_rss_mb, "same": same,
-                     "cpu": cpu}
+                     "cpu": cpu, "sim_phases": live.sim_phases}
                 results[name].append(r)
                 print(f"[{name} round {rnd + 1}] {sc.name}: multi-process ({len(sc.sensors) + 2} processes) "
                       f"{live.t_end_s:.1f} s simulated, game loop {live.loop_s:.2f} s = {mp_rate:.1f}x, "
@@ -320,6 +327,8 @@ def main() -> None:
                       f"(second); same metrics: {same}", flush=True)
                 print(f"    CPU s in the game loop (main / other Python threads / zenoh threads = total): "
                       f"{_cpu_line(cpu)}", flush=True)
+                if live.sim_phases:
+                    print(f"    sim's loop, wall s by phase: {_phase_line(live.sim_phases)}", flush=True)
     print(f"\nmedians over {args.rounds} round(s):")
     for name, rs in results.items():
         med = {k: statistics.median(r[k] for r in rs) for k in keys}
@@ -336,6 +345,9 @@ def main() -> None:
               f"CPU multi-process / in-process (second game) {med['mp_cpu_s'] / med['warm_cpu_s']:.2f}; "
               f"same metrics: {all(r['same'] for r in rs)}")
         print(f"    CPU s in the game loop (main / python / zenoh = total): {_cpu_line(cpu)}")
+        if all(r["sim_phases"] for r in rs):
+            phases = {k: statistics.median(r["sim_phases"].get(k, 0.0) for r in rs) for k in rs[0]["sim_phases"]}
+            print(f"    sim's loop, wall s by phase: {_phase_line(phases)}")
     if len(trees) == 2:
         for which in ("ratio_cold", "ratio_warm"):
             ratios = [c[which] / b[which] for c, b in zip(results["current"], results["baseline"], strict=True)]

@@ -10,6 +10,11 @@ delivery, so an in-process game exercises exactly the wire a multi-process one d
 Undecodable payloads are dropped, counted per key (:attr:`Bus.stats`) and logged once
 per key; the process keeps running.
 
+A subscription is delivered either by a callback (on ZenohBus, zenoh-python runs it on a
+Python thread of its own, woken for each sample) or, ``polled=True``, from a FIFO channel
+that the owner drains with :meth:`Bus.poll` in its own thread: the lockstep loops of the
+nodes and of sim take their inputs that way, once they wait for them.
+
 This module and the ``__main__`` shells are the only places that import zenoh.
 """
 

@@ -416,6 +416,7 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
             # (and before the liveliness token goes, or sim stops waiting for it)
             time.sleep(linger_s)
             break
+    bus.poll()   # what came after the last round (counted in the stats as received, as before)
     if code == 0 and stop.is_set() and not game_over.is_set():
         code = 130   # stopped before game over: not a finished node (a supervisor restarts it)
     if stats_path is not None:

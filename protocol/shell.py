@@ -274,7 +274,9 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
 
     for expr in subs:
         puts[expr] = Dedup().wrap(fresh_put)   # one per subscription: a message is delivered once per match
-        bus.subscribe(expr, puts[expr])
+        # polled: the loop takes the node's inputs itself (bus.poll) when a tick is in, instead of a Python
+        # thread woken for every message; the clock, events and liveliness still call back (they wake the loop)
+        bus.subscribe(expr, puts[expr], polled=True)
 
     def on_clock(rel: str, env: Envelope) -> None:
         if isinstance(env.msg, Tick) and env.src == "sim":
@@ -315,6 +317,7 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
     bus.declare_alive(role, node_id)
     log.info("%s joined game %r", node.name, bus.game)
     replay = durable.recover(replayed_put, realtime) if durable is not None else []
+    bus.poll()   # what arrived meanwhile goes through fresh_put now, with the checkpoint (if any) loaded
     if durable is not None and durable.restored_tick >= 0:   # what came before the checkpoint was loaded
         for rel, env in inbox.take_all():
             fresh_put(rel, env)
@@ -335,6 +338,7 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
             try:
                 tick = ticks.get(timeout=0.2)
             except queue.Empty:
+                bus.poll()   # (the channels' capacity is large; a quiet clock still empties them)
                 if finished():
                     break
                 gone = sim_gone[0]
@@ -366,7 +370,10 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
             # the Tick announces what is ready for it; wait for stragglers of other routes
             deadline = time.monotonic() + expect_timeout_s
             ask_at = time.monotonic() + 1.0 if durable is not None else math.inf
-            while inbox.missing(tick, subs) and time.monotonic() < deadline and not stop.is_set():
+            while True:
+                bus.poll()
+                if not inbox.missing(tick, subs) or time.monotonic() >= deadline or stop.is_set():
+                    break
                 if durable is not None and time.monotonic() >= ask_at:   # lost on the way? sim recorded it
                     ask_at = math.inf
                     durable.fill(replayed_put, done_seq)
@@ -376,6 +383,8 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
             short = inbox.missing(tick, subs)
             if short:
                 log.warning("%s: tick %d: %d announced message(s) never arrived; going on", node.name, tick.seq, short)
+        if realtime:
+            bus.poll()
         ready = inbox.take_all() if realtime else inbox.take_ready(tick)
         loop.mark("wait")
         outputs = node.on_tick(tick, ready)
@@ -407,6 +416,7 @@ def _loop(bus: Bus, node: Node, role: str, node_id: str | int, durable: Durabili
             # (and before the liveliness token goes, or sim stops waiting for it)
             time.sleep(linger_s)
             break
+    bus.poll()   # what came after the last round (counted in the stats as received, as before)
     if code == 0 and stop.is_set() and not game_over.is_set():
         code = 130   # stopped before game over: not a finished node (a supervisor restarts it)
     if stats_path is not None:

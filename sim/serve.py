@@ -28,7 +28,7 @@ import os
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -145,16 +145,19 @@ class Barrier:
             return self.live | self.required
 
     def wait(self, seq: int, expected: set[str], stop: StopFlag, timeout_s: float,
-             hold_s: float = 600.0) -> set[str]:
+             hold_s: float = 600.0, poll: Callable[[], object] | None = None) -> set[str]:
         """Block until every expected node that is still live (or required) acked ``seq``; returns the missing.
 
         While a required node is away (no token) the clock is held, logged when it starts
-        and ends; :class:`HeldTooLong` after ``hold_s`` of it.
+        and ends; :class:`HeldTooLong` after ``hold_s`` of it. ``poll`` is called while
+        waiting (outside the lock): at each ack and at least every 50 ms.
         """
         deadline = time.monotonic() + timeout_s
         held_since: float | None = None
-        with self.cond:
-            while True:
+        while True:
+            if poll is not None:
+                poll()
+            with self.cond:
                 acked = self.acks.get(seq, set())
                 missing = (expected & (self.live | self.required)) - acked
                 away = (missing & self.required) - self.live
@@ -240,9 +243,11 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
                     replay.add(rel, env, journal.append(rel, env))
                     recorded += 1
 
-        bus.subscribe("**", on_any)
+        # polled (drained by this thread while it waits for acks and inputs): no Python thread woken per
+        # message of the game; the acks still call back, they end the barrier's wait
+        bus.subscribe("**", on_any, polled=True)
         for expr, dd in inbox_dedups:
-            bus.subscribe(expr, dd.wrap(inbox.put))
+            bus.subscribe(expr, dd.wrap(inbox.put), polled=True)
         bus.subscribe("ack/*", barrier.on_ack)
         bus.subscribe("ack/*/*", barrier.on_ack)
         bus.watch_alive(barrier.on_alive)
@@ -276,18 +281,30 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
             outgoing = node.start()
             ticks = 0
         checkpoint_s = 0.0   # sim's own checkpoints (with the fsyncs): in metrics.json's run section
+        # where sim's loop spends its wall time (metrics.json's run section, "loop_wall_s")
+        phases = dict.fromkeys(("checkpoint", "publish", "barrier", "inputs", "advance"), 0.0)
+        pt = [time.perf_counter()]
+
+        def mark(phase: str) -> None:
+            now = time.perf_counter()
+            phases[phase] += now - pt[0]
+            pt[0] = now
+
         while True:
             if store is not None:
                 c0 = time.perf_counter()
+                bus.poll()   # the record of every input this round handled is in the journal before it is synced
                 with rec_lock:   # the journal up to this checkpoint survives what the checkpoint survives
                     if cfg.fsync:
                         journal.sync()
                     journal_bytes = journal.size
                 _save(store, run_id, node, outgoing, ticks + 1, bus._seq, journal_bytes)
                 checkpoint_s += time.perf_counter() - c0
+            mark("checkpoint")
             expected = barrier.snapshot()
             for rel, msg in outgoing:
                 bus.publish(rel, msg)
+            mark("publish")
             tick = outgoing[-1][1]
             assert isinstance(tick, Tick), "SimNode ends every round with its Tick"
             ticks += 1
@@ -296,9 +313,10 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
                 while not stop.is_set() and time.perf_counter() < due:
                     time.sleep(min(0.01, max(0.0, due - time.perf_counter())))
             else:
-                lost = barrier.wait(tick.seq, expected, stop, timeout_s=60.0, hold_s=cfg.hold_s)
+                lost = barrier.wait(tick.seq, expected, stop, timeout_s=60.0, hold_s=cfg.hold_s, poll=bus.poll)
                 if lost and not stop.is_set():
                     log.warning("tick %d: no ack from %s within 60 s (still live); going on", tick.seq, sorted(lost))
+            mark("barrier")
             if stop.is_set():
                 print("sim: interrupted", flush=True)
                 return 130
@@ -310,15 +328,24 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
                 fake = Tick(seq=tick.seq, t_s=tick.t_s + 1e-6, dt_s=tick.dt_s,
                                   expect=tuple(sorted(peer_pub.items())))
                 deadline = time.monotonic() + 5.0
-                while inbox.missing(fake, node.subscriptions()) and time.monotonic() < deadline:
+                while True:
+                    bus.poll()
+                    if not inbox.missing(fake, node.subscriptions()) or time.monotonic() >= deadline:
+                        break
                     time.sleep(0.0005)
+            else:
+                bus.poll()
+            mark("inputs")
             outgoing = node.advance(inbox.take_until(tick.t_s), peer_pub)
+            mark("advance")
         wall = time.perf_counter() - wall0
         time.sleep(0.2)  # stragglers of the last round (real time: no barrier)
+        bus.poll()
         with rec_lock:   # the record of the game: the file up to here (what comes later is not part of it)
             end, n_messages = journal.size, recorded
         stats = {"messages": n_messages, "dropped_at_sim": bus.stats.as_dict()["dropped"],
-                 "nodes_left": [n for _, n in barrier.left], "ticks": ticks}
+                 "nodes_left": [n for _, n in barrier.left], "ticks": ticks,
+                 "loop_wall_s": {k: round(v, 4) for k, v in phases.items()}}
         if store is not None:
             stats["sim_checkpoint_s"] = round(checkpoint_s, 3)
             stats["fsync"] = cfg.fsync

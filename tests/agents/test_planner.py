@@ -354,8 +354,11 @@ def test_planning_round_is_fast():
     d = Decomposition(100.0, 5.0, GATE, RECT, 10.0)
     rng = np.random.default_rng(0)
     ps = rng.random(400) * 0.1
-    t0 = time.perf_counter()
-    for _ in range(10):
+    # one round first, untimed: the first call of each compiled kernel loads it from numba's cache
+    # (~0.3 s; alone in a fresh process, as `make test` runs this guard, it was inside the ten rounds)
+    for i in range(11):
+        if i == 1:
+            t0 = time.perf_counter()
         cts = [c_target((30.0, 50.0), (1.0, 0.0), 10.0, 10.0, 1.0, 1.5, 1.0)]
         pr, _ = observation_labels(d, cts)
         detection_channel(d, d.cell_of((5.0, 5.0)), ps, pr, 1.0, 1.0, 0.01)

@@ -129,6 +129,7 @@ def test_bridge_flies_the_plan_through_mavlink_only(procs, game: Game) -> None:
     assert st is not None and st.state == "up" and "flying wp 3/3" in st.detail
 
 
+@pytest.mark.serial  # the link is down 2.7-3.6 s after the last heartbeat, in wall time
 def test_link_loss_reconnect_and_resume(procs, game: Game) -> None:
     """Hung autopilot: down after 3 s without heartbeat; killed and restarted: reconnect, re-arm, resume."""
     port = free_port()

@@ -230,50 +230,20 @@ class SearchMemory:
         """
         return np.asarray(self._seen_grid(disks)[self.row, self.col])
 
-    def _seen_grid(self, disks: ArrayLike, method: str = "auto") -> NDArray[np.bool_]:
-        """:meth:`in_view` on the ``(row, col)`` lattice, by one of three computations with the same result.
+    def _seen_grid(self, disks: ArrayLike) -> NDArray[np.bool_]:
+        """:meth:`in_view` on the ``(row, col)`` lattice (False off the free points).
 
-        ``"dense"``: every point against every disk, one ``points x disks`` array. ``"window"``: the lattice
-        is regular (column ``c`` at ``x = (c + 1/2) h``), so the points that can lie in a disk are those of
-        the index window of its bounding box; the window is widened by one point on each side, so that
-        rounding cannot leave out a point the float64 test would accept, and every point in it takes the
-        same test as in the dense array, with the same operands. All disks share one window size (the
-        largest, at most the lattice); a window that runs past the lattice edge is shifted inside it
-        (a point tested twice does not change an "any"). ``"auto"`` (what the memory uses): the windows,
-        one per disk, compiled (:func:`agents.search_memory_kernels.seen_grid`); a disk with a non-finite
-        value tests every point. The numpy forms stay as the references the tests compare it with.
+        The lattice is regular (column ``c`` at ``x = (c + 1/2) h``), so the points that can lie in a
+        disk are those of the index window of its bounding box, widened by one point on each side so
+        that rounding cannot leave out a point the float64 test would accept; every point in a window
+        takes the same test as in a dense ``points x disks`` array, with the same operands, so the mask
+        is the dense test's. One window per disk, compiled (:func:`agents.search_memory_kernels.seen_grid`);
+        a disk with a non-finite value tests every point. The tests compare it with the dense test.
         """
         d = np.asarray(disks, dtype=float).reshape(-1, 3)
-        n, h = self.n, self.step
-        seen = np.zeros((n, n), dtype=bool)
         if not len(d):
-            return seen
-        if method == "auto":
-            return np.asarray(_mk.seen_grid(self._gx, self._gy, np.ascontiguousarray(d), float(h)))
-        x, y, r2 = d[:, 0], d[:, 1], d[:, 2] ** 2
-        if method == "dense":
-            dx = self.points[:, 0, None] - x[None, :]
-            dy = self.points[:, 1, None] - y[None, :]
-            hit = np.any(dx * dx + dy * dy <= r2[None, :], axis=1)
-            seen[self.row[hit], self.col[hit]] = True
-            return seen
-        reach = np.abs(d[:, 2])  # the test squares r: a negative radius reaches as far as its absolute value
-        with np.errstate(invalid="ignore"):  # inf - inf
-            box = np.floor((np.stack([x, y]) - reach) / h - 0.5) - 1.0        # first column / row, (2, disk)
-            top = np.ceil((np.stack([x, y]) + reach) / h - 0.5) + 1.0         # last
-        # a NaN disk contains no point, whatever window it tests; +-inf into the index range
-        box = np.minimum(np.maximum(np.nan_to_num(box, nan=0.0), 0.0), n - 1.0)
-        top = np.minimum(np.maximum(np.nan_to_num(top, nan=0.0), 0.0), n - 1.0)
-        size = np.maximum(top - box, 0.0).max(axis=1).astype(np.int64) + 1      # (kc, kr)
-        first = box.astype(np.int64)
-        cols = np.minimum(first[0][:, None] + np.arange(size[0])[None, :], n - 1)   # (disk, kc)
-        rows = np.minimum(first[1][:, None] + np.arange(size[1])[None, :], n - 1)   # (disk, kr)
-        flat = (rows * n)[:, :, None] + cols[:, None, :]                             # (disk, kr, kc)
-        dx = self._gx.ravel()[flat] - x[:, None, None]
-        dy = self._gy.ravel()[flat] - y[:, None, None]
-        hit = dx * dx + dy * dy <= r2[:, None, None]
-        seen.ravel()[flat[hit]] = True
-        return seen
+            return np.zeros((self.n, self.n), dtype=bool)
+        return np.asarray(_mk.seen_grid(self._gx, self._gy, np.ascontiguousarray(d), float(self.step)))
 
     def _move(self, dt: float) -> None:
         """The motion of ``u`` over ``dt`` (module docstring): first-order upwind sub-steps and the

@@ -215,13 +215,12 @@ def _random_disks(rng: np.random.Generator, mem: SearchMemory, count: int) -> np
     return np.column_stack([xy, r])
 
 
-def _mask(mem: SearchMemory, disks: np.ndarray, method: str) -> np.ndarray:
-    return np.asarray(mem._seen_grid(disks, method)[mem.row, mem.col])
+def _mask(mem: SearchMemory, disks: np.ndarray) -> np.ndarray:
+    return np.asarray(mem._seen_grid(disks)[mem.row, mem.col])
 
 
-@pytest.mark.parametrize("method", ["window", "dense", "auto"])
 @pytest.mark.parametrize("path", [PAPER, SPARSE, SMALL])
-def test_in_view_by_disk_windows_equals_the_dense_test_on_random_layouts(path: str, method: str) -> None:
+def test_in_view_by_disk_windows_equals_the_dense_test_on_random_layouts(path: str) -> None:
     mem = SearchMemory(scenario.load(path))           # with the scenario's obstacles: points missing from the lattice
     rng = np.random.default_rng(7)
     for trial in range(60):
@@ -230,17 +229,17 @@ def test_in_view_by_disk_windows_equals_the_dense_test_on_random_layouts(path: s
             disks = np.vstack([disks, disks + [0.3 * mem.step, -0.2 * mem.step, 0.0]])
         if trial % 4 == 0:                            # small FOVs only: "auto" takes the windows
             disks[:, 2] = np.minimum(disks[:, 2], 2.0 * mem.step)
-        np.testing.assert_array_equal(_mask(mem, disks, method), _dense_in_view(mem.points, disks))
+        np.testing.assert_array_equal(_mask(mem, disks), _dense_in_view(mem.points, disks))
     odd = np.array([[np.nan, 5.0, 3.0], [5.0, 5.0, np.nan], [5.0, 5.0, -7.0], [5.0, np.inf, 3.0],
                     [50.0, 50.0, np.inf], [np.inf, 5.0, np.inf], [-1e6, 5.0, 1e6 + 20.0]])
     for row in odd:                                   # one at a time, and all together
-        np.testing.assert_array_equal(_mask(mem, row[None], method), _dense_in_view(mem.points, row[None]))
-    np.testing.assert_array_equal(_mask(mem, odd, method), _dense_in_view(mem.points, odd))
-    assert not _mask(mem, np.empty((0, 3)), method).any()
-    assert _mask(mem, np.array([[50.0, 50.0, 0.0]]), method).sum() == 0    # no point at (50, 50) on a 5 m lattice
+        np.testing.assert_array_equal(_mask(mem, row[None]), _dense_in_view(mem.points, row[None]))
+    np.testing.assert_array_equal(_mask(mem, odd), _dense_in_view(mem.points, odd))
+    assert not _mask(mem, np.empty((0, 3))).any()
+    assert _mask(mem, np.array([[50.0, 50.0, 0.0]])).sum() == 0    # no point at (50, 50) on a 5 m lattice
     p = mem.points[3]
-    assert _mask(mem, np.array([[p[0], p[1], 0.0]]), method).sum() == 1    # a zero-radius disk on a point sees it
-    np.testing.assert_array_equal(mem.in_view(odd), _mask(mem, odd, method))
+    assert _mask(mem, np.array([[p[0], p[1], 0.0]])).sum() == 1    # a zero-radius disk on a point sees it
+    np.testing.assert_array_equal(mem.in_view(odd), _mask(mem, odd))
 
 
 def test_advance_multiplies_the_same_points_as_the_dense_update_bit_for_bit() -> None:

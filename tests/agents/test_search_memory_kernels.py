@@ -119,4 +119,9 @@ def test_compiled_scan_mask_equals_the_dense_test_on_a_large_lattice() -> None:
         disks = np.column_stack([rng.uniform(-30, 330, (count, 2)), rng.choice([0.0, 5.0, 10.0, 20.0, 400.0], count)])
         on = rng.integers(0, len(mem.points), len(disks[::7]))
         disks[::7, 2] = np.hypot(*(mem.points[on] - disks[::7, :2]).T)   # reaching exactly a point
-        np.testing.assert_array_equal(mem._seen_grid(disks), mem._seen_grid(disks, "dense"))
+        dx = mem.points[:, 0, None] - disks[None, :, 0]
+        dy = mem.points[:, 1, None] - disks[None, :, 1]
+        dense = np.zeros((mem.n, mem.n), dtype=bool)        # every point against every disk, off the points False
+        hit = np.any(dx * dx + dy * dy <= disks[None, :, 2] ** 2, axis=1)
+        dense[mem.row[hit], mem.col[hit]] = True
+        np.testing.assert_array_equal(mem._seen_grid(disks), dense)

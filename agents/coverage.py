@@ -272,19 +272,18 @@ _LATTICE_TOL = 1e-9        # metres: a relative vector this close to the lattice
 _LATTICE_MAX_TABLE = 1 << 22  # entries of the per-vector table (32 MB)
 
 
-class _CandKey:
-    """A candidate set's content as a hashable key (the bytes of its coordinates): what is pure in
-    the candidates alone (their lattice, their map, which f_p points they reach) is memoised under it,
-    since a planner asks with the same cells every round."""
+#: a candidate set's content as a hashable key: its shape and the bytes of its coordinates
+_CandKey = tuple[tuple[int, ...], bytes]
 
-    __slots__ = ("key",)
 
-    def __init__(self, cand: FloatArray) -> None:
-        self.key = (cand.shape, cand.tobytes())
+def _cand_key(cand: FloatArray) -> _CandKey:
+    """What is pure in the candidates alone (their lattice, their map, which f_p points they reach)
+    is memoised under this key, since a planner asks with the same cells every round."""
+    return (cand.shape, cand.tobytes())
 
 
 @functools.lru_cache(maxsize=64)
-def _cand_step(key: tuple[tuple[int, ...], bytes]) -> float | None:
+def _cand_step(key: _CandKey) -> float | None:
     """The lattice step g of :func:`_lattice` if the candidates' columns lie on a lattice of that step
     (``len >= 64``), else None: the part of :func:`_lattice` that depends on the candidates alone."""
     cand = np.frombuffer(key[1], dtype=float).reshape(key[0])
@@ -313,7 +312,7 @@ def _lattice(cand: FloatArray, pts: FloatArray, R: float, H: int,
     """
     if len(cand) < 64 or len(pts) == 0:
         return None
-    g = _cand_step((ckey or _CandKey(cand)).key)
+    g = _cand_step(ckey or _cand_key(cand))
     if g is None:
         return None
     n = int(math.ceil(R / g)) + 2
@@ -562,7 +561,7 @@ def detection_gain(sensors: ArrayLike, i: int, candidates: ArrayLike, free_point
     th = _thetas(prior.heading_rad, n_theta)
     reach = prior.speed_mps[1] * max(prior.durations_s)
     R = r_i + reach
-    ckey = _CandKey(cand)
+    ckey = _cand_key(cand)
     centres = np.ascontiguousarray(np.vstack([cand, sen[i:i + 1, :2]]))  # the candidates, then where i is now
     sub = np.flatnonzero(_within(pts_all, centres, float(R), ckey))
     pts, w = np.ascontiguousarray(pts_all[sub]), np.ascontiguousarray(w_all[sub])
@@ -639,7 +638,7 @@ def _walk_gain(cand: FloatArray, pts: FloatArray, w: FloatArray, B: FloatArray, 
     g, offx, offy = lat
     n = int(math.ceil(R / g)) + 2
     px0, py0 = float(pts[:, 0].min()), float(pts[:, 1].min())
-    cm = _cand_map((ckey or _CandKey(cand)).key, px0, py0, offx, offy, g, 4 * len(cand) + _WALK_MAP_SLACK)
+    cm = _cand_map(ckey or _cand_key(cand), px0, py0, offx, offy, g, 4 * len(cand) + _WALK_MAP_SLACK)
     if cm is None:
         return None
     cmap, slot, ci0, cj0, cnj = cm
@@ -650,7 +649,7 @@ def _walk_gain(cand: FloatArray, pts: FloatArray, w: FloatArray, B: FloatArray, 
 
 
 @functools.lru_cache(maxsize=64)
-def _cand_map(key: tuple[tuple[int, ...], bytes], px0: float, py0: float, offx: float, offy: float,
+def _cand_map(key: _CandKey, px0: float, py0: float, offx: float, offy: float,
               g: float, limit: int) -> tuple[NDArray[np.int64], NDArray[np.int64], int, int, int] | None:
     """The candidates' lattice map of :func:`agents.coverage_kernels.gain_scatter` (``cmap``, and per
     candidate the index of the candidate whose value it takes, ``ci0``, ``cj0``, ``cnj``), or None when it
@@ -688,7 +687,7 @@ def _within(pts: FloatArray, centres: FloatArray, R: float, ckey: _CandKey) -> N
     x0, y0 = float(cand[:, 0].min()), float(cand[:, 1].min())
     if not (float(own[0]) >= x0 and float(own[1]) >= y0 and math.isfinite(R) and R > 0):
         return np.asarray(_k.within(pts, centres, R))
-    mask = _cand_within(ckey.key, pts.shape, pts.tobytes(), R)
+    mask = _cand_within(ckey, pts.shape, pts.tobytes(), R)
     R2 = (R + 1e-9) * (R + 1e-9)
     ox = int((float(own[0]) - x0) / R)
     oy = int((float(own[1]) - y0) / R)
@@ -701,7 +700,7 @@ def _within(pts: FloatArray, centres: FloatArray, R: float, ckey: _CandKey) -> N
 
 
 @functools.lru_cache(maxsize=64)
-def _cand_within(key: tuple[tuple[int, ...], bytes], shape: tuple[int, ...], pts: bytes, R: float) -> NDArray[np.bool_]:
+def _cand_within(key: _CandKey, shape: tuple[int, ...], pts: bytes, R: float) -> NDArray[np.bool_]:
     """:func:`agents.coverage_kernels.within` of the candidates alone (memoised, read-only)."""
     cand = np.frombuffer(key[1], dtype=float).reshape(key[0])
     mask = np.asarray(_k.within(np.frombuffer(pts, dtype=float).reshape(shape), np.ascontiguousarray(cand), R))

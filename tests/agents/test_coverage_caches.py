@@ -82,7 +82,7 @@ def test_within_of_candidates_and_own_position_is_the_kernels_mask():
     cells = _grid(300.0, 5.0)
     keep = rng.random(len(cells)) < 0.7
     cand = np.ascontiguousarray(cells[keep & (cells[:, 0] > 20) & (cells[:, 1] > 30)])
-    ckey = coverage._CandKey(cand)
+    ckey = coverage._cand_key(cand)
     R = 27.5
     owns = np.vstack([rng.uniform(-10, 310, (40, 2)),
                       [[cand[:, 0].min(), cand[:, 1].min()], [cand[:, 0].min() - 1e-9, 100.0],

@@ -239,6 +239,12 @@ class Decomposition:
         return self._directed
 
     @cached_property
+    def adjacency_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(indptr, nbr)`` of the CSR adjacency as contiguous int64 arrays (for the compiled searches)."""
+        return (np.ascontiguousarray(self._csr.indptr, dtype=np.int64),
+                np.ascontiguousarray(self._csr.nbr, dtype=np.int64))
+
+    @cached_property
     def adjacency_lists(self) -> tuple[list[int], list[int]]:
         """``(indptr, nbr)`` of the CSR adjacency as Python lists (for heapq searches)."""
         return self._csr.indptr.tolist(), self._csr.nbr.tolist()

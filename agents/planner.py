@@ -187,23 +187,12 @@ def astar_channel(
         raise NoChannel(f"cells {start} and {goal} are in different components of G", start=start, goal=goal)
     if start == goal:
         return [start]
-    indptr, nbr = _csr_arrays(decomp)
+    indptr, nbr = decomp.adjacency_arrays
     path = _gk.astar(indptr, nbr, np.ascontiguousarray(arc_cost, dtype=float),
                      np.ascontiguousarray(heuristic, dtype=float), start, goal)
     if not len(path):
         raise NoChannel(f"no channel from cell {start} to cell {goal}", start=start, goal=goal)
     return [int(c) for c in path]
-
-
-def _csr_arrays(decomp: Decomposition) -> tuple[np.ndarray, np.ndarray]:
-    """``(indptr, nbr)`` of the CSR adjacency as int64 arrays, for the compiled searches
-    (kept in the decomposition's cache: its graph never changes)."""
-    csr: tuple[np.ndarray, np.ndarray] | None = decomp._cache.get("csr_arrays")
-    if csr is None:
-        indptr, nbr = decomp.adjacency_lists
-        csr = (np.asarray(indptr, dtype=np.int64), np.asarray(nbr, dtype=np.int64))
-        decomp._cache["csr_arrays"] = csr
-    return csr
 
 
 # ---------------------------------------------------------------------- detection, eq. (23)
@@ -282,7 +271,7 @@ def detection_values(decomp: Decomposition, start_cell: int, ps_cell: ArrayLike,
     ps = _cell_array(decomp, ps_cell, "ps_cell")
     start = _start_cell(decomp, start_cell)
     cost, shift = detection_arc_costs(decomp, p_r, w_r, w_d)
-    indptr, nbr = _csr_arrays(decomp)
+    indptr, nbr = decomp.adjacency_arrays
     g, parent, h = _gk.dijkstra(indptr, nbr, np.ascontiguousarray(cost, dtype=float), start)
     reach = np.isfinite(g)
     shifted = np.where(reach, w_s * (ps - ps[start]) - g, -np.inf)

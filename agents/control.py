@@ -94,7 +94,8 @@ class ControlParams:
 
 def wrap_angle(a: ArrayLike) -> np.ndarray:
     """Wrap angles to ``[-pi, pi)``."""
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+    wrapped: np.ndarray = (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+    return wrapped
 
 
 # ---------------------------------------------------------------------- eq. (1)

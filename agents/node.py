@@ -1,4 +1,4 @@
-"""The sensor agent: one sensor's logic, pure (DESIGN.md "agents.sensor --id i").
+"""The sensor agent: one sensor's logic, pure (docs/architecture.md "agents.sensor --id i").
 
 Each tick the agent
 

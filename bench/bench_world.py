@@ -1,10 +1,11 @@
 """Benchmark World.step (helper script, not part of the project)."""
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, "/work/main")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the tree this script is in
 from sim.targets import TargetParams, spawn_targets
 from sim.world import UavSpec, UgvSpec, World
 

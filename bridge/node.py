@@ -1,6 +1,6 @@
 """The bridge's pure logic: decoded MAVLink telemetry + Plans + time in, actions out.
 
-No sockets, no pymavlink, no zenoh (DESIGN.md rule 1). The shell (:mod:`bridge.__main__`)
+No sockets, no pymavlink, no zenoh (docs/architecture.md rule 1). The shell (:mod:`bridge.__main__`)
 turns MAVLink frames into the telemetry events below (:mod:`bridge.mavlink_io` does the
 decoding), feeds them to :class:`BridgeNode` with the monotonic time, and executes what
 comes back: MAVLink actions go out through :mod:`bridge.mavlink_io`, :class:`Publish`
@@ -31,8 +31,8 @@ What the node does, in order, and again after every link loss:
 7. publishes ``Pose(source="mavlink")`` for every GLOBAL_POSITION_INT (requested at 10 Hz)
    and ``LinkStatus`` on every change of state or phase and at 1 Hz.
 
-Where the measurements of a real ArduCopter (``ARDUCOPTER.md`` beside the design
-document) and the issue text differ, the measurements win. Each place:
+Where the measurements of a real ArduCopter (``docs/mavlink.md``)
+and the issue text differ, the measurements win. Each place:
 
 * **SET_MODE gets no COMMAND_ACK** (measured) -- the issue speaks of "COMMAND_ACK results"
   for mode changes. The node changes mode with MAV_CMD_DO_SET_MODE, which *is* ACKed, and

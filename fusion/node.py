@@ -1,4 +1,4 @@
-"""The fusion / coordinator node (DESIGN.md "fusion").
+"""The fusion / coordinator node (docs/architecture.md "fusion").
 
 Keeps the Kalman tracks from detections alone (never truth), labels them partially or
 fully observed (k distinct sensors), computes the initial deployment X0* (eq. 22) in the
@@ -70,7 +70,7 @@ def deployment(scenario: Scenario) -> dict[int, tuple[float, float]]:
     if scenario.placement.mode == "given":
         return {s.id: (s.x_m, s.y_m) for s in scenario.sensors}
     # X0* depends on the scenario alone; it takes a fraction of a second (compiled P_S), so it
-    # is computed by each node that asks, with no module-level cache (DESIGN.md rule 7)
+    # is computed by each node that asks, with no module-level cache (docs/architecture.md rule 7)
     xy = _deployment(scenario)
     return {s.id: (float(xy[j, 0]), float(xy[j, 1])) for j, s in enumerate(scenario.sensors)}
 

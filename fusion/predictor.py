@@ -40,7 +40,8 @@ def cv_transition(dt_s: float) -> np.ndarray:
 def cv_process_noise(dt_s: float, q: float) -> np.ndarray:
     """Process noise ``Q(dt)`` of continuous white-noise acceleration, shape (4, 4)."""
     a, b, c = dt_s**3 / 3.0, dt_s**2 / 2.0, dt_s
-    return q * np.block([[a * _I2, b * _I2], [b * _I2, c * _I2]])
+    Q: np.ndarray = q * np.block([[a * _I2, b * _I2], [b * _I2, c * _I2]])
+    return Q
 
 
 def predict(x: np.ndarray, P: np.ndarray, dt_s: float, q: float) -> tuple[np.ndarray, np.ndarray]:

@@ -5,7 +5,7 @@ ArduCopter flight modes (``HEARTBEAT.custom_mode``) and which of them need a pos
 estimate, the SITL conventions for where instance ``i`` listens and which system id it
 has, and MAVLink 2 signing (key files and the timestamp). Plain Python, no pymavlink
 (tests check the numbers against pymavlink's). Measured behaviour of a real ArduCopter
-SITL is described in ``ARDUCOPTER.md`` beside the design document.
+SITL is described in ``docs/mavlink.md``.
 
 >>> mode_name(4), mode_name(None), mode_name(99)
 ('GUIDED', '?', 'mode99')

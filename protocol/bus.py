@@ -1,6 +1,6 @@
 """The bus: how node messages travel. ``MemoryBus`` in one process, ``ZenohBus`` across.
 
-Nodes never see a bus; their shells do (DESIGN.md rule 1). A bus publishes a
+Nodes never see a bus; their shells do (docs/architecture.md rule 1). A bus publishes a
 :class:`~protocol.messages.Message` under a key *relative* to the game
 (``sensor/3/cmd``), stamping the envelope with the node's name and its own sequence
 number, and hands subscribers decoded :class:`~protocol.messages.Envelope` objects.
@@ -99,7 +99,7 @@ class Bus(ABC):
         """Why a decoded message is dropped (None: delivered); a function of the key and the envelope alone."""
         if isinstance(env, WireError):
             return str(env)
-        return source_problem(rel_key, env)  # defence in depth behind the router's ACL (DESIGN.md rule 9)
+        return source_problem(rel_key, env)  # defence in depth behind the router's ACL (docs/architecture.md rule 9)
 
     def _deliver_decoded(self, rel_key: str, env: Envelope | WireError, handler: Handler) -> None:
         self._deliver_checked(rel_key, env, self._verdict(rel_key, env), handler)
@@ -193,7 +193,7 @@ class MemoryHub:
 
 
 class MemoryBus(Bus):
-    """In-process bus for tests and Monte Carlo batches (DESIGN.md rule 1)."""
+    """In-process bus for tests and Monte Carlo batches (docs/architecture.md rule 1)."""
 
     def __init__(self, hub: MemoryHub, game: str, node: str) -> None:
         super().__init__(game, node)

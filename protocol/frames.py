@@ -1,6 +1,6 @@
 """Coordinate frames of the contract: the AOI frame <-> WGS84 <-> local NED, through the scenario's origin.
 
-DESIGN.md rule 4: the AOI frame is x east, y north, metres, origin at the AOI's
+docs/architecture.md rule 4: the AOI frame is x east, y north, metres, origin at the AOI's
 south-west corner; MAVLink local NED is north = y, east = x, down = -altitude. The
 scenario gives the geodetic origin (latitude, longitude, altitude AMSL) of the south-west
 corner, so

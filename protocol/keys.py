@@ -1,4 +1,4 @@
-"""Zenoh key expressions of a game (DESIGN.md "Key expressions").
+"""Zenoh key expressions of a game (docs/architecture.md "Key expressions").
 
 Every key lives under ``mtt/<game>/``. Nodes speak in *relative* keys
 (``sensor/3/cmd``); the bus prefixes the game. One place builds them, so that a typo

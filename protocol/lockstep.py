@@ -1,4 +1,4 @@
-"""Lockstep: the node contract and the in-process driver (DESIGN.md rules 1-2).
+"""Lockstep: the node contract and the in-process driver (docs/architecture.md rules 1-2).
 
 A node is a pure object: it names the keys it listens to, and for each :class:`Tick` it
 takes the inputs that are *ready* for that tick, sorted by ``(t_s, src, seq)``, and

@@ -6,12 +6,12 @@ Every message on the bus is one of the dataclasses below, encoded as a msgpack m
 
 ``_src`` and ``_seq`` form the envelope: the publishing node's name and its own monotone
 counter, so that a receiver can order its inputs by ``(t_s, src, seq)`` whatever the
-transport did (DESIGN.md rule 2). Units and frames are in the field names (AOI frame:
+transport did (docs/architecture.md rule 2). Units and frames are in the field names (AOI frame:
 x east, y north, metres, origin at the south-west corner).
 
 Decoding validates everything (type, finite numbers, ranges, sizes) and raises
 :class:`WireError` and nothing else, so a node can drop and count a bad message and
-keep running (DESIGN.md rule 3).
+keep running (docs/architecture.md rule 3).
 """
 
 from __future__ import annotations
@@ -412,7 +412,7 @@ class Envelope:
         return float(getattr(self.msg, "t_s", 0.0))
 
     def sort_key(self) -> tuple[float, str, int]:
-        """Order of handling inside one tick (DESIGN.md rule 2)."""
+        """Order of handling inside one tick (docs/architecture.md rule 2)."""
         return (self.t_s, self.src, self.seq)
 
 
@@ -629,7 +629,7 @@ class TruthSensor(Message):
 
 @dataclass(frozen=True)
 class Truth(Message):
-    """Ground truth, for the recorder and renderer only (DESIGN.md rule 5)."""
+    """Ground truth, for the recorder and renderer only (docs/architecture.md rule 5)."""
 
     t_s: float = _field("float", **TIME)
     targets: tuple[TruthTarget, ...] = _field("records", of=TruthTarget)

@@ -1,4 +1,4 @@
-"""Who may do what in a game: each process's rights, declared once (DESIGN.md rule 9).
+"""Who may do what in a game: each process's rights, declared once (docs/architecture.md rule 9).
 
 One table says, per role and id, which keys a process publishes, subscribes to,
 declares liveliness tokens on, queries and serves. Two things are derived from it:

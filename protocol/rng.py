@@ -1,4 +1,4 @@
-"""Every random stream of a game, by name: which seed feeds what (DESIGN.md rules 7 and 11).
+"""Every random stream of a game, by name: which seed feeds what (docs/architecture.md rules 7 and 11).
 
 A game is seeded by the scenario's ``game.seed`` and the run seed. Each consumer of
 randomness draws from its own stream, derived here and nowhere else, so that what one

@@ -1,6 +1,6 @@
 """Batches of games on Dask distributed, and the statistics a comparison of strategies needs.
 
-Engine (DESIGN.md "sim batch"): one task per (scenario, strategy, seed) game, run by
+Engine (docs/architecture.md "sim batch"): one task per (scenario, strategy, seed) game, run by
 :func:`play_one` on a Dask worker, which receives the scenario's *contents* (TOML text),
 never a path; nothing relies on fork. By default a local cluster in this process
 (:class:`distributed.LocalCluster`, spawned worker processes, no dashboard); with an
@@ -8,7 +8,7 @@ address, an existing cluster (``dask scheduler`` / ``dask worker``, dask-jobqueu
 game's line is appended to ``games.jsonl`` as it finishes; ``resume`` skips games already
 there.
 
-Statistics (DESIGN.md rule 11), per scenario and strategy, over seeds:
+Statistics (docs/architecture.md rule 11), per scenario and strategy, over seeds:
 
 * every per-game scalar (capture ratio, GOSPA, OSPA, coverage, false tracks, distance,
   ...): mean and 95% percentile-bootstrap interval over seeds (:func:`bootstrap_ci`);

@@ -1,7 +1,7 @@
 """Metrics of one game, rebuilt from the record alone (so ``sim replay`` equals the live run).
 
 :func:`build_metrics` takes every message of a game (any order: it sorts them by
-``(t_s, src, seq)``, the handling order of DESIGN.md rule 2) and returns the content of
+``(t_s, src, seq)``, the handling order of docs/architecture.md rule 2) and returns the content of
 ``metrics.json``. Every tick at which sim published the truth and fusion its tracks is
 one sample; fusion's *confirmed* tracks (``partial`` or ``full``; the tentative ones it also
 publishes, for the planner, are left out) are compared with the *live* targets (state ``active``) at the same time:

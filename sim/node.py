@@ -1,4 +1,4 @@
-"""The sim node: the only owner of ground truth (DESIGN.md "Processes", rule 5).
+"""The sim node: the only owner of ground truth (docs/architecture.md "Processes", rule 5).
 
 Each round it takes the inputs of the previous round (UGV commands, UAV plans or
 autopilot poses, the coordinator's deployment), advances the :class:`~sim.world.World`

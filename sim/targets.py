@@ -365,7 +365,7 @@ def step_targets(
     ``rng`` is one generator shared by all targets, or one per target (same
     order as ``targets``): with one stream per target, a target's path depends on
     its own stream and the obstacles alone, not on which other targets are still
-    active (paired seeds, DESIGN.md rule 11).
+    active (paired seeds, docs/architecture.md rule 11).
     """
     n = len(targets)
     if n == 0:

@@ -1,6 +1,6 @@
 """The layering holds: walks the AST of every module and fails naming the file, the line and the import.
 
-Layers (DESIGN.md "Layout" and rule 1):
+Layers (docs/architecture.md "Layout" and rule 1):
 
 * ``protocol`` (the contract) imports none of the other packages;
 * ``agents`` and ``fusion`` (the method) never import ``sim``, ``bridge``, ``deploy`` or ``viz``;
@@ -55,7 +55,7 @@ FORBIDDEN_PACKAGES = {
 }
 
 # (path prefix, module) moves of the mavlink engineer (issue 7), landed and tested apart so
-# they stay done: bridge/geo.py became protocol/frames.py (DESIGN.md rule 4: the frames are
+# they stay done: bridge/geo.py became protocol/frames.py (docs/architecture.md rule 4: the frames are
 # part of the contract); the signing-key loader the simulated autopilot borrowed from
 # bridge/mavlink_io.py went to protocol/ardupilot.py with the one copy of the signing
 # helpers; sim/autopilot.py became a package whose parser lives in sim/autopilot/__main__.py.
@@ -128,7 +128,7 @@ def violations(path: Path) -> list[Violation]:
             found.append(Violation(rel, line, mod, f"{own} never imports {top}"))
         elif top in ("argparse", "zenoh", "pymavlink", "matplotlib") and not may_import(rel, top):
             found.append(Violation(rel, line, mod, f"algorithms never import {top}: only shells and edges do "
-                                                   f"(DESIGN.md rule 1; tests/test_layering.py lists them)"))
+                                                   f"(docs/architecture.md rule 1; tests/test_layering.py lists them)"))
     return found
 
 

@@ -23,7 +23,7 @@ recorder sees) into what the paper's figures show and turns it into :class:`View
                                 detections, P_S (eq. 19; sampled as ``metrics.json`` does)
 ==============================  =============================================================
 
-Frames: every scene entity is in frame ``aoi`` (x east, y north, metres, z up; DESIGN.md
+Frames: every scene entity is in frame ``aoi`` (x east, y north, metres, z up; docs/architecture.md
 rule 4). WGS84 goes through the scenario's geodetic origin (:mod:`protocol.frames`).
 
 One *frame* of the dynamic topics is made per game tick: :meth:`GameView.feed` returns it

@@ -1,6 +1,6 @@
 """Shapes for the 3D view, as plain numpy arrays (no Foxglove types: easy to test).
 
-AOI frame (DESIGN.md rule 4): x east, y north, metres; z up. Foxglove's 3D panel uses the
+AOI frame (docs/architecture.md rule 4): x east, y north, metres; z up. Foxglove's 3D panel uses the
 same right-handed convention (x forward, y left, z up), so AOI coordinates go in as they are.
 """
 

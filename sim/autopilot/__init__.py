@@ -28,8 +28,8 @@ and _GLOBAL_INT, REQUEST_DATA_STREAM, PARAM_REQUEST_LIST / READ / SET, TIMESYNC 
 mission protocol for an (empty) mission. Optional MAVLink 2 signing (``--signing-key``):
 everything sent is signed, everything unsigned is dropped.
 
-Behaviour follows the measurements of a real ArduCopter SITL (``ARDUCOPTER.md`` beside
-the design document) wherever they and the issue text differ. Each place:
+Behaviour follows the measurements of a real ArduCopter SITL (``docs/mavlink.md``)
+wherever they and the issue text differ. Each place:
 
 * **GCS failsafe.** The issue: "no companion heartbeat for FS_GCS_TIMEOUT -> LOITER, or
   RTL if configured". Measured: heartbeats from the companion (1/191) never count; only

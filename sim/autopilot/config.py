@@ -27,7 +27,7 @@ class AutopilotError(MttError):
 class BootTiming:
     """Boot-clock instants of the estimator's milestones, and the takeoff spool-up.
 
-    Measured on ArduCopter SITL (``ARDUCOPTER.md``, both recordings; boot clock):
+    Measured on ArduCopter SITL (``docs/mavlink.md``, both recordings; boot clock):
 
     ``ahrs_s``: EKF3 initialised and active (before it: "Arm: AHRS: not using configured AHRS
     type"); ``attitude_s``: tilt alignment complete (before it: "Arm: EKF attitude is bad");
@@ -64,7 +64,7 @@ class BootTiming:
 
     @classmethod
     def sitl(cls) -> BootTiming:
-        """The measured ArduCopter SITL values (ARDUCOPTER.md)."""
+        """The measured ArduCopter SITL values (docs/mavlink.md)."""
         return cls()
 
     @classmethod

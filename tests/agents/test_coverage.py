@@ -488,10 +488,10 @@ def _walk_inputs(sensors, i, cand, pts_all, w_all, prior, n_theta):
 @pytest.mark.parametrize("heading", [(-math.pi / 2, math.pi / 2), (-math.pi, math.pi)])
 @pytest.mark.parametrize("cell,n_theta", [(5.0, 32), (2.5, 32), (1.0, 128), (5.0, 128), (5.0, 48), (2.5, 48)])
 @pytest.mark.parametrize("seed", [41, 42])
-def test_point_walk_equals_the_candidate_walks_bit_for_bit(seed, cell, n_theta, heading):
+def test_point_walk_equals_the_candidate_walks_to_rounding(seed, cell, n_theta, heading):
     """gain_scatter (each point adds its term to the candidates around it, early exits, zero
     weights skipped) against the per-candidate walks it replaces: gain_lattice (f_p on the cell
-    lattice) and gain_local on the lattice (f_p coarser): the same floating-point numbers."""
+    lattice) and gain_local on the lattice (f_p coarser): the same sums to rounding."""
     rng = np.random.default_rng(seed)
     L = 60.0
     sensors = np.column_stack([rng.uniform(0, L, (7, 2)), rng.choice([6.0, 10.0, 20.0], 7)])
@@ -517,11 +517,14 @@ def test_point_walk_equals_the_candidate_walks_bit_for_bit(seed, cell, n_theta, 
     got = coverage._walk_gain(cand, pts, w, B, r_i, R, lat, prior, n_theta, dense)
     assert got is not None
     assert np.ptp(ref) > 1e-4                                            # the candidates differ
-    np.testing.assert_array_equal(got, ref)
-    # a candidate given twice gets the same value twice
+    # Two code paths summing the same terms in different orders, compiled by numba for the host
+    # CPU (which may fuse multiply-adds): equal to a few ulps, not bit for bit (seen: 1-2 ulps on
+    # an AMD EPYC). The gains are O(0.1); 1e-12 relative is ~4,500 ulps, far below any real error.
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-15)
+    # a candidate given twice: the same operations in the same order, so exactly the same value twice
     twice = np.ascontiguousarray(np.vstack([cand, cand[:5]]))
     np.testing.assert_array_equal(coverage._walk_gain(twice, pts, w, B, r_i, R, lat, prior, n_theta, dense),
-                                  np.append(ref, ref[:5]))
+                                  np.append(got, got[:5]))
 
 
 def test_k1_term_is_the_sum_it_stands_for():
@@ -576,7 +579,8 @@ def test_walk_table_rows_and_their_maxima():
 
 @pytest.mark.parametrize("cell", [5.0, 2.5])
 def test_cell_gains_fall_back_to_the_candidate_walks_with_the_same_numbers(cell, monkeypatch):
-    """A candidates' lattice map too large for the point walk: the per-candidate walks, same values."""
+    """A candidates' lattice map too large for the point walk: the per-candidate walks, the same
+    values to rounding (the two walks sum in different orders)."""
     sensors, pts, w, prior = _network(25)
     g = np.arange(cell / 2, 60.0, cell)
     cells = np.column_stack([a.ravel() for a in np.meshgrid(g, g)])
@@ -585,4 +589,5 @@ def test_cell_gains_fall_back_to_the_candidate_walks_with_the_same_numbers(cell,
     assert coverage._walk_gain(cells, pts, w, np.zeros((len(pts), 32)), 10.0, 27.5, (cell, 0.0, 0.0), prior, 32,
                                cell == 5.0) is None
     fallback = coverage.cell_gains(sensors, 1, cells, np.ones(len(cells), bool), pts, w, prior, n_theta=32)
-    np.testing.assert_array_equal(walked, fallback)
+    # different summation orders (point walk vs candidate walks): equal to rounding, not bit for bit
+    np.testing.assert_allclose(walked, fallback, rtol=1e-12, atol=1e-15)

@@ -1,4 +1,4 @@
-"""Replay of the second recording: a MAVSDK ground station arming early (ARDUCOPTER.md).
+"""Replay of the second recording: a MAVSDK ground station arming early (docs/mavlink.md).
 
 ``arducopter-mavsdk-session.tlog`` holds both directions between a real ArduCopter SITL
 (1/1) and MAVSDK-Python connected as a ground station (245/190) that retried "arm, then
@@ -41,10 +41,9 @@ from protocol.messages import LinkStatus, Plan, Pose  # noqa: E402
 from sim.autopilot import AutopilotConfig, BootTiming, SimAutopilot  # noqa: E402
 from sim.autopilot.__main__ import build_parser, config_from_args  # noqa: E402
 
-TLOG = Path("/work/shared/ardupilot/arducopter-mavsdk-session.tlog")
-if not TLOG.exists():  # pragma: no cover - the recording lives beside the design document
-    TLOG = Path(__file__).resolve().parents[3] / "shared" / "ardupilot" / "arducopter-mavsdk-session.tlog"
-pytestmark = pytest.mark.skipif(not TLOG.exists(), reason="the recorded SITL session is not available")
+#: a recording of a real ArduCopter SITL, part of the repository (tests/data/ardupilot/README.md);
+#: a missing file is a failure, never a skip
+TLOG = Path(__file__).resolve().parents[1] / "data" / "ardupilot" / "arducopter-mavsdk-session.tlog"
 
 #: the recording's EKF origin = home (GPS_GLOBAL_ORIGIN -35.363261, 149.1652299, 584.09 m)
 ORIGIN = GeoFrame(-35.363261, 149.1652299, 584.09)

@@ -1,4 +1,4 @@
-"""Replay of a recorded two-way session with a real ArduCopter SITL (ARDUCOPTER.md).
+"""Replay of a recorded two-way session with a real ArduCopter SITL (docs/mavlink.md).
 
 Both directions of ``arducopter-guided-session.tlog`` are used:
 
@@ -32,10 +32,9 @@ from protocol.frames import GeoFrame  # noqa: E402
 from protocol.messages import LinkStatus, Plan, Pose  # noqa: E402
 from sim.autopilot import CAPABILITIES, AutopilotConfig, BootTiming, SimAutopilot  # noqa: E402
 
-TLOG = Path("/work/shared/ardupilot/arducopter-guided-session.tlog")
-if not TLOG.exists():  # pragma: no cover - the recording lives beside the design document
-    TLOG = Path(__file__).resolve().parents[3] / "shared" / "ardupilot" / "arducopter-guided-session.tlog"
-pytestmark = pytest.mark.skipif(not TLOG.exists(), reason="the recorded SITL session is not available")
+#: a recording of a real ArduCopter SITL, part of the repository (tests/data/ardupilot/README.md);
+#: a missing file is a failure, never a skip
+TLOG = Path(__file__).resolve().parents[1] / "data" / "ardupilot" / "arducopter-guided-session.tlog"
 
 #: the recording's EKF origin and home (GPS_GLOBAL_ORIGIN 35.0, -120.0, 0.1 m)
 ORIGIN = GeoFrame(35.0, -120.0, 0.1)

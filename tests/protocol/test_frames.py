@@ -84,7 +84,7 @@ def test_aoi_round_trip_anywhere(lat: float, lon: float, x: float, y: float, alt
 
 
 def test_ned_is_the_design_frame() -> None:
-    # DESIGN.md rule 4: north = y, east = x, down = -altitude
+    # docs/architecture.md rule 4: north = y, east = x, down = -altitude
     assert geo.aoi_to_ned(3.0, 4.0, 20.0) == (4.0, 3.0, -20.0)
     # relative to an EKF origin (home) at AOI (30, 50)
     assert geo.aoi_to_ned(40.0, 60.0, 5.0, 30.0, 50.0) == (10.0, 10.0, -5.0)

@@ -55,6 +55,7 @@ from pathlib import Path
 from typing import Any
 
 import msgpack
+import msgspec
 import numpy as np
 
 from protocol import keys
@@ -101,6 +102,8 @@ def _find_class(name: str, path: str) -> Any:
 
 
 def _fields_of(obj: Any) -> dict[str, Any]:
+    if isinstance(obj, msgspec.Struct):
+        return {n: getattr(obj, n) for n in obj.__struct_fields__}
     if hasattr(obj, "__dict__"):
         return dict(vars(obj))
     if dataclasses.is_dataclass(obj):
@@ -209,6 +212,10 @@ class _Decoder:
             return gen
         if tag in ("o", "h"):
             cls = _find_class(x["c"], path)
+            if tag == "o" and issubclass(cls, msgspec.Struct):  # immutable values (messages): built whole
+                obj = cls(**{k: self.dec(v, f"{path}.{k}") for k, v in x["f"].items()})
+                self.memo[i] = obj
+                return obj
             have = self.reuse.get(i)
             obj = have if tag == "h" and isinstance(have, cls) else cls.__new__(cls)
             self.memo[i] = obj

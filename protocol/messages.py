@@ -1,28 +1,33 @@
-"""The wire: frozen dataclasses <-> msgpack maps with a schema version.
+"""The wire: frozen msgspec Structs <-> msgpack maps with a schema version.
 
-Every message on the bus is one of the dataclasses below, encoded as a msgpack map
+Every message on the bus is one of the Structs below, encoded as a msgpack map
 
-    {"v": SCHEMA_VERSION, "type": "<ClassName>", "_src": "<node>", "_seq": <int>, <fields...>}
+    {"type": "<ClassName>", "v": SCHEMA_VERSION, "_src": "<node>", "_seq": <int>, <fields...>}
 
 ``_src`` and ``_seq`` form the envelope: the publishing node's name and its own monotone
 counter, so that a receiver can order its inputs by ``(t_s, src, seq)`` whatever the
 transport did (docs/architecture.md rule 2). Units and frames are in the field names (AOI frame:
-x east, y north, metres, origin at the south-west corner).
+x east, y north, metres, origin at the south-west corner). The map's key order carries
+no meaning: payloads written by the dataclass codec before (fields first) decode the same
+(docs/messages.md).
 
-Decoding validates everything (type, finite numbers, ranges, sizes) and raises
-:class:`WireError` and nothing else, so a node can drop and count a bad message and
-keep running (docs/architecture.md rule 3).
+The field types are the validation: ``Annotated[float, Meta(ge=..., le=...)]`` bounds
+every number (and so refuses NaN and infinities), ``Meta(max_length=...)`` every string
+and array, ``Literal`` every choice. msgspec checks them in C while it decodes, into one
+generated wire Struct per message type (the envelope and the fields, tagged by
+``type``), and :func:`decode` raises :class:`WireError` and nothing else, so a node can
+drop and count a bad message and keep running (docs/architecture.md rule 3).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import math
+import re
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, Union
 
-import msgpack
+import msgspec
+import msgspec.inspect
+from msgspec import Meta
 
 from protocol.errors import MttError
 
@@ -33,9 +38,9 @@ MAX_PAYLOAD_BYTES = 1 << 20
 MAX_POINTS = 4096
 MAX_TRACKS = 1024
 MAX_STR = 256
-MAX_KEYS = 64
 MAX_COUNTS = 8192   # keys in a Tick's/Ack's per-key counts (6 keys per sensor)
 MAX_COORD = 1.0e7  # metres / seconds / ...: anything larger is garbage, not data
+MAX_INT = 1 << 62
 
 
 class WireError(MttError):
@@ -56,351 +61,58 @@ class WireError(MttError):
         self.value = value
 
 
-# --------------------------------------------------------------------------- helpers
-Point = tuple[float, float]
+# --------------------------------------------------------------------------- field types
+Coord = Annotated[float, Meta(ge=-MAX_COORD, le=MAX_COORD)]
+Time = Annotated[float, Meta(ge=0.0, le=MAX_COORD)]
+Step = Annotated[float, Meta(ge=0.0, le=3600.0)]
+Heading = Annotated[float, Meta(ge=-100.0, le=100.0)]
+Altitude = Annotated[float, Meta(ge=-1000.0, le=10000.0)]
+Speed = Annotated[float, Meta(ge=0.0, le=1000.0)]
+Rate = Annotated[float, Meta(ge=-1000.0, le=1000.0)]      # signed speeds and turn rates
+Radius = Annotated[float, Meta(ge=0.0, le=1.0e5)]
+Probability = Annotated[float, Meta(ge=0.0, le=1.0)]
+SensorId = Annotated[int, Meta(ge=0, le=100_000)]
+Count = Annotated[int, Meta(ge=0, le=MAX_INT)]
+Ref = Annotated[int, Meta(ge=-1, le=MAX_INT)]             # an id, or -1 for none
+Text = Annotated[str, Meta(max_length=MAX_STR)]
+Point = tuple[Coord, Coord]
+Points = Annotated[tuple[Point, ...], Meta(max_length=MAX_POINTS)]
+Waypoints = Annotated[tuple[Point, ...], Meta(max_length=1024)]
+Cov = Annotated[tuple[Coord, ...], Meta(min_length=16, max_length=16)]
+Ids = Annotated[tuple[Count, ...], Meta(max_length=MAX_TRACKS)]
+#: per-key counts, sorted by key; a map on the wire
+Counts = Annotated[tuple[tuple[Text, Count], ...], Meta(max_length=MAX_COUNTS)]
+WireCounts = Annotated[dict[Text, Count], Meta(max_length=MAX_COUNTS)]
+if TYPE_CHECKING:  # callers hand these plain str (fusion's track status, ...): the decoder checks them
+    Mode = str
+    Source = str
+    TrackStatus = str
+    EventKind = str
+    TargetState = str
+    LinkState = str
+else:
+    Mode = Literal["detect", "pursue", "deploy", "idle"]
+    Source = Literal["sim", "mavlink"]
+    TrackStatus = Literal["partial", "full"]
+    EventKind = Literal["capture", "escape", "game_over", "start"]
+    TargetState = Literal["active", "captured", "escaped"]
+    LinkState = Literal["up", "down"]
 
-
-def _check_float(name: str, value: Any, lo: float = -MAX_COORD, hi: float = MAX_COORD) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise WireError(f"{name}: expected a number, got {type(value).__name__}", field=name, value=value)
-    v = float(value)
-    if not math.isfinite(v):
-        raise WireError(f"{name}: expected a finite number, got {v}", field=name, value=value)
-    if not lo <= v <= hi:
-        raise WireError(f"{name}: {v} outside [{lo}, {hi}]", field=name, value=value)
-    return v
-
-
-def _check_int(name: str, value: Any, lo: int = -(1 << 62), hi: int = 1 << 62) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise WireError(f"{name}: expected an integer, got {type(value).__name__}", field=name, value=value)
-    if not lo <= value <= hi:
-        raise WireError(f"{name}: {value} outside [{lo}, {hi}]", field=name, value=value)
-    return int(value)
-
-
-def _check_str(name: str, value: Any, choices: tuple[str, ...] | None = None) -> str:
-    if not isinstance(value, str):
-        raise WireError(f"{name}: expected a string, got {type(value).__name__}", field=name, value=value)
-    if len(value) > MAX_STR:
-        raise WireError(f"{name}: string longer than {MAX_STR}", field=name, value=value)
-    if choices is not None and value not in choices:
-        raise WireError(f"{name}: expected one of {choices}, got {value!r}", field=name, value=value)
-    return value
-
-
-def _check_bool(name: str, value: Any) -> bool:
-    if not isinstance(value, bool):
-        raise WireError(f"{name}: expected a boolean, got {type(value).__name__}", field=name, value=value)
-    return value
-
-
-def _check_points(name: str, value: Any, max_len: int = MAX_POINTS) -> tuple[Point, ...]:
-    if not isinstance(value, (list, tuple)):
-        raise WireError(f"{name}: expected a list of [x, y], got {type(value).__name__}", field=name, value=value)
-    if len(value) > max_len:
-        raise WireError(f"{name}: {len(value)} points, at most {max_len}", field=name, value=value)
-    out = []
-    for j, p in enumerate(value):
-        if not isinstance(p, (list, tuple)) or len(p) != 2:
-            raise WireError(f"{name}[{j}]: expected [x, y]", field=f"{name}[{j}]", value=p)
-        out.append((_check_float(f"{name}[{j}].x", p[0]), _check_float(f"{name}[{j}].y", p[1])))
-    return tuple(out)
-
-
-def _check_floats(name: str, value: Any, length: int) -> tuple[float, ...]:
-    if not isinstance(value, (list, tuple)) or len(value) != length:
-        raise WireError(f"{name}: expected a list of {length} numbers", field=name, value=value)
-    return tuple(_check_float(f"{name}[{j}]", v) for j, v in enumerate(value))
-
-
-# Field validators: name -> (kind, options). Kinds are checked by _validate_field.
-def _field(kind: str, default: Any = dataclasses.MISSING, **opts: Any) -> Any:
-    return dataclasses.field(default=default, metadata={"kind": kind, **opts})
-
-
-# --------------------------------------------------------------------------- compiled codecs
-# Each message class gets, on first use, one validator per field (a closure over the
-# field's kind and bounds) and one wire converter per field. The validators take a fast
-# path for well-formed values (exact type, in range) and fall back to the _check_*
-# functions above, which produce the error message, for everything else: the same
-# values pass and the same WireErrors are raised, at a fraction of the cost.
-Validator = Callable[[Any], Any]
-
-
-def _float_validator(name: str, lo: float, hi: float) -> Validator:
-    def check(value: Any) -> Any:
-        if type(value) is float and lo <= value <= hi:  # NaN and inf fail the range test
-            return value
-        return _check_float(name, value, lo, hi)
-    return check
-
-
-def _int_validator(name: str, lo: int, hi: int) -> Validator:
-    def check(value: Any) -> Any:
-        if type(value) is int and lo <= value <= hi:
-            return value
-        return _check_int(name, value, lo, hi)
-    return check
-
-
-def _str_validator(name: str, choices: tuple[str, ...] | None) -> Validator:
-    allowed = frozenset(choices) if choices is not None else None
-
-    def check(value: Any) -> Any:
-        if type(value) is str and len(value) <= MAX_STR and (allowed is None or value in allowed):
-            return value
-        return _check_str(name, value, choices)
-    return check
-
-
-def _bool_validator(name: str) -> Validator:
-    def check(value: Any) -> Any:
-        return _check_bool(name, value)
-    return check
-
-
-def _points_validator(name: str, max_len: int) -> Validator:
-    lo, hi = -MAX_COORD, MAX_COORD
-
-    def check(value: Any) -> Any:
-        if type(value) is list and len(value) <= max_len:
-            out = []
-            for p in value:
-                if type(p) is list and len(p) == 2:
-                    x, y = p
-                    if type(x) is float and type(y) is float and lo <= x <= hi and lo <= y <= hi:
-                        out.append((x, y))
-                        continue
-                return _check_points(name, value, max_len)  # the exact error
-            return tuple(out)
-        return _check_points(name, value, max_len)
-    return check
-
-
-def _floats_validator(name: str, length: int) -> Validator:
-    lo, hi = -MAX_COORD, MAX_COORD
-
-    def check(value: Any) -> Any:
-        if type(value) is list and len(value) == length:
-            for v in value:
-                if not (type(v) is float and lo <= v <= hi):
-                    return _check_floats(name, value, length)
-            return tuple(value)
-        return _check_floats(name, value, length)
-    return check
-
-
-def _ints_validator(name: str, lo: int, max_len: int) -> Validator:
-    def check(value: Any) -> Any:
-        if not isinstance(value, (list, tuple)) or len(value) > max_len:
-            raise WireError(f"{name}: expected a list of at most {max_len} integers", field=name, value=value)
-        return tuple(_check_int(f"{name}[{j}]", v, lo) for j, v in enumerate(value))
-    return check
-
-
-def _counts_validator(name: str) -> Validator:
-    top = 1 << 62
-
-    def check(value: Any) -> Any:
-        if type(value) is dict and len(value) <= MAX_COUNTS:
-            items = value.items()
-            if all(type(k) is str and len(k) <= MAX_STR and type(v) is int and 0 <= v <= top for k, v in items):
-                return tuple(sorted(items))
-        if not isinstance(value, dict) or len(value) > MAX_COUNTS:
-            raise WireError(f"{name}: expected a map of at most {MAX_COUNTS} entries", field=name, value=value)
-        return tuple(sorted((_check_str(name, k), _check_int(name, v, 0)) for k, v in value.items()))
-    return check
-
-
-def _records_validator(name: str, sub: type[Message], max_len: int) -> Validator:
-    def check(value: Any) -> Any:
-        if not isinstance(value, (list, tuple)):
-            raise WireError(f"{name}: expected a list", field=name, value=value)
-        if len(value) > max_len:
-            raise WireError(f"{name}: more than {max_len} entries", field=name, value=len(value))
-        return tuple(sub._from_fields(v, f"{name}[{j}]") for j, v in enumerate(value))
-    return check
-
-
-def _validator(cls_name: str, f: dataclasses.Field[Any]) -> Validator:
-    """The compiled validator of one field (kinds as declared by :func:`_field`)."""
-    kind = f.metadata.get("kind")
-    md = f.metadata
-    name = f"{cls_name}.{f.name}"
-    if kind == "float":
-        return _float_validator(name, md.get("lo", -MAX_COORD), md.get("hi", MAX_COORD))
-    if kind == "int":
-        return _int_validator(name, md.get("lo", -(1 << 62)), md.get("hi", 1 << 62))
-    if kind == "str":
-        return _str_validator(name, md.get("choices"))
-    if kind == "bool":
-        return _bool_validator(name)
-    if kind == "points":
-        return _points_validator(name, md.get("max_len", MAX_POINTS))
-    if kind == "floats":
-        return _floats_validator(name, md["length"])
-    if kind == "ints":
-        return _ints_validator(name, md.get("lo", -(1 << 62)), md.get("max_len", MAX_TRACKS))
-    if kind == "counts":
-        return _counts_validator(name)
-    if kind == "records":
-        return _records_validator(name, md["of"], md.get("max_len", MAX_TRACKS))
-    raise TypeError(f"{name}: no validator for kind {kind!r}")  # a programming error, at class use
-
-
-def _validate_field(cls_name: str, f: dataclasses.Field[Any], value: Any) -> Any:
-    """Validate one field's wire value (the compiled validator, built on the spot)."""
-    return _validator(cls_name, f)(value)
-
-
-def _to_wire(kind: str | None, value: Any) -> Any:
-    if kind == "counts":
-        return {k: v for k, v in value}
-    if kind == "records":
-        return [v._fields_map() for v in value]
-    if kind == "points":
-        return [[float(x), float(y)] for x, y in value]
-    if kind == "floats":
-        return [float(v) for v in value]
-    if kind == "ints":
-        return [int(v) for v in value]
-    return value
-
-
-@dataclass(frozen=True)
-class _Codec:
-    """A message class's compiled codec: field names, validators, wire kinds, the fast decoder."""
-
-    names: tuple[str, ...]
-    name_set: frozenset[str]
-    validators: tuple[Validator, ...]
-    kinds: tuple[str | None, ...]
-    plain: bool            # every field is a scalar: the wire map is the instance's own dict
-    post_init: bool        # the class checks itself in __post_init__: build it the slow way
-    fast: Callable[[dict[str, Any]], Any]   # the instance, or None when any check fails
-
-
-def _scalar_test(var: str, f: dataclasses.Field[Any], consts: dict[str, Any]) -> str | None:
-    """A Python expression that is true iff ``var`` passes the field's scalar check (None: not a scalar)."""
-    kind, md = f.metadata.get("kind"), f.metadata
-    if kind == "float":
-        lo, hi = float(md.get("lo", -MAX_COORD)), float(md.get("hi", MAX_COORD))
-        return f"(type({var}) is float and {lo!r} <= {var} <= {hi!r})"
-    if kind == "int":
-        lo_i, hi_i = int(md.get("lo", -(1 << 62))), int(md.get("hi", 1 << 62))
-        return f"(type({var}) is int and {lo_i!r} <= {var} <= {hi_i!r})"
-    if kind == "str":
-        test = f"(type({var}) is str and len({var}) <= {MAX_STR}"
-        if md.get("choices") is not None:
-            consts[f"_choices_{var}"] = frozenset(md["choices"])
-            test += f" and {var} in _choices_{var}"
-        return test + ")"
-    if kind == "bool":
-        return f"(type({var}) is bool)"
-    return None
-
-
-def _fast_decoder(cls: type[Message], fields: tuple[dataclasses.Field[Any], ...],
-                  validators: tuple[Validator, ...]) -> Callable[[dict[str, Any]], Any]:
-    """Generate (like dataclasses does) a decoder that checks every scalar field in one expression.
-
-    It returns the instance when the map has exactly the declared fields and every scalar
-    passes; the other fields go through their validators (which raise the field's
-    WireError). Anything else returns None and the caller takes the checked slow path,
-    which raises the same error it always did.
-    """
-    consts: dict[str, Any] = {"_cls": cls, "_new": object.__new__}
-    lines = ["def fast(raw):", f"    if len(raw) != {len(fields)}:", "        return None", "    try:"]
-    for j, f in enumerate(fields):
-        lines.append(f"        a{j} = raw[{f.name!r}]")
-    lines += ["    except KeyError:", "        return None"]
-    tests = [t for j, f in enumerate(fields) if (t := _scalar_test(f"a{j}", f, consts)) is not None]
-    if tests:
-        lines += [f"    if not ({' and '.join(tests)}):", "        return None"]
-    for j, f in enumerate(fields):
-        if _scalar_test(f"a{j}", f, {}) is None:
-            consts[f"_v{j}"] = validators[j]
-            lines.append(f"    a{j} = _v{j}(a{j})")
-    lines += ["    obj = _new(_cls)", "    d = obj.__dict__"]
-    lines += [f"    d[{f.name!r}] = a{j}" for j, f in enumerate(fields)]
-    lines.append("    return obj")
-    ns: dict[str, Any] = {}
-    exec("\n".join(lines), consts, ns)  # noqa: S102 - generated from the class's own field declarations
-    fast: Callable[[dict[str, Any]], Any] = ns["fast"]
-    return fast
+MODES: tuple[str, ...] = ("detect", "pursue", "deploy", "idle")
 
 
 # --------------------------------------------------------------------------- base
-class Message:
-    """Base of every wire message (a frozen dataclass)."""
+class Message(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Base of every wire message (a frozen msgspec Struct)."""
 
     TYPES: ClassVar[dict[str, type[Message]]] = {}
-    _CODEC: ClassVar[_Codec | None] = None
 
     def __init_subclass__(cls, **kw: Any) -> None:
         super().__init_subclass__(**kw)
         Message.TYPES[cls.__name__] = cls
-        cls._CODEC = None
-
-    @classmethod
-    def _codec(cls) -> _Codec:
-        codec = cls.__dict__.get("_CODEC")
-        if codec is None:
-            fields = dataclasses.fields(cls)  # type: ignore[arg-type]
-            kinds = tuple(f.metadata.get("kind") for f in fields)
-            validators = tuple(_validator(cls.__name__, f) for f in fields)
-            codec = _Codec(
-                names=tuple(f.name for f in fields), name_set=frozenset(f.name for f in fields),
-                validators=validators, kinds=kinds,
-                plain=all(k in ("float", "int", "str", "bool") for k in kinds),
-                post_init=hasattr(cls, "__post_init__"),
-                fast=_fast_decoder(cls, fields, validators),
-            )
-            cls._CODEC = codec
-        return codec
-
-    def _fields_map(self) -> dict[str, Any]:
-        codec = type(self)._codec()
-        d = self.__dict__
-        if codec.plain:
-            return {n: d[n] for n in codec.names}
-        return {n: _to_wire(k, d[n]) for n, k in zip(codec.names, codec.kinds, strict=True)}
-
-    @classmethod
-    def _from_fields(cls, raw: Any, where: str) -> Message:
-        if not isinstance(raw, dict):
-            raise WireError(f"{where}: expected a map", field=where, value=raw)
-        codec = cls._codec()
-        if not codec.post_init:
-            fast = codec.fast(raw)
-            if fast is not None:
-                return fast  # type: ignore[no-any-return]
-        if len(raw) != len(codec.names) or not codec.name_set.issuperset(raw):
-            extra = [k for k in raw if k not in codec.name_set]
-            if extra:
-                raise WireError(f"{where}: unknown field(s) {sorted(map(str, extra))[:5]}",
-                                field=f"{where}.{sorted(map(str, extra))[0]}")
-        values = {}
-        for n, check in zip(codec.names, codec.validators, strict=True):
-            if n not in raw:
-                raise WireError(f"{where}: missing field {n!r}", field=f"{where}.{n}")
-            values[n] = check(raw[n])
-        if not codec.post_init:
-            # a frozen dataclass without __post_init__: its __init__ only sets the fields
-            msg = object.__new__(cls)
-            msg.__dict__.update(values)
-            return msg
-        try:
-            return cls(**values)
-        except WireError:
-            raise
-        except (TypeError, ValueError) as exc:  # __post_init__ checks
-            raise WireError(f"{where}: {exc}", field=where) from None
 
 
-@dataclass(frozen=True)
-class Envelope:
+class Envelope(msgspec.Struct, frozen=True):
     """A decoded message with its envelope: who sent it and their sequence number."""
 
     msg: Message
@@ -416,158 +128,93 @@ class Envelope:
         return (self.t_s, self.src, self.seq)
 
 
-def to_dict(msg: Message) -> dict[str, Any]:
-    """The message's fields as plain Python data (lists, numbers, strings)."""
-    return msg._fields_map()
-
-
-def from_dict(type_name: str, fields: dict[str, Any]) -> Message:
-    """Rebuild and validate a message from :func:`to_dict` output; raises WireError."""
-    cls = Message.TYPES.get(type_name)
-    if cls is None:
-        raise WireError(f"unknown message type {type_name!r}", field="type", value=type_name)
-    return cls._from_fields(fields, type_name)
-
-
-def encode(msg: Message, src: str = "", seq: int = 0) -> bytes:
-    """Encode a message with its envelope as a msgpack map."""
-    body = msg._fields_map()
-    body.update({"v": SCHEMA_VERSION, "type": type(msg).__name__, "_src": src, "_seq": seq})
-    payload: bytes = msgpack.packb(body, use_bin_type=True)
-    return payload
-
-
-def decode(data: bytes | bytearray | memoryview) -> Envelope:
-    """Decode and validate one payload; raises :class:`WireError` on anything bad."""
-    if len(data) > MAX_PAYLOAD_BYTES:
-        raise WireError(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD_BYTES}", value=len(data))
-    try:
-        raw = msgpack.unpackb(
-            bytes(data), raw=False, strict_map_key=True,
-            max_array_len=MAX_POINTS * 2, max_map_len=MAX_COUNTS, max_str_len=MAX_STR * 4,
-            max_bin_len=0, max_ext_len=0,
-        )
-    except Exception as exc:  # msgpack raises a zoo of exception types on garbage
-        raise WireError(f"not msgpack: {type(exc).__name__}") from None
-    if not isinstance(raw, dict):
-        raise WireError("expected a msgpack map")
-    version = raw.pop("v", None)
-    if version != SCHEMA_VERSION:
-        raise WireError(f"schema version {version!r}, this build speaks {SCHEMA_VERSION}", field="v", value=version)
-    type_name = raw.pop("type", None)
-    cls = Message.TYPES.get(type_name) if isinstance(type_name, str) else None
-    if cls is None:
-        raise WireError(f"unknown message type {type_name!r}", field="type", value=type_name)
-    src = raw.pop("_src", None)
-    if not (type(src) is str and len(src) <= MAX_STR):
-        src = _check_str("_src", src)
-    seq = raw.pop("_seq", None)
-    if not (type(seq) is int and 0 <= seq <= 1 << 62):
-        seq = _check_int("_seq", seq, 0)
-    return Envelope(cls._from_fields(raw, cls.__name__), src, seq)
-
-
 # --------------------------------------------------------------------------- messages
-MODES = ("detect", "pursue", "deploy", "idle")
-SENSOR_ID = dict(lo=0, hi=100_000)
-TIME = dict(lo=0.0, hi=1.0e7)
-
-
-@dataclass(frozen=True)
-class Tick(Message):
+class Tick(Message, frozen=True):
     """The lockstep clock: every node handles inputs up to ``t_s``, replies, then acks."""
 
-    seq: int = _field("int", lo=0)
-    t_s: float = _field("float", **TIME)
-    dt_s: float = _field("float", lo=0.0, hi=3600.0)
+    seq: Count
+    t_s: Time
+    dt_s: Step
     #: messages per key that are ready for this tick (sim's of this round, peers' acked
     #: last round): a node waits until its inbox holds them, whatever the transport did
-    expect: tuple[tuple[str, int], ...] = _field("counts", default=())
+    expect: Counts = ()
 
 
-@dataclass(frozen=True)
-class Ack(Message):
+class Ack(Message, frozen=True):
     """A node is done with tick ``seq``; ``published`` counts what it put per key."""
 
-    node: str = _field("str")
-    seq: int = _field("int", lo=0)
-    t_s: float = _field("float", **TIME)
-    published: tuple[tuple[str, int], ...] = _field("counts")
+    node: Text
+    seq: Count
+    t_s: Time
+    published: Counts
 
 
-@dataclass(frozen=True)
-class Pose(Message):
+class Pose(Message, frozen=True):
     """Where a sensor platform is (AOI frame; ``alt_m`` above ground, 0 for a UGV)."""
 
-    sensor_id: int = _field("int", **SENSOR_ID)
-    t_s: float = _field("float", **TIME)
-    x_m: float = _field("float")
-    y_m: float = _field("float")
-    heading_rad: float = _field("float", lo=-100.0, hi=100.0)
-    alt_m: float = _field("float", lo=-1000.0, hi=10000.0)
-    speed_mps: float = _field("float", lo=0.0, hi=1000.0)
-    source: str = _field("str", choices=("sim", "mavlink"))
+    sensor_id: SensorId
+    t_s: Time
+    x_m: Coord
+    y_m: Coord
+    heading_rad: Heading
+    alt_m: Altitude
+    speed_mps: Speed
+    source: Source
 
 
-@dataclass(frozen=True)
-class Observation(Message):
+class Observation(Message, frozen=True):
     """A raw scan from the sensor hardware (sim): measured target positions, AOI frame."""
 
-    sensor_id: int = _field("int", **SENSOR_ID)
-    t_s: float = _field("float", **TIME)
-    scan: int = _field("int", lo=0)
-    points: tuple[Point, ...] = _field("points")
+    sensor_id: SensorId
+    t_s: Time
+    scan: Count
+    points: Points
 
 
-@dataclass(frozen=True)
-class Detection(Message):
+class Detection(Message, frozen=True):
     """A scan as the sensor agent reports it to fusion (with its own pose and FOV)."""
 
-    sensor_id: int = _field("int", **SENSOR_ID)
-    t_s: float = _field("float", **TIME)
-    scan: int = _field("int", lo=0)
-    sensor_x_m: float = _field("float")
-    sensor_y_m: float = _field("float")
-    fov_radius_m: float = _field("float", lo=0.0, hi=1.0e5)
-    sigma_m: float = _field("float", lo=0.0, hi=1.0e5)
-    points: tuple[Point, ...] = _field("points")
+    sensor_id: SensorId
+    t_s: Time
+    scan: Count
+    sensor_x_m: Coord
+    sensor_y_m: Coord
+    fov_radius_m: Radius
+    sigma_m: Radius
+    points: Points
 
 
-@dataclass(frozen=True)
-class Cmd(Message):
+class Cmd(Message, frozen=True):
     """Unicycle input for a UGV (eq. 1)."""
 
-    sensor_id: int = _field("int", **SENSOR_ID)
-    t_s: float = _field("float", **TIME)
-    v_mps: float = _field("float", lo=-1000.0, hi=1000.0)
-    omega_radps: float = _field("float", lo=-1000.0, hi=1000.0)
+    sensor_id: SensorId
+    t_s: Time
+    v_mps: Rate
+    omega_radps: Rate
 
 
-@dataclass(frozen=True)
-class Plan(Message):
+class Plan(Message, frozen=True):
     """Waypoints of a sensor's current channel (UAV: to the bridge / sim; UGV: for display)."""
 
-    sensor_id: int = _field("int", **SENSOR_ID)
-    t_s: float = _field("float", **TIME)
-    mode: str = _field("str", choices=MODES)
-    alt_m: float = _field("float", lo=-1000.0, hi=10000.0)
-    waypoints: tuple[Point, ...] = _field("points", max_len=1024)
+    sensor_id: SensorId
+    t_s: Time
+    mode: Mode
+    alt_m: Altitude
+    waypoints: Waypoints
 
 
-@dataclass(frozen=True)
-class Assignment(Message):
+class Assignment(Message, frozen=True):
     """The coordinator's word to one sensor: its mode, and in pursuit its track."""
 
-    sensor_id: int = _field("int", **SENSOR_ID)
-    t_s: float = _field("float", **TIME)
-    mode: str = _field("str", choices=MODES)
-    track_id: int = _field("int", lo=-1)
-    goal_x_m: float = _field("float")
-    goal_y_m: float = _field("float")
+    sensor_id: SensorId
+    t_s: Time
+    mode: Mode
+    track_id: Ref
+    goal_x_m: Coord
+    goal_y_m: Coord
 
 
-@dataclass(frozen=True)
-class TrackState(Message):
+class TrackState(Message, frozen=True):
     """One Kalman track as fusion publishes it (state and covariance, row-major 4x4).
 
     ``existence`` is the probability that the track follows a target and ``confirmed``
@@ -575,85 +222,82 @@ class TrackState(Message):
     describe a track of a build without existence (a certain, confirmed track).
     """
 
-    track_id: int = _field("int", lo=0)
-    x_m: float = _field("float")
-    y_m: float = _field("float")
-    vx_mps: float = _field("float", lo=-1000.0, hi=1000.0)
-    vy_mps: float = _field("float", lo=-1000.0, hi=1000.0)
-    cov: tuple[float, ...] = _field("floats", length=16)
-    status: str = _field("str", choices=("partial", "full"))
-    n_sensors: int = _field("int", lo=0)
-    n_updates: int = _field("int", lo=0)
-    last_update_t_s: float = _field("float", **TIME)
-    pursuer_id: int = _field("int", lo=-1)
-    existence: float = _field("float", default=1.0, lo=0.0, hi=1.0)
-    confirmed: bool = _field("bool", default=True)
+    track_id: Count
+    x_m: Coord
+    y_m: Coord
+    vx_mps: Rate
+    vy_mps: Rate
+    cov: Cov
+    status: TrackStatus
+    n_sensors: Count
+    n_updates: Count
+    last_update_t_s: Time
+    pursuer_id: Ref
+    existence: Probability = 1.0
+    confirmed: bool = True
 
 
-@dataclass(frozen=True)
-class Tracks(Message):
+class Tracks(Message, frozen=True):
     """All tracks fusion holds at ``t_s`` (predicted to ``t_s``)."""
 
-    t_s: float = _field("float", **TIME)
-    tracks: tuple[TrackState, ...] = _field("records", of=TrackState)
+    t_s: Time
+    tracks: Annotated[tuple[TrackState, ...], Meta(max_length=MAX_TRACKS)]
 
 
-@dataclass(frozen=True)
-class WorldEvent(Message):
+class WorldEvent(Message, frozen=True):
     """A public event of the game: capture, escape, game over."""
 
-    t_s: float = _field("float", **TIME)
-    kind: str = _field("str", choices=("capture", "escape", "game_over", "start"))
-    target_id: int = _field("int", lo=-1)
-    sensor_id: int = _field("int", lo=-1)
+    t_s: Time
+    kind: EventKind
+    target_id: Ref
+    sensor_id: Ref
 
 
-@dataclass(frozen=True)
-class TruthTarget(Message):
-    target_id: int = _field("int", lo=0)
-    x_m: float = _field("float")
-    y_m: float = _field("float")
-    heading_rad: float = _field("float", lo=-100.0, hi=100.0)
-    speed_mps: float = _field("float", lo=0.0, hi=1000.0)
-    state: str = _field("str", choices=("active", "captured", "escaped"))
-    detected_by: tuple[int, ...] = _field("ints", lo=0)  # sensors whose scan at t_s held it
+class TruthTarget(Message, frozen=True):
+    """One target as sim knows it; ``detected_by``: the sensors whose scan at ``t_s`` held it."""
+
+    target_id: Count
+    x_m: Coord
+    y_m: Coord
+    heading_rad: Heading
+    speed_mps: Speed
+    state: TargetState
+    detected_by: Ids
 
 
-@dataclass(frozen=True)
-class TruthSensor(Message):
-    sensor_id: int = _field("int", **SENSOR_ID)
-    x_m: float = _field("float")
-    y_m: float = _field("float")
-    heading_rad: float = _field("float", lo=-100.0, hi=100.0)
+class TruthSensor(Message, frozen=True):
+    """One sensor platform as sim knows it."""
+
+    sensor_id: SensorId
+    x_m: Coord
+    y_m: Coord
+    heading_rad: Heading
 
 
-@dataclass(frozen=True)
-class Truth(Message):
+class Truth(Message, frozen=True):
     """Ground truth, for the recorder and renderer only (docs/architecture.md rule 5)."""
 
-    t_s: float = _field("float", **TIME)
-    targets: tuple[TruthTarget, ...] = _field("records", of=TruthTarget)
-    sensors: tuple[TruthSensor, ...] = _field("records", of=TruthSensor)
+    t_s: Time
+    targets: Annotated[tuple[TruthTarget, ...], Meta(max_length=MAX_TRACKS)]
+    sensors: Annotated[tuple[TruthSensor, ...], Meta(max_length=MAX_TRACKS)]
 
 
-@dataclass(frozen=True)
-class LinkStatus(Message):
+class LinkStatus(Message, frozen=True):
     """A bridge's view of its MAVLink link (``up``/``down``) and flight state."""
 
-    sensor_id: int = _field("int", **SENSOR_ID)
-    t_s: float = _field("float", **TIME)
-    state: str = _field("str", choices=("up", "down"))
-    detail: str = _field("str")
+    sensor_id: SensorId
+    t_s: Time
+    state: LinkState
+    detail: Text
 
 
-@dataclass(frozen=True)
-class Presence(Message):
+class Presence(Message, frozen=True):
     """Synthesised by a shell from Zenoh liveliness (never published)."""
 
-    t_s: float = _field("float", **TIME)
-    role: str = _field("str")
-    node_id: str = _field("str")
-    alive: bool = _field("bool")
+    t_s: Time
+    role: Text
+    node_id: Text
+    alive: bool
 
 
 def message_types() -> dict[str, type[Message]]:
@@ -661,9 +305,209 @@ def message_types() -> dict[str, type[Message]]:
     return dict(Message.TYPES)
 
 
+# --------------------------------------------------------------------------- wire Structs
+# One generated Struct per message type: the envelope (renamed to its wire keys) and then
+# the message's own fields, tagged by "type". The msgpack decoder of their union is the
+# whole validator; a decoded wire Struct becomes the message by a positional copy.
+_ENVELOPE = (("env_v", Literal[1]), ("env_src", Text), ("env_seq", Count))
+_RENAME = {"env_v": "v", "env_src": "_src", "env_seq": "_seq"}
+_N_ENVELOPE = len(_ENVELOPE)
+
+ToWire = Callable[[Message, str, int], msgspec.Struct]
+FromWire = Callable[[Any], Message]
+
+
+def _wire_struct(cls: type[Message]) -> tuple[type[msgspec.Struct], ToWire, FromWire]:
+    """The wire Struct of ``cls`` and the two copies between them (counts: tuple of pairs <-> map)."""
+    fields: list[Any] = list(_ENVELOPE)
+    counts: list[int] = []
+    for j, f in enumerate(msgspec.structs.fields(cls)):
+        tp = f.type
+        if tp == Counts:
+            tp = WireCounts
+            counts.append(j)
+        fields.append((f.name, tp) if f.required else (f.name, tp, f.default))
+    wire = msgspec.defstruct(f"{cls.__name__}Wire", fields, tag_field="type", tag=cls.__name__,
+                             rename=_RENAME, forbid_unknown_fields=True, frozen=True, module=__name__)
+    astuple = msgspec.structs.astuple
+    n = _N_ENVELOPE
+    if not counts:
+        def to_wire(msg: Message, src: str, seq: int) -> msgspec.Struct:
+            return wire(SCHEMA_VERSION, src, seq, *astuple(msg))
+
+        def from_wire(w: Any) -> Message:
+            return cls(*astuple(w)[n:])
+        return wire, to_wire, from_wire
+
+    def to_wire_counts(msg: Message, src: str, seq: int) -> msgspec.Struct:
+        values = list(astuple(msg))
+        for j in counts:
+            values[j] = dict(values[j])
+        return wire(SCHEMA_VERSION, src, seq, *values)
+
+    def from_wire_counts(w: Any) -> Message:
+        values = list(astuple(w)[n:])
+        for j in counts:
+            values[j] = tuple(sorted(values[j].items()))
+        return cls(*values)
+    return wire, to_wire_counts, from_wire_counts
+
+
+_WIRE: dict[type[Message], type[msgspec.Struct]] = {}
+_TO_WIRE: dict[type[Message], ToWire] = {}
+_FROM_WIRE: dict[type[msgspec.Struct], FromWire] = {}
+for _cls in Message.TYPES.values():
+    _w, _to, _from = _wire_struct(_cls)
+    _WIRE[_cls], _TO_WIRE[_cls], _FROM_WIRE[_w] = _w, _to, _from
+_ENVELOPE_KEYS = ("type", *_RENAME.values())
+
+
+def _enc_hook(obj: Any) -> Any:
+    """numpy scalars and arrays (``np.float64`` is not a float to msgspec) as plain numbers and lists."""
+    tolist = getattr(obj, "tolist", None)
+    if tolist is not None and type(obj).__module__ == "numpy":
+        return tolist()
+    raise NotImplementedError(f"cannot put a {type(obj).__name__} on the wire")
+
+
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
+_PLAIN: msgspec.msgpack.Decoder[dict[str, Any]] = msgspec.msgpack.Decoder(dict[str, Any])
+_DECODER: msgspec.msgpack.Decoder[Any] = msgspec.msgpack.Decoder(
+    Union[tuple(_WIRE.values())])  # noqa: UP007 - a runtime union of the generated types
+
+
+def wire_fields(cls: type[Message]) -> tuple[msgspec.inspect.Field, ...]:
+    """The fields of ``cls`` as they travel (counts as maps), with their bounds: for schemas."""
+    fields: tuple[msgspec.inspect.Field, ...] = msgspec.inspect.type_info(_WIRE[cls]).fields  # type: ignore[attr-defined]
+    return fields[_N_ENVELOPE:]
+
+
+# --------------------------------------------------------------------------- errors
+_AT = re.compile(r"^(?P<what>.*?)(?: - at `\$(?P<path>.*)`)?$", re.S)
+_STEP = re.compile(r"\.([^.\[]+)|\[([^\]]*)\]")
+_FIELD_IN = re.compile(r"^Object (missing required|contains unknown) field `(?P<name>.*)`$")
+
+
+def _lookup(raw: Any, path: str) -> tuple[bool, Any]:
+    """The value at a msgspec error path (``.tracks[2].x_m``) in the undecoded payload."""
+    for name, index in _STEP.findall(path):
+        try:
+            if name:
+                raw = raw[name]
+            elif isinstance(raw, list):
+                raw = raw[int(index)]
+            else:
+                raw = raw[index]
+        except (KeyError, IndexError, TypeError, ValueError):
+            return False, None
+    return True, raw
+
+
+def _choices(wire: type[msgspec.Struct], path: str) -> tuple[Any, ...]:
+    """The allowed values of the Literal field at ``path`` of ``wire`` (() if it is not one)."""
+    tp: Any = msgspec.inspect.type_info(wire)
+    for name, _index in _STEP.findall(path):
+        if name and isinstance(tp, msgspec.inspect.StructType):
+            tp = next((f.type for f in tp.fields if f.encode_name == name), None)
+        elif not name and hasattr(tp, "item_type"):
+            tp = tp.item_type
+        else:
+            return ()
+    return tuple(tp.values) if isinstance(tp, msgspec.inspect.LiteralType) else ()
+
+
+def _short(value: Any) -> str:
+    if isinstance(value, (list, dict)) and len(value) > 4:
+        return f"{len(value)} items"
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _wire_error(exc: msgspec.ValidationError, raw: Any, type_name: str | None) -> WireError:
+    """msgspec's ``Expected `float` <= 1e7 - at `$.x_m``` as ``Pose.x_m: expected ..., got 2e7``."""
+    m = _AT.match(str(exc))
+    what, path = (m["what"], m["path"] or "") if m else (str(exc), "")
+    named = _FIELD_IN.match(what)
+    if named:  # a field missing or unknown: name it in the path
+        verb = "missing" if named[1].startswith("missing") else "unknown"
+        path, what = f"{path}.{named['name']}", f"{verb} field {named['name']!r}"
+    top = path.lstrip(".")
+    if top == "type" or not isinstance(raw, dict):
+        if not isinstance(raw, dict):
+            return WireError("expected a msgpack map")
+        name = raw.get("type")
+        return WireError(f"unknown message type {name!r}", field="type", value=name)
+    if top == "v":
+        version = raw.get("v")
+        return WireError(f"schema version {version!r}, this build speaks {SCHEMA_VERSION}", field="v", value=version)
+    where = top if top in ("_src", "_seq") else f"{type_name}{path}"
+    found, value = _lookup(raw, path)
+    what = what[:1].lower() + what[1:]
+    cls = Message.TYPES.get(type_name or "")
+    choices = _choices(_WIRE[cls], path) if cls is not None and what.startswith("invalid enum") else ()
+    if choices:
+        what = "expected one of " + ", ".join(map(repr, choices))
+    if named or not found or (value is None and what.endswith("`")):
+        return WireError(f"{where}: {what}", field=where)
+    if what.endswith("`"):  # "expected `int`, got `bool`": the value after its type
+        return WireError(f"{where}: {what} {_short(value)}", field=where, value=value)
+    return WireError(f"{where}: {what}, got {_short(value)}", field=where, value=value)
+
+
+def _payload_error(exc: msgspec.ValidationError, data: bytes | bytearray | memoryview) -> WireError:
+    try:
+        raw = msgspec.msgpack.decode(data)
+    except msgspec.DecodeError:
+        raw = None
+    type_name = raw.get("type") if isinstance(raw, dict) else None
+    return _wire_error(exc, raw, type_name if isinstance(type_name, str) else None)
+
+
+# --------------------------------------------------------------------------- codec
+def to_dict(msg: Message) -> dict[str, Any]:
+    """The message's fields as plain Python data (lists, maps, numbers, strings): its wire map."""
+    out: dict[str, Any] = _PLAIN.decode(encode(msg))
+    for key in _ENVELOPE_KEYS:
+        del out[key]
+    return out
+
+
+def from_dict(type_name: str, fields: dict[str, Any]) -> Message:
+    """Rebuild and validate a message from :func:`to_dict` output; raises WireError."""
+    cls = Message.TYPES.get(type_name)
+    if cls is None:
+        raise WireError(f"unknown message type {type_name!r}", field="type", value=type_name)
+    if not isinstance(fields, dict):
+        raise WireError(f"{type_name}: expected a map", field=type_name, value=fields)
+    raw = {**fields, "type": type_name, "v": SCHEMA_VERSION, "_src": "", "_seq": 0}
+    try:
+        wire = msgspec.convert(raw, _WIRE[cls])
+    except msgspec.ValidationError as exc:
+        raise _wire_error(exc, raw, type_name) from None
+    return _FROM_WIRE[type(wire)](wire)
+
+
+def encode(msg: Message, src: str = "", seq: int = 0) -> bytes:
+    """Encode a message with its envelope as a msgpack map."""
+    return _ENCODER.encode(_TO_WIRE[type(msg)](msg, src, seq))
+
+
+def decode(data: bytes | bytearray | memoryview) -> Envelope:
+    """Decode and validate one payload; raises :class:`WireError` on anything bad."""
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise WireError(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD_BYTES}", value=len(data))
+    try:
+        wire = _DECODER.decode(data)
+    except msgspec.ValidationError as exc:
+        raise _payload_error(exc, data) from None
+    except msgspec.DecodeError as exc:
+        raise WireError(f"not msgpack: {exc}") from None
+    return Envelope(_FROM_WIRE[type(wire)](wire), wire.env_src, wire.env_seq)
+
+
 __all__ = [
     "SCHEMA_VERSION", "WireError", "Message", "Envelope", "encode", "decode", "to_dict", "from_dict",
     "Tick", "Ack", "Pose", "Observation", "Detection", "Cmd", "Plan", "Assignment",
     "TrackState", "Tracks", "WorldEvent", "TruthTarget", "TruthSensor", "Truth", "LinkStatus", "Presence",
-    "message_types",
+    "message_types", "wire_fields",
 ]

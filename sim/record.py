@@ -36,7 +36,6 @@ and each message through :func:`protocol.messages.from_dict`) and raises
 
 from __future__ import annotations
 
-import dataclasses
 import heapq
 import json
 import os
@@ -48,6 +47,8 @@ from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
 import msgpack
+import msgspec
+import msgspec.inspect
 import zstandard
 from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, Header, Metadata, Schema
@@ -58,11 +59,7 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 from protocol import keys
 from protocol.checkpoint import Journal
 from protocol.messages import (
-    MAX_COORD,
-    MAX_KEYS,
-    MAX_POINTS,
     MAX_STR,
-    MAX_TRACKS,
     SCHEMA_VERSION,
     Envelope,
     Message,
@@ -70,6 +67,7 @@ from protocol.messages import (
     decode,
     from_dict,
     to_dict,
+    wire_fields,
 )
 from sim.errors import RecordError
 
@@ -98,48 +96,48 @@ _U64 = (1 << 64) - 1
 
 
 # --------------------------------------------------------------------------- JSON schema
-def _field_schema(f: dataclasses.Field[Any]) -> dict[str, Any]:
-    """The JSON schema of one message field, from its ``kind`` metadata (messages._field)."""
-    kind = f.metadata.get("kind")
-    md = f.metadata
-    if kind == "float":
-        return {"type": "number", "minimum": md.get("lo", -MAX_COORD), "maximum": md.get("hi", MAX_COORD)}
-    if kind == "int":
-        return {"type": "integer", "minimum": md.get("lo", -(1 << 62)), "maximum": md.get("hi", 1 << 62)}
-    if kind == "str":
-        out: dict[str, Any] = {"type": "string", "maxLength": MAX_STR}
-        if md.get("choices") is not None:
-            out["enum"] = list(md["choices"])
-        return out
-    if kind == "bool":
+def _type_schema(t: msgspec.inspect.Type) -> dict[str, Any]:
+    """The JSON schema of one wire type, with the bounds its ``Meta`` gives the decoder."""
+    mi = msgspec.inspect
+    if isinstance(t, mi.StructType):
+        return _object_schema(t.cls, t.fields)
+    if isinstance(t, mi.BoolType):
         return {"type": "boolean"}
-    if kind == "points":
-        point = {"type": "array", "items": {"type": "number", "minimum": -MAX_COORD, "maximum": MAX_COORD},
-                 "minItems": 2, "maxItems": 2}
-        return {"type": "array", "items": point, "maxItems": md.get("max_len", MAX_POINTS)}
-    if kind == "floats":
-        n = md["length"]
-        return {"type": "array", "items": {"type": "number", "minimum": -MAX_COORD, "maximum": MAX_COORD},
-                "minItems": n, "maxItems": n}
-    if kind == "ints":
-        return {"type": "array", "items": {"type": "integer", "minimum": md.get("lo", -(1 << 62)), "maximum": 1 << 62},
-                "maxItems": md.get("max_len", MAX_TRACKS)}
-    if kind == "counts":
-        return {"type": "object", "additionalProperties": {"type": "integer", "minimum": 0},
-                "maxProperties": MAX_KEYS}
-    if kind == "records":
-        return {"type": "array", "items": _object_schema(md["of"]), "maxItems": md.get("max_len", MAX_TRACKS)}
-    raise RecordError(f"{f.name}: no JSON schema for field kind {kind!r}")  # programming error
+    if isinstance(t, (mi.FloatType, mi.IntType)):
+        out: dict[str, Any] = {"type": "number" if isinstance(t, mi.FloatType) else "integer"}
+        for key, bound in (("minimum", t.ge), ("maximum", t.le)):
+            if bound is not None:
+                out[key] = bound
+        return out
+    if isinstance(t, mi.StrType):
+        return {"type": "string", "maxLength": t.max_length if t.max_length is not None else MAX_STR}
+    if isinstance(t, mi.LiteralType):
+        return {"type": "string", "maxLength": MAX_STR, "enum": list(t.values)}
+    if isinstance(t, (mi.VarTupleType, mi.ListType)):
+        out = {"type": "array", "items": _type_schema(t.item_type)}
+        if t.min_length is not None:
+            out["minItems"] = t.min_length
+        if t.max_length is not None:
+            out["maxItems"] = t.max_length
+        return out
+    if isinstance(t, mi.TupleType) and all(i == t.item_types[0] for i in t.item_types):  # a point: n numbers alike
+        n = len(t.item_types)
+        return {"type": "array", "items": _type_schema(t.item_types[0]), "minItems": n, "maxItems": n}
+    if isinstance(t, mi.DictType):
+        out = {"type": "object", "additionalProperties": _type_schema(t.value_type)}
+        if t.max_length is not None:
+            out["maxProperties"] = t.max_length
+        return out
+    raise RecordError(f"no JSON schema for wire type {t!r}")  # programming error
 
 
-def _object_schema(cls: type[Message]) -> dict[str, Any]:
-    fields = dataclasses.fields(cls)  # type: ignore[arg-type]
+def _object_schema(cls: type, fields: tuple[msgspec.inspect.Field, ...]) -> dict[str, Any]:
     return {
         "type": "object",
         "title": cls.__name__,
         "description": " ".join((cls.__doc__ or cls.__name__).split()),
-        "properties": {f.name: _field_schema(f) for f in fields},
-        "required": [f.name for f in fields],
+        "properties": {f.encode_name: _type_schema(f.type) for f in fields},
+        "required": [f.encode_name for f in fields if f.required],
         "additionalProperties": False,
     }
 
@@ -147,8 +145,8 @@ def _object_schema(cls: type[Message]) -> dict[str, Any]:
 def json_schema(cls: type[Message]) -> dict[str, Any]:
     """JSON schema (draft 2020-12) of one record payload ``{"type", "src", "seq", "msg"}``.
 
-    The ``msg`` part is generated from the dataclass fields' ``kind`` metadata, with the
-    same bounds the wire decoder enforces (numbers' ranges, string lengths and choices,
+    The ``msg`` part is generated from the message's wire fields (``msgspec.inspect``), with
+    the same bounds the wire decoder enforces (numbers' ranges, string lengths and choices,
     list lengths; sub-records inline).
     """
     return {
@@ -159,7 +157,7 @@ def json_schema(cls: type[Message]) -> dict[str, Any]:
             "type": {"type": "string", "const": cls.__name__},
             "src": {"type": "string", "maxLength": MAX_STR},
             "seq": {"type": "integer", "minimum": 0},
-            "msg": _object_schema(cls),
+            "msg": _object_schema(cls, wire_fields(cls)),
         },
         "required": ["type", "src", "seq", "msg"],
         "additionalProperties": False,

@@ -5,11 +5,11 @@ computation (networkx Dijkstra on the eq. 4 arc costs)."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import tomllib
 from pathlib import Path
 
+import msgspec
 import networkx as nx
 import numpy as np
 import pytest
@@ -71,7 +71,7 @@ def test_p_r_is_eq21_share_times_existence() -> None:
     expected[inside] = 0.6 / 25  # eq. (21): uniform 1/c_j, times the track's existence
     np.testing.assert_allclose(p_r, expected, atol=1e-15)
     # a full track, or a partial one beyond v_max * relevance_horizon_s, gives no P_R
-    node.tracks = (dataclasses.replace(_track(FAR, 0.6), status="full"),)
+    node.tracks = (msgspec.structs.replace(_track(FAR, 0.6), status="full"),)
     assert not np.any(node._p_r(T))
     near = _node(_scenario(relevance_horizon_s=20.0), (12.5, 52.5))  # reach 30 m < 60 - 14.8
     near.tracks, near.tracks_t_s = (_track(FAR, 0.6),), T
@@ -200,7 +200,7 @@ def test_p_r_skips_only_c_targets_out_of_reach() -> None:
             h = rng.uniform(-math.pi, math.pi)
             cov = [0.0] * 16
             cov[0] = cov[5] = sigma ** 2
-            tracks.append(dataclasses.replace(
+            tracks.append(msgspec.structs.replace(
                 _track((12.5 + r * math.cos(a), 52.5 + r * math.sin(a)), rng.uniform(0.2, 1.0)), track_id=j,
                 vx_mps=speed * math.cos(h), vy_mps=speed * math.sin(h), cov=tuple(cov)))
         node.tracks, node.tracks_t_s = tuple(tracks), T - rng.uniform(0.0, 2.0)

@@ -1,21 +1,42 @@
 # The two commands: `make demo` (play the paper's scenario as a multi-process game)
 # and `make test` (the whole suite). Both build .venv first if it is missing or stale.
+# .venv is installed from the lock (requirements-lock.txt: every package, pinned, with hashes);
+# `make lock` recompiles the lock after pyproject.toml changed, `make test-latest` runs the suite
+# on the newest versions pyproject.toml's ranges allow, in .venv-latest.
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
+LOCK   := requirements-lock.txt
 SEED   ?= 1
 PYTEST_ARGS ?=
 
-.PHONY: demo test test-fast lint play live batch bench venv clean
+.PHONY: demo test test-fast test-latest suite lint check-lock lock play live batch bench venv clean
 
-$(STAMP): pyproject.toml
+# one line and a non-zero exit when pyproject.toml and the lock disagree (CI runs it first)
+check-lock:
+	@$(PYTHON) tools/lock.py check
+
+$(STAMP): pyproject.toml $(LOCK) requirements-build.in
+	@$(PYTHON) tools/lock.py check
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test,bench]'
+	$(PY) -m pip install --quiet --require-hashes --no-deps -r $(LOCK)
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	$(PY) -m pip check
 	@echo "compiling the coverage kernels (numba, once per install; later processes load them from the cache)"
 	$(PY) -c 'from protocol import scenario; from sim.game import play_in_process; play_in_process(scenario.load("deploy/scenarios/small.toml"), 1)'
 	@touch $(STAMP)
+
+# recompile the lock from pyproject.toml and requirements-build.in with pip-tools (in .venv-lock):
+# pins already in the lock are kept where they still fit; `make lock LOCK_ARGS=--upgrade` takes the
+# newest versions the ranges allow. pip-compile reads pip's own configuration (index URLs).
+LOCKVENV  ?= .venv-lock
+LOCK_ARGS ?=
+lock:
+	@test -x $(LOCKVENV)/bin/pip-compile || { $(PYTHON) -m venv $(LOCKVENV) && $(LOCKVENV)/bin/pip install --quiet 'pip-tools==7.7.0'; }
+	$(LOCKVENV)/bin/pip-compile --quiet --generate-hashes --allow-unsafe --strip-extras --no-emit-index-url \
+		--no-emit-find-links --extra test --extra bench $(LOCK_ARGS) -o $(LOCK) pyproject.toml requirements-build.in
+	$(PYTHON) tools/lock.py stamp
 
 venv: $(STAMP)
 
@@ -26,11 +47,28 @@ demo: $(STAMP)
 # parts: all but the `serial` tests on two workers (pytest-xdist), then the `serial` ones (wall-
 # clock asserts, real-time games: tests/conftest.py says which and why) alone, one at a time.
 # `pytest` by itself runs the same tests one at a time. (Exit 5 is pytest's "no test selected":
-# PYTEST_ARGS=tests/deploy has no serial test.)
+# PYTEST_ARGS=tests/deploy has no serial test.) `suite` runs it in $(VENV) as it is, installing nothing.
 XDIST ?= -n 2
-test: lint
+test: check-lock $(STAMP)
+	@$(MAKE) --no-print-directory suite
+
+suite:
+	$(VENV)/bin/ruff check .
+	$(PY) -m mypy
 	$(PY) -m pytest $(XDIST) -m "not serial" $(PYTEST_ARGS) || test $$? -eq 5
 	$(PY) -m pytest -m serial $(PYTEST_ARGS) || test $$? -eq 5
+
+# tomorrow's breakage, today: the newest versions pyproject.toml's ranges allow, in a fresh
+# .venv-latest, then the whole suite there. Not part of CI. $(LATEST)/versions.txt says what ran.
+LATEST ?= .venv-latest
+test-latest:
+	rm -rf $(LATEST)
+	$(PYTHON) -m venv $(LATEST)
+	$(LATEST)/bin/python -m pip install --quiet --upgrade pip setuptools wheel
+	$(LATEST)/bin/python -m pip install --quiet --upgrade --upgrade-strategy eager -e '.[test,bench]'
+	$(LATEST)/bin/python -m pip freeze --exclude-editable > $(LATEST)/versions.txt
+	@echo "newest allowed versions, differences from the lock:"; $(PYTHON) tools/lock.py diff $(LATEST)/versions.txt
+	@$(MAKE) --no-print-directory suite VENV=$(LATEST)
 
 # everything except the slow tests (whole games, real processes, > ~2 s; `make test` and CI
 # run them), in the same two parts: under a minute on 2 cores. The doctests of the packages run in both.
@@ -39,7 +77,7 @@ test-fast: $(STAMP)
 	$(PY) -m pytest -m "serial and not slow" $(PYTEST_ARGS) || test $$? -eq 5
 
 # ruff (rules in pyproject.toml) and mypy (strict on protocol/, agents/, fusion/)
-lint: $(STAMP)
+lint: check-lock $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m mypy
 
@@ -61,4 +99,4 @@ bench: $(STAMP)
 	for b in bench/bench_*.py; do $(PY) $$b || exit 1; done
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache build *.egg-info
+	rm -rf $(VENV) $(LATEST) $(LOCKVENV) runs .pytest_cache build *.egg-info

@@ -1,7 +1,7 @@
 """The multi-process game in lockstep against the in-process game, measured in one run.
 
     .venv/bin/python bench/bench_multiprocess.py paper                 # paper scenario: MP vs in-process
-    .venv/bin/python bench/bench_multiprocess.py paper --baseline /tmp/base --rounds 3
+    .venv/bin/python bench/bench_multiprocess.py paper --baseline runs/base --rounds 3
     .venv/bin/python bench/bench_multiprocess.py large --t-max 120     # 32 sensor processes, 16 targets
 
 For each tree (this checkout, and ``--baseline DIR``: another checkout's code, run with

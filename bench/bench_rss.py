@@ -3,7 +3,7 @@
     .venv/bin/python bench/bench_rss.py                       # paper.toml, seed 1
     .venv/bin/python bench/bench_rss.py deploy/scenarios/fast.toml --seed 2
     .venv/bin/python bench/bench_rss.py --imports              # + what each entry point imports
-    .venv/bin/python bench/bench_rss.py --tree /tmp/base       # another checkout's code (before / after)
+    .venv/bin/python bench/bench_rss.py --tree runs/base       # another checkout's code (before / after)
 
 Launches ``python -m deploy.launch SCENARIO`` on a free port and samples each of its
 processes every ``--every`` seconds until game over:

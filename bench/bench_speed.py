@@ -1,9 +1,9 @@
 """The figures of the speed issue, before and after in the same run.
 
-    .venv/bin/python bench/bench_speed.py --baseline /tmp/base [--rounds 3] [--write bench/results/speed.md]
+    .venv/bin/python bench/bench_speed.py --baseline runs/base [--rounds 3] [--write bench/results/speed.md]
 
 ``--baseline DIR`` is a checkout of the code to compare against (e.g. ``git worktree add
-/tmp/base <commit>`` or ``git archive <commit> | tar -x -C /tmp/base``). The script runs
+runs/base <commit>`` or ``git archive <commit> | tar -x -C runs/base``). The script runs
 itself once per tree and round, alternating (baseline, current, baseline, ...), each run a
 fresh process that imports the code of its tree; every figure is the median over rounds of
 that run's own median, and the ratio is baseline / current per round (its median), so a

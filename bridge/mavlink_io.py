@@ -1,6 +1,6 @@
 """MAVLink on the bridge side: connection strings, the link, signing, message helpers.
 
-The only module of the bridge that imports pymavlink (STYLE.md item 3). It turns
+The only module of the bridge that imports pymavlink (one edge per dependency: the rest of the bridge is pure). It turns
 
 * a connection string, as pymavlink and MAVProxy users write them, into a validated
   :class:`ConnSpec` (:func:`parse_master`);

@@ -221,7 +221,7 @@ def rehearse(node: Node, inputs: list[tuple[str, Envelope]], dt_s: float) -> tup
     """
     c0 = time.process_time()
     probe = copy.deepcopy(node)
-    ordered = sorted(inputs, key=lambda it: (it[1].sort_key(), it[0]))   # the lockstep order (docs/architecture.md rule 2)
+    ordered = sorted(inputs, key=lambda it: (it[1].sort_key(), it[0]))   # lockstep order (architecture rule 2)
     out = probe.on_tick(Tick(seq=0, t_s=0.0, dt_s=dt_s, expect=()), ordered)
     return time.process_time() - c0, out
 

@@ -906,13 +906,27 @@ def from_dict(doc: dict[str, Any], source: str = "<scenario>") -> Scenario:
     return build(Scenario, doc, Where(source), source=source, raw=doc)
 
 
+# the scenarios shipped with the package (deploy/scenarios/*.toml, package data): beside the
+# packages in a checkout and in site-packages alike, found by path (protocol imports no deploy)
+SHIPPED_DIR = Path(__file__).resolve().parents[2] / "deploy" / "scenarios"
+
+
+def shipped() -> list[str]:
+    """Names of the shipped scenarios (``paper``, ``small``, ...), which :func:`load` accepts alone."""
+    return sorted(p.stem for p in SHIPPED_DIR.glob("*.toml"))
+
+
 def load(path: str | Path) -> Scenario:
-    """Read and validate a scenario file."""
+    """Read and validate a scenario file: a path, or the name of a shipped scenario (``small``,
+    ``small.toml``) where no such file exists, so an installed package plays its own examples."""
     path = Path(path)
+    if not path.exists() and path.parent == Path(".") and (SHIPPED_DIR / path.with_suffix(".toml").name).is_file():
+        path = SHIPPED_DIR / path.with_suffix(".toml").name
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise Where(str(path)).error("no such scenario file") from None
+        names = ", ".join(shipped())
+        raise Where(str(path)).error(f"no such scenario file (nor a shipped scenario: {names})") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise Where(str(path)).error(f"cannot read: {exc}") from None
     return loads(text, str(path))

@@ -10,48 +10,45 @@ Shells catch it (it is an :class:`~protocol.errors.MttError`), print that line a
 with status 2 (no traceback). The same validation runs on a scenario received from sim's
 queryable (:func:`from_dict`), so every process agrees on the same checked configuration.
 
-Each field is declared once, in the spirit of Stone Soup's ``Property``: its type is the
-dataclass annotation, and :func:`setting` gives its default, its check and its
-documentation. Everything else is derived from these declarations: the TOML keys and
-their types, unknown-key, missing-field, wrong-type and range errors, the constructors
-(:func:`from_dict`), the classes' docstrings, the JSON Schema (:func:`json_schema`,
+Each table is a frozen ``msgspec.Struct`` and each field is declared once, in its
+annotation: the type and its check (``Positive``, ``Probability``, ``Literal[...]``: an
+``Annotated`` type whose ``msgspec.Meta`` bounds the value and names the range in words),
+its documentation (``doc("...")``) and its default (``= value``). msgspec decodes the
+TOML document into these Structs and checks types, ranges, choices, unknown and missing
+keys on the way (:func:`build`); everything else is derived from the same declarations:
+the error lines (a ``msgspec.ValidationError``'s path and reason, read back against the
+declared types), the classes' docstrings, the JSON Schema (``msgspec.json.schema``,
 ``python -m protocol.scenario --schema``) and the field reference (``--doc``). Checks that
-relate several fields (a sensor inside the AOI, a UGV with its polygon, targets slower
-than every pursuer) are the ``_checked`` method of the class that holds those fields.
+relate values (a convex obstacle, a sensor inside the AOI, a UGV with its polygon, unique
+ids and MAVLink system ids, targets slower than every pursuer) are plain functions run
+after decoding (:func:`check`).
 
 Adding a field is one line in its class, e.g. in :class:`Targets`::
 
-    arrival_rate_hz: float = setting("Poisson rate of new targets (1/s)", default=0.0, check=NONNEG)
+    arrival_rate_hz: Annotated[NonNegative, doc("Poisson rate of new targets (1/s)")] = 0.0
 
-and a new optional section is a ``@section`` class whose fields all have defaults, plus
-one line in :class:`Scenario`::
+and a new optional section is a :class:`Section` subclass whose fields all have
+defaults, decorated with :func:`section`, plus one line in :class:`Scenario`::
 
-    arrivals: Arrivals = setting("when targets enter", factory=Arrivals)
+    arrivals: Annotated[Arrivals, doc("when targets enter")] = msgspec.field(default_factory=Arrivals)
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
+import json
 import math
+import re
 import tomllib
-import types
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import (
-    Any,
-    ClassVar,
-    Self,
-    TypeVar,
-    Union,
-    dataclass_transform,
-    get_args,
-    get_origin,
-    get_type_hints,
-)
+from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
+import msgspec
+import msgspec.inspect as mi
 import numpy as np
+from msgspec import Meta
 
 from protocol.errors import MttError
 
@@ -59,11 +56,11 @@ SCHEMA = 1
 
 __all__ = [
     "SCHEMA", "ScenarioError", "Scenario", "Game", "Aoi", "GeoOrigin", "Obstacle", "Sensing", "Targets",
-    "Tracking", "Planner", "Placement", "Sensor", "load", "loads", "from_dict", "json_schema", "reference",
+    "Tracking", "Planner", "Placement", "Sensor", "load", "loads", "from_dict", "check", "json_schema", "reference",
     # declaring fields (for new sections and fields)
-    "setting", "section", "build", "Where", "Check", "Range", "OneOf", "Const", "Interval", "PositiveList",
-    "ConvexPolygon", "POSITIVE", "NONNEG", "PROBABILITY", "OPEN_PROBABILITY", "HALF_TURN", "AT_LEAST_ONE",
-    "convex_polygons_intersect",
+    "Section", "section", "doc", "build", "Where", "Positive", "NonNegative", "Probability", "OpenProbability",
+    "HalfTurn", "AtLeastOne", "Count", "Interval", "PositiveInterval", "PositiveList", "Point", "Polygon",
+    "convex_polygons_intersect", "shipped",
 ]
 
 
@@ -117,221 +114,130 @@ def _short(value: Any) -> str:
     return text if len(text) <= 200 else text[:197] + "..."
 
 
-# --------------------------------------------------------------------------- checks (declarative)
-class Check:
-    """A value check: ``problem`` returns what was expected (or None), ``json`` its JSON Schema keywords."""
-
-    def problem(self, value: Any) -> str | None:
-        raise NotImplementedError
-
-    def json(self) -> dict[str, Any]:
-        raise NotImplementedError
-
-    def describe(self) -> str:
-        """What the check expects, in words (for ``--doc``)."""
-        raise NotImplementedError
-
-    def apply(self, where: Where, value: Any) -> Any:
-        """Check ``value``; return it (possibly normalised) or raise :class:`ScenarioError`."""
-        msg = self.problem(value)
-        if msg:
-            raise where.error(f"expected {msg}", value)
-        return value
+# --------------------------------------------------------------------------- the checks, as types
+def doc(text: str) -> Meta:
+    """A field's documentation (shown by ``--doc``, in the JSON Schema and the class docstring)."""
+    return Meta(description=text)
 
 
-@dataclass(frozen=True)
-class Range(Check):
-    """``lo <(=) value <(=) hi``; ``what`` names the range in the error line (``a positive number``)."""
-
-    what: str
-    lo: float | None = None
-    hi: float | None = None
-    lo_open: bool = False
-    hi_open: bool = False
-
-    def problem(self, value: Any) -> str | None:
-        lo_ok = self.lo is None or (value > self.lo if self.lo_open else value >= self.lo)
-        hi_ok = self.hi is None or (value < self.hi if self.hi_open else value <= self.hi)
-        return None if lo_ok and hi_ok else f"{self.what}, got {value}"
-
-    def describe(self) -> str:
-        return self.what
-
-    def json(self) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        if self.lo is not None:
-            out["exclusiveMinimum" if self.lo_open else "minimum"] = self.lo
-        if self.hi is not None:
-            out["exclusiveMaximum" if self.hi_open else "maximum"] = self.hi
-        return out
+def _what(what: str, **bounds: Any) -> Meta:
+    """Bounds for msgspec, and ``what`` says them in words (error lines, ``--doc``)."""
+    return Meta(**bounds, extra={"what": what})
 
 
-@dataclass(frozen=True)
-class OneOf(Check):
-    """The value is one of ``options``."""
+Positive = Annotated[float, _what("a positive number", gt=0)]
+NonNegative = Annotated[float, _what("a number >= 0", ge=0)]
+Probability = Annotated[float, _what("a probability in [0, 1]", ge=0, le=1)]
+OpenProbability = Annotated[float, _what("a probability in (0, 1)", gt=0, lt=1)]
+HalfTurn = Annotated[float, _what("a number in (0, pi]", gt=0, le=math.pi)]
+AtLeastOne = Annotated[int, _what("an integer >= 1", ge=1)]
+Count = Annotated[int, _what("an integer >= 0", ge=0)]
+Point = Annotated[tuple[float, float], _what("an [x, y] pair")]
+#: a simple convex polygon, in either order; :func:`check` stores it counter-clockwise
+Polygon = Annotated[tuple[Point, ...], _what("a convex polygon"), Meta(extra_json_schema={"minItems": 3})]
+#: ``[lo, hi]``; :func:`check` refuses ``lo > hi``
+Interval = Annotated[tuple[float, float], _what("[lo, hi] with lo <= hi")]
+PositiveInterval = Annotated[tuple[Positive, Positive], _what("[lo, hi] with 0 < lo <= hi")]
+PositiveList = Annotated[tuple[Positive, ...], _what("a non-empty list of positive numbers", min_length=1)]
 
-    options: tuple[Any, ...]
-
-    def problem(self, value: Any) -> str | None:
-        return None if value in self.options else f"one of {', '.join(map(repr, self.options))}, got {value!r}"
-
-    def describe(self) -> str:
-        return f"one of {', '.join(map(repr, self.options))}"
-
-    def json(self) -> dict[str, Any]:
-        return {"enum": list(self.options)}
-
-
-@dataclass(frozen=True)
-class Const(Check):
-    """The value is exactly ``value`` (the schema version)."""
-
-    value: Any
-
-    def problem(self, value: Any) -> str | None:
-        return None if value == self.value else f"{self.value!r}, got {value!r}"
-
-    def describe(self) -> str:
-        return f"exactly {self.value!r}"
-
-    def json(self) -> dict[str, Any]:
-        return {"const": self.value}
-
-
-@dataclass(frozen=True)
-class Interval(Check):
-    """A ``[lo, hi]`` pair with ``lo <= hi`` (and ``lo > 0`` if ``positive``)."""
-
-    positive: bool = False
-
-    def problem(self, value: Any) -> str | None:
-        if len(value) != 2:
-            return f"[lo, hi], got {len(value)} numbers"
-        if value[0] > value[1]:
-            return f"lo <= hi, got {list(value)}"
-        if self.positive and not value[0] > 0:
-            return f"positive bounds, got {list(value)}"
-        return None
-
-    def describe(self) -> str:
-        return "[lo, hi] with " + ("0 < lo <= hi" if self.positive else "lo <= hi")
-
-    def json(self) -> dict[str, Any]:
-        items: dict[str, Any] = {"type": "number"}
-        if self.positive:
-            items["exclusiveMinimum"] = 0
-        return {"minItems": 2, "maxItems": 2, "items": items}
-
-
-@dataclass(frozen=True)
-class PositiveList(Check):
-    """A non-empty list of positive numbers."""
-
-    def problem(self, value: Any) -> str | None:
-        if not value:
-            return "a non-empty list"
-        return None if all(x > 0 for x in value) else f"positive numbers, got {list(value)}"
-
-    def describe(self) -> str:
-        return "a non-empty list of positive numbers"
-
-    def json(self) -> dict[str, Any]:
-        return {"minItems": 1, "items": {"type": "number", "exclusiveMinimum": 0}}
-
-
-@dataclass(frozen=True)
-class ConvexPolygon(Check):
-    """A simple convex polygon (at least 3 vertices, in either order); normalised counter-clockwise."""
-
-    def problem(self, value: Any) -> str | None:  # pragma: no cover - apply() does the work
-        return None
-
-    def apply(self, where: Where, value: Any) -> Any:
-        return _convex_ccw(where, value)
-
-    def describe(self) -> str:
-        return "a convex polygon"
-
-    def json(self) -> dict[str, Any]:
-        return {"minItems": 3}
-
-
-POSITIVE = Range("a positive number", lo=0, lo_open=True)
-NONNEG = Range("a number >= 0", lo=0)
-PROBABILITY = Range("a probability in [0, 1]", lo=0, hi=1)
-OPEN_PROBABILITY = Range("a probability in (0, 1)", lo=0, hi=1, lo_open=True, hi_open=True)
-HALF_TURN = Range("a number in (0, pi]", lo=0, hi=math.pi, lo_open=True)
-AT_LEAST_ONE = Range("an integer >= 1", lo=1)
-
-
-# --------------------------------------------------------------------------- declaring fields
-_NO_DEFAULT: Any = dataclasses.MISSING
 T = TypeVar("T")
 
 
-def setting(doc: str, *, default: Any = _NO_DEFAULT, check: Check | None = None,
-            factory: Callable[[], Any] | None = None, toml: bool = True, missing: str | None = None) -> Any:
-    """Declare one scenario field: its default, check and documentation (its type is the annotation).
-
-    Parameters
-    ----------
-    doc : str
-        What the field means, with its unit; shown by ``--doc``, in the JSON Schema and
-        in the class docstring.
-    default : optional
-        The value when the key is absent; without one (and without ``factory``) the key
-        is required.
-    check : Check, optional
-        A range or choice, checked after the type (and exported to the JSON Schema).
-    factory : callable, optional
-        Default for a table (an optional section: every field of it has a default).
-    toml : bool
-        False for attributes that are not TOML keys (``source``, ``raw``).
-    missing : str, optional
-        What to say when a required key is absent (default: the expected type).
-    """
-    md = {"doc": doc, "check": check, "toml": toml, "missing": missing}
-    if factory is not None:
-        return dataclasses.field(default_factory=factory, metadata=md)
-    return dataclasses.field(default=default, metadata=md)
+class Section(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Base of every scenario table: frozen, keyword-only, no unknown keys."""
 
 
-@dataclass_transform(frozen_default=True, kw_only_default=True, field_specifiers=(dataclasses.field, setting))
 def section(cls: type[T]) -> type[T]:
-    """Make ``cls`` a frozen, keyword-only dataclass and append its fields' documentation to its docstring."""
-    dc = dataclass(frozen=True, kw_only=True)(cls)
+    """Append the fields' documentation (derived from the declarations) to ``cls``'s docstring."""
     lines = [(cls.__doc__ or "").rstrip(), "", "Attributes", "----------"]
-    for f in _toml_fields(dc):
-        kind = _kind_of(dc, f)
-        lines.append(f"{f.name} : {kind.name}{_default_text(f)}")
-        lines.append(f"    {f.metadata['doc']}")
-    dc.__doc__ = "\n".join(lines)
-    return dc
+    for f in _toml_fields(mi.type_info(cls)):  # type: ignore[arg-type]
+        lines.append(f"{f.name} : {_kind_name(f.type)}{_default_text(f)}")
+        lines.append(f"    {_doc_of(f)}")
+    cls.__doc__ = "\n".join(lines)
+    return cls
 
 
-def _toml_fields(cls: type) -> list[dataclasses.Field[Any]]:
-    return [f for f in dataclasses.fields(cls) if f.metadata.get("toml", True)]
+# --------------------------------------------------------------------------- reading the declarations
+def _bare(t: Any) -> Any:
+    """The type under msgspec's ``Metadata`` wrapper, and under ``X | None``."""
+    while True:
+        if isinstance(t, mi.Metadata):
+            t = t.type
+        elif isinstance(t, mi.UnionType):
+            rest = [u for u in t.types if not isinstance(u, mi.NoneType)]
+            if len(rest) != 1:
+                return t
+            t = rest[0]
+        else:
+            return t
 
 
-def _required(f: dataclasses.Field[Any]) -> bool:
-    return f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+def _extra(t: Any, key: str) -> Any:
+    """``key`` of the innermost ``Meta(extra=...)`` that has it (None if none)."""
+    found = None
+    while True:
+        if isinstance(t, mi.Metadata):
+            if t.extra and key in t.extra and found is None:
+                found = t.extra[key]
+            t = t.type
+        elif isinstance(t, mi.UnionType):
+            rest = [u for u in t.types if not isinstance(u, mi.NoneType)]
+            if len(rest) != 1:
+                return found
+            t = rest[0]
+        else:
+            return found
 
 
-def _default(f: dataclasses.Field[Any]) -> Any:
-    if f.default is not dataclasses.MISSING:
-        return f.default
-    if f.default_factory is not dataclasses.MISSING:
-        return f.default_factory()
-    return dataclasses.MISSING
+def _doc_of(f: mi.Field) -> str:
+    t = f.type
+    while isinstance(t, mi.Metadata):
+        if t.extra_json_schema and "description" in t.extra_json_schema:
+            return str(t.extra_json_schema["description"])
+        t = t.type
+    return ""
 
 
-def _default_text(f: dataclasses.Field[Any]) -> str:
-    if _required(f):
-        return ", required"
-    d = _default(f)
-    if d is None or dataclasses.is_dataclass(d):
-        return ", optional"
-    return f", default {_jsonable(d)!r}"
+def _toml_fields(t: mi.StructType) -> list[mi.Field]:
+    return [f for f in t.fields if _extra(f.type, "toml") is not False]
+
+
+def _kind_name(t: Any) -> str:
+    """How a declared type reads from TOML, in words (``a number``, ``an array of tables``)."""
+    t = _bare(t)
+    if isinstance(t, mi.FloatType):
+        return "a number"
+    if isinstance(t, mi.IntType):
+        return "an integer"
+    if isinstance(t, mi.BoolType):
+        return "true or false"
+    if isinstance(t, mi.StrType):
+        return "a string"
+    if isinstance(t, mi.LiteralType):
+        return "a string" if all(isinstance(v, str) for v in t.values) else "an integer"
+    if isinstance(t, (mi.StructType, mi.DictType)):
+        return "a table"
+    if isinstance(t, (mi.VarTupleType, mi.TupleType)):
+        item = _bare(t.item_type if isinstance(t, mi.VarTupleType) else t.item_types[0])
+        if isinstance(item, mi.StructType):
+            return "an array of tables"
+        if isinstance(item, mi.TupleType):
+            return "a list of [x, y] pairs"
+        return "a list of numbers"
+    return "a value"
+
+
+def _rule(t: Any) -> str | None:
+    """The check of a declared type in words (``a positive number``, ``one of 'ugv', 'uav'``)."""
+    what = _extra(t, "what")
+    if what is not None:
+        return str(what)
+    lit = _bare(t)
+    if isinstance(lit, mi.LiteralType):
+        if len(lit.values) == 1:
+            return f"exactly {lit.values[0]!r}"
+        return f"one of {', '.join(map(repr, lit.values))}"
+    return None
 
 
 def _jsonable(v: Any) -> Any:
@@ -340,394 +246,251 @@ def _jsonable(v: Any) -> Any:
     return v
 
 
-# --------------------------------------------------------------------------- TOML kinds (from annotations)
-class Kind:
-    """How one annotation reads from TOML: its name in messages, its coercion, its JSON Schema."""
-
-    name = ""
-
-    def coerce(self, where: Where, value: Any) -> Any:
-        raise NotImplementedError
-
-    def json(self) -> dict[str, Any]:
-        raise NotImplementedError
-
-    def bad(self, where: Where, value: Any) -> ScenarioError:
-        return where.error(f"expected {self.name}, got {type(value).__name__} {_short(value)}", value)
+def _default_text(f: mi.Field) -> str:
+    if f.required:
+        return ", required"
+    d = f.default
+    if f.default is msgspec.NODEFAULT or d is None or isinstance(d, msgspec.Struct):
+        return ", optional"
+    return f", default {_jsonable(d)!r}"
 
 
-class Number(Kind):
-    name = "a number"
-
-    def coerce(self, where: Where, value: Any) -> float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.bad(where, value)
-        if not math.isfinite(value):
-            raise where.error(f"expected a finite number, got {value}", value)
-        return float(value)
-
-    def json(self) -> dict[str, Any]:
-        return {"type": "number"}
-
-
-class Integer(Kind):
-    name = "an integer"
-
-    def coerce(self, where: Where, value: Any) -> int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.bad(where, value)
-        return int(value)
-
-    def json(self) -> dict[str, Any]:
-        return {"type": "integer"}
+def _type_at(t: Any, path: str) -> Any:
+    """The declared type at a msgspec error path (``.sensors[2].x_m``), or None."""
+    for name, _index in _STEP.findall(path):
+        t = _bare(t)
+        if name and isinstance(t, mi.StructType):
+            t = next((f.type for f in t.fields if f.encode_name == name), None)
+        elif not name and isinstance(t, mi.VarTupleType):
+            t = t.item_type
+        elif not name and isinstance(t, mi.TupleType) and int(_index) < len(t.item_types):
+            t = t.item_types[int(_index)]
+        else:
+            return None
+    return t
 
 
-class Boolean(Kind):
-    name = "true or false"
-
-    def coerce(self, where: Where, value: Any) -> bool:
-        if not isinstance(value, bool):
-            raise self.bad(where, value)
-        return value
-
-    def json(self) -> dict[str, Any]:
-        return {"type": "boolean"}
+def _lookup(raw: Any, path: str) -> tuple[bool, Any]:
+    """The value at a msgspec error path in the TOML document."""
+    for name, index in _STEP.findall(path):
+        try:
+            raw = raw[name] if name else raw[int(index)]
+        except (KeyError, IndexError, TypeError, ValueError):
+            return False, None
+    return True, raw
 
 
-class String(Kind):
-    name = "a string"
-
-    def coerce(self, where: Where, value: Any) -> str:
-        if not isinstance(value, str):
-            raise self.bad(where, value)
-        return value
-
-    def json(self) -> dict[str, Any]:
-        return {"type": "string"}
+_AT = re.compile(r"^(?P<what>.*?)(?: - at `\$(?P<path>.*)`)?$", re.S)
+_STEP = re.compile(r"\.([^.\[]+)|\[(\d+)\]")
+_FIELD_IN = re.compile(r"^Object (?P<verb>missing required|contains unknown) field `(?P<name>.*)`$")
 
 
-class Numbers(Kind):
-    name = "a list of numbers"
-
-    def coerce(self, where: Where, value: Any) -> tuple[float, ...]:
-        if not isinstance(value, list):
-            raise self.bad(where, value)
-        return tuple(Number().coerce(where.item(j), v) for j, v in enumerate(value))
-
-    def json(self) -> dict[str, Any]:
-        return {"type": "array", "items": {"type": "number"}}
+def _toml_path(path: str) -> str:
+    return path[1:] if path.startswith(".") else path
 
 
-class Points(Kind):
-    name = "a list of [x, y] pairs"
-
-    def coerce(self, where: Where, value: Any) -> tuple[tuple[float, float], ...]:
-        if not isinstance(value, list):
-            raise self.bad(where, value)
-        out = []
-        for j, p in enumerate(value):
-            if not isinstance(p, list) or len(p) != 2:
-                raise where.item(j).error(f"expected an [x, y] pair, got {_short(p)}", p)
-            out.append((Number().coerce(where.item(j).item(0), p[0]), Number().coerce(where.item(j).item(1), p[1])))
-        return tuple(out)
-
-    def json(self) -> dict[str, Any]:
-        pair = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}
-        return {"type": "array", "items": pair}
-
-
-@dataclass(frozen=True)
-class Table(Kind):
-    """A TOML table read into the section class ``cls``."""
-
-    cls: type
-    name: str = "a table"
-
-    def coerce(self, where: Where, value: Any) -> Any:
-        if not isinstance(value, dict):
-            raise self.bad(where, value)
-        return build(self.cls, value, where)
-
-    def json(self) -> dict[str, Any]:
-        return _object_schema(self.cls)
-
-
-@dataclass(frozen=True)
-class Tables(Kind):
-    """An array of TOML tables (``[[sensors]]``), each read into ``cls``."""
-
-    cls: type
-    name: str = "an array of tables"
-
-    def coerce(self, where: Where, value: Any) -> tuple[Any, ...]:
-        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
-            raise self.bad(where, value)
-        return tuple(build(self.cls, v, where.item(j)) for j, v in enumerate(value))
-
-    def json(self) -> dict[str, Any]:
-        return {"type": "array", "items": _object_schema(self.cls)}
+def _error(exc: msgspec.ValidationError, cls: type, table: Any, where: Where) -> ScenarioError:
+    """A msgspec validation error as the one scenario line: ``file: sensors[2].id: expected an id in ...``."""
+    m = _AT.match(str(exc))
+    what, path = (m["what"], m["path"] or "") if m else (str(exc), "")
+    root = mi.type_info(cls)
+    at = Where(where.file, ".".join(p for p in (where.path, _toml_path(path)) if p).replace(".[", "["))
+    named = _FIELD_IN.match(what)
+    if named:
+        parent = _bare(_type_at(root, path))
+        name = named["name"]
+        if named["verb"].startswith("contains"):
+            names = [f.encode_name for f in _toml_fields(parent)] if isinstance(parent, mi.StructType) else []
+            _, value = _lookup(table, f"{path}.{name}")
+            return at.key(name).error(f"unknown key (expected one of: {', '.join(names)})", value)
+        ftype = _type_at(root, f"{path}.{name}")
+        missing = _extra(ftype, "missing")
+        if missing is not None:
+            return at.key(name).error(f"missing ({missing})")
+        if isinstance(_bare(ftype), mi.StructType) and not at.path:  # a top-level section
+            return Where(where.file, f"[{name}]").error("missing table")
+        return at.key(name).error(f"missing (expected {_kind_name(ftype)})")
+    t = _type_at(root, path)
+    found, value = _lookup(table, path)
+    if what.startswith("Expected `") and ", got `" in what:  # a wrong type
+        return at.error(f"expected {_kind_name(t)}, got {type(value).__name__} {_short(value)}", value)
+    lit = _bare(t)
+    if what.startswith("Invalid enum value") and isinstance(lit, mi.LiteralType):
+        choices = _rule(t) or ""
+        return at.error(f"expected {choices.removeprefix('exactly ')}, got {value!r}", value)
+    missing = _extra(t, "missing")
+    if missing is not None and isinstance(value, list) and not value:
+        return at.error(f"missing ({missing})")
+    rule = _rule(t)
+    shown = (list(value) if isinstance(value, tuple) else value) if found else None
+    if rule is not None and found:
+        return at.error(f"expected {rule}, got {shown}", value)
+    text = what[:1].lower() + what[1:]
+    return at.error(f"{text}, got {_short(value)}" if found else text, value)
 
 
-def _kind(tp: Any) -> Kind:
-    origin, args = get_origin(tp), get_args(tp)
-    if origin in (Union, types.UnionType):  # X | None: optional, default None
-        rest = [a for a in args if a is not type(None)]
-        if len(rest) == 1:
-            return _kind(rest[0])
-    if tp is float:
-        return Number()
-    if tp is bool:
-        return Boolean()
-    if tp is int:
-        return Integer()
-    if tp is str:
-        return String()
-    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
-        return Table(tp)
-    if origin is tuple and args:
-        if all(a is float or a is Ellipsis for a in args):
-            return Numbers()
-        if args[-1] is Ellipsis and get_origin(args[0]) is tuple and all(a is float for a in get_args(args[0])):
-            return Points()
-        if args[-1] is Ellipsis and isinstance(args[0], type) and dataclasses.is_dataclass(args[0]):
-            return Tables(args[0])
-    raise TypeError(f"no TOML kind for the annotation {tp!r}")
-
-
-def _kind_of(cls: type, f: dataclasses.Field[Any]) -> Kind:
-    """The TOML kind of field ``f`` of section ``cls`` (resolved once, kept on the class by :func:`section`)."""
-    kinds: dict[str, Kind] | None = cls.__dict__.get("_toml_kinds")
-    if kinds is None:
-        hints = get_type_hints(cls)
-        kinds = {g.name: _kind(hints[g.name]) for g in _toml_fields(cls)}
-        cls._toml_kinds = kinds  # type: ignore[attr-defined]
-    return kinds[f.name]
-
-
-# --------------------------------------------------------------------------- the derived constructor
-def build(cls: type[T], table: dict[str, Any], where: Where, **extra: Any) -> T:
-    """Read the TOML table ``table`` into ``cls`` by its declarations, then run its ``_checked``.
-
-    Unknown keys, missing required keys, wrong types and failed checks raise
-    :class:`ScenarioError` at ``where``. ``extra`` sets the non-TOML attributes.
-    """
-    fields = _toml_fields(cls)
-    names = [f.name for f in fields]
-    unknown = sorted(set(table) - set(names))
-    if unknown:
-        raise where.key(unknown[0]).error(f"unknown key (expected one of: {', '.join(names)})", table[unknown[0]])
-    values: dict[str, Any] = {}
-    for f in fields:
-        kind = _kind_of(cls, f)
-        at = where.key(f.name)
-        present = f.name in table and not (isinstance(kind, Tables) and _required(f) and table[f.name] == [])
-        if not present:
-            if _required(f):
-                if f.metadata["missing"]:
-                    raise at.error(f"missing ({f.metadata['missing']})")
-                if isinstance(kind, Table) and not where.path:  # a top-level section
-                    raise Where(where.file, f"[{f.name}]").error("missing table")
-                raise at.error(f"missing (expected {kind.name})")
-            continue
-        value = kind.coerce(at, table[f.name])
-        check = f.metadata["check"]
-        if check is not None:
-            value = check.apply(at, value)
-        values[f.name] = value
-    obj = cls(**values, **extra)
-    hook = getattr(obj, "_checked", None)
-    return hook(where) if hook is not None else obj
+def _not_finite(table: Any, where: Where) -> None:
+    """TOML's nan and inf are not numbers a scenario can use: refuse them where they are."""
+    if isinstance(table, dict):
+        for k, v in table.items():
+            _not_finite(v, where.key(str(k)))
+    elif isinstance(table, list):
+        for j, v in enumerate(table):
+            _not_finite(v, where.item(j))
+    elif isinstance(table, float) and not math.isfinite(table):
+        raise where.error(f"expected a finite number, got {table}", table)
 
 
 # --------------------------------------------------------------------------- the schema, declared once
 @section
-class GeoOrigin:
+class GeoOrigin(Section, frozen=True, kw_only=True):
     """Geodetic position of the AOI's south-west corner (for MAVLink's global frames)."""
 
-    lat_deg: float = setting("latitude (WGS84, degrees)",
-                             check=Range("a latitude in [-90, 90]", lo=-90, hi=90))
-    lon_deg: float = setting("longitude (WGS84, degrees)",
-                             check=Range("a longitude in [-180, 180]", lo=-180, hi=180))
-    alt_m: float = setting("altitude above mean sea level (m)", default=0.0)
+    lat_deg: Annotated[float, _what("a latitude in [-90, 90]", ge=-90, le=90), doc("latitude (WGS84, degrees)")]
+    lon_deg: Annotated[float, _what("a longitude in [-180, 180]", ge=-180, le=180),
+                       doc("longitude (WGS84, degrees)")]
+    alt_m: Annotated[float, doc("altitude above mean sea level (m)")] = 0.0
 
 
 @section
-class Game:
+class Game(Section, frozen=True, kw_only=True):
     """The lockstep clock and the capture rule."""
 
-    dt_s: float = setting("lockstep tick (s)", default=0.5, check=POSITIVE)
-    t_max_s: float = setting("game over at this time (s)", check=POSITIVE)
-    k: int = setting("distinct sensors that make a track fully observed (the paper's k)", default=2, check=AT_LEAST_ONE)
-    capture_radius_m: float = setting("epsilon: a UGV this close to a target captures it (m)", check=POSITIVE)
-    capture_timeframe_s: float = setting("Delta_c: for at least this long (s)", check=NONNEG)
-    seed: int = setting("scenario seed (the run seed is combined with it)", default=0, check=NONNEG)
+    dt_s: Annotated[Positive, doc("lockstep tick (s)")] = 0.5
+    t_max_s: Annotated[Positive, doc("game over at this time (s)")]
+    k: Annotated[AtLeastOne, doc("distinct sensors that make a track fully observed (the paper's k)")] = 2
+    capture_radius_m: Annotated[Positive, doc("epsilon: a UGV this close to a target captures it (m)")]
+    capture_timeframe_s: Annotated[NonNegative, doc("Delta_c: for at least this long (s)")]
+    seed: Annotated[int, _what("a number >= 0", ge=0), doc("scenario seed (the run seed is combined with it)")] = 0
 
 
 @section
-class Aoi:
+class Aoi(Section, frozen=True, kw_only=True):
     """The square area of interest [0, size_m]^2 and its uniform cells."""
 
-    size_m: float = setting("side L of the square AOI (m)", check=POSITIVE)
-    cell_m: float = setting("side of the uniform cells of the decomposition (m)", check=POSITIVE)
-    origin: GeoOrigin = setting("geodetic origin of the south-west corner")
-
-    def _checked(self, where: Where) -> Self:
-        if self.cell_m > self.size_m:
-            raise where.key("cell_m").error(f"expected at most aoi.size_m ({self.size_m}), got {self.cell_m}",
-                                            self.cell_m)
-        return self
+    size_m: Annotated[Positive, doc("side L of the square AOI (m)")]
+    cell_m: Annotated[Positive, doc("side of the uniform cells of the decomposition (m)")]
+    origin: Annotated[GeoOrigin, doc("geodetic origin of the south-west corner")]
 
 
 @section
-class Obstacle:
+class Obstacle(Section, frozen=True, kw_only=True):
     """A convex obstacle: UGVs go around it, UAVs fly over it."""
 
-    name: str = setting("a name for messages and figures (default: obstacle-<index>)", default="")
-    vertices: tuple[tuple[float, float], ...] = setting(
-        "vertices [x_m, y_m] of a convex polygon in the AOI frame, in order (stored counter-clockwise)",
-        check=ConvexPolygon())
+    name: Annotated[str, doc("a name for messages and figures (default: obstacle-<index>)")] = ""
+    vertices: Annotated[Polygon, doc(
+        "vertices [x_m, y_m] of a convex polygon in the AOI frame, in order (stored counter-clockwise)")]
 
     def array(self) -> np.ndarray:
         return np.asarray(self.vertices, dtype=float)
 
 
 @section
-class Sensing:
+class Sensing(Section, frozen=True, kw_only=True):
     """The sensing model shared by every sensor."""
 
-    p_d: float = setting("probability of detection inside the FOV disk", check=PROBABILITY)
-    noise_std_m: float = setting("position measurement noise, 1 sigma per axis (m)", check=NONNEG)
-    clutter_rate: float = setting("Poisson false alarms per scan per sensor", default=0.0, check=NONNEG)
+    p_d: Annotated[Probability, doc("probability of detection inside the FOV disk")]
+    noise_std_m: Annotated[NonNegative, doc("position measurement noise, 1 sigma per axis (m)")]
+    clutter_rate: Annotated[NonNegative, doc("Poisson false alarms per scan per sensor")] = 0.0
 
 
 @section
-class Targets:
+class Targets(Section, frozen=True, kw_only=True):
     """The maneuvering targets (Markov motion, eqs. 2-3)."""
 
-    count: int = setting("number of targets", check=Range("an integer >= 0", lo=0))
-    v_min_mps: float = setting("lowest target speed (m/s)", check=POSITIVE)
-    v_max_mps: float = setting("highest target speed (m/s); below every sensor's v_max_mps", check=POSITIVE)
-    maneuver_interval_s: tuple[float, float] = setting(
-        "Delta t_j: [lo, hi] bounds of the time between maneuvers (s)", check=Interval(positive=True))
-    turn_max_rad: float = setting("a new heading is within +- this of the previous one (rad)", default=math.pi / 2,
-                                  check=HALF_TURN)
-    entry: str = setting("edge the targets enter by", default="west",
-                         check=OneOf(("west", "east", "south", "north", "any")))
-    entry_heading_spread_rad: float = setting(
-        "initial heading within +- this of the inward normal of the entry edge (rad)", default=math.pi / 4,
-        check=Range("a number in [0, pi/2)", lo=0, hi=math.pi / 2, hi_open=True))
-    exit: str = setting('"any" edge, or only the "far" edge opposite the entry', default="any",
-                        check=OneOf(("any", "far")))
-    arrival_rate_per_s: float = setting(
+    count: Annotated[Count, doc("number of targets")]
+    v_min_mps: Annotated[Positive, doc("lowest target speed (m/s)")]
+    v_max_mps: Annotated[Positive, doc("highest target speed (m/s); below every sensor's v_max_mps")]
+    maneuver_interval_s: Annotated[PositiveInterval,
+                                   doc("Delta t_j: [lo, hi] bounds of the time between maneuvers (s)")]
+    turn_max_rad: Annotated[HalfTurn, doc("a new heading is within +- this of the previous one (rad)")] = math.pi / 2
+    entry: Annotated[Literal["west", "east", "south", "north", "any"], doc("edge the targets enter by")] = "west"
+    entry_heading_spread_rad: Annotated[
+        float, _what("a number in [0, pi/2)", ge=0, lt=math.pi / 2),
+        doc("initial heading within +- this of the inward normal of the entry edge (rad)")] = math.pi / 4
+    exit: Annotated[Literal["any", "far"], doc('"any" edge, or only the "far" edge opposite the entry')] = "any"
+    arrival_rate_per_s: Annotated[NonNegative, doc(
         "0: every target enters at t = 0; > 0: Poisson arrivals of this rate (target 0 at t = 0, then exponential "
-        "gaps of mean 1 / rate, on the tick grid; a target due at or after t_max never enters) (1/s)",
-        default=0.0, check=NONNEG)
-
-    def _checked(self, where: Where) -> Self:
-        if self.v_min_mps > self.v_max_mps:
-            raise where.key("v_min_mps").error(
-                f"expected at most targets.v_max_mps ({self.v_max_mps}), got {self.v_min_mps}", self.v_min_mps)
-        if self.exit == "far" and self.entry == "any":
-            raise where.key("exit").error("'far' needs a single entry edge, got entry = 'any'", self.exit)
-        return self
+        "gaps of mean 1 / rate, on the tick grid; a target due at or after t_max never enters) (1/s)")] = 0.0
 
 
 @section
-class Tracking:
+class Tracking(Section, frozen=True, kw_only=True):
     """Fusion's Kalman tracker (constant-velocity model)."""
 
-    process_noise: float = setting("white-noise acceleration density of the CV model (m^2/s^3)", default=0.05,
-                                   check=POSITIVE)
-    gate_probability: float = setting("probability mass inside the association gate", default=0.999,
-                                      check=OPEN_PROBABILITY)
-    max_coast_s: float = setting("delete a track after this long without detections (s)", default=30.0, check=POSITIVE)
-    tentative_timeout_s: float = setting("a single-detection track dies after this (s)", default=5.0, check=POSITIVE)
+    process_noise: Annotated[Positive, doc("white-noise acceleration density of the CV model (m^2/s^3)")] = 0.05
+    gate_probability: Annotated[OpenProbability, doc("probability mass inside the association gate")] = 0.999
+    max_coast_s: Annotated[Positive, doc("delete a track after this long without detections (s)")] = 30.0
+    tentative_timeout_s: Annotated[Positive, doc("a single-detection track dies after this (s)")] = 5.0
 
 
 @section
-class Planner:
+class Planner(Section, frozen=True, kw_only=True):
     """The sensors' planner: rewards (eq. 4), P_S, C-targets and A* channels (eq. 23)."""
 
-    w_s: float = setting("weight of Delta P_S (eq. 4)", default=1.0, check=NONNEG)
-    w_r: float = setting("weight of P_R (eq. 4)", default=1.0, check=NONNEG)
-    w_d: float = setting("weight per metre of travel (eq. 4)", default=0.01, check=NONNEG)
-    replan_period_s: float = setting("a new detection-mode channel this often, or on new tracks (s)", default=5.0,
-                                     check=POSITIVE)
-    c_target_horizon_s: float = setting("C-target cone length: where a target can be within this (s)", default=10.0,
-                                        check=POSITIVE)
-    c_target_half_width_rad: float = setting("C-target cone half-width: bounded heading (rad, Prop. 1)",
-                                             default=math.pi / 2, check=HALF_TURN)
-    ps_spacing_m: float = setting("f_p sample grid spacing for P_S (m)", default=5.0, check=POSITIVE)
-    prior_durations_s: tuple[float, ...] = setting("f_t: leg durations of unobserved tracks (s)",
-                                                   default=(10.0, 20.0, 30.0), check=PositiveList())
-    prior_heading_rad: tuple[float, float] = setting("[lo, hi] headings of unobserved tracks (rad)",
-                                                     default=(-math.pi / 2, math.pi / 2), check=Interval())
-    separation_m: float = setting("sensors keep this far apart (potential field, m)", default=3.0, check=NONNEG)
-    ps_k: int = setting("sensors that must see a leg in P_S (1: first detection)", default=1, check=AT_LEAST_ONE)
-    relevance_horizon_s: float = setting("a C-target further than v_max times this is left to others (s)",
-                                         default=30.0, check=POSITIVE)
-    plan_radius_m: float = setting("0: kappa_f over all of G_i; > 0: among cells this close and observation cells (m)",
-                                   default=0.0, check=NONNEG)
+    w_s: Annotated[NonNegative, doc("weight of Delta P_S (eq. 4)")] = 1.0
+    w_r: Annotated[NonNegative, doc("weight of P_R (eq. 4)")] = 1.0
+    w_d: Annotated[NonNegative, doc("weight per metre of travel (eq. 4)")] = 0.01
+    replan_period_s: Annotated[Positive, doc("a new detection-mode channel this often, or on new tracks (s)")] = 5.0
+    c_target_horizon_s: Annotated[Positive, doc("C-target cone length: where a target can be within this (s)")] = 10.0
+    c_target_half_width_rad: Annotated[HalfTurn, doc("C-target cone half-width: bounded heading (rad, Prop. 1)")] = \
+        math.pi / 2
+    ps_spacing_m: Annotated[Positive, doc("f_p sample grid spacing for P_S (m)")] = 5.0
+    prior_durations_s: Annotated[PositiveList, doc("f_t: leg durations of unobserved tracks (s)")] = (10.0, 20.0, 30.0)
+    prior_heading_rad: Annotated[Interval, doc("[lo, hi] headings of unobserved tracks (rad)")] = \
+        (-math.pi / 2, math.pi / 2)
+    separation_m: Annotated[NonNegative, doc("sensors keep this far apart (potential field, m)")] = 3.0
+    ps_k: Annotated[AtLeastOne, doc("sensors that must see a leg in P_S (1: first detection)")] = 1
+    relevance_horizon_s: Annotated[Positive, doc("a C-target further than v_max times this is left to others (s)")] = \
+        30.0
+    plan_radius_m: Annotated[NonNegative, doc(
+        "0: kappa_f over all of G_i; > 0: among cells this close and observation cells (m)")] = 0.0
 
 
 @section
-class Placement:
+class Placement(Section, frozen=True, kw_only=True):
     """Where the sensors start."""
 
-    mode: str = setting('"optimal": X0* by eq. (22); "given": the sensors\' x_m, y_m', default="optimal",
-                        check=OneOf(("optimal", "given")))
-    grid_m: float = setting("grid of candidate positions for X0* (m)", default=5.0, check=POSITIVE)
-    maxiter: int = setting("iterations of the X0* optimiser", default=60, check=AT_LEAST_ONE)
+    mode: Annotated[Literal["optimal", "given"], doc(
+        '"optimal": X0* by eq. (22); "given": the sensors\' x_m, y_m')] = "optimal"
+    grid_m: Annotated[Positive, doc("grid of candidate positions for X0* (m)")] = 5.0
+    maxiter: Annotated[AtLeastOne, doc("iterations of the X0* optimiser")] = 60
 
 
 @section
-class Sensor:
+class Sensor(Section, frozen=True, kw_only=True):
     """One mobile sensor: a UGV (avoids obstacles, captures) or a UAV (flies over them, detects only)."""
 
-    id: int = setting("sensor id, unique in the scenario", check=Range("an id in [0, 100000]", lo=0, hi=100_000))
-    platform: str = setting('"ugv" or "uav"', check=OneOf(("ugv", "uav")))
-    x_m: float = setting("start position, east (m, AOI frame); used as is when placement.mode = \"given\"")
-    y_m: float = setting("start position, north (m, AOI frame)")
-    heading_rad: float = setting(
+    id: Annotated[int, _what("an id in [0, 100000]", ge=0, le=100_000), doc("sensor id, unique in the scenario")]
+    platform: Annotated[Literal["ugv", "uav"], doc('"ugv" or "uav"')]
+    x_m: Annotated[float, doc('start position, east (m, AOI frame); used as is when placement.mode = "given"')]
+    y_m: Annotated[float, doc("start position, north (m, AOI frame)")]
+    heading_rad: Annotated[float, doc(
         "initial heading (rad, AOI frame: 0 faces east, pi/2 north, counter-clockwise); a UGV's body "
-        "starts turned by it (its polygon is rotated by it), a UAV's autopilot home takes it as yaw", default=0.0)
-    fov_radius_m: float = setting("radius of the FOV disk (m)", check=POSITIVE)
-    v_max_mps: float = setting("top speed (m/s)", check=POSITIVE)
-    omega_max_radps: float = setting("UGV: top turn rate (rad/s)", default=1.0, check=POSITIVE)
-    accel_max_mps2: float = setting("UAV: top horizontal acceleration (m/s^2)", default=2.5, check=POSITIVE)
-    climb_rate_mps: float = setting("UAV: climb rate (m/s)", default=2.5, check=POSITIVE)
-    altitude_m: float = setting("UAV: flight altitude (m, > 0 for a UAV)", default=0.0, check=NONNEG)
-    polygon: tuple[tuple[float, float], ...] | None = setting(
-        "UGV: the platform's convex polygon [x, y] in the body frame (x forward, m); a UAV has none", default=None,
-        check=ConvexPolygon())
-    mavlink_sysid: int | None = setting(
+        "starts turned by it (its polygon is rotated by it), a UAV's autopilot home takes it as yaw")] = 0.0
+    fov_radius_m: Annotated[Positive, doc("radius of the FOV disk (m)")]
+    v_max_mps: Annotated[Positive, doc("top speed (m/s)")]
+    omega_max_radps: Annotated[Positive, doc("UGV: top turn rate (rad/s)")] = 1.0
+    accel_max_mps2: Annotated[Positive, doc("UAV: top horizontal acceleration (m/s^2)")] = 2.5
+    climb_rate_mps: Annotated[Positive, doc("UAV: climb rate (m/s)")] = 2.5
+    altitude_m: Annotated[NonNegative, doc("UAV: flight altitude (m, > 0 for a UAV)")] = 0.0
+    polygon: Annotated[Polygon | None, doc(
+        "UGV: the platform's convex polygon [x, y] in the body frame (x forward, m); a UAV has none")] = None
+    mavlink_sysid: Annotated[Annotated[int, _what("a MAVLink system id in [1, 255]", ge=1, le=255)] | None, doc(
         "UAV: MAVLink system id of its autopilot (1-255; a ground station tells vehicles apart by it); "
-        "default 1 + the UAV's index among the scenario's UAVs, as SITL instance i would be given", default=None,
-        check=Range("a MAVLink system id in [1, 255]", lo=1, hi=255))
-    may_be_lost: bool = setting(
+        "default 1 + the UAV's index among the scenario's UAVs, as SITL instance i would be given")] = None
+    may_be_lost: Annotated[bool, doc(
         "lockstep: the game may go on without this sensor if its process is lost (the clock stops waiting for it, "
         "as for a sensor destroyed in the field); false: the clock waits while it is away (restarted by "
-        "deploy.launch, it resumes from its checkpoint)", default=False)
+        "deploy.launch, it resumes from its checkpoint)")] = False
 
+    #: the platform rules of :func:`check` that JSON Schema can say (for editors)
     _JSON_EXTRA: ClassVar[dict[str, Any]] = {
         "if": {"properties": {"platform": {"const": "ugv"}}},
         "then": {"required": ["polygon"]},
         "else": {"not": {"required": ["polygon"]}, "required": ["altitude_m"],
                  "properties": {"altitude_m": {"exclusiveMinimum": 0}}},
     }
-
-    def _checked(self, where: Where) -> Self:
-        if self.platform == "ugv" and self.polygon is None:
-            raise where.key("polygon").error("missing (a UGV needs its platform polygon, body frame)")
-        if self.platform == "uav" and self.polygon is not None:
-            raise where.key("polygon").error("a UAV flies over obstacles and has no platform polygon", self.polygon)
-        if self.platform == "ugv" and self.mavlink_sysid is not None:
-            raise where.key("mavlink_sysid").error("a UGV has no autopilot (only a UAV takes mavlink_sysid)",
-                                                   self.mavlink_sysid)
-        if self.platform == "uav" and self.altitude_m <= 0:
-            raise where.key("altitude_m").error(
-                f"expected a positive flight altitude for a UAV, got {self.altitude_m}", self.altitude_m)
-        return self
 
     @property
     def is_ugv(self) -> bool:
@@ -752,76 +515,34 @@ class Sensor:
         return float(np.max(np.hypot(*np.asarray(self.polygon).T)))
 
 
+_NOT_TOML = Meta(extra={"toml": False})
+
+
 @section
-class Scenario:
+class Scenario(Section, frozen=True, kw_only=True, dict=True):
     """A validated scenario: the game, the AOI, its obstacles, the sensing model, targets and sensors."""
 
-    schema: int = setting("scenario format version", default=SCHEMA, check=Const(SCHEMA))
-    name: str = setting("scenario name (default: the file's stem)", default="")
-    description: str = setting("one line about the scenario", default="")
-    source: str = setting("where the scenario was read from", default="", toml=False)
-    game: Game = setting("the clock and the capture rule")
-    aoi: Aoi = setting("the area of interest")
-    sensing: Sensing = setting("the sensing model")
-    targets: Targets = setting("the targets")
-    tracking: Tracking = setting("fusion's tracker", factory=Tracking)
-    planner: Planner = setting("the sensors' planner", factory=Planner)
-    placement: Placement = setting("where the sensors start", factory=Placement)
-    obstacles: tuple[Obstacle, ...] = setting("convex obstacles ([[obstacles]] tables)", default=())
-    sensors: tuple[Sensor, ...] = setting("the sensors ([[sensors]] tables)",
-                                          missing="expected at least one [[sensors]] table")
-    raw: dict[str, Any] = setting("the validated TOML document, for the scenario queryable",
-                                  factory=dict, toml=False)
-
-    def _checked(self, where: Where) -> Self:
-        L = self.aoi.size_m
-        obstacles = []
-        for j, o in enumerate(self.obstacles):
-            for vx, vy in o.vertices:
-                if not (0 <= vx <= L and 0 <= vy <= L):
-                    raise where.key("obstacles").item(j).key("vertices").error(
-                        f"vertex ({vx}, {vy}) is outside the AOI [0, {L}]", (vx, vy))
-            obstacles.append(o if o.name else dataclasses.replace(o, name=f"obstacle-{j}"))
-        seen: set[int] = set()
-        sysids: dict[int, int] = {}
-        for j, s in enumerate(self.sensors):
-            at = where.key("sensors").item(j)
-            if s.id in seen:
-                raise at.key("id").error(f"duplicate id {s.id}", s.id)
-            seen.add(s.id)
-            if not s.is_ugv:
-                sysid = s.mavlink_sysid if s.mavlink_sysid is not None else 1 + len(sysids)
-                if sysid in sysids:
-                    raise at.key("mavlink_sysid").error(
-                        f"MAVLink system id {sysid} is also UAV {sysids[sysid]}'s: a ground station would merge "
-                        "them into one vehicle", sysid)
-                sysids[sysid] = s.id
-            for axis in ("x_m", "y_m"):
-                v = getattr(s, axis)
-                if not 0 <= v <= L:
-                    raise at.key(axis).error(f"{v} is outside the AOI [0, {L}]", v)
-            foot = s.footprint()
-            if self.placement.mode == "given" and foot is not None:
-                for o in obstacles:
-                    if convex_polygons_intersect(foot, o.array()):
-                        raise at.error(f"UGV {s.id} starts at ({s.x_m}, {s.y_m}) with its platform in obstacle "
-                                       f"{o.name!r} (placement.mode = 'given'; expected a collision-free start)",
-                                       (s.x_m, s.y_m))
-        t = self.targets
-        slowest = min(self.sensors, key=lambda s: s.v_max_mps)
-        if not t.v_max_mps < slowest.v_max_mps:
-            raise where.key("targets").key("v_max_mps").error(
-                f"expected below every pursuer's v_max_mps (sensor {slowest.id} has {slowest.v_max_mps}), "
-                f"got {t.v_max_mps}", t.v_max_mps)
-        if not any(s.is_ugv for s in self.sensors) and t.count > 0:
-            raise where.key("sensors").error("expected at least one UGV (only UGVs can capture)")
-        name = self.name or Path(self.source).stem
-        return dataclasses.replace(self, name=name, obstacles=tuple(obstacles),
-                                   sensors=tuple(sorted(self.sensors, key=lambda s: s.id)))
+    schema: Annotated[Literal[1], doc("scenario format version")] = 1
+    name: Annotated[str, doc("scenario name (default: the file's stem)")] = ""
+    description: Annotated[str, doc("one line about the scenario")] = ""
+    source: Annotated[str, _NOT_TOML, doc("where the scenario was read from")] = ""
+    game: Annotated[Game, doc("the clock and the capture rule")]
+    aoi: Annotated[Aoi, doc("the area of interest")]
+    sensing: Annotated[Sensing, doc("the sensing model")]
+    targets: Annotated[Targets, doc("the targets")]
+    tracking: Annotated[Tracking, doc("fusion's tracker")] = msgspec.field(default_factory=Tracking)
+    planner: Annotated[Planner, doc("the sensors' planner")] = msgspec.field(default_factory=Planner)
+    placement: Annotated[Placement, doc("where the sensors start")] = msgspec.field(default_factory=Placement)
+    obstacles: Annotated[tuple[Obstacle, ...], doc("convex obstacles ([[obstacles]] tables)")] = ()
+    sensors: Annotated[tuple[Sensor, ...],
+                       Meta(min_length=1, extra={"missing": "expected at least one [[sensors]] table"}),
+                       doc("the sensors ([[sensors]] tables)")]
+    raw: Annotated[dict[str, Any], _NOT_TOML, doc("the validated TOML document, for the scenario queryable")] = \
+        msgspec.field(default_factory=dict)
 
     @functools.cached_property
     def _sensor_by_id(self) -> dict[int, Sensor]:
-        # built on first use (the frozen dataclass's fields are not touched: equality and replace() ignore it)
+        # built on first use, in the instance's __dict__ (not a field: equality and replace() ignore it)
         return {s.id: s for s in self.sensors}
 
     def sensor(self, i: int) -> Sensor:
@@ -848,6 +569,115 @@ class Scenario:
 
     def obstacle_arrays(self) -> list[np.ndarray]:
         return [o.array() for o in self.obstacles]
+
+
+# --------------------------------------------------------------------------- the derived constructor
+def build(cls: type[T], table: dict[str, Any], where: Where) -> T:
+    """Decode the TOML table ``table`` into the Struct ``cls`` by its declarations (msgspec).
+
+    Unknown keys, missing required keys, wrong types, non-finite numbers and values
+    outside their declared range raise :class:`ScenarioError` at ``where``; the checks
+    that relate values are :func:`check`'s.
+    """
+    if not isinstance(table, dict):
+        raise where.error("expected a table", table)
+    _not_finite(table, where)
+    info = mi.type_info(cls)
+    hidden = [f.encode_name for f in info.fields if _extra(f.type, "toml") is False]  # type: ignore[attr-defined]
+    for name in hidden:
+        if name in table:
+            names = [f.encode_name for f in _toml_fields(info)]  # type: ignore[arg-type]
+            raise where.key(name).error(f"unknown key (expected one of: {', '.join(names)})", table[name])
+    try:
+        return msgspec.convert(table, cls)
+    except msgspec.ValidationError as exc:
+        raise _error(exc, cls, table, where) from None
+
+
+# --------------------------------------------------------------------------- the checks that relate values
+def _check_interval(at: Where, pair: tuple[float, float]) -> None:
+    if pair[0] > pair[1]:
+        raise at.error(f"expected lo <= hi, got {list(pair)}", list(pair))
+
+
+def _check_sensor(s: Sensor, at: Where) -> Sensor:
+    if s.platform == "ugv" and s.polygon is None:
+        raise at.key("polygon").error("missing (a UGV needs its platform polygon, body frame)")
+    if s.platform == "uav" and s.polygon is not None:
+        raise at.key("polygon").error("a UAV flies over obstacles and has no platform polygon", s.polygon)
+    if s.platform == "ugv" and s.mavlink_sysid is not None:
+        raise at.key("mavlink_sysid").error("a UGV has no autopilot (only a UAV takes mavlink_sysid)", s.mavlink_sysid)
+    if s.platform == "uav" and s.altitude_m <= 0:
+        raise at.key("altitude_m").error(f"expected a positive flight altitude for a UAV, got {s.altitude_m}",
+                                         s.altitude_m)
+    if s.polygon is not None:
+        s = msgspec.structs.replace(s, polygon=_convex_ccw(at.key("polygon"), s.polygon))
+    return s
+
+
+def check(sc: Scenario, where: Where) -> Scenario:
+    """The checks that relate values of a decoded scenario; returns it completed (names, ccw polygons, sorted ids).
+
+    Convex polygons (stored counter-clockwise), ``[lo, hi]`` intervals, the AOI's cells,
+    target speeds, every sensor's platform rules and position, unique ids and MAVLink
+    system ids, and no UGV starting inside an obstacle (``placement.mode = "given"``).
+    """
+    if sc.aoi.cell_m > sc.aoi.size_m:
+        raise where.key("aoi").key("cell_m").error(
+            f"expected at most aoi.size_m ({sc.aoi.size_m}), got {sc.aoi.cell_m}", sc.aoi.cell_m)
+    t = sc.targets
+    _check_interval(where.key("targets").key("maneuver_interval_s"), t.maneuver_interval_s)
+    if t.v_min_mps > t.v_max_mps:
+        raise where.key("targets").key("v_min_mps").error(
+            f"expected at most targets.v_max_mps ({t.v_max_mps}), got {t.v_min_mps}", t.v_min_mps)
+    if t.exit == "far" and t.entry == "any":
+        raise where.key("targets").key("exit").error("'far' needs a single entry edge, got entry = 'any'", t.exit)
+    _check_interval(where.key("planner").key("prior_heading_rad"), sc.planner.prior_heading_rad)
+    L = sc.aoi.size_m
+    obstacles = []
+    for j, o in enumerate(sc.obstacles):
+        at = where.key("obstacles").item(j).key("vertices")
+        o = msgspec.structs.replace(o, vertices=_convex_ccw(at, o.vertices))
+        for vx, vy in o.vertices:
+            if not (0 <= vx <= L and 0 <= vy <= L):
+                raise at.error(f"vertex ({vx}, {vy}) is outside the AOI [0, {L}]", (vx, vy))
+        obstacles.append(o if o.name else msgspec.structs.replace(o, name=f"obstacle-{j}"))
+    sensors = [_check_sensor(s, where.key("sensors").item(j)) for j, s in enumerate(sc.sensors)]
+    seen: set[int] = set()
+    sysids: dict[int, int] = {}
+    for j, s in enumerate(sensors):
+        at = where.key("sensors").item(j)
+        if s.id in seen:
+            raise at.key("id").error(f"duplicate id {s.id}", s.id)
+        seen.add(s.id)
+        if not s.is_ugv:
+            sysid = s.mavlink_sysid if s.mavlink_sysid is not None else 1 + len(sysids)
+            if sysid in sysids:
+                raise at.key("mavlink_sysid").error(
+                    f"MAVLink system id {sysid} is also UAV {sysids[sysid]}'s: a ground station would merge "
+                    "them into one vehicle", sysid)
+            sysids[sysid] = s.id
+        for axis in ("x_m", "y_m"):
+            v = getattr(s, axis)
+            if not 0 <= v <= L:
+                raise at.key(axis).error(f"{v} is outside the AOI [0, {L}]", v)
+        foot = s.footprint()
+        if sc.placement.mode == "given" and foot is not None:
+            for o in obstacles:
+                if convex_polygons_intersect(foot, o.array()):
+                    raise at.error(f"UGV {s.id} starts at ({s.x_m}, {s.y_m}) with its platform in obstacle "
+                                   f"{o.name!r} (placement.mode = 'given'; expected a collision-free start)",
+                                   (s.x_m, s.y_m))
+    slowest = min(sensors, key=lambda s: s.v_max_mps)
+    if not t.v_max_mps < slowest.v_max_mps:
+        raise where.key("targets").key("v_max_mps").error(
+            f"expected below every pursuer's v_max_mps (sensor {slowest.id} has {slowest.v_max_mps}), "
+            f"got {t.v_max_mps}", t.v_max_mps)
+    if not any(s.is_ugv for s in sensors) and t.count > 0:
+        raise where.key("sensors").error("expected at least one UGV (only UGVs can capture)")
+    name = sc.name or Path(sc.source).stem
+    return msgspec.structs.replace(sc, name=name, obstacles=tuple(obstacles),
+                                   sensors=tuple(sorted(sensors, key=lambda s: s.id)))
 
 
 # --------------------------------------------------------------------------- geometry of the checks
@@ -903,7 +733,9 @@ def from_dict(doc: dict[str, Any], source: str = "<scenario>") -> Scenario:
     """Validate a parsed scenario document; raise :class:`ScenarioError` on the first problem."""
     if not isinstance(doc, dict):
         raise Where(source).error("expected a TOML document (a table)", doc)
-    return build(Scenario, doc, Where(source), source=source, raw=doc)
+    where = Where(source)
+    sc = build(Scenario, doc, where)
+    return check(msgspec.structs.replace(sc, source=source, raw=doc), where)
 
 
 # the scenarios shipped with the package (deploy/scenarios/*.toml, package data): beside the
@@ -942,70 +774,80 @@ def loads(text: str, source: str = "<string>") -> Scenario:
 
 
 # --------------------------------------------------------------------------- derived documentation
-def _field_schema(cls: type, f: dataclasses.Field[Any]) -> dict[str, Any]:
-    out = dict(_kind_of(cls, f).json())
-    check = f.metadata["check"]
-    if check is not None:
-        extra = check.json()
-        if "items" in extra and "items" in out:
-            extra = {**extra, "items": {**out["items"], **extra["items"]}}
-        out.update(extra)
-    out["description"] = f.metadata["doc"]
-    if not _required(f):
-        d = _default(f)
-        if d is not None and not dataclasses.is_dataclass(d):
-            out["default"] = _jsonable(d)
-    if isinstance(_kind_of(cls, f), Tables) and _required(f):
-        out["minItems"] = 1
-    return out
+def _inline(node: Any, defs: dict[str, Any]) -> Any:
+    """msgspec's schema with every ``$ref`` replaced by its definition (a self-contained document)."""
+    if isinstance(node, dict):
+        ref = node.get("$ref")
+        here = {k: _inline(v, defs) for k, v in node.items() if k != "$ref"}
+        if isinstance(ref, str) and ref.startswith("#/$defs/"):  # the field's own keys (its doc) win
+            return {**_inline(defs[ref.removeprefix("#/$defs/")], defs), **here}
+        return here
+    if isinstance(node, list | tuple):
+        return [_inline(v, defs) for v in node]
+    return node
 
 
-def _object_schema(cls: type) -> dict[str, Any]:
-    fields = _toml_fields(cls)
-    out: dict[str, Any] = {
-        "type": "object",
-        "description": (cls.__doc__ or "").split("\n")[0],
-        "properties": {f.name: _field_schema(cls, f) for f in fields},
-        "additionalProperties": False,
-    }
-    required = [f.name for f in fields if _required(f)]
-    if required:
-        out["required"] = required
-    out.update(getattr(cls, "_JSON_EXTRA", {}))
-    return out
+def _tidy(node: Any, t: Any) -> None:
+    """Per table: no non-TOML fields, the class's extra rules; ``X | None`` as X (TOML has no null)."""
+    if not isinstance(node, dict):
+        return
+    if isinstance(node.get("anyOf"), list):
+        rest = [sub for sub in node["anyOf"] if sub.get("type") != "null"]
+        if len(rest) == 1:
+            del node["anyOf"]
+            node.update({k: v for k, v in rest[0].items() if k not in node})
+            if node.get("default", 0) is None:
+                del node["default"]
+    node.pop("title", None)
+    t = _bare(t)
+    if isinstance(t, mi.StructType):
+        # a table's field doc, else its class docstring's first line (msgspec gives the whole docstring)
+        node["description"] = str(node.get("description", t.cls.__doc__ or "")).split("\n")[0]
+        if node.get("required") == []:
+            del node["required"]
+        props = node.get("properties", {})
+        for f in t.fields:
+            if _extra(f.type, "toml") is False:
+                props.pop(f.encode_name, None)
+            elif f.encode_name in props:
+                _tidy(props[f.encode_name], f.type)
+        node.update(getattr(t.cls, "_JSON_EXTRA", {}))
+    elif isinstance(t, mi.VarTupleType) and "items" in node:
+        _tidy(node["items"], t.item_type)
 
 
 def json_schema() -> dict[str, Any]:
-    """The JSON Schema (draft 2020-12) of scenario TOML files, derived from the declarations.
+    """The JSON Schema (draft 2020-12) of scenario TOML files, derived from the declarations by msgspec.
 
     It checks keys, types, required fields, ranges and choices; the relations between
     fields (a sensor inside the AOI, targets slower than every pursuer, convexity) are
     left to :func:`load`.
     """
-    return {
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": "mtt-sensornet scenario",
-        **_object_schema(Scenario),
-    }
+    raw = msgspec.json.schema(Scenario)
+    body = _inline(raw, raw.get("$defs", {}))
+    body.pop("$defs", None)
+    _tidy(body, mi.type_info(Scenario))
+    out: dict[str, Any] = json.loads(json.dumps(body))  # tuples (defaults) as JSON arrays
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": "mtt-sensornet scenario", **out}
 
 
 def reference() -> list[str]:
-    """One line per TOML key: ``section.key  kind  default  check  doc`` (``--doc``)."""
+    """One line per TOML key: ``section.key: kind, default (check). doc`` (``--doc``)."""
     lines: list[str] = []
 
-    def walk(cls: type, prefix: str) -> None:
-        for f in _toml_fields(cls):
-            kind = _kind_of(cls, f)
+    def walk(t: mi.StructType, prefix: str) -> None:
+        for f in _toml_fields(t):
             key = f"{prefix}{f.name}"
-            if isinstance(kind, Table):
-                walk(kind.cls, f"{key}.")
+            bare = _bare(f.type)
+            if isinstance(bare, mi.StructType):
+                walk(bare, f"{key}.")
                 continue
-            if isinstance(kind, Tables):
-                walk(kind.cls, f"{key}[].")
+            if isinstance(bare, mi.VarTupleType) and isinstance(_bare(bare.item_type), mi.StructType):
+                walk(_bare(bare.item_type), f"{key}[].")
                 continue
-            check = f.metadata["check"]
-            rule = f" ({check.describe()})" if check is not None else ""
-            lines.append(f"{key}: {kind.name}{_default_text(f)}{rule}. {f.metadata['doc']}")
+            rule = _rule(f.type)
+            shown = f" ({rule})" if rule is not None else ""
+            lines.append(f"{key}: {_kind_name(f.type)}{_default_text(f)}{shown}. {_doc_of(f)}")
 
-    walk(Scenario, "")
+    walk(mi.type_info(Scenario), "")  # type: ignore[arg-type]
     return lines

@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import copy
-import dataclasses
 import json
 import math
+import re
 import subprocess
 import sys
 import tomllib
 from pathlib import Path
+from typing import Annotated, Literal
 
+import msgspec
+import msgspec.inspect
 import numpy as np
 import pytest
 import shapely
@@ -216,7 +219,7 @@ def test_broken_scenarios_fail_the_schema(validator, case: str) -> None:
 def test_schema_covers_every_declared_field() -> None:
     schema = scen.json_schema()
     sensor = schema["properties"]["sensors"]["items"]
-    assert set(sensor["properties"]) == {f.name for f in dataclasses.fields(scen.Sensor)}
+    assert set(sensor["properties"]) == {f.name for f in msgspec.structs.fields(scen.Sensor)}
     assert schema["required"] == ["game", "aoi", "sensing", "targets", "sensors"]
     assert "counter-clockwise" in sensor["properties"]["heading_rad"]["description"]
     assert schema["properties"]["planner"]["properties"]["prior_durations_s"]["default"] == [10.0, 20.0, 30.0]
@@ -226,27 +229,31 @@ def test_schema_covers_every_declared_field() -> None:
 def test_every_field_is_documented_and_in_the_class_docstring() -> None:
     for cls in (scen.Scenario, scen.Game, scen.Aoi, scen.GeoOrigin, scen.Obstacle, scen.Sensing, scen.Targets,
                 scen.Tracking, scen.Planner, scen.Placement, scen.Sensor):
-        for f in dataclasses.fields(cls):
-            assert f.metadata["doc"], (cls.__name__, f.name)
-            if f.metadata["toml"]:
+        for f in msgspec.inspect.type_info(cls).fields:
+            assert scen._doc_of(f), (cls.__name__, f.name)
+            if f.name not in ("source", "raw"):
                 assert f"\n{f.name} : " in (cls.__doc__ or ""), (cls.__name__, f.name)
+            else:
+                assert f"\n{f.name} : " not in (cls.__doc__ or ""), (cls.__name__, f.name)
     keys = [line.split(":")[0] for line in scen.reference()]
     assert "sensors[].heading_rad" in keys and "aoi.origin.lat_deg" in keys and "planner.ps_k" in keys
+    assert "source" not in keys and "raw" not in keys
 
 
 # module level: annotations are resolved in the module's namespace
 @scen.section
-class Arrivals:
+class Arrivals(scen.Section, frozen=True, kw_only=True):
     """When targets enter."""
 
-    rate_hz: float = scen.setting("Poisson rate of new targets (1/s)", default=0.0, check=scen.NONNEG)
-    mode: str = scen.setting("how they enter", default="all_at_t0", check=scen.OneOf(("all_at_t0", "poisson")))
+    rate_hz: Annotated[scen.NonNegative, scen.doc("Poisson rate of new targets (1/s)")] = 0.0
+    mode: Annotated[Literal["all_at_t0", "poisson"], scen.doc("how they enter")] = "all_at_t0"
+
 
 @scen.section
-class Doc:
+class Doc(scen.Section, frozen=True, kw_only=True):
     """A document with one optional section."""
 
-    arrivals: Arrivals = scen.setting("when targets enter", factory=Arrivals)
+    arrivals: Annotated[Arrivals, scen.doc("when targets enter")] = msgspec.field(default_factory=Arrivals)
 
 
 def test_a_new_optional_section_is_one_declaration() -> None:
@@ -256,8 +263,10 @@ def test_a_new_optional_section_is_one_declaration() -> None:
     assert scen.build(Doc, {"arrivals": {"rate_hz": 2}}, where).arrivals.rate_hz == 2.0
     for table, expected in (({"arrivals": {"rate_hz": -1.0}}, "x.toml: arrivals.rate_hz: expected a number >= 0"),
                             ({"arrivals": {"rate": 1.0}}, "x.toml: arrivals.rate: unknown key"),
-                            ({"arrivals": {"mode": 3}}, "x.toml: arrivals.mode: expected a string, got int 3")):
-        with pytest.raises(scen.ScenarioError, match="^" + expected.replace(".", r"\.")):
+                            ({"arrivals": {"mode": 3}}, "x.toml: arrivals.mode: expected a string, got int 3"),
+                            ({"arrivals": {"mode": "later"}},
+                             "x.toml: arrivals.mode: expected one of 'all_at_t0', 'poisson', got 'later'")):
+        with pytest.raises(scen.ScenarioError, match="^" + re.escape(expected)):
             scen.build(Doc, table, where)
     assert "rate_hz : a number, default 0.0" in (Arrivals.__doc__ or "")
 
@@ -307,3 +316,63 @@ def test_bad_mavlink_sysid_is_one_line(where: str, value: int, message: str) -> 
     with pytest.raises(scen.ScenarioError) as e:
         scen.from_dict(raw, "paper.toml")
     assert message in str(e.value) and "mavlink_sysid" in str(e.value) and "\n" not in str(e.value)
+
+
+# --------------------------------------------------------------------------- msgspec's errors, one line each
+EXACT = [
+    (lambda d: d.pop("game"), "[game]: missing table"),
+    (lambda d: d.__setitem__("sensors", []), "sensors: missing (expected at least one [[sensors]] table)"),
+    (lambda d: d["targets"].__setitem__("maneuver_interval_s", [5.0, 1.0]),
+     "targets.maneuver_interval_s: expected lo <= hi, got [5.0, 1.0]"),
+    (lambda d: d["targets"].__setitem__("maneuver_interval_s", [5.0, 1.0, 3.0]),
+     "targets.maneuver_interval_s: expected [lo, hi] with 0 < lo <= hi, got [5.0, 1.0, 3.0]"),
+    (lambda d: d["targets"].__setitem__("maneuver_interval_s", [-5.0, 1.0]),
+     "targets.maneuver_interval_s[0]: expected a positive number, got -5.0"),
+    (lambda d: d["obstacles"][0].__setitem__("vertices", [[0, 0], [10, 0, 3], [5, 5]]),
+     "obstacles[0].vertices[1]: expected an [x, y] pair, got [10, 0, 3]"),
+    (lambda d: d["obstacles"][0].__setitem__("vertices", [[0, 0], [10, "a"], [5, 5]]),
+     "obstacles[0].vertices[1][1]: expected a number, got str 'a'"),
+    (lambda d: d["obstacles"][0].__setitem__("vertices", [[0, 0], [10, 0]]),
+     "obstacles[0].vertices: expected a convex polygon of at least 3 vertices, got 2"),
+    (lambda d: d["sensors"][3].__setitem__("speed", 1),
+     "sensors[3].speed: unknown key (expected one of: id, platform, x_m, y_m, heading_rad, fov_radius_m, "
+     "v_max_mps, omega_max_radps, accel_max_mps2, climb_rate_mps, altitude_m, polygon, mavlink_sysid, may_be_lost)"),
+    (lambda d: d.__setitem__("schema", 2), "schema: expected 1, got 2"),
+    (lambda d: d["game"].__setitem__("k", True), "game.k: expected an integer, got bool True"),
+    (lambda d: d.__setitem__("source", "x"), "source: unknown key (expected one of: schema, name, description, "
+     "game, aoi, sensing, targets, tracking, planner, placement, obstacles, sensors)"),
+    (lambda d: d["sensors"][0].__setitem__("platform", "boat"),
+     "sensors[0].platform: expected one of 'uav', 'ugv', got 'boat'"),
+    (lambda d: d["sensors"][7].__setitem__("mavlink_sysid", "a"),
+     "sensors[7].mavlink_sysid: expected an integer, got str 'a'"),
+    (lambda d: d["sensors"][1].__setitem__("x_m", math.inf), "sensors[1].x_m: expected a finite number, got inf"),
+    (lambda d: d.__setitem__("game", 3), "game: expected a table, got int 3"),
+    (lambda d: d.__setitem__("sensors", [1, 2]), "sensors[0]: expected a table, got int 1"),
+    (lambda d: d["aoi"].pop("origin"), "aoi.origin: missing (expected a table)"),
+    (lambda d: d["aoi"].__setitem__("cell_m", 1000.0), "aoi.cell_m: expected at most aoi.size_m (100.0), got 1000.0"),
+    (lambda d: d["aoi"]["origin"].__setitem__("x", 3),
+     "aoi.origin.x: unknown key (expected one of: lat_deg, lon_deg, alt_m)"),
+    (lambda d: d.__setitem__("planner", {"prior_durations_s": []}),
+     "planner.prior_durations_s: expected a non-empty list of positive numbers, got []"),
+]
+
+
+@pytest.mark.parametrize("j", range(len(EXACT)))
+def test_bad_scenarios_give_exactly_this_line(j: int) -> None:
+    fn, expected = EXACT[j]
+    with pytest.raises(scen.ScenarioError) as err:
+        scen.from_dict(_mutate(fn), "bad.toml")
+    assert str(err.value) == f"bad.toml: {expected}"
+    assert err.value.field == expected.split(": ")[0]
+
+
+def test_decoded_polygons_are_counter_clockwise_and_obstacles_named() -> None:
+    raw = paper_doc()
+    raw["obstacles"][0]["vertices"] = list(reversed(raw["obstacles"][0]["vertices"]))
+    raw["obstacles"][0].pop("name", None)
+    sc = scen.from_dict(raw, "paper.toml")
+    a = sc.obstacles[0].array()
+    assert float((a[:, 0] * np.roll(a[:, 1], -1) - np.roll(a[:, 0], -1) * a[:, 1]).sum()) > 0
+    assert sc.obstacles[0].name == "obstacle-0" and sc.name == "paper" and sc.source == "paper.toml"
+    assert [s.id for s in sc.sensors] == sorted(s.id for s in sc.sensors) and sc.raw is raw
+    assert scen.json_schema()["properties"]["obstacles"]["items"]["properties"]["vertices"]["minItems"] == 3

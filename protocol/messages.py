@@ -98,8 +98,6 @@ else:
     TargetState = Literal["active", "captured", "escaped"]
     LinkState = Literal["up", "down"]
 
-MODES: tuple[str, ...] = ("detect", "pursue", "deploy", "idle")
-
 
 # --------------------------------------------------------------------------- base
 class Message(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

@@ -43,7 +43,7 @@ import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, ClassVar, Literal, TypeVar
+from typing import Annotated, Any, ClassVar, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 import msgspec
 import msgspec.inspect as mi
@@ -147,8 +147,21 @@ class Section(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=T
     """Base of every scenario table: frozen, keyword-only, no unknown keys."""
 
 
+#: the choices of each ``Literal`` as declared (msgspec's own type information sorts them)
+_CHOICES: dict[frozenset[Any], tuple[Any, ...]] = {}
+
+
+def _note_choices(tp: Any) -> None:
+    if get_origin(tp) is Literal:
+        _CHOICES.setdefault(frozenset(get_args(tp)), get_args(tp))
+    for arg in get_args(tp):
+        _note_choices(arg)
+
+
 def section(cls: type[T]) -> type[T]:
     """Append the fields' documentation (derived from the declarations) to ``cls``'s docstring."""
+    for tp in get_type_hints(cls, include_extras=True).values():
+        _note_choices(tp)
     lines = [(cls.__doc__ or "").rstrip(), "", "Attributes", "----------"]
     for f in _toml_fields(mi.type_info(cls)):  # type: ignore[arg-type]
         lines.append(f"{f.name} : {_kind_name(f.type)}{_default_text(f)}")
@@ -234,9 +247,10 @@ def _rule(t: Any) -> str | None:
         return str(what)
     lit = _bare(t)
     if isinstance(lit, mi.LiteralType):
-        if len(lit.values) == 1:
-            return f"exactly {lit.values[0]!r}"
-        return f"one of {', '.join(map(repr, lit.values))}"
+        values = _CHOICES.get(frozenset(lit.values), lit.values)
+        if len(values) == 1:
+            return f"exactly {values[0]!r}"
+        return f"one of {', '.join(map(repr, values))}"
     return None
 
 

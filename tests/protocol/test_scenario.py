@@ -342,7 +342,7 @@ EXACT = [
     (lambda d: d.__setitem__("source", "x"), "source: unknown key (expected one of: schema, name, description, "
      "game, aoi, sensing, targets, tracking, planner, placement, obstacles, sensors)"),
     (lambda d: d["sensors"][0].__setitem__("platform", "boat"),
-     "sensors[0].platform: expected one of 'uav', 'ugv', got 'boat'"),
+     "sensors[0].platform: expected one of 'ugv', 'uav', got 'boat'"),
     (lambda d: d["sensors"][7].__setitem__("mavlink_sysid", "a"),
      "sensors[7].mavlink_sysid: expected an integer, got str 'a'"),
     (lambda d: d["sensors"][1].__setitem__("x_m", math.inf), "sensors[1].x_m: expected a finite number, got inf"),

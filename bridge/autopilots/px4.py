@@ -1,0 +1,68 @@
+"""PX4's multicopter personality, as measured on PX4 SITL (SIH, main d35c5f4a; tests/data/px4).
+
+Everything differs from ArduPilot: ``custom_mode`` is main/sub mode bytes (OFFBOARD is
+``0x00060000``; ArduCopter's GUIDED number 4 is AUTO.MISSION here); guided flight is
+OFFBOARD, which needs a setpoint stream (a gap over 1.0 s fails over, and PX4 returns by
+itself when the stream resumes); altitudes are AMSL; the onboard link is UDP, PX4 talking
+first from 14580 + i to 14540 + i; ~405 messages/s arrive unasked and REQUEST_DATA_STREAM is
+ignored; STATUSTEXT reaches only a link whose HEARTBEAT is type 6 (GCS); commands to system 0
+are dropped; INT32 parameters travel bytewise with param_type 6; armed on the ground without
+a climb it disarms itself after ~11 s.
+
+The go-to mechanism is the OFFBOARD stream, not DO_REPOSITION (docs/autopilots.md says why):
+the take-off is arming in OFFBOARD under a setpoint at altitude (no AMSL NAV_TAKEOFF, no
+11-s self-disarm window), a re-plan is the next setpoint rather than a command round trip,
+and the stream is the companion's liveness: if the bridge stops, PX4 leaves OFFBOARD by
+itself within 1.02 s. The bridge sets COM_OBL_RC_ACT to 5 (Hold) so that this fall-back holds
+position instead of the stock POSCTL, which sinks without sticks (measured).
+"""
+
+from __future__ import annotations
+
+from bridge.autopilots.base import GOTO_OFFBOARD_STREAM, TAKEOFF_ARM_IN_OFFBOARD, ParamSetting, Personality
+from protocol import autopilots as ap
+
+MAV_TYPE_GCS = 6
+MAV_FRAME_GLOBAL_INT = 5        # AMSL: frame 6 is biased by 2 (origin - home) in this PX4 (measured)
+TYPE_MASK_POSITION_ONLY = 0x0DF8
+
+#: the recorded companion's SET_MESSAGE_INTERVALs that PX4 accepted (ACK 0) and obeyed at once, cutting
+#: the ~405 msg/s flood: ATTITUDE 99 -> 10 Hz, HIGHRES_IMU off, GLOBAL_POSITION_INT 10 Hz, HOME_POSITION
+#: 1 Hz; plus the three biggest remaining streams off (ATTITUDE_QUATERNION 50, ODOMETRY and
+#: LOCAL_POSITION_NED 30 each) and CURRENT_MODE at 2 Hz (HEARTBEAT is 1 Hz and never early)
+PX4_STREAMS_US: tuple[tuple[int, int], ...] = (
+    (33, 100_000),      # GLOBAL_POSITION_INT
+    (30, 100_000),      # ATTITUDE
+    (242, 1_000_000),   # HOME_POSITION
+    (105, -1),          # HIGHRES_IMU off
+    (31, -1),           # ATTITUDE_QUATERNION off
+    (331, -1),          # ODOMETRY off
+    (32, -1),           # LOCAL_POSITION_NED off
+    (436, 500_000),     # CURRENT_MODE
+)
+
+
+def _onboard_udp(instance: int) -> str:
+    return f"udpin:127.0.0.1:{ap.px4_onboard_port(instance)}"
+
+
+PX4_MULTICOPTER = Personality(
+    name="PX4 multicopter", family="px4", autopilot=ap.MAV_AUTOPILOT_PX4,
+    mav_types=ap.MULTIROTOR_TYPES, platform="uav",
+    guided_mode=ap.PX4_OFFBOARD, guided_name="OFFBOARD",
+    mode_command=(1.0, float(ap.PX4_MAIN_OFFBOARD), 0.0), set_mode_fallback=False,
+    mode_names=ap.px4_mode_name,
+    takeoff=TAKEOFF_ARM_IN_OFFBOARD, go_to=GOTO_OFFBOARD_STREAM,
+    target_frame=MAV_FRAME_GLOBAL_INT, target_type_mask=TYPE_MASK_POSITION_ONLY, altitude_amsl=True,
+    resend_period_s=0.1,             # 10 Hz, as flown in the recording (MAVSDK streams 20 Hz)
+    setpoints_before_mode_s=0.5,     # MAVSDK's two setpoints 1 ms before were enough; 5 here
+    stream_intervals_us=PX4_STREAMS_US, legacy_streams=False,
+    arm_needs_prearm_bit=True,       # SYS_STATUS health PREARM_CHECK, HEARTBEAT system_status 3
+    self_disarm_s=11.1,              # COM_DISARM_PRFLT 10 s: "Disarmed by auto preflight disarming"
+    heartbeat_type=MAV_TYPE_GCS,     # STATUSTEXT only toward type 6
+    speed_after_guided=False,
+    params=(ParamSetting("COM_OBL_RC_ACT", 5, ap.MAV_PARAM_TYPE_INT32,
+                         "offboard loss -> Hold, not the stock POSCTL that sinks without sticks"),),
+    default_master=_onboard_udp,
+    notes="OFFBOARD 0x00060000 via DO_SET_MODE(1, 6, 0); setpoints at 10 Hz, frame 5 AMSL; UDP 14540+i",
+)

@@ -1,4 +1,4 @@
-"""``python -m bridge --id i --master <conn>``: the UAV's companion computer.
+"""``python -m bridge --id i --master <conn>``: a sensor's companion computer (UAV or UGV).
 
 Connects the pure :class:`bridge.node.BridgeNode` to MAVLink (:mod:`bridge.mavlink_io`)
 and to the game's bus (Zenoh). One loop, one thread for the node: MAVLink frames are read
@@ -19,6 +19,16 @@ Examples::
 
     # a flight controller on a serial port, signed
     python -m bridge --id 6 --master /dev/ttyACM0,921600 --signing-key uav6.key
+
+    # PX4 SITL instance 0 (PX4_SIM_MODEL=sihsim_quadx px4 -i 0 -d): it sends to 14540 + i, we bind it
+    python -m bridge --id 6 --autopilot px4 --master udpin:127.0.0.1:14540 --scenario deploy/scenarios/paper.toml
+
+    # an ArduRover SITL for UGV 0 (sim_vehicle.py -v Rover -f rover-skid ...), driving its planned channel
+    python -m bridge --id 0 --master tcp:127.0.0.1:5760 --scenario deploy/scenarios/paper.toml
+
+The personality (ArduCopter, ArduRover, PX4 multicopter) comes from the vehicle's first
+HEARTBEAT (``--autopilot`` restricts it); a vehicle that is not what the scenario's sensor
+is (a PX4 or copter for a UGV, a rover for a UAV) ends the bridge with one line, exit 2.
 
 Without ``--scenario`` the bridge asks sim's ``mtt/<game>/scenario`` queryable for it.
 On exit (SIGINT/SIGTERM) it prints one summary line of its counters on stderr.
@@ -45,12 +55,16 @@ log = logging.getLogger(__name__)
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m bridge",
-        description="MAVLink bridge of one UAV: flies the agent's plan through an ArduPilot-style autopilot "
-                    "(GUIDED, arm, take off, SET_POSITION_TARGET_GLOBAL_INT) and publishes its pose.")
+        description="MAVLink bridge of one sensor: flies a UAV (ArduCopter, PX4) or drives a UGV (ArduRover) "
+                    "along the agent's plan and publishes its pose; the autopilot's personality comes from "
+                    "its HEARTBEAT.")
     p.add_argument("--id", required=True, help="sensor id of the UAV (the scenario's)")
     p.add_argument("--master", metavar="CONN",
                    help="MAVLink connection: tcp:HOST:PORT, tcpin:, udpin:, udpout:, or a serial device[,BAUD] "
-                        "(default tcp:127.0.0.1:5760+10*id, where python -m sim.autopilot --id i listens)")
+                        "(default: ArduPilot SITL's tcp:127.0.0.1:5760+10*id, where python -m sim.autopilot --id i "
+                        "listens; with --autopilot px4, PX4 SITL's udpin:127.0.0.1:14540+id)")
+    p.add_argument("--autopilot", default="auto", metavar="{auto,ardupilot,px4}",
+                   help="the autopilot family (default %(default)s: from the vehicle's first HEARTBEAT)")
     p.add_argument("--baud", type=int, default=115200, help="serial baud rate (default %(default)s)")
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing key (32 raw bytes or 64 hex digits): sign all, reject unsigned")
@@ -66,6 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="re-send the current target this often (default %(default)s; 0: only on change)")
     p.add_argument("--altitude", type=float, default=None, metavar="M",
                    help="flight altitude above home (default: the scenario's altitude_m for this UAV)")
+    p.add_argument("--drive-speed", type=float, default=None, metavar="M/S",
+                   help="UGV: DO_CHANGE_SPEED after each GUIDED entry (default: the scenario's v_max_mps)")
     p.add_argument("--speed", type=float, default=None,
                    help="game speed factor for stamping poses (default: estimated from the clock ticks)")
     p.add_argument("--checkpoint-dir", metavar="DIR",
@@ -113,14 +129,19 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.verbose, args.quiet)
     sensor_id = _parse_id(args.id)
+    if args.autopilot not in ("auto", "ardupilot", "px4"):
+        raise UsageError(f"--autopilot {args.autopilot!r}: expected auto, ardupilot or px4")
     opts = zenoh_options(args)
 
     from bridge import mavlink_io as mio
     from bridge import node as bn
     from protocol.ardupilot import load_signing_key, sitl_port
+    from protocol.autopilots import px4_onboard_port
     from protocol.frames import GeoFrame
 
-    spec = mio.parse_master(args.master or f"tcp:127.0.0.1:{sitl_port(sensor_id)}", baud=args.baud)
+    default_master = (f"udpin:127.0.0.1:{px4_onboard_port(sensor_id)}" if args.autopilot == "px4"
+                      else f"tcp:127.0.0.1:{sitl_port(sensor_id)}")
+    spec = mio.parse_master(args.master or default_master, baud=args.baud)
     key = load_signing_key(args.signing_key) if args.signing_key else None
     for flag, value, lo, hi in (("--source-system", args.source_system, 1, 255),
                                 ("--target-system", args.target_system, 1, 255)):
@@ -134,17 +155,23 @@ def main(argv: list[str] | None = None) -> int:
 
     def configure(scenario: Any) -> Any:
         sensor = scenario.sensor(sensor_id)
-        if sensor.is_ugv:
-            raise UsageError(f"--id {sensor_id}: sensor {sensor_id} is a UGV; the bridge flies UAVs "
-                             f"({[s.id for s in scenario.uavs]})")
+        if sensor.is_ugv and args.autopilot == "px4":
+            raise UsageError(f"--autopilot px4: sensor {sensor_id} is a UGV, and a UGV is driven through "
+                             "ArduRover (--autopilot ardupilot or auto)")
         altitude = args.altitude if args.altitude is not None else sensor.altitude_m
-        if not altitude > 0:
+        if not sensor.is_ugv and not altitude > 0:
             raise UsageError(f"--altitude: sensor {sensor_id} has altitude_m {altitude}; give --altitude M > 0")
+        if sensor.is_ugv and args.drive_speed is not None and not args.drive_speed > 0:
+            raise UsageError(f"--drive-speed {args.drive_speed}: expected a speed > 0 m/s")
         return bn.BridgeConfig(
-            sensor_id=sensor_id, frame=GeoFrame.from_origin(scenario.aoi.origin), altitude_m=float(altitude),
+            sensor_id=sensor_id, frame=GeoFrame.from_origin(scenario.aoi.origin),
+            altitude_m=float(altitude) if not sensor.is_ugv else 0.0,
             acceptance_radius_m=args.acceptance_radius,
             resend_period_s=0.0 if args.resend_hz == 0 else 1.0 / args.resend_hz,
-            target_system=args.target_system, speed=args.speed)
+            target_system=args.target_system, speed=args.speed,
+            platform="ugv" if sensor.is_ugv else "uav", autopilot=args.autopilot,
+            drive_speed_mps=(args.drive_speed if args.drive_speed is not None else float(sensor.v_max_mps))
+            if sensor.is_ugv else None)
 
     cfg = configure(load(args.scenario)) if args.scenario else None  # a bad file fails before zenoh opens
     if args.sitl_home:
@@ -224,6 +251,8 @@ def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namesp
         for a in actions:
             if isinstance(a, be.Publish):
                 bus.publish(a.key, a.msg)
+            elif isinstance(a, be.Fatal):
+                raise bn.VehicleMismatchError(a.reason)  # one line and exit 2 (protocol.cli.run_main)
             elif isinstance(a, be.Reconnect):
                 link.close()
                 connect()
@@ -245,8 +274,9 @@ def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namesp
         log.info("connected to %s", spec)
         execute(node.on_connected(t))
 
+    what = f"altitude {cfg.altitude_m:g} m" if cfg.platform == "uav" else f"UGV, {cfg.drive_speed_mps:g} m/s"
     print(f"bridge {sensor_id}: MAVLink {spec}{' (signed)' if key else ''}, zenoh game {bus.game}, "
-          f"altitude {cfg.altitude_m:g} m", flush=True)
+          f"autopilot {cfg.autopilot}, {what}", flush=True)
     connect()
     try:
         while not stop.is_set():

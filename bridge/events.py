@@ -17,6 +17,7 @@ from protocol.messages import Message
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_DO_CHANGE_SPEED = 178
 MAV_CMD_GET_HOME_POSITION = 410
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
@@ -38,7 +39,9 @@ MAV_TYPE_GCS = 6
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_COMP_ID_AUTOPILOT1 = 1
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
+MAV_STATE_STANDBY = 3
 MAV_STATE_ACTIVE = 4
+MAV_SYS_STATUS_PREARM_CHECK = 0x10000000  # PX4 sets it in onboard_control_sensors_health only (measured)
 
 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
 #: position only: ignore velocity (0x38), acceleration (0x1C0), yaw (0x400), yaw rate (0x800)
@@ -133,14 +136,34 @@ class GpsRaw:
     satellites: int
 
 
+@dataclass(frozen=True)
+class SysStatus:
+    sysid: int
+    health: int           # onboard_control_sensors_health
+
+    @property
+    def prearm_ok(self) -> bool:
+        return bool(self.health & MAV_SYS_STATUS_PREARM_CHECK)
+
+
+@dataclass(frozen=True)
+class ParamValue:
+    sysid: int
+    param_id: str
+    param_value: float    # as on the wire (an INT32 of PX4: its bytes)
+    param_type: int
+
+
 Telemetry = (Heartbeat | GlobalPosition | HomePosition | Attitude | CommandAck | StatusText
-             | ExtendedSysState | GpsRaw)
+             | ExtendedSysState | GpsRaw | SysStatus | ParamValue)
 
 
 # --------------------------------------------------------------------------- actions out
 @dataclass(frozen=True)
 class SendHeartbeat:
-    """Our companion heartbeat (MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID)."""
+    """Our companion heartbeat (MAV_AUTOPILOT_INVALID; type 18, or 6 toward PX4, which texts only a GCS)."""
+
+    mav_type: int = MAV_TYPE_ONBOARD_CONTROLLER
 
 
 @dataclass(frozen=True)
@@ -188,6 +211,24 @@ class SendRequestDataStream:
 
 
 @dataclass(frozen=True)
+class SendParamSet:
+    """PARAM_SET; ``value`` already encoded for the wire (PX4 INT32: the int's bytes, param_type 6)."""
+
+    target_system: int
+    target_component: int
+    param_id: str
+    value: float
+    param_type: int
+
+
+@dataclass(frozen=True)
+class Fatal:
+    """The bridge cannot go on with this vehicle (a personality mismatch): the shell exits non-zero."""
+
+    reason: str
+
+
+@dataclass(frozen=True)
 class Reconnect:
     """Close the MAVLink connection and open it again (the shell reports the outcome)."""
 
@@ -200,5 +241,5 @@ class Publish:
     msg: Message
 
 
-MavAction = SendHeartbeat | SendCommand | SendSetMode | SendPositionTarget | SendRequestDataStream
-Action = MavAction | Reconnect | Publish
+MavAction = SendHeartbeat | SendCommand | SendSetMode | SendPositionTarget | SendRequestDataStream | SendParamSet
+Action = MavAction | Reconnect | Publish | Fatal

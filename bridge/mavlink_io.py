@@ -185,19 +185,25 @@ def to_event(msg: Any) -> be.Telemetry | None:
         text = msg.text
         if isinstance(text, bytes):
             text = text.decode("utf-8", "replace")
-        return be.StatusText(sysid, msg.severity, text.rstrip("\x00"))
+        return be.StatusText(sysid, msg.severity, text.rstrip("\x00").rstrip("\t"))  # PX4 ends texts in a tab
     if t == "EXTENDED_SYS_STATE":
         return be.ExtendedSysState(sysid, msg.landed_state)
     if t == "GPS_RAW_INT":
         return be.GpsRaw(sysid, msg.fix_type, msg.satellites_visible)
+    if t == "SYS_STATUS":
+        return be.SysStatus(sysid, msg.onboard_control_sensors_health)
+    if t == "PARAM_VALUE":
+        pid = msg.param_id
+        if isinstance(pid, bytes):
+            pid = pid.decode("ascii", "replace")
+        return be.ParamValue(sysid, pid.rstrip("\x00"), float(msg.param_value), msg.param_type)
     return None
 
 
 def action_to_message(mav: Any, action: be.MavAction) -> Any:
     """The MAVLink message for one node action (``mav``: a pymavlink ``MAVLink`` encoder)."""
     if isinstance(action, be.SendHeartbeat):
-        return mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                    mavlink.MAV_STATE_ACTIVE)
+        return mav.heartbeat_encode(action.mav_type, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
     if isinstance(action, be.SendCommand):
         return mav.command_long_encode(action.target_system, action.target_component, action.command,
                                        action.confirmation, *action.params)
@@ -210,6 +216,9 @@ def action_to_message(mav: Any, action: be.MavAction) -> Any:
     if isinstance(action, be.SendRequestDataStream):
         return mav.request_data_stream_encode(action.target_system, action.target_component, action.stream_id,
                                               action.rate_hz, 1 if action.start else 0)
+    if isinstance(action, be.SendParamSet):
+        return mav.param_set_encode(action.target_system, action.target_component, action.param_id.encode("ascii"),
+                                    action.value, action.param_type)
     raise TypeError(f"not a MAVLink action: {action!r}")
 
 

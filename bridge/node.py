@@ -90,10 +90,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bridge import lookahead as la
+from bridge.autopilots import ARDUCOPTER, ARDUROVER, Personality, describe_vehicle, detect, for_platform
+from bridge.autopilots.base import (
+    GOTO_OFFBOARD_STREAM,
+    TAKEOFF_ARM_IN_OFFBOARD,
+    TAKEOFF_NAV_RELATIVE,
+    TAKEOFF_NONE,
+    ParamSetting,
+)
 from bridge.clock import GameClock
 from bridge.events import (
     MAV_AUTOPILOT_INVALID,
     MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_CHANGE_SPEED,
     MAV_CMD_DO_SET_MODE,
     MAV_CMD_GET_HOME_POSITION,
     MAV_CMD_NAV_TAKEOFF,
@@ -104,39 +114,36 @@ from bridge.events import (
     MAV_DATA_STREAM_EXTENDED_STATUS,
     MAV_DATA_STREAM_EXTRA1,
     MAV_DATA_STREAM_POSITION,
-    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_IN_PROGRESS,
     MAV_RESULT_NAMES,
     MAV_RESULT_UNSUPPORTED,
+    MAV_STATE_STANDBY,
     MAV_TYPE_GCS,
     MAV_TYPE_ONBOARD_CONTROLLER,
-    MSG_ATTITUDE,
-    MSG_EXTENDED_SYS_STATE,
-    MSG_GLOBAL_POSITION_INT,
-    MSG_GPS_RAW_INT,
     MSG_HOME_POSITION,
-    MSG_SYS_STATUS,
     Action,
     Attitude,
     CommandAck,
     ExtendedSysState,
+    Fatal,
     GlobalPosition,
     Heartbeat,
     HomePosition,
+    ParamValue,
     Publish,
     Reconnect,
     SendCommand,
     SendHeartbeat,
+    SendParamSet,
     SendPositionTarget,
     SendRequestDataStream,
     SendSetMode,
     StatusText,
+    SysStatus,
     Telemetry,
 )
 from protocol import keys
-from protocol.ardupilot import GUIDED as MODE_GUIDED
-from protocol.ardupilot import mode_name
 from protocol.errors import MttError
 from protocol.frames import GeoFrame, heading_ned_to_aoi
 from protocol.messages import LinkStatus, Plan, Pose, Tick
@@ -182,26 +189,42 @@ class BridgeConfig:
     takeoff_stall_s: float = 15.0         # takeoff accepted but still on the ground: send again
     stream_check_s: float = 3.0           # streams accepted but no position: legacy fallback
     home_poll_s: float = 1.0
-    stream_intervals_us: tuple[tuple[int, int], ...] = (
-        (MSG_GLOBAL_POSITION_INT, 100_000),   # the pose: 10 Hz
-        (MSG_ATTITUDE, 100_000),              # heading: 10 Hz
-        (MSG_HOME_POSITION, 1_000_000),
-        (MSG_SYS_STATUS, 1_000_000),
-        (MSG_EXTENDED_SYS_STATE, 1_000_000),
-        (MSG_GPS_RAW_INT, 1_000_000),
-    )
+    #: ArduCopter's list; given anything else, it overrides every personality's own list
+    stream_intervals_us: tuple[tuple[int, int], ...] = ARDUCOPTER.stream_intervals_us
     legacy_streams_hz: tuple[tuple[int, int], ...] = (
         (MAV_DATA_STREAM_POSITION, 10), (MAV_DATA_STREAM_EXTRA1, 10), (MAV_DATA_STREAM_EXTENDED_STATUS, 1),
     )
     target_system: int | None = None      # None: the first autopilot heard
     speed: float | None = None            # game speed for GameClock (None: estimate from ticks)
     max_extrapolation_s: float = 2.0
+    platform: str = "uav"                 # the scenario's sensor: "uav" or "ugv"
+    autopilot: str = "auto"               # --autopilot: auto (from the HEARTBEAT), ardupilot, px4
+    drive_speed_mps: float | None = None  # UGV: DO_CHANGE_SPEED after each GUIDED entry (None: the rover's cruise)
+    corridor_m: float = 1.0               # UGV: the look-ahead chord stays this close to the channel
+    lookahead_m: float | None = None      # UGV: None = braking + reaction distance at drive speed
+    retarget_step_m: float = 1.0          # UGV: a new target once the carrot moved this far
+    param_timeout_s: float = 1.0          # a PARAM_SET not echoed by PARAM_VALUE in this: sent again
+    param_retransmits: int = 3
 
     def __post_init__(self) -> None:
-        if self.altitude_m <= 0:
+        if self.platform not in ("uav", "ugv"):
+            raise BridgeConfigError("platform", self.platform, 'must be "uav" or "ugv"')
+        if self.autopilot not in ("auto", "ardupilot", "px4"):
+            raise BridgeConfigError("autopilot", self.autopilot, "must be auto, ardupilot or px4")
+        if self.platform == "uav" and self.altitude_m <= 0:
             raise BridgeConfigError("altitude_m", self.altitude_m, "must be positive (a UAV flies)")
+        if self.platform == "ugv" and self.autopilot == "px4":
+            raise BridgeConfigError("autopilot", self.autopilot, "has no rover personality (a UGV is ArduRover)")
+        if self.drive_speed_mps is not None and not self.drive_speed_mps > 0:
+            raise BridgeConfigError("drive_speed_mps", self.drive_speed_mps, "must be positive")
+        if not self.corridor_m > 0:
+            raise BridgeConfigError("corridor_m", self.corridor_m, "must be positive")
         if self.acceptance_radius_m <= 0:
             raise BridgeConfigError("acceptance_radius_m", self.acceptance_radius_m, "must be positive")
+
+
+class VehicleMismatchError(MttError):
+    """The vehicle on the link is not what the scenario's sensor is (or not what --autopilot says)."""
 
 
 def backoff_s(attempt: int, base_s: float, factor: float, max_s: float) -> float:
@@ -268,6 +291,8 @@ class Counters:
     plans_ignored: int = 0
     waypoints_reached: int = 0
     foreign_heartbeats: int = 0
+    params_out: int = 0
+    speed_commands: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -323,6 +348,13 @@ class BridgeNode:
         self.texts: deque[tuple[float, int, str]] = deque(maxlen=16)
         self.prearm: list[str] = []
         self.prearm_s = -math.inf
+        self.prearm_bit = False           # SYS_STATUS health PREARM_CHECK (PX4)
+        self.home_amsl_m: float | None = None
+        # the autopilot's personality: forced by --autopilot, else from the first HEARTBEAT
+        self.forced: Personality | None = (None if config.autopilot == "auto"
+                                           else for_platform(config.autopilot, config.platform))
+        self.ap: Personality | None = self.forced
+        self.fatal: str | None = None
         # goals
         self._reset_link_state(now_s)
         # plan
@@ -358,6 +390,18 @@ class BridgeNode:
         self.had_control = False
         self.yielded = False
         self.positions_since_streams = 0
+        self.params_todo: list[ParamSetting] = []
+        self.params_state = "todo"        # todo | sending | done
+        self.param_sent_s: float | None = None
+        self.param_tries = 0
+        self.params_failed: list[str] = []
+        self.stream_since_s: float | None = None  # OFFBOARD: setpoints streamed since
+        self.speed_sent = False           # DO_CHANGE_SPEED sent in this GUIDED entry
+        self.speed_refused = ""
+        self.drive_path: list[tuple[float, float]] | None = None
+        self.drive_cum: list[float] = []
+        self.drive_s = 0.0
+        self.drive_vertex = 0
 
     # ----------------------------------------------------------------- connection events
     def on_connected(self, now_s: float) -> list[Action]:
@@ -417,6 +461,8 @@ class BridgeNode:
         self.home_known = False
         self.landed_state = 0
         self.prearm = []
+        self.prearm_bit = False
+        self.home_amsl_m = None
 
     # ----------------------------------------------------------------- bus inputs
     def on_plan(self, plan: Plan, now_s: float) -> list[Action]:
@@ -429,6 +475,7 @@ class BridgeNode:
         self.plan = plan
         if not same:
             self.wp_index = 0
+            self.drive_path = None  # re-planned (the intercept moved): drive the new channel from here
             self._skip_reached()
         return self._fly(now_s, force=not same)
 
@@ -453,15 +500,23 @@ class BridgeNode:
             self.yaw_ned_rad = ev.yaw_rad
             return []
         if isinstance(ev, HomePosition):
+            if not self.armed or self.home_amsl_m is None:
+                self.home_amsl_m = ev.alt_mm / 1000.0  # PX4 re-sets it at arming and lets it wander after
             if not self.home_known:
                 self.home_known = True
                 return self._advance(now_s)
             return []
+        if isinstance(ev, SysStatus):
+            was = self.prearm_bit
+            self.prearm_bit = ev.prearm_ok
+            return self._advance(now_s) if self.prearm_bit and not was else []
+        if isinstance(ev, ParamValue):
+            return self._on_param_value(ev, now_s)
         if isinstance(ev, CommandAck):
             return self._on_ack(ev, now_s)
         if isinstance(ev, StatusText):
             self.texts.append((now_s, ev.severity, ev.text))
-            if ev.text.startswith(("Arm:", "PreArm:")):
+            if ev.text.startswith(("Arm:", "PreArm:", "Arming denied")):
                 if now_s - self.prearm_s > 0.5:
                     self.prearm = []
                 self.prearm_s = now_s
@@ -483,9 +538,25 @@ class BridgeNode:
         if hb.sysid != self.target_system or hb.compid != self.target_component:
             self.counters.foreign_heartbeats += 1
             return []
+        if self.fatal is not None:
+            return []
+        if not self.link_up:
+            found = detect(hb.autopilot, hb.mav_type, self.cfg.autopilot)
+            why = None
+            if found is None:
+                forced = "" if self.cfg.autopilot == "auto" else f" (--autopilot {self.cfg.autopilot})"
+                why = f"no personality{forced} for {describe_vehicle(hb.autopilot, hb.mav_type)}"
+            else:
+                why = found.platform_mismatch(self.cfg.platform)
+            if why is not None:
+                return self._fail(f"sensor {self.cfg.sensor_id}: {why}", now_s)
+            self.ap = found
         self.counters.heartbeats_in += 1
         self.last_hb_s = now_s
         out: list[Action] = []
+        if self.custom_mode is not None and self._ap().is_guided(self.custom_mode) \
+                and not self._ap().is_guided(hb.custom_mode):
+            self.speed_sent = False  # left GUIDED: the rover forgets DO_CHANGE_SPEED at the next entry
         self.custom_mode = hb.custom_mode  # the mode: custom_mode only (base_mode 0x08 is not the mode)
         self.armed = hb.armed
         self.system_status = hb.system_status
@@ -504,7 +575,7 @@ class BridgeNode:
             self.custom_mode = hb.custom_mode
             self.armed = hb.armed
             out += self._status(now_s, force=True)
-        if self.custom_mode == MODE_GUIDED and self.mode_sent_s is not None:
+        if self._ap().is_guided(self.custom_mode) and self.mode_sent_s is not None:
             self.mode_sent_s = None  # confirmed by the heartbeat, the only authority on the mode
             self.mode_retry.reset()
         out += self._advance(now_s)
@@ -517,7 +588,10 @@ class BridgeNode:
             return []  # no GPS fix yet: ArduCopter streams zeros (measured), never a pose
         x, y = self.cfg.frame.latlon_e7_to_aoi(gp.lat_e7, gp.lon_e7)
         self.pos_xy = (float(x), float(y))
-        self.alt_m = gp.relative_alt_mm / 1000.0
+        if self._ap().altitude_amsl and self.home_amsl_m is not None:
+            self.alt_m = gp.alt_mm / 1000.0 - self.home_amsl_m  # PX4's relative_alt wanders with home (measured)
+        else:
+            self.alt_m = gp.relative_alt_mm / 1000.0
         self.speed_mps = math.hypot(gp.vx_cms, gp.vy_cms) / 100.0
         if self.yaw_ned_rad is not None:
             heading = float(heading_ned_to_aoi(self.yaw_ned_rad))
@@ -536,6 +610,86 @@ class BridgeNode:
             self.counters.poses_held += 1
         out += self._fly(now_s) if self.airborne else self._advance(now_s)
         return out
+
+    # ----------------------------------------------------------------- personality
+    def _ap(self) -> Personality:
+        """The vehicle's personality; before its first HEARTBEAT, the platform's ArduPilot default."""
+        if self.ap is not None:
+            return self.ap
+        return ARDUROVER if self.cfg.platform == "ugv" else ARDUCOPTER
+
+    def _fail(self, reason: str, now_s: float) -> list[Action]:
+        """A vehicle the bridge must not drive: one line, a failed LinkStatus, and the shell exits."""
+        self.fatal = reason
+        self.link_up = False
+        self.down_reason = f"failed: {reason}"
+        self.phase = "failed"
+        out: list[Action] = []
+        if self._stamps_known():
+            out.append(Publish(self.key_status, LinkStatus(sensor_id=self.cfg.sensor_id, t_s=self.clock.now(now_s),
+                                                           state="down", detail=self.down_reason[:250])))
+        out.append(Fatal(reason))
+        return out
+
+    def _streams(self) -> tuple[tuple[int, int], ...]:
+        if self.cfg.stream_intervals_us != ARDUCOPTER.stream_intervals_us:
+            return self.cfg.stream_intervals_us  # given explicitly
+        return self._ap().stream_intervals_us
+
+    def _resend_period(self) -> float:
+        p = self._ap().resend_period_s
+        return self.cfg.resend_period_s if p is None else p
+
+    def _drive_speed(self) -> float:
+        d = self._ap().driving
+        if self.cfg.drive_speed_mps is not None:
+            return float(self.cfg.drive_speed_mps)
+        return d.cruise_mps if d is not None else 0.0
+
+    def _lookahead(self) -> float:
+        if self.cfg.lookahead_m is not None:
+            return float(self.cfg.lookahead_m)
+        d = self._ap().driving
+        assert d is not None
+        return la.lookahead_m(self._drive_speed(), d.brake_mps2, d.reaction_s)
+
+    # ----------------------------------------------------------------- parameters
+    def _params(self, now_s: float) -> list[Action]:
+        """Set the personality's parameters, one PARAM_SET at a time, each confirmed by its PARAM_VALUE."""
+        if self.params_state == "todo":
+            self.params_todo = list(self._ap().params)
+            self.params_state = "sending"
+            self.param_sent_s = None
+            self.param_tries = 0
+        if not self.params_todo:
+            self.params_state = "done"
+            return []
+        if self.param_sent_s is not None and now_s - self.param_sent_s < self.cfg.param_timeout_s:
+            return []
+        if self.param_tries > self.cfg.param_retransmits:
+            ps = self.params_todo.pop(0)  # never echoed: go on without it, and say so
+            self.params_failed.append(ps.name)
+            self.param_sent_s = None
+            self.param_tries = 0
+            return self._params(now_s)
+        ps = self.params_todo[0]
+        assert self.target_system is not None
+        self.param_sent_s = now_s
+        self.param_tries += 1
+        self.counters.params_out += 1
+        self._set_phase(f"setting {ps.name}")
+        return [SendParamSet(self.target_system, self.target_component, ps.name, ps.wire_value(), ps.param_type)]
+
+    def _on_param_value(self, pv: ParamValue, now_s: float) -> list[Action]:
+        if self.params_state != "sending" or not self.params_todo:
+            return []
+        ps = self.params_todo[0]
+        if pv.param_id != ps.name or not ps.matches(pv.param_value, pv.param_type):
+            return []
+        self.params_todo.pop(0)
+        self.param_sent_s = None
+        self.param_tries = 0
+        return self._advance(now_s)
 
     # ----------------------------------------------------------------- commands
     def _send_command(self, purpose: str, command: int, params: tuple[float, ...], now_s: float) -> list[Action]:
@@ -605,6 +759,8 @@ class BridgeNode:
             else:
                 self.counters.takeoff_refusals += 1
                 self.takeoff_retry.fail(now_s, f"takeoff {why}", self.cfg)
+        elif p.purpose == "speed" and not ok:
+            self.speed_refused = why  # it drives at its WP_SPEED then; said in the detail
         return self._status(now_s)
 
     def _texts_for(self, r: _Retry) -> str:
@@ -623,8 +779,9 @@ class BridgeNode:
     # ----------------------------------------------------------------- the goals
     def _advance(self, now_s: float) -> list[Action]:
         """Take the next step toward flying the plan (one command in flight at a time)."""
-        if not self.link_up or not self.connected or self.target_system is None:
+        if not self.link_up or not self.connected or self.target_system is None or self.fatal is not None:
             return []
+        ap = self._ap()
         out: list[Action] = []
         if self.streams_state == "legacy" and now_s >= self.next_legacy_s and self.legacy_sent < 3:
             for sid, hz in self.cfg.legacy_streams_hz:
@@ -632,8 +789,8 @@ class BridgeNode:
             self.legacy_sent += 1
             self.next_legacy_s = now_s + 1.0
             self.positions_since_streams = 0
-        if (self.armed and self.custom_mode != MODE_GUIDED and self.pending is not None
-                and self.pending.purpose in ("mode", "arm", "takeoff")):
+        if (self.armed and not ap.is_guided(self.custom_mode) and self.pending is not None
+                and self.pending.purpose in ("mode", "arm", "takeoff", "speed")):
             # armed by someone else (a ground station, measured in the MAVSDK recording): our
             # mode command is abandoned, never retransmitted behind the station's back
             self.pending = None
@@ -641,12 +798,13 @@ class BridgeNode:
             return out
         if self.streams_state == "todo":
             self.streams_state = "sending"
-            self.stream_queue = list(self.cfg.stream_intervals_us)
+            self.stream_queue = list(self._streams())
         if self.streams_state == "sending":
             msg_id, interval_us = self.stream_queue[0]
             return out + self._send_command("stream", MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us), now_s)
         if (self.streams_state == "done" and self.pos_xy is None and self.streams_done_s is not None
-                and now_s - self.streams_done_s > self.cfg.stream_check_s and self.positions_since_streams == 0):
+                and now_s - self.streams_done_s > self.cfg.stream_check_s and self.positions_since_streams == 0
+                and ap.legacy_streams):
             self._go_legacy(now_s)  # accepted, yet nothing streams: try the legacy request
             return out
         if self.pos_xy is None or not self.home_known:
@@ -661,73 +819,120 @@ class BridgeNode:
         if self.yielded:
             return out
         if self.armed:
-            if self.custom_mode != MODE_GUIDED:
+            if not ap.is_guided(self.custom_mode):
                 # a failsafe, a pilot or a GCS took over: hands off (module docstring)
                 self.yielded = True
                 self.target = None
+                self.stream_since_s = None
                 out += self._status(now_s, force=True)
                 return out
             return out + self._flight(now_s)
         # disarmed, on the ground
         self.airborne = False
-        if self.custom_mode != MODE_GUIDED:
+        if self.params_state != "done":
+            out += self._params(now_s)
+            if self.params_state != "done":
+                return out
+        if ap.go_to == GOTO_OFFBOARD_STREAM:
+            out += self._hold_setpoint(now_s)  # OFFBOARD needs a live stream before the switch and the arm
+            if now_s - (self.stream_since_s or now_s) < ap.setpoints_before_mode_s:
+                self._set_phase(f"streaming setpoints before {ap.guided_name}")
+                return out
+        if not ap.is_guided(self.custom_mode):
             return out + self._want_guided(now_s)
         self.mode_sent_s = None
-        if now_s < self.arm_retry.next_s:
-            self._set_phase("arming")
-            return out
         self._set_phase("arming")
+        if now_s < self.arm_retry.next_s:
+            return out
+        if ap.arm_needs_prearm_bit and not (self.prearm_bit or self.system_status == MAV_STATE_STANDBY):
+            self._set_phase("waiting for the pre-arm checks")
+            return out
         return out + self._send_command("arm", MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), now_s)
 
     def _want_guided(self, now_s: float) -> list[Action]:
-        self._set_phase("setting GUIDED")
+        ap = self._ap()
+        self._set_phase(f"setting {ap.guided_name}")
         if self.mode_sent_s is not None:
             if now_s - self.mode_sent_s < self.cfg.mode_confirm_s:
                 return []  # waiting for the heartbeat to show it
             self.mode_sent_s = None
             self.counters.mode_refusals += 1
             how = "SET_MODE" if self.use_set_mode else "DO_SET_MODE accepted but"
-            self.mode_retry.fail(now_s, f"{how} GUIDED not shown by the heartbeat (mode {mode_name(self.custom_mode)})",
-                                 self.cfg)
+            self.mode_retry.fail(now_s, f"{how} {ap.guided_name} not shown by the heartbeat "
+                                 f"(mode {ap.mode_name(self.custom_mode)})", self.cfg)
         if now_s < self.mode_retry.next_s:
             return []
         assert self.target_system is not None
         if self.use_set_mode:
             self.mode_sent_s = now_s
             self.counters.commands_out += 1
-            return [SendSetMode(self.target_system, MODE_GUIDED)]
-        return self._send_command("mode", MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_GUIDED), now_s)
+            return [SendSetMode(self.target_system, ap.guided_mode)]
+        return self._send_command("mode", MAV_CMD_DO_SET_MODE, ap.mode_command, now_s)
+
+    def _hold_setpoint(self, now_s: float) -> list[Action]:
+        """OFFBOARD on the ground: stream "here, at the flight altitude"; arming under it is the take-off."""
+        if self.pos_xy is None:
+            return []
+        if self.stream_since_s is None:
+            self.stream_since_s = now_s
+        tgt = (self.pos_xy[0], self.pos_xy[1], float(self.cfg.altitude_m))
+        if self.target is not None and math.hypot(tgt[0] - self.target[0], tgt[1] - self.target[1]) < 0.5:
+            tgt = self.target  # the same point: re-sent at the stream's cadence, not re-aimed at every pose
+        return self._emit(tgt, now_s, force=False)
 
     def _flight(self, now_s: float) -> list[Action]:
-        """Armed in GUIDED: take off, then fly the plan."""
-        if not self.airborne:
-            alt = self.alt_m if self.alt_m is not None else 0.0
-            if self.takeoff_accepted_s is None and self.pending is None and alt >= 1.0:
-                # found flying in GUIDED (the link came back after a radio drop): resume the plan
-                self.airborne = True
-                self.had_control = True
-                return self._fly(now_s, force=True)
-            goal = self.takeoff_alt_m if self.takeoff_alt_m is not None else self.cfg.altitude_m
-            if self.takeoff_accepted_s is not None and alt >= goal - self.cfg.alt_tolerance_m:
-                self.airborne = True
-                self.had_control = True
-                return self._fly(now_s, force=True)
-            if self.takeoff_accepted_s is not None:
-                self._set_phase("taking off")
-                if now_s - self.takeoff_accepted_s > self.cfg.takeoff_stall_s:
-                    if alt < 0.5:
-                        self.takeoff_accepted_s = None  # accepted but never left: ask again
-                    else:  # up, but short of the altitude (an autopilot limit): fly from there
-                        self.airborne = True
-                        self.had_control = True
-                        return self._fly(now_s, force=True)
+        """Armed in the guided mode: take off (or not), then fly or drive the plan."""
+        ap = self._ap()
+        if ap.speed_after_guided and not self.speed_sent:
+            if self.pending is not None:
                 return []
+            self.speed_sent = True  # lost at every GUIDED entry (measured): sent again after each
+            self.counters.speed_commands += 1
+            return self._send_command("speed", MAV_CMD_DO_CHANGE_SPEED, (1.0, self._drive_speed(), -1.0), now_s)
+        if self.airborne:
+            return self._fly(now_s)
+        if ap.takeoff == TAKEOFF_NONE:
+            self.airborne = True  # a rover: armed in GUIDED is driving
+            self.had_control = True
+            return self._fly(now_s, force=True)
+        alt = self.alt_m if self.alt_m is not None else 0.0
+        if self.takeoff_accepted_s is None and self.pending is None and alt >= 1.0:
+            # found flying in GUIDED (the link came back after a radio drop): resume the plan
+            self.airborne = True
+            self.had_control = True
+            return self._fly(now_s, force=True)
+        if ap.takeoff == TAKEOFF_ARM_IN_OFFBOARD:
+            if self.takeoff_accepted_s is None:
+                self.takeoff_accepted_s = self.arm_accepted_s if self.arm_accepted_s is not None else now_s
+                self.takeoff_alt_m = self.cfg.altitude_m
+            goal = self.cfg.altitude_m
+            if alt >= goal - self.cfg.alt_tolerance_m or now_s - self.takeoff_accepted_s > self.cfg.takeoff_stall_s:
+                self.airborne = True
+                self.had_control = True
+                return self._fly(now_s, force=True)
             self._set_phase("taking off")
-            if now_s < self.takeoff_retry.next_s:
-                return []
-            self.takeoff_alt_m = self.cfg.altitude_m
-            return self._send_command("takeoff", MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, self.cfg.altitude_m), now_s)
-        return self._fly(now_s)
+            return self._hold_setpoint(now_s)  # climbing to the setpoint the arm was made under
+        assert ap.takeoff == TAKEOFF_NAV_RELATIVE
+        goal = self.takeoff_alt_m if self.takeoff_alt_m is not None else self.cfg.altitude_m
+        if self.takeoff_accepted_s is not None and alt >= goal - self.cfg.alt_tolerance_m:
+            self.airborne = True
+            self.had_control = True
+            return self._fly(now_s, force=True)
+        if self.takeoff_accepted_s is not None:
+            self._set_phase("taking off")
+            if now_s - self.takeoff_accepted_s > self.cfg.takeoff_stall_s:
+                if alt < 0.5:
+                    self.takeoff_accepted_s = None  # accepted but never left: ask again
+                else:  # up, but short of the altitude (an autopilot limit): fly from there
+                    self.airborne = True
+                    self.had_control = True
+                    return self._fly(now_s, force=True)
+            return []
+        self._set_phase("taking off")
+        if now_s < self.takeoff_retry.next_s:
+            return []
+        self.takeoff_alt_m = self.cfg.altitude_m
+        return self._send_command("takeoff", MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, self.cfg.altitude_m), now_s)
 
     def _plan_alt(self) -> float:
         if self.plan is not None and self.plan.alt_m > 0:
@@ -747,14 +952,19 @@ class BridgeNode:
         return math.hypot(wp[0] - self.pos_xy[0], wp[1] - self.pos_xy[1])
 
     def _fly(self, now_s: float, force: bool = False) -> list[Action]:
-        """Flying: advance along the plan and (re-)send the current target."""
+        """Flying (or driving): advance along the plan and (re-)send the current target."""
+        ap = self._ap()
         if not (self.link_up and self.connected and self.airborne and self.armed and not self.yielded
-                and self.custom_mode == MODE_GUIDED and self.target_system is not None):
+                and ap.is_guided(self.custom_mode) and self.target_system is not None and self.fatal is None):
             return []
         plan = self.plan
         if plan is None or not plan.waypoints:
             self._set_phase("holding (no plan)")
+            if ap.go_to == GOTO_OFFBOARD_STREAM and self.target is not None:
+                return self._emit(self.target, now_s, force=False)  # OFFBOARD: the stream must go on
             return []
+        if ap.driving is not None:
+            return self._drive(now_s, force)
         wps = plan.waypoints
         self.wp_index = min(self.wp_index, len(wps) - 1)
         if self.pos_xy is not None:
@@ -764,25 +974,70 @@ class BridgeNode:
                 force = True
         self._set_phase(f"flying wp {self.wp_index + 1}/{len(wps)}")
         x, y = wps[self.wp_index]
-        tgt = (float(x), float(y), self._plan_alt())
-        period = self.cfg.resend_period_s
+        return self._emit((float(x), float(y), self._plan_alt()), now_s, force)
+
+    def _drive(self, now_s: float, force: bool) -> list[Action]:
+        """A rover: the carrot along the channel (bridge.lookahead), a new target once it moved on."""
+        assert self.plan is not None
+        if self.pos_xy is None:
+            return []
+        wps = [(float(x), float(y)) for x, y in self.plan.waypoints]
+        if self.drive_path is None:
+            # from where the rover is now: the channel starts at its position (the agent's A* start)
+            start = self.pos_xy
+            self.drive_path = [start]
+            for w in wps:
+                if math.hypot(w[0] - self.drive_path[-1][0], w[1] - self.drive_path[-1][1]) > 1e-6:
+                    self.drive_path.append(w)
+            self.drive_cum = la.path_lengths(self.drive_path)
+            self.drive_s = 0.0
+            self.drive_vertex = 0
+            force = True
+        path, cum = self.drive_path, self.drive_cum
+        self.drive_s = la.project(path, self.pos_xy, self.drive_s, cum)
+        while self.drive_vertex < len(path) - 1 and cum[self.drive_vertex + 1] <= self.drive_s + 1e-9:
+            self.drive_vertex += 1
+            if self.drive_vertex >= 1:
+                self.counters.waypoints_reached += 1
+        s_c, (cx, cy) = la.carrot(path, self.pos_xy, self.drive_s, self._lookahead(), self.cfg.corridor_m, cum)
+        left = cum[-1] - self.drive_s
+        self._set_phase(f"driving wp {min(len(wps), self.drive_vertex + 1)}/{len(wps)} ({left:.0f} m to go)")
+        tgt = (cx, cy, self._plan_alt())
+        if self.target is not None and not force:
+            moved = math.hypot(cx - self.target[0], cy - self.target[1])
+            at_end = s_c >= cum[-1] - 1e-6
+            if moved < self.cfg.retarget_step_m and not (at_end and moved > 1e-6):
+                tgt = self.target  # not far enough to be worth a new stop point
+        return self._emit(tgt, now_s, force)
+
+    def _emit(self, tgt: tuple[float, float, float], now_s: float, force: bool) -> list[Action]:
+        """Send ``tgt`` (AOI x, y, height) if new or forced, else re-send at the personality's cadence."""
+        ap = self._ap()
+        assert self.target_system is not None
+        period = self._resend_period()
         due = period > 0 and now_s - self.last_target_s >= period
-        if tgt != self.target or force or due:
-            changed = tgt != self.target or force
-            self.target = tgt
-            # re-sends keep their own cadence (no drift when the loop wakes late)
-            self.last_target_s = now_s if changed else max(self.last_target_s + period, now_s - period)
-            lat, lon = self.cfg.frame.aoi_to_latlon_e7(tgt[0], tgt[1])
-            self.counters.targets_out += 1
-            return [SendPositionTarget(self.target_system, self.target_component, int(lat), int(lon), tgt[2])]
-        return []
+        if not (tgt != self.target or force or due):
+            return []
+        changed = tgt != self.target or force
+        self.target = tgt
+        # re-sends keep their own cadence (no drift when the loop wakes late)
+        self.last_target_s = now_s if changed else max(self.last_target_s + period, now_s - period)
+        lat, lon = self.cfg.frame.aoi_to_latlon_e7(tgt[0], tgt[1])
+        alt = tgt[2]
+        if ap.altitude_amsl:
+            alt += self.home_amsl_m if self.home_amsl_m is not None else self.cfg.frame.alt_m
+        self.counters.targets_out += 1
+        return [SendPositionTarget(self.target_system, self.target_component, int(lat), int(lon), float(alt),
+                                   ap.target_type_mask, ap.target_frame)]
 
     # ----------------------------------------------------------------- timers
     def step(self, now_s: float) -> list[Action]:
         """Timers: heartbeat, link timeout, ACK timeouts, retries, re-sends, status."""
         out: list[Action] = []
+        if self.fatal is not None:
+            return []
         if self.connected and now_s >= self.next_hb_s:
-            out.append(SendHeartbeat())
+            out.append(SendHeartbeat(self._ap().heartbeat_type))
             period = self.cfg.heartbeat_period_s
             self.next_hb_s = max(self.next_hb_s + period, now_s + 0.5 * period)
         if self.link_up and self.last_hb_s is not None and now_s - self.last_hb_s > self.cfg.link_timeout_s:
@@ -811,6 +1066,9 @@ class BridgeNode:
                 out += self._resolve(p, -1, now_s)
         out += self._advance(now_s)
         out += self._fly(now_s)
+        if (self._ap().go_to == GOTO_OFFBOARD_STREAM and self.stream_since_s is not None and not self.airborne
+                and not self.yielded and self.target is not None and self.link_up and self.target_system is not None):
+            out += self._emit(self.target, now_s, force=False)  # the stream goes on while a command is pending
         out += self._status(now_s)
         return out
 
@@ -826,8 +1084,10 @@ class BridgeNode:
         for r in (self.mode_retry, self.arm_retry, self.takeoff_retry):
             if r.next_s > now_s:
                 t.append(r.next_s)
-        if self.target is not None and self.cfg.resend_period_s > 0:
-            t.append(self.last_target_s + self.cfg.resend_period_s)
+        if self.target is not None and self._resend_period() > 0:
+            t.append(self.last_target_s + self._resend_period())
+        if self.param_sent_s is not None:
+            t.append(self.param_sent_s + self.cfg.param_timeout_s)
         if self.mode_sent_s is not None:
             t.append(self.mode_sent_s + self.cfg.mode_confirm_s)
         return max(now_s, min(t))
@@ -846,16 +1106,23 @@ class BridgeNode:
             recon = ("" if self.reconnect_at_s is None
                      else f"; reconnect in {max(0.0, self.reconnect_at_s - now_s):.1f} s")
             return f"down{since}: {self.down_reason}{extra}{recon}"[:250]
-        mode = mode_name(self.custom_mode)
-        state = f"{mode} {'armed' if self.armed else 'disarmed'}"
+        ap = self._ap()
+        mode = ap.mode_name(self.custom_mode)
+        state = f"{ap.name} {mode} {'armed' if self.armed else 'disarmed'}"
         if self.alt_m is not None:
             state += f" alt {self.alt_m:.1f} m"
         if self.yielded:
-            return f"yielded: vehicle armed in {mode}, not GUIDED; bridge hands off ({state})"[:250]
+            return f"yielded: vehicle armed in {mode}, not {ap.guided_name}; bridge hands off ({state})"[:250]
         why = ""
+        if self.params_failed:
+            why += f"; not set: {', '.join(self.params_failed)}"
+        if self.speed_refused:
+            why += f"; DO_CHANGE_SPEED {self.speed_refused}"
+        refusal = ""
         for r in (self.mode_retry, self.arm_retry, self.takeoff_retry):
             if r.failures and r.last_reason:
-                why = f"; refused x{r.failures}: {r.last_reason}{self._texts_for(r)}"
+                refusal = f"; refused x{r.failures}: {r.last_reason}{self._texts_for(r)}"
+        why += refusal
         return f"{self.phase} ({state}){why}"[:250]
 
     def _stamps_known(self) -> bool:

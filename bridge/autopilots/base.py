@@ -13,6 +13,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from protocol.autopilots import MAV_PARAM_TYPE_INT32, px4_param_int32, px4_param_value
+
 #: how the vehicle leaves the ground
 TAKEOFF_NAV_RELATIVE = "nav_takeoff_relative"   # ArduCopter: MAV_CMD_NAV_TAKEOFF, p7 metres above home
 TAKEOFF_ARM_IN_OFFBOARD = "arm_in_offboard"     # PX4: armed in OFFBOARD with the setpoint up at altitude
@@ -33,6 +35,16 @@ class ParamSetting:
     value: float
     param_type: int
     why: str = ""
+
+    def wire_value(self) -> float:
+        """PARAM_SET's float: an INT32 bytewise (PX4's PARAM_ENCODE_BYTEWISE), a REAL32 as is."""
+        if self.param_type == MAV_PARAM_TYPE_INT32:
+            return px4_param_int32(int(self.value))
+        return float(self.value)
+
+    def matches(self, param_value: float, param_type: int) -> bool:
+        """A PARAM_VALUE (as on the wire) shows this setting stored."""
+        return param_type == self.param_type and px4_param_value(param_value, param_type) == float(self.value)
 
 
 @dataclass(frozen=True)

@@ -197,7 +197,8 @@ def _bridge_cli(*argv: str) -> subprocess.CompletedProcess:
     (["--id", "6", "--signing-key", "/nonexistent/uav.key"], "no such file"),
     (["--id", "x6"], "--id"),
     (["--id", "-1"], "--id"),
-    (["--id", "0", "--scenario", str(PAPER)], "is a UGV"),
+    (["--id", "0", "--autopilot", "px4", "--scenario", str(PAPER)], "is a UGV"),  # UGVs: ArduRover only
+    (["--id", "6", "--autopilot", "ardupx4"], "--autopilot"),
     (["--id", "6", "--scenario", "/nonexistent.toml"], "no such scenario file"),
 ])
 def test_bridge_bad_input_is_one_line(argv, needle) -> None:

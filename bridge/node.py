@@ -560,6 +560,8 @@ class BridgeNode:
         self.custom_mode = hb.custom_mode  # the mode: custom_mode only (base_mode 0x08 is not the mode)
         self.armed = hb.armed
         self.system_status = hb.system_status
+        if self.armed and self.arm_retry.failures:
+            self.arm_retry.reset()  # armed after all (the refusals are history)
         if not self.armed:
             self.airborne = False
             self.arm_accepted_s = None

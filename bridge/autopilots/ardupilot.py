@@ -42,13 +42,13 @@ COPTER_STREAMS_US: tuple[tuple[int, int], ...] = (
     (MSG_GPS_RAW_INT, 1_000_000),
 )
 
-#: ArduRover streams 24 messages at 1 Hz unasked; the pose and heading at 10 Hz, as the recorded
-#: companion was granted (33 at 10 Hz, 30 at 5 Hz, 242 and 1 at 1 Hz: ACK 0 each)
+#: ArduRover streams 24 messages at 1 Hz unasked; the node asks for the recorded companion's rates,
+#: each granted (ACK 0) and measured as asked: the pose at 10 Hz, SYS_STATUS 2 Hz, ATTITUDE 5 Hz, home 1 Hz
 ROVER_STREAMS_US: tuple[tuple[int, int], ...] = (
     (MSG_GLOBAL_POSITION_INT, 100_000),
-    (MSG_ATTITUDE, 100_000),
+    (MSG_SYS_STATUS, 500_000),
+    (MSG_ATTITUDE, 200_000),
     (MSG_HOME_POSITION, 1_000_000),
-    (MSG_SYS_STATUS, 1_000_000),
 )
 
 

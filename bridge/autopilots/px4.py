@@ -26,19 +26,16 @@ MAV_TYPE_GCS = 6
 MAV_FRAME_GLOBAL_INT = 5        # AMSL: frame 6 is biased by 2 (origin - home) in this PX4 (measured)
 TYPE_MASK_POSITION_ONLY = 0x0DF8
 
-#: the recorded companion's SET_MESSAGE_INTERVALs that PX4 accepted (ACK 0) and obeyed at once, cutting
-#: the ~405 msg/s flood: ATTITUDE 99 -> 10 Hz, HIGHRES_IMU off, GLOBAL_POSITION_INT 10 Hz, HOME_POSITION
-#: 1 Hz; plus the three biggest remaining streams off (ATTITUDE_QUATERNION 50, ODOMETRY and
-#: LOCAL_POSITION_NED 30 each) and CURRENT_MODE at 2 Hz (HEARTBEAT is 1 Hz and never early)
+#: the recorded companion's SET_MESSAGE_INTERVALs that PX4 accepted (ACK 0) and obeyed at once: they cut
+#: the ~405 msg/s flood by ~140 msg/s (ATTITUDE 99 -> 10 Hz, HIGHRES_IMU 50 -> off), fix the pose at 10 Hz
+#: and HOME_POSITION at 1 Hz, and raise CURRENT_MODE to 10 Hz (HEARTBEAT is 1 Hz, never early). Only
+#: intervals measured on the vehicle: turning off other streams was not measured, so it is not done.
 PX4_STREAMS_US: tuple[tuple[int, int], ...] = (
     (33, 100_000),      # GLOBAL_POSITION_INT
     (30, 100_000),      # ATTITUDE
     (242, 1_000_000),   # HOME_POSITION
     (105, -1),          # HIGHRES_IMU off
-    (31, -1),           # ATTITUDE_QUATERNION off
-    (331, -1),          # ODOMETRY off
-    (32, -1),           # LOCAL_POSITION_NED off
-    (436, 500_000),     # CURRENT_MODE
+    (436, 100_000),     # CURRENT_MODE
 )
 
 

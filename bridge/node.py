@@ -562,6 +562,8 @@ class BridgeNode:
         self.system_status = hb.system_status
         if self.armed and self.arm_retry.failures:
             self.arm_retry.reset()  # armed after all (the refusals are history)
+        if self._ap().is_guided(hb.custom_mode) and self.mode_retry.failures:
+            self.mode_retry.reset()
         if not self.armed:
             self.airborne = False
             self.arm_accepted_s = None
@@ -878,8 +880,9 @@ class BridgeNode:
         if self.stream_since_s is None:
             self.stream_since_s = now_s
         tgt = (self.pos_xy[0], self.pos_xy[1], float(self.cfg.altitude_m))
-        if self.target is not None and math.hypot(tgt[0] - self.target[0], tgt[1] - self.target[1]) < 0.5:
-            tgt = self.target  # the same point: re-sent at the stream's cadence, not re-aimed at every pose
+        if self.target is not None and (self.armed or math.hypot(tgt[0] - self.target[0],
+                                                                 tgt[1] - self.target[1]) < 0.5):
+            tgt = self.target  # re-sent at the stream's cadence; climbing, never re-aimed at the drifting pose
         return self._emit(tgt, now_s, force=False)
 
     def _flight(self, now_s: float) -> list[Action]:

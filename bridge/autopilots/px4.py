@@ -27,15 +27,15 @@ MAV_FRAME_GLOBAL_INT = 5        # AMSL: frame 6 is biased by 2 (origin - home) i
 TYPE_MASK_POSITION_ONLY = 0x0DF8
 
 #: the recorded companion's SET_MESSAGE_INTERVALs that PX4 accepted (ACK 0) and obeyed at once: they cut
-#: the ~405 msg/s flood by ~140 msg/s (ATTITUDE 99 -> 10 Hz, HIGHRES_IMU 50 -> off), fix the pose at 10 Hz
-#: and HOME_POSITION at 1 Hz, and raise CURRENT_MODE to 10 Hz (HEARTBEAT is 1 Hz, never early). Only
-#: intervals measured on the vehicle: turning off other streams was not measured, so it is not done.
+#: the ~405 msg/s flood by ~140 msg/s (ATTITUDE 99 -> 10 Hz, HIGHRES_IMU 50 -> off) and fix the pose at
+#: 10 Hz and HOME_POSITION at 1 Hz. Only intervals measured on the vehicle: turning other streams off was
+#: not measured, so it is not done. (CURRENT_MODE would show modes sooner than the 1 Hz HEARTBEAT, but
+#: pymavlink 2.4.50's ardupilotmega dialect, the bridge's, cannot decode it.)
 PX4_STREAMS_US: tuple[tuple[int, int], ...] = (
     (33, 100_000),      # GLOBAL_POSITION_INT
     (30, 100_000),      # ATTITUDE
     (242, 1_000_000),   # HOME_POSITION
     (105, -1),          # HIGHRES_IMU off
-    (436, 100_000),     # CURRENT_MODE
 )
 
 

@@ -143,14 +143,17 @@ class Responder:
     client: tuple[int, int]
     keys: dict[int, tuple[int, ...]] = field(default_factory=dict)
     stateless: frozenset[int] = frozenset({511, 512})  # their results do not depend on mode or arming
+    #: commands whose state includes SYS_STATUS's pre-arm bit (PX4's arm: refused without it)
+    prearm_commands: frozenset[int] = frozenset()
     unanswered: list[tuple[float, int, tuple[float, ...]]] = field(default_factory=list)
     answered: list[tuple[float, int, tuple[float, ...], int, float]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         msgs = self.session.msgs
-        hb = [(t, m) for t, m in msgs if src(m) == self.vehicle and m.get_type() == "HEARTBEAT"]
-        self._hb = hb
-        self._cmds: list[tuple[float, int, tuple[float, ...], int, bool, int]] = []
+        self._hb = [(t, m) for t, m in msgs if src(m) == self.vehicle and m.get_type() == "HEARTBEAT"]
+        self._health = [(t, m.onboard_control_sensors_health) for t, m in msgs
+                        if src(m) == self.vehicle and m.get_type() == "SYS_STATUS"]
+        self._cmds: list[tuple[float, int, tuple[float, ...], Any, bool, int]] = []
         for k, (t, m) in enumerate(msgs):
             if src(m) != self.client or m.get_type() not in ("COMMAND_LONG", "COMMAND_INT"):
                 continue
@@ -161,28 +164,31 @@ class Responder:
                         and tt - t < 0.5), None)
             if ack is None:
                 continue
-            mode, armed = self.state_at(t)
+            mode, armed = self.state_at(t, m.command in self.prearm_commands)
             params = (m.param1, m.param2, m.param3, m.param4)
             self._cmds.append((t, m.command, params, mode, armed, ack.result))
 
-    def state_at(self, t: float) -> tuple[int, bool]:
-        """The recorded vehicle's (custom_mode, armed) at tlog time ``t`` (its last HEARTBEAT)."""
+    def state_at(self, t: float, prearm: bool = False) -> tuple[Any, bool]:
+        """The recorded vehicle's (mode, armed) at tlog time ``t`` from its last HEARTBEAT; with
+        ``prearm``, mode is (custom_mode, the pre-arm bit of its last SYS_STATUS)."""
         last = None
         for tt, m in self._hb:
             if tt > t:
                 break
             last = m
-        if last is None:
-            return -1, False
-        return last.custom_mode, bool(last.base_mode & 128)
+        mode: Any = last.custom_mode if last is not None else -1
+        if prearm:
+            h = next((x for tt, x in reversed(self._health) if tt <= t), 0)
+            mode = (mode, bool(h & 0x10000000))
+        return mode, bool(last is not None and last.base_mode & 128)
 
-    def recorded(self, command: int) -> list[tuple[float, tuple[float, ...], int, bool, int]]:
+    def recorded(self, command: int) -> list[tuple[float, tuple[float, ...], Any, bool, int]]:
         return [(t, p, mode, armed, r) for t, c, p, mode, armed, r in self._cmds if c == command]
 
     def answer(self, t: float, command: int, params: tuple[float, ...]) -> int | None:
         """The recorded result for ``command(params)`` in the vehicle's state at ``t`` (None: never seen)."""
         idx = self.keys.get(command, (0, 1))
-        mode, armed = self.state_at(t)
+        mode, armed = self.state_at(t, command in self.prearm_commands)
         same = [(tt, r) for tt, c, p, md, ar, r in self._cmds
                 if c == command and (command in self.stateless or (md == mode and ar == armed))
                 and all(_close(p[i], params[i]) for i in idx)]

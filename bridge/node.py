@@ -839,7 +839,8 @@ class BridgeNode:
                 return out
         if ap.go_to == GOTO_OFFBOARD_STREAM:
             out += self._hold_setpoint(now_s)  # OFFBOARD needs a live stream before the switch and the arm
-            if now_s - (self.stream_since_s or now_s) < ap.setpoints_before_mode_s:
+            since = self.stream_since_s if self.stream_since_s is not None else now_s
+            if now_s - since < ap.setpoints_before_mode_s:
                 self._set_phase(f"streaming setpoints before {ap.guided_name}")
                 return out
         if not ap.is_guided(self.custom_mode):

@@ -82,6 +82,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="flight altitude above home (default: the scenario's altitude_m for this UAV)")
     p.add_argument("--drive-speed", type=float, default=None, metavar="M/S",
                    help="UGV: DO_CHANGE_SPEED after each GUIDED entry (default: the scenario's v_max_mps)")
+    p.add_argument("--corridor", type=float, default=1.0, metavar="M",
+                   help="UGV: the look-ahead target's chord stays within this of the planned channel "
+                        "(default %(default)s m)")
+    p.add_argument("--lookahead", type=float, default=None, metavar="M",
+                   help="UGV: look-ahead along the channel (default: braking + reaction distance at the drive "
+                        "speed, 9.3 m at 3 m/s for the measured rover)")
     p.add_argument("--speed", type=float, default=None,
                    help="game speed factor for stamping poses (default: estimated from the clock ticks)")
     p.add_argument("--checkpoint-dir", metavar="DIR",
@@ -163,6 +169,8 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f"--altitude: sensor {sensor_id} has altitude_m {altitude}; give --altitude M > 0")
         if sensor.is_ugv and args.drive_speed is not None and not args.drive_speed > 0:
             raise UsageError(f"--drive-speed {args.drive_speed}: expected a speed > 0 m/s")
+        if not args.corridor > 0 or (args.lookahead is not None and not args.lookahead > 0):
+            raise UsageError("--corridor and --lookahead must be > 0 m")
         return bn.BridgeConfig(
             sensor_id=sensor_id, frame=GeoFrame.from_origin(scenario.aoi.origin),
             altitude_m=float(altitude) if not sensor.is_ugv else 0.0,
@@ -171,7 +179,8 @@ def main(argv: list[str] | None = None) -> int:
             target_system=args.target_system, speed=args.speed,
             platform="ugv" if sensor.is_ugv else "uav", autopilot=args.autopilot,
             drive_speed_mps=(args.drive_speed if args.drive_speed is not None else float(sensor.v_max_mps))
-            if sensor.is_ugv else None)
+            if sensor.is_ugv else None,
+            corridor_m=args.corridor, lookahead_m=args.lookahead)
 
     cfg = configure(load(args.scenario)) if args.scenario else None  # a bad file fails before zenoh opens
     if args.sitl_home:

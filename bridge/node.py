@@ -6,28 +6,37 @@ decoding), feeds them to :class:`BridgeNode` with the monotonic time, and execut
 comes back: MAVLink actions go out through :mod:`bridge.mavlink_io`, :class:`Publish`
 actions go on the bus.
 
+The autopilot's rules come from its personality (:mod:`bridge.autopilots`: ArduCopter,
+ArduRover, PX4 multicopter), picked from the first HEARTBEAT (``autopilot``, and ``type`` for
+copter vs rover) or restricted by ``--autopilot``; the node asks it, and never tests the
+firmware itself (docs/autopilots.md). A vehicle that is not what the scenario's sensor is ends
+the bridge: one :class:`~bridge.events.Fatal` line and a failed LinkStatus.
+
 What the node does, in order, and again after every link loss:
 
-1. sends its own HEARTBEAT at 1 Hz as a companion computer (MAV_TYPE_ONBOARD_CONTROLLER,
-   compid 191), from the moment a connection is open;
+1. sends its own HEARTBEAT at 1 Hz (compid 191; type ONBOARD_CONTROLLER, or GCS toward PX4,
+   which sends STATUSTEXT only to a GCS), from the moment a connection is open;
 2. waits for the autopilot's HEARTBEAT; the link is *up* from the first one, and *down*
    after ``link_timeout_s`` (3 s) without one or when the connection closes. Down: it
    publishes ``LinkStatus(state="down")`` and asks the shell to reconnect with backoff;
-3. asks for every stream it needs with SET_MESSAGE_INTERVAL (one COMMAND_LONG at a time,
-   each waiting for its own COMMAND_ACK), falling back to REQUEST_DATA_STREAM when the
-   autopilot answers UNSUPPORTED/DENIED/FAILED, does not answer, or accepts and then sends
-   no position;
+3. asks for the personality's streams with SET_MESSAGE_INTERVAL (one COMMAND_LONG at a time,
+   each waiting for its own COMMAND_ACK), falling back to REQUEST_DATA_STREAM (ArduPilot only:
+   PX4 ignores it) when the autopilot answers UNSUPPORTED/DENIED/FAILED, does not answer, or
+   accepts and then sends no position;
 4. waits for a position estimate (GLOBAL_POSITION_INT with a non-zero lat/lon) and home
-   (HOME_POSITION);
-5. disarmed: switches to GUIDED (MAV_CMD_DO_SET_MODE, confirmed by the HEARTBEAT's
-   custom_mode; SET_MODE if the command is unsupported), then arms; a refused mode change
-   or arm is retried with exponential backoff and reported with the autopilot's pre-arm
-   STATUSTEXTs in the LinkStatus detail;
-6. armed in GUIDED on the ground: NAV_TAKEOFF to the scenario's altitude, then, once there,
-   flies the current Plan: each waypoint as SET_POSITION_TARGET_GLOBAL_INT (frame
-   GLOBAL_RELATIVE_ALT_INT, position-only type mask), advancing within
-   ``acceptance_radius_m`` horizontally, re-sending the current target every
-   ``resend_period_s`` (2 Hz);
+   (HOME_POSITION); sets the personality's parameters (PX4: COM_OBL_RC_ACT, INT32 bytewise),
+   each confirmed by its PARAM_VALUE;
+5. disarmed: switches to the guided mode (ArduCopter GUIDED 4, ArduRover GUIDED 15, PX4
+   OFFBOARD with its setpoint stream running for ``setpoints_before_mode_s`` first), confirmed
+   by the HEARTBEAT's custom_mode; then arms (PX4: once SYS_STATUS shows the pre-arm bit); a
+   refused mode change or arm is retried with exponential backoff and reported with the
+   autopilot's pre-arm STATUSTEXTs in the LinkStatus detail;
+6. armed in the guided mode: ArduCopter takes off with NAV_TAKEOFF; PX4's take-off is the arm
+   itself, under a setpoint at the flight altitude (AMSL); a rover sends DO_CHANGE_SPEED (again
+   after every GUIDED entry) and drives. Then it follows the current Plan: a UAV flies each
+   waypoint (advancing within ``acceptance_radius_m``; re-sent at 2 Hz on ArduCopter, streamed at
+   10 Hz on PX4); a rover gets a look-ahead target along the channel (:mod:`bridge.lookahead`),
+   each sent once;
 7. publishes ``Pose(source="mavlink")`` for every GLOBAL_POSITION_INT (requested at 10 Hz)
    and ``LinkStatus`` on every change of state or phase and at 1 Hz.
 

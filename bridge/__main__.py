@@ -342,9 +342,11 @@ def _run(cfg: Any, spec: Any, key: bytes | None, bus: Any, args: argparse.Namesp
         link.close()
         os.close(wake_r)
         os.close(wake_w)
-        c = node.counters.as_dict()
-        print(f"bridge {sensor_id}: " + " ".join(f"{k}={v}" for k, v in c.items()) +
-              f" bus={bus.stats.as_dict()['sent']}/{bus.stats.as_dict()['received']}", file=sys.stderr, flush=True)
+        if node.fatal is None:   # a mismatch is one line (run_main prints it), no summary
+            c = node.counters.as_dict()
+            print(f"bridge {sensor_id}: " + " ".join(f"{k}={v}" for k, v in c.items()) +
+                  f" bus={bus.stats.as_dict()['sent']}/{bus.stats.as_dict()['received']}", file=sys.stderr,
+                  flush=True)
     return 0
 
 

@@ -25,6 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from bridge import events as be  # noqa: E402
 from bridge import lookahead as la  # noqa: E402
+from bridge import mavlink_io as mio  # noqa: E402
 from bridge import node as bn  # noqa: E402
 from bridge.autopilots import ARDUCOPTER, ARDUROVER, PERSONALITIES, PX4_MULTICOPTER, detect  # noqa: E402
 from protocol import ardupilot as ac  # noqa: E402
@@ -45,7 +46,7 @@ def rover() -> rec.Session:
 
 @pytest.fixture(scope="module")
 def px4() -> rec.Session:
-    return rec.load("px4/px4-offboard-session.tlog", {0, 1, 22, 23, 76, 77, 253})
+    return rec.load("px4/px4-offboard-session.tlog", {0, 1, 22, 23, 76, 77, 86, 253})
 
 
 @pytest.fixture(scope="module")
@@ -261,6 +262,30 @@ def test_two_px4_instances_are_systems_1_and_2(px4_two) -> None:
     assert ((1, 191), 18) in companions   # forwarded onto the GCS link: the node must filter by type
 
 
+# --------------------------------------------------------------------------- on the wire
+def test_new_actions_encode_as_the_recordings_show(px4) -> None:
+    """The bytes the bridge sends to PX4: heartbeat type 6, PARAM_SET bytewise INT32, frame-5 setpoints."""
+    tx = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    rx = mavlink.MAVLink(None)
+
+    def wire(action):
+        (m,) = rx.parse_buffer(mio.action_to_message(tx, action).pack(tx))
+        return m
+
+    hb = wire(be.SendHeartbeat(PX4_MULTICOPTER.heartbeat_type))
+    rec_hb = next(m for _, m in px4.msgs if rec.src(m) == (1, 191) and m.get_type() == "HEARTBEAT")
+    assert (hb.type, hb.autopilot) == (rec_hb.type, rec_hb.autopilot) == (6, 8)
+    (ps,) = PX4_MULTICOPTER.params
+    m = wire(be.SendParamSet(1, 1, ps.name, ps.wire_value(), ps.param_type))
+    good = next(x for _, x in px4.msgs if rec.src(x) == (1, 191) and x.get_type() == "PARAM_SET"
+                and x.param_id == "COM_OBL_RC_ACT" and x.param_type == 6 and x.param_value < 1e-30)
+    assert (m.param_id, m.param_type) == (good.param_id, good.param_type)
+    assert struct.pack("<f", m.param_value) == struct.pack("<f", good.param_value) == struct.pack("<i", 5)
+    sp = wire(be.SendPositionTarget(1, 1, 350000000, -1200000000, 119.8, PX4_MULTICOPTER.target_type_mask,
+                                    PX4_MULTICOPTER.target_frame))
+    assert (sp.coordinate_frame, sp.type_mask, sp.target_system) == (5, 0x0DF8, 1)
+
+
 # --------------------------------------------------------------------------- the look-ahead, by hand
 def test_lookahead_distance_from_the_measured_rover() -> None:
     d = ARDUROVER.driving
@@ -468,5 +493,5 @@ def test_bridge_exits_with_one_line_on_a_px4_for_a_ugv() -> None:
             proc.kill()
             proc.communicate()
     assert proc.returncode == 2, (out, err)
-    lines = [ln for ln in err.strip().splitlines() if not ln.startswith("bridge 0: heartbeats_in")]
+    lines = err.strip().splitlines()
     assert len(lines) == 1 and "PX4" in lines[0] and "UGV" in lines[0] and "Traceback" not in err, err

@@ -1,9 +1,9 @@
 """The recorded ArduRover and PX4 sessions (tests/data/ardurover, tests/data/px4), read with pymavlink.
 
 A missing or altered recording is a failure, never a skip: each file is checked against the
-SHA-256 of the original recording (README.md of each folder). The PX4 files are stored
-gzip-compressed (the offboard session in two parts, to keep every file under 2 MiB); they are
-decompressed to a temporary file and read from there like any tlog.
+SHA-256 of the original recording. The PX4 files are stored gzip-compressed (the offboard
+session in two parts, to keep every file under 2 MiB); they are decompressed (and joined) in
+memory.
 
 A tlog is a sequence of records, an 8-byte big-endian UNIX time in microseconds followed by
 one raw MAVLink frame. :func:`load` splits the records by the frames' own length fields and
@@ -63,14 +63,6 @@ def raw_bytes(name: str) -> bytes:
     digest = hashlib.sha256(data).hexdigest()
     assert digest == SHA256[name], f"{name}: not the original recording (sha256 {digest})"
     return data
-
-
-def tlog_path(name: str, tmp_dir: Path) -> Path:
-    """The recording as a plain .tlog file in ``tmp_dir`` (for readers that want a file)."""
-    out = tmp_dir / Path(name).name
-    if not out.exists():
-        out.write_bytes(raw_bytes(name))
-    return out
 
 
 def frames(data: bytes) -> list[tuple[float, int, int, int, bytes]]:

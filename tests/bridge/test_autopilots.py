@@ -170,6 +170,20 @@ def test_rover_braking_distance_matches_the_recording(rover) -> None:
     assert to_go == pytest.approx(d.cruise_mps ** 2 / (2 * d.brake_mps2), abs=1.0)
 
 
+def test_rover_under_mavsdk_guided_is_15_and_reposition_needs_no_mode() -> None:
+    """MAVSDK's goto_location on the rover: DO_SET_MODE(129, 15) -> custom_mode 15, then DO_REPOSITION."""
+    s = rec.load("ardurover/ardurover-mavsdk-session.tlog", {0, 75, 76, 77})
+    G, V = (245, 190), (1, 1)
+    hb = next(m for _, m in s.msgs if rec.src(m) == V and m.get_type() == "HEARTBEAT")
+    assert detect(hb.autopilot, hb.type) is ARDUROVER
+    t_mode = next(t for t, m in s.msgs if rec.src(m) == G and m.get_type() == "COMMAND_LONG" and m.command == 176
+                  and m.param2 == 15)
+    shown = [m.custom_mode for m in _after(s, t_mode, V, "HEARTBEAT", 0.1)]
+    assert shown and shown[0] == ARDUROVER.guided_mode
+    repos = [m for _, m in s.msgs if rec.src(m) == G and m.get_type() == "COMMAND_INT" and m.command == 192]
+    assert len(repos) == 2 and all(m.param2 == 1 for m in repos)
+
+
 # --------------------------------------------------------------------------- PX4 vs its recordings
 def test_px4_identity_and_mode_bytes_from_the_recording(px4) -> None:
     V, C = (1, 1), (1, 191)

@@ -90,7 +90,7 @@ def ap_replay(session):
     msgs, boot = session
     args = build_parser().parse_args(["--id", "0", "--sitl-timing",
                                       f"--origin={ORIGIN.lat_deg},{ORIGIN.lon_deg},{ORIGIN.alt_m}"])
-    cfg, _, _, _ = config_from_args(args)
+    cfg = config_from_args(args)[0]   # (the tuple grows with sim.autopilot: the config comes first)
     assert cfg.timing == BootTiming.sitl() and cfg.frame == ORIGIN and cfg.sysid == 1
     ap = SimAutopilot(cfg)
     ap.add_link(0)

@@ -5,7 +5,8 @@ from ~8 m out at 3 m/s, and a turn sharper than 60 degrees is a stop and a pivot
 channel's waypoints one by one would stop it at every cell. So the bridge hands it a *carrot*:
 the point of the path a look-ahead distance ``L`` beyond the rover's own projection onto it,
 
-    L = v^2 / (2 a_brake) + v * t_react          (braking distance + what is covered while reacting)
+    L = max(v^2 / (2 a_brake), r_reach) + v * t_react   (braking distance, or WP_RADIUS if larger,
+                                                          + what is covered while reacting)
 
 For the measured rover (v 3 m/s, a_brake 0.58 m/s^2) and t_react 0.5 s (10 Hz poses plus the
 link and the control loop) that is 7.76 + 1.5 = 9.3 m: the target always lies beyond where
@@ -35,13 +36,18 @@ Point = tuple[float, float]
 __all__ = ["lookahead_m", "path_lengths", "point_at", "project", "chord_deviation", "carrot", "turn_angle"]
 
 
-def lookahead_m(speed_mps: float, brake_mps2: float, reaction_s: float) -> float:
-    """Braking distance plus reaction distance at ``speed_mps``.
+def lookahead_m(speed_mps: float, brake_mps2: float, reaction_s: float, reach_radius_m: float = 0.0) -> float:
+    """Braking distance plus reaction distance at ``speed_mps``, and never inside the reach radius.
 
-    >>> round(lookahead_m(3.0, 0.58, 0.5), 2)
-    9.26
+    A slow rover's braking distance can be shorter than its WP_RADIUS (3 m): a target that close
+    already counts as reached and it would stop there, so the look-ahead is at least the radius
+    plus the reaction distance.
+
+    >>> round(lookahead_m(3.0, 0.58, 0.5), 2), round(lookahead_m(1.5, 0.58, 0.5, 3.0), 2)
+    (9.26, 3.75)
     """
-    return speed_mps * speed_mps / (2.0 * brake_mps2) + speed_mps * reaction_s
+    v = speed_mps
+    return max(v * v / (2.0 * brake_mps2), reach_radius_m) + v * reaction_s
 
 
 def path_lengths(path: Sequence[Point]) -> list[float]:

@@ -664,7 +664,7 @@ class BridgeNode:
             return float(self.cfg.lookahead_m)
         d = self._ap().driving
         assert d is not None
-        return la.lookahead_m(self._drive_speed(), d.brake_mps2, d.reaction_s)
+        return la.lookahead_m(self._drive_speed(), d.brake_mps2, d.reaction_s, d.reach_radius_m)
 
     # ----------------------------------------------------------------- parameters
     def _params(self, now_s: float) -> list[Action]:

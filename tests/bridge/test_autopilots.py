@@ -306,6 +306,12 @@ def test_lookahead_distance_from_the_measured_rover() -> None:
     # 3^2 / (2 * 0.58) + 3 * 0.5 = 7.759 + 1.5
     assert la.lookahead_m(d.cruise_mps, d.brake_mps2, d.reaction_s) == pytest.approx(9.2586, abs=1e-4)
     assert la.lookahead_m(4.0, 0.58, 0.5) == pytest.approx(16.0 / 1.16 + 2.0)
+    # slow (1.5 m/s): braking 1.94 m is inside WP_RADIUS 3 m, so the radius counts: 3 + 0.75
+    assert la.lookahead_m(1.5, d.brake_mps2, d.reaction_s, d.reach_radius_m) == pytest.approx(3.75)
+    cfg = bn.BridgeConfig(sensor_id=0, frame=ORIGIN, altitude_m=0.0, platform="ugv", drive_speed_mps=1.5)
+    node = bn.BridgeNode(cfg, 0.0)
+    node.ap = ARDUROVER
+    assert node._lookahead() == pytest.approx(3.75)
 
 
 def test_carrot_hand_worked_cases() -> None:

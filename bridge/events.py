@@ -121,6 +121,8 @@ class StatusText:
     sysid: int
     severity: int
     text: str
+    text_id: int = 0      # STATUSTEXT.id: non-zero for a text sent in 50-character chunks
+    chunk_seq: int = 0
 
 
 @dataclass(frozen=True)

@@ -185,7 +185,8 @@ def to_event(msg: Any) -> be.Telemetry | None:
         text = msg.text
         if isinstance(text, bytes):
             text = text.decode("utf-8", "replace")
-        return be.StatusText(sysid, msg.severity, text.rstrip("\x00").rstrip("\t"))  # PX4 ends texts in a tab
+        return be.StatusText(sysid, msg.severity, text.rstrip("\x00").rstrip("\t"),  # PX4 ends texts in a tab
+                             int(getattr(msg, "id", 0) or 0), int(getattr(msg, "chunk_seq", 0) or 0))
     if t == "EXTENDED_SYS_STATE":
         return be.ExtendedSysState(sysid, msg.landed_state)
     if t == "GPS_RAW_INT":

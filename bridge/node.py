@@ -355,6 +355,7 @@ class BridgeNode:
         self.home_known = False
         self.landed_state = 0
         self.texts: deque[tuple[float, int, str]] = deque(maxlen=16)
+        self.chunks: dict[int, str] = {}  # STATUSTEXT id -> the text so far
         self.prearm: list[str] = []
         self.prearm_s = -math.inf
         self.prearm_bit = False           # SYS_STATUS health PREARM_CHECK (PX4)
@@ -524,13 +525,25 @@ class BridgeNode:
         if isinstance(ev, CommandAck):
             return self._on_ack(ev, now_s)
         if isinstance(ev, StatusText):
-            self.texts.append((now_s, ev.severity, ev.text))
-            if ev.text.startswith(("Arm:", "PreArm:", "Arming denied")):
+            text = ev.text
+            if ev.text_id:
+                # a text over 50 characters comes in chunks with one id (PX4 and ArduRover, measured)
+                prev = self.chunks.get(ev.text_id, "") if ev.chunk_seq > 0 else ""
+                text = prev + text
+                self.chunks[ev.text_id] = text
+                while len(self.chunks) > 16:
+                    self.chunks.pop(next(iter(self.chunks)))
+                if prev:   # the whole text replaces its first part
+                    self.texts = deque((x for x in self.texts if x[2] != prev), maxlen=16)
+                    if prev in self.prearm:
+                        self.prearm.remove(prev)
+            self.texts.append((now_s, ev.severity, text))
+            if text.startswith(("Arm:", "PreArm:", "Arming denied")):
                 if now_s - self.prearm_s > 0.5:
                     self.prearm = []
                 self.prearm_s = now_s
-                if ev.text not in self.prearm:
-                    self.prearm.append(ev.text)
+                if text not in self.prearm:
+                    self.prearm.append(text)
             return []
         if isinstance(ev, ExtendedSysState):
             self.landed_state = ev.landed_state

@@ -515,3 +515,14 @@ def test_bridge_exits_with_one_line_on_a_px4_for_a_ugv() -> None:
     assert proc.returncode == 2, (out, err)
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "PX4" in lines[0] and "UGV" in lines[0] and "Traceback" not in err, err
+
+
+def test_chunked_statustext_is_one_text() -> None:
+    """ArduRover's "...set ACC_I" + "GNORE in mask" (id 1, chunks 0 and 1, measured) is one text."""
+    h = Harness(bn.BridgeConfig(sensor_id=0, frame=ORIGIN, altitude_m=0.0, platform="ugv"))
+    h.feed(_hb(3, 10, ap.ROVER_MANUAL, status=4))
+    h.feed(be.StatusText(1, 6, "Ignoring SET_POSITION_TARGET_GLOBAL_INT; set ACC_I", 1, 0))
+    h.feed(be.StatusText(1, 6, "GNORE in mask", 1, 1))
+    h.feed(be.StatusText(1, 2, "Arm: AHRS: not using configured AHRS type"))   # id 0: a text of its own
+    assert [t for _, _, t in h.node.texts] == ["Ignoring SET_POSITION_TARGET_GLOBAL_INT; set ACC_IGNORE in mask",
+                                              "Arm: AHRS: not using configured AHRS type"]

@@ -100,6 +100,8 @@ def test_node_picks_arduover_from_the_heartbeat(replay) -> None:
     assert hbs and {a.mav_type for a in hbs} == {18}   # a companion: ONBOARD_CONTROLLER toward ArduPilot
     details = [a.msg.detail for _, a in acts if isinstance(a, be.Publish) and isinstance(a.msg, LinkStatus)]
     assert any("ArduRover GUIDED armed" in d for d in details)
+    texts = [x[2] for x in node.texts]
+    assert not any(t.endswith("firs") or t.startswith("t\t") for t in texts)
 
 
 def test_every_command_is_one_the_rover_answered(replay) -> None:

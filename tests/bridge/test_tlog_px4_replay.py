@@ -85,6 +85,8 @@ def test_node_picks_px4_and_heartbeats_as_a_gcs(replay) -> None:
     assert len(hbs) > 40 and {a.mav_type for a in hbs} == {6}   # PX4 sends STATUSTEXT only toward type 6
     details = [a.msg.detail for _, a in acts if isinstance(a, be.Publish) and isinstance(a.msg, LinkStatus)]
     assert any("PX4 multicopter OFFBOARD armed" in d for d in details)
+    # PX4's last refusal text (t 145.4), reassembled from its two chunks, without the trailing tab
+    assert node.prearm == ["Arming denied: Resolve system health failures first"]
 
 
 def test_every_command_is_one_px4_answered(replay) -> None:

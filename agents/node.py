@@ -33,21 +33,26 @@ import shapely
 from agents import coverage, planner
 from agents.control import ControlParams, follow_channel, obstacle_set
 from agents.decomposition import c_target, observation_labels
+from agents.detectors import DROP_REASONS, Detector, SensorState, screen
 from agents.inputs import decomposition_for, free_points_for, track_prior
 from agents.intercept import NoIntercept, intercept_on_graph, intercept_time
 from agents.planner import PlanningError
 from agents.search_memory import SearchMemory
 from protocol import keys, rng
+from protocol.frames import GeoFrame
 from protocol.lockstep import Outgoing
 from protocol.messages import (
     Assignment,
     Cmd,
+    DeclaredEvent,
     Detection,
     Envelope,
     LinkStatus,
     Observation,
     Plan,
     Pose,
+    SensorReport,
+    Sighting,
     Tick,
     Tracks,
     TrackState,
@@ -85,11 +90,16 @@ class AgentNode:
     project dataclass/class needs ``checkpoint_state()``/``restore_checkpoint_state()``.
     """
 
-    CHECKPOINT_DERIVED = ("scenario", "spec", "decomp", "prior", "params", "obstacles")
+    CHECKPOINT_DERIVED = ("scenario", "spec", "decomp", "prior", "params", "obstacles", "detector", "geo")
 
-    def __init__(self, scenario: Scenario, sensor_id: int, seed: int = 0, strategy: str = DEFAULT_STRATEGY) -> None:
+    def __init__(self, scenario: Scenario, sensor_id: int, seed: int = 0, strategy: str = DEFAULT_STRATEGY,
+                 world: str = "sim", detector: Detector | None = None) -> None:
+        """``world``: the game's (keys.WORLDS); with ``external`` a UGV declares its captures.
+        ``detector``: this sensor's own detector, run every tick (agents.detectors)."""
         if strategy not in STRATEGIES:
             raise ValueError(f"strategy: expected one of {STRATEGIES}, got {strategy!r}")
+        if world not in keys.WORLDS:
+            raise ValueError(f"world: expected one of {keys.WORLDS}, got {world!r}")
         self.scenario = scenario
         self.spec = scenario.sensor(sensor_id)
         self.id = sensor_id
@@ -123,6 +133,16 @@ class AgentNode:
         self._last_relevant: tuple[int, ...] = ()
         # paper-memory: f_p is the undetected-target intensity, advanced every tick
         self.memory = SearchMemory(scenario) if strategy == "paper-memory" else None
+        # the world outside (docs/external-world.md): the own detector's scans, screened; declared captures
+        self.world = world
+        self.detector = detector
+        self.geo = GeoFrame.from_origin(scenario.aoi.origin)
+        self.stats.update({f"dropped_{r}": 0 for r in DROP_REASONS})
+        self.stats.update({"reports": 0, "captures_declared": 0})
+        self.scan_seq = 0
+        self.last_scan: tuple[float, tuple[tuple[float, float], ...]] | None = None   # (t_s, points) of the own
+        self.near_since: tuple[int, float] | None = None   # (track id, since when) within the capture radius
+        self.declared: set[int] = set()                    # track ids this UGV declared captured
 
     def subscriptions(self) -> Sequence[str]:
         i = self.id
@@ -132,7 +152,7 @@ class AgentNode:
     # ------------------------------------------------------------------ tick
     def on_tick(self, tick: Tick, inbox: Sequence[tuple[str, Envelope]]) -> list[Outgoing]:
         out: list[Outgoing] = []
-        observations: list[Observation] = []
+        observations: list[Observation | SensorReport] = []
         tracks_changed = False
         for rel, env in inbox:
             msg = env.msg
@@ -147,7 +167,7 @@ class AgentNode:
                     except ScenarioError:
                         continue  # a sensor the scenario does not know: not ours to count
                     self.peers[sid] = _Peer(msg.x_m, msg.y_m, msg.t_s, is_ugv)
-            elif isinstance(msg, Observation) and msg.sensor_id == self.id:
+            elif isinstance(msg, (Observation, SensorReport)) and msg.sensor_id == self.id:
                 observations.append(msg)
             elif isinstance(msg, Assignment) and msg.sensor_id == self.id:
                 self.assignment = msg
@@ -157,7 +177,11 @@ class AgentNode:
             elif isinstance(msg, LinkStatus) and sid is not None:
                 (self.link_down.add if msg.state == "down" else self.link_down.discard)(sid)
         for obs in observations:
-            det = self._detection(obs)
+            det = self._detection(obs) if isinstance(obs, Observation) else self._report_detection(obs, tick)
+            if det is not None:
+                out.append((keys.sensor(self.id, "detection"), det))
+        if self.detector is not None and self.pose is not None:
+            det = self._own_detection(tick)
             if det is not None:
                 out.append((keys.sensor(self.id, "detection"), det))
         if self.pose is None:
@@ -187,6 +211,82 @@ class AgentNode:
         self.stats["detections"] += len(pts)
         return Detection(sensor_id=self.id, t_s=obs.t_s, scan=obs.scan, sensor_x_m=pose.x_m, sensor_y_m=pose.y_m,
                          fov_radius_m=r, sigma_m=self.scenario.sensing.noise_std_m, points=pts)
+
+    # ------------------------------------------------------------------ the world outside
+    def _state(self, t_s: float) -> SensorState:
+        here = self._here()
+        return SensorState(sensor_id=self.id, t_s=t_s, x_m=here.x_m, y_m=here.y_m, heading_rad=here.heading_rad,
+                           alt_m=here.alt_m, fov_radius_m=self.spec.fov_radius_m)
+
+    def _screened_detection(self, sightings: Sequence[Sighting], t_s: float, scan: int, tick: Tick) -> Detection:
+        """A scan of the own detector, converted and screened (agents.detectors), as a Detection for fusion."""
+        here = self._here()
+        sc = screen(sightings, self._state(t_s), self.geo, report_t_s=t_s, now_s=tick.t_s, dt_s=tick.dt_s,
+                    default_sigma_m=self.scenario.sensing.noise_std_m)
+        for reason, n in sc.dropped.items():
+            self.stats[f"dropped_{reason}"] += n
+        self.stats["reports"] += 1
+        self.stats["detections"] += len(sc.points)
+        if "future" not in sc.dropped:
+            self.last_scan = (t_s, sc.points)
+        return Detection(sensor_id=self.id, t_s=min(t_s, tick.t_s), scan=scan, sensor_x_m=here.x_m,
+                         sensor_y_m=here.y_m, fov_radius_m=self.spec.fov_radius_m, sigma_m=sc.sigma_m,
+                         points=sc.points)
+
+    def _report_detection(self, rep: SensorReport, tick: Tick) -> Detection | None:
+        """A scan the sensor's detector process published (sensor/<i>/observation)."""
+        if self.pose is None:
+            return None
+        if not (rep.t_s <= tick.t_s + tick.dt_s + 1e-9):
+            self.stats["dropped_future"] += max(len(rep.sightings), 1)   # never trusted, never passed on
+            return None
+        return self._screened_detection(rep.sightings, rep.t_s, rep.scan, tick)
+
+    def _own_detection(self, tick: Tick) -> Detection | None:
+        """The in-process detector's scan of this tick (``--detector``)."""
+        assert self.detector is not None
+        self.scan_seq += 1
+        return self._screened_detection(list(self.detector.detect(self._state(tick.t_s))), tick.t_s, self.scan_seq,
+                                        tick)
+
+    def _declare_capture(self, t: float) -> list[Outgoing]:
+        """A UGV in pursuit declares the capture of its track (no world to decide it: docs/external-world.md).
+
+        When its own pose stayed within the capture radius of the track's estimate (predicted
+        to ``t``) for the capture timeframe; and when its own detector has scanned in the last
+        two ticks, only if that scan holds a sighting inside the radius too (``confirmed``).
+        """
+        a = self.assignment
+        if self.world != "external" or not self.spec.is_ugv or a is None or a.mode != "pursue":
+            self.near_since = None
+            return []
+        tr = next((x for x in self.tracks if x.track_id == a.track_id), None)
+        if tr is None or tr.track_id in self.declared:
+            self.near_since = None
+            return []
+        here = self._here()
+        dt = max(0.0, t - self.tracks_t_s)
+        ex, ey = tr.x_m + tr.vx_mps * dt, tr.y_m + tr.vy_mps * dt
+        eps = self.scenario.game.capture_radius_m
+        d = math.hypot(ex - here.x_m, ey - here.y_m)
+        if d >= eps:
+            self.near_since = None
+            return []
+        if self.near_since is None or self.near_since[0] != tr.track_id:
+            self.near_since = (tr.track_id, t)
+        if t - self.near_since[1] < self.scenario.game.capture_timeframe_s - 1e-9:
+            return []
+        scan_t, scan_pts = self.last_scan if self.last_scan is not None else (-math.inf, ())
+        recent = t - scan_t <= 2.0 * self.scenario.game.dt_s + 1e-9
+        confirmed = recent and any(math.hypot(px - here.x_m, py - here.y_m) < eps for px, py in scan_pts)
+        if recent and not confirmed:
+            return []   # the detector looks inside the radius and sees nobody: not yet
+        self.declared.add(tr.track_id)
+        self.near_since = None
+        self.stats["captures_declared"] += 1
+        return [(keys.sensor(self.id, "capture"),
+                 DeclaredEvent(t_s=t, kind="capture", track_id=tr.track_id, sensor_id=self.id, x_m=float(ex),
+                               y_m=float(ey), distance_m=float(d), confirmed=bool(confirmed)))]
 
     # ------------------------------------------------------------------ modes
     def _decide(self, tick: Tick, tracks_changed: bool) -> list[Outgoing]:
@@ -221,6 +321,8 @@ class AgentNode:
         if self.spec.is_ugv:
             v, w = self._control()
             out.append((keys.sensor(self.id, "cmd"), Cmd(sensor_id=self.id, t_s=t, v_mps=v, omega_radps=w)))
+        if self.world == "external":
+            out += self._declare_capture(t)
         return out
 
     def _set_plan(self, waypoints: np.ndarray, t: float, key: PlanKey) -> None:

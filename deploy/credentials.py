@@ -173,7 +173,7 @@ def _rules_for(name: str, r: Rights, game: str) -> list[dict[str, Any]]:
     return out
 
 
-def make_acl(game: str, processes: list[str], routers: list[str]) -> dict[str, Any]:
+def make_acl(game: str, processes: list[str], routers: list[str], world: str = "sim") -> dict[str, Any]:
     """The router's ``access_control`` section: deny by default, each identity its role's rights."""
     rules: list[dict[str, Any]] = [
         # a declared publisher only sends once it knows of a matching subscriber: every
@@ -188,7 +188,7 @@ def make_acl(game: str, processes: list[str], routers: list[str]) -> dict[str, A
     policies: list[dict[str, Any]] = []
     for p in processes:
         name = identity_name(p)
-        own = _rules_for(name, rights(p), game)
+        own = _rules_for(name, rights(p, world), game)
         rules += own
         subjects.append({"id": name, "usernames": [name]})
         policies.append({"id": name, "rules": ["everyone: learns subscriptions"] + [r["id"] for r in own],
@@ -214,11 +214,11 @@ def acl_json5(acl: dict[str, Any], indent: str = "") -> str:
     return "\n".join(lines)
 
 
-def describe(game: str, processes: list[str]) -> list[str]:
+def describe(game: str, processes: list[str], world: str = "sim") -> list[str]:
     """Human-readable rights, one block per identity (README.txt)."""
     lines = []
     for p in processes:
-        r = rights(p)
+        r = rights(p, world)
         lines.append(f"{identity_name(p)}  (process {p})")
         for what, exprs in (("publishes", r.publish), ("subscribes to", r.subscribe), ("liveliness token", r.tokens),
                             ("watches liveliness", r.watch), ("queries", r.query), ("serves", r.serve)):
@@ -314,14 +314,16 @@ class CredentialSet:
 
 
 def generate(scenario_path: str, out: Path, game: str = keys.DEFAULT_GAME,
-             routers: tuple[RouterSpec, ...] = (RouterSpec("router"),), days: int = 30) -> CredentialSet:
-    """Make a new set of identities, certificates, router configs and the ACL in ``out``."""
+             routers: tuple[RouterSpec, ...] = (RouterSpec("router"),), days: int = 30,
+             world: str = "sim") -> CredentialSet:
+    """Make a new set of identities, certificates, router configs and the ACL in ``out``
+    (``world``: the rights of a game with that world, protocol.rights)."""
     sc = scen.load(scenario_path)
     keys.check_game(game)
     names = [r.name for r in routers]
     if len(set(names)) != len(names) or not names:
         raise CredentialsSetupError("--router", ",".join(names), "expected distinct router names")
-    processes = game_processes([s.id for s in sc.sensors], [s.id for s in sc.uavs])
+    processes = game_processes([s.id for s in sc.sensors], [s.id for s in sc.uavs], world)
     idents = [identity_name(p) for p in processes]
     out.mkdir(parents=True, exist_ok=True)
     os.chmod(out, 0o700)
@@ -339,7 +341,7 @@ def generate(scenario_path: str, out: Path, game: str = keys.DEFAULT_GAME,
     _write(out / "ca.pem", ca_pem)
     passwords = {n: secrets.token_urlsafe(24) for n in idents + names}
     users = "".join(f"{n}:{pw}\n" for n, pw in passwords.items())
-    acl = make_acl(game, processes, names)
+    acl = make_acl(game, processes, names, world)
     for n, server, hosts in [(n, False, ()) for n in idents] + [(r.name, True, ("localhost", "127.0.0.1", *r.hosts))
                                                                  for r in routers]:
         d = out / n
@@ -380,7 +382,7 @@ ca = "ca.pem"                 # this set's CA: the only one these processes and 
         "Rights (the router's ACL denies everything else; nodes also drop a message whose source does not",
         "match its key):",
         "",
-        *describe(game, processes),
+        *describe(game, processes, world),
         *(f"{n}  (router) carries the game's keys to and from other routers (mutual TLS, certificate {n!r})"
           for n in names),
         "",

@@ -12,6 +12,11 @@ looked, so a scan without points still tells the tracker that the tracks inside 
 disk were missed (negative information, ``fusion/existence.py``). Detections are what the
 lockstep ready rule delivers at tick n: the agents' messages stamped t_{n-1}, so the
 multi-process game sees exactly the same scans as the in-process one.
+
+Without sim's world (``world = "external"``, docs/external-world.md) nobody knows the truth:
+a UGV declares a capture of its track (:class:`DeclaredEvent` on ``sensor/<i>/capture``) and
+fusion retires that very track; fusion itself declares the escape of a confirmed track whose
+estimate left the AOI through an open edge (:func:`open_edges`) on ``fusion/escape``.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ from protocol import rng as streams
 from protocol.lockstep import Outgoing
 from protocol.messages import (
     Assignment,
+    DeclaredEvent,
     Detection,
     Envelope,
     LinkStatus,
@@ -75,6 +81,33 @@ def deployment(scenario: Scenario) -> dict[int, tuple[float, float]]:
     return {s.id: (float(xy[j, 0]), float(xy[j, 1])) for j, s in enumerate(scenario.sensors)}
 
 
+def open_edges(scenario: Scenario) -> frozenset[str]:
+    """The AOI edges a target may leave through (``west``, ``east``, ``south``, ``north``).
+
+    Every edge, but with ``targets.exit = "far"`` the two lateral ones (walls: targets leave
+    through the edge opposite their entry, or back through it).
+
+    >>> from protocol.scenario import load
+    >>> sorted(open_edges(load("deploy/scenarios/small.toml")))   # entry west, exit far
+    ['east', 'west']
+    """
+    t = scenario.targets
+    if t.exit != "far":
+        return frozenset(("west", "east", "south", "north"))
+    return frozenset(("west", "east") if t.entry in ("west", "east") else ("south", "north"))
+
+
+def escaped_through(x_m: float, y_m: float, size_m: float, edges: frozenset[str]) -> str | None:
+    """The open edge a position beyond the AOI ``[0, L]^2`` lies past (None: inside, or past a closed edge only).
+
+    >>> escaped_through(61.0, 30.0, 60.0, frozenset({"east"})), escaped_through(30.0, 61.0, 60.0, frozenset({"east"}))
+    ('east', None)
+    """
+    past = [e for e, out in (("west", x_m < 0.0), ("east", x_m > size_m), ("south", y_m < 0.0),
+                             ("north", y_m > size_m)) if out]
+    return next((e for e in past if e in edges), None)
+
+
 class FusionNode:
     """Tracks, track status, X0*, pursuit assignment (no I/O)."""
 
@@ -82,7 +115,12 @@ class FusionNode:
     #: rebuilt from the scenario by the constructor, not checkpointed (protocol.checkpoint)
     CHECKPOINT_DERIVED = ("scenario",)
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, world: str = "sim") -> None:
+        if world not in keys.WORLDS:
+            raise ValueError(f"world: expected one of {keys.WORLDS}, got {world!r}")
+        self.world = world
+        self.edges = open_edges(scenario)
+        self.declared_gone: set[int] = set()      # track ids declared captured or escaped (world outside)
         self.scenario = scenario
         self.tracker = MultiTargetTracker(TrackerConfig.from_scenario(scenario))
         self.k = scenario.game.k
@@ -99,16 +137,18 @@ class FusionNode:
         self.targets_gone: set[int] = set()       # target ids captured or escaped (world events)
         self.free_area_m2 = free_area_m2(scenario)
         self.stats = {"measurements": 0, "scans": 0, "captures_matched": 0, "captures_unmatched": 0,
-                      "reassignments": 0}
+                      "reassignments": 0, "captures_declared": 0, "escapes_declared": 0}
 
     def subscriptions(self) -> Sequence[str]:
-        return ("sensor/*/detection", "sensor/*/pose", "sensor/*/status", keys.EVENT)
+        base = ("sensor/*/detection", "sensor/*/pose", "sensor/*/status", keys.EVENT)
+        return (*base, "sensor/*/capture") if self.world == "external" else base
 
     # ------------------------------------------------------------------ tick
     def on_tick(self, tick: Tick, inbox: Sequence[tuple[str, Envelope]]) -> list[Outgoing]:
         by_time: dict[float, list[Measurement]] = {}
         scans_at: dict[float, list[Scan]] = {}
         captures: list[WorldEvent] = []
+        declared: list[DeclaredEvent] = []
         for rel, env in inbox:
             msg = env.msg
             sid = keys.sensor_id_of(rel)
@@ -128,8 +168,11 @@ class FusionNode:
                 prev = self.poses.get(sid)
                 if prev is None or msg.t_s >= prev.t_s:
                     self.poses[sid] = msg
-            elif isinstance(msg, WorldEvent) and msg.kind == "capture":
-                captures.append(msg)
+            elif isinstance(msg, WorldEvent) and msg.kind == "capture" and msg.target_id >= 0:
+                captures.append(msg)   # (a declared capture's event, target -1, was handled from its declaration)
+            elif (isinstance(msg, DeclaredEvent) and msg.kind == "capture" and sid == msg.sensor_id
+                  and self.world == "external" and sid in self.ugv_ids):
+                declared.append(msg)
             elif isinstance(msg, LinkStatus) and sid == msg.sensor_id:
                 (self.link_down.add if msg.state == "down" else self.link_down.discard)(sid)
             elif isinstance(msg, Presence) and msg.role == "sensor" and msg.node_id.isdigit():
@@ -138,7 +181,7 @@ class FusionNode:
         for ev in captures:
             self.targets_gone.add(ev.target_id)
         # rho of new tracks: the targets still in the game over the free area
-        n_active = self.scenario.targets.count - len(self.targets_gone)
+        n_active = self.scenario.targets.count - len(self.targets_gone) - len(self.declared_gone)
         self.tracker.new_target_density_m2 = max(n_active, 1) / self.free_area_m2
         for t in sorted(by_time):
             ms = by_time[t]
@@ -148,6 +191,8 @@ class FusionNode:
                 self.tracker.step(t, ms, scans_at.get(t, ()))
         for ev in captures:
             self._on_capture(ev)
+        for d in declared:
+            self._on_declared_capture(d)
 
         out: list[Outgoing] = []
         t = tick.t_s
@@ -161,6 +206,9 @@ class FusionNode:
 
         trk = self.tracker
         tracks = trk.predict_to(t) if trk.t_s is not None and t >= trk.t_s else trk.tracks
+        if self.world == "external":
+            tracks, escapes = self._escapes(t, tracks)
+            out += escapes
         self._assign(tracks)
         out.append((keys.TRACKS, Tracks(t_s=t, tracks=tuple(self._track_msg(tr) for tr in tracks))))
         pursuing = {sid: tid for tid, sid in self.assigned.items()}
@@ -200,6 +248,38 @@ class FusionNode:
         for tid in mine:  # the capturer is free again either way
             if self.assigned.get(tid) == sid:
                 self.assigned.pop(tid)
+
+    def _on_declared_capture(self, d: DeclaredEvent) -> None:
+        """A UGV declared its track captured (no world to say so): that track goes, the capturer is free."""
+        if d.track_id in self.declared_gone:
+            return
+        self.declared_gone.add(d.track_id)
+        self.stats["captures_declared"] += 1
+        if self.tracker.remove(d.track_id):
+            self.stats["captures_matched"] += 1
+        else:
+            self.stats["captures_unmatched"] += 1   # the track ended meanwhile (deleted, escaped)
+        self.assigned.pop(d.track_id, None)
+        for tid in [tid for tid, s in self.assigned.items() if s == d.sensor_id]:
+            self.assigned.pop(tid)
+
+    def _escapes(self, t: float, tracks: list[Track]) -> tuple[list[Track], list[Outgoing]]:
+        """Confirmed tracks whose estimate (at ``t``) left the AOI through an open edge: retired and declared."""
+        L = self.scenario.aoi.size_m
+        kept: list[Track] = []
+        out: list[Outgoing] = []
+        for tr in tracks:
+            x, y = float(tr.x[0]), float(tr.x[1])
+            if tr.confirmed and tr.track_id not in self.declared_gone and escaped_through(x, y, L, self.edges):
+                self.declared_gone.add(tr.track_id)
+                self.stats["escapes_declared"] += 1
+                self.tracker.remove(tr.track_id)
+                self.assigned.pop(tr.track_id, None)
+                out.append((keys.ESCAPE, DeclaredEvent(t_s=t, kind="escape", track_id=int(tr.track_id), sensor_id=-1,
+                                                       x_m=x, y_m=y, distance_m=0.0, confirmed=False)))
+            else:
+                kept.append(tr)
+        return kept, out
 
     # ------------------------------------------------------------------ assignment
     def _pursuers(self) -> list[tuple[int, tuple[float, float]]]:

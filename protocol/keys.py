@@ -15,7 +15,7 @@ PREFIX = "mtt"
 DEFAULT_GAME = "default"
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
-SENSOR_TOPICS = ("pose", "observation", "detection", "cmd", "plan", "assignment", "status")
+SENSOR_TOPICS = ("pose", "observation", "detection", "cmd", "plan", "assignment", "status", "capture")
 
 _GAME_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
@@ -62,6 +62,11 @@ SCENARIO = "scenario"
 TRACKS = "fusion/tracks"
 EVENT = "world/event"
 TRUTH = "world/truth"
+ESCAPE = "fusion/escape"   # fusion's declared escapes (a game without sim's world: docs/external-world.md)
+
+#: the worlds a game can have: ``sim`` (sim.node: targets, sensing, captures) or ``external``
+#: (sim.clock: the clock alone; detections from the sensors' own detectors, captures declared)
+WORLDS = ("sim", "external")
 
 
 def sensor(i: int, topic: str) -> str:

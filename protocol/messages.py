@@ -656,6 +656,60 @@ class Presence(Message):
     alive: bool = _field("bool")
 
 
+@dataclass(frozen=True)
+class Sighting(Message):
+    """One detection of a sensor's own detector (docs/external-world.md).
+
+    ``frame = "aoi"``: ``pos`` is ``[x_m, y_m]`` in the AOI frame; ``frame = "wgs84"``:
+    ``pos`` is ``[lat_deg, lon_deg]`` (converted with the scenario's origin). ``cov_m2`` is the
+    2x2 noise covariance of the position, row-major ``[ee, en, ne, nn]`` in square metres
+    (east, north), symmetric positive definite. ``label`` ("" when the detector has no
+    classes) and ``confidence`` (in [0, 1]; 1 when it has none) are the detector's.
+    """
+
+    frame: str = _field("str", choices=("aoi", "wgs84"))
+    pos: tuple[float, ...] = _field("floats", length=2)
+    cov_m2: tuple[float, ...] = _field("floats", length=4)
+    label: str = _field("str")
+    confidence: float = _field("float", lo=0.0, hi=1.0)
+
+
+@dataclass(frozen=True)
+class SensorReport(Message):
+    """What a sensor's own detector saw at ``t_s`` (``sensor/<i>/observation`` in a game without sim's world).
+
+    Published by the sensor's detector process (``detector<i>``, identity ``detector-i``);
+    JSON Schema in docs/observation.schema.json. A scan without sightings says the sensor
+    looked and saw nothing (negative information for fusion).
+    """
+
+    sensor_id: int = _field("int", **SENSOR_ID)
+    t_s: float = _field("float", **TIME)
+    scan: int = _field("int", lo=0)
+    sightings: tuple[Sighting, ...] = _field("records", of=Sighting, max_len=MAX_POINTS)
+
+
+@dataclass(frozen=True)
+class DeclaredEvent(Message):
+    """A capture or an escape declared without truth (``sensor/<i>/capture``, ``fusion/escape``).
+
+    A UGV in pursuit declares ``capture`` of ``track_id`` when its own pose stayed within the
+    capture radius of the track's estimate ``(x_m, y_m)`` for the capture timeframe
+    (``distance_m``: at the declaration); ``confirmed``: its own detector saw a target inside
+    the radius then. Fusion declares ``escape`` of a track whose estimate left the AOI
+    through an open edge (``sensor_id = -1``). The clock turns each into a :class:`WorldEvent`.
+    """
+
+    t_s: float = _field("float", **TIME)
+    kind: str = _field("str", choices=("capture", "escape"))
+    track_id: int = _field("int", lo=0)
+    sensor_id: int = _field("int", lo=-1, hi=100_000)
+    x_m: float = _field("float")
+    y_m: float = _field("float")
+    distance_m: float = _field("float", lo=0.0)
+    confirmed: bool = _field("bool")
+
+
 def message_types() -> dict[str, type[Message]]:
     """Every message class, by name."""
     return dict(Message.TYPES)
@@ -665,5 +719,5 @@ __all__ = [
     "SCHEMA_VERSION", "WireError", "Message", "Envelope", "encode", "decode", "to_dict", "from_dict",
     "Tick", "Ack", "Pose", "Observation", "Detection", "Cmd", "Plan", "Assignment",
     "TrackState", "Tracks", "WorldEvent", "TruthTarget", "TruthSensor", "Truth", "LinkStatus", "Presence",
-    "message_types",
+    "Sighting", "SensorReport", "DeclaredEvent", "message_types",
 ]

@@ -13,9 +13,23 @@ declares liveliness tokens on, queries and serves. Two things are derived from i
   claims to be someone else's.
 
 Process names are the envelopes' ``src``: ``sim``, ``fusion``, ``sensor/<i>``,
-``bridge<i>`` (a UAV's MAVLink bridge), ``viz`` (the Foxglove observer). An identity's
-name (a zenoh username, a certificate common name, a folder) is the same with ``/``
-turned into ``-``: ``sensor-3``, ``bridge-6``.
+``bridge<i>`` (a UAV's MAVLink bridge), ``detector<i>`` (sensor i's own detector, in a game
+without sim's world), ``viz`` (the Foxglove observer). An identity's name (a zenoh
+username, a certificate common name, a folder) is the same with ``/`` turned into ``-``:
+``sensor-3``, ``bridge-6``, ``detector-3``.
+
+Rights depend on the game's world (``keys.WORLDS``, docs/external-world.md):
+
+* ``sim``: sim is the world; it alone publishes raw observations, poses of the vehicles
+  it moves, the truth and the events. No detector identity exists.
+* ``external``: sim is the clock (``sim.clock``): the clock and the public events only
+  (and the poses of the stand-in vehicles it moves for those not on MAVLink); no truth.
+  ``detector<i>`` alone publishes ``sensor/<i>/observation``; a UGV agent declares its
+  captures on ``sensor/<i>/capture``; fusion declares escapes on ``fusion/escape``; the
+  clock turns both into ``world/event``.
+
+The router's ACL is made for one world; the receivers' source check accepts what either
+world allows (the ACL is the gate, the check catches an identity speaking for another).
 """
 
 from __future__ import annotations
@@ -29,15 +43,16 @@ from protocol.errors import MttError
 from protocol.keys import key_matches
 from protocol.messages import Ack, Envelope
 
-_PROCESS_RE = re.compile(r"^(sim|fusion|viz|sensor/(\d+)|bridge(\d+))$")
-_IDENTITY_RE = re.compile(r"^(sim|fusion|viz|sensor-(\d+)|bridge-(\d+))$")
+_PROCESS_RE = re.compile(r"^(sim|fusion|viz|sensor/(\d+)|bridge(\d+)|detector(\d+))$")
+_IDENTITY_RE = re.compile(r"^(sim|fusion|viz|sensor-(\d+)|bridge-(\d+)|detector-(\d+))$")
+WORLDS = (*keys.WORLDS, "any")   # "any": the union of both (the receivers' source check)
 
 
 class RightsError(MttError):
     """A process or identity name that is not one of a game's roles."""
 
     def __init__(self, name: str) -> None:
-        super().__init__(f"{name!r} is not a game process (sim, fusion, viz, sensor/<i>, bridge<i>)")
+        super().__init__(f"{name!r} is not a game process (sim, fusion, viz, sensor/<i>, bridge<i>, detector<i>)")
         self.name = name
 
 
@@ -57,35 +72,54 @@ _NODE_INPUTS = ("sensor/*/pose", "sensor/*/status", keys.CLOCK, keys.EVENT)
 _ALIVE = ("alive/**",)
 
 
-def rights(process: str) -> Rights:
-    """The rights of one process (by its envelope name), what the game needs and no more.
+def rights(process: str, world: str = "sim") -> Rights:
+    """The rights of one process (by its envelope name) in a game with ``world``, what the game needs and no more.
 
     >>> rights("sensor/3").publish
     ('sensor/3/pose', 'sensor/3/detection', 'sensor/3/cmd', 'sensor/3/plan', 'ack/sensor/3')
+    >>> "sensor/3/capture" in rights("sensor/3", "external").publish
+    True
     >>> "world/truth" in rights("sensor/3").subscribe
     False
+    >>> rights("detector3", "external").publish, rights("detector3", "sim").publish
+    (('sensor/3/observation',), ())
     """
+    if world not in WORLDS:
+        raise ValueError(f"world: expected one of {WORLDS}, got {world!r}")
     m = _PROCESS_RE.match(process)
     if m is None:
         raise RightsError(process)
+    ext = world in ("external", "any")
+    own_world = world in ("sim", "any")
     if process == "sim":
-        # the world: clock, events, truth (recorder/renderer only), raw observations, UGV poses
-        # (and UAV poses when sim flies them); it records every message of the game
-        return Rights(publish=(keys.CLOCK, "world/*", "sensor/*/observation", "sensor/*/pose"),
-                      subscribe=("**",), tokens=(keys.alive("sim", 0),), watch=_ALIVE,
+        # sim world: clock, events, truth (recorder/renderer only), raw observations, UGV poses
+        # (and UAV poses when sim flies them). external: the clock, the events it relays, the
+        # poses of the stand-in vehicles. Either way it records every message of the game
+        pub = ((keys.CLOCK, "world/*", "sensor/*/observation", "sensor/*/pose") if own_world
+               else (keys.CLOCK, keys.EVENT, "sensor/*/pose"))
+        return Rights(publish=pub, subscribe=("**",), tokens=(keys.alive("sim", 0),), watch=_ALIVE,
                       serve=(keys.SCENARIO, "replay/**"))
     if process == "fusion":
-        return Rights(publish=(keys.TRACKS, "sensor/*/assignment", keys.ack("fusion")),
-                      subscribe=("sensor/*/detection", *_NODE_INPUTS), tokens=(keys.alive("fusion", 0),),
-                      watch=_ALIVE, query=(keys.SCENARIO, "replay/fusion"))
+        return Rights(publish=(keys.TRACKS, "sensor/*/assignment", *((keys.ESCAPE,) if ext else ()),
+                               keys.ack("fusion")),
+                      subscribe=("sensor/*/detection", *(("sensor/*/capture",) if ext else ()), *_NODE_INPUTS),
+                      tokens=(keys.alive("fusion", 0),), watch=_ALIVE, query=(keys.SCENARIO, "replay/fusion"))
     if process == "viz":  # an observer: reads everything, publishes nothing
         return Rights(subscribe=("**",), tokens=(keys.alive("viz", "*"),), watch=_ALIVE, query=(keys.SCENARIO,))
     if m.group(2) is not None:
         i = int(m.group(2))
-        return Rights(publish=(*(keys.sensor(i, t) for t in ("pose", "detection", "cmd", "plan")), keys.ack(process)),
+        topics = ("pose", "detection", "cmd", "plan", *(("capture",) if ext else ()))
+        return Rights(publish=(*(keys.sensor(i, t) for t in topics), keys.ack(process)),
                       subscribe=(keys.sensor(i, "observation"), keys.sensor(i, "assignment"), keys.TRACKS,
                                  *_NODE_INPUTS),
                       tokens=(keys.alive("sensor", i),), watch=_ALIVE, query=(keys.SCENARIO, f"replay/{process}"))
+    if m.group(4) is not None:
+        # sensor i's own detector (a camera's, a radar's process): what it sees, where the sensor is
+        i = int(m.group(4))
+        if not ext:
+            return Rights()   # sim's world makes the observations: a detector has no part in the game
+        return Rights(publish=(keys.sensor(i, "observation"),), subscribe=("sensor/*/pose", keys.CLOCK, keys.EVENT),
+                      tokens=(keys.alive("detector", i),), query=(keys.SCENARIO,))
     i = int(m.group(3))
     return Rights(publish=(keys.sensor(i, "pose"), keys.sensor(i, "status")),
                   subscribe=(keys.sensor(i, "plan"), keys.CLOCK), tokens=(keys.alive("bridge", i),),
@@ -101,6 +135,8 @@ def identity_name(process: str) -> str:
         return f"sensor-{m.group(2)}"
     if m.group(3) is not None:
         return f"bridge-{m.group(3)}"
+    if m.group(4) is not None:
+        return f"detector-{m.group(4)}"
     return process
 
 
@@ -113,16 +149,21 @@ def process_name(identity: str) -> str:
         return f"sensor/{m.group(2)}"
     if m.group(3) is not None:
         return f"bridge{m.group(3)}"
+    if m.group(4) is not None:
+        return f"detector{m.group(4)}"
     return identity
 
 
-def game_processes(sensor_ids: list[int], uav_ids: list[int]) -> list[str]:
-    """Every process a game can have: sim, fusion, the viz observer, each sensor, each UAV's bridge."""
-    return ["sim", "fusion", "viz", *(f"sensor/{i}" for i in sensor_ids), *(f"bridge{i}" for i in uav_ids)]
+def game_processes(sensor_ids: list[int], uav_ids: list[int], world: str = "sim") -> list[str]:
+    """Every process a game can have: sim, fusion, the viz observer, each sensor, each UAV's bridge
+    (and with the world ``external``, each sensor's detector)."""
+    detectors = [f"detector{i}" for i in sensor_ids] if world == "external" else []
+    return ["sim", "fusion", "viz", *(f"sensor/{i}" for i in sensor_ids), *(f"bridge{i}" for i in uav_ids),
+            *detectors]
 
 
 # what any role may publish, with the ids left open: a key none of them matches is not a game key
-_ANY_PUBLISHER = (keys.CLOCK, "world/*", keys.TRACKS, "sensor/*/*", "ack/**")
+_ANY_PUBLISHER = (keys.CLOCK, "world/*", keys.TRACKS, keys.ESCAPE, "sensor/*/*", "ack/**")
 
 
 @functools.lru_cache(maxsize=4096)
@@ -136,7 +177,7 @@ def _key_check(rel: str, src: str) -> tuple[str | None, int | None] | None:
     if not any(key_matches(e, rel) for e in _ANY_PUBLISHER):
         return None
     try:
-        allowed = rights(src).publish
+        allowed = rights(src, "any").publish
     except RightsError:
         return f"{rel} from {src!r}: not a game process", None
     if not any(key_matches(e, rel) for e in allowed):

@@ -54,11 +54,14 @@ class GameInfo:
     strategy: str
     uav_link: str
     realtime: bool
+    world: str = "sim"   # keys.WORLDS: sim's world, or the world outside (docs/external-world.md)
 
 
-def game_info_payload(scenario: Scenario, seed: int, strategy: str, uav_link: str, realtime: bool) -> bytes:
+def game_info_payload(scenario: Scenario, seed: int, strategy: str, uav_link: str, realtime: bool,
+                      world: str = "sim") -> bytes:
     payload: bytes = msgpack.packb({"v": 1, "scenario": scenario.raw, "source": scenario.source, "seed": int(seed),
-                                    "strategy": strategy, "uav_link": uav_link, "realtime": bool(realtime)},
+                                    "strategy": strategy, "uav_link": uav_link, "realtime": bool(realtime),
+                                    "world": world},
                                    use_bin_type=True)
     return payload
 
@@ -74,8 +77,11 @@ def parse_game_info(payload: bytes, where: str) -> GameInfo:
     strategy = str(d.get("strategy", DEFAULT_STRATEGY))
     if strategy not in STRATEGIES:
         raise ScenarioError(f"{where}: strategy {strategy!r}: expected one of {', '.join(STRATEGIES)}")
+    world = str(d.get("world", "sim"))
+    if world not in keys.WORLDS:
+        raise ScenarioError(f"{where}: world {world!r}: expected one of {', '.join(keys.WORLDS)}")
     return GameInfo(scenario=sc, seed=int(d.get("seed", 0)), strategy=strategy,
-                    uav_link=str(d.get("uav_link", "sim")), realtime=bool(d.get("realtime", False)))
+                    uav_link=str(d.get("uav_link", "sim")), realtime=bool(d.get("realtime", False)), world=world)
 
 
 def fetch_game(bus: Bus, timeout_s: float = 30.0) -> GameInfo:

@@ -72,6 +72,10 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--out", type=Path, help="write the run folder here at game over")
     cli.add_strategy_arg(serve, help="told to agents that join")
     serve.add_argument("--uav-link", choices=("sim", "mavlink"), default="sim")
+    serve.add_argument("--world", choices=("sim", "external"), default="sim",
+                       help="sim: this process is the world (targets, sensing, captures); external: the clock and "
+                            "the scenario alone, detections from the sensors' own detectors, captures declared "
+                            "(implies --realtime; docs/external-world.md)")
     serve.add_argument("--realtime", action="store_true", help="pace ticks by the wall clock (no barrier)")
     serve.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
     serve.add_argument("--wait-nodes", type=float, default=60.0, metavar="S",
@@ -282,8 +286,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
     sc = scen.load(args.scenario)
     if not args.speed > 0:
         raise cli.UsageError(f"--speed {args.speed}: expected a positive factor")
+    if args.world == "external" and (args.checkpoint_dir or args.resume):
+        raise cli.UsageError("--world external: a real-time game has no checkpoints (--checkpoint-dir, --resume)")
     cfg = ServeConfig(scenario=sc, game=args.game, seed=args.seed, strategy=args.strategy, uav_link=args.uav_link,
-                      realtime=args.realtime, speed=args.speed, wait_nodes_s=args.wait_nodes, settle_s=args.settle,
+                      realtime=args.realtime or args.world == "external", speed=args.speed, world=args.world, wait_nodes_s=args.wait_nodes, settle_s=args.settle,
                       out=args.out, gif=not args.no_gif, checkpoint_dir=args.checkpoint_dir, resume=args.resume,
                       fsync=not args.no_fsync)
     if args.resume and not args.checkpoint_dir:

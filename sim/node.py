@@ -159,6 +159,19 @@ class SimNode:
         """
         if self.over:
             return []
+        cmds = self._apply_inputs(inbox)
+        goals = self._uav_goals()
+        events = self.world.step(self.dt_s, cmds, goals)
+        self.seq += 1
+        out = self._publish_world(events)
+        if self.world.game_over:
+            self.over = True
+        out.append((keys.CLOCK, self._tick(out, peer_published or {})))
+        return out
+
+    # ------------------------------------------------------------------ helpers
+    def _apply_inputs(self, inbox: Sequence[tuple[str, Envelope]]) -> dict[int, tuple[float, float]]:
+        """The previous round's vehicle inputs: UGV commands (returned), UAV plans or poses, X0* (applied)."""
         cmds: dict[int, tuple[float, float]] = {}
         for rel, env in inbox:
             sid = keys.sensor_id_of(rel)
@@ -176,16 +189,8 @@ class SimNode:
                     self.world.set_uav_pose(sid, x, y, msg.alt_m)
             elif isinstance(msg, Assignment) and msg.mode == "deploy" and msg.sensor_id == sid:
                 self._deploy(sid, msg)
-        goals = self._uav_goals()
-        events = self.world.step(self.dt_s, cmds, goals)
-        self.seq += 1
-        out = self._publish_world(events)
-        if self.world.game_over:
-            self.over = True
-        out.append((keys.CLOCK, self._tick(out, peer_published or {})))
-        return out
+        return cmds
 
-    # ------------------------------------------------------------------ helpers
     def _clamp(self, x: float, y: float) -> tuple[float, float]:
         L = self.scenario.aoi.size_m
         return min(max(x, 0.0), L), min(max(y, 0.0), L)
@@ -228,20 +233,7 @@ class SimNode:
     def _publish_world(self, events: Sequence[Event]) -> list[Outgoing]:
         w = self.world
         t = round(self.seq * self.dt_s, 9)
-        out: list[Outgoing] = []
-        for row, sid in enumerate(w.ugv_ids):
-            x, y, th = w.ugv_pose[row]
-            v = float(abs(w.ugv_speed_mps[row]))
-            out.append((keys.sensor(int(sid), "pose"),
-                        Pose(sensor_id=int(sid), t_s=t, x_m=float(x), y_m=float(y), heading_rad=float(th), alt_m=0.0,
-                             speed_mps=v, source="sim")))
-        if self.uav_link == "sim":
-            for row, sid in enumerate(w.uav_ids):
-                x, y, alt, vx, vy = w.uav_state[row]
-                out.append((keys.sensor(int(sid), "pose"),
-                            Pose(sensor_id=int(sid), t_s=t, x_m=float(x), y_m=float(y),
-                                 heading_rad=float(math.atan2(vy, vx)) if vx or vy else 0.0,
-                                 alt_m=float(alt), speed_mps=float(math.hypot(vx, vy)), source="sim")))
+        out = self._vehicle_poses(t)
         scans = w.observe()
         detected_by: dict[int, list[int]] = {}
         for scan in scans:
@@ -270,4 +262,23 @@ class SimNode:
                                 heading_rad=0.0) for r, sid in enumerate(w.uav_ids)]
         sensors.sort(key=lambda s: s.sensor_id)
         out.append((keys.TRUTH, Truth(t_s=t, targets=tuple(targets), sensors=tuple(sensors))))
+        return out
+
+    def _vehicle_poses(self, t: float) -> list[Outgoing]:
+        """The poses of the vehicles this node moves: every UGV, and the UAVs when it flies them."""
+        w = self.world
+        out: list[Outgoing] = []
+        for row, sid in enumerate(w.ugv_ids):
+            x, y, th = w.ugv_pose[row]
+            v = float(abs(w.ugv_speed_mps[row]))
+            out.append((keys.sensor(int(sid), "pose"),
+                        Pose(sensor_id=int(sid), t_s=t, x_m=float(x), y_m=float(y), heading_rad=float(th), alt_m=0.0,
+                             speed_mps=v, source="sim")))
+        if self.uav_link == "sim":
+            for row, sid in enumerate(w.uav_ids):
+                x, y, alt, vx, vy = w.uav_state[row]
+                out.append((keys.sensor(int(sid), "pose"),
+                            Pose(sensor_id=int(sid), t_s=t, x_m=float(x), y_m=float(y),
+                                 heading_rad=float(math.atan2(vy, vx)) if vx or vy else 0.0,
+                                 alt_m=float(alt), speed_mps=float(math.hypot(vx, vy)), source="sim")))
         return out

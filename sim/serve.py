@@ -55,6 +55,7 @@ from protocol.messages import Ack, Envelope, Tick
 from protocol.scenario import Scenario
 from protocol.shell import game_info_payload
 from protocol.strategies import DEFAULT_STRATEGY
+from sim.clock import ClockNode
 from sim.metrics import MetricsBuilder, run_section, summary_lines
 from sim.node import SimNode
 
@@ -81,6 +82,11 @@ class ServeConfig:
     resume: bool = False              # continue the game of checkpoint_dir
     fsync: bool = True                # durable game: sim's checkpoint and journal survive a crash of the machine
     replay_window_ticks: int = 64     # ticks of messages the replay queryable keeps in memory (older: the file)
+    world: str = "sim"                # keys.WORLDS: "external" = the clock alone (sim.clock), real time only
+
+
+class ExternalWorldError(MttError):
+    """A setting a game without sim's world cannot have."""
 
 
 class HeldTooLong(MttError):
@@ -194,8 +200,14 @@ class Barrier:
 def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
     """Run the sim process of a live game until game over; returns the exit status."""
     sc = cfg.scenario
+    if cfg.world not in keys.WORLDS:
+        raise ValueError(f"world: expected one of {keys.WORLDS}, got {cfg.world!r}")
+    if cfg.world == "external" and not cfg.realtime:
+        raise ExternalWorldError("a game whose world is outside runs on the wall clock: give --realtime "
+                                 "(lockstep needs a simulated world that waits for the nodes)")
     stop = StopFlag().install()
-    node = SimNode(sc, cfg.seed, uav_link=cfg.uav_link)
+    node = ClockNode(sc, cfg.seed, uav_link=cfg.uav_link) if cfg.world == "external" else SimNode(
+        sc, cfg.seed, uav_link=cfg.uav_link)
     bus = ZenohBus(cfg.game, node.name, opts)
     rec_lock = threading.Lock()
     inbox = Inbox()
@@ -251,16 +263,18 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
         bus.subscribe("ack/*", barrier.on_ack)
         bus.subscribe("ack/*/*", barrier.on_ack)
         bus.watch_alive(barrier.on_alive)
-        payload = game_info_payload(sc, cfg.seed, cfg.strategy, cfg.uav_link, cfg.realtime)
+        payload = game_info_payload(sc, cfg.seed, cfg.strategy, cfg.uav_link, cfg.realtime, cfg.world)
         bus.serve(keys.SCENARIO, lambda: payload)
         serve_replay(bus, replay)
         bus.declare_alive("sim", 0)
 
         # publishers up front: their routes exist before the first tick
-        bus.declare_publishers([keys.CLOCK, keys.EVENT, keys.TRUTH] + [keys.sensor(s.id, t) for s in sc.sensors
-                                                                        for t in ("pose", "observation")])
+        own = ([keys.CLOCK, keys.EVENT, keys.TRUTH] if cfg.world == "sim" else [keys.CLOCK, keys.EVENT])
+        topics = ("pose", "observation") if cfg.world == "sim" else ("pose",)
+        bus.declare_publishers(own + [keys.sensor(s.id, t) for s in sc.sensors for t in topics])
         wanted = {"fusion"} | {f"sensor/{s.id}" for s in sc.sensors}
-        print(f"sim: game {cfg.game!r}, scenario {sc.name}, seed {cfg.seed}; waiting for "
+        print(f"sim: game {cfg.game!r}, scenario {sc.name}, seed {cfg.seed}"
+              f"{'' if cfg.world == 'sim' else ', world outside (the clock alone)'}; waiting for "
               f"{len(wanted)} nodes ({f'real time x{cfg.speed:g}' if cfg.realtime else 'lockstep'})", flush=True)
         missing = barrier.wait_for(wanted, stop, cfg.wait_nodes_s)
         if stop.is_set():

@@ -181,6 +181,9 @@ class World:
         A UGV without a new command holds its last one this long, then stops.
     t0_s : float
         Initial time.
+    end_when_resolved : bool
+        Game over when no target is active or pending (default). False: only at ``t_max_s``
+        (a world that moves the vehicles alone, with no targets: :mod:`sim.clock`).
 
     Notes
     -----
@@ -207,6 +210,7 @@ class World:
         t0_s: float = 0.0,
         target_rngs: Sequence[np.random.Generator] | None = None,
         arrival_t_s: Sequence[float] | None = None,
+        end_when_resolved: bool = True,
     ) -> None:
         if not aoi_size_m > 0.0:
             raise WorldError(f"aoi_size_m must be > 0, got {aoi_size_m}")
@@ -290,6 +294,7 @@ class World:
 
         self.game_over = False
         self.game_over_reason: str | None = None
+        self.end_when_resolved = bool(end_when_resolved)
         self.events: list[Event] = []
 
         for i, s in enumerate(ug):
@@ -597,7 +602,8 @@ class World:
         self.target_status[arriving] = TARGET_ACTIVE
 
         # --- game over
-        if not np.any((self.target_status == TARGET_ACTIVE) | (self.target_status == TARGET_PENDING)):
+        if self.end_when_resolved and not np.any((self.target_status == TARGET_ACTIVE)
+                                                 | (self.target_status == TARGET_PENDING)):
             self.game_over, self.game_over_reason = True, "all_targets_resolved"
         elif self.t_s >= self.t_max_s - _TIME_TOL_S:
             self.game_over, self.game_over_reason = True, "t_max"

@@ -35,11 +35,16 @@ def samples() -> list[m.Message]:
                 sensors=(m.TruthSensor(sensor_id=1, x_m=0.0, y_m=0.0, heading_rad=0.0),)),
         m.LinkStatus(sensor_id=6, t_s=1.0, state="down", detail="no heartbeat for 3 s"),
         m.Presence(t_s=0.0, role="sensor", node_id="3", alive=True),
+        m.SensorReport(sensor_id=3, t_s=1.0, scan=4, sightings=(
+            m.Sighting(frame="aoi", pos=(1.0, 2.0), cov_m2=(0.25, 0.0, 0.0, 0.25), label="person", confidence=0.8),
+            m.Sighting(frame="wgs84", pos=(-35.36, 149.16), cov_m2=(1.0, 0.1, 0.1, 2.0), label="", confidence=1.0))),
+        m.DeclaredEvent(t_s=2.0, kind="capture", track_id=5, sensor_id=1, x_m=1.0, y_m=2.0, distance_m=0.4,
+                        confirmed=True),
     ]
 
 
 def test_every_type_has_a_sample() -> None:
-    nested = {"TrackState", "TruthTarget", "TruthSensor"}
+    nested = {"TrackState", "TruthTarget", "TruthSensor", "Sighting"}
     assert {type(x).__name__ for x in samples()} >= set(m.message_types()) - nested
 
 

@@ -94,6 +94,15 @@ def _parser() -> argparse.ArgumentParser:
                         "for good (default %(default)s)")
     g.add_argument("--restart-window", type=float, default=d.window_s, metavar="S",
                    help="the window of --max-restarts (default %(default)s)")
+    w = p.add_argument_group("the world (docs/external-world.md)")
+    w.add_argument("--world", choices=("sim", "external"), default="sim",
+                   help="sim (default): sim is the world. external: no world is started; sim is the clock alone, "
+                        "detections come from the sensors' own detectors on sensor/<i>/observation, captures are "
+                        "declared by the UGVs (implies --realtime)")
+    w.add_argument("--emulate-detectors", action="store_true",
+                   help="with --world external: also start python -m sim.emulated_detector, the stand-in for every "
+                        "sensor's camera (own targets, noise and clutter; its truth log in RUN/truth.csv, from which "
+                        "metrics.json is computed at game over)")
     cli.add_common_args(p)
     return p
 
@@ -160,6 +169,12 @@ def main() -> int:
     cli.check_endpoint("--router", args.router)
     out = args.out or Path("runs") / f"{sc.name}-{args.seed}"
     realtime = args.realtime or args.uav_link == "mavlink"
+    if args.world == "external":
+        realtime = True   # no world to wait for the nodes: the wall clock is the only clock
+        if args.resume is not None:
+            raise cli.UsageError("--resume: a game with --world external runs in real time and has no checkpoints")
+    elif args.emulate_detectors:
+        raise cli.UsageError("--emulate-detectors goes with --world external (sim's world makes its own observations)")
     if args.resume is not None and realtime:
         raise cli.UsageError(f"--resume {args.resume}: only a lockstep game can be resumed")
     if args.master_template and args.uav_link != "mavlink":
@@ -216,6 +231,8 @@ def main() -> int:
                 sim_argv.append("--no-fsync")
         if args.no_gif:
             sim_argv.append("--no-gif")
+        if args.world == "external":
+            sim_argv += ["--world", "external"]
         stats = out / "stats"
         viz = None
         if args.foxglove is not None:  # first, so that it sees the game from its first tick
@@ -243,6 +260,10 @@ def main() -> int:
                                                "--scenario", args.scenario, "--speed", str(args.speed), *durable])
             print(f"launch: UAV {sensor_id}: simulated ArduCopter sysid {sysid} on tcp:127.0.0.1:{port}"
                   + "".join(f", out {g}" for g in args.gcs), flush=True)
+        detector = None
+        if args.emulate_detectors:   # the stand-in for the sensors' cameras: only the public interfaces
+            detector = kids.start("emulated-detector", ["-m", "sim.emulated_detector", "--truth",
+                                                        str(out / TRUTH_FILE), *zargs], respawn=False)
         print(f"launch: {len(kids.procs)} processes for {sc.name} seed {args.seed} "
               f"({f'real time x{args.speed:g}' if realtime else 'lockstep'}, router {args.router}, "
               f"{'INSECURE' if creds_dir is None else 'identities in ' + str(creds_dir)}); logs in {out / 'logs'}",
@@ -268,6 +289,8 @@ def main() -> int:
                   file=sys.stderr, flush=True)
             return 1
         time.sleep(0.5)  # let nodes ack the last tick, write their stats and leave
+        if detector is not None:
+            _metrics_from_truth(out, detector, args.no_gif)
         _write_supervisor(out, kids.report())
         _summary(out, time.perf_counter() - t0)
         if viz is not None:  # the live view shows the last frame a while, then leaves by itself
@@ -302,7 +325,7 @@ def _security(args: argparse.Namespace, out: Path) -> tuple[Path | None, str | N
     if args.no_router:
         raise cli.UsageError("--no-router: the router you run decides who may join: pass the --credentials DIR "
                              "it was configured with (or --insecure)")
-    made = generate(args.scenario, out / "credentials", game=args.game)
+    made = generate(args.scenario, out / "credentials", game=args.game, world=args.world)
     return made.folder, str(made.router_config())
 
 
@@ -328,6 +351,23 @@ def _mavlink_plan(args: argparse.Namespace, sc: scen.Scenario) -> list[tuple[int
 
 
 LAUNCH_FILE = "launch.json"
+TRUTH_FILE = "truth.csv"
+
+
+def _metrics_from_truth(out: Path, detector: subprocess.Popen[bytes], no_gif: bool) -> None:
+    """--emulate-detectors: once the detector has closed its truth log, metrics.json from it (sim replay --truth)."""
+    try:
+        detector.wait(15)
+    except subprocess.TimeoutExpired:
+        print("launch: the emulated detector did not leave after game over; metrics.json stays without truth",
+              file=sys.stderr, flush=True)
+        return
+    lean = ["--no-gif", "--no-frames"] if no_gif else []
+    r = subprocess.run([sys.executable, "-m", "sim", "replay", str(out), "--truth", str(out / TRUTH_FILE), *lean,
+                        "-q"], capture_output=True, text=True)
+    if r.returncode != 0:
+        print(f"launch: sim replay --truth failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}", file=sys.stderr,
+              flush=True)
 
 
 def _write_launch(out: Path, args: argparse.Namespace, realtime: bool, creds_dir: Path | None) -> None:

@@ -97,15 +97,21 @@ def open_edges(scenario: Scenario) -> frozenset[str]:
     return frozenset(("west", "east") if t.entry in ("west", "east") else ("south", "north"))
 
 
-def escaped_through(x_m: float, y_m: float, size_m: float, edges: frozenset[str]) -> str | None:
-    """The open edge a position beyond the AOI ``[0, L]^2`` lies past (None: inside, or past a closed edge only).
+def escaped_through(x_m: float, y_m: float, vx_mps: float, vy_mps: float, size_m: float, edges: frozenset[str],
+                    margin_m: float = 0.0) -> str | None:
+    """The open edge an estimate has left the AOI ``[0, L]^2`` through (None: it has not).
 
-    >>> escaped_through(61.0, 30.0, 60.0, frozenset({"east"})), escaped_through(30.0, 61.0, 60.0, frozenset({"east"}))
+    Past the edge by more than ``margin_m`` and moving outward: a target that has just
+    entered through an open edge is estimated beyond it at times (noise) but moves in.
+
+    >>> edges = frozenset({"east", "west"})
+    >>> escaped_through(61.0, 30.0, 0.3, 0.0, 60.0, edges), escaped_through(30.0, 61.0, 0.0, 0.3, 60.0, edges)
     ('east', None)
+    >>> escaped_through(-0.5, 30.0, 0.3, 0.0, 60.0, edges)   # just entered from the west, heading east
     """
-    past = [e for e, out in (("west", x_m < 0.0), ("east", x_m > size_m), ("south", y_m < 0.0),
-                             ("north", y_m > size_m)) if out]
-    return next((e for e in past if e in edges), None)
+    past = (("west", -x_m, -vx_mps), ("east", x_m - size_m, vx_mps), ("south", -y_m, -vy_mps),
+            ("north", y_m - size_m, vy_mps))
+    return next((e for e, beyond, outward in past if e in edges and beyond > margin_m and outward > 0.0), None)
 
 
 class FusionNode:
@@ -270,7 +276,9 @@ class FusionNode:
         out: list[Outgoing] = []
         for tr in tracks:
             x, y = float(tr.x[0]), float(tr.x[1])
-            if tr.confirmed and tr.track_id not in self.declared_gone and escaped_through(x, y, L, self.edges):
+            margin = math.sqrt(max(float(tr.P[0, 0] + tr.P[1, 1]), 0.0) / 2.0)   # one position std beyond the edge
+            if (tr.confirmed and tr.track_id not in self.declared_gone
+                    and escaped_through(x, y, float(tr.x[2]), float(tr.x[3]), L, self.edges, margin)):
                 self.declared_gone.add(tr.track_id)
                 self.stats["escapes_declared"] += 1
                 self.tracker.remove(tr.track_id)

@@ -60,6 +60,10 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("run", type=Path, help="run folder holding record.mcap")
     rep.add_argument("--out", type=Path, help="write here instead of the run folder")
     rep.add_argument("--no-gif", action="store_true")
+    rep.add_argument("--no-frames", action="store_true", help="skip the PNG frames (and the animation)")
+    rep.add_argument("--truth", type=Path, metavar="FILE",
+                     help="the targets' truth log (CSV: t_s,target_id,x_m,y_m,lat_deg,lon_deg,state,detected_by; "
+                          "docs/external-world.md): the metrics of a game without sim's world, from it")
     cli.add_common_args(rep)
 
     export = sub.add_parser("export", help="add the Foxglove channels (3D, Map, events, series) to a run's record")
@@ -255,6 +259,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
                              value=str(rec)) from None
     game = meta.get("game", {})
     sc = scen.from_dict(scenario_doc, game.get("scenario_source", str(rec)))
+    if args.truth is not None:
+        from sim.truth import read_truth, with_truth
+
+        record = with_truth(record, read_truth(args.truth, sc), sc)   # a TruthLogError is one line, exit 2
     seed = int(game.get("seed", 0))
     strategy = game.get("strategy", "paper")
     metrics = build_metrics(sc, record, seed=seed, strategy=strategy, uav_link=game.get("uav_link", "sim"))
@@ -267,14 +275,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
         from sim import render
 
-        render.render_frames(sc, record, out)
-        if not args.no_gif:
-            render.render_animation(sc, record, out / "game.gif")
+        if not args.no_frames:
+            render.render_frames(sc, record, out)
+            if not args.no_gif:
+                render.render_animation(sc, record, out / "game.gif")
     else:
         write_run(out, sc, res, seed=seed, strategy=strategy, transport=game.get("transport", "replay"),
-                  gif=not args.no_gif)
-    for line in summary_lines(metrics):
-        print(line)
+                  frames=not args.no_frames, gif=not (args.no_gif or args.no_frames))
+    if not args.quiet:
+        for line in summary_lines(metrics):
+            print(line)
     return 0
 
 
@@ -289,7 +299,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if args.world == "external" and (args.checkpoint_dir or args.resume):
         raise cli.UsageError("--world external: a real-time game has no checkpoints (--checkpoint-dir, --resume)")
     cfg = ServeConfig(scenario=sc, game=args.game, seed=args.seed, strategy=args.strategy, uav_link=args.uav_link,
-                      realtime=args.realtime or args.world == "external", speed=args.speed, world=args.world, wait_nodes_s=args.wait_nodes, settle_s=args.settle,
+                      realtime=args.realtime or args.world == "external", speed=args.speed, world=args.world,
+                      wait_nodes_s=args.wait_nodes, settle_s=args.settle,
                       out=args.out, gif=not args.no_gif, checkpoint_dir=args.checkpoint_dir, resume=args.resume,
                       fsync=not args.no_fsync)
     if args.resume and not args.checkpoint_dir:

@@ -240,6 +240,9 @@ class MetricsBuilder:
         self._ps_any = False
         self._ps_latest: dict[int, tuple[float, float]] = {}
         self._ps_samples: list[tuple[float, np.ndarray]] = []
+        # what is known without truth: declared events [t_s, kind, sensor], confirmed track ids
+        self.declared: list[list[Any]] = []
+        self.track_ids: set[int] = set()
 
     def feed(self, rel: str, env: Envelope) -> None:
         """One message, in handling order (raises ValueError when it comes before the previous one)."""
@@ -267,6 +270,7 @@ class MetricsBuilder:
                     rec["first_scan_t_s"] = msg.t_s
         elif isinstance(msg, Tracks):
             self._tracks = msg
+            self.track_ids.update(tr.track_id for tr in msg.tracks if tr.confirmed)
         elif isinstance(msg, Pose) and msg.sensor_id in sensors:
             prev = self.last_pose.get(msg.sensor_id)
             if prev is not None:
@@ -278,7 +282,10 @@ class MetricsBuilder:
         elif isinstance(msg, Detection) and msg.sensor_id in sensors:
             sensors[msg.sensor_id]["detections"] += len(msg.points)
         elif isinstance(msg, WorldEvent):
-            if msg.kind == "capture":
+            if msg.kind in ("capture", "escape") and msg.target_id < 0:
+                # declared without truth (a game whose world is outside): which target it was is unknown
+                self.declared.append([round(msg.t_s, 6), msg.kind, msg.sensor_id])
+            elif msg.kind == "capture":
                 rec = targets.setdefault(msg.target_id, _new_target())
                 rec["capture_t_s"], rec["captured_by"] = msg.t_s, msg.sensor_id
             elif msg.kind == "escape":
@@ -329,7 +336,7 @@ class MetricsBuilder:
             s["time_in_mode_s"] = {m: round(v, 6) for m, v in sorted(s["time_in_mode_s"].items())}
         cov1 = [r["coverage_1"] for r in targets.values() if r.get("coverage_1") is not None]
         covk = [r["coverage_k"] for r in targets.values() if r.get("coverage_k") is not None]
-        return {
+        out = {
             "game": {
                 "scenario": scenario.name, "seed": int(seed), "strategy": strategy, "uav_link": uav_link,
                 "k": k, "t_end_s": round(t_end, 6), "end": self.reason,
@@ -352,6 +359,17 @@ class MetricsBuilder:
             "p_s": p_s,
             "messages": dict(sorted(self.messages.items())),
         }
+        if self.declared or not tracking["samples"]:
+            # what can be known without truth: the declared events, the tracks, the coverage estimate P_S
+            out["declared"] = {
+                "captures": sum(1 for e in self.declared if e[1] == "capture"),
+                "escapes": sum(1 for e in self.declared if e[1] == "escape"),
+                "events": self.declared,
+                "confirmed_tracks": len(self.track_ids),
+                "p_s_mean": round(float(np.mean([v for _, v in p_s])), 9) if p_s else None,
+                "truth": bool(tracking["samples"]),
+            }
+        return out
 
 
 class _Tracking:
@@ -529,6 +547,11 @@ def summary_lines(metrics: dict[str, Any]) -> Sequence[str]:
         lines.append(f"  tracking: mean GOSPA {tr['gospa_mean_m']:.2f} m, OSPA {tr['ospa_mean_m']:.2f} m (c = "
                      f"{tr['c_m']:g} m); {ft['count']} false tracks, {ft['pursuit_s']:.0f} pursuer-s on them; "
                      f"{g['id_switches']} id switches, {g['track_breaks']} breaks")
+    d = metrics.get("declared")
+    if d is not None:
+        p_s = f", mean P_S {d['p_s_mean']:.2f}" if d.get("p_s_mean") is not None else ""
+        lines.append(f"  declared (no truth): {d['captures']} captures, {d['escapes']} escapes; "
+                     f"{d['confirmed_tracks']} confirmed tracks{p_s}")
     dist = ", ".join(f"{sid}: {s['distance_m']:.0f} m" for sid, s in metrics["sensors"].items())
     lines.append(f"  distance: {dist} (total {g['total_distance_m']:.0f} m)")
     return lines

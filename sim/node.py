@@ -31,7 +31,7 @@ from protocol.messages import (
     WorldEvent,
 )
 from protocol.scenario import Scenario
-from sim.targets import TargetParams, spawn_targets
+from sim.targets import MarkovTarget, TargetParams, spawn_targets
 from sim.world import TARGET_PENDING, Event, UavSpec, UgvSpec, World
 
 UAV_LINKS = ("sim", "mavlink")
@@ -75,8 +75,8 @@ def side_walls(scenario: Scenario) -> list[np.ndarray]:
     return [np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]) for x0, y0, x1, y1 in boxes]
 
 
-def build_world(scenario: Scenario, seed: int, uav_link: str = "sim") -> World:
-    """Map a scenario onto a :class:`World`.
+def build_targets(scenario: Scenario, seed: int) -> tuple[list[MarkovTarget], list[np.random.Generator], list[float]]:
+    """The scenario's targets at their entry, each with its own stream, and their arrival times.
 
     Target ``j`` is spawned from its own stream (``protocol.rng.target_stream``), which then
     drives its maneuvers: its whole path is fixed by the seed, whatever the sensors do.
@@ -95,6 +95,13 @@ def build_world(scenario: Scenario, seed: int, uav_link: str = "sim") -> World:
         one.target_id = j
         targets.append(one)
         streams.append(stream)
+    return targets, streams, arrivals
+
+
+def build_world(scenario: Scenario, seed: int, uav_link: str = "sim") -> World:
+    """Map a scenario onto a :class:`World` (targets from :func:`build_targets`)."""
+    obstacles = scenario.obstacle_arrays()
+    targets, streams, arrivals = build_targets(scenario, seed)
     ugvs = [UgvSpec(sensor_id=s.id, x_m=s.x_m, y_m=s.y_m, theta_rad=s.heading_rad,
                     platform_xy=np.asarray(s.polygon, dtype=float),  # a UGV always has one (scenario check)
                     v_max_mps=s.v_max_mps, omega_max_radps=s.omega_max_radps, fov_radius_m=s.fov_radius_m)

@@ -413,7 +413,7 @@ def write_run_streamed(cfg: ServeConfig, journal: Journal, end: int, wall_s: flo
     (cfg.out / "metrics.json").write_text(json.dumps(out_metrics, indent=2, sort_keys=True) + "\n")
     from sim import render  # noqa: PLC0415 (matplotlib loads only when a run folder gets frames)
 
-    if mb.fed:
+    if mb.fed and cfg.world == "sim":   # (no truth to draw without sim's world: sim replay --truth draws it)
         render.render_stream(sc, stream, cfg.out, gif_path=cfg.out / "game.gif" if cfg.gif else None, every_s=2.0)
     return metrics
 

@@ -1,17 +1,15 @@
-"""Ground truth after the fact (sim.truth, ``sim replay --truth``): the same metrics from a truth log as from sim's world."""
+"""Ground truth after the fact (sim.truth): the same metrics from a truth log as from sim's world."""
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from protocol import scenario as scen
+from protocol.frames import GeoFrame
 from protocol.messages import Envelope, Pose, Tick, Tracks, Truth, WorldEvent
-from sim.game import GameResult, comparable, play_in_process, write_run
+from sim.game import GameResult, play_in_process
 from sim.metrics import build_metrics, summary_lines
 from sim.truth import TruthLogError, export_truth, read_truth, with_truth
 
@@ -34,15 +32,7 @@ def test_a_sim_game_s_own_truth_as_a_log_gives_the_same_metrics(game, tmp_path: 
                           strategy=res.metrics["game"]["strategy"])
     assert again == res.metrics
     assert res.metrics["game"]["captured"] >= 1 and res.metrics["tracking"]["samples"] > 0
-    # and through the command line, from the run folder's record alone
-    run = tmp_path / "run"
-    write_run(run, sc, res, seed=1, strategy=res.metrics["game"]["strategy"], transport="memory", frames=False,
-              gif=False)
-    r = subprocess.run([sys.executable, "-m", "sim", "replay", str(run), "--truth", str(log), "--out",
-                        str(tmp_path / "re"), "--no-frames", "-q"], cwd=ROOT, capture_output=True, text=True,
-                       timeout=120)
-    assert r.returncode == 0, r.stderr
-    assert comparable(json.loads((tmp_path / "re" / "metrics.json").read_text())) == comparable(res.metrics)
+    # (the command line, sim replay RUN --truth FILE, runs in tests/integration/test_external_world.py)
 
 
 def _pose(sid: int, t: float, x: float, y: float, seq: int) -> tuple[str, Envelope]:
@@ -59,8 +49,6 @@ def test_declared_events_get_their_targets_from_the_log(tmp_path: Path) -> None:
     log = tmp_path / "gps.csv"
     # a GPS log: no state, no detected_by; target 1 in WGS84 only; target 0 leaves through the east edge at 1.0
     lines = ["t_s,target_id,x_m,y_m,lat_deg,lon_deg,state,detected_by"]
-    from protocol.frames import GeoFrame
-
     geo = GeoFrame.from_origin(sc.aoi.origin)
     for k, t in enumerate((0.0, 0.5, 1.0)):
         lat, lon, _ = geo.aoi_to_wgs84(20.0, 20.0, 0.0)

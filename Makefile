@@ -11,7 +11,7 @@ LOCK   := requirements-lock.txt
 SEED   ?= 1
 PYTEST_ARGS ?=
 
-.PHONY: demo test test-fast test-latest suite lint check-lock lock play live batch bench venv clean
+.PHONY: demo test test-fast test-latest suite lint check-lock lock play live batch bench venv clean field-rehearsal
 
 # one line and a non-zero exit when pyproject.toml and the lock disagree (CI runs it first)
 check-lock:
@@ -94,6 +94,16 @@ live: $(STAMP)
 batch: $(STAMP)
 	$(PY) -m sim batch deploy/scenarios/paper.toml --seeds 20 --strategy paper,static,lawnmower,random \
 		--out runs/batch-paper --resume
+
+# a game with no sim world (docs/external-world.md): the UAVs on the simulated ArduCopter, the
+# emulated detector (its own process) as every sensor's camera, the clock at real time x SPEED;
+# captures declared by the UGVs, metrics.json from the detector's truth log
+# (FIELD_ARGS: more deploy.launch flags, e.g. --router tcp/127.0.0.1:7450 --mavlink-base-port 5860 beside another game)
+SPEED ?= 4
+FIELD_ARGS ?=
+field-rehearsal: $(STAMP)
+	$(PY) -m deploy.launch deploy/scenarios/small.toml --seed $(SEED) --out runs/field-rehearsal-$(SEED) \
+		--world external --emulate-detectors --uav-link mavlink --speed $(SPEED) $(FIELD_ARGS)
 
 bench: $(STAMP)
 	for b in bench/bench_*.py; do $(PY) $$b || exit 1; done

@@ -24,7 +24,7 @@ ENTRY_POINTS = [
     ["-m", "sim"], ["-m", "sim", "play"], ["-m", "sim", "batch"], ["-m", "sim", "replay"], ["-m", "sim", "serve"],
     ["-m", "agents.sensor"], ["-m", "fusion"], ["-m", "bridge"], ["-m", "sim.autopilot"],
     ["-m", "deploy.launch"], ["-m", "deploy.router"], ["-m", "viz"], ["-m", "sim", "export"],
-    ["-m", "deploy.credentials"],
+    ["-m", "deploy.credentials"], ["-m", "sim.emulated_detector"],
 ]
 # every command that does something (not the bare `python -m sim` dispatcher) takes -v / -q
 COMMANDS = [a for a in ENTRY_POINTS if a != ["-m", "sim"]]

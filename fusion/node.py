@@ -186,6 +186,11 @@ class FusionNode:
                     self.alive[int(msg.node_id)] = msg.alive
         for ev in captures:
             self.targets_gone.add(ev.target_id)
+        fresh: dict[int, DeclaredEvent] = {}   # declared captures of tracks not declared before (first claim wins)
+        for d in declared:
+            if d.track_id not in self.declared_gone and d.track_id not in fresh:
+                fresh[d.track_id] = d
+        self.declared_gone.update(fresh)
         # rho of new tracks: the targets still in the game over the free area
         n_active = self.scenario.targets.count - len(self.targets_gone) - len(self.declared_gone)
         self.tracker.new_target_density_m2 = max(n_active, 1) / self.free_area_m2
@@ -197,7 +202,7 @@ class FusionNode:
                 self.tracker.step(t, ms, scans_at.get(t, ()))
         for ev in captures:
             self._on_capture(ev)
-        for d in declared:
+        for d in fresh.values():
             self._on_declared_capture(d)
 
         out: list[Outgoing] = []
@@ -257,9 +262,6 @@ class FusionNode:
 
     def _on_declared_capture(self, d: DeclaredEvent) -> None:
         """A UGV declared its track captured (no world to say so): that track goes, the capturer is free."""
-        if d.track_id in self.declared_gone:
-            return
-        self.declared_gone.add(d.track_id)
         self.stats["captures_declared"] += 1
         if self.tracker.remove(d.track_id):
             self.stats["captures_matched"] += 1

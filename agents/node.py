@@ -167,8 +167,9 @@ class AgentNode:
                     except ScenarioError:
                         continue  # a sensor the scenario does not know: not ours to count
                     self.peers[sid] = _Peer(msg.x_m, msg.y_m, msg.t_s, is_ugv)
-            elif isinstance(msg, (Observation, SensorReport)) and msg.sensor_id == self.id:
-                observations.append(msg)
+            elif (isinstance(msg, Observation) and msg.sensor_id == self.id and self.world == "sim") or (
+                    isinstance(msg, SensorReport) and msg.sensor_id == self.id and self.world == "external"):
+                observations.append(msg)   # each world's own form only (sim's scan; the own detector's report)
             elif isinstance(msg, Assignment) and msg.sensor_id == self.id:
                 self.assignment = msg
             elif isinstance(msg, Tracks) and msg.t_s >= self.tracks_t_s:

@@ -1,9 +1,9 @@
-"""docs/observation.schema.json says what protocol.messages decodes: the example, the fields, the bad maps."""
+"""docs/observation.schema.json says what protocol.messages decodes: made from the types, the example, the bad maps."""
 
 from __future__ import annotations
 
 import copy
-import dataclasses
+import importlib.util
 import json
 from pathlib import Path
 
@@ -17,6 +17,14 @@ ROOT = Path(__file__).resolve().parents[2]
 SCHEMA = json.loads((ROOT / "docs" / "observation.schema.json").read_text())
 EXAMPLE = json.loads((ROOT / "docs" / "observation.example.json").read_text())
 ENVELOPE = {"v", "type", "_src", "_seq"}
+
+
+def test_the_schema_is_the_one_the_types_give() -> None:
+    spec = importlib.util.spec_from_file_location("observation_schema", ROOT / "tools" / "observation_schema.py")
+    assert spec is not None and spec.loader is not None
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    assert tool.observation_schema() == SCHEMA, "run python tools/observation_schema.py"
 
 
 def test_the_schema_is_valid_and_the_example_keeps_to_it() -> None:
@@ -35,10 +43,10 @@ def test_the_example_decodes_to_the_message() -> None:
 
 def test_the_schema_names_every_field_of_the_message() -> None:
     props = SCHEMA["properties"]
-    assert set(props) == ENVELOPE | {f.name for f in dataclasses.fields(SensorReport)}
+    assert set(props) == ENVELOPE | set(SensorReport.__struct_fields__)
     assert set(SCHEMA["required"]) == set(props)
     item = props["sightings"]["items"]
-    assert set(item["properties"]) == {f.name for f in dataclasses.fields(Sighting)} == set(item["required"])
+    assert set(item["properties"]) == set(Sighting.__struct_fields__) == set(item["required"])
 
 
 def _bad(change: str) -> dict:

@@ -403,6 +403,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="a router of the game and the addresses other hosts reach it at (repeatable; "
                         "default: one router named 'router' on this host)")
     p.add_argument("--days", type=int, default=30, help="certificate validity in days (default: %(default)s)")
+    p.add_argument("--world", choices=keys.WORLDS, default="sim",
+                   help="the rights of a game with this world: external adds a detector-<i> identity per sensor "
+                        "(docs/external-world.md; default: %(default)s)")
     cli.add_common_args(p)
     return p
 
@@ -420,7 +423,7 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or default_dir(args.game)
     if out.exists() and not out.is_dir():
         raise CredentialsSetupError("--out", str(out), "exists and is not a folder")
-    made = generate(args.scenario, out, args.game, routers, args.days)
+    made = generate(args.scenario, out, args.game, routers, args.days, world=args.world)
     if not args.quiet:
         print(f"credentials: {len(made.processes)} processes and {len(made.routers)} router(s) of game "
               f"{args.game!r} in {out}/ (README.txt lists each identity's rights)")

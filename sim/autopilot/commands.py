@@ -8,8 +8,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from protocol.ardupilot import GUIDED, LAND, RTL
-from sim.autopilot.telemetry import BANNER, REQUESTABLE
+from protocol.ardupilot import LAND, RTL
+from sim.autopilot.telemetry import REQUESTABLE
 from sim.autopilot.vehicle import FORCE_ARM_MAGIC, SEVERITY_CRITICAL, SEVERITY_INFO, text
 
 if TYPE_CHECKING:
@@ -66,7 +66,7 @@ class CommandService(_Base):
                 before.append((link, m))
         elif cmd == M.MAV_CMD_DO_SEND_BANNER:
             result = R_OK
-            before += [(link, text(SEVERITY_INFO, line)) for line in BANNER]
+            before += [(link, text(SEVERITY_INFO, line)) for line in self.BANNER]
         elif cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] >= 0.5:
                 result, texts = self._arm(force=p[1] in FORCE_ARM_MAGIC)
@@ -79,7 +79,7 @@ class CommandService(_Base):
                     result = R_FAIL
                     after.append((None, text(SEVERITY_CRITICAL, "Disarm: vehicle is flying")))
         elif cmd == M.MAV_CMD_NAV_TAKEOFF:
-            if self.armed and self.mode == GUIDED and self.landed and self.spool_until is None:
+            if self.armed and self.mode == self.GUIDED_MODE and self.landed and self.spool_until is None:
                 self.takeoff_alt = max(float(p[6]), 1.0)
                 self.taking_off = True
                 self.target = None
@@ -126,10 +126,10 @@ class CommandService(_Base):
     def _reposition(self, p: tuple[float, ...], frame: int | None) -> tuple[int, list[Out]]:
         M = mavlink
         out: list[Out] = []
-        if self.mode != GUIDED:
+        if self.mode != self.GUIDED_MODE:
             if not int(p[1]) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
                 return M.MAV_RESULT_DENIED, out
-            ok, msgs = self.mode_change(GUIDED)
+            ok, msgs = self.mode_change(self.GUIDED_MODE)
             out += msgs
             if not ok:
                 return M.MAV_RESULT_FAILED, out
@@ -167,7 +167,7 @@ class CommandService(_Base):
         return not pos_ignored, not vel_ignored
 
     def _on_set_position_target_global_int(self, link: int, msg: Any) -> list[Out]:
-        if not self._for_us(msg) or self.mode != GUIDED:
+        if not self._for_us(msg) or self.mode != self.GUIDED_MODE:
             return []  # ignored outside GUIDED, never ACKed (measured)
         M = mavlink
         use_pos, use_vel = self._type_mask_position(msg.type_mask)
@@ -183,7 +183,7 @@ class CommandService(_Base):
         return []
 
     def _on_set_position_target_local_ned(self, link: int, msg: Any) -> list[Out]:
-        if not self._for_us(msg) or self.mode != GUIDED:
+        if not self._for_us(msg) or self.mode != self.GUIDED_MODE:
             return []
         M = mavlink
         use_pos, use_vel = self._type_mask_position(msg.type_mask)

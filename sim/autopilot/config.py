@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from protocol.errors import MttError
 from protocol.frames import GeoFrame
 from sim.copter import CopterLimits
+from sim.rover import RoverLimits
 
 DEFAULT_ORIGIN = (-35.363261, 149.165230, 584.0)  # ArduPilot SITL's default home (CMAC)
 
@@ -83,6 +84,9 @@ class AutopilotConfig:
     ``fence``: (x_min, y_min, x_max, y_max) of the AOI geofence in the AOI frame, or None.
     ``params``: overrides of the default parameters, (name, value) pairs.
     ``message_interval``: False emulates firmware without SET_MESSAGE_INTERVAL (UNSUPPORTED).
+    ``rover``: the driving limits of the ArduRover personality; ``footprint_m`` its footprint radius and
+    ``obstacles`` the AOI polygons it cannot drive into (a rover collides; the planner routes round them).
+    ``instance``: the SITL instance number the vehicle stands for (PX4's ports are 14540 + instance ...).
     """
 
     frame: GeoFrame
@@ -97,3 +101,7 @@ class AutopilotConfig:
     message_interval: bool = True
     physics_dt_s: float = 0.02
     speedup: float = 1.0
+    rover: RoverLimits = field(default_factory=RoverLimits)
+    footprint_m: float = 0.0
+    obstacles: tuple[tuple[tuple[float, float], ...], ...] = ()
+    instance: int = 0

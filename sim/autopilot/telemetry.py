@@ -44,6 +44,12 @@ DATA_STREAMS = {
 class TelemetryService(_Base):
     """Message builders, SET_MESSAGE_INTERVAL / REQUEST_DATA_STREAM streams per link, TIMESYNC."""
 
+    #: the personality's identity on the wire (ArduCopter here; :mod:`sim.autopilot.rover`, :mod:`.px4`)
+    CAPABILITIES: int = CAPABILITIES
+    FLIGHT_SW_VERSION: int = FLIGHT_SW_VERSION
+    BANNER: tuple[str, ...] = BANNER
+    STREAMABLE: frozenset[int] = frozenset(STREAMABLE)
+
     def msg_global_position(self) -> Any:
         if not self.gps_ok:
             return mavlink.MAVLink_global_position_int_message(self._boot_ms(), 0, 0, 0, 0, 0, 0, 0,
@@ -127,7 +133,8 @@ class TelemetryService(_Base):
 
     def msg_autopilot_version(self) -> Any:
         return mavlink.MAVLink_autopilot_version_message(
-            capabilities=CAPABILITIES, flight_sw_version=FLIGHT_SW_VERSION, middleware_sw_version=0, os_sw_version=0,
+            capabilities=self.CAPABILITIES, flight_sw_version=self.FLIGHT_SW_VERSION, middleware_sw_version=0,
+            os_sw_version=0,
             board_version=0, flight_custom_version=FLIGHT_CUSTOM_VERSION, middleware_custom_version=[0] * 8,
             os_custom_version=[0] * 8, vendor_id=0, product_id=0, uid=0, uid2=[0] * 18)
 
@@ -191,7 +198,7 @@ class TelemetryService(_Base):
         ls = self.links.get(link)
         if ls is None:
             return int(mavlink.MAV_RESULT_FAILED)
-        if msg_id not in STREAMABLE:
+        if msg_id not in self.STREAMABLE:
             return int(mavlink.MAV_RESULT_FAILED)
         if interval_us < 0:
             ls.intervals.pop(msg_id, None)

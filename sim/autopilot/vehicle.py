@@ -59,10 +59,13 @@ class Vehicle:
     handlers; :class:`sim.autopilot.SimAutopilot` composes them.
     """
 
+    #: the mode in which position targets are flown (ArduCopter GUIDED 4; each personality its own)
+    GUIDED_MODE: int = GUIDED
+
     def __init__(self, cfg: AutopilotConfig) -> None:
         self.cfg = cfg
         self.frame = cfg.frame
-        self.params = default_params(cfg)
+        self.params = self.default_params(cfg)
         self.links: dict[int, _LinkState] = {}
         self.t = 0.0
         self.t_phys = 0.0
@@ -98,6 +101,11 @@ class Vehicle:
         self.mission: list[Any] = []
         self.fence_warned_t = -math.inf
         self.counters: dict[str, int] = {"commands": 0, "acks": 0, "targets": 0, "heartbeats_in": 0}
+
+    @staticmethod
+    def default_params(cfg: AutopilotConfig) -> dict[str, tuple[float, int]]:
+        """This personality's parameters (name -> (value, MAV_PARAM_TYPE)), with ``cfg.params`` applied."""
+        return default_params(cfg)
 
     def param(self, name: str) -> float:
         return self.params[name][0]

@@ -1,5 +1,11 @@
 """A simulated ArduCopter on the MAVLink wire: ``python -m sim.autopilot --id i``.
 
+Three personalities (``--personality``, declared once in :mod:`.personality`): this
+ArduCopter (:class:`SimAutopilot`), ArduRover (:mod:`.rover`, a skid rover that drives a UGV)
+and the PX4 multicopter (:mod:`.px4`, served on UDP like PX4 SITL's onboard link). Each is a
+subclass carrying its own rules; what follows describes the ArduCopter, each subclass's
+docstring what differs.
+
 It serves like ArduPilot SITL's SERIAL0 -- TCP port 5760 + 10 * i by default (``--listen``
 to change it, ``--out udp:HOST:PORT`` to also send to a UDP peer as SITL/MAVProxy
 ``--out`` do) -- except that it accepts any number of TCP clients at once, each its own

@@ -69,6 +69,17 @@ class BootTiming:
         return cls()
 
     @classmethod
+    def ardurover(cls) -> BootTiming:
+        """The measured ArduRover SITL milestones (GPS 10 s, origin 19.9 s, GUIDED armable 42.9 s)."""
+        return cls(gps_s=10.0, home_s=19.9, ekf_s=42.9, gyro_s=24.1)
+
+    @classmethod
+    def px4(cls) -> BootTiming:
+        """The measured PX4 SIH milestones (fix at 0.5 s, origin 1.5 s, armable 4.5 s; climb 2.5 s after a takeoff)."""
+        return cls(gps_s=0.5, home_s=1.5, ekf_s=4.5, spool_s=2.5, takeoff_spool_s=2.5, ahrs_s=1.5, attitude_s=1.5,
+                   accel_s=1.5, gyro_s=1.5)
+
+    @classmethod
     def scaled(cls, ekf_s: float = 2.0, spool_s: float = 1.0) -> BootTiming:
         """The SITL profile shrunk so that the EKF is ready at ``ekf_s`` (every milestone in proportion)."""
         k = ekf_s / 41.8
@@ -105,3 +116,4 @@ class AutopilotConfig:
     footprint_m: float = 0.0
     obstacles: tuple[tuple[tuple[float, float], ...], ...] = ()
     instance: int = 0
+    start_yaw_rad: float = 0.0   # NED yaw at boot (0 north, clockwise)

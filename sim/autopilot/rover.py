@@ -110,9 +110,11 @@ class RoverAutopilot(SimAutopilot):
     def __init__(self, cfg: AutopilotConfig) -> None:
         super().__init__(cfg)
         self.copter = SkidRover(limits=cfg.rover, pos=np.array([cfg.start_x_m, cfg.start_y_m, 0.0]),  # type: ignore[assignment]
-                                footprint_m=cfg.footprint_m, obstacles=[np.asarray(o) for o in cfg.obstacles])
+                                yaw_rad=cfg.start_yaw_rad % (2 * math.pi), footprint_m=cfg.footprint_m,
+                                obstacles=[np.asarray(o) for o in cfg.obstacles])
         self.rover: SkidRover = self.copter  # type: ignore[assignment]
         self.mode = INITIALISING
+        self.yaw = self.rover.yaw_rad
         self.reached_sent = True
         self.vel_warned = True
         self.text_id = 0

@@ -28,6 +28,8 @@ class _Client:
     mav: Any
     addr: tuple[str, int] | None = None
     out: bytearray = field(default_factory=bytearray)
+    first_peer: bool = False       # PX4: from the first datagram heard on, everything goes to its sender
+    locked: bool = False
 
 
 class AutopilotServer:
@@ -36,13 +38,19 @@ class AutopilotServer:
     Real time times ``speedup``: boot time = (monotonic - start) * speedup. Single
     threaded: :meth:`poll` waits on every socket until the next output is due.
 
+    ``udp_link`` ((local host, port), (remote host, port)): a PX4-style onboard link -- a UDP
+    socket bound to the local address that sends to the remote one from the start and, once it
+    has heard a datagram, sends only to that datagram's sender for good (PX4 SITL instance i:
+    from 14580 + i to 14540 + i; "answers only the first address it heard", measured).
+
     ``on_send(link, msg, t_wall)`` / ``on_recv(link, msg, t_wall)`` hooks, if set, see
     every message (benchmarks time the wire with them).
     """
 
     def __init__(self, core: Vehicle, listen: tuple[str, int] | None, outs: tuple[tuple[str, int], ...] = (),
                  speedup: float = 1.0, signing_key: bytes | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 udp_link: tuple[tuple[str, int], tuple[str, int]] | None = None) -> None:
         if speedup <= 0:
             raise AutopilotError(f"--speedup must be positive, got {speedup}", "--speedup", speedup)
         self.core = core
@@ -69,10 +77,30 @@ class AutopilotServer:
             s.listen(8)
             s.setblocking(False)
             self.listener = s
+        if udp_link is not None:
+            local, remote = udp_link
+            u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                u.bind(local)
+            except OSError as exc:
+                u.close()
+                raise AutopilotError(f"--udp udp:{local[0]}:{local[1]}: {exc.strerror or exc}", "--udp",
+                                     f"udp:{local[0]}:{local[1]}") from None
+            u.setblocking(False)
+            self._add_client("udp", u, remote).first_peer = True
         for host, port in outs:
             u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             u.setblocking(False)
             self._add_client("udp", u, (host, port))
+
+    @property
+    def udp_address(self) -> tuple[str, int] | None:
+        """The local address of the PX4-style UDP link, if any."""
+        for c in self.clients.values():
+            if c.first_peer:
+                host, port = c.sock.getsockname()[:2]
+                return str(host), int(port)
+        return None
 
     @property
     def address(self) -> tuple[str, int] | None:
@@ -152,6 +180,8 @@ class AutopilotServer:
         try:
             if c.kind == "udp":
                 data, addr = c.sock.recvfrom(65536)
+                if c.first_peer and not c.locked:
+                    c.addr, c.locked = (addr[0], addr[1]), True
             else:
                 data = c.sock.recv(65536)
         except (BlockingIOError, InterruptedError):

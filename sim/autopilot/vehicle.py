@@ -385,7 +385,7 @@ class Vehicle:
                 self.takeoff_alt = None
                 self.taking_off = False
                 self.hold = None
-                out.append((None, text(SEVERITY_INFO, f"SIM Hit ground at {speed:.6f} m/s")))
+                out += self._on_touchdown(speed)
         if self.copter.pos[2] < 0.0:
             self.copter.pos[2] = 0.0
             self.copter.vel[2] = max(0.0, self.copter.vel[2])
@@ -406,13 +406,20 @@ class Vehicle:
             step = max(-YAW_SLEW_RADPS * dt, min(YAW_SLEW_RADPS * dt, err))
             self.yaw = (self.yaw + step) % (2 * math.pi)
             self.yaw_rate = step / dt
-        # automatic disarm: after a landing, or armed on the ground without taking off
         if self.armed and self.landed and self.spool_until is None:
-            if self.touchdown_t is not None and self._landing() and now - self.touchdown_t >= LAND_DETECT_S:
-                out += self._disarm()
-            elif self.param("DISARM_DELAY") > 0 and now - self.landed_since >= self.param("DISARM_DELAY"):
-                out += self._disarm()
+            out += self._auto_disarm(now)
         return out
+
+    def _on_touchdown(self, speed_mps: float) -> list[Out]:
+        return [(None, text(SEVERITY_INFO, f"SIM Hit ground at {speed_mps:.6f} m/s"))]
+
+    def _auto_disarm(self, now: float) -> list[Out]:
+        """Armed on the ground: disarm after a landing, or after DISARM_DELAY without taking off."""
+        if self.touchdown_t is not None and self._landing() and now - self.touchdown_t >= LAND_DETECT_S:
+            return self._disarm()
+        if self.param("DISARM_DELAY") > 0 and now - self.landed_since >= self.param("DISARM_DELAY"):
+            return self._disarm()
+        return []
 
     def _failsafe(self, t: float) -> list[Out]:
         enable = int(self.param("FS_GCS_ENABLE"))

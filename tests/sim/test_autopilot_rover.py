@@ -8,6 +8,10 @@ from __future__ import annotations
 
 import math
 import os
+import socket
+import subprocess
+import sys
+import time
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -15,10 +19,12 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
+from protocol.frames import GeoFrame  # noqa: E402
+from protocol.scenario import load  # noqa: E402
 from sim.autopilot.config import AutopilotConfig, BootTiming  # noqa: E402
 from sim.autopilot.rover import GUIDED, HOLD, MANUAL, RTL, RoverAutopilot  # noqa: E402
 from sim.rover import RoverLimits, SkidRover  # noqa: E402
-from tests.sim.autopilot.helpers import FRAME, Gcs, only  # noqa: E402
+from tests.sim.autopilot.helpers import FRAME, ROOT, Gcs, only  # noqa: E402
 
 M = mavlink
 FAST = BootTiming.scaled(2.0, 1.0)
@@ -214,3 +220,37 @@ def test_obstacles_stop_the_rover() -> None:
     target(g, 30.0, 0.0)
     g.run(20.0)
     assert ap.pos[1] < 10.0 - 0.4 and ap.rover.collisions > 0   # it drove into the wall and stopped there
+
+
+def test_shell_serves_a_rover_over_tcp_with_unasked_telemetry() -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    small = ROOT / "deploy" / "scenarios" / "small.toml"
+    ap = subprocess.Popen([sys.executable, "-m", "sim.autopilot", "--id", "0", "--scenario", str(small),
+                           "--personality", "ardurover", "--listen", f"tcp:127.0.0.1:{port}", "--sysid", "3",
+                           "--speedup", "4"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert "ArduRover sysid 3 listening on tcp:127.0.0.1:" in (ap.stdout.readline() or "")
+        c = socket.create_connection(("127.0.0.1", port), timeout=5)
+        c.settimeout(0.5)
+        rx = M.MAVLink(None)
+        rx.robust_parsing = True
+        got: list = []
+        end = time.monotonic() + 4.0
+        while time.monotonic() < end:
+            try:
+                got += [m for m in rx.parse_buffer(c.recv(65536)) or [] if m.get_type() != "BAD_DATA"]
+            except TimeoutError:
+                pass
+        c.close()
+        hbs = only(got, "HEARTBEAT")
+        assert hbs and {(m.type, m.autopilot, m.get_srcSystem()) for m in hbs} == {(10, 3, 3)}
+        pos = [m for m in only(got, "GLOBAL_POSITION_INT") if m.lat != 0]
+        assert pos   # streamed without being asked
+        sc = load(small)
+        ex, ey = GeoFrame.from_origin(sc.aoi.origin).latlon_e7_to_aoi(pos[-1].lat, pos[-1].lon)
+        assert math.hypot(ex - sc.sensor(0).x_m, ey - sc.sensor(0).y_m) < 0.5   # at the scenario UGV's start
+    finally:
+        ap.terminate()
+        ap.wait(10)

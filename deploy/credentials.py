@@ -321,7 +321,8 @@ def generate(scenario_path: str, out: Path, game: str = keys.DEFAULT_GAME,
     names = [r.name for r in routers]
     if len(set(names)) != len(names) or not names:
         raise CredentialsSetupError("--router", ",".join(names), "expected distinct router names")
-    processes = game_processes([s.id for s in sc.sensors], [s.id for s in sc.uavs])
+    # a bridge identity for every sensor: a UGV may drive through ArduRover (deploy.launch --ugv-link mavlink)
+    processes = game_processes([s.id for s in sc.sensors], [s.id for s in sc.sensors])
     idents = [identity_name(p) for p in processes]
     out.mkdir(parents=True, exist_ok=True)
     os.chmod(out, 0o700)

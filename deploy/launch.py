@@ -5,8 +5,12 @@ supervised and restarted like the nodes), then sim,
 fusion and one ``python -m agents.sensor --id i`` per sensor as separate OS processes
 (and with ``--uav-link mavlink`` one ``python -m sim.autopilot`` and one
 ``python -m bridge`` per UAV -- autopilot i on tcp:127.0.0.1:5760 + 10 i with MAVLink
-system id 1 + i, like SITL instance i, also sending to every ``--gcs`` peer -- or bridges
-pointed at SITL instances you started, with ``--master-template``). Waits for game over,
+system id 1 + i, like SITL instance i, also sending to every ``--gcs`` peer; with
+``--autopilot px4`` a simulated PX4 on UDP 14580 + i -> 14540 + i -- or bridges
+pointed at SITL instances you started, with ``--master-template``; with ``--ugv-link
+mavlink`` one simulated ArduRover and one bridge per UGV, the UGV's MAVLink system id
+1 + the number of UAVs + its index and its SITL instance that id - 1; a sensor's own
+``link`` in the scenario overrides the flag of its platform). Waits for game over,
 prints a one-screen summary, and exits 0.
 Ctrl-C or SIGTERM stops every child; children also die with the launcher (they get
 SIGTERM if it disappears), so no process or port is left behind.
@@ -25,6 +29,7 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import NoReturn
 
@@ -61,6 +66,18 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
     p.add_argument("--uav-link", choices=("sim", "mavlink"), default="sim",
                    help="mavlink: UAVs fly through bridges and autopilots (implies --realtime)")
+    p.add_argument("--ugv-link", choices=("sim", "mavlink"), default="sim",
+                   help="mavlink: UGVs drive through bridges and (simulated) ArduRover autopilots, sim never moves "
+                        "them and judges captures on the poses they report (implies --realtime)")
+    p.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot",
+                   help="the firmware of the UAVs' simulated autopilots (and what their bridges expect): ArduCopter "
+                        "on TCP 5760 + 10 i, or PX4 on UDP 14580 + i -> 14540 + i (default %(default)s)")
+    p.add_argument("--px4-base-port", type=int, default=14540, metavar="PORT",
+                   help="with --autopilot px4: simulated PX4 instance i sends to 127.0.0.1:PORT+i from PORT+40+i, "
+                        "where its bridge listens (default %(default)s, as PX4 SITL)")
+    p.add_argument("--ugv-master-template", metavar="TEMPLATE",
+                   help="with --ugv-link mavlink: point the UGVs' bridges at rovers you started (ArduRover SITL), "
+                        "e.g. 'tcp:127.0.0.1:{5760+10*i}' ({i}: the UGV's SITL instance, {id}: its sensor id)")
     p.add_argument("--master-template", metavar="TEMPLATE",
                    help="with --uav-link mavlink: point bridges at autopilots you started, e.g. "
                         "'tcp:127.0.0.1:{5760+10*i}' ({i} is the UAV's instance 0, 1, ...; {id} its sensor id)")
@@ -159,16 +176,26 @@ def main() -> int:
     keys.check_game(args.game)
     cli.check_endpoint("--router", args.router)
     out = args.out or Path("runs") / f"{sc.name}-{args.seed}"
-    realtime = args.realtime or args.uav_link == "mavlink"
+    links = sc.links(args.ugv_link, args.uav_link)
+    any_mavlink = "mavlink" in links.values()
+    realtime = args.realtime or any_mavlink
     if args.resume is not None and realtime:
         raise cli.UsageError(f"--resume {args.resume}: only a lockstep game can be resumed")
     if args.master_template and args.uav_link != "mavlink":
         raise cli.UsageError("--master-template goes with --uav-link mavlink")
     if args.master_template:
         expand_template(args.master_template, 0, 0)  # a bad template fails before anything starts
-    autopilots = _mavlink_plan(args, sc) if args.uav_link == "mavlink" and not args.master_template else []
-    if args.gcs and (args.uav_link != "mavlink" or args.master_template):
-        raise cli.UsageError("--gcs goes with --uav-link mavlink and the simulated autopilots "
+    if args.ugv_master_template:
+        expand_template(args.ugv_master_template, 0, 0)
+    autopilots = _mavlink_plan(args, sc, links) if any_mavlink else []
+    if args.autopilot != "ardupilot" and not any(links[u.id] == "mavlink" for u in sc.uavs):
+        raise cli.UsageError(f"--autopilot {args.autopilot}: no UAV flies through MAVLink (give --uav-link mavlink)",
+                             flag="--autopilot", value=args.autopilot)
+    if args.ugv_master_template and not any(links[u.id] == "mavlink" for u in sc.ugvs):
+        raise cli.UsageError("--ugv-master-template goes with --ugv-link mavlink", flag="--ugv-master-template",
+                             value=args.ugv_master_template)
+    if args.gcs and (not any_mavlink or args.master_template):
+        raise cli.UsageError("--gcs goes with --uav-link / --ugv-link mavlink and the simulated autopilots "
                              "(with SITL, give sim_vehicle.py/MAVProxy --out instead)", flag="--gcs", value=args.gcs)
     if args.foxglove is not None:
         fg_host, fg_port = parse_address(args.foxglove)
@@ -207,7 +234,7 @@ def main() -> int:
             router_argv += ["--insecure"] if router_cfg is None else ["--config", router_cfg]
             _wait_listening(kids.start("router", router_argv), args.router, out / "logs" / "router.log")
         sim_argv = ["-m", "sim", "serve", args.scenario, "--seed", str(args.seed), "--out", str(out),
-                    "--strategy", args.strategy, "--uav-link", args.uav_link, *zargs]
+                    "--strategy", args.strategy, "--uav-link", args.uav_link, "--ugv-link", args.ugv_link, *zargs]
         if realtime:
             sim_argv += ["--realtime", "--speed", str(args.speed)]
         else:
@@ -226,23 +253,21 @@ def main() -> int:
         for s in sc.sensors:
             kids.start(f"sensor-{s.id}", ["-m", "agents.sensor", "--id", str(s.id), *zargs, *durable,
                                           "--stats", str(stats / f"sensor-{s.id}.json")])
-        if args.uav_link == "mavlink" and args.master_template:
-            for inst, s in enumerate(sc.uavs):
-                master = expand_template(args.master_template, inst, s.id)
-                kids.start(f"bridge-{s.id}", ["-m", "bridge", "--id", str(s.id), "--master", master, *zargs,
-                                              "--scenario", args.scenario, "--speed", str(args.speed), *durable])
-        for sensor_id, sysid, port in autopilots:
-            # where SITL instance i would listen, MAV_SYSID 1 + i; the bridge follows its autopilot's id
-            outs = [a for g in args.gcs for a in ("--out", g)]
-            kids.start(f"autopilot-{sensor_id}", ["-m", "sim.autopilot", "--id", str(sensor_id), "--scenario",
-                                                  args.scenario, "--listen", f"tcp:127.0.0.1:{port}", "--sysid",
-                                                  str(sysid), "--speedup", str(args.speed), *outs],
-                       respawn=False)
-            kids.start(f"bridge-{sensor_id}", ["-m", "bridge", "--id", str(sensor_id), "--master",
-                                               f"tcp:127.0.0.1:{port}", "--target-system", str(sysid), *zargs,
-                                               "--scenario", args.scenario, "--speed", str(args.speed), *durable])
-            print(f"launch: UAV {sensor_id}: simulated ArduCopter sysid {sysid} on tcp:127.0.0.1:{port}"
-                  + "".join(f", out {g}" for g in args.gcs), flush=True)
+        for ap in autopilots:
+            # where SITL instance i would be, MAV_SYSID unique in the fleet; the bridge follows its autopilot's id
+            if ap.autopilot_argv:
+                outs = [a for g in args.gcs for a in ("--out", g)]
+                kids.start(f"autopilot-{ap.sensor_id}", ["-m", "sim.autopilot", "--id", str(ap.sensor_id),
+                                                         "--scenario", args.scenario, "--sysid", str(ap.sysid),
+                                                         "--speedup", str(args.speed), *ap.autopilot_argv, *outs],
+                           respawn=False)
+            kids.start(f"bridge-{ap.sensor_id}", ["-m", "bridge", "--id", str(ap.sensor_id), "--master", ap.master,
+                                                  "--autopilot", ap.family,
+                                                  *(["--target-system", str(ap.sysid)] if ap.autopilot_argv else []),
+                                                  *zargs,
+                                                  "--scenario", args.scenario, "--speed", str(args.speed), *durable])
+            print(f"launch: {ap.describe}" + ("".join(f", out {g}" for g in args.gcs) if ap.autopilot_argv else ""),
+                  flush=True)
         print(f"launch: {len(kids.procs)} processes for {sc.name} seed {args.seed} "
               f"({f'real time x{args.speed:g}' if realtime else 'lockstep'}, router {args.router}, "
               f"{'INSECURE' if creds_dir is None else 'identities in ' + str(creds_dir)}); logs in {out / 'logs'}",
@@ -306,24 +331,97 @@ def _security(args: argparse.Namespace, out: Path) -> tuple[Path | None, str | N
     return made.folder, str(made.router_config())
 
 
-def _mavlink_plan(args: argparse.Namespace, sc: scen.Scenario) -> list[tuple[int, int, int]]:
-    """(sensor id, MAVLink sysid, TCP port) of every simulated autopilot; refuses a port in use."""
+@dataclass(frozen=True)
+class MavlinkVehicle:
+    """One sensor on MAVLink: its bridge's connection and, unless it is a SITL you started, its simulated autopilot."""
+
+    sensor_id: int
+    sysid: int
+    family: str                        # the bridge's --autopilot: "ardupilot" | "px4"
+    master: str                        # the bridge's --master
+    autopilot_argv: tuple[str, ...]    # sim.autopilot's flags (empty: a SITL you started)
+    describe: str
+
+
+def _udp_port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+            return True
+        except OSError:
+            return False
+
+
+def _mavlink_plan(args: argparse.Namespace, sc: scen.Scenario, links: dict[int, str]) -> list[MavlinkVehicle]:
+    """Every sensor on MAVLink: its simulated autopilot (or SITL template) and bridge; refuses a port in use.
+
+    UAV instance i (i-th UAV on MAVLink... by its index among the UAVs) is ArduCopter on TCP base + 10 i or
+    PX4 on UDP; a UGV is ArduRover on TCP base + 10 (sysid - 1), SITL instance sysid - 1.
+    """
     for g in args.gcs:
         try:
             ardupilot.parse_udp_peer(g, "--gcs")
         except ardupilot.EndpointError as exc:
             raise cli.UsageError(str(exc), flag="--gcs", value=g) from None
     base = args.mavlink_base_port
-    uavs = list(sc.uavs)
-    if not 0 < base or ardupilot.sitl_port(max(len(uavs) - 1, 0), base) > 65535:
+    n = len(sc.sensors)
+    if not 0 < base or ardupilot.sitl_port(max(n - 1, 0), base) > 65535:
         raise cli.UsageError(f"--mavlink-base-port {base}: expected a port such that {base} + 10 * i <= 65535 "
-                             f"for the {len(uavs)} UAVs", flag="--mavlink-base-port", value=base)
-    plan = [(s.id, sc.mavlink_sysid(s.id), ardupilot.sitl_port(i, base)) for i, s in enumerate(uavs)]
-    for sensor_id, _, port in plan:
-        if not _port_free(f"tcp/127.0.0.1:{port}"):
-            raise cli.UsageError(f"--mavlink-base-port {base}: port {port} (UAV {sensor_id}'s autopilot) is in use "
-                                 "on 127.0.0.1 (a SITL or another game? pass another --mavlink-base-port)",
-                                 flag="--mavlink-base-port", value=port)
+                             f"for the {n} sensors", flag="--mavlink-base-port", value=base)
+    px4_base = args.px4_base_port
+    if not 0 < px4_base or px4_base + 40 + n > 65535:
+        raise cli.UsageError(f"--px4-base-port {px4_base}: expected a port such that {px4_base} + 40 + i <= 65535",
+                             flag="--px4-base-port", value=px4_base)
+    plan: list[MavlinkVehicle] = []
+    for i, s in enumerate(sc.uavs):
+        if links[s.id] != "mavlink":
+            continue
+        sysid = sc.mavlink_sysid(s.id)
+        if args.master_template:
+            master = expand_template(args.master_template, i, s.id)
+            plan.append(MavlinkVehicle(s.id, sysid, args.autopilot, master, (),
+                                       f"UAV {s.id}: bridge to {master} (your autopilot, sysid {sysid})"))
+        elif args.autopilot == "px4":
+            remote, local = px4_base + i, px4_base + 40 + i
+            for port in (remote, local):
+                if not _udp_port_free(port):
+                    raise cli.UsageError(f"--px4-base-port {px4_base}: UDP port {port} (UAV {s.id}'s PX4 link) is in "
+                                         "use on 127.0.0.1 (a PX4 SITL or another game? pass another "
+                                         "--px4-base-port)", flag="--px4-base-port", value=port)
+            plan.append(MavlinkVehicle(s.id, sysid, "px4", f"udpin:127.0.0.1:{remote}",
+                                       ("--personality", "px4", "--instance", str(i), "--udp-remote-base",
+                                        str(px4_base)),
+                                       f"UAV {s.id}: simulated PX4 sysid {sysid} on udp:127.0.0.1:{local} -> "
+                                       f"udp:127.0.0.1:{remote}"))
+        else:
+            port = ardupilot.sitl_port(i, base)
+            plan.append(MavlinkVehicle(s.id, sysid, "ardupilot", f"tcp:127.0.0.1:{port}",
+                                       ("--listen", f"tcp:127.0.0.1:{port}"),
+                                       f"UAV {s.id}: simulated ArduCopter sysid {sysid} on tcp:127.0.0.1:{port}"))
+    for s in sc.ugvs:
+        if links[s.id] != "mavlink":
+            continue
+        sysid = sc.mavlink_sysid(s.id)
+        inst = sysid - 1
+        if args.ugv_master_template:
+            master = expand_template(args.ugv_master_template, inst, s.id)
+            plan.append(MavlinkVehicle(s.id, sysid, "ardupilot", master, (),
+                                       f"UGV {s.id}: bridge to {master} (your rover, sysid {sysid})"))
+            continue
+        port = ardupilot.sitl_port(inst, base)
+        if port > 65535:
+            raise cli.UsageError(f"--mavlink-base-port {base}: UGV {s.id}'s port {port} is above 65535",
+                                 flag="--mavlink-base-port", value=base)
+        plan.append(MavlinkVehicle(s.id, sysid, "ardupilot", f"tcp:127.0.0.1:{port}",
+                                   ("--personality", "ardurover", "--listen", f"tcp:127.0.0.1:{port}"),
+                                   f"UGV {s.id}: simulated ArduRover sysid {sysid} on tcp:127.0.0.1:{port}"))
+    for v in plan:
+        port_s = v.master.rpartition(":")[2]
+        if v.autopilot_argv and v.master.startswith("tcp:") and not _port_free(f"tcp/127.0.0.1:{port_s}"):
+            what = "UAV" if not sc.sensor(v.sensor_id).is_ugv else "UGV"
+            raise cli.UsageError(f"--mavlink-base-port {base}: port {port_s} ({what} {v.sensor_id}'s autopilot) is "
+                                 "in use on 127.0.0.1 (a SITL or another game? pass another --mavlink-base-port)",
+                                 flag="--mavlink-base-port", value=int(port_s))
     return plan
 
 
@@ -335,7 +433,8 @@ def _write_launch(out: Path, args: argparse.Namespace, realtime: bool, creds_dir
     out.mkdir(parents=True, exist_ok=True)
     (out / LAUNCH_FILE).write_text(json.dumps({
         "scenario": str(Path(args.scenario).resolve()), "seed": args.seed, "strategy": args.strategy,
-        "game": args.game, "uav_link": args.uav_link, "realtime": realtime, "insecure": creds_dir is None,
+        "game": args.game, "uav_link": args.uav_link, "ugv_link": args.ugv_link, "realtime": realtime,
+        "insecure": creds_dir is None,
         "credentials": str(Path(creds_dir).resolve()) if creds_dir else None, "no_gif": bool(args.no_gif),
         "no_fsync": bool(args.no_fsync)},
         indent=2) + "\n")

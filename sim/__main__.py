@@ -72,6 +72,8 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--out", type=Path, help="write the run folder here at game over")
     cli.add_strategy_arg(serve, help="told to agents that join")
     serve.add_argument("--uav-link", choices=("sim", "mavlink"), default="sim")
+    serve.add_argument("--ugv-link", choices=("sim", "mavlink"), default="sim",
+                       help="mavlink: UGVs without their own scenario link are driven by bridges, not by sim")
     serve.add_argument("--realtime", action="store_true", help="pace ticks by the wall clock (no barrier)")
     serve.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
     serve.add_argument("--wait-nodes", type=float, default=60.0, metavar="S",
@@ -283,7 +285,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if not args.speed > 0:
         raise cli.UsageError(f"--speed {args.speed}: expected a positive factor")
     cfg = ServeConfig(scenario=sc, game=args.game, seed=args.seed, strategy=args.strategy, uav_link=args.uav_link,
-                      realtime=args.realtime, speed=args.speed, wait_nodes_s=args.wait_nodes, settle_s=args.settle,
+                      ugv_link=args.ugv_link, realtime=args.realtime, speed=args.speed,
+                      wait_nodes_s=args.wait_nodes, settle_s=args.settle,
                       out=args.out, gif=not args.no_gif, checkpoint_dir=args.checkpoint_dir, resume=args.resume,
                       fsync=not args.no_fsync)
     if args.resume and not args.checkpoint_dir:

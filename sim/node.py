@@ -75,8 +75,11 @@ def side_walls(scenario: Scenario) -> list[np.ndarray]:
     return [np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]) for x0, y0, x1, y1 in boxes]
 
 
-def build_world(scenario: Scenario, seed: int, uav_link: str = "sim") -> World:
+def build_world(scenario: Scenario, seed: int, uav_link: str = "sim", ugv_link: str = "sim") -> World:
     """Map a scenario onto a :class:`World`.
+
+    A sensor whose link (``Scenario.links``: its own ``link``, else ``ugv_link`` / ``uav_link``)
+    is ``"mavlink"`` is externally driven: its autopilot moves it, sim only takes its pose.
 
     Target ``j`` is spawned from its own stream (``protocol.rng.target_stream``), which then
     drives its maneuvers: its whole path is fixed by the seed, whatever the sensors do.
@@ -86,6 +89,7 @@ def build_world(scenario: Scenario, seed: int, uav_link: str = "sim") -> World:
                           maneuver_interval_s=tuple(t.maneuver_interval_s), turn_max_rad=t.turn_max_rad)
     obstacles = scenario.obstacle_arrays()
     arrivals = arrival_times(scenario, seed)
+    links = scenario.links(ugv_link, uav_link)
     targets, streams = [], []
     for j in range(t.count):
         stream = rng.target_stream(scenario.game.seed, seed, j)
@@ -97,11 +101,12 @@ def build_world(scenario: Scenario, seed: int, uav_link: str = "sim") -> World:
         streams.append(stream)
     ugvs = [UgvSpec(sensor_id=s.id, x_m=s.x_m, y_m=s.y_m, theta_rad=s.heading_rad,
                     platform_xy=np.asarray(s.polygon, dtype=float),  # a UGV always has one (scenario check)
-                    v_max_mps=s.v_max_mps, omega_max_radps=s.omega_max_radps, fov_radius_m=s.fov_radius_m)
+                    v_max_mps=s.v_max_mps, omega_max_radps=s.omega_max_radps, fov_radius_m=s.fov_radius_m,
+                    externally_driven=(links[s.id] == "mavlink"))
             for s in scenario.ugvs]
     uavs = [UavSpec(sensor_id=s.id, x_m=s.x_m, y_m=s.y_m, alt_m=s.altitude_m, v_max_mps=s.v_max_mps,
                     accel_max_mps2=s.accel_max_mps2, fov_radius_m=s.fov_radius_m, climb_rate_mps=s.climb_rate_mps,
-                    externally_driven=(uav_link == "mavlink"))
+                    externally_driven=(links[s.id] == "mavlink"))
             for s in scenario.uavs]
     g, sn = scenario.game, scenario.sensing
     return World(scenario.aoi.size_m, obstacles + side_walls(scenario), targets, ugvs, uavs, g.capture_radius_m,
@@ -123,13 +128,17 @@ class SimNode:
     #: rebuilt by the constructor, not checkpointed (protocol.checkpoint; ``deploy.launch --resume``)
     CHECKPOINT_DERIVED = ("scenario", "world.obstacles_geom")
 
-    def __init__(self, scenario: Scenario, seed: int, uav_link: str = "sim") -> None:
-        if uav_link not in UAV_LINKS:
-            raise ValueError(f"uav_link: expected one of {UAV_LINKS}, got {uav_link!r}")
+    def __init__(self, scenario: Scenario, seed: int, uav_link: str = "sim", ugv_link: str = "sim") -> None:
+        for name, link in (("uav_link", uav_link), ("ugv_link", ugv_link)):
+            if link not in UAV_LINKS:
+                raise ValueError(f"{name}: expected one of {UAV_LINKS}, got {link!r}")
         self.scenario = scenario
         self.seed = int(seed)
         self.uav_link = uav_link
-        self.world = build_world(scenario, seed, uav_link)
+        self.ugv_link = ugv_link
+        #: the sensors an autopilot moves (their poses come from their bridges, never from sim)
+        self._mavlink = {sid for sid, link in scenario.links(ugv_link, uav_link).items() if link == "mavlink"}
+        self.world = build_world(scenario, seed, uav_link, ugv_link)
         self.dt_s = scenario.game.dt_s
         self.seq = 0
         self.over = False
@@ -165,15 +174,21 @@ class SimNode:
             msg = env.msg
             if sid is None or env.src == SIM:
                 continue
-            if isinstance(msg, Cmd) and msg.sensor_id == sid and sid in self._ugv_ids:
+            if isinstance(msg, Cmd) and msg.sensor_id == sid and sid in self._ugv_ids and sid not in self._mavlink:
                 cmds[sid] = (msg.v_mps, msg.omega_radps)
-            elif isinstance(msg, Plan) and msg.sensor_id == sid and sid in self._uav_ids and self.uav_link == "sim":
+            elif (isinstance(msg, Plan) and msg.sensor_id == sid and sid in self._uav_ids
+                  and sid not in self._mavlink):
                 self._plans[sid] = _UavPlan(list(msg.waypoints), 0)
-            elif isinstance(msg, Pose) and msg.sensor_id == sid and msg.source == "mavlink" and sid in self._uav_ids:
-                if self.uav_link == "mavlink" and msg.t_s >= self._last_pose_t.get(sid, -math.inf):
+            elif isinstance(msg, Pose) and msg.sensor_id == sid and msg.source == "mavlink" and sid in self._mavlink:
+                # a pose stamped ahead of the game (a bridge stamps with its own clock until its first
+                # Tick) would hold back every later one: only poses up to the present count
+                if self._last_pose_t.get(sid, -math.inf) <= msg.t_s <= self.world.t_s + 2.0 * self.dt_s:
                     self._last_pose_t[sid] = msg.t_s
                     x, y = self._clamp(msg.x_m, msg.y_m)
-                    self.world.set_uav_pose(sid, x, y, msg.alt_m)
+                    if sid in self._ugv_ids:   # captures are judged on the pose the rover reports
+                        self.world.set_ugv_pose(sid, x, y, msg.heading_rad, msg.speed_mps)
+                    else:
+                        self.world.set_uav_pose(sid, x, y, msg.alt_m)
             elif isinstance(msg, Assignment) and msg.mode == "deploy" and msg.sensor_id == sid:
                 self._deploy(sid, msg)
         goals = self._uav_goals()
@@ -196,17 +211,19 @@ class SimNode:
             return
         self._deployed.add(sid)
         x, y = self._clamp(msg.goal_x_m, msg.goal_y_m)
+        if sid in self._mavlink:
+            return   # an autopilot's vehicle drives (flies) there itself
         if sid in self._ugv_ids:
             self.world.teleport_ugv(sid, x, y, self.scenario.sensor(sid).heading_rad)
-        elif self.uav_link == "sim":
+        else:
             self.world.teleport_uav(sid, x, y, self._uav_alt[sid])
 
     def _uav_goals(self) -> dict[int, tuple[float, float]]:
-        if self.uav_link != "sim":
-            return {}
         goals = {}
         state = self.world.uav_state
         for row, sid in enumerate(self.world.uav_ids):
+            if int(sid) in self._mavlink:
+                continue
             plan = self._plans[int(sid)]
             if not plan.waypoints:
                 continue
@@ -230,13 +247,15 @@ class SimNode:
         t = round(self.seq * self.dt_s, 9)
         out: list[Outgoing] = []
         for row, sid in enumerate(w.ugv_ids):
+            if int(sid) in self._mavlink:
+                continue   # its bridge publishes its pose
             x, y, th = w.ugv_pose[row]
             v = float(abs(w.ugv_speed_mps[row]))
             out.append((keys.sensor(int(sid), "pose"),
                         Pose(sensor_id=int(sid), t_s=t, x_m=float(x), y_m=float(y), heading_rad=float(th), alt_m=0.0,
                              speed_mps=v, source="sim")))
-        if self.uav_link == "sim":
-            for row, sid in enumerate(w.uav_ids):
+        for row, sid in enumerate(w.uav_ids):
+            if int(sid) not in self._mavlink:
                 x, y, alt, vx, vy = w.uav_state[row]
                 out.append((keys.sensor(int(sid), "pose"),
                             Pose(sensor_id=int(sid), t_s=t, x_m=float(x), y_m=float(y),

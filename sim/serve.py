@@ -70,6 +70,7 @@ class ServeConfig:
     seed: int = 1
     strategy: str = DEFAULT_STRATEGY  # told to agents that join
     uav_link: str = "sim"
+    ugv_link: str = "sim"
     realtime: bool = False
     speed: float = 1.0                # real-time speed factor (> 0)
     wait_nodes_s: float = 60.0        # how long to wait for fusion and every sensor before tick 0
@@ -195,7 +196,7 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
     """Run the sim process of a live game until game over; returns the exit status."""
     sc = cfg.scenario
     stop = StopFlag().install()
-    node = SimNode(sc, cfg.seed, uav_link=cfg.uav_link)
+    node = SimNode(sc, cfg.seed, uav_link=cfg.uav_link, ugv_link=cfg.ugv_link)
     bus = ZenohBus(cfg.game, node.name, opts)
     rec_lock = threading.Lock()
     inbox = Inbox()

@@ -69,7 +69,8 @@ class UgvSpec:
     """A ground sensor platform (captures; must avoid obstacles).
 
     ``platform_xy`` is the convex platform polygon ``A_i`` in the body frame
-    (centroid at the origin, x forward), shape (V, 2).
+    (centroid at the origin, x forward), shape (V, 2). ``externally_driven``: the pose comes
+    from a rover's autopilot through `World.set_ugv_pose`; `World.step` does not move it.
     """
 
     sensor_id: int
@@ -81,6 +82,7 @@ class UgvSpec:
     omega_max_radps: float
     fov_radius_m: float
     v_min_mps: float = 0.0
+    externally_driven: bool = False
 
     def __post_init__(self) -> None:
         poly = np.asarray(self.platform_xy, dtype=float)
@@ -286,6 +288,8 @@ class World:
         ]
         self._uav_goal = np.array([[s.x_m, s.y_m, s.alt_m] for s in ua], dtype=float).reshape(len(ua), 3)
         self._uav_external = np.array([s.externally_driven for s in ua], dtype=bool)
+        self._ugv_external = np.array([s.externally_driven for s in ug], dtype=bool)
+        self._ext_speed = np.zeros(len(ug))
         self.uav_distance_m = np.zeros(len(ua))
 
         self.game_over = False
@@ -460,6 +464,16 @@ class World:
         c.vel = np.zeros(3)
         self._uav_goal[i] = (x, y, z)
 
+    def set_ugv_pose(self, sensor_id: int, x_m: float, y_m: float, theta_rad: float,
+                     speed_mps: float = 0.0) -> None:
+        """Set a UGV pose from its rover's autopilot (an externally driven UGV; adds the displacement to its
+        distance). Captures are judged on this pose."""
+        i = self._row(self._ugv_row, sensor_id, "UGV")
+        x0, y0, _ = self.ugv_pose[i]
+        self.ugv_distance_m[i] += math.hypot(x_m - x0, y_m - y0)
+        self.ugv_pose[i] = (x_m, y_m, theta_rad)
+        self._ext_speed[i] = speed_mps
+
     def set_uav_pose(
         self, sensor_id: int, x_m: float, y_m: float, alt_m: float, vx_mps: float | None = None,
         vy_mps: float | None = None,
@@ -529,11 +543,11 @@ class World:
 
         # --- UGVs (eq. 1)
         if self.ugv_ids.size:
-            fresh = (self.t_s - self._cmd_t_s) < self.cmd_timeout_s - _TIME_TOL_S
+            fresh = ((self.t_s - self._cmd_t_s) < self.cmd_timeout_s - _TIME_TOL_S) & ~self._ugv_external
             v = np.where(fresh, np.clip(self._cmd[:, 0], self._v_lim[:, 0], self._v_lim[:, 1]), 0.0)
             w = np.where(fresh, np.clip(self._cmd[:, 1], -self._w_max, self._w_max), 0.0)
             moving = np.flatnonzero((v != 0.0) | (w != 0.0))
-            self.ugv_speed_mps[:] = v
+            self.ugv_speed_mps[:] = np.where(self._ugv_external, self._ext_speed, v)
             self.ugv_omega_radps[:] = w
             if moving.size:
                 x0, y0, th0 = self.ugv_pose[moving].T

@@ -701,9 +701,14 @@ class Sensor:
         "UGV: the platform's convex polygon [x, y] in the body frame (x forward, m); a UAV has none", default=None,
         check=ConvexPolygon())
     mavlink_sysid: int | None = setting(
-        "UAV: MAVLink system id of its autopilot (1-255; a ground station tells vehicles apart by it); "
-        "default 1 + the UAV's index among the scenario's UAVs, as SITL instance i would be given", default=None,
+        "MAVLink system id of its autopilot (1-255; a ground station tells vehicles apart by it); default "
+        "1 + the UAV's index among the scenario's UAVs, as SITL instance i would be given, and for a UGV "
+        "1 + the number of UAVs + its index among the UGVs", default=None,
         check=Range("a MAVLink system id in [1, 255]", lo=1, hi=255))
+    link: str | None = setting(
+        '"sim": sim moves this sensor; "mavlink": a bridge drives it through its autopilot (ArduRover for a UGV, '
+        'ArduCopter or PX4 for a UAV) and sim takes its pose from the bridge; default: deploy.launch\'s '
+        "--ugv-link / --uav-link", default=None, check=OneOf(("sim", "mavlink")))
     may_be_lost: bool = setting(
         "lockstep: the game may go on without this sensor if its process is lost (the clock stops waiting for it, "
         "as for a sensor destroyed in the field); false: the clock waits while it is away (restarted by "
@@ -721,9 +726,6 @@ class Sensor:
             raise where.key("polygon").error("missing (a UGV needs its platform polygon, body frame)")
         if self.platform == "uav" and self.polygon is not None:
             raise where.key("polygon").error("a UAV flies over obstacles and has no platform polygon", self.polygon)
-        if self.platform == "ugv" and self.mavlink_sysid is not None:
-            raise where.key("mavlink_sysid").error("a UGV has no autopilot (only a UAV takes mavlink_sysid)",
-                                                   self.mavlink_sysid)
         if self.platform == "uav" and self.altitude_m <= 0:
             raise where.key("altitude_m").error(
                 f"expected a positive flight altitude for a UAV, got {self.altitude_m}", self.altitude_m)
@@ -783,19 +785,18 @@ class Scenario:
                         f"vertex ({vx}, {vy}) is outside the AOI [0, {L}]", (vx, vy))
             obstacles.append(o if o.name else dataclasses.replace(o, name=f"obstacle-{j}"))
         seen: set[int] = set()
-        sysids: dict[int, int] = {}
+        sysids: dict[int, Sensor] = {}
         for j, s in enumerate(self.sensors):
             at = where.key("sensors").item(j)
             if s.id in seen:
                 raise at.key("id").error(f"duplicate id {s.id}", s.id)
             seen.add(s.id)
-            if not s.is_ugv:
-                sysid = s.mavlink_sysid if s.mavlink_sysid is not None else 1 + len(sysids)
-                if sysid in sysids:
-                    raise at.key("mavlink_sysid").error(
-                        f"MAVLink system id {sysid} is also UAV {sysids[sysid]}'s: a ground station would merge "
-                        "them into one vehicle", sysid)
-                sysids[sysid] = s.id
+            sysid = self._sysid_of(s)
+            if sysid in sysids:
+                raise at.key("mavlink_sysid").error(
+                    f"MAVLink system id {sysid} is also {sysids[sysid].platform.upper()} {sysids[sysid].id}'s: a "
+                    "ground station would merge them into one vehicle", sysid)
+            sysids[sysid] = s
             for axis in ("x_m", "y_m"):
                 v = getattr(s, axis)
                 if not 0 <= v <= L:
@@ -839,12 +840,24 @@ class Scenario:
         return tuple(s for s in self.sensors if not s.is_ugv)
 
     def mavlink_sysid(self, sensor_id: int) -> int:
-        """The MAVLink system id of UAV ``sensor_id``'s autopilot: its ``mavlink_sysid``, else 1 + its index
-        among the UAVs (SITL instance i's id in a game)."""
-        for i, s in enumerate(self.uavs):
+        """The MAVLink system id of sensor ``sensor_id``'s autopilot: its ``mavlink_sysid``, else 1 + its index
+        among the UAVs (SITL instance i's id in a game), or for a UGV 1 + the number of UAVs + its index among
+        the UGVs (unique across the fleet)."""
+        for s in self.sensors:
             if s.id == sensor_id:
-                return s.mavlink_sysid if s.mavlink_sysid is not None else 1 + i
-        raise KeyError(f"no UAV with sensor id {sensor_id}")
+                return self._sysid_of(s)
+        raise KeyError(f"no sensor with id {sensor_id}")
+
+    def _sysid_of(self, s: Sensor) -> int:
+        if s.mavlink_sysid is not None:
+            return s.mavlink_sysid
+        same = [u.id for u in self.sensors if u.is_ugv == s.is_ugv]
+        base = sum(1 for u in self.sensors if not u.is_ugv) if s.is_ugv else 0
+        return 1 + base + same.index(s.id)
+
+    def links(self, ugv_default: str = "sim", uav_default: str = "sim") -> dict[int, str]:
+        """Sensor id -> ``"sim"`` or ``"mavlink"``: each sensor's ``link``, else the default of its platform."""
+        return {s.id: s.link or (ugv_default if s.is_ugv else uav_default) for s in self.sensors}
 
     def obstacle_arrays(self) -> list[np.ndarray]:
         return [o.array() for o in self.obstacles]

@@ -555,6 +555,9 @@ class Px4Autopilot(SimAutopilot):
             return 3
         return 4 if self.mode == LAND else 2
 
+    def _fence_enabled(self) -> bool:
+        return self.cfg.fence is not None   # the AOI as a geofence (not a measured PX4 behaviour)
+
     def _fenced(self, p: np.ndarray) -> np.ndarray:
         f = self.cfg.fence
         if f is None:

@@ -71,7 +71,8 @@ def rover_params(cfg: AutopilotConfig) -> dict[str, tuple[float, int]]:
     lim = cfg.rover
     p: dict[str, tuple[float, int]] = {
         "ARMING_CHECK": (1.0, P_INT32), "CRUISE_SPEED": (lim.cruise_mps, P_REAL32),
-        "CRUISE_THROTTLE": (75.0, P_INT8), "FS_ACTION": (2.0, P_INT8), "FS_CRASH_CHECK": (0.0, P_INT8),
+        "CRUISE_THROTTLE": (75.0, P_INT8), "FENCE_ENABLE": (1.0 if cfg.fence is not None else 0.0, P_INT8),
+        "FENCE_MARGIN": (2.0, P_REAL32), "FS_ACTION": (2.0, P_INT8), "FS_CRASH_CHECK": (0.0, P_INT8),
         "FS_EKF_ACTION": (1.0, P_INT8), "FS_GCS_ENABLE": (0.0, P_INT8), "FS_GCS_TIMEOUT": (5.0, P_REAL32),
         "FS_THR_ENABLE": (1.0, P_INT8), "FS_TIMEOUT": (1.5, P_REAL32), "GUID_OPTIONS": (0.0, P_INT32),
         "INITIAL_MODE": (0.0, P_INT8), "LOIT_RADIUS": (2.0, P_REAL32), "MAV_GCS_SYSID": (255.0, P_INT16),

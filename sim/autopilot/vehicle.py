@@ -276,9 +276,12 @@ class Vehicle:
         p[2] = self.pos[2] + v[2] * abs(v[2]) / (2.0 * a)
         return self._fenced(p)
 
+    def _fence_enabled(self) -> bool:
+        return self.cfg.fence is not None and self.param("FENCE_ENABLE") >= 0.5
+
     def _fenced(self, p: np.ndarray) -> np.ndarray:
         f = self.cfg.fence
-        if f is None or self.param("FENCE_ENABLE") < 0.5:
+        if f is None or not self._fence_enabled():
             return p
         m = min(self.param("FENCE_MARGIN"), 0.25 * (f[2] - f[0]), 0.25 * (f[3] - f[1]))
         q = p.copy()
@@ -391,7 +394,7 @@ class Vehicle:
             self.copter.vel[2] = max(0.0, self.copter.vel[2])
         # fence: never leave the AOI square (stop at the fence)
         f = self.cfg.fence
-        if f is not None and self.param("FENCE_ENABLE") >= 0.5:
+        if f is not None and self._fence_enabled():
             for i, (lo, hi) in enumerate(((f[0], f[2]), (f[1], f[3]))):
                 if self.copter.pos[i] < lo or self.copter.pos[i] > hi:
                     self.copter.pos[i] = min(max(self.copter.pos[i], lo), hi)

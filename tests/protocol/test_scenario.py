@@ -292,12 +292,13 @@ def test_mavlink_sysid_defaults_to_one_plus_the_uav_index_and_can_be_set() -> No
     first_uav["mavlink_sysid"] = 42
     sc = scen.from_dict(raw, "paper.toml")
     assert [sc.mavlink_sysid(u.id) for u in sc.uavs] == [42, 2]
+    assert [sc.mavlink_sysid(u.id) for u in sc.ugvs] == [3, 4, 5, 6, 7, 8]   # after the UAVs, unique in the fleet
 
 
 @pytest.mark.parametrize(("where", "value", "message"), [
     ("uav0", 2, "MAVLink system id 2 is also UAV"),      # the second UAV's default is 2
     ("uav0", 0, "expected a MAVLink system id in [1, 255], got 0"),
-    ("ugv0", 3, "a UGV has no autopilot"),
+    ("ugv0", 1, "MAVLink system id 1 is also UGV 0"),    # unique across the fleet: the first UAV's default is 1
 ])
 def test_bad_mavlink_sysid_is_one_line(where: str, value: int, message: str) -> None:
     raw = paper_doc()

@@ -29,7 +29,7 @@ SMALL = ROOT / "deploy" / "scenarios" / "small.toml"
 
 
 def make(**kw) -> Px4Autopilot:
-    base = dict(frame=FRAME, start_x_m=30.0, start_y_m=30.0, timing=BootTiming.px4(),
+    base = dict(frame=FRAME, start_x_m=30.0, start_y_m=30.0, timing=BootTiming.px4(), fence=(0.0, 0.0, 60.0, 60.0),
                 limits=CopterLimits(v_max_mps=5.0, climb_rate_mps=3.0, accel_max_mps2=3.0))
     base.update(kw)
     ap = Px4Autopilot(AutopilotConfig(**base))

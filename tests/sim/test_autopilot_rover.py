@@ -31,7 +31,7 @@ FAST = BootTiming.scaled(2.0, 1.0)
 
 
 def make(**kw) -> RoverAutopilot:
-    base = dict(frame=FRAME, start_x_m=0.0, start_y_m=0.0, timing=FAST)
+    base = dict(frame=FRAME, start_x_m=0.0, start_y_m=0.0, timing=FAST, fence=(-100.0, -100.0, 100.0, 100.0))
     base.update(kw)
     ap = RoverAutopilot(AutopilotConfig(**base))
     ap.add_link(0)

@@ -1,0 +1,227 @@
+"""Whole games with the real fleet's autopilots: UGVs through ArduRover, UAVs through PX4.
+
+Real OS processes on 127.0.0.1 (router, sim, fusion, agents, bridges, simulated autopilots),
+real Zenoh, msgpack and pymavlink. The simulated ArduRover and PX4 are ``sim.autopilot``
+personalities; the same games run against real SITLs where their binaries are given
+(``ARDUROVER_SITL``, ``PX4_SITL``: see docs/fleet-games.md), skipped with the reason elsewhere.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from protocol.frames import GeoFrame
+from protocol.scenario import load
+from sim.record import read_record
+
+from .conftest import PAPER, ROOT, SMALL, free_port
+from .test_mavlink_game import free_base_port
+
+pytestmark = pytest.mark.slow  # whole games over real processes
+
+
+def free_px4_base(n: int) -> int:
+    """A UDP base port b with b + i and b + 40 + i free for i < n (PX4 SITL's layout, shifted)."""
+    for _ in range(50):
+        base = free_port()
+        if base + 40 + n > 65535:
+            continue
+        socks = []
+        try:
+            for port in [base + i for i in range(n)] + [base + 40 + i for i in range(n)]:
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise AssertionError("no free PX4 base port")
+
+
+def launch(scenario: Path, out: Path, seed: int, *extra: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    port = free_port()
+    n = len(load(scenario).sensors)
+    return subprocess.run([sys.executable, "-m", "deploy.launch", str(scenario), "--seed", str(seed),
+                           "--out", str(out), "--speed", "5", "--router", f"tcp/127.0.0.1:{port}",
+                           "--game", f"f{port}", "--no-gif", "--mavlink-base-port", str(free_base_port(n)),
+                           "--px4-base-port", str(free_px4_base(n)), *extra],
+                          cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def poses_by_sensor(run: Path) -> dict[int, list]:
+    out: dict[int, list] = {}
+    for rel, env, _ in read_record(run / "record.mcap"):
+        if rel.endswith("/pose"):
+            out.setdefault(env.msg.sensor_id, []).append(env.msg)
+    return out
+
+
+def captures_on_reported_poses(run: Path, radius_m: float) -> list[tuple[float, int, float]]:
+    """(t, capturer, distance of its last reported pose to the target's truth) for every capture."""
+    last_pose: dict[int, object] = {}
+    truth: dict[int, tuple[float, float]] = {}
+    found = []
+    for rel, env, _ in read_record(run / "record.mcap"):
+        m = env.msg
+        if rel.endswith("/pose") and m.t_s <= (max((p.t_s for p in last_pose.values()), default=0) + 5.0):
+            last_pose[m.sensor_id] = m
+        elif rel == "world/truth":
+            truth = {t.target_id: (t.x_m, t.y_m) for t in m.targets}
+        elif rel == "world/event" and m.kind == "capture":
+            p = last_pose[m.sensor_id]
+            tx, ty = truth[m.target_id]
+            found.append((m.t_s, m.sensor_id, math.hypot(p.x_m - tx, p.y_m - ty)))
+    return found
+
+
+@pytest.mark.serial  # a MAVLink game in real time
+def test_ugvs_on_simulated_ardurover_capture(tmp_path: Path) -> None:
+    out = tmp_path / "rovers"
+    r = launch(SMALL, out, 1, "--ugv-link", "mavlink")
+    assert r.returncode == 0, r.stdout + r.stderr
+    sc = load(SMALL)
+    for u in sc.ugvs:   # one simulated ArduRover per UGV, system ids after the UAV's (unique in the fleet)
+        assert f"UGV {u.id}: simulated ArduRover sysid {sc.mavlink_sysid(u.id)} on tcp:127.0.0.1:" in r.stdout
+    m = json.loads((out / "metrics.json").read_text())
+    g = m["game"]
+    assert g["end"] == "game_over" and g["captured"] >= 1, g
+    poses = poses_by_sensor(out)
+    for u in sc.ugvs:  # sim never moved them: every UGV pose came from its bridge
+        assert {p.source for p in poses[u.id]} == {"mavlink"}
+        assert max(p.speed_mps for p in poses[u.id]) <= u.v_max_mps + 0.05    # the rover keeps the UGV's top speed
+        assert max(math.hypot(p.x_m - u.x_m, p.y_m - u.y_m) for p in poses[u.id]) > 5.0   # and it drove
+    assert {p.source for p in poses[2]} == {"sim"}                           # the UAV stays in sim
+    caps = captures_on_reported_poses(out, sc.game.capture_radius_m)
+    assert caps and all(sid in {u.id for u in sc.ugvs} for _, sid, _ in caps)
+    # judged on the pose the rover reports: the capturer's last reported pose was within the capture radius
+    assert all(d < sc.game.capture_radius_m + 0.5 for _, _, d in caps), caps
+    assert all(t < sc.game.t_max_s for t, _, _ in caps)
+
+
+@pytest.mark.serial  # a MAVLink game in real time
+def test_px4_uav_and_a_rover_mixed_with_a_sim_ugv(tmp_path: Path) -> None:
+    text = SMALL.read_text().replace("id = 1\n", 'id = 1\nlink = "mavlink"\n', 1)   # only UGV 1 on ArduRover
+    scenario = tmp_path / "mixed.toml"
+    scenario.write_text(text)
+    sc = load(scenario)
+    assert sc.links() == {0: "sim", 1: "mavlink", 2: "sim"}
+    out = tmp_path / "mixed"
+    r = launch(scenario, out, 2, "--uav-link", "mavlink", "--autopilot", "px4")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "UAV 2: simulated PX4 sysid 1 on udp:127.0.0.1:" in r.stdout
+    assert "UGV 1: simulated ArduRover sysid 3 on tcp:127.0.0.1:" in r.stdout and "UGV 0:" not in r.stdout
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["game"]["end"] == "game_over" and m["game"]["captured"] >= 1, m["game"]
+    poses = poses_by_sensor(out)
+    assert {p.source for p in poses[0]} == {"sim"}
+    assert {p.source for p in poses[1]} == {"mavlink"} and {p.source for p in poses[2]} == {"mavlink"}
+    assert max(p.alt_m for p in poses[2]) > 10.0                      # the PX4 took off (OFFBOARD or AMSL takeoff)
+    assert "autopilot px4" in (out / "logs" / "bridge-2.log").read_text()
+
+
+def test_autopilot_without_a_mavlink_uav_is_one_line() -> None:
+    r = subprocess.run([sys.executable, "-m", "deploy.launch", str(SMALL), "--autopilot", "px4",
+                        "--router", f"tcp/127.0.0.1:{free_port()}"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert "--autopilot px4" in line and "--uav-link mavlink" in line
+
+
+@pytest.mark.serial
+@pytest.mark.skipif(os.environ.get("MTT_FLEET_PAPER") != "1",
+                    reason="the whole paper.toml fleet game takes minutes: MTT_FLEET_PAPER=1 (make fleet-paper)")
+def test_paper_fleet_rovers_and_px4(tmp_path: Path) -> None:
+    out = tmp_path / "paper"
+    r = launch(PAPER, out, 1, "--ugv-link", "mavlink", "--uav-link", "mavlink", "--autopilot", "px4",
+               timeout=3000)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["game"]["captured"] >= 1, m["game"]
+    poses = poses_by_sensor(out)
+    assert all({p.source for p in ps} == {"mavlink"} for ps in poses.values())
+
+
+# --------------------------------------------------------------------------- real SITLs, where given
+def _sitl(var: str) -> str:
+    path = os.environ.get(var, "")
+    if not path or not (shutil.which(path) or Path(path).is_file()):
+        pytest.skip(f"{var} is not set to a SITL binary (see docs/fleet-games.md): the real-SITL game is skipped")
+    return path
+
+
+@pytest.mark.serial
+def test_small_game_on_real_px4_sih(tmp_path: Path) -> None:
+    px4 = _sitl("PX4_SITL")
+    sc = load(SMALL)
+    procs = []
+    try:
+        for i, _ in enumerate(sc.uavs):
+            work = tmp_path / f"px4-{i}"
+            work.mkdir()
+            env = dict(os.environ, PX4_SIM_MODEL="sihsim_quadx", PX4_HOME_LAT=str(sc.aoi.origin.lat_deg),
+                       PX4_HOME_LON=str(sc.aoi.origin.lon_deg), PX4_HOME_ALT=str(sc.aoi.origin.alt_m))
+            log = open(work / "px4.log", "wb")
+            procs.append(subprocess.Popen([px4, "-i", str(i), "-d"], cwd=work, env=env, stdout=log,
+                                          stderr=subprocess.STDOUT))
+            log.close()
+        out = tmp_path / "real-px4"
+        r = launch(SMALL, out, 1, "--uav-link", "mavlink", "--autopilot", "px4",
+                   "--master-template", "udpin:127.0.0.1:{14540+i}", timeout=1200)
+        assert r.returncode == 0, r.stdout + r.stderr
+        m = json.loads((out / "metrics.json").read_text())
+        assert m["game"]["end"] == "game_over" and m["game"]["captured"] >= 1, m["game"]
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(20)
+
+
+@pytest.mark.serial
+def test_small_game_on_real_ardurover_sitl(tmp_path: Path) -> None:
+    rover = _sitl("ARDUROVER_SITL")
+    sc = load(SMALL)
+    procs = []
+    base = free_base_port(len(sc.sensors))
+    try:
+        for u in sc.ugvs:
+            inst = sc.mavlink_sysid(u.id) - 1
+            lat, lon = _latlon(sc, u.x_m, u.y_m)
+            heading = (90.0 - math.degrees(u.heading_rad)) % 360.0
+            work = tmp_path / f"rover-{u.id}"
+            work.mkdir()
+            log = open(work / "sitl.log", "wb")
+            defaults = os.environ.get("ARDUROVER_DEFAULTS")   # rover.parm,rover-skid.parm of your checkout
+            procs.append(subprocess.Popen([rover, "--model", "rover-skid", "-I", str(inst), "--base-port",
+                                           str(base), "--sysid", str(inst + 1), "-w", "--home",
+                                           f"{lat},{lon},{sc.aoi.origin.alt_m},{heading}",
+                                           *(["--defaults", defaults] if defaults else [])],
+                                          cwd=work, stdout=log, stderr=subprocess.STDOUT))
+            log.close()
+        out = tmp_path / "real-rover"
+        r = launch(SMALL, out, 1, "--ugv-link", "mavlink", "--ugv-master-template",
+                   f"tcp:127.0.0.1:{{{base}+10*i}}", timeout=1200)
+        assert r.returncode == 0, r.stdout + r.stderr
+        m = json.loads((out / "metrics.json").read_text())
+        assert m["game"]["end"] == "game_over" and m["game"]["captured"] >= 1, m["game"]
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(20)
+
+
+def _latlon(sc, x: float, y: float) -> tuple[float, float]:
+    lat7, lon7 = GeoFrame.from_origin(sc.aoi.origin).aoi_to_latlon_e7(x, y)
+    return lat7 * 1e-7, lon7 * 1e-7

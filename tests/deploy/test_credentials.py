@@ -57,7 +57,8 @@ def creds(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_every_process_gets_an_identity_and_a_certificate(creds: Path) -> None:
-    names = {"sim", "fusion", "viz", "sensor-0", "sensor-1", "sensor-2", "bridge-2", "router"}
+    # a bridge identity for every sensor: UGVs may drive through ArduRover (deploy.launch --ugv-link mavlink)
+    names = {"sim", "fusion", "viz", "sensor-0", "sensor-1", "sensor-2", "bridge-0", "bridge-1", "bridge-2", "router"}
     assert {p.name for p in creds.iterdir() if p.is_dir()} == names
     ca = x509.load_pem_x509_certificate((creds / "ca.pem").read_bytes())
     passwords = set()

@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed-stamp
 SEED   ?= 1
 PYTEST_ARGS ?=
 
-.PHONY: demo test test-fast lint play live batch bench venv clean
+.PHONY: demo test test-fast lint play live fleet-paper batch bench venv clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -52,6 +52,14 @@ FOXGLOVE ?= 127.0.0.1:8765
 live: $(STAMP)
 	$(PY) -m deploy.launch deploy/scenarios/paper.toml --seed $(SEED) --out runs/live-$(SEED) --realtime --speed 2 \
 		--foxglove $(FOXGLOVE) --foxglove-linger 120
+
+# the paper game with the whole fleet on MAVLink: six UGVs on simulated ArduRover, two UAVs on simulated
+# PX4 (docs/fleet-games.md), at real time x $(FLEET_SPEED); then its slow test, which asserts on the outcome
+FLEET_SPEED ?= 3
+fleet-paper: $(STAMP)
+	$(PY) -m deploy.launch deploy/scenarios/paper.toml --seed $(SEED) --out runs/fleet-paper-$(SEED) \
+		--ugv-link mavlink --uav-link mavlink --autopilot px4 --speed $(FLEET_SPEED) --no-gif
+	MTT_FLEET_PAPER=1 $(PY) -m pytest tests/integration/test_fleet_games.py -k paper -p no:cacheprovider
 
 batch: $(STAMP)
 	$(PY) -m sim batch deploy/scenarios/paper.toml --seeds 20 --strategy paper,static,lawnmower,random \

@@ -45,6 +45,7 @@ class RoverLimits:
     pivot_rate_radps: float = math.radians(60.0)    # WP_PIVOT_RATE
     lateral_accel_mps2: float = 0.8                 # turn rate while driving <= a_lat / v (recorded ~27 deg/s at 1.6)
     steer_gain_per_s: float = 2.5                   # heading error -> turn rate
+    yaw_accel_radps2: float = math.radians(60.0)    # turn-rate ramp (recorded pivots: 68 deg in 2.1 s, 84 in 2.6)
     pivot_done_rad: float = math.radians(6.0)       # a pivot ends within this of the bearing
 
 
@@ -78,6 +79,8 @@ class SkidRover:
         if self.pos.shape == (2,):
             self.pos = np.array([self.pos[0], self.pos[1], 0.0])
         self._blocked = None
+        self._last_rate = 0.0
+        self._prev_rate = 0.0
         if len(self.obstacles):
             polys = shapely.union_all([shapely.Polygon(np.asarray(o, dtype=float)) for o in self.obstacles])
             self._blocked = polys.buffer(max(self.footprint_m, 0.0)) if self.footprint_m > 0 else polys
@@ -98,9 +101,15 @@ class SkidRover:
         self.speed_mps += min(dv, lim.accel_mps2 * dt) if dv > 0 else max(dv, -lim.brake_mps2 * dt)
 
     def _turn_toward(self, err: float, dt: float, rate_max: float) -> None:
-        rate = max(-rate_max, min(rate_max, self.limits.steer_gain_per_s * err))
+        lim = self.limits
+        # the turn rate ramps at yaw_accel and can always stop on the bearing: |rate| <= sqrt(2 alpha |err|)
+        rate_max = min(rate_max, math.sqrt(2.0 * lim.yaw_accel_radps2 * abs(err)))
+        rate = max(-rate_max, min(rate_max, lim.steer_gain_per_s * err))
+        step = lim.yaw_accel_radps2 * dt
+        rate = max(self._prev_rate - step, min(self._prev_rate + step, rate))
         if abs(rate * dt) > abs(err):
             rate = err / dt
+        self._last_rate = rate
         self.yaw_rate_radps = rate
         self.yaw_rad = (self.yaw_rad + rate * dt) % (2 * math.pi)
 
@@ -110,6 +119,7 @@ class SkidRover:
         (east, north) m/s, or (neither) brake to rest."""
         lim = self.limits
         cruise = min(lim.top_mps, lim.cruise_mps if speed_mps is None else speed_mps)
+        self._prev_rate, self._last_rate = self._last_rate, 0.0   # a step without a turn stops turning
         self.yaw_rate_radps = 0.0
         if velocity is not None:
             v = float(np.hypot(velocity[0], velocity[1]))

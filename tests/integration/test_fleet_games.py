@@ -142,7 +142,8 @@ def test_autopilot_without_a_mavlink_uav_is_one_line() -> None:
 
 @pytest.mark.serial
 @pytest.mark.skipif(os.environ.get("MTT_FLEET_PAPER") != "1",
-                    reason="the whole paper.toml fleet game takes minutes: MTT_FLEET_PAPER=1 (make fleet-paper)")
+                    reason="the whole paper.toml fleet game (27 processes) is kept out of the suite's time: "
+                           "MTT_FLEET_PAPER=1 or make fleet-paper")
 def test_paper_fleet_rovers_and_px4(tmp_path: Path) -> None:
     out = tmp_path / "paper"
     r = launch(PAPER, out, 1, "--ugv-link", "mavlink", "--uav-link", "mavlink", "--autopilot", "px4",
@@ -168,13 +169,15 @@ def test_small_game_on_real_px4_sih(tmp_path: Path) -> None:
     sc = load(SMALL)
     procs = []
     try:
-        for i, _ in enumerate(sc.uavs):
+        etc = Path(px4).resolve().parent.parent / "etc"   # build/px4_sitl_default/{bin/px4,etc}
+        for i, u in enumerate(sc.uavs):   # one SIH process per UAV, home at its scenario position
             work = tmp_path / f"px4-{i}"
             work.mkdir()
-            env = dict(os.environ, PX4_SIM_MODEL="sihsim_quadx", PX4_HOME_LAT=str(sc.aoi.origin.lat_deg),
-                       PX4_HOME_LON=str(sc.aoi.origin.lon_deg), PX4_HOME_ALT=str(sc.aoi.origin.alt_m))
+            lat, lon = _latlon(sc, u.x_m, u.y_m)
+            env = dict(os.environ, PX4_SIM_MODEL="sihsim_quadx", PX4_HOME_LAT=str(lat), PX4_HOME_LON=str(lon),
+                       PX4_HOME_ALT=str(sc.aoi.origin.alt_m))
             log = open(work / "px4.log", "wb")
-            procs.append(subprocess.Popen([px4, "-i", str(i), "-d"], cwd=work, env=env, stdout=log,
+            procs.append(subprocess.Popen([px4, "-i", str(i), "-d", str(etc)], cwd=work, env=env, stdout=log,
                                           stderr=subprocess.STDOUT))
             log.close()
         out = tmp_path / "real-px4"

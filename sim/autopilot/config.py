@@ -71,7 +71,7 @@ class BootTiming:
     @classmethod
     def ardurover(cls) -> BootTiming:
         """The measured ArduRover SITL milestones (GPS 10 s, origin 19.9 s, GUIDED armable 42.9 s)."""
-        return cls(gps_s=10.0, home_s=19.9, ekf_s=42.9, gyro_s=24.1)
+        return cls(gps_s=10.0, home_s=19.9, ekf_s=42.9, gyro_s=23.9)
 
     @classmethod
     def px4(cls) -> BootTiming:

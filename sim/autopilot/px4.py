@@ -108,6 +108,11 @@ PX4_DEFAULT_RATES_HZ: dict[int, float] = {
 }
 
 
+#: PROTOCOL_VERSION and CURRENT_MODE: PX4 sends them, pymavlink's dialect cannot encode them; their
+#: requests are accepted as PX4 accepts them (recorded ACK 0), and nothing is sent
+UNENCODABLE = frozenset({300, 436})
+
+
 def int32_as_float(value: float) -> float:
     """An INT32 parameter as PX4 sends it: the int's four bytes in the float field (PARAM_ENCODE_BYTEWISE).
 
@@ -258,6 +263,8 @@ class Px4Autopilot(SimAutopilot):
 
     # ------------------------------------------------------------------ streams
     def _set_interval(self, link: int, msg_id: int, interval_us: float) -> int:
+        if msg_id in UNENCODABLE:
+            return int(M.MAV_RESULT_ACCEPTED)
         if interval_us == 0 and msg_id in PX4_DEFAULT_RATES_HZ and link in self.links:
             self.links[link].intervals[msg_id] = 1.0 / PX4_DEFAULT_RATES_HZ[msg_id]
             self.links[link].next_t[msg_id] = self.t
@@ -463,6 +470,9 @@ class Px4Autopilot(SimAutopilot):
             self.counters["commands"] += 1
             self._set_mode(LAND)
             return self._ack(link, msg, cmd, R.MAV_RESULT_ACCEPTED) + self._text(6, "Landing at current position")
+        if cmd == R.MAV_CMD_REQUEST_MESSAGE and int(p[0]) in UNENCODABLE:
+            self.counters["commands"] += 1
+            return self._ack(link, msg, cmd, R.MAV_RESULT_ACCEPTED)
         if cmd == R.MAV_CMD_GET_MESSAGE_INTERVAL:
             self.counters["commands"] += 1
             mid = int(p[0])
@@ -493,8 +503,9 @@ class Px4Autopilot(SimAutopilot):
     def _on_set_mode(self, link: int, msg: Any) -> list[Out]:
         if msg.target_system not in (0, self.cfg.sysid):
             return []
-        ok, out = self.mode_change(int(msg.custom_mode))   # works to system 0 too, and is ACKed (measured)
-        ack = M.MAVLink_command_ack_message(command=M.MAV_CMD_DO_SET_MODE, result=0 if ok else 1, progress=0,
+        cm = int(msg.custom_mode)   # works to system 0 too, is ACKed, and decodes like DO_SET_MODE (measured)
+        result, out = self._do_set_mode((float(msg.base_mode), float((cm >> 16) & 0xFF), float((cm >> 24) & 0xFF)))
+        ack = M.MAVLink_command_ack_message(command=M.MAV_CMD_DO_SET_MODE, result=result, progress=0,
                                             result_param2=0, target_system=msg.get_srcSystem(),
                                             target_component=msg.get_srcComponent())
         return [(link, ack)] + out

@@ -117,6 +117,7 @@ class RoverAutopilot(SimAutopilot):
         self.mode = INITIALISING
         self.yaw = self.rover.yaw_rad
         self.reached_sent = True
+        self.driven = False
         self.vel_warned = True
         self.text_id = 0
         self.last_target: np.ndarray | None = None
@@ -293,6 +294,7 @@ class RoverAutopilot(SimAutopilot):
         out = super()._set_target(np.array([target[0], target[1], 0.0]))
         self.last_target = self.target
         self.reached_sent = False
+        self.driven = False   # MISSION_ITEM_REACHED only after driving to it (none for a target where it stands)
         return out
 
     def _set_velocity(self, v: np.ndarray) -> None:
@@ -334,7 +336,9 @@ class RoverAutopilot(SimAutopilot):
             rtl_speed = self.param("RTL_SPEED")
             speed = rtl_speed if self.mode == RTL and rtl_speed > 0 else self._cruise()
             r.step(dt, target=None if tgt is None else tgt[:2], speed_mps=speed)
-            if (tgt is not None and self.mode == GUIDED and not self.reached_sent and r.speed_mps < 0.05
+            self.driven = self.driven or r.speed_mps > 0.2
+            if (tgt is not None and self.mode == GUIDED and not self.reached_sent and self.driven
+                    and r.speed_mps < 0.05
                     and math.hypot(tgt[0] - r.pos[0], tgt[1] - r.pos[1]) <= self.param("WP_RADIUS")):
                 self.reached_sent = True   # only for a target it stopped at (measured)
                 out.append((None, mavlink.MAVLink_mission_item_reached_message(0)))

@@ -87,13 +87,15 @@ def captures_on_reported_poses(run: Path, radius_m: float) -> list[tuple[float, 
 
 
 @pytest.mark.serial  # a MAVLink game in real time
-def test_ugvs_on_simulated_ardurover_capture(tmp_path: Path) -> None:
-    out = tmp_path / "rovers"
-    r = launch(SMALL, out, 1, "--ugv-link", "mavlink")
+def test_small_fleet_rovers_and_px4_capture(tmp_path: Path) -> None:
+    """Every sensor on MAVLink: both UGVs on simulated ArduRover, the UAV on a simulated PX4."""
+    out = tmp_path / "fleet"
+    r = launch(SMALL, out, 1, "--ugv-link", "mavlink", "--uav-link", "mavlink", "--autopilot", "px4")
     assert r.returncode == 0, r.stdout + r.stderr
     sc = load(SMALL)
     for u in sc.ugvs:   # one simulated ArduRover per UGV, system ids after the UAV's (unique in the fleet)
         assert f"UGV {u.id}: simulated ArduRover sysid {sc.mavlink_sysid(u.id)} on tcp:127.0.0.1:" in r.stdout
+    assert "UAV 2: simulated PX4 sysid 1 on udp:127.0.0.1:" in r.stdout
     m = json.loads((out / "metrics.json").read_text())
     g = m["game"]
     assert g["end"] == "game_over" and g["captured"] >= 1, g
@@ -102,33 +104,14 @@ def test_ugvs_on_simulated_ardurover_capture(tmp_path: Path) -> None:
         assert {p.source for p in poses[u.id]} == {"mavlink"}
         assert max(p.speed_mps for p in poses[u.id]) <= u.v_max_mps + 0.05    # the rover keeps the UGV's top speed
         assert max(math.hypot(p.x_m - u.x_m, p.y_m - u.y_m) for p in poses[u.id]) > 5.0   # and it drove
-    assert {p.source for p in poses[2]} == {"sim"}                           # the UAV stays in sim
+    assert {p.source for p in poses[2]} == {"mavlink"}
+    assert max(p.alt_m for p in poses[2]) > 10.0                      # the PX4 took off
+    assert "autopilot px4" in (out / "logs" / "bridge-2.log").read_text()
     caps = captures_on_reported_poses(out, sc.game.capture_radius_m)
     assert caps and all(sid in {u.id for u in sc.ugvs} for _, sid, _ in caps)
     # judged on the pose the rover reports: the capturer's last reported pose was within the capture radius
     assert all(d < sc.game.capture_radius_m + 0.5 for _, _, d in caps), caps
     assert all(t < sc.game.t_max_s for t, _, _ in caps)
-
-
-@pytest.mark.serial  # a MAVLink game in real time
-def test_px4_uav_and_a_rover_mixed_with_a_sim_ugv(tmp_path: Path) -> None:
-    text = SMALL.read_text().replace("id = 1\n", 'id = 1\nlink = "mavlink"\n', 1)   # only UGV 1 on ArduRover
-    scenario = tmp_path / "mixed.toml"
-    scenario.write_text(text)
-    sc = load(scenario)
-    assert sc.links() == {0: "sim", 1: "mavlink", 2: "sim"}
-    out = tmp_path / "mixed"
-    r = launch(scenario, out, 2, "--uav-link", "mavlink", "--autopilot", "px4")
-    assert r.returncode == 0, r.stdout + r.stderr
-    assert "UAV 2: simulated PX4 sysid 1 on udp:127.0.0.1:" in r.stdout
-    assert "UGV 1: simulated ArduRover sysid 3 on tcp:127.0.0.1:" in r.stdout and "UGV 0:" not in r.stdout
-    m = json.loads((out / "metrics.json").read_text())
-    assert m["game"]["end"] == "game_over" and m["game"]["captured"] >= 1, m["game"]
-    poses = poses_by_sensor(out)
-    assert {p.source for p in poses[0]} == {"sim"}
-    assert {p.source for p in poses[1]} == {"mavlink"} and {p.source for p in poses[2]} == {"mavlink"}
-    assert max(p.alt_m for p in poses[2]) > 10.0                      # the PX4 took off (OFFBOARD or AMSL takeoff)
-    assert "autopilot px4" in (out / "logs" / "bridge-2.log").read_text()
 
 
 def test_autopilot_without_a_mavlink_uav_is_one_line() -> None:

@@ -355,8 +355,9 @@ def _udp_port_free(port: int) -> bool:
 def _mavlink_plan(args: argparse.Namespace, sc: scen.Scenario, links: dict[int, str]) -> list[MavlinkVehicle]:
     """Every sensor on MAVLink: its simulated autopilot (or SITL template) and bridge; refuses a port in use.
 
-    UAV instance i (i-th UAV on MAVLink... by its index among the UAVs) is ArduCopter on TCP base + 10 i or
-    PX4 on UDP; a UGV is ArduRover on TCP base + 10 (sysid - 1), SITL instance sysid - 1.
+    The UAV of index i among the scenario's UAVs is instance i: ArduCopter on TCP base + 10 i, or PX4 on UDP
+    (from px4 base + 40 + i to px4 base + i); a UGV is ArduRover on TCP base + 10 (sysid - 1), SITL instance
+    sysid - 1, so that every ArduPilot vehicle of the fleet has its own port.
     """
     for g in args.gcs:
         try:

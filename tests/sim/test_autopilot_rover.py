@@ -237,7 +237,7 @@ def test_shell_serves_a_rover_over_tcp_with_unasked_telemetry() -> None:
         rx = M.MAVLink(None)
         rx.robust_parsing = True
         got: list = []
-        end = time.monotonic() + 4.0
+        end = time.monotonic() + 2.5   # 10 s of the rover's clock at --speedup 4
         while time.monotonic() < end:
             try:
                 got += [m for m in rx.parse_buffer(c.recv(65536)) or [] if m.get_type() != "BAD_DATA"]

@@ -1,4 +1,4 @@
-"""Per-sensor links in sim (in process): a MAVLink sensor is never moved by sim, and its reported pose is its truth.
+"""Per-sensor links: sim never moves a MAVLink sensor, its reported pose is its truth; each autopilot's identity.
 
 The launched games with the simulated ArduRover and PX4 are tests/integration/test_fleet_games.py;
 here the rules that make them honest are checked on :class:`sim.node.SimNode` directly.
@@ -7,17 +7,25 @@ here the rules that make them honest are checked on :class:`sim.node.SimNode` di
 from __future__ import annotations
 
 import math
+import os
+import socket
+import subprocess
+import sys
+import time
 import tomllib
 
-import pytest
+os.environ.setdefault("MAVLINK20", "1")
 
-from protocol import keys
-from protocol.messages import Cmd, Envelope, Pose
-from protocol.scenario import ScenarioError, from_dict, load
-from sim.autopilot.config import AutopilotError
-from sim.autopilot.personality import PERSONALITIES, personality
-from sim.node import SimNode
-from tests.sim.autopilot.helpers import ROOT
+import pytest  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as M  # noqa: E402
+
+from protocol import keys  # noqa: E402
+from protocol.messages import Cmd, Envelope, Pose  # noqa: E402
+from protocol.scenario import ScenarioError, from_dict, load  # noqa: E402
+from sim.autopilot.config import AutopilotError  # noqa: E402
+from sim.autopilot.personality import PERSONALITIES, personality  # noqa: E402
+from sim.node import SimNode  # noqa: E402
+from tests.sim.autopilot.helpers import ROOT  # noqa: E402
 
 SMALL = ROOT / "deploy" / "scenarios" / "small.toml"
 
@@ -73,3 +81,45 @@ def test_personality_registry_and_bad_name() -> None:
     assert personality("ardurover").tcp_port(3) == 5790
     with pytest.raises(AutopilotError):
         personality("inav")
+
+
+def test_a_ground_station_sees_rovers_as_rovers_and_px4_as_px4() -> None:
+    """What ``deploy.launch --gcs`` gives each simulated autopilot (``--out``): its own identity on the wire."""
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(0.2)
+    port = gcs.getsockname()[1]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        tcp = s.getsockname()[1]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        udp_base = s.getsockname()[1] if s.getsockname()[1] + 40 < 65535 else 20000   # PX4's own link: unused
+    common = ["--scenario", str(SMALL), "--speedup", "4", "--out", f"udp:127.0.0.1:{port}"]
+    procs = [subprocess.Popen([sys.executable, "-m", "sim.autopilot", "--id", "0", "--personality", "ardurover",
+                               "--sysid", "2", "--listen", f"tcp:127.0.0.1:{tcp}", *common], cwd=ROOT,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT),
+             subprocess.Popen([sys.executable, "-m", "sim.autopilot", "--id", "2", "--personality", "px4",
+                               "--sysid", "1", "--instance", "0", "--udp-remote-base", str(udp_base), *common],
+                              cwd=ROOT,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)]
+    seen: dict[int, tuple[int, int]] = {}
+    try:
+        rx = M.MAVLink(None)
+        rx.robust_parsing = True
+        end = time.monotonic() + 20.0
+        while time.monotonic() < end and len(seen) < 2:
+            try:
+                data, _ = gcs.recvfrom(65536)
+            except TimeoutError:
+                continue
+            for m in rx.parse_buffer(data) or []:
+                if m.get_type() == "HEARTBEAT":
+                    seen[m.get_srcSystem()] = (m.type, m.autopilot)
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(10)
+        gcs.close()
+    assert seen == {2: (M.MAV_TYPE_GROUND_ROVER, M.MAV_AUTOPILOT_ARDUPILOTMEGA), 1: (M.MAV_TYPE_QUADROTOR,
+                                                                                   M.MAV_AUTOPILOT_PX4)}

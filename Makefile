@@ -11,7 +11,8 @@ LOCK   := requirements-lock.txt
 SEED   ?= 1
 PYTEST_ARGS ?=
 
-.PHONY: demo test test-fast test-latest suite lint check-lock lock play live batch bench venv clean field-rehearsal
+.PHONY: demo test test-fast test-latest suite lint check-lock lock play live fleet-paper batch bench venv clean \
+	field-rehearsal
 
 # one line and a non-zero exit when pyproject.toml and the lock disagree (CI runs it first)
 check-lock:
@@ -91,6 +92,14 @@ live: $(STAMP)
 	$(PY) -m deploy.launch deploy/scenarios/paper.toml --seed $(SEED) --out runs/live-$(SEED) --realtime --speed 2 \
 		--foxglove $(FOXGLOVE) --foxglove-linger 120
 
+# the paper game with the whole fleet on MAVLink: six UGVs on simulated ArduRover, two UAVs on simulated
+# PX4 (docs/fleet-games.md), at real time x $(FLEET_SPEED); then its slow test, which asserts on the outcome
+FLEET_SPEED ?= 3
+fleet-paper: $(STAMP)
+	$(PY) -m deploy.launch deploy/scenarios/paper.toml --seed $(SEED) --out runs/fleet-paper-$(SEED) \
+		--ugv-link mavlink --uav-link mavlink --autopilot px4 --speed $(FLEET_SPEED) --no-gif
+	MTT_FLEET_PAPER=1 $(PY) -m pytest tests/integration/test_fleet_games.py -k paper -p no:cacheprovider
+
 batch: $(STAMP)
 	$(PY) -m sim batch deploy/scenarios/paper.toml --seeds 20 --strategy paper,static,lawnmower,random \
 		--out runs/batch-paper --resume
@@ -103,7 +112,7 @@ SPEED ?= 4
 FIELD_ARGS ?=
 field-rehearsal: $(STAMP)
 	$(PY) -m deploy.launch deploy/scenarios/small.toml --seed $(SEED) --out runs/field-rehearsal-$(SEED) \
-		--world external --emulate-detectors --uav-link mavlink --speed $(SPEED) $(FIELD_ARGS)
+		--world external --emulate-detectors --ugv-link mavlink --uav-link mavlink --speed $(SPEED) $(FIELD_ARGS)
 
 bench: $(STAMP)
 	for b in bench/bench_*.py; do $(PY) $$b || exit 1; done

@@ -76,6 +76,8 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--out", type=Path, help="write the run folder here at game over")
     cli.add_strategy_arg(serve, help="told to agents that join")
     serve.add_argument("--uav-link", choices=("sim", "mavlink"), default="sim")
+    serve.add_argument("--ugv-link", choices=("sim", "mavlink"), default="sim",
+                       help="mavlink: UGVs without their own scenario link are driven by bridges, not by sim")
     serve.add_argument("--world", choices=("sim", "external"), default="sim",
                        help="sim: this process is the world (targets, sensing, captures); external: the clock and "
                             "the scenario alone, detections from the sensors' own detectors, captures declared "
@@ -299,7 +301,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if args.world == "external" and (args.checkpoint_dir or args.resume):
         raise cli.UsageError("--world external: a real-time game has no checkpoints (--checkpoint-dir, --resume)")
     cfg = ServeConfig(scenario=sc, game=args.game, seed=args.seed, strategy=args.strategy, uav_link=args.uav_link,
-                      realtime=args.realtime or args.world == "external", speed=args.speed, world=args.world,
+                      ugv_link=args.ugv_link, realtime=args.realtime or args.world == "external", speed=args.speed,
+                      world=args.world,
                       wait_nodes_s=args.wait_nodes, settle_s=args.settle,
                       out=args.out, gif=not args.no_gif, checkpoint_dir=args.checkpoint_dir, resume=args.resume,
                       fsync=not args.no_fsync)

@@ -38,9 +38,9 @@ from sim.world import Event, World
 RESOLVED = "declared_resolved"
 
 
-def vehicles_world(scenario: Scenario, seed: int, uav_link: str) -> World:
+def vehicles_world(scenario: Scenario, seed: int, uav_link: str, ugv_link: str = "sim") -> World:
     """The scenario's vehicles (as sim builds them) in a world with no targets and no sensing."""
-    full = build_world(scenario, seed, uav_link)
+    full = build_world(scenario, seed, uav_link, ugv_link)
     g = scenario.game
     return World(full.aoi_size_m, full.obstacles, [], full.ugv_specs, full.uav_specs, g.capture_radius_m,
                  g.capture_timeframe_s, g.t_max_s, rng=rng.world_stream(g.seed, seed), cmd_timeout_s=2.0 * g.dt_s,
@@ -50,9 +50,9 @@ def vehicles_world(scenario: Scenario, seed: int, uav_link: str) -> World:
 class ClockNode(SimNode):
     """The clock, the public events and the stand-in vehicles of a game whose world is outside."""
 
-    def __init__(self, scenario: Scenario, seed: int, uav_link: str = "sim") -> None:
-        super().__init__(scenario, seed, uav_link)
-        self.world = vehicles_world(scenario, seed, uav_link)
+    def __init__(self, scenario: Scenario, seed: int, uav_link: str = "sim", ugv_link: str = "sim") -> None:
+        super().__init__(scenario, seed, uav_link, ugv_link)
+        self.world = vehicles_world(scenario, seed, uav_link, ugv_link)
         self.declared_captures: dict[int, DeclaredEvent] = {}   # track id -> the UGV's declaration
         self.declared_escapes: dict[int, DeclaredEvent] = {}    # track id -> fusion's declaration
         self.rejected = 0                                       # declarations not taken (see _declared)

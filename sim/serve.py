@@ -71,6 +71,7 @@ class ServeConfig:
     seed: int = 1
     strategy: str = DEFAULT_STRATEGY  # told to agents that join
     uav_link: str = "sim"
+    ugv_link: str = "sim"
     realtime: bool = False
     speed: float = 1.0                # real-time speed factor (> 0)
     wait_nodes_s: float = 60.0        # how long to wait for fusion and every sensor before tick 0
@@ -206,8 +207,8 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
         raise ExternalWorldError("a game whose world is outside runs on the wall clock: give --realtime "
                                  "(lockstep needs a simulated world that waits for the nodes)")
     stop = StopFlag().install()
-    node = ClockNode(sc, cfg.seed, uav_link=cfg.uav_link) if cfg.world == "external" else SimNode(
-        sc, cfg.seed, uav_link=cfg.uav_link)
+    node = (ClockNode(sc, cfg.seed, uav_link=cfg.uav_link, ugv_link=cfg.ugv_link) if cfg.world == "external"
+            else SimNode(sc, cfg.seed, uav_link=cfg.uav_link, ugv_link=cfg.ugv_link))
     bus = ZenohBus(cfg.game, node.name, opts)
     rec_lock = threading.Lock()
     inbox = Inbox()

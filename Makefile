@@ -104,8 +104,9 @@ batch: $(STAMP)
 	$(PY) -m sim batch deploy/scenarios/paper.toml --seeds 20 --strategy paper,static,lawnmower,random \
 		--out runs/batch-paper --resume
 
-# a game with no sim world (docs/external-world.md): the UAVs on the simulated ArduCopter, the
-# emulated detector (its own process) as every sensor's camera, the clock at real time x SPEED;
+# a game with no sim world (docs/external-world.md): every vehicle on a simulated autopilot (UGVs
+# ArduRover, UAVs ArduCopter), the emulated detector (its own process) as every sensor's camera,
+# the clock at real time x SPEED;
 # captures declared by the UGVs, metrics.json from the detector's truth log
 # (FIELD_ARGS: more deploy.launch flags, e.g. --router tcp/127.0.0.1:7450 --mavlink-base-port 5860 beside another game)
 SPEED ?= 4

@@ -4,8 +4,9 @@
   example) feeds a sensor agent over ``sensor/<i>/observation``; the bad reports it also
   sends are dropped and counted by the agent, never trusted.
 * A field rehearsal: ``deploy.launch --world external --emulate-detectors`` plays a game
-  with no sim world (the emulated detector is its own process, the game never imports it)
-  and ends with captures, its metrics computed from the detector's truth log.
+  with no sim world, every vehicle on a simulated autopilot (the emulated detector is its
+  own process, the game never imports it), and ends with captures, its metrics computed
+  from the detector's truth log.
 """
 
 from __future__ import annotations
@@ -18,10 +19,11 @@ import time
 from pathlib import Path
 
 from protocol import scenario as scen
-from protocol.messages import Observation, SensorReport, Truth, WorldEvent
+from protocol.messages import Observation, Pose, SensorReport, Truth, WorldEvent
 from sim.record import read_record
 
 from .conftest import ROOT, SMALL, free_port, wait_for
+from .test_mavlink_game import free_base_port
 
 EXAMPLE = ROOT / "docs" / "observation.example.json"
 
@@ -99,11 +101,13 @@ def test_a_foreign_detector_feeds_a_sensor_and_its_bad_reports_are_dropped_and_c
 
 
 def test_a_field_rehearsal_with_no_sim_world_ends_with_captures(tmp_path: Path) -> None:
+    """Every vehicle on a simulated autopilot (UGVs on ArduRover, the UAV on ArduCopter), no world."""
     out = tmp_path / "run"
     port = free_port()
     t0 = time.monotonic()
     r = subprocess.run([sys.executable, "-m", "deploy.launch", str(SMALL), "--seed", "1", "--world", "external",
-                        "--emulate-detectors", "--speed", "4", "--out", str(out), "--router",
+                        "--emulate-detectors", "--ugv-link", "mavlink", "--uav-link", "mavlink", "--mavlink-base-port",
+                        str(free_base_port(3)), "--speed", "4", "--out", str(out), "--router",
                         f"tcp/127.0.0.1:{port}", "--no-gif", "--timeout", "240"],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
@@ -119,6 +123,8 @@ def test_a_field_rehearsal_with_no_sim_world_ends_with_captures(tmp_path: Path) 
     reports = [env for rel, env in record if isinstance(env.msg, SensorReport)]
     sc = scen.load(SMALL)
     assert {env.src for env in reports} == {f"detector{s.id}" for s in sc.sensors}
+    poses = {(env.msg.sensor_id, env.src) for _, env in record if isinstance(env.msg, Pose)}
+    assert poses == {(s.id, f"bridge{s.id}") for s in sc.sensors}   # every pose from an autopilot's bridge
     declared = [env.msg for _, env in record if isinstance(env.msg, WorldEvent) and env.msg.kind == "capture"]
     assert declared and all(e.target_id == -1 and sc.sensor(e.sensor_id).is_ugv for e in declared)   # by UGVs, blind
     # the identities and the ACL were made for this world: a detector per sensor

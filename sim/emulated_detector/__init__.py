@@ -69,8 +69,17 @@ class EmulatedDetector:
         self.scan = 0
         self.captures_held = 0
         self.captures_refused = 0
+        self.poses_ahead = 0
 
     def on_pose(self, pose: Pose) -> None:
+        """The newest pose of each sensor; one stamped ahead of the clock (more than two ticks) is ignored.
+
+        (A bridge stamps with its own clock until it hears the first Tick: such a pose would
+        hold back every later one.)
+        """
+        if pose.t_s > self.world.t_s + 2.0 * self.scenario.game.dt_s + 1e-9:
+            self.poses_ahead += 1
+            return
         prev = self.poses.get(pose.sensor_id)
         if prev is None or pose.t_s >= prev.t_s:
             self.poses[pose.sensor_id] = pose

@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         if over:
             time.sleep(0.3)   # the last reports leave before the sessions close
         print(f"emulated detector: {node.scan} scans; captures held {node.captures_held}, refused "
-              f"{node.captures_refused}", flush=True)
+              f"{node.captures_refused}; {node.poses_ahead} poses stamped ahead of the clock ignored", flush=True)
         return 0 if over else 130
     finally:
         if truth is not None:

@@ -81,3 +81,14 @@ def test_a_declared_capture_holds_the_nearest_target_only_if_it_is_there() -> No
     np.testing.assert_array_equal(det.world.target_xy[1], before)   # a captured target stays put
     assert next(r for r in rows if r[1] == 1)[6] == "captured"
     assert float(next(r for r in rows if r[1] == 1)[0]) == 2 * sc.game.dt_s
+
+
+def test_a_pose_stamped_ahead_of_the_clock_is_ignored() -> None:
+    sc = scen.load(SMALL)
+    det = EmulatedDetector(sc, 1)
+    det.on_pose(_pose(2, 30.0, 30.0, t=4.0))   # a bridge's own clock before the first Tick
+    assert 2 not in det.poses and det.poses_ahead == 1
+    det.on_pose(_pose(2, 31.0, 30.0, t=0.5))
+    det.step_to(2.0)
+    det.on_pose(_pose(2, 32.0, 30.0, t=2.5))
+    assert det.poses[2].x_m == 32.0

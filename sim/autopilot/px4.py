@@ -46,12 +46,23 @@ origin), missions, RC, velocity and attitude setpoints, the mission-computer-los
 from __future__ import annotations
 
 import math
-import struct
 from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from protocol.autopilots import (
+    PX4_AUTO_LAND,
+    PX4_AUTO_LOITER,
+    PX4_AUTO_MISSION,
+    PX4_AUTO_TAKEOFF,
+    PX4_MAIN_AUTO,
+    PX4_MAIN_OFFBOARD,
+    PX4_MAIN_POSCTL,
+    px4_custom_mode,
+    px4_param_int32,
+    px4_param_value,
+)
 from sim.autopilot import SimAutopilot
 from sim.autopilot.config import AutopilotConfig, AutopilotError
 from sim.autopilot.params import P_INT32, P_REAL32
@@ -62,17 +73,10 @@ from sim.copter import CopterLimits
 M = mavlink
 
 
-def px4_mode(main: int, sub: int = 0) -> int:
-    """custom_mode of PX4 main mode ``main``, sub mode ``sub``: main << 16 | sub << 24.
-
-    >>> hex(px4_mode(6)), hex(px4_mode(4, 3))
-    ('0x60000', '0x3040000')
-    """
-    return (main << 16) | (sub << 24)
-
-
-MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = 1, 2, 3, 4, 5, 6, 7
-SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 2, 3, 4, 5, 6
+#: custom_mode of PX4 main mode ``main``, sub mode ``sub`` (main << 16 | sub << 24): the table the bridge reads too
+px4_mode = px4_custom_mode
+MAIN_POSCTL, MAIN_AUTO, MAIN_OFFBOARD = PX4_MAIN_POSCTL, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD
+SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_LAND = PX4_AUTO_TAKEOFF, PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_LAND
 HOLD = px4_mode(MAIN_AUTO, SUB_LOITER)
 TAKEOFF = px4_mode(MAIN_AUTO, SUB_TAKEOFF)
 LAND = px4_mode(MAIN_AUTO, SUB_LAND)
@@ -116,14 +120,14 @@ UNENCODABLE = frozenset({300, 436})
 def int32_as_float(value: float) -> float:
     """An INT32 parameter as PX4 sends it: the int's four bytes in the float field (PARAM_ENCODE_BYTEWISE).
 
-    >>> int32_as_float(1) == struct.unpack('<f', bytes([1, 0, 0, 0]))[0]
-    True
+    >>> int32_as_float(1), float_as_int32(int32_as_float(-1))   # 1 reads as the smallest denormal (measured)
+    (1.401298464324817e-45, -1)
     """
-    return float(struct.unpack("<f", struct.pack("<i", int(value)))[0])
+    return px4_param_int32(int(value))
 
 
 def float_as_int32(value: float) -> int:
-    return int(struct.unpack("<i", struct.pack("<f", value))[0])
+    return int(px4_param_value(value, P_INT32))
 
 
 def px4_params(cfg: AutopilotConfig) -> dict[str, tuple[float, int]]:

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from protocol.autopilots import ROVER_GUIDED, ROVER_HOLD, ROVER_INITIALISING, ROVER_MANUAL, ROVER_MODES, ROVER_RTL
 from sim.autopilot import SimAutopilot
 from sim.autopilot.config import AutopilotConfig, AutopilotError
 from sim.autopilot.params import P_INT8, P_INT16, P_INT32, P_REAL32
@@ -44,11 +45,9 @@ from sim.autopilot.telemetry import STREAMABLE
 from sim.autopilot.vehicle import SEVERITY_CRITICAL, SEVERITY_INFO, SEVERITY_WARNING, Out, text
 from sim.rover import SkidRover
 
-MANUAL, HOLD, LOITER, AUTO, RTL, SMART_RTL, GUIDED, INITIALISING = 0, 4, 5, 10, 11, 12, 15, 16
-#: ArduRover 4.7's modes (custom_mode); 2 is not one ("No such mode 2", measured)
-ROVER_MODES: dict[int, str] = {0: "MANUAL", 1: "ACRO", 3: "STEERING", 4: "HOLD", 5: "LOITER", 6: "FOLLOW",
-                               7: "SIMPLE", 8: "DOCK", 9: "CIRCLE", 10: "AUTO", 11: "RTL", 12: "SMART_RTL",
-                               15: "GUIDED", 16: "INITIALISING"}
+#: ArduRover 4.7's modes (custom_mode; 2 is not one: "No such mode 2", measured), shared with the bridge
+MANUAL, HOLD, RTL, GUIDED, INITIALISING = ROVER_MANUAL, ROVER_HOLD, ROVER_RTL, ROVER_GUIDED, ROVER_INITIALISING
+LOITER, AUTO, SMART_RTL = 5, 10, 12
 SIM_MODES = frozenset({MANUAL, HOLD, RTL, GUIDED})
 POSITION_MODES = frozenset({LOITER, 6, 9, AUTO, RTL, SMART_RTL, GUIDED})
 #: HEARTBEAT base_mode (disarmed; armed adds 0x80), measured

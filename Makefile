@@ -11,7 +11,8 @@ LOCK   := requirements-lock.txt
 SEED   ?= 1
 PYTEST_ARGS ?=
 
-.PHONY: demo test test-fast test-latest suite lint check-lock lock play live batch bench venv clean
+.PHONY: demo test test-fast test-latest suite lint check-lock lock play live fleet-paper batch bench venv clean \
+	field-rehearsal
 
 # one line and a non-zero exit when pyproject.toml and the lock disagree (CI runs it first)
 check-lock:
@@ -91,9 +92,28 @@ live: $(STAMP)
 	$(PY) -m deploy.launch deploy/scenarios/paper.toml --seed $(SEED) --out runs/live-$(SEED) --realtime --speed 2 \
 		--foxglove $(FOXGLOVE) --foxglove-linger 120
 
+# the paper game with the whole fleet on MAVLink: six UGVs on simulated ArduRover, two UAVs on simulated
+# PX4 (docs/fleet-games.md), at real time x $(FLEET_SPEED); then its slow test, which asserts on the outcome
+FLEET_SPEED ?= 3
+fleet-paper: $(STAMP)
+	$(PY) -m deploy.launch deploy/scenarios/paper.toml --seed $(SEED) --out runs/fleet-paper-$(SEED) \
+		--ugv-link mavlink --uav-link mavlink --autopilot px4 --speed $(FLEET_SPEED) --no-gif
+	MTT_FLEET_PAPER=1 $(PY) -m pytest tests/integration/test_fleet_games.py -k paper -p no:cacheprovider
+
 batch: $(STAMP)
 	$(PY) -m sim batch deploy/scenarios/paper.toml --seeds 20 --strategy paper,static,lawnmower,random \
 		--out runs/batch-paper --resume
+
+# a game with no sim world (docs/external-world.md): every vehicle on a simulated autopilot (UGVs
+# ArduRover, UAVs ArduCopter), the emulated detector (its own process) as every sensor's camera,
+# the clock at real time x SPEED;
+# captures declared by the UGVs, metrics.json from the detector's truth log
+# (FIELD_ARGS: more deploy.launch flags, e.g. --router tcp/127.0.0.1:7450 --mavlink-base-port 5860 beside another game)
+SPEED ?= 4
+FIELD_ARGS ?=
+field-rehearsal: $(STAMP)
+	$(PY) -m deploy.launch deploy/scenarios/small.toml --seed $(SEED) --out runs/field-rehearsal-$(SEED) \
+		--world external --emulate-detectors --ugv-link mavlink --uav-link mavlink --speed $(SPEED) $(FIELD_ARGS)
 
 bench: $(STAMP)
 	for b in bench/bench_*.py; do $(PY) $$b || exit 1; done

@@ -97,6 +97,15 @@ else:
     EventKind = Literal["capture", "escape", "game_over", "start"]
     TargetState = Literal["active", "captured", "escaped"]
     LinkState = Literal["up", "down"]
+if TYPE_CHECKING:  # (the world outside: docs/external-world.md)
+    Frame = str
+    DeclaredKind = str
+else:
+    Frame = Literal["aoi", "wgs84"]
+    DeclaredKind = Literal["capture", "escape"]
+Cov2 = Annotated[tuple[Coord, ...], Meta(min_length=4, max_length=4)]   # a 2x2 covariance, row-major
+Distance = Annotated[float, Meta(ge=0.0, le=MAX_COORD)]
+SensorRef = Annotated[int, Meta(ge=-1, le=100_000)]      # a sensor id, or -1 for none
 
 
 # --------------------------------------------------------------------------- base
@@ -296,6 +305,57 @@ class Presence(Message, frozen=True):
     role: Text
     node_id: Text
     alive: bool
+
+
+class Sighting(Message, frozen=True):
+    """One detection of a sensor's own detector (docs/external-world.md).
+
+    ``frame = "aoi"``: ``pos`` is ``[x_m, y_m]`` in the AOI frame; ``frame = "wgs84"``:
+    ``pos`` is ``[lat_deg, lon_deg]`` (converted with the scenario's origin). ``cov_m2`` is the
+    2x2 noise covariance of the position, row-major ``[ee, en, ne, nn]`` in square metres
+    (east, north), symmetric positive definite. ``label`` ("" when the detector has no
+    classes) and ``confidence`` (in [0, 1]; 1 when it has none) are the detector's.
+    """
+
+    frame: Frame
+    pos: Point
+    cov_m2: Cov2
+    label: Text
+    confidence: Probability
+
+
+class SensorReport(Message, frozen=True):
+    """What a sensor's own detector saw at ``t_s`` (``sensor/<i>/observation`` in a game without sim's world).
+
+    Published by the sensor's detector process (``detector<i>``, identity ``detector-i``);
+    JSON Schema in docs/observation.schema.json. A scan without sightings says the sensor
+    looked and saw nothing (negative information for fusion).
+    """
+
+    sensor_id: SensorId
+    t_s: Time
+    scan: Count
+    sightings: Annotated[tuple[Sighting, ...], Meta(max_length=MAX_POINTS)]
+
+
+class DeclaredEvent(Message, frozen=True):
+    """A capture or an escape declared without truth (``sensor/<i>/capture``, ``fusion/escape``).
+
+    A UGV in pursuit declares ``capture`` of ``track_id`` when its own pose stayed within the
+    capture radius of the track's estimate ``(x_m, y_m)`` for the capture timeframe
+    (``distance_m``: at the declaration); ``confirmed``: its own detector saw a target inside
+    the radius then. Fusion declares ``escape`` of a track whose estimate left the AOI
+    through an open edge (``sensor_id = -1``). The clock turns each into a :class:`WorldEvent`.
+    """
+
+    t_s: Time
+    kind: DeclaredKind
+    track_id: Count
+    sensor_id: SensorRef
+    x_m: Coord
+    y_m: Coord
+    distance_m: Distance
+    confirmed: bool
 
 
 def message_types() -> dict[str, type[Message]]:
@@ -507,5 +567,5 @@ __all__ = [
     "SCHEMA_VERSION", "WireError", "Message", "Envelope", "encode", "decode", "to_dict", "from_dict",
     "Tick", "Ack", "Pose", "Observation", "Detection", "Cmd", "Plan", "Assignment",
     "TrackState", "Tracks", "WorldEvent", "TruthTarget", "TruthSensor", "Truth", "LinkStatus", "Presence",
-    "message_types", "wire_fields",
+    "Sighting", "SensorReport", "DeclaredEvent", "message_types", "wire_fields",
 ]

@@ -60,6 +60,10 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("run", type=Path, help="run folder holding record.mcap")
     rep.add_argument("--out", type=Path, help="write here instead of the run folder")
     rep.add_argument("--no-gif", action="store_true")
+    rep.add_argument("--no-frames", action="store_true", help="skip the PNG frames (and the animation)")
+    rep.add_argument("--truth", type=Path, metavar="FILE",
+                     help="the targets' truth log (CSV: t_s,target_id,x_m,y_m,lat_deg,lon_deg,state,detected_by; "
+                          "docs/external-world.md): the metrics of a game without sim's world, from it")
     cli.add_common_args(rep)
 
     export = sub.add_parser("export", help="add the Foxglove channels (3D, Map, events, series) to a run's record")
@@ -72,6 +76,12 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--out", type=Path, help="write the run folder here at game over")
     cli.add_strategy_arg(serve, help="told to agents that join")
     serve.add_argument("--uav-link", choices=("sim", "mavlink"), default="sim")
+    serve.add_argument("--ugv-link", choices=("sim", "mavlink"), default="sim",
+                       help="mavlink: UGVs without their own scenario link are driven by bridges, not by sim")
+    serve.add_argument("--world", choices=("sim", "external"), default="sim",
+                       help="sim: this process is the world (targets, sensing, captures); external: the clock and "
+                            "the scenario alone, detections from the sensors' own detectors, captures declared "
+                            "(implies --realtime; docs/external-world.md)")
     serve.add_argument("--realtime", action="store_true", help="pace ticks by the wall clock (no barrier)")
     serve.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
     serve.add_argument("--wait-nodes", type=float, default=60.0, metavar="S",
@@ -251,6 +261,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
                              value=str(rec)) from None
     game = meta.get("game", {})
     sc = scen.from_dict(scenario_doc, game.get("scenario_source", str(rec)))
+    if args.truth is not None:
+        from sim.truth import read_truth, with_truth
+
+        record = with_truth(record, read_truth(args.truth, sc), sc)   # a TruthLogError is one line, exit 2
     seed = int(game.get("seed", 0))
     strategy = game.get("strategy", "paper")
     metrics = build_metrics(sc, record, seed=seed, strategy=strategy, uav_link=game.get("uav_link", "sim"))
@@ -263,14 +277,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
         from sim import render
 
-        render.render_frames(sc, record, out)
-        if not args.no_gif:
-            render.render_animation(sc, record, out / "game.gif")
+        if not args.no_frames:
+            render.render_frames(sc, record, out)
+            if not args.no_gif:
+                render.render_animation(sc, record, out / "game.gif")
     else:
         write_run(out, sc, res, seed=seed, strategy=strategy, transport=game.get("transport", "replay"),
-                  gif=not args.no_gif)
-    for line in summary_lines(metrics):
-        print(line)
+                  frames=not args.no_frames, gif=not (args.no_gif or args.no_frames))
+    if not args.quiet:
+        for line in summary_lines(metrics):
+            print(line)
     return 0
 
 
@@ -282,8 +298,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
     sc = scen.load(args.scenario)
     if not args.speed > 0:
         raise cli.UsageError(f"--speed {args.speed}: expected a positive factor")
+    if args.world == "external" and (args.checkpoint_dir or args.resume):
+        raise cli.UsageError("--world external: a real-time game has no checkpoints (--checkpoint-dir, --resume)")
     cfg = ServeConfig(scenario=sc, game=args.game, seed=args.seed, strategy=args.strategy, uav_link=args.uav_link,
-                      realtime=args.realtime, speed=args.speed, wait_nodes_s=args.wait_nodes, settle_s=args.settle,
+                      ugv_link=args.ugv_link, realtime=args.realtime or args.world == "external", speed=args.speed,
+                      world=args.world,
+                      wait_nodes_s=args.wait_nodes, settle_s=args.settle,
                       out=args.out, gif=not args.no_gif, checkpoint_dir=args.checkpoint_dir, resume=args.resume,
                       fsync=not args.no_fsync)
     if args.resume and not args.checkpoint_dir:

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from protocol.errors import MttError
 from protocol.frames import GeoFrame
 from sim.copter import CopterLimits
+from sim.rover import RoverLimits
 
 DEFAULT_ORIGIN = (-35.363261, 149.165230, 584.0)  # ArduPilot SITL's default home (CMAC)
 
@@ -68,6 +69,17 @@ class BootTiming:
         return cls()
 
     @classmethod
+    def ardurover(cls) -> BootTiming:
+        """The measured ArduRover SITL milestones (GPS 10 s, origin 19.9 s, GUIDED armable 42.9 s)."""
+        return cls(gps_s=10.0, home_s=19.9, ekf_s=42.9, gyro_s=23.9)
+
+    @classmethod
+    def px4(cls) -> BootTiming:
+        """The measured PX4 SIH milestones (fix at 0.5 s, origin 1.5 s, armable 4.5 s; climb 2.5 s after a takeoff)."""
+        return cls(gps_s=0.5, home_s=1.5, ekf_s=4.5, spool_s=2.5, takeoff_spool_s=2.5, ahrs_s=1.5, attitude_s=1.5,
+                   accel_s=1.5, gyro_s=1.5)
+
+    @classmethod
     def scaled(cls, ekf_s: float = 2.0, spool_s: float = 1.0) -> BootTiming:
         """The SITL profile shrunk so that the EKF is ready at ``ekf_s`` (every milestone in proportion)."""
         k = ekf_s / 41.8
@@ -83,6 +95,9 @@ class AutopilotConfig:
     ``fence``: (x_min, y_min, x_max, y_max) of the AOI geofence in the AOI frame, or None.
     ``params``: overrides of the default parameters, (name, value) pairs.
     ``message_interval``: False emulates firmware without SET_MESSAGE_INTERVAL (UNSUPPORTED).
+    ``rover``: the driving limits of the ArduRover personality; ``footprint_m`` its footprint radius and
+    ``obstacles`` the AOI polygons it cannot drive into (a rover collides; the planner routes round them).
+    ``instance``: the SITL instance number the vehicle stands for (PX4's ports are 14540 + instance ...).
     """
 
     frame: GeoFrame
@@ -97,3 +112,8 @@ class AutopilotConfig:
     message_interval: bool = True
     physics_dt_s: float = 0.02
     speedup: float = 1.0
+    rover: RoverLimits = field(default_factory=RoverLimits)
+    footprint_m: float = 0.0
+    obstacles: tuple[tuple[tuple[float, float], ...], ...] = ()
+    instance: int = 0
+    start_yaw_rad: float = 0.0   # NED yaw at boot (0 north, clockwise)

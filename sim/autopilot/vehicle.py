@@ -59,10 +59,13 @@ class Vehicle:
     handlers; :class:`sim.autopilot.SimAutopilot` composes them.
     """
 
+    #: the mode in which position targets are flown (ArduCopter GUIDED 4; each personality its own)
+    GUIDED_MODE: int = GUIDED
+
     def __init__(self, cfg: AutopilotConfig) -> None:
         self.cfg = cfg
         self.frame = cfg.frame
-        self.params = default_params(cfg)
+        self.params = self.default_params(cfg)
         self.links: dict[int, _LinkState] = {}
         self.t = 0.0
         self.t_phys = 0.0
@@ -98,6 +101,11 @@ class Vehicle:
         self.mission: list[Any] = []
         self.fence_warned_t = -math.inf
         self.counters: dict[str, int] = {"commands": 0, "acks": 0, "targets": 0, "heartbeats_in": 0}
+
+    @staticmethod
+    def default_params(cfg: AutopilotConfig) -> dict[str, tuple[float, int]]:
+        """This personality's parameters (name -> (value, MAV_PARAM_TYPE)), with ``cfg.params`` applied."""
+        return default_params(cfg)
 
     def param(self, name: str) -> float:
         return self.params[name][0]
@@ -268,9 +276,12 @@ class Vehicle:
         p[2] = self.pos[2] + v[2] * abs(v[2]) / (2.0 * a)
         return self._fenced(p)
 
+    def _fence_enabled(self) -> bool:
+        return self.cfg.fence is not None and self.param("FENCE_ENABLE") >= 0.5
+
     def _fenced(self, p: np.ndarray) -> np.ndarray:
         f = self.cfg.fence
-        if f is None or self.param("FENCE_ENABLE") < 0.5:
+        if f is None or not self._fence_enabled():
             return p
         m = min(self.param("FENCE_MARGIN"), 0.25 * (f[2] - f[0]), 0.25 * (f[3] - f[1]))
         q = p.copy()
@@ -377,13 +388,13 @@ class Vehicle:
                 self.takeoff_alt = None
                 self.taking_off = False
                 self.hold = None
-                out.append((None, text(SEVERITY_INFO, f"SIM Hit ground at {speed:.6f} m/s")))
+                out += self._on_touchdown(speed)
         if self.copter.pos[2] < 0.0:
             self.copter.pos[2] = 0.0
             self.copter.vel[2] = max(0.0, self.copter.vel[2])
         # fence: never leave the AOI square (stop at the fence)
         f = self.cfg.fence
-        if f is not None and self.param("FENCE_ENABLE") >= 0.5:
+        if f is not None and self._fence_enabled():
             for i, (lo, hi) in enumerate(((f[0], f[2]), (f[1], f[3]))):
                 if self.copter.pos[i] < lo or self.copter.pos[i] > hi:
                     self.copter.pos[i] = min(max(self.copter.pos[i], lo), hi)
@@ -398,13 +409,20 @@ class Vehicle:
             step = max(-YAW_SLEW_RADPS * dt, min(YAW_SLEW_RADPS * dt, err))
             self.yaw = (self.yaw + step) % (2 * math.pi)
             self.yaw_rate = step / dt
-        # automatic disarm: after a landing, or armed on the ground without taking off
         if self.armed and self.landed and self.spool_until is None:
-            if self.touchdown_t is not None and self._landing() and now - self.touchdown_t >= LAND_DETECT_S:
-                out += self._disarm()
-            elif self.param("DISARM_DELAY") > 0 and now - self.landed_since >= self.param("DISARM_DELAY"):
-                out += self._disarm()
+            out += self._auto_disarm(now)
         return out
+
+    def _on_touchdown(self, speed_mps: float) -> list[Out]:
+        return [(None, text(SEVERITY_INFO, f"SIM Hit ground at {speed_mps:.6f} m/s"))]
+
+    def _auto_disarm(self, now: float) -> list[Out]:
+        """Armed on the ground: disarm after a landing, or after DISARM_DELAY without taking off."""
+        if self.touchdown_t is not None and self._landing() and now - self.touchdown_t >= LAND_DETECT_S:
+            return self._disarm()
+        if self.param("DISARM_DELAY") > 0 and now - self.landed_since >= self.param("DISARM_DELAY"):
+            return self._disarm()
+        return []
 
     def _failsafe(self, t: float) -> list[Out]:
         enable = int(self.param("FS_GCS_ENABLE"))

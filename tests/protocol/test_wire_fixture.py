@@ -20,8 +20,11 @@ import pytest
 from protocol import messages as m
 
 WIRE = Path(__file__).resolve().parents[1] / "data" / "wire"
-PAYLOADS: list[bytes] = msgpack.unpackb((WIRE / "messages-v1.msgpack").read_bytes(), raw=False)
-EXPECTED: list[dict[str, Any]] = json.loads((WIRE / "messages-v1.json").read_text())
+# messages-v1: every type of f0d9d74; external-v1: the types of the world outside (make_external_v1.py)
+PAYLOADS: list[bytes] = [p for name in ("messages-v1", "external-v1")
+                         for p in msgpack.unpackb((WIRE / f"{name}.msgpack").read_bytes(), raw=False)]
+EXPECTED: list[dict[str, Any]] = [e for name in ("messages-v1", "external-v1")
+                                  for e in json.loads((WIRE / f"{name}.json").read_text())]
 
 
 def _same(got: Any, want: Any, where: str) -> None:
@@ -42,7 +45,7 @@ def _same(got: Any, want: Any, where: str) -> None:
 
 def test_the_fixture_covers_every_type() -> None:
     assert len(PAYLOADS) == len(EXPECTED)
-    nested = {"TrackState", "TruthTarget", "TruthSensor"}
+    nested = {"TrackState", "TruthTarget", "TruthSensor", "Sighting"}
     assert {e["type"] for e in EXPECTED} == set(m.message_types()) - nested
 
 

@@ -22,12 +22,15 @@ from protocol.messages import (
     Ack,
     Assignment,
     Cmd,
+    DeclaredEvent,
     Detection,
     Envelope,
     LinkStatus,
     Observation,
     Plan,
     Pose,
+    SensorReport,
+    Sighting,
     Tick,
     Tracks,
     TrackState,
@@ -82,6 +85,12 @@ def one_of_each() -> list[tuple[str, Envelope]]:
         (keys.TRUTH, Truth(3.5, (TruthTarget(0, 5.0, 6.0, 0.1, 0.5, "active", ()),),
                            (TruthSensor(0, 1.0, 2.0, 0.3), TruthSensor(6, 40.0, 60.0, 0.0)))),
         (keys.sensor(6, "status"), LinkStatus(6, 3.5, "up", "GUIDED armed")),
+        # the world outside (docs/external-world.md)
+        ("debug/sighting", Sighting("aoi", (1.0, 2.0), (0.25, 0.0, 0.0, 0.25), "", 1.0)),
+        (keys.sensor(6, "observation"), SensorReport(6, 3.5, 7, (
+            Sighting("wgs84", (-35.36, 149.16), (1.0, 0.1, 0.1, 2.0), "person", 0.8),))),
+        (keys.sensor(0, "capture"), DeclaredEvent(3.5, "capture", 3, 0, 10.5, 20.0, 0.8, True)),
+        (keys.ESCAPE, DeclaredEvent(3.5, "escape", 4, -1, 60.5, 20.0, 0.0, False)),
     ]
     return [(k, Envelope(m, "node-" + type(m).__name__.lower(), j)) for j, (k, m) in enumerate(msgs)]
 

@@ -1,6 +1,6 @@
 """What one autopilot's personality declares: the table the bridge node asks instead of testing firmware.
 
-One frozen record per autopilot (STYLE.md item 15, after Skybrush's autopilot classes):
+One frozen record per autopilot (after Skybrush's autopilot classes):
 the node never compares ``autopilot == ...``; it asks the personality how to change mode,
 whether and how to take off, how to go to a point, which streams to ask for, when the
 vehicle is ready to arm, what to heartbeat as, and which parameters to set. Pure data and

@@ -476,11 +476,25 @@ def test_restarted_bridge_publishes_nothing_stamped_before_it_hears_the_clock() 
 
 
 def test_fresh_bridge_publishes_before_the_game_starts() -> None:
+    """Alone (no game clock expected: the node's default), poses go out stamped from the start."""
     h = Harness()
     h.tel(hb())
     assert len(statuses(h.out)) >= 1
     (p,) = poses(h.tel(gp(1.0, 1.0)))
     assert p.t_s >= 0.0 and h.node.counters.poses_held == 0
+
+
+def test_fresh_bridge_in_a_game_reports_its_link_but_holds_poses_until_the_clock() -> None:
+    """In a game (the shell's setting) a fresh bridge says how its link is before the first Tick (the
+    launcher and a ground station see it come up), but a pose would carry its own uptime, ahead of
+    the game's time: held until the clock is heard."""
+    h = Harness(poses_before_clock=False)
+    h.tel(hb())
+    assert len(statuses(h.out)) >= 1
+    assert poses(h.tel(gp(1.0, 1.0))) == [] and h.node.counters.poses_held == 1
+    h.node.on_tick(Tick(seq=0, t_s=0.0, dt_s=0.5), h.at(0.01))
+    (p,) = poses(h.tel(gp(1.0, 1.0)))
+    assert 0.0 <= p.t_s < 1.0 and h.node.counters.poses_out == 1
 
 
 # --------------------------------------------------------------------------- game clock

@@ -79,6 +79,11 @@ def test_mavlink_game_to_the_end(tmp_path: Path) -> None:
     assert poses and {p.source for p in poses} == {"mavlink"}           # never from sim
     assert max(p.alt_m for p in poses) > 10.0                            # it took off
     assert m["sensors"]["2"]["distance_m"] > 20.0                        # and flew
+    # no further than its top speed allows: poses stamped with a bridge's own uptime before the
+    # game's first Tick, interleaved with the game's, once made this several times the truth
+    uav = load(SMALL).uavs[0]
+    assert m["sensors"]["2"]["distance_m"] <= uav.v_max_mps * m["game"]["t_end_s"] * 1.05
+    assert min(p.t_s for p in poses) >= 0.0 and max(p.t_s for p in poses) <= m["game"]["t_end_s"] + 2.0
 
 
 @pytest.mark.serial  # a MAVLink game in real time

@@ -16,8 +16,12 @@ Each tick the agent
    its MAVLink bridge).
 
 Strategies for comparisons (``sim batch --strategy``): ``paper`` (the above),
+``paper-memory`` (the above with the search memory as f_p), ``memory-greedy`` (the
+memory's expected first detections with sequential greedy coordination, ``agents.greedy``),
 ``static`` (hold X0*, move only to pursue), ``lawnmower`` (boustrophedon sweep of an own
-strip), ``random`` (random free waypoints). All pursue the same way.
+strip), ``random`` (random free waypoints), and the ablations of ``paper-memory``
+(``protocol.strategies``: what each removes is read here from its :class:`Parts`). All
+pursue the same way.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
-from agents import coverage, planner
+from agents import coverage, greedy, planner
 from agents.control import ControlParams, follow_channel, obstacle_set
 from agents.decomposition import c_target, observation_labels
 from agents.inputs import decomposition_for, free_points_for, track_prior
@@ -53,7 +57,7 @@ from protocol.messages import (
     TrackState,
 )
 from protocol.scenario import Scenario, ScenarioError
-from protocol.strategies import DEFAULT_STRATEGY, STRATEGIES
+from protocol.strategies import DEFAULT_STRATEGY, STRATEGIES, parts_of
 
 POSE_STALE_S = 5.0         # a peer pose older than this is not counted in X (eq. 20)
 PURSUIT_REPLAN_S = 1.0     # pursuit channel refresh period
@@ -64,7 +68,7 @@ PLAN_N_THETA = 32          # headings of the P_S quadrature while planning (rank
 
 _FAR_SLACK_M = 1e-3        # slack of the distance bounds that skip far C-targets (m), far above rounding
 
-PLANNING = ("paper", "paper-memory")  # the strategies that plan by eq. (23)
+PLANNING = tuple(s for s in STRATEGIES if parts_of(s).planner in ("eq23", "greedy"))  # plan by eq. (23)'s channel
 PlanKey = tuple[object, ...]  # what a plan was made for: ("detect", goal), ("pursue", track_id), ...
 
 
@@ -85,7 +89,7 @@ class AgentNode:
     project dataclass/class needs ``checkpoint_state()``/``restore_checkpoint_state()``.
     """
 
-    CHECKPOINT_DERIVED = ("scenario", "spec", "decomp", "prior", "params", "obstacles")
+    CHECKPOINT_DERIVED = ("scenario", "spec", "decomp", "prior", "params", "obstacles", "parts")
 
     def __init__(self, scenario: Scenario, sensor_id: int, seed: int = 0, strategy: str = DEFAULT_STRATEGY) -> None:
         if strategy not in STRATEGIES:
@@ -95,6 +99,7 @@ class AgentNode:
         self.id = sensor_id
         self.name = f"sensor/{sensor_id}"
         self.strategy = strategy
+        self.parts = parts_of(strategy)
         self.decomp = decomposition_for(scenario, sensor_id)
         self.prior = track_prior(scenario)
         self.rng = rng.agent_stream(scenario.game.seed, seed, sensor_id)
@@ -121,13 +126,18 @@ class AgentNode:
         self._sweep_i = 0
         self._plan_dirty = False
         self._last_relevant: tuple[int, ...] = ()
-        # paper-memory: f_p is the undetected-target intensity, advanced every tick
-        self.memory = SearchMemory(scenario) if strategy == "paper-memory" else None
+        # memory-greedy: the latest detection-mode goal [x, y, r] of each lower-id sensor (its Plan)
+        self.peer_goals: dict[int, tuple[float, float, float]] = {}
+        # paper-memory and its kin: f_p is the undetected-target intensity, advanced every tick
+        self.memory = SearchMemory(scenario) if self.parts.memory else None
 
     def subscriptions(self) -> Sequence[str]:
         i = self.id
-        return (keys.sensor(i, "observation"), keys.sensor(i, "assignment"), "sensor/*/pose", "sensor/*/status",
-                keys.TRACKS)
+        subs: tuple[str, ...] = (keys.sensor(i, "observation"), keys.sensor(i, "assignment"), "sensor/*/pose",
+                                 "sensor/*/status", keys.TRACKS)
+        if self.parts.planner == "greedy":
+            subs += ("sensor/*/plan",)  # sequential greedy: the goals of the sensors before this one
+        return subs
 
     # ------------------------------------------------------------------ tick
     def on_tick(self, tick: Tick, inbox: Sequence[tuple[str, Envelope]]) -> list[Outgoing]:
@@ -156,6 +166,8 @@ class AgentNode:
                 tracks_changed = True
             elif isinstance(msg, LinkStatus) and sid is not None:
                 (self.link_down.add if msg.state == "down" else self.link_down.discard)(sid)
+            elif isinstance(msg, Plan) and sid is not None and msg.sensor_id == sid and sid < self.id:
+                self._peer_plan(msg)
         for obs in observations:
             det = self._detection(obs)
             if det is not None:
@@ -167,9 +179,21 @@ class AgentNode:
         out += self._decide(tick, tracks_changed)
         return out
 
+    def _peer_plan(self, msg: Plan) -> None:
+        """A lower-id sensor's plan: its goal while in detection mode, nothing otherwise (memory-greedy)."""
+        try:
+            r = self.scenario.sensor(msg.sensor_id).fov_radius_m
+        except ScenarioError:
+            return
+        if msg.mode == "detect" and msg.waypoints:
+            x, y = msg.waypoints[-1]
+            self.peer_goals[msg.sensor_id] = (float(x), float(y), float(r))
+        else:
+            self.peer_goals.pop(msg.sensor_id, None)
+
     def _relevant_partials(self) -> tuple[int, ...]:
         """Partially observed tracks this sensor could reach within the relevance horizon."""
-        if self.pose is None:
+        if self.pose is None or not self.parts.c_targets:
             return ()
         pl = self.scenario.planner
         reach = self.spec.v_max_mps * pl.relevance_horizon_s + self.spec.fov_radius_m
@@ -278,13 +302,17 @@ class AgentNode:
             return
         # paper: eq. (23) with eq. (4) rewards on G_i; paper-memory: the same, with f_p the
         # search memory's undetected-target intensity instead of uniform (agents.search_memory)
+        parts = self.parts
         X = self._network(t)
+        if not parts.coordinated:
+            X = X[:1]  # ablation: Delta P_S as if this sensor were alone (the memory still counts every scan)
         pts, wts = free_points_for(self.scenario)
         if self.memory is not None:
             mem = self.memory.weights()
             wts = wts if mem is None else mem
-        kk = self.scenario.planner.ps_k
-        p_r = self._p_r(t)
+        kk = 1 if parts.k1 else self.scenario.planner.ps_k
+        # ablation no-ctargets: partial tracks do not attract detection mode (P_R = 0, eq. 21 left out)
+        p_r = self._p_r(t) if parts.c_targets else np.zeros(d.n_cells)
         pl = self.scenario.planner
         # kappa_f over every reachable cell of G_i, "stay" included (eq. 23); the optional
         # receding horizon (plan_radius_m > 0) keeps the cells within that radius and every
@@ -295,10 +323,13 @@ class AgentNode:
             cand[start] = True
         else:
             cand = d.free & (d.component == d.component[start])
-        # P_S(X_l) with this sensor at cell l, less the constant P_S(X) (argmax and the
-        # telescoping sum of eq. 23 do not depend on it): Delta P_S of every candidate at once
-        ps_cell = coverage.cell_gains(X, 0, d.centroids, cand, pts, wts, self.prior, k=kk, n_theta=PLAN_N_THETA)
-        if self.memory is not None:
+        if parts.planner == "greedy":
+            ps_cell = self._greedy_gains(t, cand)
+        else:
+            # P_S(X_l) with this sensor at cell l, less the constant P_S(X) (argmax and the
+            # telescoping sum of eq. 23 do not depend on it): Delta P_S of every candidate at once
+            ps_cell = coverage.cell_gains(X, 0, d.centroids, cand, pts, wts, self.prior, k=kk, n_theta=PLAN_N_THETA)
+        if self.memory is not None and parts.planner == "eq23":
             # f_p is the intensity u, not normalised: Delta P_S becomes the expected number of
             # first detections, the unit of P_R times existence (agents.search_memory)
             ps_cell = np.where(cand, ps_cell * self.memory.mass(), ps_cell)
@@ -309,6 +340,18 @@ class AgentNode:
             return
         goal = path[-1]
         self._set_waypoints_from(path, t, ("detect", goal))
+
+    def _greedy_gains(self, t: float, cand: np.ndarray) -> np.ndarray:
+        """memory-greedy: expected first detections per candidate cell, less what lower ids cover (agents.greedy)."""
+        mem = self.memory
+        assert mem is not None, "memory-greedy keeps a search memory"
+        sc = self.scenario
+        scans = max(1, round(sc.planner.replan_period_s / sc.game.dt_s))
+        q = greedy.detect_probability(sc.sensing.p_d, scans)
+        before = [g for sid, g in sorted(self.peer_goals.items())
+                  if sid in self.peers and t - self.peers[sid].t_s <= POSE_STALE_S and sid not in self.link_down]
+        return greedy.greedy_gains(self.decomp.centroids, cand, mem.points, mem.intensity(), self.spec.fov_radius_m,
+                                   q, np.asarray(before, dtype=float).reshape(-1, 3))
 
     def _p_r(self, t: float) -> np.ndarray:
         """P_R per cell (eq. 21) from the C-targets of partially observed tracks this sensor can reach.

@@ -18,7 +18,7 @@ from protocol.shell import GameInfo, node_main, start_poses
 
 
 def _make_node(args: argparse.Namespace, info: GameInfo) -> FusionNode:
-    return FusionNode(info.scenario)
+    return FusionNode(info.scenario, info.strategy)
 
 
 def _rehearsal(node: Node, info: GameInfo) -> list[tuple[str, Envelope]]:

@@ -46,6 +46,7 @@ from protocol.messages import (
     WorldEvent,
 )
 from protocol.scenario import Scenario
+from protocol.strategies import DEFAULT_STRATEGY, parts_of
 
 CAPTURE_MATCH_M = 6.0   # a capture removes the closest track within this of the capturer
 
@@ -65,9 +66,10 @@ def _deployment(scenario: Scenario) -> np.ndarray:
                               maxiter=sc.placement.maxiter)
 
 
-def deployment(scenario: Scenario) -> dict[int, tuple[float, float]]:
-    """X0* per sensor id (eq. 22), or the scenario's positions when placement is 'given'."""
-    if scenario.placement.mode == "given":
+def deployment(scenario: Scenario, strategy: str = DEFAULT_STRATEGY) -> dict[int, tuple[float, float]]:
+    """X0* per sensor id (eq. 22), or the scenario's positions when placement is 'given' or the
+    strategy does without X0* (``memory-greedy``, ``paper-memory-no-x0``: ``protocol.strategies``)."""
+    if scenario.placement.mode == "given" or not parts_of(strategy).x0:
         return {s.id: (s.x_m, s.y_m) for s in scenario.sensors}
     # X0* depends on the scenario alone; it takes a fraction of a second (compiled P_S), so it
     # is computed by each node that asks, with no module-level cache (docs/architecture.md rule 7)
@@ -82,10 +84,13 @@ class FusionNode:
     #: rebuilt from the scenario by the constructor, not checkpointed (protocol.checkpoint)
     CHECKPOINT_DERIVED = ("scenario",)
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, strategy: str = DEFAULT_STRATEGY) -> None:
         self.scenario = scenario
-        self.tracker = MultiTargetTracker(TrackerConfig.from_scenario(scenario))
-        self.k = scenario.game.k
+        self.strategy = strategy
+        parts = parts_of(strategy)
+        # ablation paper-memory-k1: a track is fully observed (pursued) from one sensor's detections
+        self.k = 1 if parts.k1 else scenario.game.k
+        self.tracker = MultiTargetTracker(TrackerConfig.from_scenario(scenario, k=self.k))
         self.ugv_ids = [s.id for s in scenario.ugvs]
         self.poses: dict[int, Pose] = {}
         self.alive: dict[int, bool] = {}          # from liveliness (absent: assumed alive)
@@ -153,7 +158,7 @@ class FusionNode:
         t = tick.t_s
         if not self.deployed:
             self.deployed = True
-            for sid, (x, y) in sorted(deployment(self.scenario).items()):
+            for sid, (x, y) in sorted(deployment(self.scenario, self.strategy).items()):
                 out.append((keys.sensor(sid, "assignment"),
                             Assignment(sensor_id=sid, t_s=t, mode="deploy", track_id=-1, goal_x_m=x, goal_y_m=y)))
             out.append((keys.TRACKS, Tracks(t_s=t, tracks=())))

@@ -67,7 +67,7 @@ def make_nodes(scenario: Scenario, seed: int, strategy: str = DEFAULT_STRATEGY) 
     from agents.node import AgentNode  # noqa: PLC0415 - see above
     from fusion.node import FusionNode  # noqa: PLC0415 - see above
 
-    nodes: list[Node] = [FusionNode(scenario)]
+    nodes: list[Node] = [FusionNode(scenario, strategy)]
     nodes += [AgentNode(scenario, s.id, seed=seed, strategy=strategy) for s in scenario.sensors]
     return nodes
 

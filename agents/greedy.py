@@ -1,0 +1,104 @@
+"""Memory-greedy search: the strong baseline of ``paper-memory`` (strategy ``memory-greedy``).
+
+Multi-robot search as it is usually coordinated: each sensor goes where it expects the
+most *first detections* of targets no sensor has detected yet, under the search memory's
+undetected-target intensity ``u`` (:mod:`agents.search_memory`), and the sensors take
+turns by id (sequential greedy): sensor ``i`` discounts what the sensors before it, from
+their published plans, will already see.
+
+The gain of a candidate cell ``c`` of G_i for sensor ``i`` (FOV radius ``r_i``) is
+
+    G_i(c) = sum_p u(p) q [|p - x_c| <= r_i] prod_{j < i} (1 - q [|p - g_j| <= r_j])
+
+over the memory's lattice points ``p``, with ``x_c`` the centroid of ``c``, ``g_j`` the goal
+(last waypoint) of sensor ``j``'s latest detection-mode plan, and ``q = 1 - (1 - p_d)^m``
+the probability that a target standing inside a disk for the sensor's horizon of ``m``
+scans (one replan period, ``planner.replan_period_s / game.dt_s``) is detected at least
+once. ``G_i(c)`` is the expected number of first detections sensor ``i`` adds by
+dwelling at ``c`` for its horizon, in the unit ``paper-memory``'s Delta P_S has once it is
+weighted by the memory's mass. No heading cones, no k-coverage (eqs. 6-20), no X0*
+(eq. 22): the sensors start where the scenario puts them. The channel to the goal is
+eq. (23)'s with ``G_i`` in place of Delta P_S (same ``w_s``, ``w_r``, ``w_d``, same P_R of the
+partial tracks' C-targets), so the comparison isolates the coverage model and its
+coordination; pursuit, tracker and memory are ``paper-memory``'s.
+
+Approximations: ``u`` is the intensity now, not at the arrival time; a target is taken to
+stand still over the horizon; a lower-id sensor is assumed to be at its goal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["detect_probability", "discount", "greedy_gains"]
+
+
+def detect_probability(p_d: float, scans: int) -> float:
+    """``q = 1 - (1 - p_d)^m``: at least one detection in ``m`` scans of a target inside the disk.
+
+    >>> detect_probability(0.9, 2)
+    0.99
+    """
+    return float(1.0 - (1.0 - p_d) ** max(int(scans), 0))
+
+
+def _inside(points: FloatArray, centres: FloatArray, radii: FloatArray) -> NDArray[np.bool_]:
+    """``[a, b]``: point ``b`` inside disk ``a`` (``|p - x|^2 <= r^2``, sensing's rule)."""
+    d2 = ((centres[:, None, :] - points[None, :, :]) ** 2).sum(axis=2)
+    return np.asarray(d2 <= (radii * radii)[:, None])
+
+
+def discount(points: ArrayLike, before: ArrayLike, q: float) -> FloatArray:
+    """``prod_j (1 - q [p in disk_j])`` per point: the share of ``u`` the sensors before are not expected to find.
+
+    ``before``: (J, 3) rows ``[x, y, r]``, the goals of the sensors before this one.
+
+    >>> discount([[0.0, 0.0], [5.0, 0.0]], [[0.0, 0.0, 1.0], [0.0, 0.5, 1.0]], 0.5).tolist()
+    [0.25, 1.0]
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    b = np.asarray(before, dtype=float).reshape(-1, 3)
+    if not len(b):
+        return np.ones(len(pts))
+    hits = _inside(pts, b[:, :2], b[:, 2]).sum(axis=0)
+    return np.asarray((1.0 - q) ** hits, dtype=float)
+
+
+def greedy_gains(centroids: ArrayLike, candidates: ArrayLike, points: ArrayLike, intensity: ArrayLike,
+                 radius_m: float, q: float, before: ArrayLike, *, fill: float = -1.0,
+                 chunk: int = 512) -> FloatArray:
+    """``G_i(c)`` (module docstring) at every candidate cell; ``fill`` elsewhere.
+
+    Parameters
+    ----------
+    centroids : (C, 2) cell centroids of G_i.
+    candidates : (C,) bool mask of the cells to score.
+    points, intensity : the memory's lattice points (N, 2) and ``u`` there (N,).
+    radius_m : this sensor's FOV radius.
+    q : :func:`detect_probability` of this sensor's horizon.
+    before : (J, 3) ``[x, y, r]`` goals of the sensors before this one (empty: none).
+
+    >>> g = greedy_gains([[0.0, 0.0], [10.0, 0.0]], [True, True], [[0.0, 0.5], [10.0, 0.0]],
+    ...                  [2.0, 1.0], 1.0, 0.5, [[0.0, 0.0, 1.0]])
+    >>> g.tolist()   # cell 0: 2.0 * 0.5 * (1 - 0.5); cell 1: 1.0 * 0.5
+    [0.5, 0.5]
+    """
+    cen = np.asarray(centroids, dtype=float).reshape(-1, 2)
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    w = np.asarray(intensity, dtype=float).reshape(-1) * q * discount(pts, before, q)
+    idx = np.flatnonzero(np.asarray(candidates, dtype=bool))
+    out = np.full(len(cen), float(fill))
+    keep = w > 0
+    pts, w = pts[keep], w[keep]
+    r = np.full(1, float(radius_m))
+    for lo in range(0, len(idx), chunk):
+        sl = idx[lo:lo + chunk]
+        if len(pts):
+            inside = _inside(pts, cen[sl], np.repeat(r, len(sl)))
+            out[sl] = inside.astype(float) @ w
+        else:
+            out[sl] = 0.0
+    return out

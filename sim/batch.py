@@ -70,7 +70,21 @@ SCALARS: dict[str, str] = {
     "id_switches": "id_switches",
     "track_breaks": "track_breaks",
     "distance_m": "total_distance_m",
+    "captures_per_km": "captures_per_km",
+    # diagnostics of capture (sim.metrics, issue 20)
+    "first_to_full_s": "first_to_full_s",
+    "first_to_capture_s": "first_to_capture_s",
+    "pursuers_per_full_target": "pursuers_per_full_target",
+    "lost_in_pursuit": "lost_in_pursuit",
+    "escaped_in_pursuit": "escaped_in_pursuit",
+    "escaped_never_detected": "escaped_never_detected",
+    "escaped_never_full": "escaped_never_full",
+    "intercept_outside_s": "intercept_outside_s",
+    "full_unpursued_s": "full_unpursued_s",
+    "ugv_detect_while_tracked_s": "ugv_detect_while_tracked_s",
 }
+# per-game figures of how the game was played (the line's "run"): summary name -> key
+RUN_SCALARS: dict[str, str] = {"cpu_s": "cpu_s"}
 # censored times per target: summary name -> (time key, event key) in metrics["targets"][*]
 TIMES: dict[str, tuple[str, str]] = {
     "time_to_capture_s": ("time_to_capture_s", "capture_event"),
@@ -112,13 +126,14 @@ def play_one(scenario_text: str, source: str, seed: int, strategy: str) -> dict[
     from sim.game import play_in_process  # noqa: PLC0415 (worker side: the game stack is heavy)
 
     sc = scen.loads(scenario_text, source)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = play_in_process(sc, seed, strategy)
+    cpu_s = time.process_time() - c0   # the game's CPU in this worker process (one thread), metrics included
     metrics = dict(res.metrics)
     metrics.pop("messages", None)
     return {"scenario": sc.name, "scenario_sha256": scenario_digest(scenario_text), "strategy": strategy,
             "seed": int(seed), "metrics": metrics,
-            "run": {"wall_s": round(time.perf_counter() - t0, 3), "pid": os.getpid()}}
+            "run": {"wall_s": round(time.perf_counter() - t0, 3), "cpu_s": round(cpu_s, 3), "pid": os.getpid()}}
 
 
 def scenario_digest(scenario_text: str) -> str:
@@ -287,6 +302,11 @@ def _scalar(game: dict[str, Any], key: str) -> float | None:
     return None if v is None else float(v)
 
 
+def _run_scalar(game: dict[str, Any], key: str) -> float | None:
+    v = game.get("run", {}).get(key)
+    return None if v is None else float(v)
+
+
 def summarise(games: Iterable[dict[str, Any]], strategies: Sequence[str], t_max_s: float, *,
               n_boot: int = BOOTSTRAP_SAMPLES, seed: int = BOOTSTRAP_SEED) -> dict[str, Any]:
     """The statistics of one scenario's games: per strategy, and paired between strategies."""
@@ -298,6 +318,8 @@ def summarise(games: Iterable[dict[str, Any]], strategies: Sequence[str], t_max_
         row: dict[str, Any] = {"games": len(gs), "seeds": sorted(by[st])}
         for name, key in SCALARS.items():
             row[name] = bootstrap_ci([_scalar(g, key) for g in gs], rng, n_boot)
+        for name, key in RUN_SCALARS.items():
+            row[name] = bootstrap_ci([_run_scalar(g, key) for g in gs], rng, n_boot)
         for name in TIMES:
             row[name] = _time_stats([_times(g, name) for g in gs], t_max_s, rng, n_boot)
         row["all_captured"] = sum(1 for g in gs if g["metrics"]["game"]["all_captured"])

@@ -25,6 +25,15 @@ publishes, for the planner, are left out) are compared with the *live* targets (
   inside ``>= 1`` and ``>= k`` sensors' FOV disks (``|p_j - p_i| <= r_i``, sensing's rule).
 * ``sensors``: per sensor, distance travelled (from its poses), time in each mode (from
   the coordinator's assignments), detections reported; ``p_s``: P_S (eq. 19) over time.
+* ``diagnostics`` (what limits capture, issue 20), in ``game`` too: per target the pursuers
+  sent to it (distinct sensor ids on its associated tracks) and its losses in pursuit (an
+  associated track with a pursuer, then no associated track while the target is live);
+  per game the mean time from first detection to full observation and to capture, the
+  pursuers per fully observed target, the losses in pursuit, the escapes while pursued and
+  those never fully observed, the UGV pursuit-seconds whose assigned intercept point lies
+  outside the AOI (the target leaves before it can be met there), the target-seconds of a
+  fully observed target without a pursuer, and the UGV-seconds in detection mode while
+  some live target's confirmed track has no pursuer (UGVs idle while targets are tracked).
 
 Wall-clock and transport figures are not part of it: shells add them under ``"run"``,
 which comparisons ignore. :func:`summary_lines` is the human summary of one game.
@@ -189,7 +198,7 @@ def _r(v: float | None, nd: int = 6) -> float | None:
 
 def _new_target() -> dict[str, Any]:
     return {"arrival_t_s": None, "first_scan_t_s": None, "first_detection_t_s": None, "fully_observed_t_s": None,
-            "capture_t_s": None, "captured_by": None, "escape_t_s": None}
+            "capture_t_s": None, "captured_by": None, "escape_t_s": None, "pursuers": [], "lost_in_pursuit": 0}
 
 
 def build_metrics(scenario: Scenario, record: Iterable[tuple[str, Envelope]], *, seed: int, strategy: str,
@@ -235,6 +244,9 @@ class MetricsBuilder:
         self._truth: Truth | None = None
         self._tracks: Tracks | None = None
         self._tracking = _Tracking(self.targets, self.radius, self.k, self.c, self.dt)
+        # the coordinator's latest word per UGV: (mode, goal) (the diagnostics of capture)
+        self._tracking.ugv_ids = {s.id for s in scenario.sensors if s.is_ugv}
+        self._tracking.aoi_m = float(scenario.aoi.size_m)
         # P_S (eq. 19): the latest pose of each sensor at every P_S_EVERY_S (evaluated in result)
         self._ps_t = 0.0
         self._ps_any = False
@@ -275,6 +287,7 @@ class MetricsBuilder:
             self._ps_pose(msg.t_s, msg.sensor_id, msg.x_m, msg.y_m)
         elif isinstance(msg, Assignment) and msg.sensor_id in sensors and msg.mode != "deploy":
             sensors[msg.sensor_id]["time_in_mode_s"][msg.mode] += self.dt
+            self._tracking.modes[msg.sensor_id] = (msg.mode, msg.goal_x_m, msg.goal_y_m)
         elif isinstance(msg, Detection) and msg.sensor_id in sensors:
             sensors[msg.sensor_id]["detections"] += len(msg.points)
         elif isinstance(msg, WorldEvent):
@@ -282,7 +295,9 @@ class MetricsBuilder:
                 rec = targets.setdefault(msg.target_id, _new_target())
                 rec["capture_t_s"], rec["captured_by"] = msg.t_s, msg.sensor_id
             elif msg.kind == "escape":
-                targets.setdefault(msg.target_id, _new_target())["escape_t_s"] = msg.t_s
+                rec = targets.setdefault(msg.target_id, _new_target())
+                rec["escape_t_s"] = msg.t_s
+                rec["escaped_in_pursuit"] = self._tracking.pursued.get(msg.target_id, False)
             elif msg.kind == "game_over":
                 self.reason = "game_over"
 
@@ -315,6 +330,8 @@ class MetricsBuilder:
         k = self.k
         tracking = self._tracking.finish()
         _censored_times(targets, t_end)
+        diagnostics = _diagnostics(targets, self._tracking)
+        total_km = sum(s["distance_m"] for s in sensors.values()) / 1e3
         p_s: list[list[float]] = []
         if self._ps_any:
             while self._ps_t <= t_end + 1e-9:
@@ -345,8 +362,11 @@ class MetricsBuilder:
                 "false_track_pursuit_s": tracking["false_tracks"]["pursuit_s"],
                 "id_switches": sum(r["id_switches"] for r in targets.values()),
                 "track_breaks": sum(r["track_breaks"] for r in targets.values()),
+                "captures_per_km": round(captured / total_km, 9) if total_km > 0 else None,
+                **diagnostics,
             },
             "tracking": tracking,
+            "diagnostics": diagnostics,
             "targets": {str(t): targets[t] for t in sorted(targets)},
             "sensors": {str(s): sensors[s] for s in sorted(sensors)},
             "p_s": p_s,
@@ -376,6 +396,14 @@ class _Tracking:
         self.track_pursuit: dict[int, float] = {}
         self.unmatched_pursuit = 0.0
         self.next_series = 0.0
+        # diagnostics of capture (module docstring)
+        self.ugv_ids: set[int] = set()
+        self.aoi_m = math.inf
+        self.modes: dict[int, tuple[str, float, float]] = {}
+        self.pursued: dict[int, bool] = {}           # target -> its associated track had a pursuer at its last sample
+        self.ugv_detect_while_tracked_s = 0.0
+        self.full_unpursued_s = 0.0
+        self.intercept_outside_s = 0.0
 
     def sample(self, t: float, truth: Truth, tracks: Tracks) -> None:
         c, k, dt, targets, sums = self.c, self.k, self.dt, self.targets, self.sums
@@ -426,7 +454,22 @@ class _Tracking:
                 self.last_id[tid] = hit.track_id
             elif self.last_assoc.get(tid) is not None:
                 self.breaks[tid] += 1
+                if self.pursued.get(tid):
+                    rec["lost_in_pursuit"] += 1
             self.last_assoc[tid] = None if hit is None else hit.track_id
+            if hit is not None and hit.pursuer_id >= 0 and hit.pursuer_id not in rec["pursuers"]:
+                rec["pursuers"].append(hit.pursuer_id)
+            if hit is not None and hit.status == "full" and hit.pursuer_id < 0:
+                self.full_unpursued_s += dt
+            self.pursued[tid] = hit is not None and hit.pursuer_id >= 0
+        # UGVs in detection mode while a live target's confirmed track waits without a pursuer
+        waiting = any(tr.pursuer_id < 0 for tr in assoc.values())
+        ugv_modes = [self.modes.get(i) for i in self.ugv_ids]
+        if waiting:
+            self.ugv_detect_while_tracked_s += dt * sum(1 for m in ugv_modes if m is not None and m[0] == "detect")
+        L = self.aoi_m
+        self.intercept_outside_s += dt * sum(1 for m in ugv_modes if m is not None and m[0] == "pursue"
+                                             and not (0.0 <= m[1] <= L and 0.0 <= m[2] <= L))
 
     def finish(self) -> dict[str, Any]:
         n, c, dt, sums = self.n, self.c, self.dt, self.sums
@@ -459,6 +502,33 @@ class _Tracking:
                 "unmatched_pursuit_s": round(self.unmatched_pursuit, 6),
             },
         }
+
+
+def _mean(values: Sequence[float]) -> float | None:
+    return round(float(np.mean(values)), 6) if values else None
+
+
+def _diagnostics(targets: dict[int, dict[str, Any]], tr: _Tracking) -> dict[str, Any]:
+    """The per-game diagnostics of capture (module docstring), from the per-target records."""
+    recs = list(targets.values())
+    first_full = [r["fully_observed_t_s"] - r["first_detection_t_s"] for r in recs
+                  if r["fully_observed_t_s"] is not None and r["first_detection_t_s"] is not None]
+    first_cap = [r["capture_t_s"] - r["first_detection_t_s"] for r in recs
+                 if r["capture_t_s"] is not None and r["first_detection_t_s"] is not None]
+    full = [r for r in recs if r["fully_observed_t_s"] is not None]
+    escaped = [r for r in recs if r["escape_t_s"] is not None]
+    return {
+        "first_to_full_s": _mean(first_full),
+        "first_to_capture_s": _mean(first_cap),
+        "pursuers_per_full_target": _mean([float(len(r["pursuers"])) for r in full]),
+        "lost_in_pursuit": sum(r["lost_in_pursuit"] for r in recs),
+        "escaped_in_pursuit": sum(1 for r in escaped if r.get("escaped_in_pursuit")),
+        "escaped_never_detected": sum(1 for r in escaped if r["first_detection_t_s"] is None),
+        "escaped_never_full": sum(1 for r in escaped if r["fully_observed_t_s"] is None),
+        "intercept_outside_s": round(tr.intercept_outside_s, 6),
+        "full_unpursued_s": round(tr.full_unpursued_s, 6),
+        "ugv_detect_while_tracked_s": round(tr.ugv_detect_while_tracked_s, 6),
+    }
 
 
 def _censored_times(targets: dict[int, dict[str, Any]], t_end: float) -> None:

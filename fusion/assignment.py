@@ -33,6 +33,19 @@ Policy implemented by :func:`assign_pursuers`
 Section IV; UAVs only detect). Tracks left without a pursuer (more tracks than
 free pursuers, or all infeasible) are returned unassigned and get one at a later
 call.
+
+Pursuit of partial tracks (beyond the paper, issue 20)
+------------------------------------------------------
+On a large AOI with many targets at once, most targets are detected early by one
+sensor and escape without a second one ever seeing them: the k-th sensor never comes
+(the C-targets only attract sensors within reach), and the UGVs search while tracked
+targets walk out. :func:`assign_tiered` therefore also sends the pursuers the fully
+observed tracks leave free to the *confirmed partial* tracks (the existence test has
+already ruled clutter out, the guard ``k`` stood for): tiers in priority order, each
+tier matched by :func:`assign_pursuers` with the pursuers the tiers before it left.
+A pursuer on a partial track is its k-th sensor on the way in (its FOV reaches the
+target before it captures), and a fully observed track may take it away at any
+round, since a pursuer of a lower tier counts as free for a higher one.
 """
 
 from __future__ import annotations
@@ -43,9 +56,9 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from fusion.base import STATUS_FULL, FusionInputError, Track
+from fusion.base import STATUS_FULL, STATUS_PARTIAL, FusionInputError, Track
 
-__all__ = ["assign_pursuers", "pursuit_candidates"]
+__all__ = ["assign_pursuers", "assign_tiered", "partial_candidates", "pursuit_candidates"]
 
 #: Relative tolerance below which two total capture times are a tie.
 TIE_TOLERANCE = 1e-9
@@ -54,6 +67,43 @@ TIE_TOLERANCE = 1e-9
 def pursuit_candidates(tracks: Sequence[Track]) -> list[Track]:
     """The tracks a pursuer may be sent to: confirmed and fully observed, in input order."""
     return [t for t in tracks if t.confirmed and t.status == STATUS_FULL]
+
+
+def partial_candidates(tracks: Sequence[Track]) -> list[Track]:
+    """The second tier of :func:`assign_tiered`: confirmed, partially observed, in input order."""
+    return [t for t in tracks if t.confirmed and t.status == STATUS_PARTIAL]
+
+
+def assign_tiered(
+    tiers: Sequence[Sequence[tuple[int, object, object]]],
+    pursuers: Sequence[tuple[int, object]],
+    current: Mapping[int, int],
+    capture_time: Callable[[int, int], float],
+) -> dict[int, int]:
+    """:func:`assign_pursuers` tier by tier (module docstring): tier 0 first, with every pursuer;
+    each next tier with the pursuers the tiers before it did not take. ``current`` pairs are
+    kept within their tier as :func:`assign_pursuers` keeps them, unless a higher tier took
+    the pursuer.
+
+    Examples
+    --------
+    Sensor 1 pursues partial track 20; full track 10 appears, closest to sensor 1: the full
+    track takes it, and the partial track gets sensor 2.
+
+    >>> times = {(1, 10): 2.0, (2, 10): 9.0, (1, 20): 1.0, (2, 20): 5.0}
+    >>> assign_tiered([[(10, None, None)], [(20, None, None)]], [(1, None), (2, None)], {20: 1},
+    ...               lambda s, t: times[s, t])
+    {10: 1, 20: 2}
+    """
+    out: dict[int, int] = {}
+    left = list(pursuers)
+    for tier in tiers:
+        ids = {int(t[0]) for t in tier}
+        got = assign_pursuers(tier, left, {t: s for t, s in current.items() if t in ids}, capture_time)
+        out.update(got)
+        taken = set(got.values())
+        left = [p for p in left if int(p[0]) not in taken]
+    return {t: out[t] for t in sorted(out)}
 
 
 def assign_pursuers(

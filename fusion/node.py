@@ -26,7 +26,7 @@ from agents import coverage, planner
 from agents.inputs import decomposition_for, free_points_for, track_prior
 from agents.intercept import NoIntercept, intercept_on_graph
 from agents.planner import PlanningError
-from fusion.assignment import assign_pursuers, pursuit_candidates
+from fusion.assignment import assign_tiered, partial_candidates, pursuit_candidates
 from fusion.base import Measurement, Scan, Track
 from fusion.placement import optimal_deployment
 from fusion.tracker import MultiTargetTracker, TrackerConfig, free_area_m2
@@ -90,6 +90,7 @@ class FusionNode:
         parts = parts_of(strategy)
         # ablation paper-memory-k1: a track is fully observed (pursued) from one sensor's detections
         self.k = 1 if parts.k1 else scenario.game.k
+        self.pursue_partial = parts.pursue_partial
         self.tracker = MultiTargetTracker(TrackerConfig.from_scenario(scenario, k=self.k))
         self.ugv_ids = [s.id for s in scenario.ugvs]
         self.poses: dict[int, Pose] = {}
@@ -233,12 +234,13 @@ class FusionNode:
 
     def _assign(self, tracks: list[Track]) -> None:
         by_id = {tr.track_id: tr for tr in tracks}
-        full = [(tr.track_id, tr.x[:2], tr.x[2:]) for tr in pursuit_candidates(tracks)]
+        tiers = [[(tr.track_id, tr.x[:2], tr.x[2:]) for tr in pursuit_candidates(tracks)]]
+        if self.pursue_partial:  # the free pursuers also go for the confirmed partial tracks (fusion.assignment)
+            tiers.append([(tr.track_id, tr.x[:2], tr.x[2:]) for tr in partial_candidates(tracks)])
         pursuers = self._pursuers()
         before = dict(self.assigned)
         self._candidate: dict[tuple[int, int], tuple[float, float]] = {}
-        self.assigned = assign_pursuers(full, pursuers, self.assigned,
-                                        lambda s, t: self._capture_time(by_id, s, t))
+        self.assigned = assign_tiered(tiers, pursuers, self.assigned, lambda s, t: self._capture_time(by_id, s, t))
         for tid, sid in self.assigned.items():
             if (sid, tid) in self._candidate:
                 self.intercepts[tid] = self._candidate[(sid, tid)]

@@ -17,7 +17,10 @@ The ablations of ``paper-memory`` each remove one part of it (:data:`PARTS`):
 * ``paper-memory-k1``: k = 1 in place of the scenario's k, both for "fully observed"
   (Def. 5: a pursuer is sent on one sensor's confirmed track) and for P_S's k-coverage;
 * ``paper-memory-uncoordinated``: each sensor's Delta P_S (eq. 20) is computed as if it
-  were alone (the others' FOVs left out of X), so nothing keeps two sensors off one spot.
+  were alone (the others' FOVs left out of X), so nothing keeps two sensors off one spot;
+* ``paper-memory-full-only``: pursuers go for fully observed tracks only (the paper's
+  rule), not also for the confirmed partial ones (``fusion.assignment.assign_tiered``,
+  issue 20's fix of the large-AOI capture gap, which every strategy but ``paper`` uses).
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 ABLATIONS: tuple[str, ...] = ("paper-memory-no-x0", "paper-memory-no-ctargets", "paper-memory-k1",
-                              "paper-memory-uncoordinated")
+                              "paper-memory-uncoordinated", "paper-memory-full-only")
 STRATEGIES: tuple[str, ...] = ("paper", "paper-memory", "static", "lawnmower", "random", "memory-greedy",
                                *ABLATIONS)
 DEFAULT_STRATEGY = "paper-memory"  # the best on every shipped scenario over 100 paired seeds (BENCHMARKS.md)
@@ -46,10 +49,11 @@ class Parts:
     c_targets: bool = True     # P_R from the C-targets of partial tracks (eq. 21)
     k1: bool = False           # k = 1 for full observation and P_S
     coordinated: bool = True   # Delta P_S counts the other sensors' FOVs (eq. 20's X)
+    pursue_partial: bool = True  # free pursuers also go for confirmed partial tracks (fusion.assignment)
 
 
 PARTS: dict[str, Parts] = {
-    "paper": Parts("eq23"),
+    "paper": Parts("eq23", pursue_partial=False),  # the paper's rule: pursuit of fully observed tracks only
     "paper-memory": Parts("eq23", memory=True),
     "static": Parts("static"),
     "lawnmower": Parts("lawnmower"),
@@ -59,6 +63,7 @@ PARTS: dict[str, Parts] = {
     "paper-memory-no-ctargets": Parts("eq23", memory=True, c_targets=False),
     "paper-memory-k1": Parts("eq23", memory=True, k1=True),
     "paper-memory-uncoordinated": Parts("eq23", memory=True, coordinated=False),
+    "paper-memory-full-only": Parts("eq23", memory=True, pursue_partial=False),
 }
 
 

@@ -57,7 +57,8 @@ def test_every_strategy_has_parts_and_the_ablations_remove_one_part_each() -> No
     base = parts_of("paper-memory")
     for name in ABLATIONS:
         p = parts_of(name)
-        changed = [f for f in ("x0", "c_targets", "k1", "coordinated") if getattr(p, f) != getattr(base, f)]
+        changed = [f for f in ("x0", "c_targets", "k1", "coordinated", "pursue_partial")
+                   if getattr(p, f) != getattr(base, f)]
         assert len(changed) == 1 and p.planner == base.planner and p.memory, name
     g = parts_of("memory-greedy")
     assert (g.planner, g.memory, g.x0) == ("greedy", True, False)

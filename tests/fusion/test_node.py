@@ -97,10 +97,14 @@ def test_a_scan_elsewhere_does_not_touch_the_track(small):
     assert tr2.existence == pytest.approx(tr.existence * math.exp(-0.5 / T), rel=1e-9)
 
 
-def test_pursuit_waits_for_confirmation_and_k_sensors(small):
+@pytest.mark.parametrize(("strategy", "first_pursuit"), [("paper", 3), ("paper-memory-full-only", 3),
+                                                       ("paper-memory", 1)])
+def test_pursuit_waits_for_confirmation_and_k_sensors(small, strategy, first_pursuit):
     """A target seen by sensor 0 then by sensors 0 and 2 (k = 2): it becomes full at the first
-    two-sensor scan, is confirmed by then, and only then gets a pursuer."""
-    node = FusionNode(small)
+    two-sensor scan (n = 3), is confirmed by then, and under the paper's rule only then gets a
+    pursuer; with the pursuit of confirmed partial tracks (fusion.assignment.assign_tiered, the
+    default) it gets one at its confirmation (n = 1), still partial."""
+    node = FusionNode(small, strategy)
     s0, s2 = small.sensor(0), small.sensor(2)
     _run(node, 0, 0.0, _poses(node, small))
     x = np.array([s0.x_m + 2.0, s0.y_m + 1.0])
@@ -124,7 +128,7 @@ def test_pursuit_waits_for_confirmation_and_k_sensors(small):
         if pursuing:
             pursued_at = pursued_at if pursued_at is not None else n
             assert tr.pursuer_id == pursuing[0].sensor_id and small.sensor(tr.pursuer_id).is_ugv
-    assert pursued_at == 3
+    assert pursued_at == first_pursuit
 
 
 def test_pursuit_candidates_need_confirmed_and_full():

@@ -386,6 +386,44 @@ TABLE = [  # (summary name, column title, decimals)
 ]
 
 
+DIAG_TABLE = [  # cost, travel and the diagnostics of capture (sim.metrics): (summary name, column title, decimals)
+    ("cpu_s", "CPU s per game", 1),
+    ("captures_per_km", "captures per km", 2),
+    ("first_to_full_s", "first det. -> full (s)", 0),
+    ("first_to_capture_s", "first det. -> capture (s)", 0),
+    ("pursuers_per_full_target", "pursuers per full target", 2),
+    ("lost_in_pursuit", "lost in pursuit", 2),
+    ("escaped_in_pursuit", "escaped in pursuit", 2),
+    ("escaped_never_full", "escaped never full", 2),
+    ("escaped_never_detected", "escaped never detected", 2),
+    ("intercept_outside_s", "intercept outside AOI (UGV s)", 1),
+    ("ugv_detect_while_tracked_s", "UGV detect s while a track waits", 0),
+]
+
+
+def _diag_lines(block: dict[str, Any]) -> list[str]:
+    """The cost and diagnostics table, then the paired differences against the first strategy."""
+    strategies = list(block["strategies"])
+    cols = [c for c in DIAG_TABLE if any(c[0] in block["strategies"][st] for st in strategies)]
+    if not cols:
+        return []
+    lines = ["", "Cost, travel and what limits capture (per game, mean [95% bootstrap CI]):", "",
+             "| strategy | " + " | ".join(t for _, t, _ in cols) + " |", "|---|" + "---:|" * len(cols)]
+    for st in strategies:
+        row = block["strategies"][st]
+        lines.append(f"| {st} | " + " | ".join(_fmt(row[k], nd) if k in row else "-" for k, _, nd in cols) + " |")
+    first = strategies[0] if strategies else ""
+    pairs = [(p, d) for p, d in block["paired"].items()
+             if p.startswith(first + "-") and p[len(first) + 1:] in strategies]
+    pcols = [c for c in cols if c[0] in SCALARS]
+    if pairs and pcols:
+        lines += ["", f"Paired differences {first} - b of the same:", "",
+                  "| a - b | seeds | " + " | ".join(t for _, t, _ in pcols) + " |", "|---|---:|" + "---:|" * len(pcols)]
+        for p, d in pairs:
+            lines.append(f"| {p} | {d['seeds']} | " + " | ".join(_fmt(d[k], nd) for k, _, nd in pcols) + " |")
+    return lines
+
+
 def report_lines(name: str, block: dict[str, Any], plots: Sequence[str]) -> list[str]:
     """The markdown of one scenario: the table, the KM medians, the paired differences."""
     lines = [f"## {name}", ""]
@@ -408,6 +446,7 @@ def report_lines(name: str, block: dict[str, Any], plots: Sequence[str]) -> list
         lines.append("|---|---:|" + "---:|" * len(TABLE))
         for pair, d in block["paired"].items():
             lines.append(f"| {pair} | {d['seeds']} | " + " | ".join(_fmt(d[k], nd) for k, _, nd in TABLE) + " |")
+    lines += _diag_lines(block)
     lines += [""] + [f"![{p}]({p})" for p in plots] + [""]
     return lines
 

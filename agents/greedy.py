@@ -30,10 +30,12 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import sparse
+from scipy.spatial import cKDTree
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["detect_probability", "discount", "greedy_gains"]
+__all__ = ["detect_probability", "discount", "disk_matrix", "greedy_gains"]
 
 
 def detect_probability(p_d: float, scans: int) -> float:
@@ -49,6 +51,33 @@ def _inside(points: FloatArray, centres: FloatArray, radii: FloatArray) -> NDArr
     """``[a, b]``: point ``b`` inside disk ``a`` (``|p - x|^2 <= r^2``, sensing's rule)."""
     d2 = ((centres[:, None, :] - points[None, :, :]) ** 2).sum(axis=2)
     return np.asarray(d2 <= (radii * radii)[:, None])
+
+
+def disk_matrix(centroids: ArrayLike, points: ArrayLike, radius_m: float) -> sparse.csr_matrix:
+    """``D[c, p] = 1`` where point ``p`` lies in the disk of radius ``radius_m`` about centroid ``c``.
+
+    Cells, points and the radius of a sensor do not change during a game, so the matrix is
+    built once; the k-d tree proposes the pairs within ``radius_m`` plus a margin, and the
+    exact test of :func:`_inside` (``|p - x|^2 <= r^2``) decides each one.
+
+    >>> disk_matrix([[0.0, 0.0]], [[3.0, 4.0], [3.0, 4.1]], 5.0).toarray().tolist()
+    [[1.0, 0.0]]
+    """
+    cen = np.asarray(centroids, dtype=float).reshape(-1, 2)
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    rows: list[int] = []
+    cols: list[int] = []
+    if len(pts) and len(cen):
+        near = cKDTree(pts).query_ball_point(cen, r=radius_m * (1.0 + 1e-9) + 1e-9)
+        for c, idx in enumerate(near):
+            if not idx:
+                continue
+            ids = np.asarray(idx, dtype=np.int64)
+            keep = ids[_inside(pts[ids], cen[c:c + 1], np.array([float(radius_m)]))[0]]
+            rows += [c] * len(keep)
+            cols += keep.tolist()
+    data = np.ones(len(rows))
+    return sparse.csr_matrix((data, (rows, cols)), shape=(len(cen), len(pts)))
 
 
 def discount(points: ArrayLike, before: ArrayLike, q: float) -> FloatArray:
@@ -69,7 +98,7 @@ def discount(points: ArrayLike, before: ArrayLike, q: float) -> FloatArray:
 
 def greedy_gains(centroids: ArrayLike, candidates: ArrayLike, points: ArrayLike, intensity: ArrayLike,
                  radius_m: float, q: float, before: ArrayLike, *, fill: float = -1.0,
-                 chunk: int = 512) -> FloatArray:
+                 chunk: int = 512, disks: sparse.csr_matrix | None = None) -> FloatArray:
     """``G_i(c)`` (module docstring) at every candidate cell; ``fill`` elsewhere.
 
     Parameters
@@ -80,6 +109,8 @@ def greedy_gains(centroids: ArrayLike, candidates: ArrayLike, points: ArrayLike,
     radius_m : this sensor's FOV radius.
     q : :func:`detect_probability` of this sensor's horizon.
     before : (J, 3) ``[x, y, r]`` goals of the sensors before this one (empty: none).
+    disks : optional :func:`disk_matrix` of these centroids, points and radius (what a sensor
+        builds once); without it the disks are tested here, ``chunk`` cells at a time.
 
     >>> g = greedy_gains([[0.0, 0.0], [10.0, 0.0]], [True, True], [[0.0, 0.5], [10.0, 0.0]],
     ...                  [2.0, 1.0], 1.0, 0.5, [[0.0, 0.0, 1.0]])
@@ -91,6 +122,9 @@ def greedy_gains(centroids: ArrayLike, candidates: ArrayLike, points: ArrayLike,
     w = np.asarray(intensity, dtype=float).reshape(-1) * q * discount(pts, before, q)
     idx = np.flatnonzero(np.asarray(candidates, dtype=bool))
     out = np.full(len(cen), float(fill))
+    if disks is not None:
+        out[idx] = disks[idx] @ w
+        return out
     keep = w > 0
     pts, w = pts[keep], w[keep]
     r = np.full(1, float(radius_m))

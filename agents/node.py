@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
+from scipy import sparse
 
 from agents import coverage, greedy, planner
 from agents.control import ControlParams, follow_channel, obstacle_set
@@ -89,7 +90,7 @@ class AgentNode:
     project dataclass/class needs ``checkpoint_state()``/``restore_checkpoint_state()``.
     """
 
-    CHECKPOINT_DERIVED = ("scenario", "spec", "decomp", "prior", "params", "obstacles", "parts")
+    CHECKPOINT_DERIVED = ("scenario", "spec", "decomp", "prior", "params", "obstacles", "parts", "_disks")
 
     def __init__(self, scenario: Scenario, sensor_id: int, seed: int = 0, strategy: str = DEFAULT_STRATEGY) -> None:
         if strategy not in STRATEGIES:
@@ -128,6 +129,7 @@ class AgentNode:
         self._last_relevant: tuple[int, ...] = ()
         # memory-greedy: the latest detection-mode goal [x, y, r] of each lower-id sensor (its Plan)
         self.peer_goals: dict[int, tuple[float, float, float]] = {}
+        self._disks: sparse.csr_matrix | None = None
         # paper-memory and its kin: f_p is the undetected-target intensity, advanced every tick
         self.memory = SearchMemory(scenario) if self.parts.memory else None
 
@@ -350,8 +352,10 @@ class AgentNode:
         q = greedy.detect_probability(sc.sensing.p_d, scans)
         before = [g for sid, g in sorted(self.peer_goals.items())
                   if sid in self.peers and t - self.peers[sid].t_s <= POSE_STALE_S and sid not in self.link_down]
+        if self._disks is None:  # which memory points each cell's FOV disk holds: fixed for the game
+            self._disks = greedy.disk_matrix(self.decomp.centroids, mem.points, self.spec.fov_radius_m)
         return greedy.greedy_gains(self.decomp.centroids, cand, mem.points, mem.intensity(), self.spec.fov_radius_m,
-                                   q, np.asarray(before, dtype=float).reshape(-1, 3))
+                                   q, np.asarray(before, dtype=float).reshape(-1, 3), disks=self._disks)
 
     def _p_r(self, t: float) -> np.ndarray:
         """P_R per cell (eq. 21) from the C-targets of partially observed tracks this sensor can reach.

@@ -79,6 +79,11 @@ def test_greedy_gains_match_a_brute_force() -> None:
     q, r = greedy.detect_probability(0.8, 3), 5.0
     assert q == pytest.approx(1 - 0.2 ** 3)
     got = greedy.greedy_gains(cen, cand, pts, u, r, q, before, chunk=7)
+    fast = greedy.greedy_gains(cen, cand, pts, u, r, q, before, disks=greedy.disk_matrix(cen, pts, r))
+    np.testing.assert_allclose(fast, got, rtol=1e-12, atol=1e-15)
+    # points exactly on a disk's edge are inside (|p - x|^2 <= r^2), as in sensing
+    edge = greedy.disk_matrix([[0.0, 0.0]], [[3.0, 4.0], [5.0, 0.0], [0.0, -5.0000001]], 5.0).toarray()
+    assert edge.tolist() == [[1.0, 1.0, 0.0]]
     for c in range(len(cen)):
         if not cand[c]:
             assert got[c] == -1.0

@@ -206,8 +206,11 @@ def run_batch(client: Any, jobs: Sequence[Job], games_path: Path,
     from distributed import as_completed  # noqa: PLC0415 (the Dask stack only loads when a batch runs)
 
     _clean_tail(games_path)
+    # Dask runs equal-priority tasks in no set order: a falling priority keeps the jobs' order (seed-major
+    # in `sim batch`), so that an interrupted batch holds whole seeds
     futures = [client.submit(play_one, j.scenario_text, j.source, j.seed, j.strategy, pure=False,
-                             key=f"game-{j.scenario}-{j.strategy}-{j.seed}-{time.time_ns()}") for j in jobs]
+                             priority=len(jobs) - i, key=f"game-{j.scenario}-{j.strategy}-{j.seed}-{time.time_ns()}")
+               for i, j in enumerate(jobs)]
     n = 0
     try:
         with games_path.open("a", encoding="utf-8") as f:

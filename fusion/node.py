@@ -5,7 +5,10 @@ fully observed (k distinct sensors), computes the initial deployment X0* (eq. 22
 first round, and is the upper-level controller: one pursuer per confirmed, fully observed
 track, chosen for the least capture time (interception by Newton's method along the
 pursuer's shortest obstacle-free channel on its own G_i), reassigned on capture or when a
-pursuer is lost (its liveliness token goes away).
+pursuer is lost (its liveliness token goes away); the pursuers those leave free go for the
+confirmed partial tracks (``fusion.assignment.assign_tiered``; every strategy but the
+faithful ``paper``). The strategy (``protocol.strategies.PARTS``) also says whether X0* is
+used and which k makes a track fully observed.
 
 Every :class:`Detection` is a scan: its sensor pose and FOV radius are where the sensor
 looked, so a scan without points still tells the tracker that the tracks inside that

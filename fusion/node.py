@@ -5,7 +5,10 @@ fully observed (k distinct sensors), computes the initial deployment X0* (eq. 22
 first round, and is the upper-level controller: one pursuer per confirmed, fully observed
 track, chosen for the least capture time (interception by Newton's method along the
 pursuer's shortest obstacle-free channel on its own G_i), reassigned on capture or when a
-pursuer is lost (its liveliness token goes away).
+pursuer is lost (its liveliness token goes away); the pursuers those leave free go for the
+confirmed partial tracks (``fusion.assignment.assign_tiered``; every strategy but the
+faithful ``paper``). The strategy (``protocol.strategies.PARTS``) also says whether X0* is
+used and which k makes a track fully observed.
 
 Every :class:`Detection` is a scan: its sensor pose and FOV radius are where the sensor
 looked, so a scan without points still tells the tracker that the tracks inside that
@@ -31,7 +34,7 @@ from agents import coverage, planner
 from agents.inputs import decomposition_for, free_points_for, track_prior
 from agents.intercept import NoIntercept, intercept_on_graph
 from agents.planner import PlanningError
-from fusion.assignment import assign_pursuers, pursuit_candidates
+from fusion.assignment import assign_tiered, partial_candidates, pursuit_candidates
 from fusion.base import Measurement, Scan, Track
 from fusion.placement import optimal_deployment
 from fusion.tracker import MultiTargetTracker, TrackerConfig, free_area_m2
@@ -52,6 +55,7 @@ from protocol.messages import (
     WorldEvent,
 )
 from protocol.scenario import Scenario
+from protocol.strategies import DEFAULT_STRATEGY, parts_of
 
 CAPTURE_MATCH_M = 6.0   # a capture removes the closest track within this of the capturer
 
@@ -71,9 +75,10 @@ def _deployment(scenario: Scenario) -> np.ndarray:
                               maxiter=sc.placement.maxiter)
 
 
-def deployment(scenario: Scenario) -> dict[int, tuple[float, float]]:
-    """X0* per sensor id (eq. 22), or the scenario's positions when placement is 'given'."""
-    if scenario.placement.mode == "given":
+def deployment(scenario: Scenario, strategy: str = DEFAULT_STRATEGY) -> dict[int, tuple[float, float]]:
+    """X0* per sensor id (eq. 22), or the scenario's positions when placement is 'given' or the
+    strategy does without X0* (``memory-greedy``, ``paper-memory-no-x0``: ``protocol.strategies``)."""
+    if scenario.placement.mode == "given" or not parts_of(strategy).x0:
         return {s.id: (s.x_m, s.y_m) for s in scenario.sensors}
     # X0* depends on the scenario alone; it takes a fraction of a second (compiled P_S), so it
     # is computed by each node that asks, with no module-level cache (docs/architecture.md rule 7)
@@ -121,15 +126,19 @@ class FusionNode:
     #: rebuilt from the scenario by the constructor, not checkpointed (protocol.checkpoint)
     CHECKPOINT_DERIVED = ("scenario",)
 
-    def __init__(self, scenario: Scenario, world: str = "sim") -> None:
+    def __init__(self, scenario: Scenario, strategy: str = DEFAULT_STRATEGY, world: str = "sim") -> None:
         if world not in keys.WORLDS:
             raise ValueError(f"world: expected one of {keys.WORLDS}, got {world!r}")
         self.world = world
         self.edges = open_edges(scenario)
         self.declared_gone: set[int] = set()      # track ids declared captured or escaped (world outside)
         self.scenario = scenario
-        self.tracker = MultiTargetTracker(TrackerConfig.from_scenario(scenario))
-        self.k = scenario.game.k
+        self.strategy = strategy
+        parts = parts_of(strategy)
+        # ablation paper-memory-k1: a track is fully observed (pursued) from one sensor's detections
+        self.k = 1 if parts.k1 else scenario.game.k
+        self.pursue_partial = parts.pursue_partial
+        self.tracker = MultiTargetTracker(TrackerConfig.from_scenario(scenario, k=self.k))
         self.ugv_ids = [s.id for s in scenario.ugvs]
         self.poses: dict[int, Pose] = {}
         self.alive: dict[int, bool] = {}          # from liveliness (absent: assumed alive)
@@ -209,7 +218,7 @@ class FusionNode:
         t = tick.t_s
         if not self.deployed:
             self.deployed = True
-            for sid, (x, y) in sorted(deployment(self.scenario).items()):
+            for sid, (x, y) in sorted(deployment(self.scenario, self.strategy).items()):
                 out.append((keys.sensor(sid, "assignment"),
                             Assignment(sensor_id=sid, t_s=t, mode="deploy", track_id=-1, goal_x_m=x, goal_y_m=y)))
             out.append((keys.TRACKS, Tracks(t_s=t, tracks=())))
@@ -318,12 +327,13 @@ class FusionNode:
 
     def _assign(self, tracks: list[Track]) -> None:
         by_id = {tr.track_id: tr for tr in tracks}
-        full = [(tr.track_id, tr.x[:2], tr.x[2:]) for tr in pursuit_candidates(tracks)]
+        tiers = [[(tr.track_id, tr.x[:2], tr.x[2:]) for tr in pursuit_candidates(tracks)]]
+        if self.pursue_partial:  # the free pursuers also go for the confirmed partial tracks (fusion.assignment)
+            tiers.append([(tr.track_id, tr.x[:2], tr.x[2:]) for tr in partial_candidates(tracks)])
         pursuers = self._pursuers()
         before = dict(self.assigned)
         self._candidate: dict[tuple[int, int], tuple[float, float]] = {}
-        self.assigned = assign_pursuers(full, pursuers, self.assigned,
-                                        lambda s, t: self._capture_time(by_id, s, t))
+        self.assigned = assign_tiered(tiers, pursuers, self.assigned, lambda s, t: self._capture_time(by_id, s, t))
         for tid, sid in self.assigned.items():
             if (sid, tid) in self._candidate:
                 self.intercepts[tid] = self._candidate[(sid, tid)]

@@ -70,7 +70,21 @@ SCALARS: dict[str, str] = {
     "id_switches": "id_switches",
     "track_breaks": "track_breaks",
     "distance_m": "total_distance_m",
+    "captures_per_km": "captures_per_km",
+    # diagnostics of capture (sim.metrics, issue 20)
+    "first_to_full_s": "first_to_full_s",
+    "first_to_capture_s": "first_to_capture_s",
+    "pursuers_per_full_target": "pursuers_per_full_target",
+    "lost_in_pursuit": "lost_in_pursuit",
+    "escaped_in_pursuit": "escaped_in_pursuit",
+    "escaped_never_detected": "escaped_never_detected",
+    "escaped_never_full": "escaped_never_full",
+    "intercept_outside_s": "intercept_outside_s",
+    "full_unpursued_s": "full_unpursued_s",
+    "ugv_detect_while_tracked_s": "ugv_detect_while_tracked_s",
 }
+# per-game figures of how the game was played (the line's "run"): summary name -> key
+RUN_SCALARS: dict[str, str] = {"cpu_s": "cpu_s"}
 # censored times per target: summary name -> (time key, event key) in metrics["targets"][*]
 TIMES: dict[str, tuple[str, str]] = {
     "time_to_capture_s": ("time_to_capture_s", "capture_event"),
@@ -112,13 +126,14 @@ def play_one(scenario_text: str, source: str, seed: int, strategy: str) -> dict[
     from sim.game import play_in_process  # noqa: PLC0415 (worker side: the game stack is heavy)
 
     sc = scen.loads(scenario_text, source)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = play_in_process(sc, seed, strategy)
+    cpu_s = time.process_time() - c0   # the game's CPU in this worker process (one thread), metrics included
     metrics = dict(res.metrics)
     metrics.pop("messages", None)
     return {"scenario": sc.name, "scenario_sha256": scenario_digest(scenario_text), "strategy": strategy,
             "seed": int(seed), "metrics": metrics,
-            "run": {"wall_s": round(time.perf_counter() - t0, 3), "pid": os.getpid()}}
+            "run": {"wall_s": round(time.perf_counter() - t0, 3), "cpu_s": round(cpu_s, 3), "pid": os.getpid()}}
 
 
 def scenario_digest(scenario_text: str) -> str:
@@ -191,8 +206,11 @@ def run_batch(client: Any, jobs: Sequence[Job], games_path: Path,
     from distributed import as_completed  # noqa: PLC0415 (the Dask stack only loads when a batch runs)
 
     _clean_tail(games_path)
+    # Dask runs equal-priority tasks in no set order: a falling priority keeps the jobs' order (seed-major
+    # in `sim batch`), so that an interrupted batch holds whole seeds
     futures = [client.submit(play_one, j.scenario_text, j.source, j.seed, j.strategy, pure=False,
-                             key=f"game-{j.scenario}-{j.strategy}-{j.seed}-{time.time_ns()}") for j in jobs]
+                             priority=len(jobs) - i, key=f"game-{j.scenario}-{j.strategy}-{j.seed}-{time.time_ns()}")
+               for i, j in enumerate(jobs)]
     n = 0
     try:
         with games_path.open("a", encoding="utf-8") as f:
@@ -287,6 +305,11 @@ def _scalar(game: dict[str, Any], key: str) -> float | None:
     return None if v is None else float(v)
 
 
+def _run_scalar(game: dict[str, Any], key: str) -> float | None:
+    v = game.get("run", {}).get(key)
+    return None if v is None else float(v)
+
+
 def summarise(games: Iterable[dict[str, Any]], strategies: Sequence[str], t_max_s: float, *,
               n_boot: int = BOOTSTRAP_SAMPLES, seed: int = BOOTSTRAP_SEED) -> dict[str, Any]:
     """The statistics of one scenario's games: per strategy, and paired between strategies."""
@@ -298,6 +321,8 @@ def summarise(games: Iterable[dict[str, Any]], strategies: Sequence[str], t_max_
         row: dict[str, Any] = {"games": len(gs), "seeds": sorted(by[st])}
         for name, key in SCALARS.items():
             row[name] = bootstrap_ci([_scalar(g, key) for g in gs], rng, n_boot)
+        for name, key in RUN_SCALARS.items():
+            row[name] = bootstrap_ci([_run_scalar(g, key) for g in gs], rng, n_boot)
         for name in TIMES:
             row[name] = _time_stats([_times(g, name) for g in gs], t_max_s, rng, n_boot)
         row["all_captured"] = sum(1 for g in gs if g["metrics"]["game"]["all_captured"])
@@ -364,6 +389,44 @@ TABLE = [  # (summary name, column title, decimals)
 ]
 
 
+DIAG_TABLE = [  # cost, travel and the diagnostics of capture (sim.metrics): (summary name, column title, decimals)
+    ("cpu_s", "CPU s per game", 1),
+    ("captures_per_km", "captures per km", 2),
+    ("first_to_full_s", "first det. -> full (s)", 0),
+    ("first_to_capture_s", "first det. -> capture (s)", 0),
+    ("pursuers_per_full_target", "pursuers per full target", 2),
+    ("lost_in_pursuit", "lost in pursuit", 2),
+    ("escaped_in_pursuit", "escaped in pursuit", 2),
+    ("escaped_never_full", "escaped never full", 2),
+    ("escaped_never_detected", "escaped never detected", 2),
+    ("intercept_outside_s", "intercept outside AOI (UGV s)", 1),
+    ("ugv_detect_while_tracked_s", "UGV detect s while a track waits", 0),
+]
+
+
+def _diag_lines(block: dict[str, Any]) -> list[str]:
+    """The cost and diagnostics table, then the paired differences against the first strategy."""
+    strategies = list(block["strategies"])
+    cols = [c for c in DIAG_TABLE if any(c[0] in block["strategies"][st] for st in strategies)]
+    if not cols:
+        return []
+    lines = ["", "Cost, travel and what limits capture (per game, mean [95% bootstrap CI]):", "",
+             "| strategy | " + " | ".join(t for _, t, _ in cols) + " |", "|---|" + "---:|" * len(cols)]
+    for st in strategies:
+        row = block["strategies"][st]
+        lines.append(f"| {st} | " + " | ".join(_fmt(row[k], nd) if k in row else "-" for k, _, nd in cols) + " |")
+    first = strategies[0] if strategies else ""
+    pairs = [(p, d) for p, d in block["paired"].items()
+             if p.startswith(first + "-") and p[len(first) + 1:] in strategies]
+    pcols = [c for c in cols if c[0] in SCALARS]
+    if pairs and pcols:
+        lines += ["", f"Paired differences {first} - b of the same:", "",
+                  "| a - b | seeds | " + " | ".join(t for _, t, _ in pcols) + " |", "|---|---:|" + "---:|" * len(pcols)]
+        for p, d in pairs:
+            lines.append(f"| {p} | {d['seeds']} | " + " | ".join(_fmt(d[k], nd) for k, _, nd in pcols) + " |")
+    return lines
+
+
 def report_lines(name: str, block: dict[str, Any], plots: Sequence[str]) -> list[str]:
     """The markdown of one scenario: the table, the KM medians, the paired differences."""
     lines = [f"## {name}", ""]
@@ -386,6 +449,7 @@ def report_lines(name: str, block: dict[str, Any], plots: Sequence[str]) -> list
         lines.append("|---|---:|" + "---:|" * len(TABLE))
         for pair, d in block["paired"].items():
             lines.append(f"| {pair} | {d['seeds']} | " + " | ".join(_fmt(d[k], nd) for k, _, nd in TABLE) + " |")
+    lines += _diag_lines(block)
     lines += [""] + [f"![{p}]({p})" for p in plots] + [""]
     return lines
 

@@ -28,14 +28,14 @@ stand still over the horizon; a lower-id sensor is assumed to be at its goal.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import sparse
-from scipy.spatial import cKDTree
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["detect_probability", "discount", "disk_matrix", "greedy_gains"]
+__all__ = ["DiskMatrix", "detect_probability", "discount", "disk_matrix", "greedy_gains"]
 
 
 def detect_probability(p_d: float, scans: int) -> float:
@@ -53,31 +53,61 @@ def _inside(points: FloatArray, centres: FloatArray, radii: FloatArray) -> NDArr
     return np.asarray(d2 <= (radii * radii)[:, None])
 
 
-def disk_matrix(centroids: ArrayLike, points: ArrayLike, radius_m: float) -> sparse.csr_matrix:
+@dataclass(frozen=True)
+class DiskMatrix:
+    """Which points each cell's disk holds, in compressed rows: row ``c``'s points are
+    ``indices[indptr[c]:indptr[c + 1]]``, ascending. numpy alone (a sensor process loads no
+    scipy: ``tests/agents/test_decomposition.py``)."""
+
+    indptr: NDArray[np.int64]
+    indices: NDArray[np.int64]
+    n_points: int
+
+    def row_sums(self, rows: NDArray[np.intp], w: FloatArray) -> FloatArray:
+        """``sum_{p in row} w[p]`` for each of ``rows``, each summed left to right."""
+        start, stop = self.indptr[rows], self.indptr[rows + 1]
+        out = np.zeros(len(rows))
+        full = stop > start
+        if full.any():
+            vals = w[self.indices]
+            # reduceat sums vals[start:next start]; rows are taken one segment each, so the
+            # segments are given as (start, stop) pairs and every second sum is kept
+            bounds = np.column_stack([start[full], stop[full]]).ravel()
+            ext = np.append(vals, 0.0)
+            out[full] = np.add.reduceat(ext, bounds)[::2]
+        return out
+
+    def toarray(self) -> FloatArray:
+        """The dense 0/1 matrix (for tests and inspection)."""
+        dense = np.zeros((len(self.indptr) - 1, self.n_points))
+        rows = np.repeat(np.arange(len(self.indptr) - 1), np.diff(self.indptr))
+        dense[rows, self.indices] = 1.0
+        return dense
+
+
+def disk_matrix(centroids: ArrayLike, points: ArrayLike, radius_m: float, chunk: int = 256) -> DiskMatrix:
     """``D[c, p] = 1`` where point ``p`` lies in the disk of radius ``radius_m`` about centroid ``c``.
 
     Cells, points and the radius of a sensor do not change during a game, so the matrix is
-    built once; the k-d tree proposes the pairs within ``radius_m`` plus a margin, and the
-    exact test of :func:`_inside` (``|p - x|^2 <= r^2``) decides each one.
+    built once, ``chunk`` cells at a time, by the exact test of :func:`_inside`
+    (``|p - x|^2 <= r^2``, sensing's rule).
 
     >>> disk_matrix([[0.0, 0.0]], [[3.0, 4.0], [3.0, 4.1]], 5.0).toarray().tolist()
     [[1.0, 0.0]]
     """
     cen = np.asarray(centroids, dtype=float).reshape(-1, 2)
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
-    rows: list[int] = []
-    cols: list[int] = []
-    if len(pts) and len(cen):
-        near = cKDTree(pts).query_ball_point(cen, r=radius_m * (1.0 + 1e-9) + 1e-9)
-        for c, idx in enumerate(near):
-            if not idx:
-                continue
-            ids = np.asarray(idx, dtype=np.int64)
-            keep = ids[_inside(pts[ids], cen[c:c + 1], np.array([float(radius_m)]))[0]]
-            rows += [c] * len(keep)
-            cols += keep.tolist()
-    data = np.ones(len(rows))
-    return sparse.csr_matrix((data, (rows, cols)), shape=(len(cen), len(pts)))
+    counts = np.zeros(len(cen), dtype=np.int64)
+    cols: list[NDArray[np.int64]] = []
+    for lo in range(0, len(cen), chunk):
+        sl = slice(lo, min(lo + chunk, len(cen)))
+        inside = _inside(pts, cen[sl], np.full(sl.stop - sl.start, float(radius_m)))
+        r, c = np.nonzero(inside)               # row-major: rows ascending, points ascending within
+        counts[sl] = np.bincount(r, minlength=sl.stop - sl.start)
+        cols.append(c.astype(np.int64))
+    indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    indices = np.concatenate(cols) if cols else np.zeros(0, dtype=np.int64)
+    return DiskMatrix(indptr=indptr, indices=indices, n_points=len(pts))
 
 
 def discount(points: ArrayLike, before: ArrayLike, q: float) -> FloatArray:
@@ -98,7 +128,7 @@ def discount(points: ArrayLike, before: ArrayLike, q: float) -> FloatArray:
 
 def greedy_gains(centroids: ArrayLike, candidates: ArrayLike, points: ArrayLike, intensity: ArrayLike,
                  radius_m: float, q: float, before: ArrayLike, *, fill: float = -1.0,
-                 chunk: int = 512, disks: sparse.csr_matrix | None = None) -> FloatArray:
+                 chunk: int = 512, disks: DiskMatrix | None = None) -> FloatArray:
     """``G_i(c)`` (module docstring) at every candidate cell; ``fill`` elsewhere.
 
     Parameters
@@ -123,7 +153,7 @@ def greedy_gains(centroids: ArrayLike, candidates: ArrayLike, points: ArrayLike,
     idx = np.flatnonzero(np.asarray(candidates, dtype=bool))
     out = np.full(len(cen), float(fill))
     if disks is not None:
-        out[idx] = disks[idx] @ w
+        out[idx] = disks.row_sums(idx, w)
         return out
     keep = w > 0
     pts, w = pts[keep], w[keep]

@@ -33,7 +33,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
-from scipy import sparse
 
 from agents import coverage, greedy, planner
 from agents.control import ControlParams, follow_channel, obstacle_set
@@ -140,7 +139,7 @@ class AgentNode:
         self._last_relevant: tuple[int, ...] = ()
         # memory-greedy: the latest detection-mode goal [x, y, r] of each lower-id sensor (its Plan)
         self.peer_goals: dict[int, tuple[float, float, float]] = {}
-        self._disks: sparse.csr_matrix | None = None
+        self._disks: greedy.DiskMatrix | None = None
         # paper-memory and its kin: f_p is the undetected-target intensity, advanced every tick
         self.memory = SearchMemory(scenario) if self.parts.memory else None
         # the world outside (docs/external-world.md): the own detector's scans, screened; declared captures

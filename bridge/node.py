@@ -186,10 +186,11 @@ class BridgeConfig:
     resend_period_s: float = 0.5          # 2 Hz; 0 disables re-sending
     link_timeout_s: float = 3.0
     status_period_s: float = 1.0
-    # before the game's first Tick a fresh bridge can only stamp its own uptime, ahead of the
-    # game's time: in a game (the shell) poses wait for the clock (sim would drop them, but they
-    # would stay in the record and inflate its distances); alone (a bench, a test) they go out
-    poses_before_clock: bool = True
+    # before the game's first Tick a fresh bridge knows no game time. Alone (a bench, a test) it
+    # stamps its own uptime; in a game (the shell) uptime would run ahead of the game's time (sim
+    # drops such poses, but they stay in the record and inflate its distances), so a pose heard
+    # before the clock is stamped 0.0, the game's start
+    uptime_before_clock: bool = True
     command_timeout_s: float = 1.0        # ArduCopter ACKs in ~5 ms
     command_retransmits: int = 3
     retry_base_s: float = 1.0             # backoff of refused arm / mode / takeoff
@@ -290,7 +291,7 @@ class Counters:
     heartbeats_in: int = 0
     positions_in: int = 0
     poses_out: int = 0
-    poses_held: int = 0         # poses before the bridge heard the clock (not published)
+    poses_held: int = 0         # a restarted bridge's poses before it heard the clock (not published)
     targets_out: int = 0
     commands_out: int = 0
     retransmits: int = 0
@@ -629,11 +630,12 @@ class BridgeNode:
             heading = float(heading_ned_to_aoi(math.radians(gp.hdg_cdeg / 100.0)))
         else:
             heading = 0.0
-        pose = Pose(sensor_id=self.cfg.sensor_id, t_s=self.clock.now(now_s), x_m=self.pos_xy[0],
+        t_s = self.clock.now(now_s) if self.cfg.uptime_before_clock or self.clock.has_ticks else 0.0
+        pose = Pose(sensor_id=self.cfg.sensor_id, t_s=t_s, x_m=self.pos_xy[0],
                     y_m=self.pos_xy[1], heading_rad=heading, alt_m=float(np.clip(self.alt_m, -1000.0, 10000.0)),
                     speed_mps=min(self.speed_mps, 1000.0), source="mavlink")
         out: list[Action] = []
-        if self._stamps_known() and (self.cfg.poses_before_clock or self.clock.has_ticks):
+        if self._stamps_known():
             self.counters.poses_out += 1
             out.append(Publish(self.key_pose, pose))
         else:

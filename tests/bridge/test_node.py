@@ -484,17 +484,19 @@ def test_fresh_bridge_publishes_before_the_game_starts() -> None:
     assert p.t_s >= 0.0 and h.node.counters.poses_held == 0
 
 
-def test_fresh_bridge_in_a_game_reports_its_link_but_holds_poses_until_the_clock() -> None:
-    """In a game (the shell's setting) a fresh bridge says how its link is before the first Tick (the
-    launcher and a ground station see it come up), but a pose would carry its own uptime, ahead of
-    the game's time: held until the clock is heard."""
-    h = Harness(poses_before_clock=False)
+def test_fresh_bridge_in_a_game_stamps_poses_before_the_clock_at_the_start() -> None:
+    """In a game (the shell's setting) a fresh bridge publishes before the first Tick (the launcher
+    and a ground station see the vehicle come up), but its own uptime would run ahead of the game's
+    time: a pose heard before the clock is stamped 0.0; after the first Tick, game time."""
+    h = Harness(uptime_before_clock=False)
     h.tel(hb())
     assert len(statuses(h.out)) >= 1
-    assert poses(h.tel(gp(1.0, 1.0))) == [] and h.node.counters.poses_held == 1
-    h.node.on_tick(Tick(seq=0, t_s=0.0, dt_s=0.5), h.at(0.01))
-    (p,) = poses(h.tel(gp(1.0, 1.0)))
-    assert 0.0 <= p.t_s < 1.0 and h.node.counters.poses_out == 1
+    h.step(7.0)
+    (p0,) = poses(h.tel(gp(1.0, 1.0)))
+    assert p0.t_s == 0.0 and h.node.counters.poses_held == 0
+    h.node.on_tick(Tick(seq=4, t_s=2.0, dt_s=0.5), h.at(0.01))
+    (p1,) = poses(h.tel(gp(1.0, 1.0)))
+    assert 2.0 <= p1.t_s < 3.0
 
 
 # --------------------------------------------------------------------------- game clock

@@ -25,6 +25,15 @@ def _strip(path: Path) -> list[dict]:
                   key=lambda g: (g["scenario"], g["strategy"], g["seed"]))
 
 
+def _games_part(tree: object) -> object:
+    """A summary without what measures the run rather than the games (``cpu_s``: CPU s per game), at any depth."""
+    if isinstance(tree, dict):
+        return {k: _games_part(v) for k, v in tree.items() if k != "cpu_s"}
+    if isinstance(tree, list):
+        return [_games_part(v) for v in tree]
+    return tree
+
+
 def _listening(port: int) -> bool:
     with socket.socket() as s:
         return s.connect_ex(("127.0.0.1", port)) == 0
@@ -64,4 +73,6 @@ def test_batch_on_a_two_worker_cluster_equals_the_local_run(procs, tmp_path: Pat
     assert len(pids) == 2  # both workers played (2 workers x 1 thread, 4 games)
     summary = json.loads((tmp_path / "remote" / "summary.json").read_text())
     assert summary["meta"]["scheduler"] == address
-    assert summary["strategies"] == json.loads((tmp_path / "local" / "summary.json").read_text())["strategies"]
+    # every statistic of the games is equal; CPU seconds per game are a measurement of the run (as "run" above)
+    local_summary = json.loads((tmp_path / "local" / "summary.json").read_text())
+    assert _games_part(summary["strategies"]) == _games_part(local_summary["strategies"])

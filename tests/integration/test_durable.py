@@ -278,9 +278,9 @@ def test_chaos_random_kills_every_few_seconds_change_nothing(tmp_path: Path, ref
 
 
 def test_chaos_on_the_paper_scenario(tmp_path: Path) -> None:
-    """paper.toml (8 sensors, 3 targets; minutes of wall time): a random kill 0.2-1 s after the game moves on."""
+    """paper.toml (8 sensors, 3 targets; minutes of wall time): a random kill 0.1-0.6 s after the game moves on."""
     ref = comparable(play_in_process(scen.load(PAPER), 1).metrics)
-    assert _chaos(tmp_path, PAPER, ref, (0.2, 1.0), seed=5) >= 3
+    assert _chaos(tmp_path, PAPER, ref, (0.1, 0.6), seed=5) >= 2   # the game is over in ~20 s of play
 
 
 def test_resume_a_run_folder_after_the_launcher_was_killed(tmp_path: Path, reference: dict[str, Any]) -> None:

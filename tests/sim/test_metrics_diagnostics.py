@@ -3,10 +3,10 @@ every figure is worked out by hand in the docstrings."""
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from msgspec.structs import replace
 
 from protocol import scenario as scen
 from protocol.messages import (

@@ -31,7 +31,9 @@ ABLATIONS: tuple[str, ...] = ("paper-memory-no-x0", "paper-memory-no-ctargets", 
                               "paper-memory-uncoordinated", "paper-memory-full-only")
 STRATEGIES: tuple[str, ...] = ("paper", "paper-memory", "static", "lawnmower", "random", "memory-greedy",
                                *ABLATIONS)
-DEFAULT_STRATEGY = "paper-memory"  # the best on every shipped scenario over 100 paired seeds (BENCHMARKS.md)
+# memory-greedy captured as many or more on 20 paired seeds (BENCHMARKS.md "Strategies"); making it the
+# default changes the reference games the suite holds, which was not finished (CHANGELOG, Unreleased)
+DEFAULT_STRATEGY = "paper-memory"
 
 
 @dataclass(frozen=True)

@@ -62,7 +62,7 @@ from protocol.messages import (
     TrackState,
 )
 from protocol.scenario import Scenario, ScenarioError
-from protocol.strategies import DEFAULT_STRATEGY, STRATEGIES, parts_of
+from protocol.strategies import DEFAULT_STRATEGY, STRATEGIES, base_of, check_strategy, parts_of
 
 POSE_STALE_S = 5.0         # a peer pose older than this is not counted in X (eq. 20)
 PURSUIT_REPLAN_S = 1.0     # pursuit channel refresh period
@@ -101,8 +101,7 @@ class AgentNode:
                  world: str = "sim", detector: Detector | None = None) -> None:
         """``world``: the game's (keys.WORLDS); with ``external`` a UGV declares its captures.
         ``detector``: this sensor's own detector, run every tick (agents.detectors)."""
-        if strategy not in STRATEGIES:
-            raise ValueError(f"strategy: expected one of {STRATEGIES}, got {strategy!r}")
+        check_strategy(strategy)   # ValueError naming the strategies (NAME or NAME@F)
         if world not in keys.WORLDS:
             raise ValueError(f"world: expected one of {keys.WORLDS}, got {world!r}")
         self.scenario = scenario
@@ -110,6 +109,7 @@ class AgentNode:
         self.id = sensor_id
         self.name = f"sensor/{sensor_id}"
         self.strategy = strategy
+        self.base = base_of(strategy)   # the strategy without its detection speed (NAME@F)
         self.parts = parts_of(strategy)
         self.decomp = decomposition_for(scenario, sensor_id)
         self.prior = track_prior(scenario)
@@ -332,7 +332,7 @@ class AgentNode:
                 self._plan_pursuit(t)
         elif mode == "detect":
             due = new_mode or t - self.last_plan_t >= self.scenario.planner.replan_period_s - 1e-9
-            if not due and tracks_changed and self.strategy in PLANNING and t - self.last_plan_t >= MIN_REPLAN_S - 1e-9:
+            if not due and tracks_changed and self.base in PLANNING and t - self.last_plan_t >= MIN_REPLAN_S - 1e-9:
                 # a new game round (paper III): replan when the reachable partial tracks change
                 rel = self._relevant_partials()
                 due = rel != self._last_relevant
@@ -343,7 +343,8 @@ class AgentNode:
         if self._plan_dirty:
             out.append((keys.sensor(self.id, "plan"),
                         Plan(sensor_id=self.id, t_s=t, mode=mode, alt_m=self.spec.altitude_m,
-                             waypoints=tuple((float(x), float(y)) for x, y in self.waypoints))))
+                             waypoints=tuple((float(x), float(y)) for x, y in self.waypoints),
+                             speed_mps=self._detect_speed() if mode == "detect" else None)))
             self._plan_dirty = False
         if self.spec.is_ugv:
             v, w = self._control()
@@ -390,13 +391,13 @@ class AgentNode:
         if start < 0:
             self.stats["planning_failures"] += 1
             return
-        if self.strategy == "static":
+        if self.base == "static":
             self._set_plan(self._xy()[None, :] if not len(self.waypoints) else self.waypoints[-1:], t, ("static",))
             return
-        if self.strategy == "lawnmower":
+        if self.base == "lawnmower":
             self._plan_sweep(t, start)
             return
-        if self.strategy == "random":
+        if self.base == "random":
             if (len(self.waypoints) and self.plan_key[:1] == ("random",)
                     and np.hypot(*(self.waypoints[-1] - self._xy())) > self.params.accept_radius_m):
                 self.last_plan_t = t
@@ -590,7 +591,13 @@ class AgentNode:
         others = np.array([[p.x_m, p.y_m] for sid, p in sorted(self.peers.items())
                            if p.is_ugv and here.t_s - p.t_s <= POSE_STALE_S]).reshape(-1, 2)
         v, w, self.wp_index = follow_channel(pose, self.waypoints, self.wp_index, self.obstacles, others, self.params)
-        return float(v), float(w)
+        cap = self._detect_speed() if self.mode == "detect" else None
+        return (float(v) if cap is None else min(float(v), cap)), float(w)
+
+    def _detect_speed(self) -> float | None:
+        """The speed held in detection mode (a strategy's NAME@F: F x the top speed); None for the top speed."""
+        f = self.parts.detect_speed
+        return None if f >= 1.0 else f * self.spec.v_max_mps
 
 
 def _point(xy: np.ndarray) -> shapely.Point:

@@ -34,7 +34,9 @@ def _sensor_id(args: argparse.Namespace) -> int:
 def _add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--id", type=int, required=True, help="sensor id (as in the scenario's [[sensors]])")
     p.add_argument("--seed", type=int, help="run seed (default: sim's)")
-    p.add_argument("--strategy", choices=STRATEGIES, help="detection strategy (default: sim's)")
+    p.add_argument("--strategy", type=cli.strategy_name, metavar="NAME",
+                   help=f"detection strategy, one of {', '.join(STRATEGIES)} (NAME@F: F of the top speed in "
+                        "detection mode; default: sim's)")
     p.add_argument("--detector", metavar="MODULE:CLASS",
                    help="this sensor's own detector, run in this process: package.module:Class, called as "
                         "Class(scenario, sensor_id), with detect(sensor) -> sightings (docs/external-world.md)")

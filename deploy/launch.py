@@ -37,6 +37,7 @@ from deploy.credentials import ROUTER_FILE, generate
 from deploy.supervisor import PolicyError, RestartPolicy, Supervisor, describe_exit, summary_line
 from protocol import ardupilot, cli, keys
 from protocol import scenario as scen
+from protocol.strategies import parts_of
 from sim.game import summary_lines
 from viz.address import DEFAULT_ADDRESS as FOXGLOVE_DEFAULT
 from viz.address import parse_address, port_free, ws_url
@@ -202,6 +203,9 @@ def main() -> int:
         expand_template(args.master_template, 0, 0)  # a bad template fails before anything starts
     if args.ugv_master_template:
         expand_template(args.ugv_master_template, 0, 0)
+    if any_mavlink and parts_of(args.strategy).detect_speed < 1.0:
+        raise cli.UsageError(f"--strategy {args.strategy}: a detection speed (@F) holds only sensors sim moves; "
+                             "an autopilot flies (drives) at its own speed", flag="--strategy", value=args.strategy)
     autopilots = _mavlink_plan(args, sc, links) if any_mavlink else []
     if args.autopilot != "ardupilot" and not any(links[u.id] == "mavlink" for u in sc.uavs):
         raise cli.UsageError(f"--autopilot {args.autopilot}: no UAV flies through MAVLink (give --uav-link mavlink)",

@@ -27,7 +27,7 @@ from typing import Any, NoReturn
 from protocol import identity, keys
 from protocol.bus import ZenohOptions
 from protocol.errors import MttError, UsageError
-from protocol.strategies import DEFAULT_STRATEGY, STRATEGIES, parse_strategy_list
+from protocol.strategies import DEFAULT_STRATEGY, STRATEGIES, check_strategy, parse_strategy_list
 
 DISTRIBUTION = "mtt-sensornet"
 
@@ -66,9 +66,19 @@ def strategy_list(text: str) -> list[str]:
 
 def add_strategy_arg(p: argparse.ArgumentParser, default: str | None = DEFAULT_STRATEGY,
                      help: str = "detection strategy") -> None:
-    """``--strategy NAME``, one of :data:`protocol.strategies.STRATEGIES`."""
+    """``--strategy NAME``: one of :data:`protocol.strategies.STRATEGIES`, optionally ``NAME@F``."""
     suffix = f" (default: {default})" if default is not None else ""
-    p.add_argument("--strategy", choices=STRATEGIES, default=default, help=f"{help}{suffix}")
+    p.add_argument("--strategy", type=strategy_name, default=default, metavar="NAME",
+                   help=f"{help}: one of {', '.join(STRATEGIES)}; NAME@F keeps F (0 < F <= 1) of the top "
+                        f"speed in detection mode{suffix}")
+
+
+def strategy_name(text: str) -> str:
+    """argparse ``type=`` for one strategy name (``NAME`` or ``NAME@F``)."""
+    try:
+        return check_strategy(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def add_zenoh_args(p: argparse.ArgumentParser, default_mode: str = "client", *, game: bool = True,

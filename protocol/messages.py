@@ -113,6 +113,9 @@ class Message(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Base of every wire message (a frozen msgspec Struct)."""
 
     TYPES: ClassVar[dict[str, type[Message]]] = {}
+    # fields added after a type first went on the wire, with defaults: left off the wire while they
+    # hold them, so what this build writes stays the map an older build reads (forbid_unknown_fields)
+    OMIT_DEFAULTS: ClassVar[bool] = False
 
     def __init_subclass__(cls, **kw: Any) -> None:
         super().__init_subclass__(**kw)
@@ -208,6 +211,10 @@ class Plan(Message, frozen=True):
     mode: Mode
     alt_m: Altitude
     waypoints: Waypoints
+    # the speed to keep along them, None for the platform's top speed (a strategy's NAME@F in detection mode)
+    speed_mps: Speed | None = None
+
+    OMIT_DEFAULTS: ClassVar[bool] = True   # speed_mps came later: a Plan at full speed is the old map
 
 
 class Assignment(Message, frozen=True):
@@ -386,7 +393,8 @@ def _wire_struct(cls: type[Message]) -> tuple[type[msgspec.Struct], ToWire, From
             counts.append(j)
         fields.append((f.name, tp) if f.required else (f.name, tp, f.default))
     wire = msgspec.defstruct(f"{cls.__name__}Wire", fields, tag_field="type", tag=cls.__name__,
-                             rename=_RENAME, forbid_unknown_fields=True, frozen=True, module=__name__)
+                             rename=_RENAME, forbid_unknown_fields=True, frozen=True, module=__name__,
+                             omit_defaults=cls.OMIT_DEFAULTS)
     astuple = msgspec.structs.astuple
     n = _N_ENVELOPE
     if not counts:

@@ -110,8 +110,10 @@ def rights(process: str, world: str = "sim") -> Rights:
         i = int(m.group(2))
         topics = ("pose", "detection", "cmd", "plan", *(("capture",) if ext else ()))
         return Rights(publish=(*(keys.sensor(i, t) for t in topics), keys.ack(process)),
+                      # sensor/*/plan: memory-greedy's sequential greedy reads the goals of the sensors
+                      # before it (agents.greedy); a plan says where a sensor goes, which its pose tells anyway
                       subscribe=(keys.sensor(i, "observation"), keys.sensor(i, "assignment"), keys.TRACKS,
-                                 *_NODE_INPUTS),
+                                 "sensor/*/plan", *_NODE_INPUTS),
                       tokens=(keys.alive("sensor", i),), watch=_ALIVE, query=(keys.SCENARIO, f"replay/{process}"))
     if m.group(4) is not None:
         # sensor i's own detector (a camera's, a radar's process): what it sees, where the sensor is

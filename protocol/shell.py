@@ -40,7 +40,7 @@ from protocol.cli import StopFlag
 from protocol.lockstep import Inbox, Node, Outgoing, ack_for
 from protocol.messages import Envelope, Pose, Presence, Tick, WorldEvent
 from protocol.scenario import Scenario, ScenarioError, from_dict, load
-from protocol.strategies import DEFAULT_STRATEGY, STRATEGIES
+from protocol.strategies import DEFAULT_STRATEGY, check_strategy
 
 log = logging.getLogger(__name__)
 
@@ -75,8 +75,10 @@ def parse_game_info(payload: bytes, where: str) -> GameInfo:
         raise ScenarioError(f"{where}: unexpected scenario reply (is sim from another version?)")
     sc = from_dict(d["scenario"], f"{where} ({d.get('source', '?')})")
     strategy = str(d.get("strategy", DEFAULT_STRATEGY))
-    if strategy not in STRATEGIES:
-        raise ScenarioError(f"{where}: strategy {strategy!r}: expected one of {', '.join(STRATEGIES)}")
+    try:
+        check_strategy(strategy)
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
     world = str(d.get("world", "sim"))
     if world not in keys.WORLDS:
         raise ScenarioError(f"{where}: world {world!r}: expected one of {', '.join(keys.WORLDS)}")

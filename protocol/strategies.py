@@ -21,19 +21,29 @@ The ablations of ``paper-memory`` each remove one part of it (:data:`PARTS`):
 * ``paper-memory-full-only``: pursuers go for fully observed tracks only (the paper's
   rule), not also for the confirmed partial ones (``fusion.assignment.assign_tiered``,
   issue 20's fix of the large-AOI capture gap, which every strategy but ``paper`` uses).
+
+A strategy name may carry a **detection speed**, ``NAME@F`` with 0 < F <= 1: the same
+strategy with every sensor held to F x its top speed in detection mode (pursuit and
+deployment keep the full speed). It is how strategies are compared at an equal travel
+budget (``bench/equal_travel.py``: random and lawnmower slowed until they travel as far as
+the strategy they are compared with). Sim slows its UAVs and each agent its UGV commands;
+a sensor on MAVLink keeps its autopilot's speed, so ``deploy.launch`` refuses such a name
+when any sensor is on MAVLink.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass
 
 ABLATIONS: tuple[str, ...] = ("paper-memory-no-x0", "paper-memory-no-ctargets", "paper-memory-k1",
                               "paper-memory-uncoordinated", "paper-memory-full-only")
 STRATEGIES: tuple[str, ...] = ("paper", "paper-memory", "static", "lawnmower", "random", "memory-greedy",
                                *ABLATIONS)
-# memory-greedy captured as many or more on 20 paired seeds (BENCHMARKS.md "Strategies"); making it the
-# default changes the reference games the suite holds, which was not finished (CHANGELOG, Unreleased)
-DEFAULT_STRATEGY = "paper-memory"
+# the default: memory-greedy captured as many or more than paper-memory on paired seeds while travelling
+# less (BENCHMARKS.md "Strategies"); issue 20's rule: the better of the two is the default
+DEFAULT_STRATEGY = "memory-greedy"
 
 
 @dataclass(frozen=True)
@@ -52,6 +62,7 @@ class Parts:
     k1: bool = False           # k = 1 for full observation and P_S
     coordinated: bool = True   # Delta P_S counts the other sensors' FOVs (eq. 20's X)
     pursue_partial: bool = True  # free pursuers also go for confirmed partial tracks (fusion.assignment)
+    detect_speed: float = 1.0    # the fraction of each sensor's top speed it keeps in detection mode (NAME@F)
 
 
 PARTS: dict[str, Parts] = {
@@ -69,16 +80,50 @@ PARTS: dict[str, Parts] = {
 }
 
 
+def split_speed(strategy: str) -> tuple[str, float]:
+    """``NAME@F`` as (NAME, F); a plain name has F = 1. ``ValueError`` for a bad name or fraction.
+
+    >>> split_speed("random@0.35"), split_speed("paper")
+    (('random', 0.35), ('paper', 1.0))
+    """
+    base, at, frac = strategy.partition("@")
+    if base not in PARTS:
+        raise ValueError(f"strategy: expected one of {', '.join(STRATEGIES)} (optionally @F, 0 < F <= 1), "
+                         f"got {strategy!r}")
+    if not at:
+        return base, 1.0
+    try:
+        f = float(frac)
+    except ValueError:
+        f = math.nan
+    if not 0.0 < f <= 1.0:   # NaN fails too
+        raise ValueError(f"strategy {strategy!r}: the detection speed after @ must be a number in (0, 1], "
+                         f"got {frac!r}")
+    return base, f
+
+
+def base_of(strategy: str) -> str:
+    """The strategy's name without its detection speed: ``base_of("random@0.5") == "random"``."""
+    return split_speed(strategy)[0]
+
+
+def check_strategy(strategy: str) -> str:
+    """``strategy`` if it is a strategy name (``NAME`` or ``NAME@F``); ``ValueError`` otherwise."""
+    split_speed(strategy)
+    return strategy
+
+
 def parts_of(strategy: str) -> Parts:
     """The :class:`Parts` of a strategy; ``ValueError`` for an unknown name.
 
     >>> parts_of("paper-memory-no-x0").x0, parts_of("paper-memory").x0
     (False, True)
+    >>> parts_of("random@0.25").detect_speed, parts_of("random@0.25").planner
+    (0.25, 'random')
     """
-    try:
-        return PARTS[strategy]
-    except KeyError:
-        raise ValueError(f"strategy: expected one of {', '.join(STRATEGIES)}, got {strategy!r}") from None
+    base, f = split_speed(strategy)
+    parts = PARTS[base]
+    return parts if f == 1.0 else dataclasses.replace(parts, detect_speed=f)
 
 
 def parse_strategy_list(text: str) -> list[str]:
@@ -94,8 +139,10 @@ def parse_strategy_list(text: str) -> list[str]:
     ValueError: unknown strategy 'greedy': expected a comma-separated subset of paper, paper-memory, static, ...
     """
     out = [s.strip() for s in text.split(",") if s.strip()]
-    bad = [s for s in out if s not in STRATEGIES]
+    bad = [s for s in out if s.partition("@")[0] not in PARTS]
     if bad or not out:
         what = f"unknown strategy {bad[0]!r}" if bad else "no strategy"
         raise ValueError(f"{what}: expected a comma-separated subset of {', '.join(STRATEGIES)}")
+    for s in out:
+        split_speed(s)   # the fraction after @, if any
     return out

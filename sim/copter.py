@@ -10,6 +10,7 @@ cruises at WPNAV_SPEED, brakes to stop near the target and holds there).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,6 +38,7 @@ class PointMassCopter:
     limits: CopterLimits = field(default_factory=CopterLimits)
     pos: np.ndarray = field(default_factory=lambda: np.zeros(3))
     vel: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    speed_cap_mps: float = math.inf   # a commanded horizontal speed below the limit (a Plan's speed_mps)
 
     def __post_init__(self) -> None:
         self.pos = np.asarray(self.pos, dtype=float).copy()
@@ -50,7 +52,7 @@ class PointMassCopter:
         dxy = float(np.hypot(err[0], err[1]))
         if dxy > 1e-9:
             # braking profile: v = sqrt(2 a d), capped, so the copter can stop at the target
-            speed = min(lim.v_max_mps, np.sqrt(2.0 * lim.accel_max_mps2 * dxy), 2.0 * dxy)
+            speed = min(lim.v_max_mps, self.speed_cap_mps, np.sqrt(2.0 * lim.accel_max_mps2 * dxy), 2.0 * dxy)
             out[:2] = err[:2] / dxy * speed
         dz = float(err[2])
         if abs(dz) > 1e-9:

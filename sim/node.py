@@ -127,6 +127,7 @@ def build_world(scenario: Scenario, seed: int, uav_link: str = "sim", ugv_link: 
 class _UavPlan:
     waypoints: list[tuple[float, float]] = field(default_factory=list)
     index: int = 0
+    speed_mps: float | None = None   # the Plan's speed (a strategy's NAME@F in detection mode), None: top speed
 
 
 class SimNode:
@@ -199,7 +200,7 @@ class SimNode:
                 cmds[sid] = (msg.v_mps, msg.omega_radps)
             elif (isinstance(msg, Plan) and msg.sensor_id == sid and sid in self._uav_ids
                   and sid not in self._mavlink):
-                self._plans[sid] = _UavPlan(list(msg.waypoints), 0)
+                self._plans[sid] = _UavPlan(list(msg.waypoints), 0, msg.speed_mps)
             elif isinstance(msg, Pose) and msg.sensor_id == sid and msg.source == "mavlink" and sid in self._mavlink:
                 # a pose stamped ahead of the game (a bridge stamps with its own clock until its first
                 # Tick) would hold back every later one: only poses up to the present count
@@ -246,6 +247,7 @@ class SimNode:
                     break
                 plan.index += 1
             goals[int(sid)] = plan.waypoints[plan.index]
+            self.world.set_uav_speed(int(sid), plan.speed_mps)
         return goals
 
     def _tick(self, out: Sequence[Outgoing], peer_published: dict[str, int]) -> Tick:

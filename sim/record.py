@@ -128,6 +128,10 @@ def _type_schema(t: msgspec.inspect.Type) -> dict[str, Any]:
         if t.max_length is not None:
             out["maxProperties"] = t.max_length
         return out
+    if isinstance(t, mi.UnionType):   # an optional field (``X | None``): the value or null
+        return {"anyOf": [{"type": "null"} if isinstance(u, mi.NoneType) else _type_schema(u) for u in t.types]}
+    if isinstance(t, mi.NoneType):
+        return {"type": "null"}
     raise RecordError(f"no JSON schema for wire type {t!r}")  # programming error
 
 

@@ -492,6 +492,13 @@ class World:
             c.vel = np.array([vx_mps, vy_mps, 0.0], dtype=float)
 
     # ------------------------------------------------------------------ step
+    def set_uav_speed(self, sensor_id: int, speed_mps: float | None) -> None:
+        """Hold a UAV flown by sim below ``speed_mps`` (None: its top speed) from the next step on."""
+        i = self._row(self._uav_row, sensor_id, "UAV")
+        if speed_mps is not None and not (math.isfinite(speed_mps) and speed_mps >= 0.0):
+            raise WorldError(f"UAV {sensor_id}: speed must be finite and >= 0, got {speed_mps}", sensor_id=sensor_id)
+        self._copters[i].speed_cap_mps = math.inf if speed_mps is None else float(speed_mps)
+
     def step(
         self,
         dt_s: float,

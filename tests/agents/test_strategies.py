@@ -16,9 +16,11 @@ from agents import greedy
 from agents.node import POSE_STALE_S, AgentNode, _Peer
 from fusion.base import Measurement, Scan
 from fusion.node import FusionNode, deployment
+from protocol import scenario as scen_mod
 from protocol.messages import Plan, Pose, TrackState
 from protocol.scenario import Scenario, from_dict
-from protocol.strategies import ABLATIONS, PARTS, STRATEGIES, parts_of
+from protocol.strategies import ABLATIONS, PARTS, STRATEGIES, base_of, parse_strategy_list, parts_of, split_speed
+from sim.game import play_in_process
 
 SMALL = Path(__file__).resolve().parents[2] / "deploy" / "scenarios" / "small.toml"
 T = 10.0
@@ -215,3 +217,43 @@ def test_uncoordinated_ignores_the_others_fovs() -> None:
         node.peers[0] = _Peer(float(gxy[0]), float(gxy[1]), T, True)
         assert len(node._network(T)) == 2
         assert (_goal(node) == g) is same, strategy
+
+
+# ---------------------------------------------------------------- NAME@F: a detection speed (equal travel budgets)
+def test_a_detection_speed_is_part_of_the_name_and_bad_ones_are_one_line() -> None:
+    assert split_speed("random@0.4") == ("random", 0.4) and base_of("lawnmower@1") == "lawnmower"
+    assert parts_of("random@0.4") == PARTS["random"].__class__(planner="random", detect_speed=0.4)
+    assert parts_of("random@1.0") is PARTS["random"]
+    assert parse_strategy_list("random@0.5, memory-greedy") == ["random@0.5", "memory-greedy"]
+    for bad in ("random@0", "random@1.5", "random@x", "random@nan", "greedy@0.5"):
+        with pytest.raises(ValueError, match="strategy"):
+            split_speed(bad)
+        with pytest.raises(ValueError):
+            parse_strategy_list(bad)
+
+
+def test_a_slowed_ugv_keeps_the_fraction_of_its_top_speed_in_detection_mode_only() -> None:
+    scen = _scenario()
+    spec = scen.sensor(0)
+    fast, slow = _node(scen, "random", (20.0, 50.0)), _node(scen, "random@0.25", (20.0, 50.0))
+    for node in (fast, slow):
+        node.mode = "detect"
+        node._set_plan(np.array([[80.0, 50.0]]), T, ("random", 0))   # straight ahead, nothing in the way
+    v_fast, _ = fast._control()
+    v_slow, _ = slow._control()
+    assert v_fast == pytest.approx(spec.v_max_mps) and v_slow == pytest.approx(0.25 * spec.v_max_mps)
+    slow.mode = "pursue"   # pursuit keeps the top speed
+    assert slow._control()[0] == pytest.approx(spec.v_max_mps)
+
+
+def test_sim_flies_a_slowed_uav_at_the_plans_speed() -> None:
+    sc = scen_mod.load("small")
+    uav = sc.uavs[0]
+    speeds = {}
+    for strategy in ("random", "random@0.3"):
+        res = play_in_process(sc, 1, strategy)
+        poses = [env.msg for _k, env in res.record if isinstance(env.msg, Pose) and env.msg.sensor_id == uav.id]
+        assert poses
+        speeds[strategy] = max(p.speed_mps for p in poses)
+    assert speeds["random"] > 0.9 * uav.v_max_mps
+    assert speeds["random@0.3"] <= 0.3 * uav.v_max_mps + 1e-6

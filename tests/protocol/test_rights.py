@@ -6,9 +6,14 @@ import json
 
 import pytest
 
+import protocol.scenario as scen
+from agents.node import AgentNode
 from deploy.credentials import make_acl
+from fusion.node import FusionNode
+from protocol.keys import key_matches
 from protocol.messages import DeclaredEvent, Envelope, SensorReport, Sighting
 from protocol.rights import RightsError, game_processes, identity_name, process_name, rights, source_problem
+from protocol.strategies import STRATEGIES
 
 
 def _report(sid: int) -> SensorReport:
@@ -64,3 +69,17 @@ def test_the_acl_is_made_for_one_world() -> None:
     sim = json.dumps(make_acl("g", game_processes([0, 3], [3]), ["router"]))
     assert "detector-3" in ext and "mtt/g/sensor/3/observation" in ext and "mtt/g/fusion/escape" in ext
     assert "detector-3" not in sim and "mtt/g/fusion/escape" not in sim and "sensor/3/capture" not in sim
+
+
+@pytest.mark.parametrize("world", ["sim", "external"])
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_every_node_may_subscribe_to_what_it_listens_to(strategy: str, world: str) -> None:
+    """A subscription the ACL does not grant is silently empty in a secure game (memory-greedy's peer plans were)."""
+    sc = scen.load("small")
+    nodes = [(f"sensor/{s.id}", AgentNode(sc, s.id, seed=1, strategy=strategy, world=world)) for s in sc.sensors]
+    nodes.append(("fusion", FusionNode(sc, strategy, world=world)))
+    for process, node in nodes:
+        granted = rights(process, world).subscribe
+        for sub in node.subscriptions():
+            # a granted expression covers a subscription when it equals it, or matches it (one key)
+            assert any(g == sub or ("*" not in sub and key_matches(g, sub)) for g in granted), (process, sub)

@@ -54,7 +54,12 @@ def test_old_payloads_decode_field_by_field(j: int) -> None:
     want = EXPECTED[j]
     env = m.decode(PAYLOADS[j])
     assert type(env.msg).__name__ == want["type"] and (env.src, env.seq) == (want["src"], want["seq"])
-    _same(m.to_dict(env.msg), want["fields"], want["type"])
+    got = m.to_dict(env.msg)
+    for f in msgspec.structs.fields(env.msg):   # a field added since (Plan.speed_mps) holds its default
+        if f.name not in want["fields"]:
+            assert not f.required and getattr(env.msg, f.name) == f.default, f.name
+            got.pop(f.name, None)
+    _same(got, want["fields"], want["type"])
     for f in msgspec.structs.fields(env.msg):  # the Python values too (tuples, floats), not only their dict
         value = getattr(env.msg, f.name)
         assert not isinstance(value, list) and not isinstance(value, dict), f.name

@@ -188,7 +188,7 @@ def test_same_game_same_bytes(tmp_path: Path) -> None:
 # --------------------------------------------------------------------------- JSON schema
 _KEYWORDS = {"$schema", "title", "description", "type", "properties", "required", "additionalProperties",
              "items", "minItems", "maxItems", "minimum", "maximum", "enum", "const", "maxLength",
-             "maxProperties"}
+             "maxProperties", "anyOf"}
 
 
 def check(schema: dict[str, Any], value: Any, where: str = "$") -> list[str]:
@@ -197,7 +197,12 @@ def check(schema: dict[str, Any], value: Any, where: str = "$") -> list[str]:
     unknown = set(schema) - _KEYWORDS
     if unknown:
         return [f"{where}: unknown keywords {sorted(unknown)}"]
+    if "anyOf" in schema:   # an optional field: one of the alternatives holds
+        tries = [check(sub, value, where) for sub in schema["anyOf"]]
+        return [] if any(not e for e in tries) else [f"{where}: no alternative of anyOf: {tries}"]
     t = schema.get("type")
+    if t == "null":
+        return [] if value is None else [f"{where}: not null"]
     types = {"object": dict, "array": list, "string": str, "boolean": bool}
     if t == "number":
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):

@@ -4,7 +4,8 @@ The motion model of the simulated ArduRover (:mod:`sim.autopilot.rover`), fitted
 recording of a real ArduRover SITL (``--model rover-skid``, WP_SPEED 3; the notes beside
 the recordings, ``tests/data/ardurover``):
 
-* **speed** ramps up at ~1 m/s/s (0.16 -> 2.53 m/s in 2.4 s, recorded) to the cruise speed
+* **speed** ramps up at ~1 m/s/s (0.16 -> 2.53 m/s in 2.4 s, recorded), the acceleration itself
+  rising at ~1 m/s/s/s from rest (moving 0.86 s after the first target, recorded), to the cruise speed
   (WP_SPEED, or DO_CHANGE_SPEED up to the sim's 4 m/s top speed);
 * **every position target is a stop point**: the speed follows the braking profile
   ``v = sqrt(2 b d)`` with b ~0.58 m/s/s, so braking starts ~7.8 m before the point at
@@ -14,6 +15,14 @@ the recordings, ``tests/data/ardurover``):
   (a 51 deg turn: down to 1.59 m/s, recorded ~1.6); above it, it brakes to a stop and
   pivots in place at up to WP_PIVOT_RATE (60 deg/s; recorded 68 deg in 2.1 s, peak 62),
   then drives on;
+* **the line, not the point**: it steers along the line from the previous target to the new
+  one (the line from where it stands for a first target), aiming a look-ahead of ~1 s of travel
+  ahead on it, so a rover that starts a leg 2-3 m off the new line (the next target came at
+  WP_RADIUS) is back on it within ~3 s, as recorded; steering at the point itself left the
+  simulated rover 0.9 m off the line for a whole leg where the recorded one was 0.2-0.3 m
+  (bench/bench_rover_track.py, against the recording);
+* **braking for a pivot** is harder than the stop-point profile: ~1 m/s/s (recorded 1.0-1.1
+  from the switch to rest before the 78 and 96 deg pivots);
 * **velocity targets** set heading and speed (clipped to WP_SPEED, recorded).
 
 State in the AOI frame: ``pos`` (x east, y north, z 0), ``yaw_rad`` NED yaw (0 north,
@@ -40,6 +49,9 @@ class RoverLimits:
     cruise_mps: float = 3.0                         # WP_SPEED
     top_mps: float = 4.0                            # the skid sim's top speed (recorded 3.98)
     accel_mps2: float = 1.0                         # recorded ~1 m/s/s
+    jerk_mps3: float = 1.0                          # the acceleration ramps up at this (recorded from rest:
+                                                    # 0.11, 0.44, 0.91, 1.38 m/s at 0.5, 1, 1.5, 2 s; J 1 gives
+                                                    # 0.13, 0.5, 1.0, 1.5)
     brake_mps2: float = 0.58                        # recorded ~0.58 m/s/s (brakes from 7.8 m at 3 m/s)
     pivot_angle_rad: float = math.radians(60.0)     # WP_PIVOT_ANGLE
     pivot_rate_radps: float = math.radians(60.0)    # WP_PIVOT_RATE
@@ -47,6 +59,11 @@ class RoverLimits:
     steer_gain_per_s: float = 2.5                   # heading error -> turn rate
     yaw_accel_radps2: float = math.radians(60.0)    # turn-rate ramp (recorded pivots: 68 deg in 2.1 s, 84 in 2.6)
     pivot_done_rad: float = math.radians(6.0)       # a pivot ends within this of the bearing
+    pivot_brake_mps2: float = 1.0                   # braking to rest for a pivot (recorded ~1.0-1.1 m/s/s
+                                                    # from the switch to rest before the 78 and 96 deg pivots)
+    line_lookahead_s: float = 1.0                   # tracks the line from the previous target: aims this far
+    line_lookahead_min_m: float = 2.0               # ahead on it (recorded: 2-2.7 m off a new line, back on
+                                                    # it within ~3 s; cross-track <= 0.41 m mid-leg)
 
 
 def wrap_pi(a: float) -> float:
@@ -81,6 +98,9 @@ class SkidRover:
         self._blocked = None
         self._last_rate = 0.0
         self._prev_rate = 0.0
+        self._accel = 0.0                        # the acceleration reached (jerk-limited)
+        self._target: np.ndarray | None = None   # the position target being driven to
+        self._origin: np.ndarray | None = None   # the start of the line toward it
         if len(self.obstacles):
             polys = shapely.union_all([shapely.Polygon(np.asarray(o, dtype=float)) for o in self.obstacles])
             self._blocked = polys.buffer(max(self.footprint_m, 0.0)) if self.footprint_m > 0 else polys
@@ -95,10 +115,35 @@ class SkidRover:
     def speed_xy(self) -> float:
         return abs(self.speed_mps)
 
-    def _speed_toward(self, v_des: float, dt: float) -> None:
+    def _speed_toward(self, v_des: float, dt: float, brake_mps2: float | None = None) -> None:
         lim = self.limits
+        b = lim.brake_mps2 if brake_mps2 is None else brake_mps2
         dv = v_des - self.speed_mps
-        self.speed_mps += min(dv, lim.accel_mps2 * dt) if dv > 0 else max(dv, -lim.brake_mps2 * dt)
+        if dv > 0:
+            self._accel = min(self._accel + lim.jerk_mps3 * dt, lim.accel_mps2)
+            self.speed_mps += min(dv, self._accel * dt)
+        else:
+            self._accel = 0.0
+            self.speed_mps += max(dv, -b * dt)
+
+    def _aim(self, target: np.ndarray) -> tuple[float, float]:
+        """The point to steer at: on the line origin -> target, a look-ahead beyond the rover's projection."""
+        tx, ty = float(target[0]), float(target[1])
+        if self._target is None or abs(self._target[0] - tx) > 1e-9 or abs(self._target[1] - ty) > 1e-9:
+            # a new target: the line starts at the previous one (where the rover was headed), else here
+            self._origin = self._target if self._target is not None else self.pos[:2].copy()
+            self._target = np.array([tx, ty])
+        assert self._origin is not None
+        ox, oy = float(self._origin[0]), float(self._origin[1])
+        lx, ly = tx - ox, ty - oy
+        seg = math.hypot(lx, ly)
+        if seg < 1e-6:
+            return tx, ty
+        ux, uy = lx / seg, ly / seg
+        along = (self.pos[0] - ox) * ux + (self.pos[1] - oy) * uy
+        look = max(self.limits.line_lookahead_min_m, abs(self.speed_mps) * self.limits.line_lookahead_s)
+        s = min(seg, max(0.0, along) + look)
+        return ox + s * ux, oy + s * uy
 
     def _turn_toward(self, err: float, dt: float, rate_max: float) -> None:
         lim = self.limits
@@ -121,6 +166,8 @@ class SkidRover:
         cruise = min(lim.top_mps, lim.cruise_mps if speed_mps is None else speed_mps)
         self._prev_rate, self._last_rate = self._last_rate, 0.0   # a step without a turn stops turning
         self.yaw_rate_radps = 0.0
+        if target is None:
+            self._target = self._origin = None
         if velocity is not None:
             v = float(np.hypot(velocity[0], velocity[1]))
             if v > 1e-6:
@@ -132,26 +179,31 @@ class SkidRover:
             dx, dy = float(target[0] - self.pos[0]), float(target[1] - self.pos[1])
             d = math.hypot(dx, dy)
             err = wrap_pi(math.atan2(dx, dy) - self.yaw_rad) if d > 1e-9 else 0.0
+            ax, ay = self._aim(np.asarray(target, dtype=float))
+            steer = err   # the pivot is decided (and turned) on the bearing to the target, driving on the line
+            if d >= 1.0 and math.hypot(ax - self.pos[0], ay - self.pos[1]) > 1e-9:
+                steer = wrap_pi(math.atan2(ax - self.pos[0], ay - self.pos[1]) - self.yaw_rad)
             if d < 1.0 and not self.pivoting:
                 # the last metre: creep straight in and stop; never spin round on the point
                 ahead = d * math.cos(err)
                 self._speed_toward(min(cruise, math.sqrt(2.0 * lim.brake_mps2 * max(ahead, 0.0))), dt)
             else:
                 v_des = min(cruise, math.sqrt(2.0 * lim.brake_mps2 * d))  # the stop point at the target
-                self._drive(err, v_des, dt)
+                self._drive(err, v_des, dt, steer)
         else:
             self.pivoting = False
             self._speed_toward(0.0, dt)
         self._move(dt)
 
-    def _drive(self, err: float, v_des: float, dt: float) -> None:
+    def _drive(self, err: float, v_des: float, dt: float, steer: float | None = None) -> None:
+        """``err``: heading error to the target (decides and turns a pivot); ``steer``: to the aim on the line."""
         lim = self.limits
         if abs(err) > lim.pivot_angle_rad:
             self.pivoting = True   # latched until the pivot ends
         if self.pivoting:
             # a turn sharper than WP_PIVOT_ANGLE: brake to rest on the old heading, then pivot in place
             if abs(self.speed_mps) > 0.05:
-                self._speed_toward(0.0, dt)
+                self._speed_toward(0.0, dt, lim.pivot_brake_mps2)
                 return
             self.speed_mps = 0.0
             self._turn_toward(err, dt, lim.pivot_rate_radps)
@@ -159,9 +211,10 @@ class SkidRover:
                 self.pivoting = False
             return
         # steer while driving, slower in the turn
-        self._speed_toward(v_des * max(math.cos(err), 0.0), dt)
+        steer = err if steer is None else steer
+        self._speed_toward(v_des * max(min(math.cos(steer), math.cos(err)), 0.0), dt)
         rate_max = min(lim.pivot_rate_radps, lim.lateral_accel_mps2 / max(abs(self.speed_mps), 0.1))
-        self._turn_toward(err, dt, rate_max)
+        self._turn_toward(steer, dt, rate_max)
 
     def _move(self, dt: float) -> None:
         new = self.pos + self.vel * dt

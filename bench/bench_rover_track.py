@@ -54,12 +54,10 @@ import numpy as np  # noqa: E402
 import shapely  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from bridge import events as be  # noqa: E402
+from bench._mavlink_loop import InProcessLink  # noqa: E402
 from bridge import node as bn  # noqa: E402
 from bridge.autopilots.base import Personality  # noqa: E402
-from bridge.mavlink_io import action_to_message, to_event  # noqa: E402
 from protocol.frames import GeoFrame  # noqa: E402
-from protocol.messages import Plan  # noqa: E402
 
 PAPER = ROOT / "deploy" / "scenarios" / "paper.toml"
 RECORDING = ROOT / "tests" / "data" / "ardurover" / "ardurover-guided-session.tlog"
@@ -134,54 +132,6 @@ class _PointByPointNode(bn.BridgeNode):
     def _ap(self) -> Personality:
         p = super()._ap()
         return dataclasses.replace(p, driving=None) if p.driving is not None else p
-
-
-class InProcessLink:
-    """A BridgeNode and a simulated autopilot in one process, real packed MAVLink frames both ways."""
-
-    def __init__(self, node: bn.BridgeNode, ap: Any) -> None:
-        self.node, self.ap = node, ap
-        self.ap.add_link(0)
-        self.enc = mavlink.MAVLink(None, 1, 191)      # the bridge's side
-        self.ap_enc = mavlink.MAVLink(None, ap.cfg.sysid, ap.cfg.compid)
-        self.rx_node = mavlink.MAVLink(None, 255, 0)
-        self.rx_ap = mavlink.MAVLink(None, 255, 0)
-        self.rx_node.robust_parsing = self.rx_ap.robust_parsing = True
-        self.targets = 0
-        self.sent: list[tuple[float, Any]] = []
-
-    def _to_node(self, outs: list[Any], t: float) -> None:
-        for link, msg in outs:
-            if link not in (None, 0):
-                continue
-            for m in self.rx_node.parse_buffer(msg.pack(self.ap_enc)) or []:
-                ev = to_event(m)
-                if ev is not None:
-                    self._to_ap(self.node.on_telemetry(ev, t), t)
-
-    def _to_ap(self, actions: list[Any], t: float) -> None:
-        for a in actions:
-            if not isinstance(a, (be.SendHeartbeat, be.SendCommand, be.SendSetMode, be.SendPositionTarget,
-                                  be.SendRequestDataStream, be.SendParamSet)):
-                continue   # Publish, LinkStatus: not the vehicle's
-            if isinstance(a, be.SendPositionTarget):
-                self.targets += 1
-            msg = action_to_message(self.enc, a)
-            for m in self.rx_ap.parse_buffer(msg.pack(self.enc)) or []:
-                self.sent.append((t, m))
-                self._to_node(self.ap.handle(0, m, t), t)
-
-    def start(self, t: float) -> None:
-        self._to_ap(self.node.on_connected(t), t)
-
-    def advance(self, t: float) -> None:
-        self._to_node(self.ap.advance(t), t)
-        self._to_ap(self.node.step(t), t)
-
-    def plan(self, waypoints: Sequence[Point], t: float) -> None:
-        p = Plan(sensor_id=self.node.cfg.sensor_id, t_s=t, mode="pursue", alt_m=0.0,
-                 waypoints=tuple((float(x), float(y)) for x, y in waypoints))
-        self._to_ap(self.node.on_plan(p, t), t)
 
 
 def rover_autopilot(frame: GeoFrame, start: Point, yaw_rad: float, v_max_mps: float, footprint_m: float = 0.0,

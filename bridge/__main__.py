@@ -180,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
             platform="ugv" if sensor.is_ugv else "uav", autopilot=args.autopilot,
             drive_speed_mps=(args.drive_speed if args.drive_speed is not None else float(sensor.v_max_mps))
             if sensor.is_ugv else None,
+            speed_cap_mps=float(sensor.v_max_mps),
             corridor_m=args.corridor, lookahead_m=args.lookahead, uptime_before_clock=False)
 
     cfg = configure(load(args.scenario)) if args.scenario else None  # a bad file fails before zenoh opens

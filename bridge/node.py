@@ -214,6 +214,7 @@ class BridgeConfig:
     platform: str = "uav"                 # the scenario's sensor: "uav" or "ugv"
     autopilot: str = "auto"               # --autopilot: auto (from the HEARTBEAT), ardupilot, px4
     drive_speed_mps: float | None = None  # UGV: DO_CHANGE_SPEED after each GUIDED entry (None: the rover's cruise)
+    speed_cap_mps: float | None = None    # the scenario's v_max, for a personality that caps it by a parameter (PX4)
     corridor_m: float = 1.0               # UGV: the look-ahead chord stays this close to the channel
     lookahead_m: float | None = None      # UGV: None = braking + reaction distance at drive speed
     retarget_step_m: float = 1.0          # UGV: a new target once the carrot moved this far
@@ -231,6 +232,8 @@ class BridgeConfig:
             raise BridgeConfigError("autopilot", self.autopilot, "has no rover personality (a UGV is ArduRover)")
         if self.drive_speed_mps is not None and not self.drive_speed_mps > 0:
             raise BridgeConfigError("drive_speed_mps", self.drive_speed_mps, "must be positive")
+        if self.speed_cap_mps is not None and not (self.speed_cap_mps > 0 and math.isfinite(self.speed_cap_mps)):
+            raise BridgeConfigError("speed_cap_mps", self.speed_cap_mps, "must be positive")
         if not self.corridor_m > 0:
             raise BridgeConfigError("corridor_m", self.corridor_m, "must be positive")
         if self.acceptance_radius_m <= 0:
@@ -689,7 +692,10 @@ class BridgeNode:
     def _params(self, now_s: float) -> list[Action]:
         """Set the personality's parameters, one PARAM_SET at a time, each confirmed by its PARAM_VALUE."""
         if self.params_state == "todo":
-            self.params_todo = list(self._ap().params)
+            ap = self._ap()
+            self.params_todo = list(ap.params)
+            if ap.speed_param is not None and self.cfg.speed_cap_mps is not None:
+                self.params_todo.append(ap.speed_param.setting(self.cfg.speed_cap_mps))
             self.params_state = "sending"
             self.param_sent_s = None
             self.param_tries = 0

@@ -21,8 +21,10 @@ the recordings, ``tests/data/ardurover``):
   WP_RADIUS) is back on it within ~3 s, as recorded; steering at the point itself left the
   simulated rover 0.9 m off the line for a whole leg where the recorded one was 0.2-0.3 m
   (bench/bench_rover_track.py, against the recording);
-* **braking for a pivot** is harder than the stop-point profile: ~1 m/s/s (recorded 1.0-1.1
-  from the switch to rest before the 78 and 96 deg pivots);
+* **braking for a pivot** is harder than the stop-point profile: recorded ~1.0-1.1 m/s/s after a
+  ~0.3 s reaction, at rest 0.5 m short of the old target; modelled as 0.7 m/s/s from the switch;
+* **slower in a turn**: the speed is scaled by cos^2 of the heading error (a 51 deg turn: down to
+  1.67 m/s, recorded 1.57; cos alone kept 2.0 m/s and swung 0.9 m wide);
 * **velocity targets** set heading and speed (clipped to WP_SPEED, recorded).
 
 State in the AOI frame: ``pos`` (x east, y north, z 0), ``yaw_rad`` NED yaw (0 north,
@@ -59,8 +61,9 @@ class RoverLimits:
     steer_gain_per_s: float = 2.5                   # heading error -> turn rate
     yaw_accel_radps2: float = math.radians(60.0)    # turn-rate ramp (recorded pivots: 68 deg in 2.1 s, 84 in 2.6)
     pivot_done_rad: float = math.radians(6.0)       # a pivot ends within this of the bearing
-    pivot_brake_mps2: float = 1.0                   # braking to rest for a pivot (recorded ~1.0-1.1 m/s/s
-                                                    # from the switch to rest before the 78 and 96 deg pivots)
+    pivot_brake_mps2: float = 0.7                   # braking to rest for a pivot, reaction included (recorded:
+                                                    # ~1.0-1.1 m/s/s after ~0.3 s; it came to rest 0.48 and 0.55 m
+                                                    # short of the old target, 2.5 m on from the 3 m switch)
     line_lookahead_s: float = 1.0                   # tracks the line from the previous target: aims this far
     line_lookahead_min_m: float = 2.0               # ahead on it (recorded: 2-2.7 m off a new line, back on
                                                     # it within ~3 s; cross-track <= 0.41 m mid-leg)
@@ -210,9 +213,9 @@ class SkidRover:
             if abs(wrap_pi(err - self.yaw_rate_radps * dt)) <= lim.pivot_done_rad:
                 self.pivoting = False
             return
-        # steer while driving, slower in the turn
+        # steer while driving, slower in the turn (cos^2 of the larger heading error: recorded 1.57 m/s at 51 deg)
         steer = err if steer is None else steer
-        self._speed_toward(v_des * max(min(math.cos(steer), math.cos(err)), 0.0), dt)
+        self._speed_toward(v_des * max(min(math.cos(steer), math.cos(err)), 0.0) ** 2, dt)
         rate_max = min(lim.pivot_rate_radps, lim.lateral_accel_mps2 / max(abs(self.speed_mps), 0.1))
         self._turn_toward(steer, dt, rate_max)
 

@@ -10,10 +10,11 @@ pure functions; the numbers come from the measurements of each autopilot's SITL
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from protocol.autopilots import MAV_PARAM_TYPE_INT32, px4_param_int32, px4_param_value
+from protocol.autopilots import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, px4_param_int32, px4_param_value
 
 #: how the vehicle leaves the ground
 TAKEOFF_NAV_RELATIVE = "nav_takeoff_relative"   # ArduCopter: MAV_CMD_NAV_TAKEOFF, p7 metres above home
@@ -43,8 +44,24 @@ class ParamSetting:
         return float(self.value)
 
     def matches(self, param_value: float, param_type: int) -> bool:
-        """A PARAM_VALUE (as on the wire) shows this setting stored."""
-        return param_type == self.param_type and px4_param_value(param_value, param_type) == float(self.value)
+        """A PARAM_VALUE (as on the wire) shows this setting stored (a REAL32 as the float32 it travels as)."""
+        want = float(self.value)
+        if self.param_type == MAV_PARAM_TYPE_REAL32:
+            want = struct.unpack("<f", struct.pack("<f", want))[0]
+        return param_type == self.param_type and px4_param_value(param_value, param_type) == want
+
+
+@dataclass(frozen=True)
+class SpeedParam:
+    """The parameter that caps the vehicle's horizontal speed in the guided mode, set to the scenario's
+    ``v_max_mps`` at every link-up (PX4: MPC_XY_VEL_MAX, the speed an OFFBOARD position setpoint is flown at)."""
+
+    name: str
+    param_type: int
+    why: str = ""
+
+    def setting(self, v_mps: float) -> ParamSetting:
+        return ParamSetting(self.name, float(v_mps), self.param_type, self.why)
 
 
 @dataclass(frozen=True)
@@ -86,6 +103,7 @@ class Personality:
     heartbeat_type: int                         # the bridge's own HEARTBEAT.type toward this autopilot
     speed_after_guided: bool                    # DO_CHANGE_SPEED after every entry into guided_mode
     params: tuple[ParamSetting, ...] = ()
+    speed_param: SpeedParam | None = None       # caps the speed to v_max by a parameter (PX4), not a command
     driving: Driving | None = None
     default_master: Callable[[int], str] = field(default=lambda i: f"tcp:127.0.0.1:{5760 + 10 * i}")
     notes: str = ""

@@ -15,11 +15,18 @@ the take-off is arming in OFFBOARD under a setpoint at altitude (no AMSL NAV_TAK
 and the stream is the companion's liveness: if the bridge stops, PX4 leaves OFFBOARD by
 itself within 1.02 s. The bridge sets COM_OBL_RC_ACT to 5 (Hold) so that this fall-back holds
 position instead of the stock POSCTL, which sinks without sticks (measured).
+
+Speed: an OFFBOARD position setpoint is flown at MPC_XY_VEL_MAX (measured: a 40 m jump, PX4's
+POSITION_TARGET_LOCAL_NED asked for vx 12.0 = the stock MPC_XY_VEL_MAX, 9.2-9.5 m/s peak), not at
+MPC_XY_CRUISE (5, DO_REPOSITION's 4.8 m/s). So the bridge caps the UAV at the scenario's v_max by
+setting MPC_XY_VEL_MAX (a FLOAT: REAL32, echoed as such; MAVSDK's REAL32 MIS_TAKEOFF_ALT was echoed
+in under 1 ms). MAV_CMD_DO_CHANGE_SPEED, ArduPilot's way, was never sent to this PX4 in any
+recording: it is not used (the simulated PX4 answers it UNSUPPORTED).
 """
 
 from __future__ import annotations
 
-from bridge.autopilots.base import GOTO_OFFBOARD_STREAM, TAKEOFF_ARM_IN_OFFBOARD, ParamSetting, Personality
+from bridge.autopilots.base import GOTO_OFFBOARD_STREAM, TAKEOFF_ARM_IN_OFFBOARD, ParamSetting, Personality, SpeedParam
 from protocol import autopilots as ap
 
 MAV_TYPE_GCS = 6
@@ -60,6 +67,8 @@ PX4_MULTICOPTER = Personality(
     speed_after_guided=False,
     params=(ParamSetting("COM_OBL_RC_ACT", 5, ap.MAV_PARAM_TYPE_INT32,
                          "offboard loss -> Hold, not the stock POSCTL that sinks without sticks"),),
+    speed_param=SpeedParam("MPC_XY_VEL_MAX", ap.MAV_PARAM_TYPE_REAL32,
+                           "OFFBOARD flies position setpoints at MPC_XY_VEL_MAX (stock 12 m/s): capped to v_max"),
     default_master=_onboard_udp,
     notes="OFFBOARD 0x00060000 via DO_SET_MODE(1, 6, 0); setpoints at 10 Hz, frame 5 AMSL; UDP 14540+i",
 )

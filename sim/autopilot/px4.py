@@ -131,7 +131,12 @@ def float_as_int32(value: float) -> int:
 
 
 def px4_params(cfg: AutopilotConfig) -> dict[str, tuple[float, int]]:
-    """The measured stock values (SIH quadrotor); speeds and acceleration from the scenario's UAV when given."""
+    """The measured stock values (SIH quadrotor); climb and acceleration from the scenario's UAV when given.
+
+    The horizontal speeds are the stock ones, as read from the real PX4 (MPC_XY_CRUISE 5, MPC_XY_VEL_MAX 12),
+    not the scenario's v_max: a PX4 knows nothing of the scenario, and OFFBOARD flies at MPC_XY_VEL_MAX until
+    a companion lowers it (the bridge sets it to v_max; bridge/autopilots/px4.py).
+    """
     lim = cfg.limits
     p: dict[str, tuple[float, int]] = {
         "COM_DISARM_LAND": (2.0, P_REAL32), "COM_DISARM_PRFLT": (10.0, P_REAL32), "COM_DL_LOSS_T": (10.0, P_INT32),
@@ -140,8 +145,8 @@ def px4_params(cfg: AutopilotConfig) -> dict[str, tuple[float, int]]:
         "MAV_COMP_ID": (float(cfg.compid), P_INT32), "MAV_FWDEXTSP": (1.0, P_INT32),
         "MAV_SYS_ID": (float(cfg.sysid), P_INT32), "MIS_TAKEOFF_ALT": (2.5, P_REAL32),
         "MPC_ACC_HOR": (lim.accel_max_mps2, P_REAL32), "MPC_LAND_SPEED": (0.7, P_REAL32),
-        "MPC_TKO_SPEED": (1.5, P_REAL32), "MPC_XY_CRUISE": (lim.v_max_mps, P_REAL32),
-        "MPC_XY_VEL_MAX": (lim.v_max_mps, P_REAL32), "MPC_Z_VEL_MAX_DN": (1.5, P_REAL32),
+        "MPC_TKO_SPEED": (1.5, P_REAL32), "MPC_XY_CRUISE": (5.0, P_REAL32),
+        "MPC_XY_VEL_MAX": (12.0, P_REAL32), "MPC_Z_VEL_MAX_DN": (1.5, P_REAL32),
         "MPC_Z_VEL_MAX_UP": (lim.climb_rate_mps, P_REAL32), "NAV_ACC_RAD": (2.0, P_REAL32),
         "NAV_DLL_ACT": (0.0, P_INT32), "SDLOG_MODE": (-1.0, P_INT32), "SYS_AUTOSTART": (10040.0, P_INT32),
     }

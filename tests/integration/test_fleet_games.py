@@ -106,6 +106,8 @@ def test_small_fleet_rovers_and_px4_capture(tmp_path: Path) -> None:
         assert max(math.hypot(p.x_m - u.x_m, p.y_m - u.y_m) for p in poses[u.id]) > 5.0   # and it drove
     assert {p.source for p in poses[2]} == {"mavlink"}
     assert max(p.alt_m for p in poses[2]) > 10.0                      # the PX4 took off
+    # held to the UAV's v_max: the bridge set MPC_XY_VEL_MAX (the simulated PX4 starts at the stock 12 m/s)
+    assert max(p.speed_mps for p in poses[2]) <= sc.sensor(2).v_max_mps + 0.1
     assert "autopilot px4" in (out / "logs" / "bridge-2.log").read_text()
     caps = captures_on_reported_poses(out, sc.game.capture_radius_m)
     assert caps and all(sid in {u.id for u in sc.ugvs} for _, sid, _ in caps)

@@ -36,7 +36,6 @@ import datetime
 import math
 import os
 import platform
-import statistics
 import sys
 import time
 from collections.abc import Sequence
@@ -277,25 +276,25 @@ def read_recording(path: Path = RECORDING) -> Recording:
             speeds.append((t, m.param2))
     assert origin is not None, "no GPS_GLOBAL_ORIGIN in the recording"
     frame = GeoFrame(origin[0], origin[1], 0.0)
-    path: list[tuple[float, Point]] = []
+    legs: list[tuple[float, Point]] = []
     for t, kind, a, b in targets:
         if kind == "global":
             x, y, _ = frame.wgs84_to_aoi(a, b, 0.0)
         else:   # LOCAL_NED from the EKF origin: x north, y east
             x, y = b, a
-        path.append((t, (float(x), float(y))))
+        legs.append((t, (float(x), float(y))))
     t_end = PATH_S[1]
     xy = np.array([frame.wgs84_to_aoi(a, b, 0.0)[:2] for _t, a, b in pos])
     ts = np.array([t for t, _a, _b in pos])
-    sel = (ts >= path[0][0]) & (ts <= t_end)
-    start_i = int(np.flatnonzero(ts >= path[0][0])[0])
-    leg_t = [t for t, _p in path]
+    sel = (ts >= legs[0][0]) & (ts <= t_end)
+    start_i = int(np.flatnonzero(ts >= legs[0][0])[0])
+    leg_t = [t for t, _p in legs]
     changes = []
     for t, v in speeds:
         if leg_t[0] <= t <= t_end:
             k = max(i for i, lt in enumerate(leg_t) if lt <= t + 0.5)   # DO_CHANGE_SPEED 2 came 0.3 s before leg 3
             changes.append((k, t - leg_t[k], float(v)))
-    return Recording(start=(float(xy[start_i, 0]), float(xy[start_i, 1])), targets=[p for _t, p in path],
+    return Recording(start=(float(xy[start_i, 0]), float(xy[start_i, 1])), targets=[p for _t, p in legs],
                      speed_changes=changes, t_s=ts[sel], xy=xy[sel], leg_start_s=leg_t, end_s=t_end)
 
 
@@ -338,6 +337,11 @@ def recorded_leg_times(rec: Recording) -> list[float]:
 
 
 # --------------------------------------------------------------------------- report
+def _rel(p: Path) -> str:
+    p = p.resolve()
+    return str(p.relative_to(ROOT)) if ROOT in p.parents else str(p)
+
+
 def _fmt(v: float, nd: int = 2) -> str:
     return "inf" if not math.isfinite(v) else f"{v:.{nd}f}"
 
@@ -349,9 +353,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--channels", type=int, default=8, help="channels to plan and drive (default 8)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the start/goal pairs (default 0)")
     ap.add_argument("--corridor", type=float, default=1.0, help="the bridge's --corridor, m (default 1)")
+    ap.add_argument("--drive-speed", type=float, default=None,
+                    help="the bridge's --drive-speed and the rover's WP_SPEED, m/s (default: each UGV's v_max)")
     ap.add_argument("--recording", type=Path, default=RECORDING, help="ArduRover tlog (default the guided session)")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "rover_track.md",
                     help="markdown report (default bench/results/rover_track.md; '-' for stdout only)")
+    ap.add_argument("--no-recording", action="store_true", help="skip the comparison with the recording")
     args = ap.parse_args(argv)
 
     from protocol.scenario import load
@@ -367,15 +374,17 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         "# Rover track: the driven path against the planned channel (issue 19)",
         "",
-        f"Command: `PYTHONPATH=. python bench/bench_rover_track.py --scenario {args.scenario.relative_to(ROOT) if args.scenario.is_absolute() and ROOT in args.scenario.parents else args.scenario} "
-        f"--channels {args.channels} --seed {args.seed} --corridor {args.corridor:g}`",
+        f"Command: `PYTHONPATH=. python bench/bench_rover_track.py --scenario {_rel(args.scenario)} "
+        f"--channels {args.channels} --seed {args.seed} --corridor {args.corridor:g}"
+        + ("" if args.drive_speed is None else f" --drive-speed {args.drive_speed:g}") + "`",
         f"Machine: {os.cpu_count()} cores (nproc), {platform.machine()}, Python {platform.python_version()}; "
-        f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC.",
+        f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC.",
         "",
         "Channels: the agents' pursuit channel (A* on G_i, string-pulled) between seeded start/goal pairs whose "
         "straight segment is blocked. Driven by the real BridgeNode (look-ahead carrot, corridor "
         f"{args.corridor:g} m; or point by point, next waypoint at WP_RADIUS 3 m) against the simulated ArduRover "
-        "(sim/rover.py: accel 1.0, brake 0.58 m/s^2, pivot above 60 deg at 60 deg/s) at the UGV's v_max, in "
+        "(sim/rover.py: accel 1.0, brake 0.58 m/s^2, pivot above 60 deg at 60 deg/s) at "
+        + ("the UGV's v_max" if args.drive_speed is None else f"{args.drive_speed:g} m/s") + ", in "
         "process over packed MAVLink frames. Cross-track = distance of the rover's true position (50 Hz) to "
         "the planned polyline; clearance = distance to the obstacle polygons (shapely 2), 'inside' = points in "
         "an obstacle, 'contact' = points closer than the body radius. Time from the first target to rest within "
@@ -390,7 +399,7 @@ def main(argv: list[str] | None = None) -> int:
                                                   "inside": [], "contact": []} for k in ("look-ahead", "point")}
     for i, ch in enumerate(channels):
         s = sc.sensor(ch.ugv)
-        v = float(s.v_max_mps)
+        v = float(s.v_max_mps) if args.drive_speed is None else float(args.drive_speed)
         ideal = ch.length_m / v
         trap = trapezoid_s(ch.length_m, v, lim.accel_mps2, lim.brake_mps2)
         for name, look in (("look-ahead", True), ("point", False)):
@@ -409,9 +418,9 @@ def main(argv: list[str] | None = None) -> int:
             a["inside"].append(inside)
             a["contact"].append(contact)
             turns = ", ".join(f"{x:.0f}" for x in ch.turns_deg)
-            lines.append(f"| {i} | {ch.ugv} | {ch.length_m:.1f} | {turns} | {name} | {med:.2f} / {p95:.2f} / {mx:.2f} | "
-                         f"{clr.min():.2f} | {inside} / {contact} | {_fmt(d.duration_s, 1)} | {ideal:.1f} | "
-                         f"{trap:.1f} | {d.targets} |")
+            lines.append(f"| {i} | {ch.ugv} | {ch.length_m:.1f} | {turns} | {name} | "
+                         f"{med:.2f} / {p95:.2f} / {mx:.2f} | {clr.min():.2f} | {inside} / {contact} | "
+                         f"{_fmt(d.duration_s, 1)} | {ideal:.1f} | {trap:.1f} | {d.targets} |")
     lines += ["", "Aggregate over every channel (cross-track over every driven point; times summed):", "",
               "| driver | xte median / p95 / max m | min clearance m | inside / contact points | time s | "
               "ideal s | time / ideal | trapezoid s | time / trapezoid |",
@@ -429,6 +438,8 @@ def main(argv: list[str] | None = None) -> int:
         lines += ["", f"The look-ahead saves {gain:.1f} s over {len(channels)} channels "
                   f"({gain / max(sum(agg['point']['time']), 1e-9):.0%} of the point-by-point time)."]
 
+    if args.no_recording:
+        return _write(lines, wall0, args.out)
     # ---- the recording
     rec = read_recording(args.recording)
     poly = [rec.start, *rec.targets]
@@ -455,12 +466,16 @@ def main(argv: list[str] | None = None) -> int:
                  f"{', '.join(f'{x:.2f}' for x in real_legs)} | {real_total:.1f} |")
     lines.append(f"| simulated (sim/rover.py) | {sm:.2f} / {sp:.2f} / {sx:.2f} | {simx.mean():.2f} | "
                  f"{', '.join(f'{x:.2f}' for x in sim_leg_times)} | {sim_total:.1f} |")
-    lines += ["", f"Wall time of the bench: {time.perf_counter() - wall0:.1f} s."]
+    return _write(lines, wall0, args.out)
+
+
+def _write(lines: list[str], wall0: float, out: Path) -> int:
+    lines = [*lines, "", f"Wall time of the bench: {time.perf_counter() - wall0:.1f} s."]
     text = "\n".join(lines) + "\n"
     print(text)
-    if str(args.out) != "-":
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+    if str(out) != "-":
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
     return 0
 
 

@@ -16,7 +16,8 @@ the recordings, ``tests/data/ardurover``):
   pivots in place at up to WP_PIVOT_RATE (60 deg/s; recorded 68 deg in 2.1 s, peak 62),
   then drives on;
 * **the line, not the point**: it steers along the line from the previous target to the new
-  one (the line from where it stands for a first target), aiming a look-ahead of ~1 s of travel
+  one (from where it stands for a first target, or when the previous one was not yet within
+  WP_RADIUS), aiming a look-ahead of ~1 s of travel
   ahead on it, so a rover that starts a leg 2-3 m off the new line (the next target came at
   WP_RADIUS) is back on it within ~3 s, as recorded; steering at the point itself left the
   simulated rover 0.9 m off the line for a whole leg where the recorded one was 0.2-0.3 m
@@ -67,6 +68,8 @@ class RoverLimits:
     line_lookahead_s: float = 1.0                   # tracks the line from the previous target: aims this far
     line_lookahead_min_m: float = 2.0               # ahead on it (recorded: 2-2.7 m off a new line, back on
                                                     # it within ~3 s; cross-track <= 0.41 m mid-leg)
+    reach_radius_m: float = 3.0                     # WP_RADIUS: the line starts at the previous target only
+                                                    # if that was reached (within it), else where the rover is
 
 
 def wrap_pi(a: float) -> float:
@@ -133,8 +136,12 @@ class SkidRover:
         """The point to steer at: on the line origin -> target, a look-ahead beyond the rover's projection."""
         tx, ty = float(target[0]), float(target[1])
         if self._target is None or abs(self._target[0] - tx) > 1e-9 or abs(self._target[1] - ty) > 1e-9:
-            # a new target: the line starts at the previous one (where the rover was headed), else here
-            self._origin = self._target if self._target is not None else self.pos[:2].copy()
+            # a new target: the line starts at the previous one if it was reached (the recorded switches, all at
+            # WP_RADIUS), else where the rover is (a target replaced far from the old one: a re-plan)
+            prev = self._target
+            reached = prev is not None and math.hypot(prev[0] - self.pos[0], prev[1] - self.pos[1]) <= \
+                self.limits.reach_radius_m + 1e-9
+            self._origin = prev if reached else self.pos[:2].copy()
             self._target = np.array([tx, ty])
         assert self._origin is not None
         ox, oy = float(self._origin[0]), float(self._origin[1])

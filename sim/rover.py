@@ -68,8 +68,9 @@ class RoverLimits:
     line_lookahead_s: float = 1.0                   # tracks the line from the previous target: aims this far
     line_lookahead_min_m: float = 2.0               # ahead on it (recorded: 2-2.7 m off a new line, back on
                                                     # it within ~3 s; cross-track <= 0.41 m mid-leg)
-    reach_radius_m: float = 3.0                     # WP_RADIUS: the line starts at the previous target only
-                                                    # if that was reached (within it), else where the rover is
+    reach_radius_m: float = 3.5                     # the line starts at the previous target only if that was
+                                                    # reached (WP_RADIUS 3, + 0.5 m: a companion switching at
+                                                    # 3 m by a reported pose), else where the rover is
 
 
 def wrap_pi(a: float) -> float:

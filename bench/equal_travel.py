@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--design-seeds", type=_seeds, default=_seeds("901-910"),
                    help="seeds the speed is found on, outside the table (default: 901-910)")
     p.add_argument("--seeds", type=int, default=100, help="the table's seeds: 1..N (default: %(default)s)")
-    p.add_argument("--iterations", type=int, default=3, help="design rounds per baseline (default: %(default)s)")
+    p.add_argument("--iterations", type=int, default=5, help="design rounds per baseline (default: %(default)s)")
     p.add_argument("--tolerance", type=float, default=0.05,
                    help="stop within this fraction of the reference's distance (default: %(default)s)")
     p.add_argument("--reuse", type=Path, action="append", default=[],

@@ -99,9 +99,20 @@ def _kill_at(tmp: Path, node: str, tick: int) -> Launch:
     return g
 
 
-@pytest.mark.parametrize("node,tick", [("fusion", 3), ("fusion", 40), ("sensor-0", 25), ("sensor-2", 1)])
+@pytest.fixture(scope="module")
+def reference_x0() -> dict[str, Any]:
+    """A strategy whose fusion computes X0* (eq. 22) in the first tick (the default, memory-greedy, has none)."""
+    return comparable(play_in_process(scen.load(SMALL), 1, X0_STRATEGY).metrics)
+
+
+X0_STRATEGY = "paper-memory"
+
+
+@pytest.mark.parametrize("node,tick", [("fusion", 3), ("fusion", 24), ("sensor-0", 20), ("sensor-2", 1)])
 def test_kill9_at_a_tick_resumes_and_equals_the_uninterrupted_game(tmp_path: Path, reference: dict[str, Any],
                                                                    node: str, tick: int) -> None:
+    last = round(reference["game"]["t_end_s"] / scen.load(SMALL).game.dt_s)
+    assert tick <= last - 3, f"the kill at tick {tick} must fall inside the game (it ends at tick {last})"
     g = _kill_at(tmp_path, node, tick)
     assert g.wait() == 0, g.text()
     m = g.metrics()
@@ -118,9 +129,10 @@ def test_kill9_at_a_tick_resumes_and_equals_the_uninterrupted_game(tmp_path: Pat
     assert stats["restored_tick"] >= tick
 
 
-def test_kill9_fusion_during_x0_star(tmp_path: Path, reference: dict[str, Any]) -> None:
+def test_kill9_fusion_during_x0_star(tmp_path: Path, reference_x0: dict[str, Any]) -> None:
     """Killed while the first tick (X0*, eq. 22) is computed: no checkpoint yet, it replays the game."""
-    g = Launch(tmp_path)
+    reference = reference_x0
+    g = Launch(tmp_path, "--strategy", X0_STRATEGY)
     deadline = time.monotonic() + 300
     while g.tick("sensor-0") < 0 and g.p.poll() is None and time.monotonic() < deadline:
         time.sleep(0.005)   # the sensors ack tick 0 at once; fusion is computing X0* meanwhile

@@ -61,7 +61,7 @@ from protocol.frames import GeoFrame  # noqa: E402
 PAPER = ROOT / "deploy" / "scenarios" / "paper.toml"
 RECORDING = ROOT / "tests" / "data" / "ardurover" / "ardurover-guided-session.tlog"
 WP_RADIUS_M = 3.0
-#: the four-point path of the guided session (ARDUROVER.md: t 49.3-110.9 s after the first frame)
+#: the four-point path of the guided session (tests/data/ardurover/README.md), 49.3-110.9 s after its first frame
 PATH_S = (48.5, 110.9)
 Point = tuple[float, float]
 

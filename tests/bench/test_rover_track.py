@@ -92,7 +92,7 @@ def test_an_l_round_a_box_keeps_clear_and_strays_at_most_the_turn_model_bound() 
 def test_the_recorded_path_is_read_as_recorded() -> None:
     rec = read_recording()
     north_east = [(round(y), round(x)) for x, y in rec.targets]
-    assert north_east == [(30, 0), (50, 25), (30, 50), (5, 25)]            # ARDUROVER.md, the four legs
+    assert north_east == [(30, 0), (50, 25), (30, 50), (5, 25)]  # the four legs (tests/data/ardurover/README.md)
     assert [v for _k, _t, v in rec.speed_changes] == [2.0, 4.0]
     xte = cross_track_m(rec.xy, [rec.start, *rec.targets])
     assert xte.max() == pytest.approx(0.49, abs=0.01)                      # docs/autopilots.md: within 0.49 m

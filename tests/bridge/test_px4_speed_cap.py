@@ -1,6 +1,6 @@
 """A UAV on PX4 is held to the scenario's v_max: the bridge sets MPC_XY_VEL_MAX, the simulated PX4 obeys it.
 
-Measured on PX4 SIH (tests/data/px4, /work/shared/px4/PX4.md): an OFFBOARD position setpoint is flown at
+Measured on PX4 SIH (tests/data/px4 and its README): an OFFBOARD position setpoint is flown at
 MPC_XY_VEL_MAX (a 40 m jump: POSITION_TARGET_LOCAL_NED vx 12.0, the stock value, peak 9.2-9.5 m/s), and a
 REAL32 PARAM_SET of a FLOAT parameter is stored and echoed. The real BridgeNode flies a simulated PX4 in
 process over packed MAVLink frames (bench/_mavlink_loop.py): handshake, parameters, OFFBOARD, arm (the

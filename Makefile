@@ -49,7 +49,9 @@ demo: $(STAMP)
 # clock asserts, real-time games: tests/conftest.py says which and why) alone, one at a time.
 # `pytest` by itself runs the same tests one at a time. (Exit 5 is pytest's "no test selected":
 # PYTEST_ARGS=tests/deploy has no serial test.) `suite` runs it in $(VENV) as it is, installing nothing.
-XDIST ?= -n 2
+# --dist loadgroup: the tests of one xdist_group run on one worker, one after the other (the paper fleet
+# games: never two 27-process games at once)
+XDIST ?= -n 2 --dist loadgroup
 test: check-lock $(STAMP)
 	@$(MAKE) --no-print-directory suite
 
@@ -93,12 +95,13 @@ live: $(STAMP)
 		--foxglove $(FOXGLOVE) --foxglove-linger 120
 
 # the paper game with the whole fleet on MAVLink: six UGVs on simulated ArduRover, two UAVs on simulated
-# PX4 (docs/fleet-games.md), at real time x $(FLEET_SPEED); then its slow test, which asserts on the outcome
+# PX4 (docs/fleet-games.md), at real time x $(FLEET_SPEED); then its two slow tests (UAVs on ArduCopter, on
+# PX4; part of make test too), which assert on the outcome
 FLEET_SPEED ?= 3
 fleet-paper: $(STAMP)
 	$(PY) -m deploy.launch deploy/scenarios/paper.toml --seed $(SEED) --out runs/fleet-paper-$(SEED) \
 		--ugv-link mavlink --uav-link mavlink --autopilot px4 --speed $(FLEET_SPEED) --no-gif
-	MTT_FLEET_PAPER=1 $(PY) -m pytest tests/integration/test_fleet_games.py -k paper -p no:cacheprovider
+	$(PY) -m pytest tests/integration/test_fleet_games.py -k paper -p no:cacheprovider
 
 batch: $(STAMP)
 	$(PY) -m sim batch deploy/scenarios/paper.toml --seeds 20 --strategy memory-greedy,paper-memory,paper,random \

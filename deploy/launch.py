@@ -251,7 +251,9 @@ def main() -> int:
         sim_argv = ["-m", "sim", "serve", args.scenario, "--seed", str(args.seed), "--out", str(out),
                     "--strategy", args.strategy, "--uav-link", args.uav_link, "--ugv-link", args.ugv_link, *zargs]
         if realtime:
-            sim_argv += ["--realtime", "--speed", str(args.speed)]
+            # the launcher started every node itself: a slow start (a loaded host: 27 processes of the paper
+            # fleet on two shared cores can take minutes) delays tick 0 instead of a game without them
+            sim_argv += ["--realtime", "--speed", str(args.speed), "--wait-nodes", str(REALTIME_WAIT_NODES_S)]
         else:
             sim_argv += durable + (["--resume"] if args.resume is not None else [])
             if args.no_fsync:
@@ -450,6 +452,8 @@ def _mavlink_plan(args: argparse.Namespace, sc: scen.Scenario, links: dict[int, 
 
 
 LAUNCH_FILE = "launch.json"
+# how long sim waits for fusion and every sensor before tick 0 of a real-time game (sim serve --wait-nodes)
+REALTIME_WAIT_NODES_S = 900.0
 TRUTH_FILE = "truth.csv"
 
 

@@ -283,6 +283,9 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
         if missing and not cfg.realtime:
             raise ConnectionError(f"these nodes did not join within {cfg.wait_nodes_s:.0f} s: "
                                   f"{', '.join(sorted(missing))}")
+        if missing and not stop.is_set():   # real time: the game starts without them (they may join later)
+            print(f"sim: starting without {', '.join(sorted(missing))}: not joined within {cfg.wait_nodes_s:.0f} s",
+                  flush=True)
         # a token can reach us before the same node's subscriptions have reached every router on
         # the way; let declarations settle so that tick 0 reaches every subscriber
         time.sleep(cfg.settle_s)

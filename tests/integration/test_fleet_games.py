@@ -53,8 +53,9 @@ def free_px4_base(n: int) -> int:
 def launch(scenario: Path, out: Path, seed: int, *extra: str, timeout: float = 600) -> subprocess.CompletedProcess:
     port = free_port()
     n = len(load(scenario).sensors)
+    speed = [] if "--speed" in extra else ["--speed", "5"]
     return subprocess.run([sys.executable, "-m", "deploy.launch", str(scenario), "--seed", str(seed),
-                           "--out", str(out), "--speed", "5", "--router", f"tcp/127.0.0.1:{port}",
+                           "--out", str(out), *speed, "--router", f"tcp/127.0.0.1:{port}",
                            "--game", f"f{port}", "--no-gif", "--mavlink-base-port", str(free_base_port(n)),
                            "--px4-base-port", str(free_px4_base(n)), *extra],
                           cwd=ROOT, capture_output=True, text=True, timeout=timeout)
@@ -123,19 +124,49 @@ def test_autopilot_without_a_mavlink_uav_is_one_line() -> None:
     assert "--autopilot px4" in line and "--uav-link mavlink" in line
 
 
-@pytest.mark.serial
-@pytest.mark.skipif(os.environ.get("MTT_FLEET_PAPER") != "1",
-                    reason="the whole paper.toml fleet game (27 processes) is kept out of the suite's time: "
-                           "MTT_FLEET_PAPER=1 or make fleet-paper")
-def test_paper_fleet_rovers_and_px4(tmp_path: Path) -> None:
+# the paper game's fleet: real time x PAPER_SPEED. Most of its wall time is the start of 27 processes
+# (sim waits for every node before tick 0, however long a loaded host takes); the game itself is
+# t_end / PAPER_SPEED. In the parallel part of make test, both on one xdist worker (one group), never
+# two 27-process games at once.
+PAPER_SPEED = "3"
+
+
+@pytest.mark.xdist_group("fleet-paper")
+@pytest.mark.timeout(1500)
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_paper_fleet_all_eight_on_mavlink(tmp_path: Path, autopilot: str) -> None:
+    """paper.toml with all eight sensors through MAVLink: six simulated ArduRovers, two simulated
+    ArduCopters (or PX4s); captures judged on the poses the rovers report."""
     out = tmp_path / "paper"
-    r = launch(PAPER, out, 1, "--ugv-link", "mavlink", "--uav-link", "mavlink", "--autopilot", "px4",
-               timeout=3000)
+    r = launch(PAPER, out, 1, "--ugv-link", "mavlink", "--uav-link", "mavlink", "--autopilot", autopilot,
+               "--speed", PAPER_SPEED, timeout=1400)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    sc = load(PAPER)
+    kind = "PX4" if autopilot == "px4" else "ArduCopter"
+    for u in sc.ugvs:
+        assert f"UGV {u.id}: simulated ArduRover sysid {sc.mavlink_sysid(u.id)} on tcp:127.0.0.1:" in r.stdout
+    for u in sc.uavs:
+        assert f"UAV {u.id}: simulated {kind} sysid {sc.mavlink_sysid(u.id)} on " in r.stdout
+    sim_log = (out / "logs" / "sim.log").read_text()
+    assert "starting without" not in sim_log, sim_log    # every agent and fusion joined before tick 0
     m = json.loads((out / "metrics.json").read_text())
-    assert m["game"]["captured"] >= 1, m["game"]
+    g = m["game"]
+    assert g["end"] == "game_over" and g["captured"] >= 1, g
     poses = poses_by_sensor(out)
-    assert all({p.source for p in ps} == {"mavlink"} for ps in poses.values())
+    assert set(poses) == {s.id for s in sc.sensors}
+    for s in sc.sensors:   # sim moved none of them: every pose came from the sensor's bridge
+        assert {p.source for p in poses[s.id]} == {"mavlink"}, s.id
+        assert max(p.speed_mps for p in poses[s.id]) <= s.v_max_mps + 0.05, s.id   # the top speed is kept
+    for u in sc.uavs:
+        assert max(p.alt_m for p in poses[u.id]) > 10.0, u.id        # the copter took off
+        assert f"autopilot {autopilot}" in (out / "logs" / f"bridge-{u.id}.log").read_text()
+    drove = [u.id for u in sc.ugvs if max(math.hypot(p.x_m - u.x_m, p.y_m - u.y_m) for p in poses[u.id]) > 5.0]
+    assert len(drove) >= 3, drove     # the rovers followed their agents' plans (not a game of parked rovers)
+    caps = captures_on_reported_poses(out, sc.game.capture_radius_m)
+    assert len(caps) == g["captured"] and all(sid in {u.id for u in sc.ugvs} for _, sid, _ in caps), caps
+    # judged on the pose the rover reports: the capturer's last reported pose was within the capture radius
+    assert all(d < sc.game.capture_radius_m + 0.5 for _, _, d in caps), caps
+    assert all(sid in drove for _, sid, _ in caps), (caps, drove)   # a capturer drove to its target
 
 
 # --------------------------------------------------------------------------- real SITLs, where given

@@ -1,0 +1,313 @@
+"""What a real controller costs the method: the same seeds with every sensor sim-moved and on MAVLink.
+
+    .venv/bin/python bench/bench_fleet.py --seeds 1-20 --speed 3 --out runs/bench-fleet --resume
+    .venv/bin/python bench/bench_fleet.py --seeds 1-20 --arms px4 --out runs/bench-fleet --resume   # one more arm
+
+For each seed and each arm, one game over real processes (``python -m deploy.launch``, its own
+router port, game name and MAVLink ports, so nothing is shared between games):
+
+* ``inprocess``: every sensor sim-moved, the lockstep game in one process (``python -m sim play``:
+  seconds, and the same outcome as the launched lockstep game);
+* ``lockstep``: the same game launched, every node its own process, in lockstep (the method's
+  reference over real processes);
+* ``sim``: every sensor sim-moved, in real time x ``--speed`` (the same clock as the MAVLink arms,
+  so a difference to it is the controller's, not the real-time clock's);
+* ``ardupilot``: every sensor on MAVLink (``--ugv-link mavlink --uav-link mavlink``): the six UGVs
+  on simulated ArduRover, the UAVs on simulated ArduCopter, real time x ``--speed``;
+* ``px4``: the same with the UAVs on simulated PX4 (``--autopilot px4``).
+
+Each game's ``metrics.json`` gives a line of ``games.jsonl`` in ``--out`` (failures too: exit
+code, wall time and the end of the launcher's output); ``--resume`` skips the (arm, seed) pairs
+already there, so an interrupted run continues. The report (``--report``, default
+``OUT/fleet.md``) has, per arm, the mean and 95% percentile-bootstrap interval over seeds
+(``sim.batch.bootstrap_ci``, seeded generator) of the capture ratio, the mean time to capture
+of the captured targets, the Kaplan-Meier restricted mean time to capture (uncaptured targets
+censored, to ``t_max``), the game's end and the distance driven and flown; then the paired
+differences (arm minus the reference arm, ``--reference``) over the seeds both finished.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from _common import free_port  # noqa: E402
+
+ARMS: dict[str, list[str]] = {
+    "inprocess": [],
+    "lockstep": [],
+    "sim": ["--realtime"],
+    "ardupilot": ["--ugv-link", "mavlink", "--uav-link", "mavlink"],
+    "px4": ["--ugv-link", "mavlink", "--uav-link", "mavlink", "--autopilot", "px4"],
+}
+REAL_TIME = {"sim", "ardupilot", "px4"}
+
+# per-game scalars of the table: (key in metrics["game"], column title, decimals)
+COLUMNS = [
+    ("capture_ratio", "capture ratio", 2),
+    ("mean_capture_time_s", "mean time to capture, captured (s)", 1),
+    ("t_end_s", "game end (s)", 1),
+    ("total_distance_m", "distance (m)", 0),
+]
+
+
+def free_base_port(n: int) -> int:
+    """A base port p with p, p + 10, ... p + 10 (n - 1) free on 127.0.0.1 (SITL's TCP spacing)."""
+    for _ in range(50):
+        base = free_port()
+        if base + 10 * n > 65535:
+            continue
+        if _all_free([base + 10 * i for i in range(n)], socket.SOCK_STREAM):
+            return base
+    raise RuntimeError("no free MAVLink base port")
+
+
+def free_px4_base(n: int) -> int:
+    """A UDP base port b with b + i and b + 40 + i free for i < n (PX4 SITL's layout, shifted)."""
+    for _ in range(50):
+        base = free_port()
+        if base + 40 + n > 65535:
+            continue
+        if _all_free([base + i for i in range(n)] + [base + 40 + i for i in range(n)], socket.SOCK_DGRAM):
+            return base
+    raise RuntimeError("no free PX4 base port")
+
+
+def _all_free(ports: list[int], kind: int) -> bool:
+    socks = []
+    try:
+        for port in ports:
+            s = socket.socket(socket.AF_INET, kind)
+            socks.append(s)
+            s.bind(("127.0.0.1", port))
+        return True
+    except OSError:
+        return False
+    finally:
+        for s in socks:
+            s.close()
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``20`` -> 1..20, ``3-7`` -> 3..7, ``1,4,9`` -> those."""
+    if text.strip().isdigit():
+        return list(range(1, int(text) + 1))
+    out: list[int] = []
+    for part in text.split(","):
+        a, _, b = part.partition("-")
+        out += range(int(a), int(b or a) + 1)
+    return out
+
+
+def play(scenario: Path, arm: str, seed: int, speed: float, out: Path, timeout_s: float) -> dict[str, Any]:
+    """One launched game; its line of games.jsonl."""
+    from protocol.scenario import load
+
+    n = len(load(scenario).sensors)
+    port = free_port()
+    argv = [sys.executable, "-m", "deploy.launch", str(scenario), "--seed", str(seed), "--out", str(out),
+            "--router", f"tcp/127.0.0.1:{port}", "--game", f"bf{port}", "--no-gif", *ARMS[arm]]
+    if arm == "inprocess":
+        argv = [sys.executable, "-m", "sim", "play", str(scenario), "--seed", str(seed), "--out", str(out),
+                "--no-gif", "--no-frames", "-q"]
+    if arm in REAL_TIME:
+        argv += ["--speed", str(speed)]
+    if arm in ("ardupilot", "px4"):
+        argv += ["--mavlink-base-port", str(free_base_port(n)), "--px4-base-port", str(free_px4_base(n))]
+    load0 = os.getloadavg()[0]
+    t0 = time.monotonic()
+    try:
+        r = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
+        rc, tail = r.returncode, (r.stdout + r.stderr)[-1500:]
+    except subprocess.TimeoutExpired as e:
+        rc, tail = -1, f"timed out after {timeout_s:.0f} s: " + str(e.stdout or "")[-1000:]
+    line: dict[str, Any] = {"arm": arm, "seed": seed, "speed": speed if arm in REAL_TIME else None,
+                            "wall_s": round(time.monotonic() - t0, 1), "rc": rc,
+                            "load_start": round(load0, 2), "load_end": round(os.getloadavg()[0], 2)}
+    mpath = out / "metrics.json"
+    if rc == 0 and mpath.is_file():
+        m = json.loads(mpath.read_text())
+        line["ok"] = True
+        line["metrics"] = {k: m[k] for k in ("game", "targets", "sensors")}
+    else:
+        line["ok"] = False
+        line["error"] = tail
+    return line
+
+
+def read_lines(path: Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    return [json.loads(s) for s in path.read_text().splitlines() if s.strip()]
+
+
+def _fmt(stat: dict[str, Any], nd: int) -> str:
+    m, (lo, hi) = stat.get("mean"), stat.get("ci95", [None, None])
+    if m is None:
+        return "-"
+    if lo is None or hi is None:
+        return f"{m:.{nd}f}"
+    return f"{m:.{nd}f} [{lo:.{nd}f}, {hi:.{nd}f}]"
+
+
+def summarise(lines: list[dict[str, Any]], arms: list[str], reference: str, t_max_s: float) -> dict[str, Any]:
+    """Per arm and paired (arm - reference): mean and 95% bootstrap interval over seeds."""
+    import numpy as np
+
+    from sim.batch import BOOTSTRAP_SEED, _paired_rmst, _time_stats, _times, bootstrap_ci
+
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    ok = {a: {int(g["seed"]): g for g in lines if g["arm"] == a and g["ok"]} for a in arms}
+    failed = {a: sorted(int(g["seed"]) for g in lines if g["arm"] == a and not g["ok"]) for a in arms}
+    out: dict[str, Any] = {"arms": {}, "paired": {}}
+
+    def val(g: dict[str, Any], key: str) -> float | None:
+        v = g["metrics"]["game"].get(key)
+        return None if v is None else float(v)
+
+    for a in arms:
+        gs = [ok[a][s] for s in sorted(ok[a])]
+        row: dict[str, Any] = {"games": len(gs), "failed": failed[a],
+                               "all_captured": sum(1 for g in gs if g["metrics"]["game"]["all_captured"]),
+                               "wall_s": bootstrap_ci([g["wall_s"] for g in gs], rng)}
+        for key, _, _ in COLUMNS:
+            row[key] = bootstrap_ci([val(g, key) for g in gs], rng)
+        row["rmst_capture_s"] = _time_stats([_times(g, "time_to_capture_s") for g in gs], t_max_s, rng, 2000)
+        row["rmst_capture_s"].pop("km", None)
+        out["arms"][a] = row
+    for a in arms:
+        if a == reference or reference not in ok:
+            continue
+        common = sorted(set(ok[a]) & set(ok[reference]))
+        pair: dict[str, Any] = {"seeds": len(common)}
+        for key, _, _ in COLUMNS:
+            d = [va - vb for s in common
+                 if (va := val(ok[a][s], key)) is not None and (vb := val(ok[reference][s], key)) is not None]
+            pair[key] = bootstrap_ci(d, rng)
+        pair["rmst_capture_s"] = _paired_rmst([_times(ok[a][s], "time_to_capture_s") for s in common],
+                                              [_times(ok[reference][s], "time_to_capture_s") for s in common],
+                                              t_max_s, rng, 2000)
+        pair["same_captured"] = sum(1 for s in common if ok[a][s]["metrics"]["game"]["captured"]
+                                    == ok[reference][s]["metrics"]["game"]["captured"])
+        out["paired"][f"{a} - {reference}"] = pair
+    return out
+
+
+def report(summary: dict[str, Any], lines: list[dict[str, Any]], header: list[str]) -> str:
+    cols = [*COLUMNS[:2], ("rmst_capture_s", "time to capture, KM RMST (s)", 1), *COLUMNS[2:]]
+    md = [*header, "", "Per arm, mean [95% bootstrap CI] over the seeds that finished:", "",
+          "| arm | games | failed | all captured | " + " | ".join(t for _, t, _ in cols) + " | wall (s) |",
+          "|---|---:|---|---:|" + "---:|" * len(cols) + "---:|"]
+    for a, row in summary["arms"].items():
+        md.append(f"| {a} | {row['games']} | {', '.join(map(str, row['failed'])) or '-'} | {row['all_captured']} | "
+                  + " | ".join(_fmt(row[k], nd) for k, _, nd in cols) + f" | {_fmt(row['wall_s'], 0)} |")
+    if summary["paired"]:
+        md += ["", "Paired differences on the same seeds (arm minus reference), mean [95% bootstrap CI]:", "",
+               "| a - b | seeds | same captured | " + " | ".join(t for _, t, _ in cols) + " |",
+               "|---|---:|---:|" + "---:|" * len(cols)]
+        for p, d in summary["paired"].items():
+            md.append(f"| {p} | {d['seeds']} | {d['same_captured']} | "
+                      + " | ".join(_fmt(d[k], nd) for k, _, nd in cols) + " |")
+    md += ["", "Per game (captured/targets, game end s, wall s, load average at start):", "",
+           "| seed | " + " | ".join(summary["arms"]) + " |", "|---:|" + "---|" * len(summary["arms"])]
+    by = {(g["arm"], int(g["seed"])): g for g in lines}
+    for s in sorted({int(g["seed"]) for g in lines}):
+        cells = []
+        for a in summary["arms"]:
+            g = by.get((a, s))
+            if g is None:
+                cells.append("")
+            elif not g["ok"]:
+                cells.append(f"FAILED rc {g['rc']} ({g['wall_s']:.0f} s)")
+            else:
+                gm = g["metrics"]["game"]
+                cells.append(f"{gm['captured']}/{gm['targets']}, {gm['t_end_s']:.1f}, {g['wall_s']:.0f}, "
+                             f"{g['load_start']:.1f}")
+        md.append(f"| {s} | " + " | ".join(cells) + " |")
+    return "\n".join(md) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    p.add_argument("--scenario", default=str(ROOT / "deploy" / "scenarios" / "paper.toml"))
+    p.add_argument("--seeds", default="1-20", help="N (1..N), A-B or a comma list (default 1-20)")
+    p.add_argument("--arms", default="inprocess,ardupilot",
+                   help=f"comma list of {', '.join(ARMS)} (default inprocess,ardupilot)")
+    p.add_argument("--reference", default="inprocess",
+                   help="the arm the paired differences subtract (default inprocess)")
+    p.add_argument("--speed", type=float, default=3.0, help="real-time factor of the real-time arms (default 3)")
+    p.add_argument("--out", default=str(ROOT / "runs" / "bench-fleet"), help="games.jsonl and the run folders")
+    p.add_argument("--report", default=None, help="the markdown report (default OUT/fleet.md)")
+    p.add_argument("--resume", action="store_true", help="skip the (arm, seed) games already in OUT/games.jsonl")
+    p.add_argument("--timeout", type=float, default=1200.0, help="wall seconds before a game counts as failed")
+    p.add_argument("--keep-runs", action="store_true", help="keep every game's run folder (record.mcap, logs)")
+    args = p.parse_args(argv)
+    arms = [a.strip() for a in args.arms.split(",") if a.strip()]
+    bad = [a for a in arms if a not in ARMS]
+    if bad:
+        p.error(f"unknown arm {bad[0]!r}: one of {', '.join(ARMS)}")
+    seeds = parse_seeds(args.seeds)
+    scenario = Path(args.scenario).resolve()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    jl = out / "games.jsonl"
+    if not args.resume and jl.exists():
+        p.error(f"{jl} exists: --resume to continue it, or another --out")
+    done = {(g["arm"], int(g["seed"])) for g in read_lines(jl)}
+    todo = [(a, s) for s in seeds for a in arms if (a, s) not in done]
+    print(f"bench_fleet: {scenario.name}, seeds {seeds[0]}..{seeds[-1]} ({len(seeds)}), arms {', '.join(arms)}, "
+          f"speed {args.speed:g}: {len(todo)} games to play, {len(done)} already in {jl}", file=sys.stderr)
+    t_start = time.monotonic()
+    for i, (arm, seed) in enumerate(todo, 1):
+        run = out / arm / f"seed-{seed}"
+        if run.exists():
+            subprocess.run(["rm", "-rf", str(run)], check=True)
+        line = play(scenario, arm, seed, args.speed, run, args.timeout)
+        with jl.open("a") as f:
+            f.write(json.dumps(line) + "\n")
+        if line["ok"] and not args.keep_runs:
+            subprocess.run(["rm", "-rf", str(run / "record.mcap"), str(run / "frames"), str(run / "credentials")],
+                           check=False)
+        el = time.monotonic() - t_start
+        what = (f"{line['metrics']['game']['captured']}/{line['metrics']['game']['targets']} captured, "
+                f"end {line['metrics']['game']['t_end_s']:.1f} s" if line["ok"] else f"FAILED rc {line['rc']}")
+        print(f"[{i}/{len(todo)}] {arm} seed {seed}: {what}, wall {line['wall_s']:.0f} s, load "
+              f"{line['load_start']:.1f}->{line['load_end']:.1f}; {el / 60:.1f} min, ~"
+              f"{el / i * (len(todo) - i) / 60:.0f} min left", file=sys.stderr, flush=True)
+
+    from protocol.scenario import load
+
+    lines = [g for g in read_lines(jl) if int(g["seed"]) in seeds]
+    present = [a for a in ARMS if any(g["arm"] == a for g in lines)]
+    reference = args.reference if args.reference in present else present[0]
+    summary = summarise(lines, present, reference, load(scenario).game.t_max_s)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                            text=True).stdout.strip()
+    header = [f"# Fleet games against sim-moved games: {scenario.name}, {len(seeds)} paired seeds", "",
+              f"`python bench/bench_fleet.py {' '.join(argv if argv is not None else sys.argv[1:])}`", "",
+              f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC, commit {commit}, {os.cpu_count()} cores (nproc), "
+              f"load average now {', '.join(f'{x:.2f}' for x in os.getloadavg())}; real-time arms at "
+              f"x{args.speed:g}; reference arm {reference}."]
+    text = report(summary, lines, header)
+    rpath = Path(args.report) if args.report else out / "fleet.md"
+    rpath.write_text(text)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

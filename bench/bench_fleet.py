@@ -54,12 +54,22 @@ ARMS: dict[str, list[str]] = {
 }
 REAL_TIME = {"sim", "ardupilot", "px4"}
 
-# per-game scalars of the table: (key in metrics["game"], column title, decimals)
+# per-game scalars of the tables: (where in the game's line, key, column title, decimals)
 COLUMNS = [
-    ("capture_ratio", "capture ratio", 2),
-    ("mean_capture_time_s", "mean time to capture, captured (s)", 1),
-    ("t_end_s", "game end (s)", 1),
-    ("total_distance_m", "distance (m)", 0),
+    ("game", "capture_ratio", "capture ratio", 2),
+    ("game", "mean_capture_time_s", "mean time to capture, captured (s)", 1),
+    ("game", "t_end_s", "game end (s)", 1),
+    ("game", "total_distance_m", "distance (m)", 0),
+]
+DIAGNOSTICS = [
+    ("stages", "search_s", "arrival -> 1st detection (s)", 1),
+    ("stages", "detect_to_full_s", "1st detection -> full (s)", 1),
+    ("stages", "full_to_capture_s", "full -> capture (s)", 1),
+    ("motion", "ugv_pursue_speed_frac", "UGV speed / v_max, pursuing", 2),
+    ("motion", "ugv_pursue_stopped_frac", "UGV stopped, pursuing", 2),
+    ("motion", "ugv_detect_speed_frac", "UGV speed / v_max, detecting", 2),
+    ("motion", "ugv_detect_stopped_frac", "UGV stopped, detecting", 2),
+    ("motion", "uav_airborne_s", "UAVs above 5 m (s)", 1),
 ]
 
 
@@ -141,10 +151,71 @@ def play(scenario: Path, arm: str, seed: int, speed: float, out: Path, timeout_s
         m = json.loads(mpath.read_text())
         line["ok"] = True
         line["metrics"] = {k: m[k] for k in ("game", "targets", "sensors")}
+        line["stages"] = stage_times(m)
+        if (out / "record.mcap").is_file():
+            try:
+                line["motion"] = motion_diagnostics(out / "record.mcap", load(scenario))
+            except Exception as e:   # a damaged record: the game's line without its motion figures
+                line["motion_error"] = repr(e)
     else:
         line["ok"] = False
         line["error"] = tail
     return line
+
+
+def stage_times(metrics: dict[str, Any]) -> dict[str, float | None]:
+    """Where a game's time to capture goes, mean over its captured targets: arrival to the first
+    detection (search), to full observation (k sensors), to capture (the pursuit)."""
+    caps = [t for t in metrics["targets"].values() if t.get("capture_event")]
+
+    def mean(xs: list[float]) -> float | None:
+        return sum(xs) / len(xs) if xs else None
+
+    return {
+        "search_s": mean([t["first_detection_t_s"] - t["arrival_t_s"] for t in caps
+                          if t.get("first_detection_t_s") is not None]),
+        "detect_to_full_s": mean([t["fully_observed_t_s"] - t["first_detection_t_s"] for t in caps
+                                  if t.get("fully_observed_t_s") is not None
+                                  and t.get("first_detection_t_s") is not None]),
+        "full_to_capture_s": mean([t["capture_t_s"] - t["fully_observed_t_s"] for t in caps
+                                   if t.get("fully_observed_t_s") is not None]),
+    }
+
+
+def motion_diagnostics(record: Path, scenario: Any) -> dict[str, float | None]:
+    """How the vehicles moved, from the record's poses and assignments.
+
+    UGVs in pursuit (their last assignment's mode is ``pursue``): mean speed as a fraction of their
+    top speed, and the fraction of those samples nearly stopped (< 0.2 m/s: a pivot, a brake to a
+    stop point, a wait); UGVs in detection mode, the same; the UAVs' time to first climb above 5 m
+    (their takeoff, 0 where sim starts them at altitude).
+    """
+    from sim.record import read_record
+
+    vmax = {s.id: s.v_max_mps for s in scenario.sensors}
+    ugv = {s.id for s in scenario.ugvs}
+    mode: dict[int, str] = {}
+    acc = {m: [0.0, 0, 0] for m in ("pursue", "detect")}   # sum of speed fractions, stopped samples, samples
+    airborne: dict[int, float] = {}
+    for rel, env, _ in read_record(record):
+        m = env.msg
+        if rel.endswith("/assignment"):
+            mode[m.sensor_id] = m.mode
+        elif rel.endswith("/pose"):
+            if m.sensor_id in ugv:
+                a = acc.get(mode.get(m.sensor_id, "detect"))
+                if a is not None:
+                    a[0] += min(m.speed_mps / vmax[m.sensor_id], 1.5)
+                    a[1] += m.speed_mps < 0.2
+                    a[2] += 1
+            elif m.alt_m > 5.0 and m.sensor_id not in airborne:
+                airborne[m.sensor_id] = m.t_s
+    out: dict[str, float | None] = {}
+    for k, (sf, st, n) in acc.items():
+        out[f"ugv_{k}_speed_frac"] = sf / n if n else None
+        out[f"ugv_{k}_stopped_frac"] = st / n if n else None
+    out["uav_airborne_s"] = max(airborne.values()) if len(airborne) == len(scenario.uavs) else None
+    return out
 
 
 def read_lines(path: Path) -> list[dict[str, Any]]:
@@ -173,8 +244,10 @@ def summarise(lines: list[dict[str, Any]], arms: list[str], reference: str, t_ma
     failed = {a: sorted(int(g["seed"]) for g in lines if g["arm"] == a and not g["ok"]) for a in arms}
     out: dict[str, Any] = {"arms": {}, "paired": {}}
 
-    def val(g: dict[str, Any], key: str) -> float | None:
-        v = g["metrics"]["game"].get(key)
+    def val(g: dict[str, Any], where: str, key: str) -> float | None:
+        if where == "stages" and "stages" not in g:
+            g["stages"] = stage_times(g["metrics"])
+        v = (g["metrics"]["game"] if where == "game" else g.get(where, {})).get(key)
         return None if v is None else float(v)
 
     for a in arms:
@@ -182,8 +255,8 @@ def summarise(lines: list[dict[str, Any]], arms: list[str], reference: str, t_ma
         row: dict[str, Any] = {"games": len(gs), "failed": failed[a],
                                "all_captured": sum(1 for g in gs if g["metrics"]["game"]["all_captured"]),
                                "wall_s": bootstrap_ci([g["wall_s"] for g in gs], rng)}
-        for key, _, _ in COLUMNS:
-            row[key] = bootstrap_ci([val(g, key) for g in gs], rng)
+        for where, key, _, _ in COLUMNS + DIAGNOSTICS:
+            row[key] = bootstrap_ci([val(g, where, key) for g in gs], rng)
         row["rmst_capture_s"] = _time_stats([_times(g, "time_to_capture_s") for g in gs], t_max_s, rng, 2000)
         row["rmst_capture_s"].pop("km", None)
         out["arms"][a] = row
@@ -192,9 +265,10 @@ def summarise(lines: list[dict[str, Any]], arms: list[str], reference: str, t_ma
             continue
         common = sorted(set(ok[a]) & set(ok[reference]))
         pair: dict[str, Any] = {"seeds": len(common)}
-        for key, _, _ in COLUMNS:
+        for where, key, _, _ in COLUMNS + DIAGNOSTICS:
             d = [va - vb for s in common
-                 if (va := val(ok[a][s], key)) is not None and (vb := val(ok[reference][s], key)) is not None]
+                 if (va := val(ok[a][s], where, key)) is not None
+                 and (vb := val(ok[reference][s], where, key)) is not None]
             pair[key] = bootstrap_ci(d, rng)
         pair["rmst_capture_s"] = _paired_rmst([_times(ok[a][s], "time_to_capture_s") for s in common],
                                               [_times(ok[reference][s], "time_to_capture_s") for s in common],
@@ -206,7 +280,9 @@ def summarise(lines: list[dict[str, Any]], arms: list[str], reference: str, t_ma
 
 
 def report(summary: dict[str, Any], lines: list[dict[str, Any]], header: list[str]) -> str:
-    cols = [*COLUMNS[:2], ("rmst_capture_s", "time to capture, KM RMST (s)", 1), *COLUMNS[2:]]
+    cols = [(k, t, nd) for _, k, t, nd in COLUMNS[:2]] + [("rmst_capture_s", "time to capture, KM RMST (s)", 1)] \
+        + [(k, t, nd) for _, k, t, nd in COLUMNS[2:]]
+    diag = [(k, t, nd) for _, k, t, nd in DIAGNOSTICS]
     md = [*header, "", "Per arm, mean [95% bootstrap CI] over the seeds that finished:", "",
           "| arm | games | failed | all captured | " + " | ".join(t for _, t, _ in cols) + " | wall (s) |",
           "|---|---:|---|---:|" + "---:|" * len(cols) + "---:|"]
@@ -215,11 +291,18 @@ def report(summary: dict[str, Any], lines: list[dict[str, Any]], header: list[st
                   + " | ".join(_fmt(row[k], nd) for k, _, nd in cols) + f" | {_fmt(row['wall_s'], 0)} |")
     if summary["paired"]:
         md += ["", "Paired differences on the same seeds (arm minus reference), mean [95% bootstrap CI]:", "",
-               "| a - b | seeds | same captured | " + " | ".join(t for _, t, _ in cols) + " |",
+               "| a - b | seeds | same number captured | " + " | ".join(t for _, t, _ in cols) + " |",
                "|---|---:|---:|" + "---:|" * len(cols)]
         for p, d in summary["paired"].items():
             md.append(f"| {p} | {d['seeds']} | {d['same_captured']} | "
                       + " | ".join(_fmt(d[k], nd) for k, _, nd in cols) + " |")
+    md += ["", "Where the time goes (stages: mean over a game's captured targets; motion: from the record's "
+           "poses, UGV samples by the mode of their last assignment, stopped = below 0.2 m/s), mean [95% CI]:", "",
+           "| arm | " + " | ".join(t for _, t, _ in diag) + " |", "|---|" + "---:|" * len(diag)]
+    for a, row in summary["arms"].items():
+        md.append(f"| {a} | " + " | ".join(_fmt(row[k], nd) for k, _, nd in diag) + " |")
+    for p, d in summary["paired"].items():
+        md.append(f"| {p} | " + " | ".join(_fmt(d[k], nd) for k, _, nd in diag) + " |")
     md += ["", "Per game (captured/targets, game end s, wall s, load average at start):", "",
            "| seed | " + " | ".join(summary["arms"]) + " |", "|---:|" + "---|" * len(summary["arms"])]
     by = {(g["arm"], int(g["seed"])): g for g in lines}

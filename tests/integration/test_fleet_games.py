@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from protocol.frames import GeoFrame
-from protocol.scenario import load
+from protocol.scenario import Scenario, load
 from sim.record import read_record
 
 from .conftest import PAPER, ROOT, SMALL, free_port
@@ -69,21 +69,44 @@ def poses_by_sensor(run: Path) -> dict[int, list]:
     return out
 
 
-def captures_on_reported_poses(run: Path, radius_m: float) -> list[tuple[float, int, float]]:
-    """(t, capturer, distance of its last reported pose to the target's truth) for every capture."""
-    last_pose: dict[int, object] = {}
-    truth: dict[int, tuple[float, float]] = {}
-    found = []
+def fastest_over(poses: list, window_s: float) -> float:
+    """The largest straight-line distance covered in ``window_s`` of game time or more, per second."""
+    best, j = 0.0, 0
+    for p in poses:
+        while j < len(poses) and poses[j].t_s - p.t_s < window_s:
+            j += 1
+        if j == len(poses):
+            break
+        q = poses[j]
+        best = max(best, math.hypot(q.x_m - p.x_m, q.y_m - p.y_m) / (q.t_s - p.t_s))
+    return best
+
+
+def captures_on_reported_poses(run: Path, sc: Scenario) -> list[tuple[float, int, float]]:
+    """(t, capturer, closest distance of its reported poses to the target's truth) for every capture.
+
+    sim judges a capture on the pose the bridge reported, placed in its world at a tick, and announces
+    it at a later tick: the poses are those stamped within the capture timeframe (and one tick) before
+    the event, each against the target's truth at the tick it falls in (a target moves under 0.4 m in a
+    tick). The last pose before the event is not the one judged: a rover at 1.5 m/s drives on.
+    """
+    dt, window = sc.game.dt_s, sc.game.capture_timeframe_s + sc.game.dt_s
+    poses: dict[int, list] = {}
+    truth: dict[int, dict[int, tuple[float, float]]] = {}
+    events = []
     for rel, env, _ in read_record(run / "record.mcap"):
         m = env.msg
-        if rel.endswith("/pose") and m.t_s <= (max((p.t_s for p in last_pose.values()), default=0) + 5.0):
-            last_pose[m.sensor_id] = m
+        if rel.endswith("/pose"):
+            poses.setdefault(m.sensor_id, []).append(m)
         elif rel == "world/truth":
-            truth = {t.target_id: (t.x_m, t.y_m) for t in m.targets}
+            truth[round(m.t_s / dt)] = {t.target_id: (t.x_m, t.y_m) for t in m.targets}
         elif rel == "world/event" and m.kind == "capture":
-            p = last_pose[m.sensor_id]
-            tx, ty = truth[m.target_id]
-            found.append((m.t_s, m.sensor_id, math.hypot(p.x_m - tx, p.y_m - ty)))
+            events.append(m)
+    found = []
+    for e in events:
+        d = [math.hypot(p.x_m - tx, p.y_m - ty) for p in poses[e.sensor_id] if e.t_s - window <= p.t_s <= e.t_s
+             for tx, ty in [truth.get(math.floor(p.t_s / dt + 1e-9), {}).get(e.target_id, (math.inf, math.inf))]]
+        found.append((e.t_s, e.sensor_id, min(d, default=math.inf)))
     return found
 
 
@@ -108,7 +131,7 @@ def test_small_fleet_rovers_and_px4_capture(tmp_path: Path) -> None:
     assert {p.source for p in poses[2]} == {"mavlink"}
     assert max(p.alt_m for p in poses[2]) > 10.0                      # the PX4 took off
     assert "autopilot px4" in (out / "logs" / "bridge-2.log").read_text()
-    caps = captures_on_reported_poses(out, sc.game.capture_radius_m)
+    caps = captures_on_reported_poses(out, sc)
     assert caps and all(sid in {u.id for u in sc.ugvs} for _, sid, _ in caps)
     # judged on the pose the rover reports: the capturer's last reported pose was within the capture radius
     assert all(d < sc.game.capture_radius_m + 0.5 for _, _, d in caps), caps
@@ -141,30 +164,40 @@ def test_paper_fleet_all_eight_on_mavlink(tmp_path: Path, autopilot: str) -> Non
     r = launch(PAPER, out, 1, "--ugv-link", "mavlink", "--uav-link", "mavlink", "--autopilot", autopilot,
                "--speed", PAPER_SPEED, timeout=1400)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    check_paper_fleet(out, r.stdout, autopilot)
+
+
+def check_paper_fleet(out: Path, stdout: str, autopilot: str) -> None:
+    """The asserts on a paper fleet game's run folder and launcher output."""
     sc = load(PAPER)
     kind = "PX4" if autopilot == "px4" else "ArduCopter"
     for u in sc.ugvs:
-        assert f"UGV {u.id}: simulated ArduRover sysid {sc.mavlink_sysid(u.id)} on tcp:127.0.0.1:" in r.stdout
+        assert f"UGV {u.id}: simulated ArduRover sysid {sc.mavlink_sysid(u.id)} on tcp:127.0.0.1:" in stdout
     for u in sc.uavs:
-        assert f"UAV {u.id}: simulated {kind} sysid {sc.mavlink_sysid(u.id)} on " in r.stdout
+        assert f"UAV {u.id}: simulated {kind} sysid {sc.mavlink_sysid(u.id)} on " in stdout
     sim_log = (out / "logs" / "sim.log").read_text()
     assert "starting without" not in sim_log, sim_log    # every agent and fusion joined before tick 0
     m = json.loads((out / "metrics.json").read_text())
     g = m["game"]
     assert g["end"] == "game_over" and g["captured"] >= 1, g
+    # the game's clock kept real time x PAPER_SPEED, as the autopilots' clocks do: a host that cannot keep
+    # it plays an unfaithful game (the vehicles then drive faster than their top speed in game time)
+    assert m["run"]["sim_s_per_wall_s"] >= 0.8 * float(PAPER_SPEED), m["run"]
     poses = poses_by_sensor(out)
     assert set(poses) == {s.id for s in sc.sensors}
     for s in sc.sensors:   # sim moved none of them: every pose came from the sensor's bridge
         assert {p.source for p in poses[s.id]} == {"mavlink"}, s.id
         assert max(p.speed_mps for p in poses[s.id]) <= s.v_max_mps + 0.05, s.id   # the top speed is kept
+        # and in game time: no 10 s of reported poses farther apart than the top speed allows
+        assert fastest_over(poses[s.id], 10.0) <= s.v_max_mps + 0.1, s.id
     for u in sc.uavs:
         assert max(p.alt_m for p in poses[u.id]) > 10.0, u.id        # the copter took off
         assert f"autopilot {autopilot}" in (out / "logs" / f"bridge-{u.id}.log").read_text()
     drove = [u.id for u in sc.ugvs if max(math.hypot(p.x_m - u.x_m, p.y_m - u.y_m) for p in poses[u.id]) > 5.0]
     assert len(drove) >= 3, drove     # the rovers followed their agents' plans (not a game of parked rovers)
-    caps = captures_on_reported_poses(out, sc.game.capture_radius_m)
+    caps = captures_on_reported_poses(out, sc)
     assert len(caps) == g["captured"] and all(sid in {u.id for u in sc.ugvs} for _, sid, _ in caps), caps
-    # judged on the pose the rover reports: the capturer's last reported pose was within the capture radius
+    # judged on the poses the rover reports: one within the capture timeframe was within the capture radius
     assert all(d < sc.game.capture_radius_m + 0.5 for _, _, d in caps), caps
     assert all(sid in drove for _, sid, _ in caps), (caps, drove)   # a capturer drove to its target
 

@@ -30,7 +30,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import resource
 import socket
 import subprocess
 import sys
@@ -70,6 +72,8 @@ DIAGNOSTICS = [
     ("motion", "ugv_detect_speed_frac", "UGV speed / v_max, detecting", 2),
     ("motion", "ugv_detect_stopped_frac", "UGV stopped, detecting", 2),
     ("motion", "uav_airborne_s", "UAVs above 5 m (s)", 1),
+    ("clock", "clock_x", "game clock, x real time", 2),
+    ("motion", "fastest_10s_frac", "fastest 10 s / v_max", 2),
 ]
 
 
@@ -137,6 +141,7 @@ def play(scenario: Path, arm: str, seed: int, speed: float, out: Path, timeout_s
     if arm in ("ardupilot", "px4"):
         argv += ["--mavlink-base-port", str(free_base_port(n)), "--px4-base-port", str(free_px4_base(n))]
     load0 = os.getloadavg()[0]
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.monotonic()
     try:
         r = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
@@ -144,13 +149,14 @@ def play(scenario: Path, arm: str, seed: int, speed: float, out: Path, timeout_s
     except subprocess.TimeoutExpired as e:
         rc, tail = -1, f"timed out after {timeout_s:.0f} s: " + str(e.stdout or "")[-1000:]
     line: dict[str, Any] = {"arm": arm, "seed": seed, "speed": speed if arm in REAL_TIME else None,
-                            "wall_s": round(time.monotonic() - t0, 1), "rc": rc,
+                            "wall_s": round(time.monotonic() - t0, 1), "rc": rc, "cpu_s": round(_cpu_since(ru0), 1),
                             "load_start": round(load0, 2), "load_end": round(os.getloadavg()[0], 2)}
     mpath = out / "metrics.json"
     if rc == 0 and mpath.is_file():
         m = json.loads(mpath.read_text())
         line["ok"] = True
         line["metrics"] = {k: m[k] for k in ("game", "targets", "sensors")}
+        line["clock_x"] = m["run"].get("sim_s_per_wall_s") if arm in REAL_TIME else None
         line["stages"] = stage_times(m)
         if (out / "record.mcap").is_file():
             try:
@@ -188,7 +194,10 @@ def motion_diagnostics(record: Path, scenario: Any) -> dict[str, float | None]:
     UGVs in pursuit (their last assignment's mode is ``pursue``): mean speed as a fraction of their
     top speed, and the fraction of those samples nearly stopped (< 0.2 m/s: a pivot, a brake to a
     stop point, a wait); UGVs in detection mode, the same; the UAVs' time to first climb above 5 m
-    (their takeoff, 0 where sim starts them at altitude).
+    (their takeoff, 0 where sim starts them at altitude); and the fidelity check: the largest
+    distance any sensor covered over 10 s of game time (after the first second: X0* places a
+    sim-moved sensor in the first round), per second, as a fraction of its top speed (above 1 when
+    the game's clock fell behind the autopilots' clocks).
     """
     from sim.record import read_record
 
@@ -197,11 +206,14 @@ def motion_diagnostics(record: Path, scenario: Any) -> dict[str, float | None]:
     mode: dict[int, str] = {}
     acc = {m: [0.0, 0, 0] for m in ("pursue", "detect")}   # sum of speed fractions, stopped samples, samples
     airborne: dict[int, float] = {}
+    track: dict[int, list[tuple[float, float, float]]] = {}
     for rel, env, _ in read_record(record):
         m = env.msg
         if rel.endswith("/assignment"):
             mode[m.sensor_id] = m.mode
         elif rel.endswith("/pose"):
+            if m.t_s > 1.0:   # after X0*: sim places a sim-moved sensor there in the first round
+                track.setdefault(m.sensor_id, []).append((m.t_s, m.x_m, m.y_m))
             if m.sensor_id in ugv:
                 a = acc.get(mode.get(m.sensor_id, "detect"))
                 if a is not None:
@@ -215,13 +227,53 @@ def motion_diagnostics(record: Path, scenario: Any) -> dict[str, float | None]:
         out[f"ugv_{k}_speed_frac"] = sf / n if n else None
         out[f"ugv_{k}_stopped_frac"] = st / n if n else None
     out["uav_airborne_s"] = max(airborne.values()) if len(airborne) == len(scenario.uavs) else None
+    out["fastest_10s_frac"] = max((_fastest_over(track[sid], 10.0) / vmax[sid] for sid in track), default=None)
     return out
+
+
+def _fastest_over(poses: list[tuple[float, float, float]], window_s: float) -> float:
+    """The largest straight-line distance covered in ``window_s`` of game time or more, per second."""
+    best, j = 0.0, 0
+    for t, x, y in poses:
+        while j < len(poses) and poses[j][0] - t < window_s:
+            j += 1
+        if j == len(poses):
+            break
+        t2, x2, y2 = poses[j]
+        best = max(best, math.hypot(x2 - x, y2 - y) / (t2 - t))
+    return best
+
+
+def enrich(line: dict[str, Any], run: Path, scenario: Any) -> None:
+    """Fill in what an older line lacks from its kept run folder (the clock, the motion figures)."""
+    if not line["ok"]:
+        return
+    if line["arm"] in REAL_TIME and line.get("clock_x") is None and (run / "metrics.json").is_file():
+        line["clock_x"] = json.loads((run / "metrics.json").read_text())["run"].get("sim_s_per_wall_s")
+    cache = run / "motion.json"
+    if "fastest_10s_frac" not in line.get("motion", {}):
+        if cache.is_file():
+            line["motion"] = json.loads(cache.read_text())
+        elif (run / "record.mcap").is_file():
+            line["motion"] = motion_diagnostics(run / "record.mcap", scenario)
+            cache.write_text(json.dumps(line["motion"]))
+
+
+def _cpu_since(ru0: resource.struct_rusage) -> float:
+    """CPU seconds of the children reaped since ``ru0``: the launcher and every process it started."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return (ru.ru_utime - ru0.ru_utime) + (ru.ru_stime - ru0.ru_stime)
 
 
 def read_lines(path: Path) -> list[dict[str, Any]]:
     if not path.is_file():
         return []
-    return [json.loads(s) for s in path.read_text().splitlines() if s.strip()]
+    last = {}   # a game played twice (two runs resuming one folder): its last line
+    for s in path.read_text().splitlines():
+        if s.strip():
+            g = json.loads(s)
+            last[(g["arm"], int(g["seed"]))] = g
+    return list(last.values())
 
 
 def _fmt(stat: dict[str, Any], nd: int) -> str:
@@ -247,7 +299,7 @@ def summarise(lines: list[dict[str, Any]], arms: list[str], reference: str, t_ma
     def val(g: dict[str, Any], where: str, key: str) -> float | None:
         if where == "stages" and "stages" not in g:
             g["stages"] = stage_times(g["metrics"])
-        v = (g["metrics"]["game"] if where == "game" else g.get(where, {})).get(key)
+        v = (g["metrics"]["game"] if where == "game" else g if where == "clock" else g.get(where, {})).get(key)
         return None if v is None else float(v)
 
     for a in arms:
@@ -303,7 +355,8 @@ def report(summary: dict[str, Any], lines: list[dict[str, Any]], header: list[st
         md.append(f"| {a} | " + " | ".join(_fmt(row[k], nd) for k, _, nd in diag) + " |")
     for p, d in summary["paired"].items():
         md.append(f"| {p} | " + " | ".join(_fmt(d[k], nd) for k, _, nd in diag) + " |")
-    md += ["", "Per game (captured/targets, game end s, wall s, load average at start):", "",
+    md += ["", "Per game (captured/targets, game end s, wall s, load average at start, the game clock's "
+           "x real time, fastest 10 s / v_max):", "",
            "| seed | " + " | ".join(summary["arms"]) + " |", "|---:|" + "---|" * len(summary["arms"])]
     by = {(g["arm"], int(g["seed"])): g for g in lines}
     for s in sorted({int(g["seed"]) for g in lines}):
@@ -315,9 +368,11 @@ def report(summary: dict[str, Any], lines: list[dict[str, Any]], header: list[st
             elif not g["ok"]:
                 cells.append(f"FAILED rc {g['rc']} ({g['wall_s']:.0f} s)")
             else:
-                gm = g["metrics"]["game"]
+                gm, fast = g["metrics"]["game"], g.get("motion", {}).get("fastest_10s_frac")
+                clock = g.get("clock_x")
                 cells.append(f"{gm['captured']}/{gm['targets']}, {gm['t_end_s']:.1f}, {g['wall_s']:.0f}, "
-                             f"{g['load_start']:.1f}")
+                             f"{g['load_start']:.1f}, {'-' if clock is None else f'x{clock:.2f}'}, "
+                             f"{'-' if fast is None else f'{fast:.2f}'}")
         md.append(f"| {s} | " + " | ".join(cells) + " |")
     return "\n".join(md) + "\n"
 
@@ -374,9 +429,12 @@ def main(argv: list[str] | None = None) -> int:
     from protocol.scenario import load
 
     lines = [g for g in read_lines(jl) if int(g["seed"]) in seeds]
+    sc = load(scenario)
+    for g in lines:
+        enrich(g, out / g["arm"] / f"seed-{g['seed']}", sc)
     present = [a for a in ARMS if any(g["arm"] == a for g in lines)]
     reference = args.reference if args.reference in present else present[0]
-    summary = summarise(lines, present, reference, load(scenario).game.t_max_s)
+    summary = summarise(lines, present, reference, sc.game.t_max_s)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
                             text=True).stdout.strip()
     header = [f"# Fleet games against sim-moved games: {scenario.name}, {len(seeds)} paired seeds", "",

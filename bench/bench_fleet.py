@@ -306,7 +306,8 @@ def summarise(lines: list[dict[str, Any]], arms: list[str], reference: str, t_ma
         gs = [ok[a][s] for s in sorted(ok[a])]
         row: dict[str, Any] = {"games": len(gs), "failed": failed[a],
                                "all_captured": sum(1 for g in gs if g["metrics"]["game"]["all_captured"]),
-                               "wall_s": bootstrap_ci([g["wall_s"] for g in gs], rng)}
+                               "wall_s": bootstrap_ci([g["wall_s"] for g in gs], rng),
+                               "cpu_s": bootstrap_ci([g.get("cpu_s") for g in gs], rng)}
         for where, key, _, _ in COLUMNS + DIAGNOSTICS:
             row[key] = bootstrap_ci([val(g, where, key) for g in gs], rng)
         row["rmst_capture_s"] = _time_stats([_times(g, "time_to_capture_s") for g in gs], t_max_s, rng, 2000)
@@ -336,11 +337,12 @@ def report(summary: dict[str, Any], lines: list[dict[str, Any]], header: list[st
         + [(k, t, nd) for _, k, t, nd in COLUMNS[2:]]
     diag = [(k, t, nd) for _, k, t, nd in DIAGNOSTICS]
     md = [*header, "", "Per arm, mean [95% bootstrap CI] over the seeds that finished:", "",
-          "| arm | games | failed | all captured | " + " | ".join(t for _, t, _ in cols) + " | wall (s) |",
-          "|---|---:|---|---:|" + "---:|" * len(cols) + "---:|"]
+          "| arm | games | failed | all captured | " + " | ".join(t for _, t, _ in cols) + " | wall (s) | CPU (s) |",
+          "|---|---:|---|---:|" + "---:|" * len(cols) + "---:|---:|"]
     for a, row in summary["arms"].items():
         md.append(f"| {a} | {row['games']} | {', '.join(map(str, row['failed'])) or '-'} | {row['all_captured']} | "
-                  + " | ".join(_fmt(row[k], nd) for k, _, nd in cols) + f" | {_fmt(row['wall_s'], 0)} |")
+                  + " | ".join(_fmt(row[k], nd) for k, _, nd in cols)
+                  + f" | {_fmt(row['wall_s'], 0)} | {_fmt(row['cpu_s'], 0)} |")
     if summary["paired"]:
         md += ["", "Paired differences on the same seeds (arm minus reference), mean [95% bootstrap CI]:", "",
                "| a - b | seeds | same number captured | " + " | ".join(t for _, t, _ in cols) + " |",

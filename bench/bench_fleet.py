@@ -72,6 +72,8 @@ DIAGNOSTICS = [
     ("motion", "ugv_detect_speed_frac", "UGV speed / v_max, detecting", 2),
     ("motion", "ugv_detect_stopped_frac", "UGV stopped, detecting", 2),
     ("motion", "uav_airborne_s", "UAVs above 5 m (s)", 1),
+    ("motion", "ugv_first_move_s", "UGV first moves (s)", 1),
+    ("motion", "ugv_x0_reached_s", "UGVs at X0* (s)", 1),
     ("clock", "clock_x", "game clock, x real time", 2),
     ("motion", "fastest_10s_frac", "fastest 10 s / v_max", 2),
 ]
@@ -194,10 +196,11 @@ def motion_diagnostics(record: Path, scenario: Any) -> dict[str, float | None]:
     UGVs in pursuit (their last assignment's mode is ``pursue``): mean speed as a fraction of their
     top speed, and the fraction of those samples nearly stopped (< 0.2 m/s: a pivot, a brake to a
     stop point, a wait); UGVs in detection mode, the same; the UAVs' time to first climb above 5 m
-    (their takeoff, 0 where sim starts them at altitude); and the fidelity check: the largest
-    distance any sensor covered over 10 s of game time (after the first second: X0* places a
-    sim-moved sensor in the first round), per second, as a fraction of its top speed (above 1 when
-    the game's clock fell behind the autopilots' clocks).
+    (their takeoff, 0 where sim starts them at altitude); when the last UGV first came within 2 m of
+    its X0* (sim places a sim-moved one there, a rover drives), and when a UGV first moved (mean);
+    and the fidelity check: the largest distance any sensor covered over 10 s of game time (after the
+    first second: X0* places a sim-moved sensor in the first round), per second, as a fraction of its
+    top speed (above 1 when the game's clock fell behind the autopilots' clocks).
     """
     from sim.record import read_record
 
@@ -207,13 +210,23 @@ def motion_diagnostics(record: Path, scenario: Any) -> dict[str, float | None]:
     acc = {m: [0.0, 0, 0] for m in ("pursue", "detect")}   # sum of speed fractions, stopped samples, samples
     airborne: dict[int, float] = {}
     track: dict[int, list[tuple[float, float, float]]] = {}
+    goal: dict[int, tuple[float, float]] = {}   # X0* of each UGV (its deploy assignment)
+    at_x0: dict[int, float] = {}                # when it first came within 2 m of it
+    moved: dict[int, float] = {}                # when each UGV first moved (> 0.2 m/s)
     for rel, env, _ in read_record(record):
         m = env.msg
         if rel.endswith("/assignment"):
             mode[m.sensor_id] = m.mode
+            if m.mode == "deploy" and m.sensor_id in ugv:
+                goal.setdefault(m.sensor_id, (m.goal_x_m, m.goal_y_m))
         elif rel.endswith("/pose"):
             if m.t_s > 1.0:   # after X0*: sim places a sim-moved sensor there in the first round
                 track.setdefault(m.sensor_id, []).append((m.t_s, m.x_m, m.y_m))
+            if m.sensor_id in goal and m.sensor_id not in at_x0 and \
+                    math.hypot(m.x_m - goal[m.sensor_id][0], m.y_m - goal[m.sensor_id][1]) < 2.0:
+                at_x0[m.sensor_id] = m.t_s
+            if m.sensor_id in ugv and m.sensor_id not in moved and m.speed_mps > 0.2:
+                moved[m.sensor_id] = m.t_s
             if m.sensor_id in ugv:
                 a = acc.get(mode.get(m.sensor_id, "detect"))
                 if a is not None:
@@ -227,6 +240,8 @@ def motion_diagnostics(record: Path, scenario: Any) -> dict[str, float | None]:
         out[f"ugv_{k}_speed_frac"] = sf / n if n else None
         out[f"ugv_{k}_stopped_frac"] = st / n if n else None
     out["uav_airborne_s"] = max(airborne.values()) if len(airborne) == len(scenario.uavs) else None
+    out["ugv_first_move_s"] = sum(moved.values()) / len(moved) if moved else None
+    out["ugv_x0_reached_s"] = max(at_x0.values()) if goal and len(at_x0) == len(goal) else None
     out["fastest_10s_frac"] = max((_fastest_over(track[sid], 10.0) / vmax[sid] for sid in track), default=None)
     return out
 
@@ -251,9 +266,9 @@ def enrich(line: dict[str, Any], run: Path, scenario: Any) -> None:
     if line["arm"] in REAL_TIME and line.get("clock_x") is None and (run / "metrics.json").is_file():
         line["clock_x"] = json.loads((run / "metrics.json").read_text())["run"].get("sim_s_per_wall_s")
     cache = run / "motion.json"
-    if "fastest_10s_frac" not in line.get("motion", {}):
-        if cache.is_file():
-            line["motion"] = json.loads(cache.read_text())
+    if "ugv_first_move_s" not in line.get("motion", {}):
+        if cache.is_file() and "ugv_first_move_s" in (cached := json.loads(cache.read_text())):
+            line["motion"] = cached
         elif (run / "record.mcap").is_file():
             line["motion"] = motion_diagnostics(run / "record.mcap", scenario)
             cache.write_text(json.dumps(line["motion"]))

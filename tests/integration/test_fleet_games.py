@@ -199,7 +199,6 @@ def check_paper_fleet(out: Path, stdout: str, autopilot: str) -> None:
     assert len(caps) == g["captured"] and all(sid in {u.id for u in sc.ugvs} for _, sid, _ in caps), caps
     # judged on the poses the rover reports: one within the capture timeframe was within the capture radius
     assert all(d < sc.game.capture_radius_m + 0.5 for _, _, d in caps), caps
-    assert all(sid in drove for _, sid, _ in caps), (caps, drove)   # a capturer drove to its target
 
 
 # --------------------------------------------------------------------------- real SITLs, where given

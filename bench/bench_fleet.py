@@ -71,6 +71,7 @@ DIAGNOSTICS = [
     ("motion", "ugv_pursue_stopped_frac", "UGV stopped, pursuing", 2),
     ("motion", "ugv_detect_speed_frac", "UGV speed / v_max, detecting", 2),
     ("motion", "ugv_detect_stopped_frac", "UGV stopped, detecting", 2),
+    ("motion", "ugv_detect_planned_stopped_frac", "stopped, detecting, plan ends > 3 m away", 2),
     ("motion", "uav_airborne_s", "UAVs above 5 m (s)", 1),
     ("motion", "ugv_first_move_s", "UGV first moves (s)", 1),
     ("motion", "ugv_x0_reached_s", "UGVs at X0* (s)", 1),
@@ -195,7 +196,8 @@ def motion_diagnostics(record: Path, scenario: Any) -> dict[str, float | None]:
 
     UGVs in pursuit (their last assignment's mode is ``pursue``): mean speed as a fraction of their
     top speed, and the fraction of those samples nearly stopped (< 0.2 m/s: a pivot, a brake to a
-    stop point, a wait); UGVs in detection mode, the same; the UAVs' time to first climb above 5 m
+    stop point, a wait); UGVs in detection mode, the same, and stopped while their last plan ends
+    more than 3 m away (the agent wants to move); the UAVs' time to first climb above 5 m
     (their takeoff, 0 where sim starts them at altitude); when the last UGV first came within 2 m of
     its X0* (sim places a sim-moved one there, a rover drives), and when a UGV first moved (mean);
     and the fidelity check: the largest distance any sensor covered over 10 s of game time (after the
@@ -213,9 +215,13 @@ def motion_diagnostics(record: Path, scenario: Any) -> dict[str, float | None]:
     goal: dict[int, tuple[float, float]] = {}   # X0* of each UGV (its deploy assignment)
     at_x0: dict[int, float] = {}                # when it first came within 2 m of it
     moved: dict[int, float] = {}                # when each UGV first moved (> 0.2 m/s)
+    plan_end: dict[int, tuple[float, float] | None] = {}   # the end of each UGV's last plan
+    wants = [0, 0]   # detecting UGV samples whose plan ends > 3 m away: stopped, all
     for rel, env, _ in read_record(record):
         m = env.msg
-        if rel.endswith("/assignment"):
+        if rel.endswith("/plan") and m.sensor_id in ugv:
+            plan_end[m.sensor_id] = m.waypoints[-1] if m.waypoints else None
+        elif rel.endswith("/assignment"):
             mode[m.sensor_id] = m.mode
             if m.mode == "deploy" and m.sensor_id in ugv:
                 goal.setdefault(m.sensor_id, (m.goal_x_m, m.goal_y_m))
@@ -227,6 +233,11 @@ def motion_diagnostics(record: Path, scenario: Any) -> dict[str, float | None]:
                 at_x0[m.sensor_id] = m.t_s
             if m.sensor_id in ugv and m.sensor_id not in moved and m.speed_mps > 0.2:
                 moved[m.sensor_id] = m.t_s
+            end = plan_end.get(m.sensor_id)
+            if m.sensor_id in ugv and mode.get(m.sensor_id) == "detect" and end is not None \
+                    and math.hypot(end[0] - m.x_m, end[1] - m.y_m) > 3.0:
+                wants[0] += m.speed_mps < 0.2
+                wants[1] += 1
             if m.sensor_id in ugv:
                 a = acc.get(mode.get(m.sensor_id, "detect"))
                 if a is not None:
@@ -240,6 +251,7 @@ def motion_diagnostics(record: Path, scenario: Any) -> dict[str, float | None]:
         out[f"ugv_{k}_speed_frac"] = sf / n if n else None
         out[f"ugv_{k}_stopped_frac"] = st / n if n else None
     out["uav_airborne_s"] = max(airborne.values()) if len(airborne) == len(scenario.uavs) else None
+    out["ugv_detect_planned_stopped_frac"] = wants[0] / wants[1] if wants[1] else None
     out["ugv_first_move_s"] = sum(moved.values()) / len(moved) if moved else None
     out["ugv_x0_reached_s"] = max(at_x0.values()) if goal and len(at_x0) == len(goal) else None
     out["fastest_10s_frac"] = max((_fastest_over(track[sid], 10.0) / vmax[sid] for sid in track), default=None)
@@ -266,8 +278,8 @@ def enrich(line: dict[str, Any], run: Path, scenario: Any) -> None:
     if line["arm"] in REAL_TIME and line.get("clock_x") is None and (run / "metrics.json").is_file():
         line["clock_x"] = json.loads((run / "metrics.json").read_text())["run"].get("sim_s_per_wall_s")
     cache = run / "motion.json"
-    if "ugv_first_move_s" not in line.get("motion", {}):
-        if cache.is_file() and "ugv_first_move_s" in (cached := json.loads(cache.read_text())):
+    if "ugv_detect_planned_stopped_frac" not in line.get("motion", {}):
+        if cache.is_file() and "ugv_detect_planned_stopped_frac" in (cached := json.loads(cache.read_text())):
             line["motion"] = cached
         elif (run / "record.mcap").is_file():
             line["motion"] = motion_diagnostics(run / "record.mcap", scenario)

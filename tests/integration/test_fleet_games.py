@@ -152,6 +152,9 @@ def test_autopilot_without_a_mavlink_uav_is_one_line() -> None:
 # t_end / PAPER_SPEED. In the parallel part of make test, both on one xdist worker (one group), never
 # two 27-process games at once.
 PAPER_SPEED = "3"
+# seed 2: a short game on both fleets (bench/results/fleet.md: game over at t = 35.5 s with ArduCopters,
+# 35.9 s with PX4s; seed 1 took 227.5 s with ArduCopters)
+PAPER_SEED = 2
 
 
 @pytest.mark.xdist_group("fleet-paper")
@@ -161,7 +164,7 @@ def test_paper_fleet_all_eight_on_mavlink(tmp_path: Path, autopilot: str) -> Non
     """paper.toml with all eight sensors through MAVLink: six simulated ArduRovers, two simulated
     ArduCopters (or PX4s); captures judged on the poses the rovers report."""
     out = tmp_path / "paper"
-    r = launch(PAPER, out, 1, "--ugv-link", "mavlink", "--uav-link", "mavlink", "--autopilot", autopilot,
+    r = launch(PAPER, out, PAPER_SEED, "--ugv-link", "mavlink", "--uav-link", "mavlink", "--autopilot", autopilot,
                "--speed", PAPER_SPEED, timeout=1400)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     check_paper_fleet(out, r.stdout, autopilot)

@@ -150,7 +150,9 @@ def test_autopilot_without_a_mavlink_uav_is_one_line() -> None:
 # the paper game's fleet: real time x PAPER_SPEED. Most of its wall time is the start of 27 processes
 # (sim waits for every node before tick 0, however long a loaded host takes); the game itself is
 # t_end / PAPER_SPEED. In the parallel part of make test, both on one xdist worker (one group), never
-# two 27-process games at once.
+# two 27-process games at once. Real-time games are otherwise serial (tests/conftest.py); these are not
+# because they assert that the game's clock kept x PAPER_SPEED: a neighbour that slowed the game fails it
+# instead of changing its outcome unseen (beside the other worker, at load ~20, they kept x 3.0).
 PAPER_SPEED = "3"
 # seed 2: a short game on both fleets (bench/results/fleet.md: game over at t = 35.5 s with ArduCopters,
 # 35.9 s with PX4s; seed 1 took 227.5 s with ArduCopters)

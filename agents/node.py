@@ -98,9 +98,11 @@ class AgentNode:
                           "detector", "geo")
 
     def __init__(self, scenario: Scenario, sensor_id: int, seed: int = 0, strategy: str = DEFAULT_STRATEGY,
-                 world: str = "sim", detector: Detector | None = None) -> None:
+                 world: str = "sim", detector: Detector | None = None, mavlink: bool = False) -> None:
         """``world``: the game's (keys.WORLDS); with ``external`` a UGV declares its captures.
-        ``detector``: this sensor's own detector, run every tick (agents.detectors)."""
+        ``detector``: this sensor's own detector, run every tick (agents.detectors).
+        ``mavlink``: an autopilot moves this sensor, so it drives to X0* (eq. 22) along a channel
+        instead of being placed there by sim."""
         check_strategy(strategy)   # ValueError naming the strategies (NAME or NAME@F)
         if world not in keys.WORLDS:
             raise ValueError(f"world: expected one of {keys.WORLDS}, got {world!r}")
@@ -145,6 +147,9 @@ class AgentNode:
         # the world outside (docs/external-world.md): the own detector's scans, screened; declared captures
         self.world = world
         self.detector = detector
+        self.mavlink = mavlink
+        # a sensor on MAVLink drives to its X0* position: (x, y, deadline) until it is there or gives up
+        self.x0_goal: tuple[float, float, float] | None = None
         self.geo = GeoFrame.from_origin(scenario.aoi.origin)
         self.stats.update({f"dropped_{r}": 0 for r in DROP_REASONS})
         self.stats.update({"reports": 0, "captures_declared": 0})
@@ -325,9 +330,12 @@ class AgentNode:
         new_mode = mode != self.mode
         self.mode = mode
         if mode == "deploy":
-            if new_mode:
+            if new_mode and self.mavlink:
+                self._start_x0(a, t)
+            elif new_mode:
                 self._set_plan(np.array([[a.goal_x_m, a.goal_y_m]]), t, ("deploy",))
         elif mode == "pursue":
+            self.x0_goal = None   # pursuit comes first; X0* is moot afterwards
             if new_mode or t - self.last_plan_t >= PURSUIT_REPLAN_S - 1e-9:
                 self._plan_pursuit(t)
         elif mode == "detect":
@@ -385,12 +393,49 @@ class AgentNode:
         return np.asarray(rows, dtype=float)
 
     # ------------------------------------------------------------------ detection mode
+    def _start_x0(self, a: Assignment, t: float) -> None:
+        """A sensor on MAVLink is not placed at X0* by sim: it drives there, along a channel for a UGV.
+
+        It counts as there within a quarter of its FOV radius (its disk then overlaps the planned
+        one by about 70%), or gives up at twice the straight-line time at top speed plus a
+        replanning period (an autopilot that stops short, a blocked rover).
+        """
+        goal = np.array([a.goal_x_m, a.goal_y_m])
+        far = float(np.hypot(*(goal - self._xy())))
+        self.x0_goal = (float(goal[0]), float(goal[1]),
+                        t + 2.0 * far / self.spec.v_max_mps + self.scenario.planner.replan_period_s)
+        self._plan_x0(t)
+
+    def _plan_x0(self, t: float) -> bool:
+        """Plan (or keep) the channel to X0*; False once there or given up (detection mode plans then)."""
+        if self.x0_goal is None:
+            return False
+        gx, gy, deadline = self.x0_goal
+        goal = np.array([gx, gy])
+        d = self.decomp
+        start, end = d.cell_of(self._xy()), d.cell_of(goal)
+        if np.hypot(*(goal - self._xy())) <= 0.25 * self.spec.fov_radius_m or t > deadline or start < 0 or end < 0:
+            self.x0_goal = None
+            return False
+        if self.plan_key[:1] == ("x0",) and len(self.waypoints):
+            self.last_plan_t = t
+            return True
+        try:
+            path = planner.shortest_channel(d, start, end)
+        except PlanningError:
+            self.x0_goal = None
+            return False
+        self._set_waypoints_from(path, t, ("x0",), end_xy=goal)
+        return True
+
     def _plan_detection(self, t: float) -> None:
         d = self.decomp
         start = d.cell_of(self._xy())
         if start < 0:
             self.stats["planning_failures"] += 1
             return
+        if self._plan_x0(t):
+            return   # a sensor on MAVLink is still on its way to X0*
         if self.base == "static":
             self._set_plan(self._xy()[None, :] if not len(self.waypoints) else self.waypoints[-1:], t, ("static",))
             return

@@ -47,7 +47,7 @@ def _make_node(args: argparse.Namespace, info: GameInfo) -> AgentNode:
     info.scenario.sensor(args.id)  # a clear error for an id the scenario does not have
     detector = load_detector(args.detector, info.scenario, args.id) if args.detector else None
     return AgentNode(info.scenario, args.id, seed=seed, strategy=args.strategy or info.strategy, world=info.world,
-                     detector=detector)
+                     detector=detector, mavlink=info.on_mavlink(args.id))
 
 
 def _rehearsal(node: Node, info: GameInfo) -> list[tuple[str, Envelope]]:

@@ -55,13 +55,18 @@ class GameInfo:
     uav_link: str
     realtime: bool
     world: str = "sim"   # keys.WORLDS: sim's world, or the world outside (docs/external-world.md)
+    ugv_link: str = "sim"
+
+    def on_mavlink(self, sensor_id: int) -> bool:
+        """Is this sensor moved by an autopilot (its scenario ``link``, else its platform's default)?"""
+        return self.scenario.links(self.ugv_link, self.uav_link).get(sensor_id) == "mavlink"
 
 
 def game_info_payload(scenario: Scenario, seed: int, strategy: str, uav_link: str, realtime: bool,
-                      world: str = "sim") -> bytes:
+                      world: str = "sim", ugv_link: str = "sim") -> bytes:
     payload: bytes = msgpack.packb({"v": 1, "scenario": scenario.raw, "source": scenario.source, "seed": int(seed),
                                     "strategy": strategy, "uav_link": uav_link, "realtime": bool(realtime),
-                                    "world": world},
+                                    "world": world, "ugv_link": ugv_link},
                                    use_bin_type=True)
     return payload
 
@@ -83,7 +88,8 @@ def parse_game_info(payload: bytes, where: str) -> GameInfo:
     if world not in keys.WORLDS:
         raise ScenarioError(f"{where}: world {world!r}: expected one of {', '.join(keys.WORLDS)}")
     return GameInfo(scenario=sc, seed=int(d.get("seed", 0)), strategy=strategy,
-                    uav_link=str(d.get("uav_link", "sim")), realtime=bool(d.get("realtime", False)), world=world)
+                    uav_link=str(d.get("uav_link", "sim")), realtime=bool(d.get("realtime", False)), world=world,
+                    ugv_link=str(d.get("ugv_link", "sim")))
 
 
 def fetch_game(bus: Bus, timeout_s: float = 30.0) -> GameInfo:

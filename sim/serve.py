@@ -264,7 +264,8 @@ def serve(cfg: ServeConfig, opts: ZenohOptions) -> int:
         bus.subscribe("ack/*", barrier.on_ack)
         bus.subscribe("ack/*/*", barrier.on_ack)
         bus.watch_alive(barrier.on_alive)
-        payload = game_info_payload(sc, cfg.seed, cfg.strategy, cfg.uav_link, cfg.realtime, cfg.world)
+        payload = game_info_payload(sc, cfg.seed, cfg.strategy, cfg.uav_link, cfg.realtime, cfg.world,
+                                    cfg.ugv_link)
         bus.serve(keys.SCENARIO, lambda: payload)
         serve_replay(bus, replay)
         bus.declare_alive("sim", 0)

@@ -13,11 +13,12 @@ import msgspec
 import networkx as nx
 import numpy as np
 import pytest
+import shapely
 
 from agents import coverage
 from agents.inputs import free_points_for, track_prior
 from agents.node import PLAN_N_THETA, AgentNode
-from protocol.messages import Pose, TrackState
+from protocol.messages import Assignment, Pose, Tick, TrackState
 from protocol.scenario import Scenario, from_dict
 
 SMALL = Path(__file__).resolve().parents[2] / "deploy" / "scenarios" / "small.toml"
@@ -206,3 +207,47 @@ def test_p_r_skips_only_c_targets_out_of_reach() -> None:
         node.tracks, node.tracks_t_s = tuple(tracks), T - rng.uniform(0.0, 2.0)
         expected = _p_r_every_c_target(node, T)
         np.testing.assert_array_equal(node._p_r(T), expected, err_msg=f"trial {trial}")
+
+
+# ---------------------------------------------------------------- X0* (eq. 22) for a sensor on MAVLink
+def _deploy_then_detect(mavlink: bool) -> tuple[AgentNode, list[tuple[object, ...]]]:
+    """UGV 0 of small.toml at (10, 30), west of the centre block, deployed to (45, 30) east of it."""
+    sc = from_dict(tomllib.loads(SMALL.read_text()), "test")
+    node = AgentNode(sc, 0, seed=1, strategy="paper-memory", mavlink=mavlink)
+    node.pose = Pose(sensor_id=0, t_s=0.0, x_m=10.0, y_m=30.0, heading_rad=0.0, alt_m=0.0, speed_mps=0.0,
+                     source="mavlink" if mavlink else "sim")
+    keys_seen = []
+    for seq, mode in ((0, "deploy"), (1, "detect")):
+        t = seq * sc.game.dt_s
+        node.assignment = Assignment(sensor_id=0, t_s=t, mode=mode, track_id=-1, goal_x_m=45.0, goal_y_m=30.0)
+        node._decide(Tick(seq=seq, t_s=t, dt_s=sc.game.dt_s), False)
+        keys_seen.append(node.plan_key)
+    return node, keys_seen
+
+
+def test_a_sensor_on_mavlink_drives_to_x0_star_around_the_obstacle_then_detects() -> None:
+    node, plan_keys = _deploy_then_detect(mavlink=True)
+    assert [k[:1] for k in plan_keys] == [("x0",), ("x0",)]   # deployed, then still on its way in detection mode
+    wps = node.waypoints
+    assert np.allclose(wps[-1], [45.0, 30.0])
+    block = shapely.Polygon([(26, 24), (36, 24), (36, 36), (26, 36)])
+    path = shapely.LineString([(10.0, 30.0), *map(tuple, wps)])
+    assert not path.intersects(block)   # a channel, not the straight line through the block
+    # there: the next detection round plans by the strategy
+    node.pose = msgspec.structs.replace(node.pose, x_m=44.0, y_m=30.5, t_s=5.0)
+    node._plan_detection(5.0)
+    assert node.x0_goal is None and node.plan_key[0] == "detect"
+
+
+def test_a_sensor_sim_places_keeps_the_straight_deploy_and_never_drives_to_x0() -> None:
+    node, plan_keys = _deploy_then_detect(mavlink=False)
+    assert plan_keys[0] == ("deploy",) and plan_keys[1][0] == "detect" and node.x0_goal is None
+
+
+def test_a_sensor_on_mavlink_gives_up_x0_star_at_its_deadline() -> None:
+    node, _ = _deploy_then_detect(mavlink=True)
+    assert node.x0_goal is not None
+    deadline = node.x0_goal[2]
+    assert deadline == pytest.approx(0.0 + 2.0 * 35.0 / 1.5 + node.scenario.planner.replan_period_s)
+    node._plan_detection(deadline + 0.5)   # still at (10, 30): stopped short
+    assert node.x0_goal is None and node.plan_key[0] == "detect"

@@ -17,7 +17,15 @@ from protocol import keys
 from protocol.checkpoint import CheckpointStore, node_state
 from protocol.lockstep import Node
 from protocol.scenario import Scenario, load
-from protocol.shell import BackgroundStore, GameInfo, LoopTimes, rehearse, start_poses
+from protocol.shell import (
+    BackgroundStore,
+    GameInfo,
+    LoopTimes,
+    game_info_payload,
+    parse_game_info,
+    rehearse,
+    start_poses,
+)
 from sim.game import comparable, play_in_process
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -130,3 +138,16 @@ def test_a_game_of_rehearsed_nodes_equals_the_game(monkeypatch: pytest.MonkeyPat
 
     monkeypatch.setattr(sim.game, "make_nodes", rehearsed_nodes)
     assert comparable(play_in_process(sc, 1).metrics) == comparable(plain.metrics)
+
+
+def test_the_game_info_says_which_sensors_an_autopilot_moves() -> None:
+    sc = load("small")   # UGVs 0 and 1, UAV 2
+    for ugv, uav, want in (("sim", "sim", set()), ("mavlink", "sim", {0, 1}), ("sim", "mavlink", {2}),
+                           ("mavlink", "mavlink", {0, 1, 2})):
+        info = parse_game_info(game_info_payload(sc, 1, "memory-greedy", uav, False, ugv_link=ugv), "test")
+        assert {s.id for s in sc.sensors if info.on_mavlink(s.id)} == want
+    # a sim from before ugv_link: its UGVs are sim's
+    old = msgpack.packb({"v": 1, "scenario": sc.raw, "source": sc.source, "seed": 1, "strategy": "paper",
+                         "uav_link": "mavlink", "realtime": True, "world": "sim"}, use_bin_type=True)
+    info = parse_game_info(old, "test")
+    assert not info.on_mavlink(0) and info.on_mavlink(2)

@@ -47,6 +47,8 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from _common import free_port  # noqa: E402
 
+from sim.batch import format_stat  # noqa: E402
+
 ARMS: dict[str, list[str]] = {
     "inprocess": [],
     "lockstep": [],
@@ -303,15 +305,6 @@ def read_lines(path: Path) -> list[dict[str, Any]]:
     return list(last.values())
 
 
-def _fmt(stat: dict[str, Any], nd: int) -> str:
-    m, (lo, hi) = stat.get("mean"), stat.get("ci95", [None, None])
-    if m is None:
-        return "-"
-    if lo is None or hi is None:
-        return f"{m:.{nd}f}"
-    return f"{m:.{nd}f} [{lo:.{nd}f}, {hi:.{nd}f}]"
-
-
 def summarise(lines: list[dict[str, Any]], arms: list[str], reference: str, t_max_s: float) -> dict[str, Any]:
     """Per arm and paired (arm - reference): mean and 95% bootstrap interval over seeds."""
     import numpy as np
@@ -368,22 +361,22 @@ def report(summary: dict[str, Any], lines: list[dict[str, Any]], header: list[st
           "|---|---:|---|---:|" + "---:|" * len(cols) + "---:|---:|"]
     for a, row in summary["arms"].items():
         md.append(f"| {a} | {row['games']} | {', '.join(map(str, row['failed'])) or '-'} | {row['all_captured']} | "
-                  + " | ".join(_fmt(row[k], nd) for k, _, nd in cols)
-                  + f" | {_fmt(row['wall_s'], 0)} | {_fmt(row['cpu_s'], 0)} |")
+                  + " | ".join(format_stat(row[k], nd) for k, _, nd in cols)
+                  + f" | {format_stat(row['wall_s'], 0)} | {format_stat(row['cpu_s'], 0)} |")
     if summary["paired"]:
         md += ["", "Paired differences on the same seeds (arm minus reference), mean [95% bootstrap CI]:", "",
                "| a - b | seeds | same number captured | " + " | ".join(t for _, t, _ in cols) + " |",
                "|---|---:|---:|" + "---:|" * len(cols)]
         for p, d in summary["paired"].items():
             md.append(f"| {p} | {d['seeds']} | {d['same_captured']} | "
-                      + " | ".join(_fmt(d[k], nd) for k, _, nd in cols) + " |")
+                      + " | ".join(format_stat(d[k], nd) for k, _, nd in cols) + " |")
     md += ["", "Where the time goes (stages: mean over a game's captured targets; motion: from the record's "
            "poses, UGV samples by the mode of their last assignment, stopped = below 0.2 m/s), mean [95% CI]:", "",
            "| arm | " + " | ".join(t for _, t, _ in diag) + " |", "|---|" + "---:|" * len(diag)]
     for a, row in summary["arms"].items():
-        md.append(f"| {a} | " + " | ".join(_fmt(row[k], nd) for k, _, nd in diag) + " |")
+        md.append(f"| {a} | " + " | ".join(format_stat(row[k], nd) for k, _, nd in diag) + " |")
     for p, d in summary["paired"].items():
-        md.append(f"| {p} | " + " | ".join(_fmt(d[k], nd) for k, _, nd in diag) + " |")
+        md.append(f"| {p} | " + " | ".join(format_stat(d[k], nd) for k, _, nd in diag) + " |")
     md += ["", "Per game (captured/targets, game end s, wall s, load average at start, the game clock's "
            "x real time, fastest 10 s / v_max):", "",
            "| seed | " + " | ".join(summary["arms"]) + " |", "|---:|" + "---|" * len(summary["arms"])]

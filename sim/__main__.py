@@ -235,8 +235,8 @@ def cmd_batch(args: argparse.Namespace) -> int:
             for st in strategies:
                 r = block["strategies"][st]
                 cr, tc, gm = r["capture_ratio"], r["time_to_capture_s"], r["gospa_m"]
-                print(f"  {st:<10} {r['games']:>4} games  capture ratio {batch._fmt(cr)}  "
-                      f"time to capture (RMST) {batch._fmt(tc, 0)} s  GOSPA {batch._fmt(gm)} m")
+                print(f"  {st:<10} {r['games']:>4} games  capture ratio {batch.format_stat(cr)}  "
+                      f"time to capture (RMST) {batch.format_stat(tc, 0)} s  GOSPA {batch.format_stat(gm)} m")
         print(f"  {out}/: games.jsonl, summary.json, report.md, plots")
     return 0
 

@@ -44,6 +44,7 @@ __all__ = [
     "Job",
     "SCALARS",
     "bootstrap_ci",
+    "format_stat",
     "kaplan_meier",
     "km_median",
     "km_rmst",
@@ -368,7 +369,8 @@ def _paired_rmst(ta: list[list[tuple[float, bool]]], tb: list[list[tuple[float, 
 
 
 # --------------------------------------------------------------------------- outputs
-def _fmt(stat: dict[str, Any], nd: int = 2) -> str:
+def format_stat(stat: dict[str, Any], nd: int = 2) -> str:
+    """``mean [lo, hi]`` of a summary statistic to ``nd`` decimals; ``-`` where there is no mean."""
     m, (lo, hi) = stat.get("mean"), stat.get("ci95", [None, None])
     if m is None:
         return "-"
@@ -414,7 +416,8 @@ def _diag_lines(block: dict[str, Any]) -> list[str]:
              "| strategy | " + " | ".join(t for _, t, _ in cols) + " |", "|---|" + "---:|" * len(cols)]
     for st in strategies:
         row = block["strategies"][st]
-        lines.append(f"| {st} | " + " | ".join(_fmt(row[k], nd) if k in row else "-" for k, _, nd in cols) + " |")
+        cells = (format_stat(row[k], nd) if k in row else "-" for k, _, nd in cols)
+        lines.append(f"| {st} | " + " | ".join(cells) + " |")
     first = strategies[0] if strategies else ""
     pairs = [(p, d) for p, d in block["paired"].items()
              if p.startswith(first + "-") and p[len(first) + 1:] in strategies]
@@ -423,7 +426,7 @@ def _diag_lines(block: dict[str, Any]) -> list[str]:
         lines += ["", f"Paired differences {first} - b of the same:", "",
                   "| a - b | seeds | " + " | ".join(t for _, t, _ in pcols) + " |", "|---|---:|" + "---:|" * len(pcols)]
         for p, d in pairs:
-            lines.append(f"| {p} | {d['seeds']} | " + " | ".join(_fmt(d[k], nd) for k, _, nd in pcols) + " |")
+            lines.append(f"| {p} | {d['seeds']} | " + " | ".join(format_stat(d[k], nd) for k, _, nd in pcols) + " |")
     return lines
 
 
@@ -435,7 +438,7 @@ def report_lines(name: str, block: dict[str, Any], plots: Sequence[str]) -> list
     lines.append("|---|---:|" + "---:|" * len(TABLE))
     for st in strategies:
         row = block["strategies"][st]
-        lines.append(f"| {st} | {row['games']} | " + " | ".join(_fmt(row[k], nd) for k, _, nd in TABLE) + " |")
+        lines.append(f"| {st} | {row['games']} | " + " | ".join(format_stat(row[k], nd) for k, _, nd in TABLE) + " |")
     lines += ["", "Kaplan-Meier median time to capture (s, 95% CI; '-' where fewer than half are captured):", ""]
     for st in strategies:
         tc = block["strategies"][st]["time_to_capture_s"]
@@ -448,7 +451,7 @@ def report_lines(name: str, block: dict[str, Any], plots: Sequence[str]) -> list
         lines.append("| a - b | seeds | " + " | ".join(t for _, t, _ in TABLE) + " |")
         lines.append("|---|---:|" + "---:|" * len(TABLE))
         for pair, d in block["paired"].items():
-            lines.append(f"| {pair} | {d['seeds']} | " + " | ".join(_fmt(d[k], nd) for k, _, nd in TABLE) + " |")
+            lines.append(f"| {pair} | {d['seeds']} | " + " | ".join(format_stat(d[k], nd) for k, _, nd in TABLE) + " |")
     lines += _diag_lines(block)
     lines += [""] + [f"![{p}]({p})" for p in plots] + [""]
     return lines

@@ -35,6 +35,27 @@ def free_port() -> int:
         return port
 
 
+def free_port_block(offsets: list[int], kind: socket.SocketKind = socket.SOCK_STREAM) -> int:
+    """A base port b with b + o free on 127.0.0.1 for every o in ``offsets`` (TCP or UDP: ``kind``)."""
+    for _ in range(50):
+        base = free_port()
+        if base + max(offsets) > 65535:
+            continue
+        socks = []
+        try:
+            for o in offsets:
+                s = socket.socket(socket.AF_INET, kind)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + o))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise AssertionError(f"no free base port for offsets {offsets}")
+
+
 class Procs:
     def __init__(self, logdir: Path) -> None:
         self.logdir = logdir

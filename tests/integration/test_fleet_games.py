@@ -23,7 +23,7 @@ from protocol.frames import GeoFrame
 from protocol.scenario import Scenario, load
 from sim.record import read_record
 
-from .conftest import PAPER, ROOT, SMALL, free_port
+from .conftest import PAPER, ROOT, SMALL, free_port, free_port_block
 from .test_mavlink_game import free_base_port
 
 pytestmark = pytest.mark.slow  # whole games over real processes
@@ -31,23 +31,7 @@ pytestmark = pytest.mark.slow  # whole games over real processes
 
 def free_px4_base(n: int) -> int:
     """A UDP base port b with b + i and b + 40 + i free for i < n (PX4 SITL's layout, shifted)."""
-    for _ in range(50):
-        base = free_port()
-        if base + 40 + n > 65535:
-            continue
-        socks = []
-        try:
-            for port in [base + i for i in range(n)] + [base + 40 + i for i in range(n)]:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise AssertionError("no free PX4 base port")
+    return free_port_block([i for i in range(n)] + [40 + i for i in range(n)], socket.SOCK_DGRAM)
 
 
 def launch(scenario: Path, out: Path, seed: int, *extra: str, timeout: float = 600) -> subprocess.CompletedProcess:
@@ -156,8 +140,8 @@ def test_autopilot_without_a_mavlink_uav_is_one_line() -> None:
 # because they assert that the game's clock kept x PAPER_SPEED: a neighbour that slowed the game fails it
 # instead of changing its outcome unseen (beside the other worker, at load ~20, they kept x 3.0).
 PAPER_SPEED = "3"
-# seed 2: a short game on both fleets (bench/results/fleet.md: game over at t = 35.5 s with ArduCopters,
-# 35.9 s with PX4s; seed 1 took 227.5 s with ArduCopters)
+# seed 2: a short game on both fleets (bench/results/fleet-84622d4.md: game over at t = 35.5 s with ArduCopters,
+# 35.9 s with PX4s; seed 1 took 227.5 s with ArduCopters; under memory-greedy, bench/results/fleet.md: 28.1 and 25.5 s)
 PAPER_SEED = 2
 
 

@@ -26,30 +26,14 @@ from protocol.frames import GeoFrame  # noqa: E402
 from protocol.scenario import load  # noqa: E402
 from sim.record import read_record  # noqa: E402
 
-from .conftest import ROOT, SMALL, free_port, wait_for  # noqa: E402
+from .conftest import ROOT, SMALL, free_port, free_port_block, wait_for  # noqa: E402
 
 pytestmark = pytest.mark.slow  # whole games over real processes
 
 
 def free_base_port(n: int) -> int:
     """A base port p with p, p + 10, ... p + 10 (n - 1) free on 127.0.0.1 (SITL's spacing)."""
-    for _ in range(50):
-        base = free_port()
-        if base + 10 * n > 65535:
-            continue
-        socks = []
-        try:
-            for i in range(n):
-                s = socket.socket()
-                socks.append(s)
-                s.bind(("127.0.0.1", base + 10 * i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise AssertionError("no free base port")
+    return free_port_block([10 * i for i in range(n)])
 
 
 def _launch(scenario: Path, out: Path, seed: int, *extra: str, timeout: float = 900) -> subprocess.CompletedProcess:

@@ -41,8 +41,9 @@ ABLATIONS: tuple[str, ...] = ("paper-memory-no-x0", "paper-memory-no-ctargets", 
                               "paper-memory-uncoordinated", "paper-memory-full-only")
 STRATEGIES: tuple[str, ...] = ("paper", "paper-memory", "static", "lawnmower", "random", "memory-greedy",
                                *ABLATIONS)
-# the default: memory-greedy captured as many or more than paper-memory on paired seeds while travelling
-# less (BENCHMARKS.md "Strategies"); issue 20's rule: the better of the two is the default
+# the default: over 100 paired seeds memory-greedy captured more than paper-memory on large.toml and as many
+# within the CI elsewhere (behind by the point estimate on sparse.toml), travelling less (BENCHMARKS.md
+# "Strategies"); the better of the two is the default
 DEFAULT_STRATEGY = "memory-greedy"
 
 

@@ -24,6 +24,21 @@ coordination; pursuit, tracker and memory are ``paper-memory``'s.
 
 Approximations: ``u`` is the intensity now, not at the arrival time; a target is taken to
 stand still over the horizon; a lower-id sensor is assumed to be at its goal.
+
+``memory-greedy-rate`` keeps all of that and changes only how the goal is chosen: not
+eq. (23)'s ``w_s G_i(f) + w_r sum P_R - w_d |mu|``, but the most expected detections *per
+second* (:func:`rate_goal`),
+
+    f* = argmax_f (w_s G_i(f) + w_r sum_{cells of mu_f} P_R) / (|x_f - x_i| / v_i + T),
+
+with ``T`` the same horizon (one replan period) over which ``G_i`` is counted and "stay" at
+``|x_f - x_i| = 0``. ``w_d`` is a price of probability per metre set for the paper's P_S, a
+number in [0, 1]; on the memory ``G_i`` is an expected number of targets, of order 0.01-0.1
+per cell, and the same ``w_d`` makes 25 m of travel outweigh most cells: the UGVs of
+``memory-greedy`` sit (about 0.5 m/s on average in detection mode on ``sparse.toml``). The
+rate has no price to set: a far cell wins when its gain grows faster than the time to get
+there. (The channel to ``f*`` is eq. (23)'s with ``w_d = 0``; the travel time is the straight
+line at top speed.)
 """
 
 from __future__ import annotations
@@ -35,7 +50,28 @@ from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["DiskMatrix", "detect_probability", "discount", "disk_matrix", "greedy_gains"]
+__all__ = ["DiskMatrix", "detect_probability", "discount", "disk_matrix", "greedy_gains", "rate_goal"]
+
+
+def rate_goal(gain: ArrayLike, travel_s: ArrayLike, dwell_s: float, start: int, candidates: ArrayLike) -> int:
+    """The cell of the highest expected detections per second: ``gain(f) / (travel(f) + dwell)``.
+
+    ``gain``: what going to ``f`` and dwelling there for ``dwell_s`` is expected to bring (its
+    ``G_i`` and the P_R on the way); ``travel_s``: the time to get there; "stay" (``start``) has
+    no travel. Only ``candidates`` (and ``start``) compete; non-finite gains never win; ties go to
+    "stay", then to the lowest index.
+
+    >>> rate_goal([0.1, 0.5, 0.4], [0.0, 12.0, 4.0], 4.0, 0, [True, True, True])   # 0.025, 0.031, 0.05
+    2
+    """
+    g = np.asarray(gain, dtype=float).reshape(-1)
+    tr = np.asarray(travel_s, dtype=float).reshape(-1).copy()
+    tr[start] = 0.0
+    mask = np.asarray(candidates, dtype=bool).reshape(-1).copy()
+    mask[start] = True
+    rate = np.where(mask & np.isfinite(g), g / (tr + float(dwell_s)), -np.inf)
+    best = int(np.argmax(rate))
+    return start if rate[best] <= rate[start] else best
 
 
 def detect_probability(p_d: float, scans: int) -> float:

@@ -485,12 +485,24 @@ class AgentNode:
             # first detections, the unit of P_R times existence (agents.search_memory)
             ps_cell = np.where(cand, ps_cell * self.memory.mass(), ps_cell)
         try:
-            path = planner.detection_channel(d, start, ps_cell, p_r, pl.w_s, pl.w_r, pl.w_d, candidates=cand)
+            if parts.rate:
+                path = self._rate_channel(start, ps_cell, p_r, cand)
+            else:
+                path = planner.detection_channel(d, start, ps_cell, p_r, pl.w_s, pl.w_r, pl.w_d, candidates=cand)
         except PlanningError:
             self.stats["planning_failures"] += 1
             return
         goal = path[-1]
         self._set_waypoints_from(path, t, ("detect", goal))
+
+    def _rate_channel(self, start: int, ps_cell: np.ndarray, p_r: np.ndarray, cand: np.ndarray) -> list[int]:
+        """The channel whose expected detections per second are the most (agents.greedy.rate_goal)."""
+        pl = self.scenario.planner
+        vals = planner.detection_values(self.decomp, start, ps_cell, p_r, pl.w_s, pl.w_r, 0.0)
+        gain = vals.value + pl.w_s * ps_cell[start]   # w_S G(f) + w_R sum of P_R along the channel
+        travel = np.hypot(*(self.decomp.centroids - self._xy()).T) / (self.spec.v_max_mps * self.parts.detect_speed)
+        goal = greedy.rate_goal(gain, travel, pl.replan_period_s, start, cand)
+        return vals.channel_to(goal)
 
     def _greedy_gains(self, t: float, cand: np.ndarray) -> np.ndarray:
         """memory-greedy: expected first detections per candidate cell, less what lower ids cover (agents.greedy)."""

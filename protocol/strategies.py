@@ -7,7 +7,8 @@ of the static f_p (``agents.search_memory``: beyond the paper); the others are t
 baselines they are compared with (``sim batch``):
 ``static`` holds X0*, ``lawnmower`` sweeps an own strip, ``random`` drives to random free
 waypoints, ``memory-greedy`` goes where the search memory expects the most first
-detections (``agents.greedy``). All of them pursue the same way.
+detections (``agents.greedy``), ``memory-greedy-rate`` the same gains with the goal of most
+expected detections per second instead of gain less w_d times distance. All of them pursue the same way.
 
 The ablations of ``paper-memory`` each remove one part of it (:data:`PARTS`):
 
@@ -40,6 +41,7 @@ from dataclasses import dataclass
 ABLATIONS: tuple[str, ...] = ("paper-memory-no-x0", "paper-memory-no-ctargets", "paper-memory-k1",
                               "paper-memory-uncoordinated", "paper-memory-full-only")
 STRATEGIES: tuple[str, ...] = ("paper", "paper-memory", "static", "lawnmower", "random", "memory-greedy",
+                               "memory-greedy-rate",
                                *ABLATIONS)
 # the default: over 100 paired seeds memory-greedy captured more than paper-memory on large.toml and as many
 # within the CI elsewhere (behind by the point estimate on sparse.toml), travelling less (BENCHMARKS.md
@@ -64,6 +66,7 @@ class Parts:
     coordinated: bool = True   # Delta P_S counts the other sensors' FOVs (eq. 20's X)
     pursue_partial: bool = True  # free pursuers also go for confirmed partial tracks (fusion.assignment)
     detect_speed: float = 1.0    # the fraction of each sensor's top speed it keeps in detection mode (NAME@F)
+    rate: bool = False           # greedy: the goal of most expected detections per second, no w_d (agents.greedy)
 
 
 PARTS: dict[str, Parts] = {
@@ -73,6 +76,7 @@ PARTS: dict[str, Parts] = {
     "lawnmower": Parts("lawnmower"),
     "random": Parts("random"),
     "memory-greedy": Parts("greedy", memory=True, x0=False),
+    "memory-greedy-rate": Parts("greedy", memory=True, x0=False, rate=True),
     "paper-memory-no-x0": Parts("eq23", memory=True, x0=False),
     "paper-memory-no-ctargets": Parts("eq23", memory=True, c_targets=False),
     "paper-memory-k1": Parts("eq23", memory=True, k1=True),

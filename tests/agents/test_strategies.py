@@ -5,6 +5,7 @@ deployment, or a track status) with and without the part it removes."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from pathlib import Path
@@ -63,7 +64,8 @@ def test_every_strategy_has_parts_and_the_ablations_remove_one_part_each() -> No
                    if getattr(p, f) != getattr(base, f)]
         assert len(changed) == 1 and p.planner == base.planner and p.memory, name
     g = parts_of("memory-greedy")
-    assert (g.planner, g.memory, g.x0) == ("greedy", True, False)
+    assert (g.planner, g.memory, g.x0, g.rate) == ("greedy", True, False, False)
+    assert parts_of("memory-greedy-rate") == dataclasses.replace(g, rate=True)   # only the goal's rule differs
     with pytest.raises(ValueError, match="expected one of"):
         parts_of("greedy")
 
@@ -153,6 +155,59 @@ def test_memory_greedy_goes_elsewhere_when_a_lower_id_plans_its_best_cell() -> N
     low = _node(scen, "memory-greedy", here, sid=0)
     assert "sensor/*/plan" in low.subscriptions()
     assert "sensor/*/plan" not in _node(scen, "paper-memory", here).subscriptions()
+
+
+def test_rate_goal_matches_a_brute_force() -> None:
+    """rate_goal against a loop over every cell: gain / (travel + dwell), stay with no travel,
+    non-candidates and non-finite gains left out, ties to stay."""
+    rng = np.random.default_rng(20)
+    for _ in range(200):
+        n = int(rng.integers(2, 12))
+        gain = rng.uniform(0.0, 1.0, n)
+        gain[rng.uniform(size=n) < 0.1] = -np.inf
+        travel = rng.uniform(0.0, 30.0, n)
+        cand = rng.uniform(size=n) < 0.7
+        start, dwell = int(rng.integers(n)), float(rng.uniform(0.5, 8.0))
+        if not np.isfinite(gain[start]):
+            gain[start] = 0.0
+        best, best_rate = start, gain[start] / dwell
+        for f in range(n):
+            if f != start and cand[f] and np.isfinite(gain[f]) and gain[f] / (travel[f] + dwell) > best_rate:
+                best, best_rate = f, gain[f] / (travel[f] + dwell)
+        assert greedy.rate_goal(gain, travel, dwell, start, cand) == best
+    assert greedy.rate_goal([0.4, 0.8], [0.0, 4.0], 4.0, 0, [True, True]) == 0   # 0.1 against 0.1: stay
+
+
+def test_memory_greedy_rate_goes_for_detections_per_second_not_gain_less_distance() -> None:
+    """With no partial track, memory-greedy-rate's goal is the cell of most G_i / (distance / v + T)
+    (G_i from agents.greedy, straight-line travel at top speed, T the replan period), found here
+    by a loop over the cells; w_d plays no part. memory-greedy with a steep w_d (1 per metre)
+    stays where it is; memory-greedy-rate's goal is the same under both w_d."""
+    here = (47.5, 52.5)
+    goals = {}
+    for w_d in (0.002, 1.0):
+        scen = _scenario(w_d=w_d)
+        node = _node(scen, "memory-greedy-rate", here)
+        goals[w_d] = _goal(node)
+        d = node.decomp
+        start = d.cell_of(np.array(here))
+        cand = d.free & (d.component == d.component[start])
+        mem = node.memory
+        assert mem is not None
+        pl = scen.planner
+        q = greedy.detect_probability(scen.sensing.p_d, round(pl.replan_period_s / scen.game.dt_s))
+        g = greedy.greedy_gains(d.centroids, cand, mem.points, mem.intensity(), node.spec.fov_radius_m, q,
+                                np.empty((0, 3)))
+        best, best_rate = start, g[start] / pl.replan_period_s
+        for f in np.flatnonzero(cand):
+            rate = g[f] / (math.dist(d.centroids[f], here) / node.spec.v_max_mps + pl.replan_period_s)
+            if rate > best_rate:
+                best, best_rate = int(f), rate
+        assert goals[w_d] == best != start
+    assert goals[0.002] == goals[1.0]
+    steep = _node(_scenario(w_d=1.0), "memory-greedy", here)
+    steep._plan_detection(T)
+    assert steep.plan_key == ("detect", steep.decomp.cell_of(np.array(here)))
 
 
 # ---------------------------------------------------------------------------- ablations

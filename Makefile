@@ -104,7 +104,7 @@ fleet-paper: $(STAMP)
 	$(PY) -m pytest tests/integration/test_fleet_games.py -k paper -p no:cacheprovider
 
 batch: $(STAMP)
-	$(PY) -m sim batch deploy/scenarios/paper.toml --seeds 20 --strategy memory-greedy,paper-memory,paper,random \
+	$(PY) -m sim batch deploy/scenarios/paper.toml --seeds 20 --strategy memory-greedy-rate,memory-greedy,paper-memory,paper,random \
 		--out runs/batch-paper --resume
 
 # a game with no sim world (docs/external-world.md): every vehicle on a simulated autopilot (UGVs

@@ -5,7 +5,7 @@ compares at the budget a field team pays in batteries. For each scenario and eac
 baseline (default ``random`` and ``lawnmower``), the detection speed F of ``NAME@F``
 (``protocol.strategies``: the sensors keep F x their top speed in detection mode, pursuit
 keeps the full speed) is found so that the baseline's mean distance per game equals the
-reference's (default ``memory-greedy``) over **design seeds outside the table** (default
+reference's (default: the default strategy) over **design seeds outside the table** (default
 901-910): a secant search on F, at most ``--iterations`` rounds of design games, stopped
 within ``--tolerance`` of the reference's distance. Then the table's seeds are played by
 ``sim batch`` (the reference and every ``NAME@F``) into ``OUT/<scenario>/`` with ``--resume``,
@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from protocol import scenario as scen  # noqa: E402
-from protocol.strategies import check_strategy  # noqa: E402
+from protocol.strategies import DEFAULT_STRATEGY, check_strategy  # noqa: E402
 from sim import batch  # noqa: E402
 
 
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="bench/equal_travel.py", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     p.add_argument("scenario", nargs="+", help="scenario TOML file(s) or shipped names")
-    p.add_argument("--reference", default="memory-greedy", type=check_strategy,
+    p.add_argument("--reference", default=DEFAULT_STRATEGY, type=check_strategy,
                    help="the strategy whose travel sets the budget (default: %(default)s)")
     p.add_argument("--baselines", default="random,lawnmower", help="comma-separated strategies to slow")
     p.add_argument("--design-seeds", type=_seeds, default=_seeds("901-910"),

@@ -43,10 +43,11 @@ ABLATIONS: tuple[str, ...] = ("paper-memory-no-x0", "paper-memory-no-ctargets", 
 STRATEGIES: tuple[str, ...] = ("paper", "paper-memory", "static", "lawnmower", "random", "memory-greedy",
                                "memory-greedy-rate",
                                *ABLATIONS)
-# the default: over 100 paired seeds memory-greedy captured more than paper-memory on large.toml and as many
-# within the CI elsewhere (behind by the point estimate on sparse.toml), travelling less (BENCHMARKS.md
-# "Strategies"); the better of the two is the default
-DEFAULT_STRATEGY = "memory-greedy"
+# the default: over 100 paired seeds memory-greedy-rate captured more than random on fast, sparse and large
+# (every CI above zero) and than memory-greedy on sparse and large, as many on paper.toml (all of them)
+# and 31 s sooner than random there (BENCHMARKS.md "Strategies"); designed on seeds outside that table
+# (bench/results/eval/design-rate/design.md)
+DEFAULT_STRATEGY = "memory-greedy-rate"
 
 
 @dataclass(frozen=True)

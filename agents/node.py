@@ -500,7 +500,8 @@ class AgentNode:
         pl = self.scenario.planner
         vals = planner.detection_values(self.decomp, start, ps_cell, p_r, pl.w_s, pl.w_r, 0.0)
         gain = vals.value + pl.w_s * ps_cell[start]   # w_S G(f) + w_R sum of P_R along the channel
-        travel = np.hypot(*(self.decomp.centroids - self._xy()).T) / (self.spec.v_max_mps * self.parts.detect_speed)
+        speed = self._detect_speed() or self.spec.v_max_mps   # the speed held in detection mode (NAME@F)
+        travel = np.hypot(*(self.decomp.centroids - self._xy()).T) / speed
         goal = greedy.rate_goal(gain, travel, pl.replan_period_s, start, cand)
         return vals.channel_to(goal)
 

@@ -152,7 +152,9 @@ class AgentNode:
         self.x0_goal: tuple[float, float, float] | None = None
         self.geo = GeoFrame.from_origin(scenario.aoi.origin)
         self.stats.update({f"dropped_{r}": 0 for r in DROP_REASONS})
-        self.stats.update({"reports": 0, "captures_declared": 0})
+        # scans (sim's observations or the detector's reports) that came before the own pose: nothing to
+        # place them by, so they are dropped, but counted
+        self.stats.update({"reports": 0, "captures_declared": 0, "dropped_before_pose": 0})
         self.scan_seq = 0
         self.last_scan: tuple[float, tuple[tuple[float, float], ...]] | None = None   # (t_s, points) of the own
         self.near_since: tuple[int, float] | None = None   # (track id, since when) within the capture radius
@@ -235,6 +237,7 @@ class AgentNode:
     def _detection(self, obs: Observation) -> Detection | None:
         pose = self.pose
         if pose is None:
+            self.stats["dropped_before_pose"] += 1
             return None
         r = self.spec.fov_radius_m
         # a return outside the disk cannot be ours (a corrupt or mis-addressed scan)
@@ -268,6 +271,7 @@ class AgentNode:
     def _report_detection(self, rep: SensorReport, tick: Tick) -> Detection | None:
         """A scan the sensor's detector process published (sensor/<i>/observation)."""
         if self.pose is None:
+            self.stats["dropped_before_pose"] += 1
             return None
         if not (rep.t_s <= tick.t_s + tick.dt_s + 1e-9):
             self.stats["dropped_future"] += max(len(rep.sightings), 1)   # never trusted, never passed on

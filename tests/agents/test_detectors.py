@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -200,6 +201,23 @@ def test_a_report_from_the_wire_becomes_a_detection_and_one_from_the_future_is_d
     assert len(dets) == 1 and dets[0].points == ((11.0, 16.0),) and dets[0].scan == 1
     assert math.isclose(dets[0].sigma_m, 0.6)
     assert node.stats["dropped_future"] == 1 and node.stats["reports"] == 1
+
+
+def test_a_report_before_the_sensors_own_pose_is_dropped_and_counted() -> None:
+    """With no pose there is nothing to screen a report against (its FOV, its frame): it is dropped,
+    counted, and the next report after the pose is used."""
+    sc = scen.load(SMALL)
+    node = AgentNode(sc, 0, world="external")
+    rep = SensorReport(sensor_id=0, t_s=0.5, scan=1, sightings=(_aoi(11.0, 16.0),))
+    out = node.on_tick(Tick(seq=1, t_s=0.5, dt_s=0.5), [("sensor/0/observation", _wire(rep))])
+    assert not [m for rel, m in out if rel == "sensor/0/detection"]
+    assert node.stats["dropped_before_pose"] == 1 and node.stats["reports"] == 0
+    pose = Pose(sensor_id=0, t_s=1.0, x_m=10.0, y_m=15.0, heading_rad=0.0, alt_m=0.0, speed_mps=0.0, source="sim")
+    later = msgspec.structs.replace(rep, t_s=1.0, scan=2)
+    out = node.on_tick(Tick(seq=2, t_s=1.0, dt_s=0.5), [("sensor/0/pose", Envelope(pose, "sim", 1)),
+                                                        ("sensor/0/observation", _wire(later))])
+    assert len([m for rel, m in out if rel == "sensor/0/detection"]) == 1
+    assert node.stats["dropped_before_pose"] == 1 and node.stats["reports"] == 1
 
 
 # ----------------------------------------------------------------------------- declared captures

@@ -92,8 +92,11 @@ def test_a_foreign_detector_feeds_a_sensor_and_its_bad_reports_are_dropped_and_c
     ns = st["node_stats"]
     # every round the agent heard: four reports screened (one trusted with two sightings, one not symmetric, one
     # not positive definite, one far outside the FOV), one from the future dropped whole, one not decodable
+    # (how many rounds the agent hears depends on the load of the machine: a put's default congestion
+    # control drops what a full queue cannot take, and before the sensor's first pose a report is dropped
+    # and counted, not screened; three rounds exercise every rule below)
     n = ns["reports"] // 4
-    assert ns["reports"] == 4 * n and n >= rounds // 2, (ns, rounds)
+    assert ns["reports"] == 4 * n and n >= 3, (ns, rounds)
     assert ns["detections"] == 2 * n and ns["dropped_bad_covariance"] == 2 * n and ns["dropped_outside_fov"] == n
     assert ns["dropped_future"] >= 2 * (n - 1)
     assert st["dropped_by_key"].get("sensor/2/observation", 0) >= n - 1   # NaN: refused by the decoder

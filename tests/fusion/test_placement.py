@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 import shapely
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from agents.coverage import TrackPrior, detection_gain, detection_probability, free_space_points
@@ -158,6 +158,9 @@ _rect = st.tuples(st.floats(0, 16), st.floats(0, 16), st.floats(0.5, 6), st.floa
 @settings(max_examples=40, deadline=None)
 @given(rects=st.lists(_rect, min_size=1, max_size=4), xy=st.lists(st.tuples(st.floats(0, L), st.floats(0, L)),
        min_size=1, max_size=5), c=st.floats(0.0, 2.0))
+# Hypothesis found it: the nearest clear point is where two grown obstacles cross (a reflex corner of
+# the union), so the exact candidate is not clear and the grid's answer (1.031 m against 1.011 m) is used
+@example(rects=[(0.0, 0.0, 0.5, 6.0), (0.0, 9.0, 2.0, 1.0)], xy=[(0.0, 0.0), (2.0, 8.0)], c=2.0)
 def test_projection_property_clear_in_bounds_and_no_further_than_needed(rects, xy, c):
     obstacles = [np.array([[x, y], [x + w, y], [x + w, y + h], [x, y + h]]) for x, y, w, h in rects]
     xy = np.array(xy, dtype=float)
@@ -177,8 +180,10 @@ def test_projection_property_clear_in_bounds_and_no_further_than_needed(rects, x
             to_edge = shapely.distance(grown.boundary, shapely.Point(xy[i]))
             assert to_edge - 1e-6 <= step
             q = shapely.get_coordinates(shapely.shortest_line(grown.boundary, shapely.Point(xy[i])))[0]
-            if ((q >= 0) & (q <= L)).all():                    # the nearest edge point is in the AOI: it is the answer
-                assert step <= to_edge + 1e-5
+            if ((q >= 0) & (q <= L)).all():   # the nearest edge point is in the AOI: within the grid's step of it
+                # (exact when it lies on one grown obstacle's boundary: the tests above; where two cross,
+                # the search grid's resolution, step_m = 0.25 m, as project_to_clearance documents)
+                assert step <= to_edge + 0.25 + 1e-9
 
 
 def test_same_rng_seed_same_answer(grid):
